@@ -1,0 +1,82 @@
+"""Command line: ``station serve|simulate|export|report|protocol|bench``.
+
+Every command turns a :class:`station.errors.StationError` (and argparse errors) into a
+one-line message on stderr and a non-zero exit code; no traceback reaches the user.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from station.errors import StationError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(2, f"station: error: {message} (see `{self.prog} --help`)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="station", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
+    s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
+    s.add_argument("--participants", type=int, default=1, help="number of sessions (>= 1)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the whole simulation")
+    s.add_argument("--db", type=Path, required=True, help="SQLite database file")
+    s.add_argument("--resume", action="store_true",
+                   help="resume interrupted simulated sessions in --db")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("export", help="export every table plus a data dictionary")
+    e.add_argument("db", type=Path)
+    e.add_argument("--out", type=Path, required=True)
+    e.add_argument("--format", choices=["csv", "jsonl", "parquet"], default="csv")
+    e.add_argument("--anonymize", action="store_true",
+                   help="leave out participant codes and consent text (for sharing)")
+
+    pr = sub.add_parser("protocol", help="protocol files")
+    prs = pr.add_subparsers(dest="protocol_command", required=True, parser_class=_Parser)
+    c = prs.add_parser("check", help="validate a protocol file")
+    c.add_argument("file")
+    prs.add_parser("list", help="list the built-in protocols")
+
+    b = sub.add_parser("bench", help="run the benchmarks and print a results table")
+    b.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    b.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "simulate":
+        from station.session.simulate import simulate_command
+
+        return simulate_command(args)
+    if args.command == "export":
+        from station.store.export import export_command
+
+        return export_command(args.db, args.out, args.format, args.anonymize)
+    if args.command == "protocol":
+        from station.protocol.cli import protocol_command
+
+        return protocol_command(args)
+    if args.command == "bench":
+        from station.bench import bench_command
+
+        return bench_command(args.names, quick=args.quick)
+    raise StationError(f"unknown command {args.command!r}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except StationError as err:
+        print(f"station: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("station: interrupted", file=sys.stderr)
+        return 130
