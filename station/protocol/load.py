@@ -1,0 +1,158 @@
+"""Read a protocol TOML file (or a built-in protocol by name) into a validated model.
+
+Built-in protocols are the files ``protocols/<name>.toml`` at the top of the repository;
+``protocols/`` is their single source. They are looked up in two places, first match wins:
+
+1. ``<repository>/protocols/`` (``parents[2]`` of this file, used when that directory sits
+   beside a ``pyproject.toml``), so a source checkout or an editable install reads the
+   files you edit;
+2. ``station/protocol/builtin/``, byte-identical copies shipped inside the package for a
+   regular (wheel) install. ``tests/test_protocol_load.py`` fails when the copies drift.
+
+Because the copies are byte-identical, a protocol's ``sha256`` is the same either way.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from station.errors import ProtocolError
+from station.protocol._issues import ProtocolValidationError, issues_from_validation_error
+from station.protocol.models import Protocol
+
+_HERE = Path(__file__).resolve().parent
+REPO_PROTOCOLS_DIR = _HERE.parents[1] / "protocols"
+"""``protocols/`` of the source checkout (used only when it exists beside ``pyproject.toml``)."""
+PACKAGE_PROTOCOLS_DIR = _HERE / "builtin"
+"""Copies of the built-in protocols shipped inside the package."""
+
+
+@dataclass(frozen=True)
+class LoadedProtocol:
+    """A validated protocol and the exact file it came from.
+
+    ``text`` is the file's exact text and ``sha256`` the hex digest of its bytes; sessions
+    store both name and digest so a result can always be traced to the protocol that made it.
+    """
+
+    protocol: Protocol
+    name: str
+    path: Path
+    text: str
+    sha256: str
+
+    @property
+    def sha256_short(self) -> str:
+        """First 12 hex digits of ``sha256`` (for one-line summaries)."""
+        return self.sha256[:12]
+
+
+def builtin_dir() -> Path:
+    """The directory built-in protocols are read from (see the module docstring)."""
+    if REPO_PROTOCOLS_DIR.is_dir() and (REPO_PROTOCOLS_DIR.parent / "pyproject.toml").is_file():
+        return REPO_PROTOCOLS_DIR
+    return PACKAGE_PROTOCOLS_DIR
+
+
+def list_builtin() -> list[str]:
+    """Names of the built-in protocols, sorted (``["demo", "dyad_obstacle", "hrc_obstacle"]``)."""
+    directory = builtin_dir()
+    if not directory.is_dir():
+        return []
+    return sorted(p.stem for p in directory.glob("*.toml") if p.is_file())
+
+
+def _display(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it, else absolute."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _builtin_hint() -> str:
+    names = list_builtin()
+    return f"built-in protocols: {', '.join(names)}" if names else "no built-in protocols are installed"
+
+
+def _looks_like_path(text: str) -> bool:
+    return text.endswith(".toml") or os.sep in text or "/" in text or text.startswith(".")
+
+
+def resolve_protocol_path(name_or_path: str | os.PathLike[str]) -> Path:
+    """The file for a built-in name or a path; :class:`ProtocolError` lists the built-ins.
+
+    A string that names an existing file, ends in ``.toml`` or contains a path separator is a
+    path; anything else is a built-in name.
+    """
+    if isinstance(name_or_path, os.PathLike) or _looks_like_path(str(name_or_path)) \
+            or Path(name_or_path).is_file():
+        path = Path(name_or_path)
+        if not path.is_file():
+            what = "is a directory, not a file" if path.is_dir() else "no such file"
+            raise ProtocolError(f"{_display(path)}: {what} ({_builtin_hint()})")
+        return path
+    name = str(name_or_path)
+    path = builtin_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise ProtocolError(f"unknown protocol {name!r}: not a file and not a built-in ({_builtin_hint()})")
+    return path
+
+
+def parse_protocol(data: Mapping[str, Any], source: str = "<protocol>") -> Protocol:
+    """Validate a TOML-shaped mapping; every problem becomes one line of a ProtocolError.
+
+    Raises :class:`~station.protocol.ProtocolValidationError` (a ProtocolError) whose message
+    is ``<source>: <key path>: <problem>`` per problem and whose ``issues`` lists them.
+    """
+    try:
+        return Protocol.model_validate(dict(data))
+    except ValidationError as exc:
+        issues = issues_from_validation_error(exc, Protocol)
+        raise ProtocolValidationError(source, issues) from None
+
+
+def load_protocol(name_or_path: str | os.PathLike[str]) -> LoadedProtocol:
+    """Load and validate a built-in protocol by name, or any protocol TOML file by path."""
+    path = resolve_protocol_path(name_or_path)
+    source = _display(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ProtocolError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProtocolError(f"{source}: not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProtocolError(f"{source}: not valid TOML: {exc}") from None
+    protocol = parse_protocol(data, source)
+    return LoadedProtocol(
+        protocol=protocol,
+        name=protocol.name,
+        path=path,
+        text=text,
+        sha256=hashlib.sha256(raw).hexdigest(),
+    )
+
+
+__all__ = [
+    "LoadedProtocol",
+    "PACKAGE_PROTOCOLS_DIR",
+    "REPO_PROTOCOLS_DIR",
+    "builtin_dir",
+    "list_builtin",
+    "load_protocol",
+    "parse_protocol",
+    "resolve_protocol_path",
+]
