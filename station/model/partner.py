@@ -1,0 +1,48 @@
+r"""The robot partner: an impedance around the OA model's online plan.
+
+.. math::  F_r = K_l \left(K_p (p_t - p) + K_d (v_t - v)\right)
+
+The paper prints ``K_l (K_p (p - p_t) + K_d (v - v_t))``; with positive gains that pushes the
+point *away* from the plan, so station uses the sign above (a spring-damper pulling towards
+the plan). ``p_t, v_t`` come from an :class:`~station.model.oa.OAPlanner` run online for the
+live trial with the participant's fitted parameters; it starts ``start_delay_s`` after
+target onset (protocol ``partner.start_delay_s``, default 0: the robot tracks the target
+from its onset and has no reaction time, so it leads the human in time).
+K_l < 1 robot follows, = 1 equal, > 1 leads; K_l = 0 is no partner.
+"""
+
+from __future__ import annotations
+
+from station.model.geometry import TrialGeometry
+from station.model.oa import OAParams, OAPlanner
+
+
+class RobotPartner:
+    """Online plan plus impedance force for one trial."""
+
+    __slots__ = ("plan", "leader_coefficient", "kp", "kd", "delay_s")
+
+    def __init__(self, params: OAParams, geom: TrialGeometry, leader_coefficient: float,
+                 kp_n_per_m: float, kd_n_s_per_m: float, point_radius_m: float = 0.004,
+                 start_delay_s: float = 0.0):
+        self.plan = OAPlanner(params, geom, point_radius_m=point_radius_m)
+        self.leader_coefficient = leader_coefficient
+        self.kp = kp_n_per_m
+        self.kd = kd_n_s_per_m
+        self.delay_s = start_delay_s
+
+    def force(self, t: float, dt: float, x: float, y: float, vx: float, vy: float):
+        """Advance the plan to trial time t and return F_r [N] for the point state."""
+        plan = self.plan
+        if not plan.running and t >= self.delay_s:
+            plan.running = True
+        plan.step(dt)
+        k = self.leader_coefficient
+        return (k * (self.kp * (plan.x - x) + self.kd * (plan.vx - vx)),
+                k * (self.kp * (plan.y - y) + self.kd * (plan.vy - vy)))
+
+
+def partner_force(leader_coefficient, kp, kd, p, p_t, v, v_t):
+    """F_r = K_l (K_p (p_t - p) + K_d (v_t - v)) for 2-sequences (the equation alone)."""
+    return tuple(leader_coefficient * (kp * (pt - pp) + kd * (vt - vv))
+                 for pp, pt, vv, vt in zip(p, p_t, v, v_t))

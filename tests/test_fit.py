@@ -1,0 +1,64 @@
+"""Fit recovery: known parameters + noise -> fitted model as good as the truth."""
+
+import numpy as np
+import pytest
+
+from station.errors import FitError
+from station.model.fit import FitBounds, ObservedTrial, fit_oa_params, trajectory_rmse
+from station.model.geometry import default_conditions, side_passed
+from station.model.oa import OAParams, rollout
+
+TRUE = OAParams(a_k=27.0, b_k=7.0, a_d=7.5, l1=0.00012, l2=0.021, c0=3.8, c1=2.0, c2=0.0,
+                side=-1, side_bias_m=0.0029, onset_delay_s=0.25)
+
+
+def synthetic_trials(params, seed, noise_m=0.01, onset=0.25, duration=2.0):
+    """45 trials: the OA plan from `onset` plus smooth (50 ms) Gaussian position noise."""
+    rng = np.random.default_rng(seed)
+    kernel = np.ones(50) / 50
+    trials = []
+    for _ in range(5):
+        for g in default_conditions():
+            ts, xs, ys, _, _ = rollout(params, g, duration)
+            n = len(xs)
+            nx = np.convolve(rng.normal(0, noise_m, n + 100), kernel, "same")[50:50 + n]
+            ny = np.convolve(rng.normal(0, noise_m, n + 100), kernel, "same")[50:50 + n]
+            t = np.concatenate([[0.0], np.array(ts) + onset])
+            x = np.concatenate([[xs[0]], np.array(xs) + nx])
+            y = np.concatenate([[ys[0]], np.array(ys) + ny])
+            trials.append(ObservedTrial(g, True, t, x, y, onset_s=onset, end_s=onset + duration,
+                                        side=side_passed(x, y, g)))
+    return trials
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_fit_recovers_true_parameters(seed):
+    trials = synthetic_trials(TRUE, seed)
+    rmse_true = trajectory_rmse(TRUE, trials)
+    res = fit_oa_params(trials)
+    assert res.rmse_m <= 1.2 * rmse_true
+    p = res.params
+    assert p.side == TRUE.side and p.onset_delay_s == pytest.approx(0.25)
+    # identifiable: the DMP gains and the field strength at the task's obstacle distances
+    assert p.a_k == pytest.approx(TRUE.a_k, rel=0.15)
+    assert p.a_d == pytest.approx(TRUE.a_d, rel=0.15)
+    for g in default_conditions()[::3]:
+        ID, o = g.index_of_difficulty, g.obstacle_distance_m
+        assert p.stiffness(ID) == pytest.approx(TRUE.stiffness(ID), rel=0.15)
+        assert p.lam(o) == pytest.approx(TRUE.lam(o), rel=0.15)
+        assert p.beta(o) > 1.0  # beta: weakly identifiable, but always > 1
+
+
+def test_fit_from_a_poor_start_still_matches_truth():
+    trials = synthetic_trials(TRUE, 3)
+    start = OAParams(a_k=15, b_k=30, a_d=4, l2=0.01, c0=2.5, side_bias_m=0.005)
+    res = fit_oa_params(trials, initial=start)
+    assert res.rmse_initial_m > 2 * res.rmse_m
+    assert res.rmse_m <= 1.2 * trajectory_rmse(TRUE, trials)
+
+
+def test_fit_needs_trials_and_beta_above_one():
+    with pytest.raises(FitError, match="at least 3"):
+        fit_oa_params(synthetic_trials(TRUE, 4)[:2])
+    with pytest.raises(FitError, match="beta_range"):
+        FitBounds(beta_range=(1.0, 5.0))
