@@ -1,0 +1,152 @@
+"""``station export``: every table to CSV, JSON Lines or Parquet, plus a data dictionary.
+
+The export reads one consistent snapshot: all tables are read inside a single read
+transaction of a read-only connection. In WAL mode that neither blocks nor is blocked by a
+process that is recording at the same time, and rows committed after the export started
+are not in it. Rows are streamed in chunks in rowid order (id order; samples in time order per trial),
+so a multi-million-row ``samples`` table never sits in memory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import sqlite3
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from station.errors import StoreError
+from station.store.anonymize import DROPPED_COLUMNS, Anonymizer
+from station.store.db import Store
+from station.store.dictionary import Column, columns_of, render_markdown
+from station.store.errors import translate_sqlite_errors
+from station.store.formats import EXTENSIONS, WriterFactory, writer_factory
+from station.store.progress import ProgressBar
+from station.store.schema import TABLES
+
+#: ``progress(table, rows_done, rows_total)``
+Progress = Callable[[str, int, int], None]
+
+CHUNK_ROWS = 50_000
+
+
+def export_database(
+    db_path: str | Path,
+    out_dir: str | Path,
+    fmt: str = "csv",
+    anonymize: bool = False,
+    progress: Progress | None = None,
+) -> dict[str, int]:
+    """Export every table of the database at ``db_path`` into ``out_dir``; rows per table.
+
+    Writes ``<table>.<fmt>`` for each table of the schema, ``data_dictionary.csv`` and
+    ``data_dictionary.md``. With ``anonymize``, participant codes become P001... and
+    consent text is left out (see :mod:`station.store.anonymize`). Each file appears
+    complete or not at all (written under a temporary name, then renamed).
+    """
+    make_writer = writer_factory(fmt)
+    excluded = DROPPED_COLUMNS if anonymize else frozenset()
+    counts: dict[str, int] = {}
+    with Store.open(db_path, create=False, readonly=True) as store:
+        out = _prepare_out_dir(Path(out_dir))
+        conn = store.connection
+        try:
+            with translate_sqlite_errors("exporting", str(db_path)), _read_snapshot(conn):
+                anonymizer = Anonymizer.from_connection(conn) if anonymize else None
+                for table in TABLES:
+                    columns = [c for c in columns_of(table) if (table, c.name) not in excluded]
+                    target = out / f"{table}.{EXTENSIONS[fmt]}"
+                    counts[table] = _export_table(conn, table, columns, target, make_writer,
+                                                  anonymizer, progress)
+            _write_dictionary(out, excluded)
+        except OSError as err:
+            raise StoreError(f"cannot write the export into {out}: {err.strerror or err}") from err
+    return counts
+
+
+def _prepare_out_dir(out: Path) -> Path:
+    if out.exists() and not out.is_dir():
+        raise StoreError(f"export target {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StoreError(f"cannot create the export directory {out}: {err.strerror}") from err
+    if not os.access(out, os.W_OK):
+        raise StoreError(f"the export directory {out} is not writable")
+    return out
+
+
+@contextlib.contextmanager
+def _read_snapshot(conn: sqlite3.Connection) -> Iterator[None]:
+    """Hold one read transaction: every SELECT inside sees the same committed state."""
+    conn.execute("BEGIN")
+    try:
+        conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # starts the snapshot
+        yield
+    finally:
+        conn.execute("COMMIT")
+
+
+def _export_table(
+    conn: sqlite3.Connection, table: str, columns: list[Column], target: Path,
+    make_writer: WriterFactory, anonymizer: Anonymizer | None, progress: Progress | None,
+) -> int:
+    names = [c.name for c in columns]
+    total = conn.execute(f"SELECT count(*) FROM {table}").fetchone()[0]
+    cursor = conn.execute(f"SELECT {', '.join(names)} FROM {table} ORDER BY rowid")
+    json_names = {c.name for c in columns if c.unit == "JSON"}
+    transform = anonymizer.row_transform(table, names, json_names) if anonymizer else None
+    partial = target.with_name(target.name + ".partial")
+    writer = make_writer(partial, columns)
+    done = 0
+    try:
+        while rows := cursor.fetchmany(CHUNK_ROWS):
+            if transform is not None:
+                rows = [transform(r) for r in rows]
+            writer.write(rows)
+            done += len(rows)
+            if progress is not None:
+                progress(table, done, total)
+        writer.close()
+    except BaseException:
+        writer.close()
+        partial.unlink(missing_ok=True)
+        raise
+    os.replace(partial, target)
+    if progress is not None and total == 0:
+        progress(table, 0, 0)
+    return done
+
+
+def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
+    rows = [c for t in TABLES for c in columns_of(t) if (c.table, c.name) not in excluded]
+    partial = out / "data_dictionary.csv.partial"
+    with partial.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(["table", "column", "type", "unit", "meaning"])
+        writer.writerows([c.table, c.name, c.type, c.unit, c.meaning] for c in rows)
+    os.replace(partial, out / "data_dictionary.csv")
+    text = "# Data dictionary\n\n" + render_markdown(TABLES, exclude=excluded)
+    partial_md = out / "data_dictionary.md.partial"
+    partial_md.write_text(text, encoding="utf-8")
+    os.replace(partial_md, out / "data_dictionary.md")
+
+
+def export_command(db: Path, out: Path, fmt: str, anonymize: bool) -> int:
+    """CLI entry of ``station export DB --out DIR --format F [--anonymize]``; exit code 0.
+
+    Shows a progress bar on stderr and prints the rows per table and the output directory.
+    """
+    bar = ProgressBar(sys.stderr)
+    try:
+        counts = export_database(db, out, fmt, anonymize, progress=bar)
+    finally:
+        bar.finish()
+    width = max(len(t) for t in counts)
+    for table, n in counts.items():
+        print(f"{table:<{width}}  {n:>10}")
+    label = f"{fmt}, anonymized" if anonymize else fmt
+    print(f"exported {sum(counts.values())} rows of {len(counts)} tables ({label}) to {out}")
+    return 0

@@ -1,0 +1,247 @@
+"""The database schema: DDL of every table, its version, and the vocabularies it enforces.
+
+One SQLite file per station. The schema is built by an ordered list of migrations; the
+number of applied migrations is kept in ``PRAGMA user_version`` and each one is recorded in
+the ``migrations`` table. ``PRAGMA application_id`` marks the file as a station database.
+
+Conventions enforced by the DDL (and relied on by the exporters):
+
+- timestamps are ISO-8601 UTC text with milliseconds (``2026-01-31T09:15:02.125Z``);
+- JSON columns hold valid JSON text (``CHECK json_valid``);
+- booleans are INTEGER 0/1;
+- TEXT columns never hold the empty string, so an empty CSV field always means NULL.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+#: ``PRAGMA application_id`` of a station database (ASCII "STN1").
+APPLICATION_ID = 0x53544E31
+
+SESSION_STATUSES = (
+    "registered", "consented", "running", "paused", "break", "fitting",
+    "completed", "declined", "aborted", "interrupted",
+)
+#: Session statuses a session can be resumed from (see ``Store.unfinished_sessions``).
+UNFINISHED_SESSION_STATUSES = (
+    "consented", "running", "paused", "break", "fitting", "interrupted",
+)
+BLOCK_KINDS = ("individual", "robot_follower", "robot_equal", "robot_leader", "dyad")
+BLOCK_STATUSES = ("pending", "running", "paused", "completed", "aborted")
+TRIAL_OUTCOMES = ("success", "collision", "timeout", "aborted")
+SAMPLE_PHASES = ("reach", "dwell", "return")
+TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+
+#: Column order of a sample tuple given to ``Store.write_trial`` (``trial_id`` is added).
+SAMPLE_COLUMNS = (
+    "t", "phase", "x", "y", "vx", "vy", "fhx", "fhy", "frx", "fry",
+    "ref_x", "ref_y", "fh2x", "fh2y",
+)
+
+
+def _one_of(column: str, values: tuple[str, ...]) -> str:
+    # An OR chain, not IN (...): SQLite evaluates a CHECK with an IN list ~2x slower,
+    # which halves the sample insert rate.
+    return " OR ".join(f"{column} = '{v}'" for v in values)
+
+
+def _rating(scale: str) -> str:
+    return (
+        f"{scale} INTEGER NOT NULL CHECK (typeof({scale}) = 'integer' "
+        f"AND {scale} BETWEEN 0 AND 100 AND {scale} % 5 = 0)"
+    )
+
+
+_JSON_OBJECT = "CASE WHEN json_valid({c}) THEN json_type({c}) = 'object' ELSE 0 END"
+_JSON_ARRAY = "CASE WHEN json_valid({c}) THEN json_type({c}) = 'array' ELSE 0 END"
+
+SCHEMA_V1 = f"""
+CREATE TABLE meta (
+    key TEXT PRIMARY KEY CHECK (key <> ''),
+    value TEXT NOT NULL CHECK (value <> '')
+);
+
+CREATE TABLE migrations (
+    version INTEGER PRIMARY KEY CHECK (version >= 1),
+    name TEXT NOT NULL UNIQUE CHECK (name <> ''),
+    applied_at TEXT NOT NULL CHECK (applied_at <> '')
+);
+
+CREATE TABLE participants (
+    id INTEGER PRIMARY KEY,
+    code TEXT NOT NULL UNIQUE CHECK (code <> ''),
+    synthetic INTEGER NOT NULL DEFAULT 0 CHECK (synthetic IN (0, 1)),
+    created_at TEXT NOT NULL CHECK (created_at <> '')
+);
+
+CREATE TABLE sessions (
+    id INTEGER PRIMARY KEY,
+    participant_id INTEGER NOT NULL REFERENCES participants(id),
+    second_participant_id INTEGER REFERENCES participants(id),
+    protocol_name TEXT NOT NULL CHECK (protocol_name <> ''),
+    protocol_sha256 TEXT NOT NULL CHECK (length(protocol_sha256) = 64),
+    protocol_text TEXT NOT NULL CHECK (protocol_text <> ''),
+    block_order TEXT NOT NULL CHECK ({_JSON_ARRAY.format(c="block_order")}),
+    seed INTEGER NOT NULL,
+    status TEXT NOT NULL DEFAULT 'registered' CHECK ({_one_of('status', SESSION_STATUSES)}),
+    input_source TEXT NOT NULL CHECK (input_source <> ''),
+    synthetic INTEGER NOT NULL DEFAULT 0 CHECK (synthetic IN (0, 1)),
+    started_at TEXT NOT NULL CHECK (started_at <> ''),
+    ended_at TEXT CHECK (ended_at <> ''),
+    CHECK (second_participant_id IS NULL OR second_participant_id <> participant_id)
+);
+CREATE INDEX sessions_participant ON sessions(participant_id);
+CREATE INDEX sessions_status ON sessions(status);
+
+CREATE TABLE consents (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    participant_id INTEGER NOT NULL REFERENCES participants(id),
+    consent_version TEXT NOT NULL CHECK (consent_version <> ''),
+    consent_text TEXT NOT NULL CHECK (consent_text <> ''),
+    text_sha256 TEXT NOT NULL CHECK (length(text_sha256) = 64),
+    agreed INTEGER NOT NULL CHECK (agreed IN (0, 1)),
+    at TEXT NOT NULL CHECK (at <> '')
+);
+CREATE INDEX consents_session ON consents(session_id);
+
+CREATE TABLE blocks (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    ordinal INTEGER NOT NULL CHECK (ordinal >= 0),
+    kind TEXT NOT NULL CHECK ({_one_of('kind', BLOCK_KINDS)}),
+    leader_coefficient REAL CHECK (leader_coefficient > 0),
+    n_trials_planned INTEGER NOT NULL CHECK (n_trials_planned >= 0),
+    obstacles INTEGER NOT NULL DEFAULT 1 CHECK (obstacles IN (0, 1)),
+    show_partner_plan INTEGER NOT NULL DEFAULT 0 CHECK (show_partner_plan IN (0, 1)),
+    fit_id INTEGER REFERENCES fits(id),
+    status TEXT NOT NULL DEFAULT 'pending' CHECK ({_one_of('status', BLOCK_STATUSES)}),
+    started_at TEXT CHECK (started_at <> ''),
+    ended_at TEXT CHECK (ended_at <> ''),
+    UNIQUE (session_id, ordinal)
+);
+
+CREATE TABLE fits (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    source_block_id INTEGER NOT NULL REFERENCES blocks(id),
+    params TEXT NOT NULL CHECK ({_JSON_OBJECT.format(c="params")}),
+    rmse_m REAL CHECK (rmse_m >= 0),
+    n_trials INTEGER NOT NULL CHECK (n_trials >= 0),
+    fit_seconds REAL CHECK (fit_seconds >= 0),
+    accepted INTEGER CHECK (accepted IN (0, 1)),
+    detail TEXT NOT NULL DEFAULT '{{}}' CHECK ({_JSON_OBJECT.format(c="detail")}),
+    created_at TEXT NOT NULL CHECK (created_at <> '')
+);
+CREATE INDEX fits_session ON fits(session_id);
+
+CREATE TABLE trials (
+    id INTEGER PRIMARY KEY,
+    block_id INTEGER NOT NULL REFERENCES blocks(id),
+    ordinal INTEGER NOT NULL CHECK (ordinal >= 0),
+    condition_index INTEGER CHECK (condition_index >= 0),
+    repeat_of_ordinal INTEGER CHECK (repeat_of_ordinal >= 0),
+    target_distance_m REAL NOT NULL CHECK (target_distance_m > 0),
+    target_width_m REAL NOT NULL CHECK (target_width_m > 0),
+    target_x REAL NOT NULL,
+    target_y REAL NOT NULL,
+    start_x REAL NOT NULL,
+    start_y REAL NOT NULL,
+    obstacle_ax REAL,
+    obstacle_ay REAL,
+    obstacle_bx REAL,
+    obstacle_by REAL,
+    index_of_difficulty REAL NOT NULL CHECK (index_of_difficulty >= 0),
+    outcome TEXT NOT NULL CHECK ({_one_of('outcome', TRIAL_OUTCOMES)}),
+    onset_s REAL,
+    target_entry_s REAL,
+    movement_time_s REAL CHECK (movement_time_s >= 0),
+    side_passed INTEGER CHECK (side_passed IN (-1, 1)),
+    min_clearance_m REAL,
+    missed_deadlines INTEGER NOT NULL DEFAULT 0 CHECK (missed_deadlines >= 0),
+    n_samples INTEGER NOT NULL CHECK (n_samples >= 0),
+    duration_s REAL CHECK (duration_s >= 0),
+    started_at TEXT NOT NULL CHECK (started_at <> ''),
+    ended_at TEXT NOT NULL CHECK (ended_at <> ''),
+    UNIQUE (block_id, ordinal),
+    CHECK ((obstacle_ax IS NULL) = (obstacle_ay IS NULL)
+       AND (obstacle_ax IS NULL) = (obstacle_bx IS NULL)
+       AND (obstacle_ax IS NULL) = (obstacle_by IS NULL))
+);
+
+CREATE TABLE samples (
+    trial_id INTEGER NOT NULL REFERENCES trials(id),
+    t REAL NOT NULL,
+    phase TEXT NOT NULL CHECK ({_one_of('phase', SAMPLE_PHASES)}),
+    x REAL NOT NULL,
+    y REAL NOT NULL,
+    vx REAL NOT NULL,
+    vy REAL NOT NULL,
+    fhx REAL NOT NULL,
+    fhy REAL NOT NULL,
+    frx REAL NOT NULL,
+    fry REAL NOT NULL,
+    ref_x REAL,
+    ref_y REAL,
+    fh2x REAL,
+    fh2y REAL
+);
+CREATE INDEX samples_trial ON samples(trial_id);
+
+CREATE TABLE tlx (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    block_id INTEGER NOT NULL REFERENCES blocks(id),
+    participant_id INTEGER NOT NULL REFERENCES participants(id),
+    {", ".join(_rating(s) for s in TLX_SCALES)},
+    raw_score REAL NOT NULL CHECK (raw_score BETWEEN 0 AND 100),
+    weighted_score REAL CHECK (weighted_score BETWEEN 0 AND 100),
+    submitted_at TEXT NOT NULL CHECK (submitted_at <> ''),
+    UNIQUE (block_id, participant_id)
+);
+CREATE INDEX tlx_session ON tlx(session_id);
+
+CREATE TABLE tlx_pairs (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    participant_id INTEGER NOT NULL REFERENCES participants(id),
+    block_id INTEGER REFERENCES blocks(id),
+    presented_index INTEGER NOT NULL CHECK (presented_index >= 0),
+    scale_a TEXT NOT NULL CHECK ({_one_of('scale_a', TLX_SCALES)}),
+    scale_b TEXT NOT NULL CHECK (({_one_of('scale_b', TLX_SCALES)}) AND scale_b <> scale_a),
+    chosen TEXT NOT NULL CHECK (chosen IN (scale_a, scale_b)),
+    at TEXT NOT NULL CHECK (at <> '')
+);
+CREATE INDEX tlx_pairs_session ON tlx_pairs(session_id);
+
+CREATE TABLE events (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER REFERENCES sessions(id),
+    at TEXT NOT NULL CHECK (at <> ''),
+    kind TEXT NOT NULL CHECK (kind <> ''),
+    detail TEXT NOT NULL DEFAULT '{{}}' CHECK ({_JSON_OBJECT.format(c="detail")})
+);
+CREATE INDEX events_session ON events(session_id);
+"""
+
+
+class Migration(NamedTuple):
+    """One schema step: applied in ``version`` order, each in its own transaction."""
+
+    version: int
+    name: str
+    sql: str
+
+
+#: Every migration, in order. Append only; never edit one that has shipped.
+MIGRATIONS: tuple[Migration, ...] = (Migration(1, "initial_schema", SCHEMA_V1),)
+
+#: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
+SCHEMA_VERSION = MIGRATIONS[-1].version
+
+#: Tables in export order (parents before children).
+TABLES = (
+    "meta", "migrations", "participants", "sessions", "consents", "blocks", "fits",
+    "trials", "samples", "tlx", "tlx_pairs", "events",
+)

@@ -1,0 +1,177 @@
+"""Opening a database: what is refused and how, read-only use, migration, a full disk."""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from station.errors import StationError, StoreError
+from station.store import (
+    NewerSchemaError,
+    NotAStationDatabaseError,
+    Store,
+    StoreFullError,
+    StoreReadOnlyError,
+)
+from station.store.schema import SCHEMA_VERSION
+from station.store.testing import make_samples, make_trial_row, populate
+
+
+def test_creates_a_new_database(tmp_path):
+    path = tmp_path / "new.db"
+    with Store.open(path) as store:
+        assert store.count("participants") == 0
+    assert path.read_bytes()[:16] == b"SQLite format 3\x00"
+
+
+def test_store_errors_are_station_errors():
+    assert issubclass(NotAStationDatabaseError, StoreError)
+    assert issubclass(StoreError, StationError)
+
+
+@pytest.mark.parametrize("content", [b"hello, this is a text file\n" * 10, b"\x00" * 4096, b"x"])
+def test_not_sqlite_file(tmp_path, content):
+    path = tmp_path / "notes.db"
+    path.write_bytes(content)
+    with pytest.raises(NotAStationDatabaseError, match=r"notes\.db is not a station database \(not SQLite\)"):
+        Store.open(path)
+    assert path.read_bytes() == content
+
+
+def test_newer_schema(tmp_path):
+    path = tmp_path / "future.db"
+    Store.open(path).close()
+    conn = sqlite3.connect(path)
+    conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 3}")
+    conn.close()
+    message = (rf"future\.db was written by a newer station \(schema {SCHEMA_VERSION + 3} > "
+               rf"{SCHEMA_VERSION}\); upgrade station")
+    for kwargs in ({}, {"readonly": True}, {"create": False}):
+        with pytest.raises(NewerSchemaError, match=message):
+            Store.open(path, **kwargs)
+
+
+def test_sqlite_file_of_another_application(tmp_path):
+    path = tmp_path / "other.db"
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE recipes (id INTEGER PRIMARY KEY, name TEXT)")
+    conn.commit()
+    conn.close()
+    for kwargs in ({}, {"create": False}, {"readonly": True}):
+        with pytest.raises(NotAStationDatabaseError, match="not a station database"):
+            Store.open(path, **kwargs)
+    conn = sqlite3.connect(path)
+    assert [r[0] for r in conn.execute("SELECT name FROM sqlite_master")] == ["recipes"]
+    assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "delete"
+
+
+def test_empty_sqlite_file_without_create(tmp_path):
+    path = tmp_path / "empty.db"
+    sqlite3.connect(path).execute("PRAGMA user_version = 0").close()
+    with pytest.raises(NotAStationDatabaseError, match="without station tables"):
+        Store.open(path, create=False)
+    Store.open(path, create=True).close()
+    Store.open(path, create=False).close()
+
+
+def test_missing_file_without_create(tmp_path):
+    for kwargs in ({"create": False}, {"readonly": True}):
+        with pytest.raises(StoreError, match="does not exist"):
+            Store.open(tmp_path / "absent.db", **kwargs)
+    assert not (tmp_path / "absent.db").exists()
+
+
+def test_directory_is_refused(tmp_path):
+    with pytest.raises(NotAStationDatabaseError, match="is a directory"):
+        Store.open(tmp_path)
+
+
+def test_missing_directory(tmp_path):
+    with pytest.raises(StoreReadOnlyError, match="does not exist"):
+        Store.open(tmp_path / "no" / "such" / "dir.db")
+
+
+def test_unwritable_location():
+    # /proc refuses new files even for root, so this works whoever runs the tests.
+    with pytest.raises(StoreReadOnlyError, match="station-test.db"):
+        Store.open(Path("/proc/station-test.db"))
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores file permissions")
+def test_read_only_file_by_permissions(tmp_path):
+    path = tmp_path / "ro.db"
+    Store.open(path).close()
+    path.chmod(0o444)
+    try:
+        with pytest.raises(StoreReadOnlyError, match="not writable"):
+            Store.open(path)
+        Store.open(path, readonly=True).close()
+    finally:
+        path.chmod(0o644)
+
+
+def test_unwritable_file_is_refused_before_touching_it(tmp_path, monkeypatch):
+    from station.store import opening
+
+    path = tmp_path / "s.db"
+    Store.open(path).close()
+    monkeypatch.setattr(opening.os, "access", lambda p, mode: Path(p) != path)
+    with pytest.raises(StoreReadOnlyError, match=r"s\.db is not writable"):
+        Store.open(path)
+    Store.open(path, readonly=True).close()
+
+
+def test_readonly_store_refuses_writes_and_reads_fine(tmp_path):
+    path = tmp_path / "s.db"
+    with Store.open(path) as writer:
+        populate(writer)
+    with Store.open(path, readonly=True) as reader:
+        assert reader.readonly
+        assert reader.count("trials") == 12
+        with pytest.raises(StoreReadOnlyError, match="read-only"):
+            reader.create_participant("x")
+        with pytest.raises(StoreReadOnlyError), reader.atomic():
+            pass
+
+
+def test_closed_store_refuses_writes(tmp_path):
+    store = Store.open(tmp_path / "s.db")
+    store.close()
+    store.close()
+    with pytest.raises(StoreError, match="closed"):
+        store.create_participant("late")
+    with pytest.raises(StoreError, match="closed"):
+        store.blocks_of(1)
+
+
+def test_reopen_keeps_data_and_does_not_migrate_again(tmp_path):
+    path = tmp_path / "s.db"
+    with Store.open(path) as store:
+        populate(store)
+    with Store.open(path) as store:
+        assert store.count("trials") == 12
+        assert store.count("migrations") == SCHEMA_VERSION
+
+
+def test_two_stores_on_one_file(tmp_path):
+    path = tmp_path / "s.db"
+    with Store.open(path) as a, Store.open(path) as b:
+        pid = a.create_participant("alpha")
+        assert b.get_participant(pid)["code"] == "alpha"
+        b.create_participant("beta")
+        assert a.participant_by_code("beta") is not None
+
+
+def test_disk_full_is_a_store_error_and_writes_nothing(tmp_path):
+    with Store.open(tmp_path / "s.db") as store:
+        ids = populate(store, trials_per_block=1, samples_per_trial=10)
+        pages = store.connection.execute("PRAGMA page_count").fetchone()[0]
+        store.connection.execute(f"PRAGMA max_page_count = {pages + 2}")
+        before = store.count("samples"), store.count("trials")
+        with pytest.raises(StoreFullError, match="disk is full"):
+            store.write_trial(make_trial_row(ids["blocks"][0], 99), make_samples(20_000))
+        assert (store.count("samples"), store.count("trials")) == before
+        store.log_event(None, "still_usable")  # the connection is not left in a transaction

@@ -1,0 +1,128 @@
+"""Query helpers used by the session engine (resume, counterbalancing, partner fit)."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from station.errors import StoreError
+from station.store import Store, UnknownRowError
+from station.store.schema import UNFINISHED_SESSION_STATUSES
+from station.store.testing import make_samples, make_trial_row, populate
+
+ORDERS = [
+    ["individual", "robot_follower", "robot_equal", "robot_leader"],
+    ["individual", "robot_leader", "robot_follower", "robot_equal"],
+    ["individual", "robot_equal", "robot_leader", "robot_follower"],
+]
+
+
+@pytest.fixture
+def store(tmp_path):
+    with Store.open(tmp_path / "station.db") as s:
+        yield s
+
+
+def _session(store, code, order, status, *, protocol="hrc_obstacle", synthetic=False):
+    pid = store.create_participant(code, synthetic=synthetic)
+    sid = store.create_session(pid, protocol, "toml", order, 1, synthetic=synthetic)
+    store.set_session_status(sid, status)
+    return sid
+
+
+def test_get_session_and_unknown_rows(store):
+    sid = _session(store, "a", ORDERS[0], "running")
+    assert store.get_session(sid)["block_order"] == ORDERS[0]
+    for getter in (store.get_session, store.get_block, store.get_fit, store.get_participant):
+        with pytest.raises(UnknownRowError, match="id 404"):
+            getter(404)
+    assert store.participant_by_code("nobody") is None
+    with pytest.raises(StoreError, match="unknown table"):
+        store.count("sqlite_master")
+
+
+def test_blocks_and_trials_in_ordinal_order(store):
+    sid = _session(store, "a", ORDERS[0], "running")
+    for ordinal in (2, 0, 1):
+        store.create_block(sid, ordinal, ORDERS[0][ordinal], 45)
+    blocks = store.blocks_of(sid)
+    assert [b["ordinal"] for b in blocks] == [0, 1, 2]
+    bid = blocks[0]["id"]
+    for ordinal in (3, 0, 7):
+        store.write_trial(make_trial_row(bid, ordinal), make_samples(4, seed=ordinal))
+    assert [t["ordinal"] for t in store.trials_of(bid)] == [0, 3, 7]
+    assert store.finished_trial_ordinals(bid) == {0, 3, 7}
+    assert store.finished_trial_ordinals(blocks[1]["id"]) == set()
+
+
+def test_samples_come_back_in_time_order(store):
+    sid = _session(store, "a", ORDERS[0], "running")
+    bid = store.create_block(sid, 0, "individual", 2)
+    first = store.write_trial(make_trial_row(bid, 0), make_samples(30, seed=1))
+    second = store.write_trial(make_trial_row(bid, 1), make_samples(20, seed=2))
+    assert store.samples_of(first) == make_samples(30, seed=1)
+    assert store.samples_of(second) == make_samples(20, seed=2)
+
+
+def test_unfinished_sessions(store):
+    statuses = ["registered", "consented", "running", "paused", "break", "fitting",
+                "completed", "declined", "aborted", "interrupted"]
+    ids = {status: _session(store, status, ORDERS[0], status) for status in statuses}
+    found = [s["id"] for s in store.unfinished_sessions()]
+    assert found == sorted(ids[s] for s in UNFINISHED_SESSION_STATUSES)
+    assert {s["status"] for s in store.unfinished_sessions()} == set(UNFINISHED_SESSION_STATUSES)
+
+
+def test_completed_block_orders(store):
+    _session(store, "a", ORDERS[0], "completed")
+    _session(store, "b", ORDERS[1], "running")
+    _session(store, "c", ORDERS[2], "completed", synthetic=True)
+    _session(store, "d", ORDERS[1], "completed", protocol="other")
+    _session(store, "e", ORDERS[1], "aborted")
+    assert store.completed_block_orders("hrc_obstacle") == [tuple(ORDERS[0]), tuple(ORDERS[2])]
+    assert store.completed_block_orders("hrc_obstacle", synthetic=False) == [tuple(ORDERS[0])]
+    assert store.completed_block_orders("hrc_obstacle", synthetic=True) == [tuple(ORDERS[2])]
+    assert store.completed_block_orders("nothing") == []
+
+
+def test_latest_fit(store):
+    sid = _session(store, "a", ORDERS[0], "running")
+    bid = store.create_block(sid, 0, "individual", 45)
+    assert store.latest_fit(sid) is None
+    first = store.record_fit(sid, bid, {"lam": 0.01}, 0.01, n_trials=40, accepted=True)
+    second = store.record_fit(sid, bid, {"lam": 0.02}, 0.005, n_trials=40)
+    assert store.latest_fit(sid)["id"] == second
+    assert store.latest_fit(sid, accepted_only=True)["id"] == first
+    assert store.get_fit(first)["params"] == {"lam": 0.01}
+
+
+def test_populate_gives_complete_sessions(store):
+    ids = populate(store, n_sessions=2, trials_per_block=2, samples_per_trial=5)
+    assert store.count("trials") == 16 and store.count("samples") == 80
+    assert len(store.tlx_of(ids["sessions"][0])) == 4
+    assert len(store.completed_block_orders("hrc_obstacle")) == 2
+
+
+def test_store_can_be_shared_by_threads(store):
+    sid = _session(store, "a", ORDERS[0], "running")
+    blocks = [store.create_block(sid, i, "individual", 10) for i in range(4)]
+    errors = []
+
+    def record(block_id):
+        try:
+            for ordinal in range(10):
+                with store.atomic():
+                    store.write_trial(make_trial_row(block_id, ordinal), make_samples(20))
+                    store.log_event(sid, "trial_written", {"block": block_id})
+        except Exception as err:  # pragma: no cover - reported below
+            errors.append(err)
+
+    threads = [threading.Thread(target=record, args=(b,)) for b in blocks]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert store.count("trials") == 40 and store.count("samples") == 800
+    assert store.count("events") == 40
