@@ -24,11 +24,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
-    s.add_argument("--participants", type=int, default=1, help="number of sessions (>= 1)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the whole simulation")
+    s.add_argument("--participants", type=int, default=None,
+                   help="number of sessions (>= 1; default 1)")
+    s.add_argument("--seed", type=int, default=None, help="seed of the whole simulation (default 0)")
     s.add_argument("--db", type=Path, required=True, help="SQLite database file")
     s.add_argument("--resume", action="store_true",
-                   help="resume interrupted simulated sessions in --db")
+                   help="finish the interrupted simulated sessions in --db first; with "
+                        "--participants and --seed also start those of that run not begun yet")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
     e = sub.add_parser("export", help="export every table plus a data dictionary")

@@ -21,7 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from station.model.geometry import TrialGeometry, segment_segment_distance
+from station.model.geometry import (TrialGeometry, point_segment_distance,
+                                    segment_segment_distance)
 
 REACH, DWELL, RETURN, DONE = "reach", "dwell", "return", "done"
 RETURN_SETTLE_SPEED_M_PER_S = 0.02
@@ -81,13 +82,20 @@ class TrialLogic:
         if phase is REACH or phase is DWELL:
             if self.obstacle:
                 g = self.g
-                d = segment_segment_distance(x0, y0, x1, y1, g.obstacle_ax, g.obstacle_ay,
-                                             g.obstacle_bx, g.obstacle_by)
+                # cheap bound first: the step cannot touch the segment when its end point is
+                # farther from it than the step length plus the point radius
+                d = point_segment_distance(x1, y1, g.obstacle_ax, g.obstacle_ay,
+                                           g.obstacle_bx, g.obstacle_by)
                 if d < self.min_clearance_m:
                     self.min_clearance_m = d
-                if d <= self.rules.point_radius_m:
-                    self._end_reach("collision")
-                    return
+                if d <= self.rules.point_radius_m + abs(x1 - x0) + abs(y1 - y0):
+                    d = segment_segment_distance(x0, y0, x1, y1, g.obstacle_ax, g.obstacle_ay,
+                                                 g.obstacle_bx, g.obstacle_by)
+                    if d < self.min_clearance_m:
+                        self.min_clearance_m = d
+                    if d <= self.rules.point_radius_m:
+                        self._end_reach("collision")
+                        return
             if self.onset_s is None and vx * vx + vy * vy >= self.rules.onset_speed_m_per_s ** 2:
                 self.onset_s = t
             dx, dy = x1 - self.tx, y1 - self.ty

@@ -196,9 +196,10 @@ class Timing(_Table):
     -> target and obstacle appear (target onset, t = 0 of the samples) -> reach -> the point's
     centre stays inside the target disc for ``dwell_s`` without a break -> the target
     disappears -> return to the start. The trial times out when the dwell is not complete
-    ``reach_timeout_s`` after target onset. Movement time MT (Fitts) runs from movement onset,
-    the first sample after target onset whose speed exceeds ``onset_speed_m_per_s``, to the
-    first entry of the point's centre into the target disc.
+    ``reach_timeout_s`` after target onset. Movement time MT (Fitts) runs from target onset to
+    the start of the successful dwell (see station.model.fitts for why target onset); the
+    movement onset, the first sample whose speed exceeds ``onset_speed_m_per_s``, is stored
+    per trial as well.
     """
 
     hold_at_start_s: float = Field(
@@ -212,7 +213,7 @@ class Timing(_Table):
         10.0, gt=0, description="Longest return phase recorded after the target disappears [s]."
     )
     onset_speed_m_per_s: float = Field(
-        0.05, gt=0, description="Speed threshold that marks movement onset, the start of MT [m/s]."
+        0.05, gt=0, description="Speed threshold that marks movement onset (stored as trials.onset_s) [m/s]."
     )
 
     @model_validator(mode="after")
@@ -242,6 +243,10 @@ class Partner(_Table):
 
     kp_n_per_m: float = Field(150.0, gt=0, description="Stiffness K_p pulling the point towards the plan [N/m].")
     kd_n_s_per_m: float = Field(12.0, ge=0, description="Damping K_d on the velocity error to the plan [N s/m].")
+    start_delay_s: float = Field(
+        0.0, ge=0, le=2.0,
+        description="Delay from target onset to the start of the robot's plan [s] (0: the robot has no reaction time).",
+    )
 
 
 class Loop(_Table):

@@ -1,0 +1,1 @@
+"""The session engine (UI-independent) and its headless drivers."""

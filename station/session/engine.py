@@ -1,0 +1,410 @@
+"""The session state machine: one participant's session of a protocol, UI-independent.
+
+States (``sessions.status``)::
+
+    registered --consent--> consented --start_block--> running --finish_block--> break
+    break --end_break--> running (next block) | fitting (after the individual block) | completed
+    fitting --accept_fit--> running (first robot block)
+    registered --decline--> declined        any --abort--> aborted
+    running/break/fitting --crash or operator--> interrupted --resume--> where it stopped
+
+Everything the engine knows is in the database: an engine can be rebuilt from it at any
+moment (:meth:`SessionEngine.load`), which is how resume after a crash works. Each finished
+trial is written in one transaction (trial row + samples, ``Store.write_trial``); an audit
+event is logged for every state change.
+
+Trial queue of a block: the protocol's shuffled plan (``plan_block_trials`` with the session
+seed), then one repeat for every trial that ended ``aborted``, appended in the order they
+happened (ordinal = plan length + index of the aborted trial). The next trial is the first
+queued ordinal without a stored row, so a resumed session continues exactly there.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+
+import numpy as np
+
+from station.errors import SessionError
+from station.loop.core import FinishedTrial, TrialSetup
+from station.model.fit import FitBounds, FitResult, ObservedTrial, fit_oa_params
+from station.model.geometry import TrialGeometry
+from station.model.oa import OAParams
+from station.model.trial import TrialRules
+from station.protocol.load import LoadedProtocol, parse_protocol
+from station.protocol.plan import (Condition, ScheduledBlock, block_specs_in_order,
+                                   next_block_order, plan_block_trials)
+from station import tlx as tlx_scoring
+
+ROBOT_KINDS = ("robot_follower", "robot_equal", "robot_leader")
+
+
+@dataclass(frozen=True)
+class PlannedTrial:
+    """One entry of a block's trial queue."""
+
+    block_id: int
+    block_ordinal: int
+    ordinal: int
+    condition: Condition
+    obstacles: bool
+    repeat_of_ordinal: int | None = None
+
+
+class SessionEngine:
+    """Drives one session through the store. Construct with :meth:`create` or :meth:`load`."""
+
+    def __init__(self, store, protocol, protocol_name: str, session_id: int):
+        self.store = store
+        self.protocol = protocol
+        self.protocol_name = protocol_name
+        self.session_id = session_id
+        row = store.get_session(session_id)
+        self.seed = int(row["seed"])
+        self.participant_id = int(row["participant_id"])
+        self.order = tuple(row["block_order"])
+        self.schedule: list[ScheduledBlock] = block_specs_in_order(protocol, self.order)
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def create(cls, store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
+               input_source: str = "mouse", synthetic: bool = False) -> "SessionEngine":
+        """Register a participant and a session with a counterbalanced block order."""
+        protocol = loaded.protocol
+        if protocol.participants_per_session != 1:
+            raise SessionError(
+                f"protocol {loaded.name!r} needs {protocol.participants_per_session} participants "
+                "per session; this engine runs one-participant protocols (hrc_obstacle, demo)")
+        with store.atomic():
+            order = next_block_order(protocol, store.completed_block_orders(loaded.name))
+            pid = store.create_participant(participant_code, synthetic=synthetic)
+            sid = store.create_session(pid, loaded.name, loaded.text, list(order), seed,
+                                       protocol_sha256=loaded.sha256, input_source=input_source,
+                                       synthetic=synthetic)
+            engine = cls(store, protocol, loaded.name, sid)
+            for sb in engine.schedule:
+                store.create_block(sid, sb.ordinal, sb.block.kind,
+                                   protocol.block_trial_count(sb.protocol_index),
+                                   leader_coefficient=sb.block.leader_coefficient or None,
+                                   obstacles=sb.block.obstacles,
+                                   show_partner_plan=sb.block.show_partner_plan)
+            store.log_event(sid, "session_registered",
+                            {"participant_code": participant_code, "block_order": list(order),
+                             "seed": seed, "protocol_sha256": loaded.sha256,
+                             "input_source": input_source, "synthetic": synthetic})
+        return engine
+
+    @classmethod
+    def load(cls, store, session_id: int) -> "SessionEngine":
+        """Rebuild the engine of a stored session from the protocol text stored with it."""
+        row = store.get_session(session_id)
+        protocol = parse_protocol(tomllib.loads(row["protocol_text"]),
+                                  source=f"session {session_id}'s protocol")
+        return cls(store, protocol, row["protocol_name"], session_id)
+
+    # -- derived state ------------------------------------------------------------------
+    @property
+    def status(self) -> str:
+        return self.store.get_session(self.session_id)["status"]
+
+    def blocks(self) -> list[dict]:
+        return self.store.blocks_of(self.session_id)
+
+    def current_block(self) -> dict | None:
+        """The first block that is not completed (None when all are)."""
+        return next((b for b in self.blocks() if b["status"] != "completed"), None)
+
+    def last_completed_block(self) -> dict | None:
+        done = [b for b in self.blocks() if b["status"] == "completed"]
+        return done[-1] if done else None
+
+    def trial_queue(self, block: dict) -> list[PlannedTrial]:
+        """The block's plan followed by one repeat per aborted trial (module docstring)."""
+        sb = self.schedule[block["ordinal"]]
+        plan = plan_block_trials(self.protocol, sb.protocol_index, self.seed)
+        queue = [PlannedTrial(block["id"], block["ordinal"], spec.ordinal, spec.condition,
+                              spec.obstacles) for spec in plan]
+        stored = {t["ordinal"]: t for t in self.store.trials_of(block["id"])}
+        k = 0
+        while k < len(queue):
+            t = stored.get(queue[k].ordinal)
+            if t is not None and t["outcome"] == "aborted":
+                q = queue[k]
+                queue.append(PlannedTrial(q.block_id, q.block_ordinal, len(queue), q.condition,
+                                          q.obstacles, repeat_of_ordinal=q.ordinal))
+            k += 1
+        return queue
+
+    def pending_trials(self, block: dict) -> list[PlannedTrial]:
+        done = self.store.finished_trial_ordinals(block["id"])
+        return [p for p in self.trial_queue(block) if p.ordinal not in done]
+
+    def needs_fit(self) -> bool:
+        """True when a robot block is next and the session has no accepted fit."""
+        nxt = self.current_block()
+        return (nxt is not None and nxt["kind"] in ROBOT_KINDS
+                and self.store.latest_fit(self.session_id, accepted_only=True) is None)
+
+    def tlx_missing(self) -> dict | None:
+        """The completed block whose TLX is still due (None if none is)."""
+        if not (self.protocol.tlx.enabled and self.protocol.break_.tlx):
+            return None
+        last = self.last_completed_block()
+        if last is None:
+            return None
+        have = {r["block_id"] for r in self.store.tlx_of(self.session_id)}
+        return None if last["id"] in have else last
+
+    def pairs_needed(self) -> bool:
+        return (self.protocol.tlx.enabled and self.protocol.tlx.pairwise == "once_per_session"
+                and not self.store.tlx_pairs_of(self.session_id))
+
+    # -- transitions --------------------------------------------------------------------
+    def _set_status(self, status: str, *, ended: bool = False, **detail) -> None:
+        with self.store.atomic():
+            self.store.set_session_status(self.session_id, status, ended=ended)
+            self.store.log_event(self.session_id, f"session_{status}", detail)
+
+    def _require(self, *statuses: str) -> str:
+        s = self.status
+        if s not in statuses:
+            raise SessionError(f"session {self.session_id} is {s!r}; this needs {' or '.join(statuses)}")
+        return s
+
+    def consent(self, agreed: bool) -> None:
+        """Record the participant's answer to the consent form. Declining ends the session."""
+        self._require("registered")
+        c = self.protocol.consent
+        with self.store.atomic():
+            self.store.record_consent(self.session_id, self.participant_id, c.version, c.text,
+                                      agreed)
+            if agreed:
+                self._set_status("consented", consent_version=c.version)
+            else:
+                for b in self.blocks():
+                    self.store.set_block_status(b["id"], "aborted")
+                self._set_status("declined", ended=True, consent_version=c.version)
+
+    def start_block(self) -> dict:
+        """Start (or continue) the current block."""
+        status = self._require("consented", "break", "running", "interrupted", "paused")
+        if status == "break" and self.tlx_missing() is not None:
+            raise SessionError("the NASA-TLX of the last block is not submitted yet")
+        if self.needs_fit():
+            raise SessionError("the robot blocks need an accepted fit of the individual block")
+        block = self.current_block()
+        if block is None:
+            raise SessionError("all blocks are completed")
+        with self.store.atomic():
+            self.store.set_block_status(block["id"], "running")
+            if self.store.latest_fit(self.session_id, accepted_only=True) and \
+                    block["kind"] in ROBOT_KINDS and block["fit_id"] is None:
+                self.store.set_block_fit(block["id"], self.store.latest_fit(
+                    self.session_id, accepted_only=True)["id"])
+            self._set_status("running", block_ordinal=block["ordinal"], kind=block["kind"])
+        return self.store.get_block(block["id"])
+
+    def trial_setup(self, planned: PlannedTrial) -> TrialSetup:
+        """What the loop core needs for this trial (geometry, rules, partner)."""
+        p = self.protocol
+        block = self.store.get_block(planned.block_id)
+        c = planned.condition
+        geom = TrialGeometry(
+            start_x=c.start_m[0], start_y=c.start_m[1], target_x=c.target_m[0],
+            target_y=c.target_m[1], target_width_m=c.width_m,
+            obstacle_ax=c.obstacle_a_m[0], obstacle_ay=c.obstacle_a_m[1],
+            obstacle_bx=c.obstacle_b_m[0], obstacle_by=c.obstacle_b_m[1],
+            has_obstacle=planned.obstacles)
+        partner = None
+        if block["kind"] in ROBOT_KINDS:
+            fit = self.store.get_fit(block["fit_id"]) if block["fit_id"] else None
+            if fit is None:
+                raise SessionError(f"block {block['ordinal']} has no fit for the robot partner")
+            partner = OAParams.from_dict(fit["params"])
+        return TrialSetup(
+            geom=geom, rules=rules_of(p), obstacle=planned.obstacles,
+            leader_coefficient=float(block["leader_coefficient"] or 0.0),
+            partner_params=partner, kp_n_per_m=p.partner.kp_n_per_m,
+            kd_n_s_per_m=p.partner.kd_n_s_per_m,
+            partner_start_delay_s=p.partner.start_delay_s, hold_at_start_s=p.timing.hold_at_start_s,
+            tag=planned)
+
+    def record_trial(self, planned: PlannedTrial, done: FinishedTrial, started_at: str) -> int:
+        """Commit a finished trial (row + samples) in one transaction."""
+        c, g = planned.condition, done.setup.geom
+        row = {
+            "block_id": planned.block_id, "ordinal": planned.ordinal,
+            "condition_index": c.index, "repeat_of_ordinal": planned.repeat_of_ordinal,
+            "target_distance_m": c.distance_m, "target_width_m": c.width_m,
+            "target_x": g.target_x, "target_y": g.target_y,
+            "start_x": g.start_x, "start_y": g.start_y,
+            "obstacle_ax": g.obstacle_ax if planned.obstacles else None,
+            "obstacle_ay": g.obstacle_ay if planned.obstacles else None,
+            "obstacle_bx": g.obstacle_bx if planned.obstacles else None,
+            "obstacle_by": g.obstacle_by if planned.obstacles else None,
+            "index_of_difficulty": c.index_of_difficulty, "outcome": done.outcome,
+            "onset_s": done.onset_s, "target_entry_s": done.target_entry_s,
+            "movement_time_s": done.movement_time_s, "side_passed": done.side_passed,
+            "min_clearance_m": done.min_clearance_m, "missed_deadlines": done.missed_deadlines,
+            "duration_s": done.duration_s, "started_at": started_at,
+        }
+        return self.store.write_trial(row, done.samples)
+
+    def finish_block(self) -> None:
+        """The current block has no pending trials left: go to the break."""
+        self._require("running")
+        block = self.current_block()
+        if self.pending_trials(block):
+            raise SessionError(f"block {block['ordinal']} still has trials to run")
+        with self.store.atomic():
+            self.store.set_block_status(block["id"], "completed")
+            self.store.log_event(self.session_id, "block_completed",
+                                 {"block_ordinal": block["ordinal"], "kind": block["kind"]})
+            if self.current_block() is None and self.tlx_missing() is None:
+                self._set_status("completed", ended=True)
+            else:
+                self._set_status("break", after_block=block["ordinal"],
+                                 break_s=self.protocol.break_.duration_s)
+
+    def submit_tlx(self, ratings: dict, pair_choices: list | None = None) -> dict:
+        """Store the TLX of the last completed block (and, once per session, the pairs).
+
+        ``pair_choices``: ``(scale_a, scale_b, chosen)`` in presentation order. Returns the
+        scores. Raises TlxError/SessionError for bad or unexpected input; nothing is stored
+        then.
+        """
+        self._require("break")
+        block = self.tlx_missing()
+        if block is None:
+            raise SessionError("no NASA-TLX is due")
+        clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
+        if self.pairs_needed():
+            if pair_choices is None:
+                raise SessionError("the 15 pairwise comparisons are due with this TLX")
+            w = tlx_scoring.weights(pair_choices)
+        else:
+            stored = self.store.tlx_pairs_of(self.session_id)
+            w = tlx_scoring.weights([(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored]) \
+                if stored else None
+        result = tlx_scoring.score(clean, w)
+        with self.store.atomic():
+            if self.pairs_needed():
+                self.store.record_tlx_pairs(
+                    self.session_id, self.participant_id,
+                    [(a, b, ch, i) for i, (a, b, ch) in enumerate(pair_choices)],
+                    block_id=block["id"])
+            self.store.record_tlx(self.session_id, block["id"], self.participant_id, clean,
+                                  result.raw_score, result.weighted_score)
+            self.store.log_event(self.session_id, "tlx_submitted",
+                                 {"block_ordinal": block["ordinal"], "raw": result.raw_score,
+                                  "weighted": result.weighted_score})
+            if self.current_block() is None:
+                self._set_status("completed", ended=True)
+        return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
+
+    def fit(self) -> tuple[int, FitResult]:
+        """Fit the OA model to the individual block's successful trials; store it (undecided)."""
+        block = next((b for b in self.blocks() if b["kind"] == "individual"
+                      and b["status"] == "completed"), None)
+        if block is None:
+            raise SessionError("the individual block is not completed")
+        self._set_status("fitting", source_block_ordinal=block["ordinal"])
+        trials = observed_trials(self.store, block["id"])
+        f = self.protocol.fit
+        if len(trials) < f.min_successful_trials:
+            raise SessionError(f"only {len(trials)} successful trials in the individual block; "
+                               f"the fit needs {f.min_successful_trials}")
+        bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
+                           damping_range_s=tuple(f.damping_range_s),
+                           lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
+        res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,
+                            point_radius_m=self.protocol.task.point_radius_m)
+        with self.store.atomic():
+            fit_id = self.store.record_fit(self.session_id, block["id"], res.params.to_dict(),
+                                           res.rmse_m, n_trials=res.n_trials,
+                                           fit_seconds=res.fit_seconds, detail=res.detail)
+            self.store.log_event(self.session_id, "fit_computed",
+                                 {"fit_id": fit_id, "rmse_m": res.rmse_m,
+                                  "n_trials": res.n_trials})
+        return fit_id, res
+
+    def accept_fit(self, fit_id: int, accepted: bool = True) -> None:
+        """The operator's decision on a fit; accepting it lets the robot blocks start."""
+        with self.store.atomic():
+            self.store.set_fit_accepted(fit_id, accepted)
+            self._set_status("break" if accepted else "fitting", fit_id=fit_id,
+                             accepted=accepted)
+
+    def pause(self, reason: str = "operator") -> None:
+        self._require("running")
+        self._set_status("paused", reason=reason)
+
+    def unpause(self) -> None:
+        self._require("paused")
+        self._set_status("running")
+
+    def abort(self, reason: str = "operator") -> None:
+        with self.store.atomic():
+            for b in self.blocks():
+                if b["status"] in ("pending", "running", "paused"):
+                    self.store.set_block_status(b["id"], "aborted")
+            self._set_status("aborted", ended=True, reason=reason)
+
+    def mark_interrupted(self, reason: str) -> None:
+        """Record that the session stopped unexpectedly (found unfinished at start-up)."""
+        self._set_status("interrupted", reason=reason, was=self.status)
+
+    def resume(self) -> dict:
+        """Continue an interrupted session where it stopped; returns finished trials per block.
+
+        The state is derived from the database: no consent yet -> registered; no block
+        finished -> consented; otherwise break (the TLX, fit or next block follow from there).
+        """
+        self._require("interrupted")
+        finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))
+                    for b in self.blocks()}
+        agreed = self.store.connection.execute(
+            "SELECT 1 FROM consents WHERE session_id = ? AND agreed = 1",
+            (self.session_id,)).fetchone() is not None
+        with self.store.atomic():
+            self.store.log_event(self.session_id, "session_resumed",
+                                 {"finished_trials_per_block": finished})
+            if not agreed:
+                self._set_status("registered")
+            elif self.current_block() is None and self.tlx_missing() is None:
+                self._set_status("completed", ended=True)
+            elif self.last_completed_block() is None:
+                self._set_status("consented")
+            else:
+                self._set_status("break")
+        return finished
+
+
+def rules_of(protocol) -> TrialRules:
+    """TrialRules from a protocol's timing and task."""
+    t, k = protocol.timing, protocol.task
+    return TrialRules(dwell_s=t.dwell_s, reach_timeout_s=t.reach_timeout_s,
+                      return_timeout_s=t.return_timeout_s,
+                      onset_speed_m_per_s=t.onset_speed_m_per_s,
+                      point_radius_m=k.point_radius_m, start_radius_m=k.start_radius_m)
+
+
+def observed_trials(store, block_id: int) -> list[ObservedTrial]:
+    """The block's successful trials as fit input (reach and dwell samples)."""
+    out = []
+    for t in store.trials_of(block_id):
+        if t["outcome"] != "success" or t["onset_s"] is None:
+            continue
+        rows = [s for s in store.samples_of(t["id"]) if s[1] != "return"]
+        arr = np.array([(s[0], s[2], s[3]) for s in rows])
+        geom = TrialGeometry(t["start_x"], t["start_y"], t["target_x"], t["target_y"],
+                             t["target_width_m"], t["obstacle_ax"] or 0.0,
+                             t["obstacle_ay"] or 0.0, t["obstacle_bx"] or 0.0,
+                             t["obstacle_by"] or 0.0, has_obstacle=t["obstacle_ax"] is not None)
+        if geom.obstacle_length_m == 0.0:
+            continue  # a fit needs the obstacle geometry; obstacle-free trials carry none
+        out.append(ObservedTrial(geom, geom.has_obstacle, arr[:, 0], arr[:, 1], arr[:, 2],
+                                 onset_s=float(t["onset_s"]), end_s=float(arr[-1, 0]),
+                                 side=t["side_passed"]))
+    return out

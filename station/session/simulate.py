@@ -1,0 +1,203 @@
+"""``station simulate``: complete sessions with simulated participants, as fast as possible.
+
+Each session runs through the real :class:`~station.session.engine.SessionEngine` and
+:class:`~station.loop.core.StationCore` (the same code the browser station uses), with the
+simulated participant as the only input: consent, every block, breaks skipped in simulated
+time, TLX ratings and pairwise choices from the simulated participant, the fit after the
+individual block (accepted automatically; the acceptance is logged). Participants, sessions
+and the data are marked synthetic.
+
+Determinism: participant k of seed S is ``draw_population(k, S)[k-1]`` with code
+``SIM-S-kkk``; every trial re-seeds the participant's noise from (session seed, block,
+trial ordinal) and starts with the point at rest at the start. The same seed therefore gives
+the same database content apart from wall-clock timestamps, and a resumed session produces
+the trials an uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from station.errors import SessionError, StationError
+from station.loop.core import StationCore
+from station.model.participant import SimulatedParticipant, draw_population
+from station.model.plant import PointMass
+from station.session.engine import SessionEngine
+
+
+def participant_code(seed: int, k: int) -> str:
+    return f"SIM-{seed}-{k:03d}"
+
+
+def session_seed(seed: int, k: int) -> int:
+    return int(np.random.SeedSequence([seed, k]).generate_state(1, np.uint32)[0])
+
+
+def traits_for(code: str):
+    """The traits behind a simulated participant code SIM-<seed>-<k>."""
+    try:
+        _, seed, k = code.split("-")
+        seed, k = int(seed), int(k)
+    except ValueError as err:
+        raise SessionError(f"{code!r} is not a simulated participant code") from err
+    return draw_population(k, seed)[k - 1]
+
+
+def run_session(engine: SessionEngine, traits, on_trial=None) -> None:
+    """Drive an engine to the end with a simulated participant (resumes where it is)."""
+    p = engine.protocol
+    dt = 1.0 / p.loop.rate_hz
+    stride = p.loop.rate_hz // p.loop.recording_rate_hz
+    status = engine.status
+    if status == "registered":
+        agreed = traits.consents
+        engine.consent(agreed)
+        if not agreed:
+            return
+    pair_rng = np.random.default_rng([engine.seed, 15])
+    while True:
+        status = engine.status
+        if status in ("completed", "declined", "aborted"):
+            return
+        if status == "break" and engine.tlx_missing() is not None:
+            block = engine.tlx_missing()
+            sp = SimulatedParticipant(traits, seed=engine.seed * 7 + block["ordinal"])
+            trials = engine.store.trials_of(block["id"])
+            collisions = sum(t["outcome"] == "collision" for t in trials)
+            ratings = sp.tlx_ratings(float(block["leader_coefficient"] or 0.0), collisions,
+                                     len(trials))
+            pairs = None
+            if engine.pairs_needed():
+                from station.tlx import presentation_order
+
+                pairs = [(a, b, sp.choose_pair(a, b)) for a, b in presentation_order(pair_rng)]
+            engine.submit_tlx(ratings, pairs)
+            continue
+        if engine.needs_fit():
+            fit_id, _ = engine.fit()
+            engine.accept_fit(fit_id, True)
+            continue
+        block = engine.start_block()
+        for planned in engine.pending_trials(block):
+            setup = engine.trial_setup(planned)
+            sp = SimulatedParticipant(traits, seed=(engine.seed * 1000 + planned.block_ordinal)
+                                      * 100_000 + planned.ordinal,
+                                      mass_kg=p.plant.mass_kg,
+                                      damping_n_s_per_m=p.plant.damping_n_s_per_m)
+            plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
+            plant.place(setup.geom.start_x, setup.geom.start_y)
+            core = StationCore(plant, dt, [sp], record_every=stride)
+            core.arm(setup)
+            started_at = engine.store.now()
+            step = core.step
+            while (done := step()) is None:
+                pass
+            engine.record_trial(planned, done, started_at)
+            if on_trial is not None:
+                on_trial(done)
+        engine.finish_block()
+
+
+def simulate_command(args) -> int:
+    """Entry point of ``station simulate`` (see cli.py for the arguments)."""
+    from station.protocol.load import load_protocol
+    from station.store.db import Store
+
+    if args.participants is not None and args.participants < 1:
+        raise StationError(f"--participants must be >= 1 (got {args.participants})")
+    store = Store.open(args.db)
+    try:
+        resumed = _resume_all(store) if args.resume else []
+        todo = []
+        if not args.resume or (args.participants is not None and args.seed is not None):
+            seed = 0 if args.seed is None else args.seed
+            n = 1 if args.participants is None else args.participants
+            loaded = load_protocol(args.protocol)
+            codes = [participant_code(seed, k) for k in range(1, n + 1)]
+            taken = [c for c in codes if store.participant_by_code(c) is not None]
+            if taken and not args.resume:
+                raise StationError(
+                    f"{args.db} already holds simulated participant(s) {', '.join(taken[:3])}; "
+                    "use another --seed or --db, or --resume to finish that run")
+            todo = [(k, c) for k, c in enumerate(codes, start=1) if c not in taken]
+        if not resumed and not todo:
+            print(f"nothing to resume in {args.db}")
+            return 0
+        total = sum(_pending(e) for e, _ in resumed)
+        if todo:
+            total += loaded.protocol.total_trials * len(todo)
+        bar = _progress(total, args.quiet)
+        for e, traits in resumed:
+            run_session(e, traits, on_trial=lambda _d: bar.update(1))
+        if todo:
+            people = draw_population(max(k for k, _ in todo), seed)
+            for k, code in todo:
+                e = SessionEngine.create(store, loaded, code, session_seed(seed, k),
+                                         input_source="simulated", synthetic=True)
+                run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1))
+        bar.close()
+        _summary(store)
+    finally:
+        store.close()
+    return 0
+
+
+def _resume_all(store) -> list:
+    """Mark every unfinished simulated session interrupted and resume it."""
+    out = []
+    for r in store.unfinished_sessions() + [s for s in _registered(store)]:
+        if not r["synthetic"]:
+            continue
+        e = SessionEngine.load(store, r["id"])
+        if e.status != "interrupted":
+            e.mark_interrupted("the process ended before the session finished")
+        finished = e.resume()
+        code = store.get_participant(e.participant_id)["code"]
+        out.append((e, traits_for(code)))
+        print(f"resuming session {e.session_id} ({code}); finished trials per block: "
+              f"{finished}", file=sys.stderr)
+    return out
+
+
+def _registered(store) -> list:
+    return [dict(zip(("id", "synthetic"), row)) for row in store.connection.execute(
+        "SELECT id, synthetic FROM sessions WHERE status = 'registered' ORDER BY id")]
+
+
+def _pending(engine) -> int:
+    return sum(len(engine.pending_trials(b)) for b in engine.blocks()
+               if b["status"] != "completed")
+
+
+class _Counter:
+    """Counts finished trials into the store's terminal progress bar."""
+
+    def __init__(self, total: int, quiet: bool):
+        from station.store.progress import ProgressBar
+
+        self.total, self.done = total, 0
+        self.bar = None if quiet else ProgressBar()
+
+    def update(self, n: int) -> None:
+        self.done += n
+        if self.bar is not None:
+            self.bar("simulating trials", self.done, self.total)
+
+    def close(self) -> None:
+        if self.bar is not None and self.done < self.total:
+            self.bar("simulating trials", self.total, self.total)
+
+
+def _progress(total: int, quiet: bool) -> _Counter:
+    return _Counter(total, quiet)
+
+
+def _summary(store) -> None:
+    rows = store.connection.execute(
+        "SELECT s.id, p.code, s.status, s.block_order, "
+        "(SELECT COUNT(*) FROM trials t JOIN blocks b ON t.block_id = b.id WHERE b.session_id = s.id) "
+        "FROM sessions s JOIN participants p ON p.id = s.participant_id ORDER BY s.id").fetchall()
+    for sid, code, status, order, n in rows:
+        print(f"session {sid} {code}: {status}, {n} trials, blocks {order}")
