@@ -107,14 +107,15 @@ def simulate_command(args) -> int:
 
     if args.participants is not None and args.participants < 1:
         raise StationError(f"--participants must be >= 1 (got {args.participants})")
+    starting = not args.resume or (args.participants is not None and args.seed is not None)
+    loaded = load_protocol(args.protocol) if starting else None  # bad protocol: db untouched
     store = Store.open(args.db)
     try:
         resumed = _resume_all(store) if args.resume else []
         todo = []
-        if not args.resume or (args.participants is not None and args.seed is not None):
+        if starting:
             seed = 0 if args.seed is None else args.seed
             n = 1 if args.participants is None else args.participants
-            loaded = load_protocol(args.protocol)
             codes = [participant_code(seed, k) for k in range(1, n + 1)]
             taken = [c for c in codes if store.participant_by_code(c) is not None]
             if taken and not args.resume:
