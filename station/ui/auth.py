@@ -1,0 +1,112 @@
+"""Operator authentication: a per-database token file and a login throttle.
+
+The token is created once per database, stored beside it as ``<db>.token`` and
+reused on every later start, so the operator can bookmark or note it. The file
+is created with ``O_CREAT | O_EXCL`` and mode 0600 in one system call, so there
+is no moment at which another local user could read it.
+"""
+
+from __future__ import annotations
+
+import hmac
+import os
+import secrets
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+TOKEN_BYTES = 16
+"""Entropy of a new token in bytes (``secrets.token_urlsafe(16)``: 22 characters)."""
+
+
+class TokenFileError(Exception):
+    """The token file exists but cannot be used (unreadable, empty, or readable by others)."""
+
+
+def token_path(db_path: str | os.PathLike[str]) -> Path:
+    """Where the operator token of the database ``db_path`` lives: ``<db>.token``."""
+    db = Path(db_path)
+    return db.with_name(db.name + ".token")
+
+
+def load_or_create_token(db_path: str | os.PathLike[str]) -> str:
+    """Return the operator token of ``db_path``, creating it on first use.
+
+    A new token is ``secrets.token_urlsafe(16)``, written to ``<db>.token`` with
+    permissions 0600. An existing file is reused as it is; it is refused with
+    :class:`TokenFileError` when it is empty or group/world accessible (someone
+    else may have read it: delete the file to get a new token).
+    """
+    path = token_path(db_path)
+    token = secrets.token_urlsafe(TOKEN_BYTES)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return _read_token(path)
+    try:
+        os.write(fd, (token + "\n").encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return token
+
+
+def _read_token(path: Path) -> str:
+    """Read an existing token file, refusing one that others could read."""
+    mode = path.stat().st_mode
+    if mode & 0o077:
+        raise TokenFileError(
+            f"{path} is accessible by other users (mode {mode & 0o777:o}); "
+            "delete it to create a new operator token"
+        )
+    token = path.read_text(encoding="ascii").strip()
+    if not token:
+        raise TokenFileError(f"{path} is empty; delete it to create a new operator token")
+    return token
+
+
+def check_token(given: str, expected: str) -> bool:
+    """True when ``given`` equals ``expected``, compared in constant time."""
+    return hmac.compare_digest(given.strip().encode("utf-8"), expected.encode("utf-8"))
+
+
+@dataclass
+class LoginThrottle:
+    """Locks a client out for a while after too many wrong tokens.
+
+    After ``max_attempts`` wrong tokens from one client key, that key is locked
+    for ``lockout_s`` seconds; a correct token clears its count. ``clock`` is
+    injectable so tests need no sleeps.
+    """
+
+    max_attempts: int = 5
+    lockout_s: float = 60.0
+    clock: Callable[[], float] = time.monotonic
+    _failures: dict[object, int] = field(default_factory=dict)
+    _locked_until: dict[object, float] = field(default_factory=dict)
+
+    def seconds_locked(self, key: object) -> float:
+        """Seconds until ``key`` may try again (0.0 when it may try now)."""
+        until = self._locked_until.get(key)
+        if until is None:
+            return 0.0
+        left = until - self.clock()
+        if left <= 0:
+            del self._locked_until[key]
+            self._failures.pop(key, None)
+            return 0.0
+        return left
+
+    def attempt(self, key: object, given: str, expected: str) -> bool:
+        """Check one login attempt of ``key``; False when wrong or locked out."""
+        if self.seconds_locked(key) > 0:
+            return False
+        if check_token(given, expected):
+            self._failures.pop(key, None)
+            return True
+        count = self._failures.get(key, 0) + 1
+        self._failures[key] = count
+        if count >= self.max_attempts:
+            self._locked_until[key] = self.clock() + self.lockout_s
+        return False

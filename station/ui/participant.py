@@ -1,0 +1,205 @@
+"""Per-client participant screens: consent, task, break, NASA-TLX, thanks, waiting.
+
+A :class:`ParticipantScreen` owns one client's GUI panel and task scene. Each
+``show_*`` call replaces the current screen; callbacks of a screen that was
+replaced are ignored, and each screen's callback fires at most once. The
+session engine decides what to show; this class only draws it and reports
+what the participant did.
+
+Layout: the control panel is docked on the right. On the task screen it is
+narrow (:data:`TASK_PANEL_WIDTH_PX`) and the task view fills the rest of the
+window, so a landscape tablet shows the whole task plane with the instructions
+beside it; on the form screens (consent, TLX, pairs, ...) it widens to
+:data:`FORM_PANEL_WIDTH_PX` so the text stays readable on a tablet.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+
+import viser
+
+from station.tlx import PairChoice
+from station.ui.layout import XY, TaskGeometry, TaskViewport
+from station.ui.task_view import HandleSample, TaskView
+from station.ui.tlx_form import PairwiseForm, TlxRatingForm
+
+TASK_PANEL_WIDTH_PX = 420
+FORM_PANEL_WIDTH_PX = 720
+TASK_INSTRUCTIONS = (
+    "### Reach the red target\n"
+    "Drag anywhere on the dark screen to move the **white point**: the light circle "
+    "follows your finger or mouse.\n\n"
+    "1. Bring the point to the black start dot.\n"
+    "2. When the red target appears, move into it without touching the black line.\n"
+    "3. Stay inside until the target disappears, then return to the start."
+)
+
+
+class ParticipantScreen:
+    """All screens of one participant client.
+
+    Parameters
+    ----------
+    client
+        The viser client of the participant.
+    viewport
+        Part of the task plane (m) that stays visible; see :class:`TaskViewport`.
+    """
+
+    def __init__(self, client: viser.ClientHandle, viewport: TaskViewport | None = None) -> None:
+        self.client = client
+        self._lock = threading.RLock()
+        self._handles: list = []
+        self._form: TlxRatingForm | PairwiseForm | None = None
+        self._screen = ""
+        self._generation = 0
+        self._break_text: viser.GuiMarkdownHandle | None = None
+        self._instructions = ""
+        gui = client.gui
+        gui.configure_theme(
+            dark_mode=True, show_logo=False, show_share_button=False, control_width="large"
+        )
+        gui.main_panel.dock_right()
+        self._panel_width = 0
+        self.task = TaskView(client, viewport or TaskViewport())
+
+    @property
+    def screen(self) -> str:
+        """Name of the screen shown now: consent, task, break, tlx, pairs, thanks, waiting, closed."""
+        return self._screen
+
+    # -- screen switching ------------------------------------------------------------
+    def _replace(self, name: str) -> int:
+        """Remove the current screen's elements; return the new screen's generation."""
+        for handle in self._handles:
+            handle.remove()
+        self._handles = []
+        if self._form is not None:
+            self._form.remove()
+            self._form = None
+        self._break_text = None
+        self._screen = name
+        self._generation += 1
+        self.task.set_visible(name == "task")
+        width = TASK_PANEL_WIDTH_PX if name in ("task", "closed") else FORM_PANEL_WIDTH_PX
+        if width != self._panel_width:
+            self._panel_width = width
+            self.client.gui.main_panel.set_width(width)
+        return self._generation
+
+    def _once(self, generation: int, callback: Callable[..., None]) -> Callable[..., None]:
+        """Wrap ``callback`` to run at most once, and only while its screen is shown."""
+        fired = []
+
+        def run(*args: object) -> None:
+            with self._lock:
+                if fired or generation != self._generation:
+                    return
+                fired.append(True)
+            callback(*args)
+
+        return run
+
+    def _markdown(self, text: str) -> viser.GuiMarkdownHandle:
+        handle = self.client.gui.add_markdown(text)
+        self._handles.append(handle)
+        return handle
+
+    def close(self) -> None:
+        """Take this screen off the client (e.g. when it becomes the operator's) and free the camera."""
+        with self._lock, self.client.atomic():
+            self._replace("closed")
+            self.task.camera_lock.enabled = False
+
+    # -- screens ---------------------------------------------------------------------
+    def show_consent(
+        self, text: str, on_agree: Callable[[], None], on_decline: Callable[[], None]
+    ) -> None:
+        """Consent text (markdown) with Agree / Decline; exactly one of the callbacks fires."""
+        with self._lock, self.client.atomic():
+            generation = self._replace("consent")
+            self._markdown(text)
+            agree = self.client.gui.add_button("I agree", color="green")
+            decline = self.client.gui.add_button("I do not agree", color="gray")
+            self._handles += [agree, decline]
+            answer = self._once(generation, lambda choice: (on_agree if choice else on_decline)())
+
+            def press(choice: bool) -> Callable[[viser.GuiEvent], None]:
+                def on_click(_event: viser.GuiEvent) -> None:
+                    agree.disabled = decline.disabled = True
+                    answer(choice)
+
+                return on_click
+
+            agree.on_click(press(True))
+            decline.on_click(press(False))
+
+    def show_task(self, geometry: TaskGeometry, instructions: str = TASK_INSTRUCTIONS) -> None:
+        """The task view for a new trial; the point and handle start on the start dot.
+
+        Called again while the task is shown (the next trial), only the scene changes.
+        """
+        with self._lock, self.client.atomic():
+            if self._screen != "task" or self._instructions != instructions:
+                self._replace("task")
+                self._markdown(instructions)
+                self._instructions = instructions
+            self.task.show(geometry)
+
+    def update_task(
+        self,
+        point_xy: XY,
+        target_visible: bool,
+        obstacle_visible: bool,
+        partner_plan_xy: XY | None = None,
+    ) -> None:
+        """Cheap per-frame update (about 60 Hz): sends only what changed."""
+        self.task.update(point_xy, target_visible, obstacle_visible, partner_plan_xy)
+
+    def handle_position(self) -> HandleSample:
+        """Last dragged handle position (m, task plane) with its ``time.monotonic()`` stamp."""
+        return self.task.handle_position()
+
+    def show_break(self, seconds_left: float) -> None:
+        """Break screen with a countdown; call again (e.g. each second) to update it."""
+        seconds = max(0, int(round(seconds_left)))
+        text = f"## Break\nPlease rest.\n\n# {seconds // 60}:{seconds % 60:02d}\n\nleft in this break."
+        with self._lock:
+            if self._screen == "break" and self._break_text is not None:
+                self._break_text.content = text
+                return
+            with self.client.atomic():
+                self._replace("break")
+                self._break_text = self._markdown(text)
+
+    def show_tlx(self, on_submit: Callable[[dict[str, int]], None]) -> None:
+        """The six NASA-TLX sliders; ``on_submit(ratings)`` once all six were moved."""
+        with self._lock, self.client.atomic():
+            generation = self._replace("tlx")
+            self._form = TlxRatingForm(self.client.gui, self._once(generation, on_submit))
+
+    def show_pairs(
+        self,
+        pairs_in_order: Sequence[tuple[str, str]],
+        on_submit: Callable[[list[PairChoice]], None],
+    ) -> None:
+        """The pairwise comparisons in the given order; ``on_submit([PairChoice(a, b, chosen), ...])``."""
+        with self._lock, self.client.atomic():
+            generation = self._replace("pairs")
+            self._form = PairwiseForm(
+                self.client.gui, pairs_in_order, self._once(generation, on_submit)
+            )
+
+    def show_thanks(self) -> None:
+        """Closing screen."""
+        with self._lock, self.client.atomic():
+            self._replace("thanks")
+            self._markdown("## Thank you!\nThe session is complete. Please tell the experimenter.")
+
+    def show_waiting(self, message: str) -> None:
+        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares."""
+        with self._lock, self.client.atomic():
+            self._replace("waiting")
+            self._markdown(message)

@@ -1,0 +1,1 @@
+"""Browser tests: real headless Chromium against a real viser server."""
