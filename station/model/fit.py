@@ -95,6 +95,8 @@ class _Batch:
         self.dt = dt
         self.stride = max(1, int(round(stride_s / dt)))
         self.radius = point_radius_m
+        # longest window first (see simulate)
+        trials = sorted(trials, key=lambda tr: tr.end_s - tr.onset_s, reverse=True)
         g = [tr.geom for tr in trials]
         self.sx = np.array([q.start_x for q in g])
         self.sy = np.array([q.start_y for q in g])
@@ -121,58 +123,71 @@ class _Batch:
             self.oy[: n_obs[j], j] = np.interp(tq, tr.t, tr.y)
             self.mask[: n_obs[j], j] = True
         self.n_steps = (self.n_obs_max - 1) * self.stride
+        # active[step]: how many trials (longest first) still need this step
+        need = np.array(n_obs) - 1
+        self.active = np.array([int(np.sum(need * self.stride >= k))
+                                for k in range(self.n_steps + 1)])
 
     def simulate(self, K, D, lam, beta, shift):
         """Positions on the observation grid for P parameter sets: (n_obs, P, N) x2.
 
-        K, D, lam, beta, shift: arrays (P, N). Same update as OAPlanner.step.
+        K, D, lam, beta, shift: arrays (P, N). Same update as OAPlanner.step. Trials are
+        ordered by window length (longest first), so a trial whose window has ended is
+        dropped from the arrays by slicing; entries past a trial's window are not defined.
         """
         P, N = K.shape
         x = np.broadcast_to(self.sx, (P, N)).copy()
         y = np.broadcast_to(self.sy, (P, N)).copy()
         vx = np.zeros((P, N))
         vy = np.zeros((P, N))
-        out_x = np.empty((self.n_obs_max, P, N))
-        out_y = np.empty((self.n_obs_max, P, N))
+        out_x = np.zeros((self.n_obs_max, P, N))
+        out_y = np.zeros((self.n_obs_max, P, N))
         out_x[0], out_y[0] = x, y
-        dx, dy = self.bx - self.ax, self.by - self.ay
-        den = dx * dx + dy * dy
+        ax, ay, gx, gy = self.ax, self.ay, self.gx, self.gy
+        dx, dy = self.bx - ax, self.by - ay
+        inv_den = 1.0 / (dx * dx + dy * dy)
         shx, shy = -shift * self.ux, -shift * self.uy
-        obst = self.obst
+        lam = np.where(self.obst, lam, 0.0)
         dt, radius, bm1 = self.dt, self.radius, beta - 1.0
+        na = N
         k_obs = 1
         for step in range(1, self.n_steps + 1):
-            accx = K * (self.gx - x) - D * vx
-            accy = K * (self.gy - y) - D * vy
-            t = np.clip(((x - self.ax) * dx + (y - self.ay) * dy) / den, 0.0, 1.0)
+            n_now = self.active[step]
+            if n_now < na:  # trials whose window ended drop out
+                na = n_now
+                x, y, vx, vy = x[:, :na], y[:, :na], vx[:, :na], vy[:, :na]
+                K, D, lam, beta, bm1 = K[:, :na], D[:, :na], lam[:, :na], beta[:, :na], bm1[:, :na]
+                shx, shy = shx[:, :na], shy[:, :na]
+                ax, ay, gx, gy = ax[:na], ay[:na], gx[:na], gy[:na]
+                dx, dy, inv_den = dx[:na], dy[:na], inv_den[:na]
+            accx = K * (gx - x) - D * vx
+            accy = K * (gy - y) - D * vy
+            t = np.clip(((x - ax) * dx + (y - ay) * dy) * inv_den, 0.0, 1.0)
             w = 1.0 - np.abs(2.0 * t - 1.0)
-            rx = x - (self.ax + t * dx + w * shx)
-            ry = y - (self.ay + t * dy + w * shy)
+            rx = x - (ax + t * dx + w * shx)
+            ry = y - (ay + t * dy + w * shy)
             p = np.sqrt(rx * rx + ry * ry)
             speed = np.sqrt(vx * vx + vy * vy)
-            q = np.maximum(p - radius, P_FLOOR)
             vr = vx * rx + vy * ry
-            ok = obst & (speed > V_EPS) & (p > 0.0)
-            sp = np.where(ok, speed * p, 1.0)
-            cos = np.where(ok, vr / sp, 0.0)
-            act = ok & (cos < 0.0)
+            sp = speed * p
+            act = (vr < 0.0) & (speed >= V_EPS) & (p > 0.0) & (lam > 0.0)
             if act.any():
-                cosc = np.maximum(cos, -1.0)
-                inv_sp = 1.0 / sp
-                ps = np.where(ok, p, 1.0)
-                kk = vr * inv_sp / (ps * ps)
-                gcx = vx * inv_sp - kk * rx
-                gcy = vy * inv_sp - kk * ry
-                amp = np.where(act, lam * np.power(np.where(act, -cosc, 1.0), bm1) * speed / q, 0.0)
-                cp = cosc / (q * ps)
-                accx = accx + amp * (beta * gcx - cp * rx)
-                accy = accy + amp * (beta * gcy - cp * ry)
+                sp = np.where(act, sp, 1.0)
+                ps = np.where(act, p, 1.0)
+                cos = np.maximum(np.where(act, vr / sp, -1.0), -1.0)
+                q = np.maximum(ps - radius, P_FLOOR)
+                kk = vr / (sp * ps * ps)
+                amp = np.where(act, lam * np.power(-cos, bm1) * speed / q, 0.0)
+                cp = cos / (q * ps)
+                accx = accx + amp * (beta * (vx / sp - kk * rx) - cp * rx)
+                accy = accy + amp * (beta * (vy / sp - kk * ry) - cp * ry)
             vx = vx + dt * accx
             vy = vy + dt * accy
             x = x + dt * vx
             y = y + dt * vy
             if step % self.stride == 0:
-                out_x[k_obs], out_y[k_obs] = x, y
+                out_x[k_obs, :, :na] = x
+                out_y[k_obs, :, :na] = y
                 k_obs += 1
         return out_x, out_y
 
