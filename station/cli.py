@@ -22,6 +22,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="station", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    v = sub.add_parser("serve", help="run the browser station (operator console + participant screen)")
+    v.add_argument("--db", type=Path, default=Path("station.db"), help="SQLite database file")
+    v.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
     s.add_argument("--participants", type=int, default=None,
@@ -53,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.command == "serve":
+        from station.ui.app import serve_command
+
+        return serve_command(args)
     if args.command == "simulate":
         from station.session.simulate import simulate_command
 

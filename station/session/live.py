@@ -1,0 +1,474 @@
+"""The live station controller: one session engine, the live loop, and a worker thread.
+
+UI-independent: the browser app (``station.ui.app``) posts commands and reads
+:attr:`StationController.view`; tests can drive it the same way without a browser.
+
+Threads: UI callbacks call :meth:`post`, which only queues. One worker thread runs every
+command in order and is the only user of the session engine and the store; finished trials
+come from the loop thread into the same queue, so storage never happens on the loop's hot
+path and the engine is never used from two threads. :attr:`view` is a dict replaced
+atomically after every command (readers never see a half-made view).
+"""
+
+from __future__ import annotations
+
+import io
+import queue
+import secrets
+import threading
+import time
+import traceback
+
+import numpy as np
+
+from station.errors import StationError
+from station.loop.live import BrowserDragInput, LiveLoop
+from station.model.oa import OAParams, rollout
+from station.model.participant import SimulatedParticipant, draw_population
+from station.session.engine import ROBOT_KINDS, SessionEngine, observed_trials
+
+INPUT_SOURCES = {"browser": "browser drag", "simulated": "simulated participant (demo)"}
+_PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+
+
+def new_pseudonym() -> str:
+    """A random participant code like ``P-7KQ2M`` (no names, nothing identifying)."""
+    return "P-" + "".join(secrets.choice(_PSEUDONYM_ALPHABET) for _ in range(5))
+
+
+class StationController:
+    """Runs sessions for one station database (see module docstring)."""
+
+    def __init__(self, store, default_protocol, *, protocols: dict | None = None,
+                 clock=time.monotonic):
+        self.store = store
+        self.default_protocol = default_protocol
+        self.protocols = dict(protocols or {default_protocol.name: default_protocol})
+        self.clock = clock
+        self.queue: queue.Queue = queue.Queue()
+        self.engine: SessionEngine | None = None
+        self.loop: LiveLoop | None = None
+        self.drag = BrowserDragInput()
+        self.input_source = "browser"
+        self.pending: list = []
+        self.paused = False
+        self.break_ends_at: float | None = None
+        self.ratings: dict | None = None
+        self.pair_order: list | None = None
+        self.fit_view: dict | None = None
+        self.message = ""
+        self.last_trial: dict | None = None
+        self.interrupted: list[dict] = []
+        self.view: dict = {}
+        self.version = 0
+        self.stopped = threading.Event()
+        self._worker = threading.Thread(target=self._work, name="station-worker", daemon=True)
+
+    # -- life cycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        """Find sessions a previous run left unfinished (mark them interrupted), start."""
+        for row in self.store.unfinished_sessions():
+            engine = SessionEngine.load(self.store, row["id"])
+            if engine.status != "interrupted":
+                engine.mark_interrupted("station stopped while the session was "
+                                        f"{engine.status} (found at start-up)")
+        for row in self.store.connection.execute(
+                "SELECT id FROM sessions WHERE status = 'registered'").fetchall():
+            SessionEngine.load(self.store, row[0]).mark_interrupted(
+                "station stopped before consent (found at start-up)")
+        self._refresh_interrupted()
+        self._publish()
+        self._worker.start()
+
+    def post(self, command: str, **kwargs) -> None:
+        """Queue a command (from any thread). See the ``_do_*`` methods for the commands."""
+        self.queue.put((command, kwargs))
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.post("shutdown")
+        self._worker.join(timeout)
+
+    def wait_idle(self, timeout: float = 10.0) -> None:
+        """Block until every command posted so far has run (tests)."""
+        done = threading.Event()
+        self.post("_mark", event=done)
+        if not done.wait(timeout):
+            raise TimeoutError("the station worker did not catch up")
+
+    # -- the worker -----------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            try:
+                command, kwargs = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                self._tick()
+                continue
+            if command == "shutdown":
+                self._shutdown()
+                return
+            try:
+                getattr(self, f"_do_{command.lstrip('_')}")(**kwargs)
+                if command not in ("mark",):
+                    self.message = "" if command in ("create", "resume") else self.message
+            except StationError as err:
+                self.message = str(err)
+                self._event("operator_error", {"command": command, "message": str(err)})
+            except Exception as err:  # keep the station alive; the audit trail says what broke
+                self.message = f"internal error in {command}: {err}"
+                self._event("internal_error", {"command": command,
+                                               "traceback": traceback.format_exc(limit=5)})
+            self._tick()
+            self._publish()
+
+    def _tick(self) -> None:
+        """Timers: the break countdown ends on its own."""
+        if self.break_ends_at is not None and self.clock() >= self.break_ends_at:
+            self.break_ends_at = None
+            self._event("break_ended", {})
+            self._publish()
+
+    def _event(self, kind: str, detail: dict) -> None:
+        sid = self.engine.session_id if self.engine is not None else None
+        try:
+            self.store.log_event(sid, kind, detail)
+        except StationError:
+            pass  # the store itself failed; the message is already on screen
+
+    # -- commands ---------------------------------------------------------------------------
+    def _do_mark(self, event) -> None:
+        event.set()
+
+    def _do_client_disconnected(self, client_id: int, role: str) -> None:
+        """A participant browser that drives the point went away mid-block: pause (the
+        running trial ends aborted and is repeated later). An operator browser closing
+        changes nothing: the session goes on and a reconnecting operator logs in again."""
+        self._event("client_disconnected", {"client_id": client_id, "role": role})
+        e = self.engine
+        if role == "participant" and self.input_source == "browser" and e is not None and \
+                e.status == "running":
+            self._do_pause()
+            self.message = ("the participant's browser disconnected: the block is paused and "
+                            "the running trial will be repeated; press Continue when ready")
+
+    def _do_log(self, kind: str, detail: dict) -> None:
+        self._event(kind, detail)
+
+    def _do_create(self, code: str, protocol: str | None = None, input_source: str = "browser",
+                   seed: int | None = None) -> None:
+        if self.engine is not None and self.engine.status not in ("completed", "declined",
+                                                                  "aborted"):
+            raise StationError(f"session {self.engine.session_id} is still {self.engine.status}; "
+                               "finish or abort it first")
+        if input_source not in INPUT_SOURCES:
+            raise StationError(f"unknown input source {input_source!r}; valid: "
+                               f"{', '.join(INPUT_SOURCES)}")
+        code = (code or "").strip() or new_pseudonym()
+        loaded = self.protocols.get(protocol or self.default_protocol.name)
+        if loaded is None:
+            raise StationError(f"unknown protocol {protocol!r}; valid: {', '.join(self.protocols)}")
+        seed = secrets.randbits(31) if seed is None else seed
+        self.engine = SessionEngine.create(self.store, loaded, code, seed,
+                                           input_source=input_source,
+                                           synthetic=input_source == "simulated")
+        self._adopt(input_source)
+
+    def _do_resume(self, session_id: int, input_source: str | None = None) -> None:
+        if self.engine is not None and self.engine.status not in ("completed", "declined",
+                                                                  "aborted"):
+            raise StationError(f"session {self.engine.session_id} is still {self.engine.status}")
+        engine = SessionEngine.load(self.store, int(session_id))
+        finished = engine.resume()
+        self.engine = engine
+        row = self.store.get_session(engine.session_id)
+        self._adopt(input_source or row["input_source"])
+        self.message = f"resumed session {engine.session_id}; finished trials per block: {finished}"
+        self._refresh_interrupted()
+
+    def _adopt(self, input_source: str) -> None:
+        """Set up the loop and the inputs for the current engine."""
+        p = self.engine.protocol
+        self.input_source = input_source
+        if self.loop is not None:
+            self.loop.stop()
+        start = tuple(p.task.start_m)
+        if input_source == "simulated":
+            traits = draw_population(1, self.engine.seed)[0]
+            inputs = [SimulatedParticipant(traits, seed=self.engine.seed,
+                                           mass_kg=p.plant.mass_kg,
+                                           damping_n_s_per_m=p.plant.damping_n_s_per_m)]
+            inputs[0].set_rest(*start)
+        else:
+            self.drag = BrowserDragInput()
+            self.drag.set_handle(*start)
+            inputs = [self.drag]
+        self.loop = LiveLoop(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m, inputs,
+                             on_trial=lambda done: self.post("trial_done", done=done),
+                             record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
+                             start_xy=start)
+        self.loop.start()
+        self.pending, self.paused, self.break_ends_at = [], False, None
+        self.ratings = self.pair_order = self.fit_view = None
+        self.last_trial = None
+        if self.engine.status == "break":
+            self._after_block()
+
+    def _require_engine(self) -> SessionEngine:
+        if self.engine is None:
+            raise StationError("no session: create or resume one first")
+        return self.engine
+
+    def _do_consent(self, agreed: bool) -> None:
+        e = self._require_engine()
+        e.consent(bool(agreed))
+
+    def _do_start_block(self) -> None:
+        e = self._require_engine()
+        block = e.start_block()
+        self.break_ends_at = None
+        self.paused = False
+        self.pending = e.pending_trials(block)
+        self._arm_next()
+
+    def _arm_next(self) -> None:
+        e = self.engine
+        if self.paused or not self.pending:
+            return
+        setup = e.trial_setup(self.pending[0])
+        self.loop.post("arm", setup)
+        self.current_setup = setup
+
+    def _do_trial_done(self, done) -> None:
+        e = self.engine
+        planned = done.setup.tag
+        e.record_trial(planned, done, self.store.now())
+        self.last_trial = {"ordinal": planned.ordinal, "outcome": done.outcome,
+                           "movement_time_s": done.movement_time_s,
+                           "missed_deadlines": done.missed_deadlines}
+        block = e.current_block()
+        self.pending = e.pending_trials(block) if block is not None else []
+        if self.pending:
+            self._arm_next()
+        elif e.status == "running":
+            e.finish_block()
+            self._after_block()
+
+    def _after_block(self) -> None:
+        e = self.engine
+        if e.status == "break":
+            self.break_ends_at = self.clock() + e.protocol.break_.duration_s
+            self.ratings = None
+            self.pair_order = None
+            if e.tlx_missing() is not None and e.pairs_needed():
+                from station.tlx import presentation_order
+
+                self.pair_order = presentation_order(np.random.default_rng([e.seed, 15]))
+        self._maybe_fit()
+
+    def _do_pause(self) -> None:
+        e = self._require_engine()
+        e.pause("operator")
+        self.paused = True
+        self.loop.post("abort")  # the running trial ends 'aborted' and is repeated later
+
+    def _do_unpause(self) -> None:
+        e = self._require_engine()
+        e.unpause()
+        self.paused = False
+        self._arm_next()
+
+    def _do_abort(self, reason: str = "operator") -> None:
+        e = self._require_engine()
+        self.paused = True
+        self.pending = []
+        if self.loop is not None:
+            self.loop.post("abort")
+        e.abort(reason)
+        self.break_ends_at = None
+
+    def _do_extend_break(self, seconds: float = 60.0) -> None:
+        if self.break_ends_at is None:
+            raise StationError("no break is running")
+        self.break_ends_at += seconds
+        self._event("break_extended", {"seconds": seconds})
+
+    def _do_skip_break(self) -> None:
+        if self.break_ends_at is None:
+            raise StationError("no break is running")
+        self.break_ends_at = None
+        self._event("break_skipped", {})
+
+    def _do_tlx_ratings(self, ratings: dict) -> None:
+        e = self._require_engine()
+        if e.tlx_missing() is None:
+            raise StationError("no NASA-TLX is due")
+        from station.tlx import parse_ratings
+
+        clean = parse_ratings(ratings, step=e.protocol.tlx.step)
+        if e.pairs_needed():
+            self.ratings = clean  # the pairwise comparisons come next
+            return
+        e.submit_tlx(clean)
+        self._maybe_fit()
+
+    def _do_tlx_pairs(self, choices: list) -> None:
+        e = self._require_engine()
+        if self.ratings is None:
+            raise StationError("the ratings come before the pairwise comparisons")
+        e.submit_tlx(self.ratings, [tuple(c) for c in choices])
+        self.ratings = None
+        self._maybe_fit()
+
+    def _maybe_fit(self) -> None:
+        e = self.engine
+        if e.status == "break" and e.tlx_missing() is None and e.needs_fit() and \
+                self.fit_view is None:
+            fit_id, res = e.fit()
+            self.fit_view = {"fit_id": fit_id, "rmse_m": res.rmse_m, "n_trials": res.n_trials,
+                             "params": res.params.to_dict(), "fit_seconds": res.fit_seconds,
+                             "png": fit_overlay_png(e, res.params)}
+
+    def _do_accept_fit(self, accepted: bool = True) -> None:
+        e = self._require_engine()
+        if self.fit_view is None:
+            raise StationError("there is no fit to decide on")
+        e.accept_fit(self.fit_view["fit_id"], bool(accepted))
+        if not accepted:
+            self.fit_view = None
+            self._maybe_fit()  # refit (the operator may also abort the session)
+
+    def _shutdown(self) -> None:
+        if self.loop is not None:
+            try:
+                self.loop.post("abort")
+                time.sleep(0.01)
+                self.loop.stop()
+            except Exception:  # noqa: BLE001 - shutting down regardless
+                pass
+        if self.engine is not None and self.engine.status in ("running", "paused", "break",
+                                                              "fitting", "consented"):
+            self.engine.mark_interrupted("station shut down by the operator")
+        self.stopped.set()
+
+    # -- the view -------------------------------------------------------------------------
+    def _refresh_interrupted(self) -> None:
+        out = []
+        for row in self.store.connection.execute(
+                "SELECT s.id, p.code, s.protocol_name, s.started_at FROM sessions s JOIN "
+                "participants p ON p.id = s.participant_id WHERE s.status = 'interrupted' "
+                "ORDER BY s.id").fetchall():
+            done = [len(self.store.finished_trial_ordinals(b["id"]))
+                    for b in self.store.blocks_of(row[0])]
+            out.append({"session_id": row[0], "code": row[1], "protocol": row[2],
+                        "started_at": row[3], "finished_trials": done})
+        self.interrupted = out
+
+    def participant_screen(self) -> str:
+        """What the participant's browser should show now."""
+        e = self.engine
+        if e is None:
+            return "waiting"
+        status = e.status
+        if status == "registered":
+            return "consent"
+        if status in ("completed", "declined", "aborted"):
+            return "thanks"
+        if status == "running":
+            return "task"
+        if status in ("break", "fitting"):
+            if e.tlx_missing() is not None:
+                return "pairs" if self.ratings is not None else "tlx"
+            return "break" if self.break_ends_at is not None else "waiting"
+        return "waiting"
+
+    def _publish(self) -> None:
+        e = self.engine
+        view: dict = {"version": self.version + 1, "message": self.message,
+                      "interrupted": self.interrupted, "input_source": self.input_source,
+                      "screen": self.participant_screen(), "session": None}
+        if e is not None:
+            row = self.store.get_session(e.session_id)
+            blocks = e.blocks()
+            current = e.current_block()
+            outcomes = {}
+            if current is not None:
+                for t in self.store.trials_of(current["id"]):
+                    outcomes[t["outcome"]] = outcomes.get(t["outcome"], 0) + 1
+            setup = getattr(self, "current_setup", None)
+            planned = setup.tag if setup is not None else None
+            view["session"] = {
+                "id": e.session_id, "code": self.store.get_participant(e.participant_id)["code"],
+                "protocol": e.protocol_name, "status": row["status"],
+                "block_order": list(row["block_order"]), "consent_text": e.protocol.consent.text,
+                "blocks": [{"ordinal": b["ordinal"], "kind": b["kind"], "status": b["status"],
+                            "planned": b["n_trials_planned"]} for b in blocks],
+                "current_block": None if current is None else {
+                    "ordinal": current["ordinal"], "kind": current["kind"],
+                    "n_total": len(e.trial_queue(current)),
+                    "n_done": sum(outcomes.values()), "outcomes": outcomes,
+                    "show_partner_plan": bool(current["show_partner_plan"])},
+                "trial": None if planned is None else {
+                    "ordinal": planned.ordinal, "distance_m": planned.condition.distance_m,
+                    "width_m": planned.condition.width_m,
+                    "index_of_difficulty": planned.condition.index_of_difficulty},
+                "setup": setup,
+                "plan_path": self._plan_path(setup, current),
+                "tlx_due": e.tlx_missing() is not None, "pairs": self.pair_order,
+                "ratings_given": self.ratings is not None,
+                "break_left_s": None if self.break_ends_at is None else
+                max(0.0, self.break_ends_at - self.clock()),
+                "fit": self.fit_view, "last_trial": self.last_trial, "paused": self.paused,
+            }
+        self.version += 1
+        self.view = view
+
+    def _plan_path(self, setup, current) -> list | None:
+        """The robot's planned path for the trial (block option show_partner_plan)."""
+        if setup is None or current is None or not current["show_partner_plan"] or \
+                setup.partner_params is None:
+            return None
+        key = (id(setup),)
+        if getattr(self, "_plan_key", None) != key:
+            _, xs, ys, _, _ = rollout(setup.partner_params, setup.geom, 2.5,
+                                      point_radius_m=setup.rules.point_radius_m)
+            self._plan_key, self._plan_cache = key, list(zip(xs[::20], ys[::20]))
+        return self._plan_cache
+
+    def break_left_s(self) -> float | None:
+        return None if self.break_ends_at is None else max(0.0, self.break_ends_at - self.clock())
+
+
+def fit_overlay_png(engine: SessionEngine, params: OAParams) -> bytes:
+    """Measured paths of the individual block vs the fitted model's paths (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    block = next(b for b in engine.blocks() if b["kind"] == "individual")
+    trials = observed_trials(engine.store, block["id"])
+    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=90)
+    seen = set()
+    for tr in trials:
+        ax.plot(100 * tr.x, 100 * tr.y, color="0.6", lw=0.7, alpha=0.6,
+                label="measured" if not seen else None)
+        seen.add("m")
+        key = (round(tr.geom.target_distance_m, 4), round(tr.geom.target_width_m, 4))
+        if key in seen:
+            continue
+        seen.add(key)
+        _, xs, ys, _, _ = rollout(params, tr.geom, 2.5)
+        ax.plot(100 * np.array(xs), 100 * np.array(ys), color="tab:red", lw=1.4,
+                label="fitted model" if len(seen) == 2 else None)
+        g = tr.geom
+        ax.plot([100 * g.obstacle_ax, 100 * g.obstacle_bx], [100 * g.obstacle_ay,
+                100 * g.obstacle_by], color="k", lw=2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [cm]")
+    ax.set_ylabel("y [cm]")
+    ax.set_title(f"Individual block: {len(trials)} successful trials vs fitted OA model")
+    ax.legend(loc="lower right", fontsize=8)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()

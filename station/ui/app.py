@@ -1,0 +1,273 @@
+"""`station serve`: one viser server, the live loop, the operator console and participant screens.
+
+Every client first sees the participant screen with a collapsed "Operator" login. A client
+that enters the operator token gets the console instead (built on that client only); all
+other clients only ever see the participant screen. A UI thread refreshes every client at
+about 60 Hz from the controller's view and the loop's snapshot, and hands the newest
+dragged handle position to the browser input; nothing the browser does runs on the loop
+thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from station.ui.auth import LoginThrottle, load_or_create_token
+from station.ui.console import OperatorPanel
+from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
+from station.ui.operator import OperatorLogin
+from station.ui.participant import ParticipantScreen
+
+UI_RATE_HZ = 60.0
+WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
+
+
+@dataclass
+class _Client:
+    handle: viser.ClientHandle
+    screen: ParticipantScreen
+    role: str = "participant"
+    panel: OperatorPanel | None = None
+    shown: tuple = ()
+    trial_key: object = None
+    plan_node: object = None
+    last_handle_t: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def viewport_for(protocol) -> TaskViewport:
+    """The part of the task plane every screen shows: start, all targets, obstacles."""
+    t = protocol.task
+    import math
+
+    d = max(t.distances_m)
+    ux, uy = math.cos(math.radians(t.direction_deg)), math.sin(math.radians(t.direction_deg))
+    sx, sy = t.start_m
+    cx, cy = sx + 0.5 * d * ux, sy + 0.5 * d * uy
+    margin = 0.04 + max(t.widths_m)
+    half_w = 0.5 * abs(d * ux) + margin + 0.5 * t.obstacle_length_m
+    half_h = 0.5 * abs(d * uy) + margin + 0.5 * t.obstacle_length_m * abs(ux)
+    return TaskViewport(center_xy=(cx, cy), size_m=(2 * max(half_w, 0.06), 2 * half_h))
+
+
+class StationApp:
+    """The viser side of the station."""
+
+    def __init__(self, controller, db_path: Path, host: str = "127.0.0.1", port: int = 8080):
+        self.c = controller
+        self.db_path = Path(db_path)
+        self.token = load_or_create_token(self.db_path)
+        self.throttle = LoginThrottle()
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.port = self.server.get_port()
+        self.host = host
+        self.clients: dict[int, _Client] = {}
+        self._lock = threading.Lock()
+        self.shutdown_requested = threading.Event()
+        self.viewport = viewport_for(controller.default_protocol.protocol)
+        self.frames = 0
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._ui_loop, name="station-ui", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.server.stop()
+
+    # -- clients ----------------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        screen = ParticipantScreen(client, self.viewport)
+        state = _Client(client, screen)
+        with self._lock:
+            self.clients[client.client_id] = state
+        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle)
+        self.c.post("log", kind="client_connected", detail={"client_id": client.client_id})
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            state = self.clients.pop(client.client_id, None)
+        if state is not None:
+            self.c.post("client_disconnected", client_id=client.client_id, role=state.role)
+
+    def _on_login(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            state = self.clients.get(client.client_id)
+        if state is None:
+            return
+        state.screen.close()
+        state.role = "operator"
+        state.panel = OperatorPanel(client, self.c, self.db_path, self.request_shutdown)
+        self.c.post("log", kind="operator_login", detail={"client_id": client.client_id})
+
+    def request_shutdown(self) -> None:
+        self.c.post("log", kind="shutdown_requested", detail={})
+        self.shutdown_requested.set()
+
+    # -- the UI loop --------------------------------------------------------------------------
+    def _ui_loop(self) -> None:
+        period = 1.0 / UI_RATE_HZ
+        next_t = time.monotonic()
+        last_slow = 0.0
+        while not self._stop.is_set():
+            next_t += period
+            view = self.c.view
+            loop = self.c.loop
+            snap = loop.snapshot if loop is not None else None
+            now = time.monotonic()
+            slow = now - last_slow >= 0.25
+            stats = None
+            if slow:
+                last_slow = now
+                if loop is not None:
+                    stats = loop.stats.summary()
+            with self._lock:
+                clients = list(self.clients.values())
+            newest = None
+            for st in clients:
+                try:
+                    if st.role == "operator":
+                        self._refresh_operator(st, view, snap, stats, slow)
+                    else:
+                        h = self._refresh_participant(st, view, snap)
+                        if h is not None and (newest is None or h.t > newest.t):
+                            newest = h
+                except Exception:  # a client that went away mid-update
+                    continue
+            if newest is not None and newest.t > getattr(self, "_handle_t", 0.0):
+                self._handle_t = newest.t
+                self.c.drag.set_handle(*newest.xy)
+            self.server.flush()
+            self.frames += 1
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+
+    def _refresh_operator(self, st: _Client, view, snap, stats, slow) -> None:
+        if slow:
+            st.panel.refresh(view, stats)
+        self._draw_task(st, view, snap, operator=True)
+
+    def _refresh_participant(self, st: _Client, view, snap):
+        screen_name = view.get("screen", "waiting")
+        s = view.get("session") or {}
+        key = (screen_name, s.get("id"), s.get("status"))
+        c = self.c
+        if screen_name == "consent" and st.shown != key:
+            st.shown = key
+            st.screen.show_consent(s["consent_text"],
+                                   on_agree=lambda: c.post("consent", agreed=True),
+                                   on_decline=lambda: c.post("consent", agreed=False))
+        elif screen_name == "tlx" and st.shown[:1] != ("tlx",):
+            st.shown = ("tlx", s.get("id"))
+            st.screen.show_tlx(lambda ratings: c.post("tlx_ratings", ratings=ratings))
+        elif screen_name == "pairs" and st.shown[:1] != ("pairs",):
+            st.shown = ("pairs", s.get("id"))
+            st.screen.show_pairs(s["pairs"], lambda choices: c.post(
+                "tlx_pairs", choices=[tuple(ch) for ch in choices]))
+        elif screen_name == "break":
+            st.shown = ("break",)
+            st.screen.show_break(s.get("break_left_s") or 0.0)
+        elif screen_name == "thanks" and st.shown[:1] != ("thanks",):
+            st.shown = ("thanks",)
+            st.screen.show_thanks()
+        elif screen_name == "waiting" and st.shown[:1] != ("waiting",):
+            st.shown = ("waiting",)
+            st.screen.show_waiting(WAITING_TEXT)
+        elif screen_name == "task":
+            st.shown = ("task",)
+            return self._draw_task(st, view, snap, operator=False)
+        return None
+
+    def _draw_task(self, st: _Client, view, snap, operator: bool):
+        s = view.get("session") or {}
+        setup = s.get("setup")
+        if setup is None or snap is None:
+            return None
+        task = st.screen.task
+        key = (s.get("id"), id(setup))
+        if st.trial_key != key:
+            st.trial_key = key
+            g = setup.geom
+            geometry = TaskGeometry((g.start_x, g.start_y), (g.target_x, g.target_y),
+                                    0.5 * g.target_width_m, (g.obstacle_ax, g.obstacle_ay),
+                                    (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
+            if operator:
+                task.show(geometry)
+            else:
+                st.screen.show_task(geometry)
+            self._draw_plan_path(st, s.get("plan_path"))
+        live = snap.tag is setup.tag and snap.phase in ("reach", "dwell")
+        plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
+                                              s.get("plan_path") is not None) else None
+        task.update((snap.x, snap.y), live, live and setup.obstacle, plan_xy)
+        if st.plan_node is not None:
+            st.plan_node.visible = live
+        return None if operator else st.screen.handle_position()
+
+    def _draw_plan_path(self, st: _Client, path) -> None:
+        if st.plan_node is not None:
+            st.plan_node.remove()
+            st.plan_node = None
+        if not path or len(path) < 2:
+            return
+        s = SCENE_UNITS_PER_M
+        pts = np.array([(x * s, y * s, LAYER_Z["plan"]) for x, y in path])
+        segs = np.stack([pts[:-1], pts[1:]], axis=1)
+        st.plan_node = st.handle.scene.add_line_segments(
+            "/task/items/plan_path", segs, (90, 160, 255), thickness=2.0,
+            thickness_units="screen", visible=False)
+
+
+def serve_command(args) -> int:
+    """Entry point of ``station serve``."""
+    import sys
+
+    from station.protocol.load import list_builtin, load_protocol
+    from station.session.live import StationController
+    from station.store.db import Store
+
+    default = load_protocol(args.protocol)
+    protocols = {name: load_protocol(name) for name in list_builtin()}
+    protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
+    protocols[default.name] = default
+    store = Store.open(args.db)
+    controller = StationController(store, default, protocols=protocols)
+    controller.start()
+    app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
+    app.start()
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"WARNING: bound to {args.host}: other machines on the network can reach the "
+              "station (the operator token still guards the console)", file=sys.stderr)
+    if app.port != args.port:
+        print(f"note: port {args.port} was busy; using {app.port}", file=sys.stderr)
+    print(f"station serving protocol {default.name!r} with database {args.db}")
+    print(f"  URL:            {app.url}")
+    print(f"  port:           {app.port}")
+    print(f"  operator token: {app.token}   (also in {args.db}.token, owner-only)")
+    sys.stdout.flush()
+    try:
+        while not app.shutdown_requested.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        print("station: interrupted, shutting down", file=sys.stderr)
+    controller.stop()
+    app.stop()
+    store.close()
+    return 0

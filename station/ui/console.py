@@ -1,0 +1,214 @@
+"""The operator console of `station serve`: built per client, only after the token.
+
+Folders: Session (new session: participant code, protocol, input source; resume of an
+interrupted session), Block (start / pause / continue / abort), Break (extend / skip),
+Fit (result, overlay plot, accept / refit), Data (downloads), Station (shutdown), plus a
+live status panel. Every control posts a command to the
+:class:`~station.session.live.StationController`, which also writes the audit trail.
+"""
+
+from __future__ import annotations
+
+import io
+import sqlite3
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from station.session.live import INPUT_SOURCES, new_pseudonym
+
+
+class OperatorPanel:
+    """All operator controls on one client."""
+
+    def __init__(self, client: viser.ClientHandle, controller, db_path: Path, on_shutdown):
+        self.client = client
+        self.c = controller
+        self.db_path = Path(db_path)
+        self._shown_status = ""
+        self._fit_shown = None
+        gui = client.gui
+        gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False,
+                            control_width="large")
+        gui.main_panel.set_width(460)
+        self.status = gui.add_markdown("**Station**: starting")
+        self.message = gui.add_markdown("")
+        with gui.add_folder("Session"):
+            self.code = gui.add_text("Participant code", initial_value=new_pseudonym())
+            self.protocol = gui.add_dropdown("Protocol", options=list(controller.protocols),
+                                             initial_value=controller.default_protocol.name)
+            self.source = gui.add_dropdown("Input", options=list(INPUT_SOURCES.values()),
+                                           initial_value=INPUT_SOURCES["browser"])
+            self.create = gui.add_button("Create session", color="green")
+            self.resume_choice = gui.add_dropdown("Interrupted", options=["(none)"],
+                                                  initial_value="(none)")
+            self.resume_info = gui.add_markdown("")
+            self.resume = gui.add_button("Resume selected session")
+        with gui.add_folder("Block"):
+            self.start_block = gui.add_button("Start next block", color="green")
+            self.pause = gui.add_button("Pause (aborts the running trial)")
+            self.unpause = gui.add_button("Continue")
+            self.abort = gui.add_button("Abort session", color="red")
+        with gui.add_folder("Break"):
+            self.extend = gui.add_button("Extend break by 1 min")
+            self.skip = gui.add_button("End break now")
+        with gui.add_folder("Fit"):
+            self.fit_md = gui.add_markdown("No fit yet (it follows the individual block).")
+            self.fit_img = None
+            self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
+            self.refit = gui.add_button("Reject and refit")
+        with gui.add_folder("Data"):
+            self.dl_db = gui.add_button("Download database")
+            self.dl_export = gui.add_button("Download export (CSV, zip)")
+        with gui.add_folder("Station", expand_by_default=False):
+            self.shutdown = gui.add_button("Shut down the station", color="red")
+        self._armed: dict[str, bool] = {}
+        self._wire(on_shutdown)
+
+    # -- wiring ---------------------------------------------------------------------------
+    def _wire(self, on_shutdown) -> None:
+        c = self.c
+        sources = {v: k for k, v in INPUT_SOURCES.items()}
+        self.create.on_click(lambda _e: c.post("create", code=self.code.value,
+                                               protocol=self.protocol.value,
+                                               input_source=sources[self.source.value]))
+        self.resume.on_click(self._on_resume)
+        self.start_block.on_click(lambda _e: c.post("start_block"))
+        self.pause.on_click(lambda _e: c.post("pause"))
+        self.unpause.on_click(lambda _e: c.post("unpause"))
+        self.abort.on_click(self._confirm(self.abort, "Abort session",
+                                          lambda: c.post("abort", reason="operator")))
+        self.extend.on_click(lambda _e: c.post("extend_break", seconds=60.0))
+        self.skip.on_click(lambda _e: c.post("skip_break"))
+        self.accept.on_click(lambda _e: c.post("accept_fit", accepted=True))
+        self.refit.on_click(lambda _e: c.post("accept_fit", accepted=False))
+        self.dl_db.on_click(lambda _e: self._download_db())
+        self.dl_export.on_click(lambda _e: self._download_export())
+        self.shutdown.on_click(self._confirm(self.shutdown, "Shut down the station", on_shutdown))
+
+    def _confirm(self, button, label, action):
+        def on_click(_e) -> None:
+            if not self._armed.get(label):
+                self._armed[label] = True
+                button.label = f"Press again to confirm: {label}"
+                return
+            self._armed[label] = False
+            button.label = label
+            action()
+        return on_click
+
+    def _on_resume(self, _e) -> None:
+        choice = self.resume_choice.value
+        if choice.startswith("session "):
+            self.c.post("resume", session_id=int(choice.split()[1]))
+
+    def _download_db(self) -> None:
+        """A consistent copy of the whole database (SQLite backup API)."""
+        with tempfile.TemporaryDirectory() as tmp:
+            copy = Path(tmp) / "station.db"
+            src = sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True)
+            dst = sqlite3.connect(copy)
+            src.backup(dst)
+            dst.close()
+            src.close()
+            self.client.send_file_download(self.db_path.name, copy.read_bytes())
+        self.c.post("log", kind="download_database", detail={})
+
+    def _download_export(self) -> None:
+        from station.store.export import export_database
+
+        with tempfile.TemporaryDirectory() as tmp:
+            counts = export_database(self.db_path, Path(tmp) / "export", "csv")
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                for f in sorted((Path(tmp) / "export").iterdir()):
+                    z.write(f, f.name)
+            self.client.send_file_download(f"{self.db_path.stem}_export.zip", buf.getvalue())
+        self.c.post("log", kind="download_export", detail={"rows": counts})
+
+    # -- refresh (UI thread, a few times a second) -------------------------------------------
+    def refresh(self, view: dict, loop_stats: dict | None) -> None:
+        text = status_markdown(view, loop_stats)
+        if text != self._shown_status:
+            self._shown_status = text
+            self.status.content = text
+        msg = view.get("message") or ""
+        if self.message.content != (f"**Note:** {msg}" if msg else ""):
+            self.message.content = f"**Note:** {msg}" if msg else ""
+        options = ["(none)"] + [f"session {r['session_id']} ({r['code']}, {r['protocol']})"
+                                for r in view.get("interrupted", [])]
+        if tuple(self.resume_choice.options) != tuple(options):
+            self.resume_choice.options = options
+            self.resume_info.content = "\n".join(
+                f"- session {r['session_id']}: finished trials per block {r['finished_trials']}"
+                for r in view.get("interrupted", [])) or "No interrupted sessions."
+        fit = (view.get("session") or {}).get("fit")
+        fit_key = None if fit is None else fit["fit_id"]
+        if fit_key != self._fit_shown:
+            self._fit_shown = fit_key
+            if fit is None:
+                self.fit_md.content = "No fit yet (it follows the individual block)."
+                if self.fit_img is not None:
+                    self.fit_img.remove()
+                    self.fit_img = None
+            else:
+                p = fit["params"]
+                self.fit_md.content = (
+                    f"**Fit {fit['fit_id']}**: RMSE **{1000 * fit['rmse_m']:.1f} mm** over "
+                    f"{fit['n_trials']} successful trials ({fit['fit_seconds']:.1f} s)\n\n"
+                    f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
+                    f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
+                    f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
+                    f"side bias {1000 * p['side_bias_m']:.1f} mm")
+                import matplotlib.image as mpimg
+
+                img = mpimg.imread(io.BytesIO(fit["png"]), format="png")
+                img = (np.asarray(img)[..., :3] * 255).astype(np.uint8)
+                if self.fit_img is not None:
+                    self.fit_img.remove()
+                self.fit_img = self.client.gui.add_image(img, label="measured vs model",
+                                                         format="png", order=self.accept.order - 0.5)
+
+
+def status_markdown(view: dict, loop_stats: dict | None) -> str:
+    """The live status panel as Markdown."""
+    s = view.get("session")
+    lines = ["### Station"]
+    if s is None:
+        lines.append("No session. Create one in **Session** (or resume an interrupted one).")
+    else:
+        lines.append(f"Session **{s['id']}**, participant **{s['code']}**, protocol "
+                     f"`{s['protocol']}`, status **{s['status']}**"
+                     + (" (paused)" if s.get("paused") else ""))
+        lines.append("Block order: " + " → ".join(
+            f"{'**' if b['status'] == 'running' else ''}{b['kind']}"
+            f"{'**' if b['status'] == 'running' else ''} ({b['status']})" for b in s["blocks"]))
+        cb = s.get("current_block")
+        if cb is not None:
+            out = ", ".join(f"{k} {v}" for k, v in sorted(cb["outcomes"].items())) or "none yet"
+            lines.append(f"Block {cb['ordinal'] + 1} `{cb['kind']}`: trial "
+                         f"**{min(cb['n_done'] + 1, cb['n_total'])} of {cb['n_total']}**; "
+                         f"outcomes: {out}; collisions: {cb['outcomes'].get('collision', 0)}")
+        t = s.get("trial")
+        if t is not None and s["status"] == "running":
+            lines.append(f"Condition: distance {100 * t['distance_m']:.0f} cm, width "
+                         f"{100 * t['width_m']:.0f} cm, ID {t['index_of_difficulty']:.2f} bit")
+        lt = s.get("last_trial")
+        if lt is not None:
+            mt = "–" if lt["movement_time_s"] is None else f"{lt['movement_time_s']:.3f} s"
+            lines.append(f"Last trial {lt['ordinal'] + 1}: {lt['outcome']}, MT {mt}, "
+                         f"missed deadlines {lt['missed_deadlines']}")
+        if s.get("break_left_s") is not None:
+            left = int(round(s["break_left_s"]))
+            lines.append(f"Break: **{left // 60}:{left % 60:02d}** left")
+        if s["status"] in ("break", "fitting"):
+            tlx = "waiting for the participant" if s["tlx_due"] else "submitted"
+            lines.append(f"NASA-TLX: **{tlx}**")
+    lines.append(f"Input: {INPUT_SOURCES.get(view.get('input_source'), view.get('input_source'))}")
+    if loop_stats:
+        lines.append(f"Loop: p99 lateness {loop_stats['p99_ms']:.2f} ms, missed deadlines "
+                     f"{loop_stats['missed']} ({100 * loop_stats['miss_rate']:.2f} %)")
+    return "\n\n".join(lines)

@@ -1,0 +1,152 @@
+"""End to end in real browsers: `station serve`'s app with an operator and a participant page.
+
+The operator logs in with the token, creates a `demo` session with the simulated participant
+as input, the participant agrees to the consent on their own page, the first block runs to
+the end at real time, the participant submits the NASA-TLX and the 15 pairwise choices, and
+the database then holds all of it with correct scores.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+from urllib.parse import urlsplit
+
+import pytest
+from playwright.sync_api import expect
+
+from station.protocol.load import load_protocol
+from station.session.live import StationController
+from station.store.db import Store
+from station.tlx import SCALES, SCALE_INFO
+from station.ui.app import StationApp
+
+from .conftest import CHROMIUM_ARGS, THREE_HOOK, TIMEOUT_MS, VIEWPORT, save_screenshot, wait_for_text
+from .test_operator_access import log_in
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture
+def station(tmp_path, browser):
+    db = tmp_path / "station.db"
+    store = Store.open(db)
+    demo = load_protocol("demo")
+    controller = StationController(store, demo, protocols={"demo": demo})
+    controller.start()
+    app = StationApp(controller, db, host="127.0.0.1", port=18_650)
+    app.start()
+    yield app, controller, db
+    controller.stop()
+    app.stop()
+    store.close()
+
+
+def _page(browser, url, requests):
+    context = browser.new_context(viewport=VIEWPORT)
+    context.add_init_script(THREE_HOOK)
+    page = context.new_page()
+    page.on("request", lambda r: requests.append(r.url))
+    page.on("websocket", lambda ws: requests.append(ws.url))
+    page.goto(url)
+    page.get_by_text("Connected", exact=True).first.wait_for(state="visible", timeout=TIMEOUT_MS)
+    return page
+
+
+def _wait(predicate, timeout_s, what):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_operator_and_participant_run_a_demo_block(station, browser):
+    app, controller, db = station
+    op_requests, p_requests = [], []
+    operator = _page(browser, app.url, op_requests)
+    participant = _page(browser, app.url, p_requests)
+
+    # a wrong token is refused; the right one opens the console on that page only
+    log_in(operator, "wrong-token")
+    wait_for_text(operator, "Wrong token. Access refused.")
+    log_in(operator, app.token)
+    create = operator.get_by_role("button", name="Create session")
+    create.wait_for(state="visible", timeout=TIMEOUT_MS)
+    assert participant.get_by_role("button", name="Create session").count() == 0
+
+    boxes = operator.get_by_role("combobox")
+    source = next(boxes.nth(i) for i in range(boxes.count())
+                  if boxes.nth(i).input_value() == "browser drag")  # the input dropdown
+    source.click()
+    operator.get_by_role("option", name="simulated participant (demo)").click()
+    expect(source).to_have_value("simulated participant (demo)")
+    create.click()
+    _wait(lambda: controller.view.get("session") is not None, 10, "the session")
+    code = controller.view["session"]["code"]
+    assert code.startswith("P-")  # a generated pseudonym by default
+    wait_for_text(operator, code)
+
+    # the participant agrees on their own screen
+    wait_for_text(participant, controller.engine.protocol.consent.text.splitlines()[0][:40])
+    participant.get_by_role("button", name="I agree").click()
+    _wait(lambda: controller.engine.status == "consented", 10, "consent")
+    operator.get_by_role("button", name="Start next block").click()
+    wait_for_text(participant, "Reach the red target")
+    _wait(lambda: (controller.view.get("session") or {}).get("trial") is not None, 10, "a trial")
+    time.sleep(1.0)
+    save_screenshot(participant, "serve_participant_task")
+    save_screenshot(operator, "serve_operator_console")
+
+    # the block runs to its end at real time (9 trials)
+    _wait(lambda: controller.engine.status == "break", 120, "the end of the block")
+    sliders = participant.get_by_role("slider")
+    sliders.first.wait_for(state="visible", timeout=TIMEOUT_MS)
+    expected = {}
+    for i, scale in enumerate(SCALES):
+        for _ in range(i + 1):
+            sliders.nth(i).press("ArrowRight")
+        expected[scale] = 50 + 5 * (i + 1)
+    submit = participant.get_by_role("button", name="Submit ratings")
+    expect(submit).to_be_enabled()
+    submit.click()
+    chosen = []
+    for index in range(15):
+        wait_for_text(participant, f"Pair {index + 1} of 15")
+        pair = controller.view["session"]["pairs"][index]
+        pick = pair[index % 2]
+        participant.get_by_role("button", name=SCALE_INFO[pick].title, exact=True).click()
+        chosen.append((pair[0], pair[1], pick))
+    _wait(lambda: not controller.view["session"]["tlx_due"], 20, "the TLX to be stored")
+    wait_for_text(participant, "Break")
+
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT agreed FROM consents").fetchall() == [(1,)]
+    trials = conn.execute("SELECT id, n_samples, outcome FROM trials").fetchall()
+    assert len(trials) >= 9
+    for tid, n, _ in trials:
+        assert n > 100
+        assert conn.execute("SELECT COUNT(*) FROM samples WHERE trial_id = ?", (tid,)).fetchone()[0] == n
+    row = conn.execute(f"SELECT {', '.join(SCALES)}, raw_score, weighted_score FROM tlx").fetchone()
+    ratings = dict(zip(SCALES, row[:6]))
+    assert ratings == expected
+    w = {s: sum(c[2] == s for c in chosen) for s in SCALES}
+    assert row[6] == pytest.approx(sum(ratings.values()) / 6)
+    assert row[7] == pytest.approx(sum(w[s] * ratings[s] for s in SCALES) / 15)
+    stored_pairs = conn.execute("SELECT scale_a, scale_b, chosen FROM tlx_pairs ORDER BY "
+                                "presented_index").fetchall()
+    assert stored_pairs == chosen
+    kinds = {r[0] for r in conn.execute("SELECT kind FROM events")}
+    assert {"operator_login", "session_registered", "session_consented", "block_completed",
+            "tlx_submitted"} <= kinds
+    conn.close()
+
+    # the participant never saw operator controls; no page talked to another host
+    for label in ("Create session", "Start next block", "Abort session", "Download database"):
+        assert participant.get_by_role("button", name=label).count() == 0
+    station_host = urlsplit(app.url).netloc
+    for reqs in (op_requests, p_requests):
+        hosts = {urlsplit(u).netloc for u in reqs if urlsplit(u).scheme in ("http", "https", "ws", "wss")}
+        assert hosts == {station_host}, hosts
+        assert all(urlsplit(u).scheme in ("http", "https", "ws", "wss", "data", "blob") for u in reqs)
