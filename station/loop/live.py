@@ -56,14 +56,17 @@ class BrowserDragInput:
     def __init__(self, stiffness_n_per_m: float = 250.0, damping_n_s_per_m: float = 20.0,
                  tau_s: float = 0.03):
         self.k, self.b, self.tau = stiffness_n_per_m, damping_n_s_per_m, tau_s
-        self._target: tuple[float, float] | None = None
+        self._target: tuple[float, float, float] | None = None
+        self._consumed_t = None
         self.hx = self.hy = None
-        self.last_update_s = None
+        #: server-side drag-to-force latency [s]: handle event arrival -> first loop step
+        #: whose force uses it (the last 10 000 updates)
+        self.latencies_s: collections.deque = collections.deque(maxlen=10_000)
 
-    def set_handle(self, x: float, y: float) -> None:
-        """Called from the UI thread with the browser's latest handle position [m]."""
-        self._target = (float(x), float(y))
-        self.last_update_s = time.monotonic()
+    def set_handle(self, x: float, y: float, arrived_s: float | None = None) -> None:
+        """Called from the UI thread with the browser's latest handle position [m];
+        ``arrived_s``: ``time.monotonic()`` when the drag event reached the server."""
+        self._target = (float(x), float(y), time.monotonic() if arrived_s is None else arrived_s)
 
     def begin_trial(self, *args) -> None:
         pass
@@ -75,8 +78,11 @@ class BrowserDragInput:
         target = self._target
         if target is None:
             return -self.b * vx, -self.b * vy
+        if target[2] != self._consumed_t:
+            self._consumed_t = target[2]
+            self.latencies_s.append(time.monotonic() - target[2])
         if self.hx is None:
-            self.hx, self.hy = target
+            self.hx, self.hy = target[0], target[1]
         a = dt / (self.tau + dt)
         self.hx += a * (target[0] - self.hx)
         self.hy += a * (target[1] - self.hy)

@@ -78,6 +78,9 @@ def draw_population(n: int, seed: int) -> list[ParticipantTraits]:
     return people
 
 
+_GAUSS_BLOCK = 8192  # even: two normals per step
+
+
 class SimulatedParticipant:
     """Input source: computes F_h every loop step from the point's state."""
 
@@ -85,6 +88,10 @@ class SimulatedParticipant:
                  damping_n_s_per_m: float = 8.0):
         self.traits = traits
         self.rng = random.Random(seed)
+        self._np_rng = np.random.default_rng(self.rng.getrandbits(63))
+        self._gauss: list[float] = []
+        self._gauss_i = 0
+        self._noise_dt = self._noise_a = self._noise_s = None
         self.mass_kg = mass_kg
         self.damping = damping_n_s_per_m
         self.intent: OAPlanner | None = None
@@ -145,14 +152,22 @@ class SimulatedParticipant:
         return self._noisy(self.fx, self.fy, dt)
 
     def _noisy(self, fx: float, fy: float, dt: float):
+        """Add the signal-dependent, low-pass force noise (see the module docstring)."""
+        if dt != self._noise_dt:  # OU coefficients for this step length
+            self._noise_dt = dt
+            self._noise_a = math.exp(-dt / self.traits.noise_tau_s)
+            self._noise_s = math.sqrt(1.0 - self._noise_a ** 2)
+        i = self._gauss_i
+        if i >= len(self._gauss):  # unit normals drawn in blocks (cheaper than per step)
+            self._gauss = self._np_rng.standard_normal(_GAUSS_BLOCK).tolist()
+            i = 0
+        self._gauss_i = i + 2
+        a, s = self._noise_a, self._noise_s
+        self.noise_x = nx = a * self.noise_x + s * self._gauss[i]
+        self.noise_y = ny = a * self.noise_y + s * self._gauss[i + 1]
         tr = self.traits
-        a = math.exp(-dt / tr.noise_tau_s)
-        s = math.sqrt(1.0 - a * a)
-        gauss = self.rng.gauss
-        self.noise_x = a * self.noise_x + s * gauss(0.0, 1.0)
-        self.noise_y = a * self.noise_y + s * gauss(0.0, 1.0)
         sd = tr.noise_floor_n + tr.noise_signal_fraction * math.sqrt(fx * fx + fy * fy)
-        return fx + sd * self.noise_x, fy + sd * self.noise_y
+        return fx + sd * nx, fy + sd * ny
 
     # -- questionnaires -----------------------------------------------------------------
     def consent(self) -> bool:

@@ -146,15 +146,19 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("obstacle_by", _R, "m", "obstacle segment end b, y; null in trials without obstacle"),
         ("index_of_difficulty", _R, "bit", "Fitts' ID = log2(distance / width + 1) (Shannon)"),
         ("outcome", _T, "", "trial outcome: " + ", ".join(TRIAL_OUTCOMES)),
-        ("onset_s", _R, "s", "movement onset, s from target onset; null if no movement"),
+        ("onset_s", _R, "s", "movement onset (first sample faster than timing.onset_speed_m_per_s), "
+         "s from target onset; null if no movement"),
         ("target_entry_s", _R, "s", "first entry into the target, s from target onset; null if never"),
-        ("movement_time_s", _R, "s", "Fitts movement time MT = target_entry_s - onset_s; "
-         "null when the target was not reached"),
+        ("movement_time_s", _R, "s", "Fitts movement time MT: target onset to the start of the "
+         "successful dwell (the last entry before the dwell completed); null unless outcome is "
+         "success. Onset-based MT is movement_time_s - onset_s"),
         ("side_passed", _I, "-", "side the point passed the obstacle: +1 left, -1 right of the "
          "start-to-target direction; null if it did not pass"),
-        ("min_clearance_m", _R, "m", "smallest distance between the point and the obstacle "
-         "segment during reach and dwell; null without obstacle"),
-        ("missed_deadlines", _I, "-", "control-loop periods of this trial that finished late"),
+        ("min_clearance_m", _R, "m", "smallest distance between the point's centre and the obstacle "
+         "segment during reach and dwell (a collision when <= task.point_radius_m); null without "
+         "obstacle"),
+        ("missed_deadlines", _I, "-", "control-loop deadlines skipped during this trial (the loop "
+         "never catches up: each skipped period is counted here instead)"),
         ("n_samples", _I, "-", "number of rows of this trial in samples"),
         ("duration_s", _R, "s", "length of the trial record, s from target onset to its end"),
         ("started_at", _T, TIME, "wall-clock time of target onset"),

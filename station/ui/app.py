@@ -150,7 +150,7 @@ class StationApp:
                     continue
             if newest is not None and newest.t > getattr(self, "_handle_t", 0.0):
                 self._handle_t = newest.t
-                self.c.drag.set_handle(*newest.xy)
+                self.c.drag.set_handle(newest.xy[0], newest.xy[1], newest.t)
             self.server.flush()
             self.frames += 1
             delay = next_t - time.monotonic()
@@ -208,10 +208,11 @@ class StationApp:
             geometry = TaskGeometry((g.start_x, g.start_y), (g.target_x, g.target_y),
                                     0.5 * g.target_width_m, (g.obstacle_ax, g.obstacle_ay),
                                     (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
+            first = st.screen.screen != "task"  # a new block: the handle starts on the start dot
             if operator:
                 task.show(geometry)
             else:
-                st.screen.show_task(geometry)
+                st.screen.show_task(geometry, reset_handle=first)
             self._draw_plan_path(st, s.get("plan_path"))
         live = snap.tag is setup.tag and snap.phase in ("reach", "dwell")
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and

@@ -136,7 +136,8 @@ class ParticipantScreen:
             agree.on_click(press(True))
             decline.on_click(press(False))
 
-    def show_task(self, geometry: TaskGeometry, instructions: str = TASK_INSTRUCTIONS) -> None:
+    def show_task(self, geometry: TaskGeometry, instructions: str = TASK_INSTRUCTIONS,
+                  reset_handle: bool = True) -> None:
         """The task view for a new trial; the point and handle start on the start dot.
 
         Called again while the task is shown (the next trial), only the scene changes.
@@ -146,7 +147,7 @@ class ParticipantScreen:
                 self._replace("task")
                 self._markdown(instructions)
                 self._instructions = instructions
-            self.task.show(geometry)
+            self.task.show(geometry, reset_handle=reset_handle)
 
     def update_task(
         self,

@@ -199,8 +199,11 @@ class TaskView:
         """Show or hide the trial items (the dark screen stays as the backdrop)."""
         self._set_flag("items", self._items, visible)
 
-    def show(self, geometry: TaskGeometry) -> None:
-        """Lay out a new trial: start, target, obstacle; target and obstacle hidden."""
+    def show(self, geometry: TaskGeometry, reset_handle: bool = True) -> None:
+        """Lay out a new trial: start, target, obstacle; target and obstacle hidden.
+
+        ``reset_handle`` puts the handle on the start dot (the first trial of a block);
+        later trials leave it where the participant holds it."""
         s = SCENE_UNITS_PER_M
         with self._client.atomic():
             self._start.position = to_scene(geometry.start_xy, "start")
@@ -214,8 +217,9 @@ class TaskView:
             self._point.scale = geometry.point_radius_m * s / _BASE_RADIUS
             for key in ("point", "plan"):
                 self._shown.pop(key, None)
-            self.update(geometry.start_xy, False, False, None)
-            self.move_handle(geometry.start_xy)
+            if reset_handle:
+                self.update(geometry.start_xy, False, False, None)
+                self.move_handle(geometry.start_xy)
             self.set_visible(True)
         self._client.flush()
 

@@ -1,0 +1,188 @@
+"""Benchmarks of `station serve` with real browsers connected (headless Chromium).
+
+``serve_loop``: the 1 kHz loop's lateness while a session runs (simulated participant as
+input) with one operator and one participant page connected, in interleaved segments with
+the bare reference loop (same deadline scheme, no work) run in the same process while the
+same pages stay connected and the UI thread keeps refreshing them. Also the rate at which
+the participant page receives updates (websocket frames per second while the point moves)
+and the server-side drag-to-force latency (drag event arrival -> first loop step whose
+force uses it) while Playwright drags on the participant page in a browser-input session.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def row(benchmark, value, unit, target="", note=""):
+    return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
+
+
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--enable-unsafe-swiftshader"]
+
+
+def _wait(pred, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def _login(page, token):
+    button = page.get_by_role("button", name="Log in as operator")
+    if not button.is_visible():
+        page.get_by_text("Operator", exact=True).click()
+    field = page.get_by_role("textbox").last
+    field.fill(token)
+    field.press("Tab")
+    button.click()
+    page.get_by_role("button", name="Create session").wait_for(state="visible", timeout=20000)
+
+
+def serve_loop(quick: bool) -> list[dict]:
+    from playwright.sync_api import sync_playwright
+
+    from station.loop.runner import bare_runner
+    from station.protocol.load import load_protocol
+    from station.session.live import StationController
+    from station.store.db import Store
+    from station.ui.app import StationApp
+
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        raise RuntimeError("chromium is not installed (bash .ci/install_browser.sh)")
+    segment_s, n_pairs = (3.0, 2) if quick else (10.0, 3)
+    tmp = tempfile.TemporaryDirectory()
+    db = Path(tmp.name) / "bench.db"
+    store = Store.open(db)
+    hrc = load_protocol("hrc_obstacle")
+    c = StationController(store, hrc, protocols={"hrc_obstacle": hrc})
+    c.start()
+    app = StationApp(c, db, port=18_900)
+    app.start()
+    rows = []
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=ARGS)
+            pages = []
+            frames = [0]
+            for role in ("operator", "participant"):
+                ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+                page = ctx.new_page()
+                if role == "participant":
+                    page.on("websocket", lambda ws: ws.on(
+                        "framereceived", lambda _p: frames.__setitem__(0, frames[0] + 1)))
+                page.goto(app.url)
+                page.get_by_text("Connected", exact=True).first.wait_for(timeout=20000)
+                pages.append(page)
+            operator, participant = pages
+            _login(operator, app.token)
+            c.post("create", code="BENCH-1", protocol="hrc_obstacle", input_source="simulated",
+                   seed=5)
+            c.post("consent", agreed=True)
+            c.post("start_block")
+            _wait(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
+            time.sleep(1.0)
+            loaded, bare, rates = [], [], []
+
+            def segment_loaded():
+                loop = c.loop
+                loop.runner.stats.reset()
+                f0, t0 = frames[0], time.monotonic()
+                _pump(participant, segment_s)
+                rates.append((frames[0] - f0) / (time.monotonic() - t0))
+                loaded.append(loop.runner.stats.summary())
+
+            def segment_bare():
+                loop = c.loop
+                loop.stop()  # the station's loop rests; pages and UI thread stay live
+                runner = bare_runner(1000.0)
+                runner.start()
+                _pump(participant, segment_s)
+                bare.append(runner.stop().summary())
+                loop.start()
+
+            for _ in range(n_pairs):
+                segment_loaded()
+                segment_bare()
+            rows += _lateness_rows(loaded, bare, segment_s)
+            rows.append(row("serve_update_rate", float(np.median(rates)), "frames/s", ">= 60",
+                            "websocket frames received by the participant page while the "
+                            f"point moves (median of {len(rates)} segments of {segment_s:.0f} s)"))
+            # drag-to-force latency in a browser-input session
+            c.post("abort", reason="benchmark")
+            c.post("create", code="BENCH-2", protocol="hrc_obstacle", input_source="browser",
+                   seed=6)
+            c.post("consent", agreed=True)
+            c.post("start_block")
+            _wait(lambda: c.engine.status == "running" and c.drag is not None, 20, "block 2")
+            participant.get_by_text("Reach the red target").wait_for(timeout=20000)
+            drag = c.drag
+            drag.latencies_s.clear()
+            box = participant.viewport_size
+            cx, cy = box["width"] * 0.33, box["height"] * 0.8
+            participant.mouse.move(cx, cy)
+            participant.mouse.down()
+            end = time.monotonic() + (3.0 if quick else 8.0)
+            k = 0
+            while time.monotonic() < end:
+                k += 1
+                participant.mouse.move(cx + 40 * np.sin(k / 10), cy - 3 * (k % 60), steps=1)
+                time.sleep(0.01)
+            participant.mouse.up()
+            lat = np.array(drag.latencies_s) * 1000
+            if len(lat):
+                rows.append(row("drag_to_force_latency_p50", float(np.median(lat)), "ms", "",
+                                f"server side: drag event arrival -> loop force; n={len(lat)}, "
+                                f"p99 {np.percentile(lat, 99):.1f} ms (UI thread polls at 60 Hz)"))
+            else:
+                rows.append(row("drag_to_force_latency_p50", "n/a", "ms", "",
+                                "no drag events reached the server"))
+            browser.close()
+    finally:
+        c.stop()
+        app.stop()
+        store.close()
+        tmp.cleanup()
+    return rows
+
+
+def _pump(page, seconds):
+    """Keep Playwright's event loop turning (frame counting) for ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        page.wait_for_timeout(100)
+
+
+def _lateness_rows(loaded, bare, segment_s):
+    def agg(stats, key):
+        return float(np.median([s[key] for s in stats]))
+
+    out = []
+    for key, unit in (("p50_ms", "ms"), ("p99_ms", "ms"), ("max_ms", "ms")):
+        out.append(row(f"serve_loop_{key[:-3]}", agg(loaded, key), unit, "",
+                       f"bare loop: {agg(bare, key):.3f} ms"))
+    lp99, bp99 = agg(loaded, "p99_ms"), agg(bare, "p99_ms")
+    lmiss, bmiss = agg(loaded, "miss_rate"), agg(bare, "miss_rate")
+    out.append(row("serve_loop_miss_rate", 100 * lmiss, "%", "",
+                   f"bare loop: {100 * bmiss:.3f} %"))
+    out.append(row("serve_loop_p99_ratio", lp99 / bp99 if bp99 else float("inf"), "x bare",
+                   "<= 1.5", f"{len(loaded)} + {len(bare)} interleaved segments of {segment_s:.0f} s, "
+                   "1 operator + 1 participant page"))
+    ratio = (lmiss / bmiss) if bmiss else (1.0 if lmiss == 0 else float("inf"))
+    out.append(row("serve_loop_miss_ratio", ratio, "x bare", "<= 1.5",
+                   "missed-deadline rate, loaded / bare"))
+    return out
+
+
+BENCHMARKS = {"serve_loop": serve_loop}
