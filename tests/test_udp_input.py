@@ -1,0 +1,366 @@
+"""UDP device input on real sockets (127.0.0.1, ephemeral ports)."""
+
+import importlib.util
+import math
+import os
+import struct
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from station.loop import udp_input as ui
+from station.loop.core import StationCore, TrialSetup
+from station.model.geometry import make_geometry
+from station.model.plant import PointMass
+from station.model.trial import TrialRules
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _client_module():
+    spec = importlib.util.spec_from_file_location(
+        "udp_device_client", ROOT / "examples" / "udp_device_client.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+client = _client_module()
+
+
+def wait_for(cond, timeout=2.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.001)
+    return cond()
+
+
+def sleep_until(deadline):
+    while True:
+        now = time.perf_counter()
+        if now >= deadline:
+            return
+        time.sleep(deadline - now - 0.0015 if deadline - now > 0.002 else 0)
+
+
+class FakeClock:
+    def __init__(self, t=100.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def sender(port, seconds, fx, fy, rate_hz=1000.0, stop=None):
+    """Send a constant force at rate_hz for `seconds` (thread target)."""
+    with client.DeviceClient(port=port) as dev:
+        t0 = time.perf_counter()
+        for k in range(int(seconds * rate_hz)):
+            if stop is not None and stop.is_set():
+                return
+            sleep_until(t0 + k / rate_hz)
+            dev.send(fx, fy)
+
+
+def test_formats_of_the_example_client_match_the_station():
+    assert client.PACKET.format == ui.PACKET.format and client.PACKET.size == 36
+    assert client.REPLY.format == ui.REPLY.format and client.REPLY.size == 160
+    assert (client.MAGIC, client.REPLY_MAGIC, client.VERSION) == (ui.MAGIC, ui.REPLY_MAGIC,
+                                                                  ui.VERSION)
+    assert client.pack_packet(7, 1.5, 2.0, -3.0) == ui.pack_packet(1, 0, 7, 1.5, 2.0, -3.0)
+    assert list(ui.PHASE_CODES) == list(client.PHASES)
+    doc = (ROOT / "station" / "loop" / "UDP_PROTOCOL.md").read_text()
+    assert ui.PACKET.format in doc and ui.REPLY.format in doc
+
+
+def test_constant_force_at_1_khz_drives_the_core_in_real_time():
+    F, B = 4.0, 8.0
+    inp = ui.UdpForceInput(port=0, stale_after_s=0.2)  # tolerant of a stalled test thread
+    try:
+        plant = PointMass(2.0, B)
+        core = StationCore(plant, 1e-3, [inp])
+        th = threading.Thread(target=sender, args=(inp.port, 1.4, F, 0.0))
+        th.start()
+        assert wait_for(lambda: inp.status()["received"] > 0)
+        replies = 0
+        t0 = time.perf_counter()
+        for k in range(1200):  # 1.2 s of 1 kHz steps in real time
+            sleep_until(t0 + k * 1e-3)
+            core.step()
+            replies += inp.publish_core(core)
+        vx = plant.vx
+        status = inp.status()
+        th.join()
+    finally:
+        inp.close()
+    # M dv/dt = F - B v: v -> F/B with time constant M/B = 0.25 s (1 - e^-4.8 = 99 %)
+    assert 0.93 * F / B < vx < 1.01 * F / B
+    assert abs(plant.vy) < 1e-12 and plant.x > 0.3
+    assert status["received"] > 1000 and status["malformed"] == 0
+    assert 500 < status["packet_rate_hz"] < 1500
+    assert 0 < replies <= status["received"]
+
+
+def garbage_packets():
+    good = ui.pack_packet(ui.KIND_FORCE, 0, 50, 1.0, 1.0, 1.0)
+    return [
+        os.urandom(36),  # random bytes of the right size
+        os.urandom(7),
+        b"",
+        good[:20],  # truncated
+        good + b"\x00",  # one byte too long
+        b"\xff" * 60_000,  # huge
+        b"XXXX" + good[4:],  # wrong magic
+        good[:4] + bytes([2]) + good[5:],  # wrong version
+        ui.PACKET.pack(ui.MAGIC, 1, 3, 0, 51, 1.0, 1.0, 1.0),  # unknown kind
+        ui.PACKET.pack(ui.MAGIC, 1, 1, 2, 52, 1.0, 1.0, 1.0),  # slot 2
+        ui.pack_packet(1, 0, 53, 1.0, math.nan, 0.0),  # NaN force
+        ui.pack_packet(1, 0, 54, 1.0, 0.0, math.inf),  # inf force
+        ui.pack_packet(1, 0, 55, math.nan, 0.0, 0.0),  # NaN timestamp
+        ui.pack_packet(1, 0, 56, 1.0, 150.0, 150.0),  # |F| = 212 N > 200 N
+        ui.pack_packet(2, 0, 57, 1.0, 3.0, 0.0),  # handle 3 m away
+    ]
+
+
+def test_garbage_is_counted_as_malformed_and_does_not_change_the_force():
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0)
+    try:
+        with client.DeviceClient(port=inp.port) as dev:
+            dev.send(2.0, -1.0)
+            assert wait_for(lambda: inp.status()["received"] == 1)
+            bad = garbage_packets()
+            for data in bad:
+                dev.send_raw(data)
+            assert wait_for(lambda: inp.status()["malformed"] == len(bad))
+            time.sleep(0.05)
+            st = inp.status()
+            assert st["malformed"] == len(bad) and st["received"] == 1 and st["last_seq"] == 0
+            assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (2.0, -1.0)
+            assert inp.link.alive
+            dev.send(0.5, 0.25)  # still listening
+            assert wait_for(lambda: inp.status()["received"] == 2)
+            assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (0.5, 0.25)
+    finally:
+        inp.close()
+    assert not inp.link.alive
+
+
+def test_stale_stream_sets_the_force_to_zero_within_the_timeout():
+    stale_after = 0.05
+    inp = ui.UdpForceInput(port=0, stale_after_s=stale_after)
+    try:
+        with client.DeviceClient(port=inp.port) as dev:
+            for _ in range(20):
+                dev.send(5.0, 0.0)
+                time.sleep(0.001)
+            assert wait_for(lambda: inp.status()["received"] == 20)
+            arrived = inp._s.latest[5]  # the station's receive time of the last packet
+            calls = []  # (clock before, clock after, force) relative to the arrival
+            while not calls or calls[-1][2] != (0.0, 0.0):
+                before = time.monotonic() - arrived
+                f = inp.force(0, 1e-3, "idle", 0, 0, 0, 0)
+                calls.append((before, time.monotonic() - arrived, f))
+                assert before < 2.0
+                time.sleep(0.0005)
+            assert inp.stale and inp.status()["stale"]
+            assert inp.status()["last_packet_age_s"] >= stale_after
+    finally:
+        inp.close()
+    # the stream held its force until stale_after and was zero from then on: each call
+    # saw the clock somewhere in [before, after]
+    for before, after, f in calls:
+        if f == (5.0, 0.0):
+            assert before <= stale_after
+        else:
+            assert f == (0.0, 0.0) and after >= stale_after
+    if len(calls) > 1:  # the observer was on time: the switch falls inside a short bracket
+        last_live, first_zero = calls[-2], calls[-1]
+        assert last_live[0] <= stale_after <= first_zero[1]
+
+
+def test_stale_threshold_with_a_fake_clock_and_resync_after_a_device_restart():
+    clock = FakeClock()
+    inp = ui.UdpForceInput(port=0, stale_after_s=0.05, clock=clock)
+    try:
+        with client.DeviceClient(port=inp.port) as dev:
+            dev.seq = 1000
+            dev.send(1.0, 2.0)
+            assert wait_for(lambda: inp.status()["received"] == 1)
+            clock.t += 0.05
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (1.0, 2.0)
+            clock.t += 0.0011
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, 0.0) and inp.stale
+            dev.seq = 0  # the device restarted: after a stale period any sequence counts
+            dev.send(3.0, 0.0)
+            assert wait_for(lambda: inp.status()["received"] == 2)
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (3.0, 0.0) and not inp.stale
+    finally:
+        inp.close()
+
+
+def test_sequence_wrap_and_out_of_order_packets():
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0)
+    try:
+        with client.DeviceClient(port=inp.port) as dev:
+            dev.seq = 2**32 - 2
+            for f in (1.0, 2.0, 3.0, 4.0):  # seq 2^32-2, 2^32-1, 0, 1
+                dev.send(f, 0.0)
+            assert wait_for(lambda: inp.status()["received"] == 4)
+            assert inp.status()["last_seq"] == 1
+            dev.send_raw(client.pack_packet(2**32 - 1, 0.0, 9.0, 0.0))  # late duplicate
+            dev.send_raw(client.pack_packet(1, 0.0, 9.0, 0.0))  # duplicate
+            assert wait_for(lambda: inp.status()["out_of_order"] == 2)
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (4.0, 0.0)
+            assert inp.status()["malformed"] == 0
+    finally:
+        inp.close()
+    assert ui.seq_newer(0, 2**32 - 1) and not ui.seq_newer(2**32 - 1, 0)
+    assert not ui.seq_newer(5, 5) and ui.seq_newer(2**31 - 1, 0) and not ui.seq_newer(2**31, 0)
+
+
+def test_position_device_couples_through_a_spring_damper():
+    clock = FakeClock()
+    k, b = 300.0, 10.0
+    inp = ui.UdpForceInput(port=0, stale_after_s=1.0, k_n_per_m=k, b_n_s_per_m=b, clock=clock)
+    try:
+        with client.DeviceClient(port=inp.port, kind=client.KIND_POSITION) as dev:
+            dev.send(0.10, 0.00, device_time_s=1.000)
+            dev.send(0.11, 0.02, device_time_s=1.010)  # handle velocity (1, 2) m/s
+            assert wait_for(lambda: inp.status()["received"] == 2)
+            fx, fy = inp.force(0, 1e-3, "idle", 0.01, 0.0, 0.5, 0.0)
+            assert fx == pytest.approx(k * (0.11 - 0.01) + b * (1.0 - 0.5))
+            assert fy == pytest.approx(k * 0.02 + b * 2.0)
+            assert inp.status()["kind"] == "position"
+            dev.send(1.9, 0.0, device_time_s=1.020)  # far away: the force is clipped
+            assert wait_for(lambda: inp.status()["received"] == 3)
+            f = inp.force(0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
+            assert math.hypot(*f) == pytest.approx(200.0)
+    finally:
+        inp.close()
+
+
+def test_two_slots_share_one_port():
+    link = ui.UdpDeviceLink(port=0, stale_after_s=10.0)
+    a = ui.UdpForceInput(slot=0, link=link, stale_after_s=10.0)
+    b = ui.UdpForceInput(slot=1, link=link, stale_after_s=10.0)
+    try:
+        with client.DeviceClient(port=link.port, slot=0) as d0, \
+                client.DeviceClient(port=link.port, slot=1) as d1:
+            d0.send(1.0, 0.0)
+            d1.send(0.0, -2.0)
+            assert wait_for(lambda: a.status()["received"] == 1 and b.status()["received"] == 1)
+            assert a.force(0, 1e-3, "idle", 0, 0, 0, 0) == (1.0, 0.0)
+            assert b.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, -2.0)
+            plant = PointMass(2.0, 8.0)
+            core = StationCore(plant, 1e-3, [a, b])
+            core.step()
+            assert core.last_fh == (1.0, -2.0)
+            assert a.publish_core(core) and b.publish_core(core)
+            r0, r1 = d0.wait_reply(), d1.wait_reply()
+            assert r0["slot"] == 0 and r0["fhx"] == 1.0 and r1["slot"] == 1 and r1["fhy"] == -2.0
+            a.close()  # does not own the link
+            assert link.alive
+    finally:
+        link.close()
+
+
+def test_state_reply_fields_and_at_most_one_reply_per_packet():
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0)
+    try:
+        g = make_geometry(0.15, 0.02, start_xy=(0.0, -0.12))
+        plant = PointMass(2.0, 8.0)
+        plant.place(0.0, -0.12)
+        core = StationCore(plant, 1e-3, [inp])
+        core.arm(TrialSetup(g, TrialRules(), hold_at_start_s=0.001))
+        with client.DeviceClient(port=inp.port) as dev:
+            assert not inp.publish_core(core)  # nothing received yet: no reply
+            dev.send(0.0, 0.0, device_time_s=12.5)
+            assert wait_for(lambda: inp.reply_due)
+            for _ in range(3):
+                core.step()
+            assert core.phase == "reach"
+            assert inp.publish_core(core)
+            assert not inp.publish_core(core)  # one reply per packet
+            r = dev.wait_reply()
+            assert r["phase"] == "reach" and r["last_seq"] == 0 and r["slot"] == 0
+            assert r["echo_device_time_s"] == 12.5
+            assert (r["target_x"], r["target_y"], r["target_width"]) == (g.target_x, g.target_y,
+                                                                         0.02)
+            assert r["target_shown"] and r["obstacle_live"] and not r["stale"]
+            assert (r["obstacle_ax"], r["obstacle_by"]) == (g.obstacle_ax, g.obstacle_by)
+            assert r["x"] == plant.x and r["vy"] == plant.vy and r["malformed"] == 0
+            assert abs(r["station_time_s"] - time.monotonic()) < 1.0
+            assert dev.poll() == []
+            # idle: no target, NaN fields
+            inp.publish_state(ui.StationState(phase="idle"))  # not due: nothing sent
+            dev.send(0.0, 0.0)
+            assert wait_for(lambda: inp.reply_due)
+            assert inp.publish_state(ui.StationState(phase="idle", x=0.5))
+            r = dev.wait_reply()
+            assert r["phase"] == "idle" and math.isnan(r["target_x"]) and r["x"] == 0.5
+    finally:
+        inp.close()
+
+
+def test_example_client_run_against_a_consuming_loop():
+    inp = ui.UdpForceInput(port=0)
+    stop = threading.Event()
+    plant = PointMass(2.0, 8.0)
+    core = StationCore(plant, 1e-3, [inp])
+
+    def loop():
+        t0 = time.perf_counter()
+        k = 0
+        while not stop.is_set():
+            sleep_until(t0 + k * 1e-3)
+            core.step()
+            inp.publish_core(core)
+            k += 1
+
+    th = threading.Thread(target=loop)
+    th.start()
+    try:
+        summary = client.run("127.0.0.1", inp.port, 500.0, 0.4, client.force_profile("sine",
+                             0.0, 0.0, 2.0, 2.0))
+    finally:
+        stop.set()
+        th.join()
+        inp.close()
+    assert summary["sent"] == 200
+    assert 100 < summary["replies"] <= 200  # at most one per packet
+    assert summary["rtt_ms_median"] is not None and summary["rtt_ms_median"] < 50
+    assert summary["last_state"]["phase"] == "idle"
+
+
+def test_example_client_cli_json(capsys):
+    inp = ui.UdpForceInput(port=0)
+    try:
+        assert client.main(["--port", str(inp.port), "--rate", "200", "--duration", "0.1",
+                            "--fx", "1.5", "--json"]) == 0
+        assert wait_for(lambda: inp.status()["received"] == 20)
+    finally:
+        inp.close()
+    assert '"sent": 20' in capsys.readouterr().out
+    assert client.main(["--port", "1", "--rate", "0"]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_bad_configuration():
+    with pytest.raises(ValueError):
+        ui.UdpForceInput(port=0, slot=2)
+    with pytest.raises(ValueError):
+        ui.UdpDeviceLink(port=0, stale_after_s=0.0)
+    with pytest.raises(ValueError):
+        ui.UdpForceInput(port=0, k_n_per_m=-1.0)
+    taken = ui.UdpDeviceLink(port=0)
+    try:
+        with pytest.raises(OSError):
+            ui.UdpDeviceLink(port=taken.port)
+    finally:
+        taken.close()
+    with pytest.raises(struct.error):
+        ui.pack_packet(1, 70000, 0, 0.0, 0.0, 0.0)  # slot does not fit uint16
