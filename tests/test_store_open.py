@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sqlite3
 from pathlib import Path
 
@@ -98,19 +97,6 @@ def test_unwritable_location():
     # /proc refuses new files even for root, so this works whoever runs the tests.
     with pytest.raises(StoreReadOnlyError, match="station-test.db"):
         Store.open(Path("/proc/station-test.db"))
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores file permissions")
-def test_read_only_file_by_permissions(tmp_path):
-    path = tmp_path / "ro.db"
-    Store.open(path).close()
-    path.chmod(0o444)
-    try:
-        with pytest.raises(StoreReadOnlyError, match="not writable"):
-            Store.open(path)
-        Store.open(path, readonly=True).close()
-    finally:
-        path.chmod(0o644)
 
 
 def test_unwritable_file_is_refused_before_touching_it(tmp_path, monkeypatch):

@@ -95,9 +95,18 @@ class _Batch:
         self.dt = dt
         self.stride = max(1, int(round(stride_s / dt)))
         self.radius = point_radius_m
-        # longest window first (see simulate)
-        trials = sorted(trials, key=lambda tr: tr.end_s - tr.onset_s, reverse=True)
-        g = [tr.geom for tr in trials]
+        # The noise-free model's path depends only on the geometry (and the obstacle flag):
+        # trials of one condition share one simulated path, compared with each trial's data
+        # in time since its own onset. Unique paths are ordered longest window first.
+        n_obs_t = [int((tr.end_s - tr.onset_s) / (self.stride * dt)) + 1 for tr in trials]
+        groups: dict = {}
+        for j, tr in enumerate(trials):
+            key = (tr.geom, tr.obstacle)
+            groups[key] = max(groups.get(key, 0), n_obs_t[j])
+        keys = sorted(groups, key=lambda k: groups[k], reverse=True)
+        slot = {k: i for i, k in enumerate(keys)}
+        self.unique_of_trial = np.array([slot[(tr.geom, tr.obstacle)] for tr in trials])
+        g = [k[0] for k in keys]
         self.sx = np.array([q.start_x for q in g])
         self.sy = np.array([q.start_y for q in g])
         self.gx = np.array([q.target_x for q in g])
@@ -108,23 +117,22 @@ class _Batch:
         self.by = np.array([q.obstacle_by for q in g])
         L = np.hypot(self.bx - self.ax, self.by - self.ay)
         self.ux, self.uy = (self.bx - self.ax) / L, (self.by - self.ay) / L
-        self.obst = np.array([tr.obstacle for tr in trials])
+        self.obst = np.array([k[1] for k in keys])
         self.ID = np.array([q.index_of_difficulty for q in g])
         self.o = np.array([q.obstacle_distance_m for q in g])
-        # observation grid: model time k*stride*dt after onset, up to end_s
-        n_obs = [int((tr.end_s - tr.onset_s) / (self.stride * dt)) + 1 for tr in trials]
-        self.n_obs_max = max(n_obs)
+        # observation grid per trial: model time k*stride*dt after onset, up to end_s
+        self.n_obs_max = max(n_obs_t)
         self.mask = np.zeros((self.n_obs_max, len(trials)), bool)
         self.ox = np.zeros((self.n_obs_max, len(trials)))
         self.oy = np.zeros((self.n_obs_max, len(trials)))
         for j, tr in enumerate(trials):
-            tq = tr.onset_s + np.arange(n_obs[j]) * self.stride * dt
-            self.ox[: n_obs[j], j] = np.interp(tq, tr.t, tr.x)
-            self.oy[: n_obs[j], j] = np.interp(tq, tr.t, tr.y)
-            self.mask[: n_obs[j], j] = True
+            tq = tr.onset_s + np.arange(n_obs_t[j]) * self.stride * dt
+            self.ox[: n_obs_t[j], j] = np.interp(tq, tr.t, tr.x)
+            self.oy[: n_obs_t[j], j] = np.interp(tq, tr.t, tr.y)
+            self.mask[: n_obs_t[j], j] = True
         self.n_steps = (self.n_obs_max - 1) * self.stride
-        # active[step]: how many trials (longest first) still need this step
-        need = np.array(n_obs) - 1
+        # active[step]: how many unique paths (longest first) still need this step
+        need = np.array([groups[k] for k in keys]) - 1
         self.active = np.array([int(np.sum(need * self.stride >= k))
                                 for k in range(self.n_steps + 1)])
 
@@ -193,8 +201,9 @@ class _Batch:
 
     def residuals(self, out_x, out_y):
         """Residuals model - data per parameter set, x then y: (P, 2 n_valid)."""
-        rx = _per_set(out_x - self.ox[:, None, :], self.mask)
-        ry = _per_set(out_y - self.oy[:, None, :], self.mask)
+        u = self.unique_of_trial
+        rx = _per_set(out_x[:, :, u] - self.ox[:, None, :], self.mask)
+        ry = _per_set(out_y[:, :, u] - self.oy[:, None, :], self.mask)
         return np.concatenate([rx, ry], axis=1), int(self.mask.sum())
 
 
@@ -322,7 +331,7 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
     max_nfev = max(3, max_evaluations // (len(th0) + 1))
     sol = least_squares(lambda t: evaluate(t)[0], th0, jac=lambda t: evaluate(t)[1],
                         bounds=(pm.lo, pm.hi), method="trf", x_scale=span,
-                        max_nfev=max_nfev, xtol=1e-6, ftol=1e-8)
+                        max_nfev=max_nfev, xtol=1e-4, ftol=1e-5)
     params = pm.to_params(sol.x)
     rmse = float(np.sqrt(np.mean(sol.fun ** 2)))
     return FitResult(

@@ -80,24 +80,69 @@ def run_session(engine: SessionEngine, traits, on_trial=None) -> None:
             engine.accept_fit(fit_id, True)
             continue
         block = engine.start_block()
-        for planned in engine.pending_trials(block):
-            setup = engine.trial_setup(planned)
-            sp = SimulatedParticipant(traits, seed=(engine.seed * 1000 + planned.block_ordinal)
-                                      * 100_000 + planned.ordinal,
-                                      mass_kg=p.plant.mass_kg,
-                                      damping_n_s_per_m=p.plant.damping_n_s_per_m)
-            plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
-            plant.place(setup.geom.start_x, setup.geom.start_y)
-            core = StationCore(plant, dt, [sp], record_every=stride)
-            core.arm(setup)
-            started_at = engine.store.now()
-            step = core.step
-            while (done := step()) is None:
-                pass
-            engine.record_trial(planned, done, started_at)
-            if on_trial is not None:
-                on_trial(done)
+        setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
+        with _TrialWriter(engine) as writer:
+            for planned, setup in setups:
+                sp = SimulatedParticipant(traits, seed=(engine.seed * 1000 + planned.block_ordinal)
+                                          * 100_000 + planned.ordinal,
+                                          mass_kg=p.plant.mass_kg,
+                                          damping_n_s_per_m=p.plant.damping_n_s_per_m)
+                plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
+                plant.place(setup.geom.start_x, setup.geom.start_y)
+                core = StationCore(plant, dt, [sp], record_every=stride)
+                core.arm(setup)
+                started_at = engine.store.now()
+                step = core.step
+                while (done := step()) is None:
+                    pass
+                writer.put(planned, done, started_at)
+                if on_trial is not None:
+                    on_trial(done)
         engine.finish_block()
+
+
+class _TrialWriter:
+    """Stores finished trials on a second thread while the next ones are simulated.
+
+    SQLite releases the GIL while it writes, so storage overlaps the simulation on a
+    second core. Trials are written in order, each in its own transaction; leaving the
+    ``with`` block waits for all of them and re-raises a storage error.
+    """
+
+    def __init__(self, engine: SessionEngine):
+        import queue
+        import threading
+
+        self.engine = engine
+        self.queue: queue.Queue = queue.Queue(maxsize=64)
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="trial-writer", daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def put(self, planned, done, started_at) -> None:
+        if self.error is not None:
+            raise self.error
+        self.queue.put((planned, done, started_at))
+
+    def _run(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            if self.error is None:
+                try:
+                    self.engine.record_trial(*item)
+                except BaseException as err:  # handed to the simulating thread
+                    self.error = err
+
+    def __exit__(self, *exc) -> None:
+        self.queue.put(None)
+        self.thread.join()
+        if self.error is not None and exc[0] is None:
+            raise self.error
 
 
 def simulate_command(args) -> int:
