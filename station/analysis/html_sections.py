@@ -1,0 +1,169 @@
+"""The sections of ``report.html``, in order, built from :class:`Results` (escaped HTML)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from station.analysis import html as h
+from station.analysis.figures import KIND_LABEL
+from station.analysis.metrics import TLX_ABBREV, kind_order
+from station.analysis.quality import short_station
+from station.analysis.results import Results
+from station.store.schema import TLX_SCALES
+
+DEFINITIONS = (
+    "Definitions. ID = log2(D/W + 1) [bit] (Shannon); MT [s] = target onset to the start of "
+    "the successful dwell (station.model.fitts); IP = ID/MT [bit/s] per successful trial, "
+    "averaged per participant and block type; the spread is the SD over participants (n - 1). "
+    "Collisions k/n: k collision trials of the n trials that ended in success, collision or "
+    "timeout (aborted trials are repeated and not counted). NASA-TLX: weight w_i = times scale "
+    "i was chosen in the 15 pairwise comparisons; weighted = sum(w_i r_i)/15, raw = mean of "
+    "the six ratings (0..100; performance 0 = good, not reversed)."
+)
+
+
+def _label(kind: str) -> str:
+    return KIND_LABEL[kind].replace("\n", " ")
+
+
+def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
+             notes: Mapping[str, str], tables: Mapping[str, str]) -> list[str]:
+    return [*_intro(r, dbs), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
+            *_collisions(r, figs, notes, tables), *_tlx(r, figs, notes, tables),
+            *_regression(r, figs, notes, tables), *_paths(r, figs, notes),
+            *_fits_quality(r, tables)]
+
+
+def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    src = [{"database": str(s.path), "station": short_station(s.station_id),
+            "sessions used": s.sessions, "sessions already taken from another file": s.duplicates}
+           for s in r.pooled.sources]
+    syn = r.synthetic_label
+    n = h.count
+    parts = [h.para(f"Generated {now} from {n(len(dbs), 'database file')}, opened read-only. "
+                    f"{n(len(r.pooled.units), 'participant')}, "
+                    f"{n(len(r.pooled.sessions), 'session')}, {n(len(r.pooled.trials), 'trial')}."),
+             h.table(src, "Databases pooled")]
+    if syn:
+        parts.append(h.para(f"{syn}: these results come from station simulate's virtual "
+                            "participants, not from people; they test the pipeline, they are "
+                            "not evidence about human-robot collaboration."))
+    return parts + [h.para(DEFINITIONS)]
+
+
+def _missing(r: Results) -> list[str]:
+    if not r.notes:
+        return [h.heading("What is missing"),
+                h.para("Nothing: every session is completed and every NASA-TLX is present.")]
+    return [h.heading("What is missing"), h.bullets(r.notes, "notes")]
+
+
+def _checks(r: Results) -> list[str]:
+    return [h.heading("The paper's directional findings, checked on this data"),
+            h.checks(r.checks),
+            h.para("(a) compares the mean over participants per robot block type with the "
+                   "individual block; (b) compares pooled collision rates k/n; (c) compares the "
+                   "collision counts per obstacle distance, all block types pooled.")]
+
+
+def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
+    cols = kind_order(r[col_key] for r in rows)
+    out: dict[str, dict] = {}
+    for x in rows:
+        out.setdefault(x[row_key], {row_key: x[row_key]})[_label(x[col_key])] = cell(x)
+    return [{row_key: v[row_key], **{_label(c): v.get(_label(c), "-") for c in cols}}
+            for v in out.values()]
+
+
+def _ip(r, figs, notes, tables) -> list[str]:
+    summary = [{"block type": _label(x["kind"]), "mean IP [bit/s]": x["ip_mean_bit_per_s"],
+                "SD [bit/s]": x["ip_sd_bit_per_s"], "n participants": x["n_units"],
+                "n trials": x["n_trials"]} for x in r.ip_summary]
+    per = _pivot([dict(x, participant=x["unit"]) for x in r.ip_rows], "participant", "kind",
+                 lambda x: f"{x['ip_bit_per_s']:.3f} ({x['n_trials']})")
+    return [h.heading("1. Fitts' index of performance"),
+            h.figure(figs["ip"], "IP per block type: bars mean ± SD over participants, lines "
+                     f"one per participant. {notes['ip']}"),
+            h.table(summary, "IP per block type", tables["ip_summary"]),
+            h.table(per, "IP per participant [bit/s] (n successful trials)", tables["ip"])]
+
+
+def _collisions(r, figs, notes, tables) -> list[str]:
+    layout = [dict(x, block=_label(x["block"])) for x in r.collision_layout]
+    dist = [{"block type": _label(x["kind"]), "obstacle distance [cm]": 100 * x["obstacle_distance_m"],
+             "collisions": x["collisions"], "trials": x["trials"]} for x in r.collisions_by_distance]
+    return [h.heading("2. Collisions"),
+            h.table(layout, "Collisions per participant and block (k/n; the paper's Table 1)",
+                    tables["collisions"]),
+            h.table(dist, "Collisions by obstacle distance o = D/2", tables["collisions_by_distance"],
+                    digits=1),
+            h.figure(figs["collisions"], f"Collisions by obstacle distance. {notes['collisions']}")]
+
+
+def _tlx(r, figs, notes, tables) -> list[str]:
+    measures = [*TLX_SCALES, "weighted", "raw"]
+    names = {**{s: f"{TLX_ABBREV[s]} ({s})" for s in TLX_SCALES},
+             "weighted": "total (weighted)", "raw": "raw TLX"}
+    cell = {(x["kind"], x["measure"]): x for x in r.tlx_summary}
+    kinds = kind_order(x["kind"] for x in r.tlx_summary)
+    summary = [{"measure": names[m], **{_label(k): _msd(cell[(k, m)]) for k in kinds}}
+               for m in measures]
+    forms = [{"rater": x["rater"], "block type": _label(x["kind"]),
+              **{TLX_ABBREV[s]: x[s] for s in TLX_SCALES},
+              "weights (MD..FR)": "-" if x["w_mental"] is None else
+              " ".join(str(x[f"w_{s}"]) for s in TLX_SCALES),
+              "raw": x["raw"], "weighted (recomputed)": x["weighted"],
+              "weighted (stored)": x["weighted_stored"], "mismatch": x["mismatch"]}
+             for x in r.tlx_rows]
+    n_bad = sum(1 for x in r.tlx_rows if x["mismatch"])
+    return [h.heading("3. NASA-TLX"),
+            h.figure(figs["tlx"], f"NASA-TLX per scale and block type with the weighted total "
+                     f"and the raw TLX beside it. {notes['tlx']}"),
+            h.table(summary, "NASA-TLX per block type: mean ± SD (n forms)", tables["tlx_summary"]),
+            h.figure(figs["tlx_units"], f"Weighted NASA-TLX per participant. {notes['tlx_units']}"),
+            h.para(f"Stored scores checked against sum(w r)/15 and the mean recomputed from the "
+                   f"stored ratings and pair choices: {n_bad} of {len(r.tlx_rows)} forms differ."),
+            h.table(forms, "NASA-TLX per form", tables["tlx"], highlight="mismatch", digits=2)]
+
+
+def _msd(x: Mapping) -> str:
+    if x["n"] == 0:
+        return "-"
+    sd = "-" if x["sd"] != x["sd"] else f"{x['sd']:.1f}"
+    return f"{x['mean']:.1f} ± {sd} ({x['n']})"
+
+
+def _regression(r, figs, notes, tables) -> list[str]:
+    rows = [{"block type": _label(x["kind"]), "slope b [s/bit]": x["slope_s_per_bit"],
+             "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"]}
+            for x in r.regressions]
+    return [h.heading("4. Fitts regression MT = a + b ID"),
+            h.table(rows, "Least-squares fit per block type (successful trials)",
+                    tables["regression"]),
+            h.figure(figs["fitts"], "MT against ID with the fitted lines (points spread by a few "
+                     "hundredths of a bit in ID so that the block types stay visible). "
+                     f"{notes['fitts']}")]
+
+
+def _paths(r, figs, notes) -> list[str]:
+    mirrored = sum(p.n_mirrored for p in r.paths)
+    total = sum(p.n_trials for p in r.paths)
+    return [h.heading("5. Movement paths"),
+            h.figure(figs["paths"], "Mean paths per target distance D of the participants' "
+                     "successful individual trials (reach and dwell, resampled on the progress "
+                     "along the start-target axis; thin: each participant's mean, thick: mean "
+                     "over participants) and of each session's fitted OA model (dashed). "
+                     f"Right-passing paths are mirrored onto the left side before averaging "
+                     f"({mirrored} of {total} human trials mirrored; model paths mirrored when "
+                     "the fitted side is right), so the lateral axis reads 'towards the side "
+                     f"passed'. Equal axis scaling; circles: the target widths. {notes['paths']}")]
+
+
+def _fits_quality(r, tables) -> list[str]:
+    return [h.heading("6. Model fits and data quality"),
+            h.table(r.fits, "OA model fit of each session (parameters in SI units as stored, "
+                    "RMSE of the fitted trajectories in mm)", tables["fits"], digits=4),
+            h.table(r.quality, "Data quality per session", tables["quality"], digits=2)]

@@ -1,0 +1,332 @@
+"""Pooled, read-only load of station databases into plain Python structures.
+
+Several files (one per rig or site) are read with :meth:`Store.open` in read-only mode
+(SQLite URI ``mode=ro``; nothing is ever written) and pooled into one :class:`Pooled`:
+lists of plain dicts, one per session, block, trial, TLX form, TLX pair choice and fit.
+
+Identity rules
+    A session is identified by ``(station_id, sessions.id)``, where ``station_id`` is the
+    UUID in the file's ``meta`` table. The same session found in several files of one
+    station (the same file given twice, a backup next to the live file) is taken once:
+    from the copy with the most trials (ties: the first file given).
+    Participant codes are unique within a station. A code that occurs in files of
+    *different* stations would merge two people into one; that is an error naming the codes.
+
+The analysis unit (``unit``) is the participant code of a session, or ``"A+B"`` for a
+human dyad (``sessions.second_participant_id``). The 1 kHz samples are not loaded here;
+:func:`read_paths` reads the positions of selected trials on demand.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from station.analysis.errors import ParticipantCodeCollision, ReportError
+from station.errors import StationError
+from station.store.db import Store
+from station.store.errors import translate_sqlite_errors
+
+Key = tuple[str, int]
+_CHUNK = 500  # trial ids per samples query (well below SQLite's variable limit)
+
+
+@dataclass
+class Source:
+    """One database file given to the report."""
+
+    path: Path
+    station_id: str
+    sessions: int = 0  #: sessions taken from this file
+    duplicates: int = 0  #: sessions skipped because another file of the station had them
+
+
+@dataclass
+class Pooled:
+    """Everything the report needs from the pooled files (samples excepted).
+
+    Rows are dicts with the database columns plus ``key`` / ``session_key`` /
+    ``block_key`` (``(station_id, id)`` tuples), ``unit`` and, for blocks, trials and
+    TLX forms, the block ``kind``.
+    """
+
+    sources: list[Source]
+    sessions: list[dict] = field(default_factory=list)
+    blocks: list[dict] = field(default_factory=list)
+    trials: list[dict] = field(default_factory=list)
+    tlx: list[dict] = field(default_factory=list)
+    tlx_pairs: list[dict] = field(default_factory=list)
+    fits: list[dict] = field(default_factory=list)
+
+    @property
+    def units(self) -> list[str]:
+        """Analysis units in order of first appearance."""
+        return list(dict.fromkeys(s["unit"] for s in self.sessions))
+
+    @property
+    def n_synthetic_sessions(self) -> int:
+        return sum(1 for s in self.sessions if s["synthetic"])
+
+
+@dataclass
+class _DbRows:
+    source: Source
+    codes: dict[int, str]
+    synthetic_codes: set[str]
+    sessions: list[dict]
+    blocks: list[dict]
+    trials: list[dict]
+    tlx: list[dict]
+    tlx_pairs: list[dict]
+    fits: list[dict]
+
+
+def open_readonly(path: Path) -> Store:
+    """Open an existing station database read-only (``StoreError`` names what is wrong)."""
+    return Store.open(Path(path), create=False, readonly=True)
+
+
+def load_pooled(paths: Sequence[Path]) -> Pooled:
+    """Read and pool the databases at ``paths`` (see the module docstring for the rules).
+
+    Raises :class:`ReportError` without paths, :class:`ParticipantCodeCollision` when a
+    code occurs in files of different stations, and the store's ``StoreError`` for a file
+    that is missing or not a station database.
+    """
+    if not paths:
+        raise ReportError("no database given")
+    per_db = [_read_db(Path(p)) for p in paths]
+    _check_codes(per_db)
+    return _merge(per_db)
+
+
+def load_session(path: Path, session_id: int) -> Pooled:
+    """One session of one database, in the same structures as :func:`load_pooled`."""
+    rows = _read_db(Path(path), session_id=session_id)
+    if not rows.sessions:
+        raise ReportError(f"there is no session with id {session_id} in {path}")
+    return _merge([rows])
+
+
+def read_paths(pooled: Pooled, trials: Iterable[dict]) -> dict[Key, np.ndarray]:
+    """Reach + dwell positions of ``trials``: trial key -> array (n, 3) of ``t, x, y``
+    [s, m, m] in time order (the return phase, without obstacle, is left out)."""
+    by_source: dict[int, list[int]] = {}
+    for t in trials:
+        by_source.setdefault(t["source"], []).append(t["id"])
+    out: dict[Key, np.ndarray] = {}
+    for index, ids in by_source.items():
+        src = pooled.sources[index]
+        with open_readonly(src.path) as store, \
+                translate_sqlite_errors("reading samples", str(src.path)):
+            conn = store.connection
+            for i in range(0, len(ids), _CHUNK):
+                chunk = ids[i:i + _CHUNK]
+                marks = ",".join("?" * len(chunk))
+                rows = conn.execute(
+                    f"SELECT trial_id, t, x, y FROM samples WHERE trial_id IN ({marks}) "
+                    "AND phase IN ('reach', 'dwell')", chunk).fetchall()
+                out.update(_split_by_trial(src.station_id, rows))
+    return out
+
+
+def _split_by_trial(station_id: str, rows: list[tuple]) -> dict[Key, np.ndarray]:
+    if not rows:
+        return {}
+    a = np.asarray(rows, dtype=float)
+    a = a[np.lexsort((a[:, 1], a[:, 0]))]
+    ids, starts = np.unique(a[:, 0], return_index=True)
+    parts = np.split(a[:, 1:], starts[1:])
+    return {(station_id, int(i)): p for i, p in zip(ids, parts)}
+
+
+def _rows(conn, sql: str, params: tuple = ()) -> list[dict]:
+    cur = conn.execute(sql, params)
+    names = [d[0] for d in cur.description]
+    return [dict(zip(names, r)) for r in cur.fetchall()]
+
+
+def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
+    """Every row the report uses from one file (one session's rows with ``session_id``)."""
+    one = session_id is not None
+    args = (session_id,) if one else ()
+    by_session = "WHERE session_id = ?" if one else ""
+    with open_readonly(path) as store, translate_sqlite_errors("reading the report data", str(path)):
+        conn = store.connection
+        meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
+        station_id = meta.get("station_id") or f"file:{path.resolve()}"
+        sessions = _rows(conn, f"SELECT * FROM sessions {'WHERE id = ?' if one else ''} "
+                               "ORDER BY id", args)
+        people = _rows(conn, "SELECT id, code, synthetic FROM participants")
+        blocks = _rows(conn, f"SELECT * FROM blocks {by_session} ORDER BY session_id, ordinal",
+                       args)
+        trials = _rows(conn, "SELECT t.*, b.session_id FROM trials t "
+                             "JOIN blocks b ON b.id = t.block_id "
+                             f"{'WHERE b.session_id = ?' if one else ''} "
+                             "ORDER BY b.session_id, b.ordinal, t.ordinal", args)
+        tlx = _rows(conn, f"SELECT * FROM tlx {by_session} ORDER BY id", args)
+        pairs = _rows(conn, f"SELECT * FROM tlx_pairs {by_session} ORDER BY id", args)
+        fits = _rows(conn, f"SELECT * FROM fits {by_session} ORDER BY id", args)
+        interrupted = dict(conn.execute(
+            "SELECT session_id, count(*) FROM events WHERE kind = 'session_interrupted' "
+            "GROUP BY session_id").fetchall())
+    codes = {p["id"]: p["code"] for p in people}
+    synthetic = {p["code"] for p in people if p["synthetic"]}
+    for s in sessions:
+        s["interruptions"] = int(interrupted.get(s["id"], 0))
+    return _DbRows(Source(path, station_id), codes, synthetic, sessions, blocks, trials,
+                   tlx, pairs, fits)
+
+
+def _check_codes(per_db: list[_DbRows]) -> None:
+    """Raise when a participant code is used by sessions in files of different stations."""
+    seen: dict[str, tuple[str, Path]] = {}
+    clashes: dict[str, set[Path]] = {}
+    for db in per_db:
+        used = {db.codes.get(s["participant_id"], "?") for s in db.sessions}
+        used |= {db.codes.get(s["second_participant_id"], "?") for s in db.sessions
+                 if s.get("second_participant_id") is not None}
+        used.discard("?")  # a session whose participant row is missing names no code
+        for code in used:
+            if code in seen and seen[code][0] != db.source.station_id:
+                clashes.setdefault(code, {seen[code][1]}).add(db.source.path)
+            seen.setdefault(code, (db.source.station_id, db.source.path))
+    if clashes:
+        names = ", ".join(sorted(clashes))
+        files = sorted({str(p) for ps in clashes.values() for p in ps})
+        raise ParticipantCodeCollision(
+            f"participant code(s) {names} occur in databases of different stations "
+            f"({', '.join(files)}); rename them in one station before pooling")
+
+
+def _merge(per_db: list[_DbRows]) -> Pooled:
+    pooled = Pooled(sources=[db.source for db in per_db])
+    chosen: dict[Key, int] = {}
+    n_trials = [{} for _ in per_db]
+    for i, db in enumerate(per_db):
+        for t in db.trials:
+            n_trials[i][t["session_id"]] = n_trials[i].get(t["session_id"], 0) + 1
+        for s in db.sessions:
+            key = (db.source.station_id, s["id"])
+            prev = chosen.get(key)
+            if prev is None or n_trials[i].get(s["id"], 0) > n_trials[prev].get(s["id"], 0):
+                chosen[key] = i
+    for i, db in enumerate(per_db):
+        _add_db(pooled, i, db, {sid for (st, sid), j in chosen.items()
+                                if j == i and st == db.source.station_id})
+    return pooled
+
+
+def _add_db(pooled: Pooled, index: int, db: _DbRows, take: set[int]) -> None:
+    st = db.source.station_id
+    sessions = {}
+    for s in db.sessions:
+        if s["id"] not in take:
+            db.source.duplicates += 1
+            continue
+        db.source.sessions += 1
+        sessions[s["id"]] = _session_row(s, st, index, db)
+        pooled.sessions.append(sessions[s["id"]])
+    blocks = {}
+    for b in db.blocks:
+        s = sessions.get(b["session_id"])
+        if s is not None:
+            blocks[b["id"]] = dict(b, key=(st, b["id"]), session_key=s["key"], unit=s["unit"],
+                                   synthetic=s["synthetic"])
+            pooled.blocks.append(blocks[b["id"]])
+    for t in db.trials:
+        b = blocks.get(t["block_id"])
+        if b is not None:
+            pooled.trials.append(_trial_row(t, b, index))
+    for f in db.tlx:
+        b = blocks.get(f["block_id"])
+        if b is not None:
+            pooled.tlx.append(dict(f, key=(st, f["id"]), session_key=b["session_key"],
+                                   block_key=b["key"], kind=b["kind"], unit=b["unit"],
+                                   block_ordinal=b["ordinal"],
+                                   rater=db.codes.get(f["participant_id"], "?")))
+    for p in db.tlx_pairs:
+        if p["session_id"] in sessions:
+            b = blocks.get(p["block_id"])
+            pooled.tlx_pairs.append(dict(p, session_key=(st, p["session_id"]),
+                                         block_key=None if b is None else b["key"],
+                                         block_ordinal=None if b is None else b["ordinal"],
+                                         rater=db.codes.get(p["participant_id"], "?")))
+    for f in db.fits:
+        s = sessions.get(f["session_id"])
+        if s is not None:
+            pooled.fits.append(_fit_row(f, s))
+
+
+def _session_row(s: dict, station_id: str, index: int, db: _DbRows) -> dict:
+    first = db.codes.get(s["participant_id"], "?")
+    second = db.codes.get(s["second_participant_id"]) if s.get("second_participant_id") else None
+    unit = first if second is None else f"{first}+{second}"
+    synthetic = bool(s["synthetic"]) or first in db.synthetic_codes or (
+        second is not None and second in db.synthetic_codes)
+    settings = protocol_settings(s.get("protocol_text"))
+    order = s.get("block_order")
+    return dict(s, block_order=json.loads(order) if isinstance(order, str) else order,
+                key=(station_id, s["id"]), station_id=station_id, source=index,
+                participant=first, second_participant=second, unit=unit,
+                synthetic=synthetic, raters=[first] if second is None else [first, second],
+                **settings)
+
+
+def _trial_row(t: dict, b: dict, index: int) -> dict:
+    has_obstacle = t["obstacle_ax"] is not None
+    if has_obstacle:
+        mx = 0.5 * (t["obstacle_ax"] + t["obstacle_bx"])
+        my = 0.5 * (t["obstacle_ay"] + t["obstacle_by"])
+        o = math.hypot(mx - t["start_x"], my - t["start_y"])
+    else:
+        o = None
+    return dict(t, key=(b["key"][0], t["id"]), block_key=b["key"], session_key=b["session_key"],
+                unit=b["unit"], kind=b["kind"], block_ordinal=b["ordinal"],
+                leader_coefficient=b["leader_coefficient"], source=index,
+                has_obstacle=has_obstacle, obstacle_distance_m=o, synthetic=b["synthetic"])
+
+
+def _fit_row(f: dict, s: dict) -> dict:
+    params = f["params"]
+    if isinstance(params, str):
+        params = json.loads(params)
+    return dict(f, key=(s["station_id"], f["id"]), session_key=s["key"], unit=s["unit"],
+                params=params)
+
+
+_SETTINGS_CACHE: dict[str, dict[str, Any]] = {}
+
+
+def protocol_settings(text: str | None) -> dict[str, Any]:
+    """What the protocol stored with a session says about TLX and geometry.
+
+    ``tlx_expected`` (a TLX form after every completed block), ``tlx_pairwise`` (the 15
+    comparisons are made, so a weighted score exists), ``point_radius_m``. Falls back to
+    the protocol defaults when the stored text cannot be parsed by this version.
+    """
+    defaults = {"tlx_expected": True, "tlx_pairwise": True, "point_radius_m": 0.004,
+                "protocol_parsed": False}
+    if not text:
+        return defaults
+    if text in _SETTINGS_CACHE:
+        return _SETTINGS_CACHE[text]
+    from station.protocol.load import parse_protocol
+
+    try:
+        p = parse_protocol(tomllib.loads(text))
+    except (StationError, tomllib.TOMLDecodeError, ValueError):
+        result = defaults
+    else:
+        result = {"tlx_expected": bool(p.tlx.enabled and p.break_.tlx),
+                  "tlx_pairwise": p.tlx.pairwise != "never",
+                  "point_radius_m": float(p.task.point_radius_m), "protocol_parsed": True}
+    _SETTINGS_CACHE[text] = result
+    return result

@@ -1,0 +1,158 @@
+"""``station report DB [DB ...] --out DIR``: the pooled study report.
+
+Reads the databases read-only (:mod:`~station.analysis.load`), computes the report
+(:mod:`~station.analysis.results`) and writes into DIR:
+
+- ``report.html``: self-contained (every figure embedded as a base64 PNG), opens offline;
+- the figures as PNG (:data:`FIGURES`) and every table as CSV (:data:`TABLES`).
+
+Missing data (an unfinished session, a missing TLX, only one block) never stops the
+report: the sections say what is missing and the checks say what cannot be checked.
+Progress goes to stderr, one line per step; the path of the HTML file to stdout.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+from station.analysis import figures as fg
+from station.analysis import html as h
+from station.analysis.errors import ReportError
+from station.analysis.html_sections import sections
+from station.analysis.load import load_pooled
+from station.analysis.results import Results, analyse
+
+FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
+           "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
+           "paths": "paths.png"}
+TABLES = {"ip": "ip_per_participant.csv", "ip_summary": "ip_summary.csv",
+          "collisions": "collisions_table.csv", "collisions_by_distance": "collisions_by_distance.csv",
+          "tlx": "tlx_forms.csv", "tlx_summary": "tlx_summary.csv",
+          "regression": "fitts_regression.csv", "fits": "fits.csv", "quality": "data_quality.csv",
+          "checks": "checks.csv"}
+
+
+def _stderr(message: str) -> None:
+    print(f"report: {message}", file=sys.stderr, flush=True)
+
+
+def report_command(dbs: list[Path], out: Path, *, quiet: bool = False) -> int:
+    """Entry point of ``station report``: write the report of ``dbs`` into ``out``."""
+    build_report(dbs, out, progress=(lambda _: None) if quiet else _stderr)
+    print(Path(out) / "report.html")
+    return 0
+
+
+def build_report(dbs: Sequence[Path], out: Path,
+                 progress: Callable[[str], None] = _stderr) -> Results:
+    """Load, analyse and write the report; return the computed :class:`Results`."""
+    out = Path(out)
+    _prepare(out)
+    t0 = time.perf_counter()
+    progress(f"loading {len(dbs)} database(s)")
+    pooled = load_pooled([Path(d) for d in dbs])
+    progress(f"{len(pooled.sessions)} sessions, {len(pooled.trials)} trials; computing")
+    results = analyse(pooled, progress)
+    progress("writing tables")
+    write_tables(results, out)
+    progress("drawing figures")
+    figs = draw_figures(results, out)
+    (out / "report.html").write_text(render_html(results, figs, [Path(d) for d in dbs]),
+                                     encoding="utf-8")
+    progress(f"done in {time.perf_counter() - t0:.1f} s: {out / 'report.html'}")
+    return results
+
+
+def _prepare(out: Path) -> None:
+    """Create the output directory (or refuse a file or an unwritable place)."""
+    if out.exists() and not out.is_dir():
+        raise ReportError(f"--out {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ReportError(f"cannot create {out}: {err.strerror}") from err
+    if not os.access(out, os.W_OK):
+        raise ReportError(f"{out} is not writable")
+
+
+def write_csv(path: Path, rows: Sequence[Mapping]) -> Path:
+    """Rows (dicts) as CSV; columns are the union of the keys in first-seen order."""
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def write_tables(r: Results, out: Path) -> None:
+    """Every table of the report as CSV in ``out`` (names in :data:`TABLES`)."""
+    tables = {
+        "ip": r.ip_rows, "ip_summary": r.ip_summary, "collisions": r.collision_layout,
+        "collisions_by_distance": r.collisions_by_distance, "tlx": r.tlx_rows,
+        "tlx_summary": r.tlx_summary, "regression": r.regressions, "fits": r.fits,
+        "quality": r.quality,
+        "checks": [{"key": c.key, "claim": c.claim, "verdict": c.verdict, "detail": c.detail}
+                   for c in r.checks],
+    }
+    for name, rows in tables.items():
+        write_csv(out / TABLES[name], rows)
+
+
+def _counts(r: Results) -> dict[str, int]:
+    """How much data went in: units, sessions, trials, forms, files."""
+    p = r.pooled
+    return {"units": len(p.units), "sessions": len(p.sessions), "trials": len(p.trials),
+            "ip_trials": sum(x["n_trials"] for x in r.ip_rows),
+            "forms": len(r.tlx_rows), "raters": len({x["rater"] for x in r.tlx_rows}),
+            "counted": sum(n for _, n in r.collision_counts.values()),
+            "files": len(p.sources)}
+
+
+def figure_notes(r: Results) -> dict[str, str]:
+    """The 'which data went in' footer of every figure."""
+    c = _counts(r)
+    n = h.count
+    base = (f"{n(c['units'], 'participant')}, {n(c['sessions'], 'session')} from "
+            f"{n(c['files'], 'database')}")
+    ip = f"{base}; {c['ip_trials']} successful trials with MT (of {n(c['trials'], 'trial')})"
+    path_trials = sum(p.n_trials for p in r.paths)
+    models = len({u for p in r.paths for u in p.model})
+    forms = f"{n(c['raters'], 'rater')}, {n(c['forms'], 'TLX form')}"
+    return {
+        "ip": ip + "; IP = ID/MT per trial, mean per participant; bars: mean ± SD over participants",
+        "collisions": f"{base}; {c['counted']} trials counted (success, collision, timeout; "
+                      "aborted trials are repeated and not counted)",
+        "tlx": f"{forms}; {base}",
+        "tlx_units": f"{forms}; {base}; weighted = sum(w r)/15",
+        "fitts": ip + "; lines: least squares MT = a + b ID",
+        "paths": f"{base}; {path_trials} successful individual trials; model: "
+                 f"{n(models, 'fitted session')} (noise-free rollout from rest); positions in cm",
+    }
+
+
+def draw_figures(r: Results, out: Path) -> dict[str, Path]:
+    """Every figure of the report as PNG in ``out`` (names in :data:`FIGURES`)."""
+    notes, syn = figure_notes(r), r.synthetic_label
+    return {
+        "ip": fg.ip_figure(r.ip_rows, r.ip_summary, out / FIGURES["ip"], notes["ip"], syn),
+        "collisions": fg.collisions_figure(r.collisions_by_distance, out / FIGURES["collisions"],
+                                           notes["collisions"], syn),
+        "tlx": fg.tlx_figure(r.tlx_summary, out / FIGURES["tlx"], notes["tlx"], syn),
+        "tlx_units": fg.tlx_units_figure(r.tlx_rows, out / FIGURES["tlx_units"],
+                                         notes["tlx_units"], syn),
+        "fitts": fg.fitts_figure(r.fitts_points, r.regressions, out / FIGURES["fitts"],
+                                 notes["fitts"], syn),
+        "paths": fg.paths_figure(r.paths, out / FIGURES["paths"], notes["paths"], syn),
+    }
+
+
+def render_html(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path]) -> str:
+    """The report page (see :mod:`station.analysis.html_sections` for the sections)."""
+    title = "Obstacle-avoidance HRC study: report"
+    return h.page(title, sections(r, figs, dbs, figure_notes(r), TABLES), r.synthetic_label)

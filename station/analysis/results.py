@@ -1,0 +1,116 @@
+"""Everything the report shows, computed from the pooled data (no file output here).
+
+:func:`analyse` runs the metrics (:mod:`~station.analysis.metrics`), the directional checks
+(:mod:`~station.analysis.checks`), data quality (:mod:`~station.analysis.quality`) and
+the mean paths (:mod:`~station.analysis.paths`, which reads the needed samples).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from station.analysis import checks as chk
+from station.analysis import metrics as m
+from station.analysis.load import Pooled, read_paths
+from station.analysis.paths import DistancePaths, mean_paths
+from station.analysis.quality import fit_rows, missing_notes, session_quality
+from station.model.oa import OAParams
+
+
+@dataclass
+class Results:
+    """The computed tables (lists of dicts), figure inputs, checks and notes."""
+
+    pooled: Pooled
+    ip_rows: list[dict]
+    ip_summary: list[dict]
+    collision_counts: dict
+    collision_layout: list[dict]
+    collisions_by_distance: list[dict]
+    tlx_rows: list[dict]
+    tlx_summary: list[dict]
+    regressions: list[dict]
+    fitts_points: dict[str, tuple[np.ndarray, np.ndarray]]
+    paths: list[DistancePaths]
+    fits: list[dict]
+    quality: list[dict]
+    checks: list[chk.Check]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def synthetic_label(self) -> str:
+        """Empty for real data, else the marking for figures and HTML."""
+        n, k = len(self.pooled.sessions), self.pooled.n_synthetic_sessions
+        if k == 0:
+            return ""
+        if k == n:
+            return "SYNTHETIC DATA (simulated participants)"
+        return f"CONTAINS SYNTHETIC DATA ({k} of {n} sessions simulated)"
+
+
+def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) -> Results:
+    """Compute every table, check and figure input of the report."""
+    trials = pooled.trials
+    units = pooled.units
+    ip_rows = m.ip_table(trials)
+    counts = m.collision_counts(trials)
+    kinds = m.kind_order([t["kind"] for t in trials]
+                         + [k for s in pooled.sessions for k in (s["block_order"] or [])])
+    by_distance = m.collisions_by_distance(trials)
+    tlx_rows = m.tlx_forms(pooled.tlx, pooled.tlx_pairs)
+    points: dict[str, list] = {}
+    for t in trials:
+        if m.trial_ip(t) is not None:
+            points.setdefault(t["kind"], []).append((t["index_of_difficulty"], t["movement_time_s"]))
+    fitts_points = {k: (np.array([p[0] for p in v]), np.array([p[1] for p in v]))
+                    for k, v in points.items()}
+    progress("reading the paths of the individual trials")
+    notes: list[str] = []
+    paths = _paths(pooled, _session_fits(pooled, notes))
+    quality = session_quality(pooled)
+    notes = missing_notes(pooled, quality) + notes
+    mismatches = [r for r in tlx_rows if r["mismatch"]]
+    if mismatches:
+        notes.append(f"{len(mismatches)} TLX forms whose stored scores differ from the scores "
+                     "recomputed from the ratings and pair choices (marked in the TLX table)")
+    return Results(
+        pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
+        collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
+        collisions_by_distance=by_distance, tlx_rows=tlx_rows,
+        tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
+        fitts_points=fitts_points, paths=paths, fits=fit_rows(pooled), quality=quality,
+        checks=[chk.check_ip(ip_rows), chk.check_collisions(counts),
+                chk.check_nearest(by_distance)],
+        notes=notes)
+
+
+def _session_fits(pooled: Pooled, notes: list[str]) -> dict[tuple, dict]:
+    """Session key -> the fit that drove its robot blocks (else the latest accepted, else
+    the latest fit); fits whose parameters this version cannot read are noted and skipped."""
+    used = Counter((b["session_key"], b["fit_id"]) for b in pooled.blocks if b["fit_id"])
+    out = {}
+    for s in pooled.sessions:
+        mine = [f for f in pooled.fits if f["session_key"] == s["key"]]
+        if not mine:
+            continue
+        driving = [f for f in mine if used[(s["key"], f["id"])]]
+        accepted = [f for f in mine if f["accepted"] == 1]
+        fit = (driving or accepted or mine)[-1]
+        try:
+            OAParams.from_dict(fit["params"])
+        except (TypeError, ValueError) as err:
+            notes.append(f"{s['unit']} (session {s['id']}): fit {fit['id']} has parameters "
+                         f"this version cannot use ({err}); its model path is left out")
+            continue
+        out[s["key"]] = fit
+    return out
+
+
+def _paths(pooled: Pooled, fits: dict[tuple, dict]) -> list[DistancePaths]:
+    chosen = [t for t in pooled.trials if t["kind"] == "individual" and t["outcome"] == "success"
+              and t["has_obstacle"]]
+    return mean_paths(chosen, read_paths(pooled, chosen), fits)

@@ -1,0 +1,48 @@
+"""Per-session results for the operator console: IP, collisions and TLX per block.
+
+:func:`session_summary` reads one session of one database read-only and returns plain,
+JSON-serialisable values (block ordinals as keys), using the report's definitions
+(:mod:`station.analysis.metrics`): IP = ID/MT over successful trials, collisions k/n over
+trials ending success/collision/timeout, TLX raw and weighted recomputed from the stored
+ratings and pair choices.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from station.analysis import metrics as m
+from station.analysis.load import load_session
+
+
+def session_summary(db_path: Path, session_id: int) -> dict:
+    """IP, collisions and NASA-TLX per block of one session.
+
+    Returns ``{"session_id", "unit", "status", "synthetic", "blocks": [...],
+    "ip_by_block", "collisions_by_block", "tlx_by_block"}``; the three ``*_by_block`` maps
+    are keyed by block ordinal. Raises ``ReportError`` for an unknown session and the
+    store's ``StoreError`` for an unusable file.
+    """
+    pooled = load_session(Path(db_path), int(session_id))
+    s = pooled.sessions[0]
+    tlx = {r["block_ordinal"]: r for r in m.tlx_forms(pooled.tlx, pooled.tlx_pairs)}
+    blocks, ip, coll, forms = [], {}, {}, {}
+    for b in pooled.blocks:
+        o = b["ordinal"]
+        trials = [t for t in pooled.trials if t["block_key"] == b["key"]]
+        blocks.append({"ordinal": o, "kind": b["kind"], "status": b["status"],
+                       "trials": len(trials), "trials_planned": b["n_trials_planned"]})
+        sp = m.spread(x for x in (m.trial_ip(t) for t in trials) if x is not None)
+        ip[o] = {"kind": b["kind"], "ip_bit_per_s": None if sp.n == 0 else sp.mean,
+                 "ip_sd_bit_per_s": None if sp.n < 2 else sp.sd, "n_trials": sp.n}
+        counted = [t for t in trials if t["outcome"] in m.COUNTED_OUTCOMES]
+        k = sum(t["outcome"] == "collision" for t in counted)
+        coll[o] = {"kind": b["kind"], "collisions": k, "trials": len(counted),
+                   "text": f"{k}/{len(counted)}"}
+        f = tlx.get(o)
+        forms[o] = None if f is None else {
+            "kind": b["kind"], "ratings": {sc: f[sc] for sc in m.TLX_SCALES},
+            "raw": f["raw"], "weighted": f["weighted"], "mismatch": f["mismatch"]}
+    return {"session_id": s["id"], "unit": s["unit"], "status": s["status"],
+            "synthetic": bool(s["synthetic"]), "blocks": blocks, "ip_by_block": ip,
+            "collisions_by_block": coll, "tlx_by_block": forms}

@@ -1,0 +1,163 @@
+"""Unit tests of the report's pure functions: IP, collisions, TLX, regression, paths, checks."""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+import numpy as np
+import pytest
+
+from station.analysis import checks as chk
+from station.analysis import metrics as m
+from station.store.schema import TLX_SCALES
+
+
+def _trial(unit="P1", kind="individual", outcome="success", idb=3.0, mt=1.0, d=0.15):
+    return {"unit": unit, "kind": kind, "outcome": outcome, "index_of_difficulty": idb,
+            "movement_time_s": mt, "target_distance_m": d, "has_obstacle": True}
+
+
+def test_trial_ip_only_for_successes_with_positive_mt():
+    assert m.trial_ip(_trial(idb=3.0, mt=1.5)) == pytest.approx(2.0)
+    assert m.trial_ip(_trial(outcome="collision")) is None
+    assert m.trial_ip(_trial(mt=None)) is None
+    assert m.trial_ip(_trial(mt=0.0)) is None
+
+
+def test_ip_table_means_per_unit_then_spread_over_units():
+    trials = [_trial("A", idb=2, mt=1), _trial("A", idb=4, mt=1), _trial("B", idb=3, mt=1),
+              _trial("A", kind="robot_equal", idb=6, mt=1), _trial("A", outcome="timeout", mt=None)]
+    rows = m.ip_table(trials)
+    a = next(r for r in rows if r["unit"] == "A" and r["kind"] == "individual")
+    assert (a["ip_bit_per_s"], a["n_trials"]) == (3.0, 2)
+    summary = {r["kind"]: r for r in m.ip_summary(rows)}
+    assert summary["individual"]["ip_mean_bit_per_s"] == 3.0
+    assert summary["individual"]["ip_sd_bit_per_s"] == 0.0
+    assert summary["individual"]["n_units"] == 2 and summary["individual"]["n_trials"] == 3
+    assert summary["robot_equal"]["n_units"] == 1
+    assert math.isnan(summary["robot_equal"]["ip_sd_bit_per_s"])
+    assert [r["kind"] for r in m.ip_summary(rows)] == ["individual", "robot_equal"]
+
+
+def test_collision_counts_leave_out_aborted_and_layout_marks_missing():
+    trials = [_trial("A", outcome="collision"), _trial("A"), _trial("A", outcome="aborted"),
+              _trial("A", outcome="timeout")]
+    counts = m.collision_counts(trials)
+    assert counts[("A", "individual")] == (1, 3)
+    layout = m.collision_layout(counts, ["A", "B"], ["individual", "robot_leader"])
+    assert layout == [{"block": "individual", "A": "1/3", "B": "-"},
+                      {"block": "robot_leader", "A": "-", "B": "-"}]
+
+
+def test_collisions_by_distance_uses_half_the_target_distance():
+    trials = [_trial(outcome="collision", d=0.05), _trial(d=0.05), _trial(outcome="collision", d=0.25)]
+    rows = m.collisions_by_distance(trials)
+    assert [(r["obstacle_distance_m"], r["collisions"], r["trials"]) for r in rows] == [
+        (0.025, 1, 2), (0.125, 1, 1)]
+
+
+def _choices(favourite_order):
+    """Pair choices where the scale earlier in ``favourite_order`` always wins."""
+    rank = {s: i for i, s in enumerate(favourite_order)}
+    return [(a, b, a if rank[a] < rank[b] else b) for a, b in combinations(TLX_SCALES, 2)]
+
+
+def test_tlx_weights_count_choices_and_reject_incomplete_sets():
+    order = ["frustration", "effort", "mental", "temporal", "physical", "performance"]
+    w = m.tlx_weights(_choices(order))
+    assert [w[s] for s in order] == [5, 4, 3, 2, 1, 0] and sum(w.values()) == 15
+    assert m.tlx_weights(_choices(order)[:14]) is None
+    assert m.tlx_weights(_choices(order)[:14] + [_choices(order)[0]]) is None
+    bad = _choices(order)
+    bad[0] = (bad[0][0], bad[0][1], "effort" if "effort" not in bad[0][:2] else "mental")
+    assert m.tlx_weights(bad) is None
+
+
+def test_tlx_scores_follow_the_formulas():
+    ratings = dict(zip(TLX_SCALES, (10, 20, 30, 40, 50, 60)))
+    weights = dict(zip(TLX_SCALES, (0, 1, 2, 3, 4, 5)))
+    assert m.tlx_raw(ratings) == 35.0
+    assert m.tlx_weighted(ratings, weights) == pytest.approx(
+        (20 + 60 + 120 + 200 + 300) / 15)
+
+
+def test_tlx_forms_flag_a_stored_score_that_differs():
+    order = list(TLX_SCALES)
+    pairs = [{"session_key": ("s", 1), "rater": "A", "block_key": ("s", 10), "block_ordinal": 0,
+              "scale_a": a, "scale_b": b, "chosen": c} for a, b, c in _choices(order)]
+    ratings = dict(zip(TLX_SCALES, (50, 50, 50, 50, 50, 100)))
+    w = m.tlx_weights(_choices(order))
+    good = m.tlx_weighted(ratings, w)
+    base = {"session_key": ("s", 1), "rater": "A", "unit": "A", "kind": "individual",
+            "raw_score": m.tlx_raw(ratings), **ratings}
+    forms = [dict(base, block_key=("s", 10), block_ordinal=0, weighted_score=good),
+             dict(base, block_key=("s", 11), block_ordinal=1, weighted_score=good + 1.0)]
+    rows = m.tlx_forms(forms, pairs)
+    assert rows[0]["mismatch"] == "" and rows[0]["weighted"] == pytest.approx(good)
+    assert "weighted stored" in rows[1]["mismatch"]  # second form reuses the session's pairs
+
+
+def test_fitts_regression_recovers_a_line_and_degenerates_honestly():
+    ids = np.array([1.0, 2.0, 3.0, 4.0])
+    r = m.fitts_regression(ids, 0.2 + 0.15 * ids)
+    assert (r.slope, r.intercept, r.r2, r.n) == pytest.approx((0.15, 0.2, 1.0, 4))
+    flat = m.fitts_regression([2.0, 2.0], [1.0, 1.2])
+    assert math.isnan(flat.slope) and flat.n == 2
+
+
+def test_resample_lateral_reads_first_reach_and_mirrors():
+    start, target = (0.0, -0.1), (0.0, 0.1)  # moving +y; left = -x
+    s = np.linspace(0, 1, 201)
+    xy = np.column_stack((-0.02 * np.sin(np.pi * s), -0.1 + 0.2 * s))  # bulge to the left
+    back = np.array([[-0.01, 0.05], [0.03, 0.0]])  # moves back: must be ignored
+    grid = np.array([0.0, 0.5, 1.0])
+    lat = m.resample_lateral(np.vstack((xy, back)), start, target, grid)
+    assert lat == pytest.approx([0.0, 0.02, 0.0], abs=1e-9)
+    assert m.resample_lateral(xy, start, target, grid, mirror=True) == pytest.approx(
+        [0.0, -0.02, 0.0], abs=1e-9)
+    short = m.resample_lateral(xy[:100], start, target, grid)
+    assert np.isnan(short[2]) and np.isfinite(short[0])
+
+
+def test_mean_path_needs_half_the_paths():
+    a = np.array([[0.0, 1.0, np.nan], [2.0, 3.0, np.nan], [4.0, 5.0, 6.0]])
+    mean, sd, n = m.mean_path(a)
+    assert mean[:2] == pytest.approx([2.0, 3.0]) and np.isnan(mean[2])
+    assert list(n) == [3, 3, 1] and sd[0] == pytest.approx(2.0)
+
+
+def _ip_row(unit, kind, ip):
+    return {"unit": unit, "kind": kind, "ip_bit_per_s": ip, "n_trials": 10}
+
+
+def test_check_ip_holds_fails_and_cannot_be_checked():
+    rows = [_ip_row("A", "individual", 3.0), _ip_row("B", "individual", 3.2),
+            _ip_row("A", "robot_equal", 4.0), _ip_row("B", "robot_equal", 3.1)]
+    c = chk.check_ip(rows)
+    assert c.verdict == "holds" and "1 of 2 participants higher" in c.detail
+    assert "not in the data: robot_follower, robot_leader" in c.detail
+    c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0)])
+    assert c.verdict == "does not hold"
+    c = chk.check_ip(rows[:2])
+    assert c.verdict == "cannot be checked (missing: robot blocks with successful trials)"
+
+
+def test_check_collisions_uses_rates():
+    counts = {("A", "individual"): (0, 45), ("A", "robot_leader"): (2, 45)}
+    assert chk.check_collisions(counts).verdict == "holds"
+    counts[("A", "robot_follower")] = (0, 45)
+    assert chk.check_collisions(counts).verdict == "does not hold"
+    assert chk.check_collisions({("A", "robot_leader"): (2, 45)}).verdict.startswith(
+        "cannot be checked (missing: individual block trials")
+
+
+def test_check_nearest_distance():
+    rows = [{"kind": "robot_equal", "obstacle_distance_m": o, "collisions": k, "trials": 15}
+            for o, k in ((0.025, 3), (0.075, 1), (0.125, 0))]
+    assert chk.check_nearest(rows).verdict == "holds"
+    rows[1]["collisions"] = 3
+    assert chk.check_nearest(rows).verdict == "does not hold"
+    for r in rows:
+        r["collisions"] = 0
+    assert "missing: collisions" in chk.check_nearest(rows).verdict
