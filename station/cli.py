@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
+    v.add_argument("--udp-port", type=int, default=9870,
+                   help="UDP port on 127.0.0.1 for the external device input (see README)")
 
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
@@ -45,6 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--format", choices=["csv", "jsonl", "parquet"], default="csv")
     e.add_argument("--anonymize", action="store_true",
                    help="leave out participant codes and consent text (for sharing)")
+
+    r = sub.add_parser("report", help="the study's results (HTML + PNG + CSV) from databases")
+    r.add_argument("dbs", nargs="+", type=Path, metavar="DB", help="station database(s), pooled")
+    r.add_argument("--out", type=Path, required=True, help="output directory")
+    r.add_argument("--quiet", action="store_true", help="no progress lines")
 
     pr = sub.add_parser("protocol", help="protocol files")
     prs = pr.add_subparsers(dest="protocol_command", required=True, parser_class=_Parser)
@@ -71,6 +78,10 @@ def _run(args: argparse.Namespace) -> int:
         from station.store.export import export_command
 
         return export_command(args.db, args.out, args.format, args.anonymize)
+    if args.command == "report":
+        from station.analysis.report import report_command
+
+        return report_command(args.dbs, args.out, quiet=args.quiet)
     if args.command == "protocol":
         from station.protocol.cli import protocol_command
 

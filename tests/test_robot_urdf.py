@@ -165,7 +165,7 @@ def test_load_urdf_helper_and_bad_side():
 
 
 def test_viser_urdf_accepts_the_dual_urdf():
-    viser = pytest.importorskip("viser")
+    import viser
     from pathlib import Path
 
     from viser.extras import ViserUrdf

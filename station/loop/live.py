@@ -100,6 +100,7 @@ class LiveLoop:
         plant.place(*start_xy)
         self.core = StationCore(plant, 1.0 / rate_hz, inputs, record_every=record_every)
         self.inbox: collections.deque = collections.deque()
+        self.publishers = [src.publish_core for src in inputs if hasattr(src, "publish_core")]
         self.on_trial = on_trial
         self.snapshot_every = snapshot_every
         self.snapshot: Snapshot | None = None
@@ -133,6 +134,8 @@ class LiveLoop:
             command, args = inbox.popleft()
             result = self._apply(command, args) or result
         done = self.core.step()
+        for publish in self.publishers:  # device state replies (cheap when none is due)
+            publish(self.core)
         self._n += 1
         if self._n % self.snapshot_every == 0 or done is not None:
             self._take_snapshot()
@@ -152,6 +155,7 @@ class LiveLoop:
             core.disarm()
         elif command == "set_inputs":
             core.inputs = list(args[0])
+            self.publishers = [s.publish_core for s in core.inputs if hasattr(s, "publish_core")]
         elif command == "place":
             core.plant.place(*args)
         return None

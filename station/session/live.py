@@ -27,7 +27,8 @@ from station.model.oa import OAParams, rollout
 from station.model.participant import SimulatedParticipant, draw_population
 from station.session.engine import ROBOT_KINDS, SessionEngine, observed_trials
 
-INPUT_SOURCES = {"browser": "browser drag", "simulated": "simulated participant (demo)"}
+INPUT_SOURCES = {"browser": "browser drag", "device": "external device (UDP)",
+                 "simulated": "simulated participant (demo)"}
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 
 
@@ -40,7 +41,7 @@ class StationController:
     """Runs sessions for one station database (see module docstring)."""
 
     def __init__(self, store, default_protocol, *, protocols: dict | None = None,
-                 clock=time.monotonic):
+                 clock=time.monotonic, udp_host: str = "127.0.0.1", udp_port: int = 9870):
         self.store = store
         self.default_protocol = default_protocol
         self.protocols = dict(protocols or {default_protocol.name: default_protocol})
@@ -50,6 +51,8 @@ class StationController:
         self.loop: LiveLoop | None = None
         self.drag = BrowserDragInput()
         self.input_source = "browser"
+        self.udp_host, self.udp_port = udp_host, udp_port
+        self.device = None  # UdpForceInput, opened when a session first uses it
         self.pending: list = []
         self.paused = False
         self.break_ends_at: float | None = None
@@ -197,6 +200,13 @@ class StationController:
                                            mass_kg=p.plant.mass_kg,
                                            damping_n_s_per_m=p.plant.damping_n_s_per_m)]
             inputs[0].set_rest(*start)
+        elif input_source == "device":
+            if self.device is None:
+                from station.loop.udp_input import UdpForceInput
+
+                self.device = UdpForceInput(self.udp_host, self.udp_port)
+                self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
+            inputs = [self.device]
         else:
             self.drag = BrowserDragInput()
             self.drag.set_handle(*start)
@@ -347,6 +357,8 @@ class StationController:
         if self.engine is not None and self.engine.status in ("running", "paused", "break",
                                                               "fitting", "consented"):
             self.engine.mark_interrupted("station shut down by the operator")
+        if self.device is not None:
+            self.device.close()
         self.stopped.set()
 
     # -- the view -------------------------------------------------------------------------
@@ -383,6 +395,8 @@ class StationController:
     def _publish(self) -> None:
         e = self.engine
         view: dict = {"version": self.version + 1, "message": self.message,
+                      "device": self.device.status() if self.device is not None and
+                      self.input_source == "device" else None,
                       "interrupted": self.interrupted, "input_source": self.input_source,
                       "screen": self.participant_screen(), "session": None}
         if e is not None:

@@ -23,6 +23,7 @@ from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
 from station.ui.participant import ParticipantScreen
+from station.ui.robot_view import RobotView
 
 UI_RATE_HZ = 60.0
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
@@ -37,6 +38,7 @@ class _Client:
     shown: tuple = ()
     trial_key: object = None
     plan_node: object = None
+    robot: RobotView | None = None
     last_handle_t: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -110,8 +112,10 @@ class StationApp:
         if state is None:
             return
         state.screen.close()
+        state.screen.task.hide()
         state.role = "operator"
         state.panel = OperatorPanel(client, self.c, self.db_path, self.request_shutdown)
+        state.robot = RobotView(client, self.viewport)
         self.c.post("log", kind="operator_login", detail={"client_id": client.client_id})
 
     def request_shutdown(self) -> None:
@@ -161,8 +165,9 @@ class StationApp:
 
     def _refresh_operator(self, st: _Client, view, snap, stats, slow) -> None:
         if slow:
-            st.panel.refresh(view, stats)
-        self._draw_task(st, view, snap, operator=True)
+            st.panel.refresh({**view, "robot_saturated": st.robot.saturated}, stats)
+        s = view.get("session") or {}
+        st.robot.update(s.get("setup"), snap, time.monotonic())
 
     def _refresh_participant(self, st: _Client, view, snap):
         screen_name = view.get("screen", "waiting")
@@ -249,7 +254,12 @@ def serve_command(args) -> int:
     protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
     protocols[default.name] = default
     store = Store.open(args.db)
-    controller = StationController(store, default, protocols=protocols)
+    if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65536:
+        from station.errors import StationError
+
+        raise StationError(f"--port and --udp-port must be valid port numbers "
+                           f"(got {args.port}, {args.udp_port})")
+    controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port)
     controller.start()
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
     app.start()

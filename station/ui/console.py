@@ -208,6 +208,16 @@ def status_markdown(view: dict, loop_stats: dict | None) -> str:
             tlx = "waiting for the participant" if s["tlx_due"] else "submitted"
             lines.append(f"NASA-TLX: **{tlx}**")
     lines.append(f"Input: {INPUT_SOURCES.get(view.get('input_source'), view.get('input_source'))}")
+    dev = view.get("device")
+    if dev is not None:
+        age = dev["last_packet_age_s"]
+        state = "**STALE: F_h = 0**" if dev["stale"] else "live"
+        lines.append(f"Device (UDP port {dev['port']}): {state}; {dev['packet_rate_hz']:.0f} "
+                     f"packets/s, last packet {'never' if age is None else f'{1000 * age:.0f} ms ago'}"
+                     f", malformed {dev['malformed']}, received {dev['received']}")
+    robot = view.get("robot_saturated")
+    if robot:
+        lines.append("3D view: the arm is at its joint-speed limit (it lags the point)")
     if loop_stats:
         lines.append(f"Loop: p99 lateness {loop_stats['p99_ms']:.2f} ms, missed deadlines "
                      f"{loop_stats['missed']} ({100 * loop_stats['miss_rate']:.2f} %)")

@@ -195,6 +195,11 @@ class TaskView:
         self._handle.on_drag(self._on_drag)
 
     # -- showing ---------------------------------------------------------------------
+    def hide(self) -> None:
+        """Take the whole task view (screen and items) off this client's scene."""
+        self.set_visible(False)
+        self._screen.visible = False
+
     def set_visible(self, visible: bool) -> None:
         """Show or hide the trial items (the dark screen stays as the backdrop)."""
         self._set_flag("items", self._items, visible)

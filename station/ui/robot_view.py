@@ -1,0 +1,121 @@
+"""The operator's 3D view: the dual KUKA LWR table with the task on a virtual monitor.
+
+The left arm's flange follows the controlled point in its horizontal plane (the task
+plane mapped into the workspace by :mod:`station.robot.workspace`), solved by the
+rate-limited IK of :mod:`station.robot.tracker` once per display frame. In HRC blocks the
+participant's arm shows the combined motion of the point (human + robot partner forces)
+and the other arm rests over the start; in a dyad each arm would follow its participant.
+The monitor shows the live task (start, target, obstacle, point) on its screen.
+
+Only the operator's clients build this view; it runs in the UI thread at the display rate
+and never touches the 1 kHz loop. The robot is updated at ``ROBOT_RATE_HZ`` (viser's
+``update_cfg`` costs ~3 ms per call), the monitor items every frame.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+from station.robot.cell import SCREEN_SIZE_M, monitor_screen_pose
+from station.robot.tracker import DualArmTracker
+from station.robot.urdf import DUAL_URDF
+from station.ui.layout import TaskViewport
+
+ROBOT_RATE_HZ = 30.0
+# The clients' scenes are +y up (the task view's convention); the cell is modelled z-up, so
+# it hangs under a frame rotated -90 deg about x: cell (x, y, z) -> scene (x, z, -y).
+CELL_WXYZ = (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)
+OPERATOR_CAMERA_CELL = {"position": (1.6, -2.6, 2.2), "look_at": (0.0, 0.4, 0.95)}
+
+
+def cell_to_scene(p) -> tuple[float, float, float]:
+    """A point of the (z-up) cell in the client's (+y-up) scene coordinates."""
+    return (float(p[0]), float(p[2]), float(-p[1]))
+
+
+def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> unit quaternion (w, x, y, z)."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1])
+    return (w, x, y, z)
+
+
+class RobotView:
+    """Per-client 3D scene of the operator."""
+
+    def __init__(self, client: viser.ClientHandle, viewport: TaskViewport):
+        self.client = client
+        scene = client.scene
+        scene.configure_default_lights(enabled=True)
+        scene.add_frame("/cell", wxyz=CELL_WXYZ, show_axes=False)
+        self.urdf = ViserUrdf(client, Path(DUAL_URDF), root_node_name="/cell/robots")
+        self.tracker = DualArmTracker(dt_s=1.0 / ROBOT_RATE_HZ)
+        self.saturated = False
+        self._last_robot = -1.0
+        self._cx, self._cy = viewport.center_xy
+        w, h = viewport.size_m
+        self._s = 0.95 * min(SCREEN_SIZE_M[0] / w, SCREEN_SIZE_M[1] / h)
+        T = monitor_screen_pose()
+        scene.add_frame("/cell/monitor", position=tuple(T[:3, 3]), wxyz=_wxyz(T[:3, :3]),
+                        show_axes=False)
+        flat = dict(cast_shadow=False, receive_shadow=False)
+        scene.add_box("/cell/monitor/screen", dimensions=(SCREEN_SIZE_M[0], SCREEN_SIZE_M[1], 0.001),
+                      color=(50, 50, 50), position=(0.0, 0.0, 0.002), **flat)
+        disc = dict(height=0.002, radial_segments=32, **flat)
+        self.start = scene.add_cylinder("/cell/monitor/start", radius=0.004 * self._s,
+                                        color=(0, 0, 0), **disc)
+        self.target = scene.add_cylinder("/cell/monitor/target", radius=0.01 * self._s,
+                                         color=(230, 0, 0), visible=False, **disc)
+        self.obstacle = scene.add_box("/cell/monitor/obstacle", dimensions=(0.04 * self._s, 0.004, 0.002),
+                                      color=(0, 0, 0), visible=False, **flat)
+        self.point = scene.add_cylinder("/cell/monitor/point", radius=0.004 * self._s,
+                                        color=(240, 240, 240), **disc)
+        self._geom_key = None
+        self._flags = {}
+        self.urdf.update_cfg(self.tracker.configuration())  # home pose, tool down
+        cam = client.camera
+        cam.min_orbit_distance, cam.max_orbit_distance = 0.05, 50.0
+        cam.up_direction = (0.0, 1.0, 0.0)
+        cam.position = cell_to_scene(OPERATOR_CAMERA_CELL["position"])
+        cam.look_at = cell_to_scene(OPERATOR_CAMERA_CELL["look_at"])
+
+    def _uv(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        return ((x - self._cx) * self._s, (y - self._cy) * self._s, z)
+
+    def update(self, setup, snap, now_s: float) -> None:
+        """Move the point (and the arm at ROBOT_RATE_HZ) to the loop's latest snapshot."""
+        if snap is None:
+            return
+        if setup is not None and self._geom_key != id(setup):
+            self._geom_key = id(setup)
+            g = setup.geom
+            self.start.position = self._uv(g.start_x, g.start_y, 0.004)
+            self.target.position = self._uv(g.target_x, g.target_y, 0.005)
+            self.target.scale = (0.5 * g.target_width_m / 0.01, 0.5 * g.target_width_m / 0.01, 1.0)
+            mx, my = 0.5 * (g.obstacle_ax + g.obstacle_bx), 0.5 * (g.obstacle_ay + g.obstacle_by)
+            ang = math.atan2(g.obstacle_by - g.obstacle_ay, g.obstacle_bx - g.obstacle_ax)
+            self.obstacle.position = self._uv(mx, my, 0.006)
+            self.obstacle.wxyz = (math.cos(ang / 2), 0.0, 0.0, math.sin(ang / 2))
+            self.obstacle.scale = (g.obstacle_length_m / 0.04, 1.0, 1.0)
+        live = setup is not None and snap.tag is setup.tag and snap.phase in ("reach", "dwell")
+        self._flag("target", self.target, live)
+        self._flag("obstacle", self.obstacle, live and setup.obstacle)
+        self.point.position = self._uv(snap.x, snap.y, 0.008)
+        if now_s - self._last_robot >= 1.0 / ROBOT_RATE_HZ:
+            self._last_robot = now_s
+            rest = (setup.geom.start_x, setup.geom.start_y) if setup is not None else (snap.x, snap.y)
+            res = self.tracker.update((snap.x, snap.y), rest)
+            self.saturated = any(r.saturated for r in res.values())
+            self.urdf.update_cfg(self.tracker.configuration())
+
+    def _flag(self, key, node, visible: bool) -> None:
+        if self._flags.get(key) != visible:
+            self._flags[key] = visible
+            node.visible = visible

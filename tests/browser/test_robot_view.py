@@ -1,0 +1,83 @@
+"""The operator's 3D view renders both LWR arms (three.js scene nodes of the URDF)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from station.protocol.load import load_protocol
+from station.robot.urdf import DUAL_JOINT_NAMES
+from station.session.live import StationController
+from station.store.db import Store
+from station.ui.app import StationApp
+
+from .conftest import THREE_HOOK, TIMEOUT_MS, VIEWPORT, save_screenshot
+from .test_operator_access import log_in
+
+pytestmark = pytest.mark.browser
+
+ORANGE_MESHES_JS = """
+() => {
+  let n = 0; const xs = [];
+  for (const scene of window.__stationScenes) {
+    scene.updateMatrixWorld(true);
+    scene.traverseVisible((o) => {
+      if (!o.isMesh || !o.material) return;
+      // URDF meshes carry their material colour as vertex colours
+      const attr = o.geometry && o.geometry.attributes && o.geometry.attributes.color;
+      const k = attr && attr.array instanceof Uint8Array ? 255 : 1;
+      const c = attr ? {r: attr.array[0] / k, g: attr.array[1] / k, b: attr.array[2] / k} : o.material.color;
+      if (!c) return;
+      if (c.r > 0.9 && c.g > 0.03 && c.g < 0.5 && c.b < 0.05) {
+        n += 1;
+        const p = o.getWorldPosition(new o.position.constructor());
+        xs.push([p.x, p.y, p.z]);
+      }
+    });
+  }
+  return {n, xs};
+}
+"""
+
+
+def test_operator_sees_both_arms_and_the_monitor(tmp_path, browser):
+    db = tmp_path / "robot.db"
+    store = Store.open(db)
+    demo = load_protocol("demo")
+    c = StationController(store, demo, protocols={"demo": demo})
+    c.start()
+    app = StationApp(c, db, port=18_700)
+    app.start()
+    try:
+        context = browser.new_context(viewport=VIEWPORT)
+        context.add_init_script(THREE_HOOK)
+        page = context.new_page()
+        page.goto(app.url)
+        page.get_by_text("Connected", exact=True).first.wait_for(timeout=TIMEOUT_MS)
+        log_in(page, app.token)
+        page.get_by_role("button", name="Create session").wait_for(timeout=TIMEOUT_MS)
+        c.post("create", code="P-ROBOT", protocol="demo", input_source="simulated", seed=3)
+        c.post("consent", agreed=True)
+        c.post("start_block")
+        deadline = time.monotonic() + 30
+        found = {"n": 0, "xs": []}
+        while time.monotonic() < deadline:
+            found = page.evaluate(ORANGE_MESHES_JS)
+            if found["n"] >= 14:
+                break
+            time.sleep(0.5)
+        # 7 orange links per arm (the KUKA links), on both sides of the table
+        assert found["n"] >= 14, found
+        # two arms: the orange links form two groups about 0.9 m apart (the bases)
+        pts = found["xs"]
+        spread = max(sum((a - b) ** 2 for a, b in zip(p, q)) ** 0.5 for p in pts for q in pts)
+        assert spread > 0.8, pts
+        assert len(DUAL_JOINT_NAMES) == 14
+        time.sleep(2.0)  # let the arm follow the moving point for a moment
+        save_screenshot(page, "serve_operator_3d")
+        context.close()
+    finally:
+        c.stop()
+        app.stop()
+        store.close()
