@@ -22,9 +22,18 @@ def test_quick_start_has_exactly_two_commands_and_ci_runs_the_test_one():
     assert cmds[1] in ci
 
 
+def _section(tag):
+    return README.split(f"<!-- {tag}:start -->\n", 1)[1].split(f"<!-- {tag}:end -->", 1)[0]
+
+
 def test_data_dictionary_section_is_current():
-    body = README.split("<!-- data-dictionary:start -->\n", 1)[1].split("\n<!-- data-dictionary:end -->", 1)[0]
-    assert body.strip() == render_markdown().strip()
+    assert _section("data-dictionary").strip() == render_markdown().strip()
+
+
+def test_udp_protocol_section_is_the_protocol_document():
+    doc = (ROOT / "station" / "loop" / "UDP_PROTOCOL.md").read_text()
+    doc = doc.replace("## External device", "### External device", 1).replace("\n### ", "\n#### ")
+    assert _section("udp-protocol").strip() == doc.strip()
 
 
 def test_every_cli_command_is_documented():
