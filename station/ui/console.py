@@ -60,6 +60,10 @@ class OperatorPanel:
             self.fit_img = None
             self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
             self.refit = gui.add_button("Reject and refit")
+        with gui.add_folder("Results"):
+            self.results_md = gui.add_markdown("The session's results appear here when it ends.")
+            self.dl_report = gui.add_button("Download the report (HTML, zip)")
+        self._results_for = None
         with gui.add_folder("Data"):
             self.dl_db = gui.add_button("Download database")
             self.dl_export = gui.add_button("Download export (CSV, zip)")
@@ -87,6 +91,7 @@ class OperatorPanel:
         self.refit.on_click(lambda _e: c.post("accept_fit", accepted=False))
         self.dl_db.on_click(lambda _e: self._download_db())
         self.dl_export.on_click(lambda _e: self._download_export())
+        self.dl_report.on_click(lambda _e: self._download_report())
         self.shutdown.on_click(self._confirm(self.shutdown, "Shut down the station", on_shutdown))
 
     def _confirm(self, button, label, action):
@@ -129,6 +134,32 @@ class OperatorPanel:
             self.client.send_file_download(f"{self.db_path.stem}_export.zip", buf.getvalue())
         self.c.post("log", kind="download_export", detail={"rows": counts})
 
+    def _download_report(self) -> None:
+        """`station report` of this database, zipped (report.html + PNG + CSV)."""
+        from station.analysis.report import build_report
+
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "report"
+            build_report([self.db_path], out, progress=lambda _m: None)
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                for f in sorted(out.rglob("*")):
+                    if f.is_file():
+                        z.write(f, f.relative_to(out))
+            self.client.send_file_download(f"{self.db_path.stem}_report.zip", buf.getvalue())
+        self.c.post("log", kind="download_report", detail={})
+
+    def _show_results(self, session: dict | None) -> None:
+        """IP, collisions and TLX by block of the session that just ended."""
+        if session is None or session["status"] not in ("completed", "aborted"):
+            return
+        if self._results_for == session["id"]:
+            return
+        self._results_for = session["id"]
+        from station.analysis import session_summary
+
+        self.results_md.content = results_markdown(session_summary(self.db_path, session["id"]))
+
     # -- refresh (UI thread, a few times a second) -------------------------------------------
     def refresh(self, view: dict, loop_stats: dict | None) -> None:
         text = status_markdown(view, loop_stats)
@@ -145,6 +176,7 @@ class OperatorPanel:
             self.resume_info.content = "\n".join(
                 f"- session {r['session_id']}: finished trials per block {r['finished_trials']}"
                 for r in view.get("interrupted", [])) or "No interrupted sessions."
+        self._show_results(view.get("session"))
         fit = (view.get("session") or {}).get("fit")
         fit_key = None if fit is None else fit["fit_id"]
         if fit_key != self._fit_shown:
@@ -171,6 +203,27 @@ class OperatorPanel:
                     self.fit_img.remove()
                 self.fit_img = self.client.gui.add_image(img, label="measured vs model",
                                                          format="png", order=self.accept.order - 0.5)
+
+
+def results_markdown(summary: dict) -> str:
+    """The results view of one session (from station.analysis.session_summary)."""
+    rows = ["| block | IP [bit/s] | collisions | TLX weighted | TLX raw |", "|---|---|---|---|---|"]
+    ip, col, tlx = (summary.get(k, {}) for k in ("ip_by_block", "collisions_by_block",
+                                                 "tlx_by_block"))
+    for b in summary.get("blocks", []):
+        k = b["ordinal"]
+        i, c, t = (d.get(k) or d.get(str(k)) or {} for d in (ip, col, tlx))
+        mean, sd = i.get("ip_bit_per_s"), i.get("ip_sd_bit_per_s") or 0.0
+        ip_text = "–" if mean is None else f"{mean:.2f} ± {sd:.2f}"
+        w, r = t.get("weighted"), t.get("raw")
+        w_text = "–" if w is None else f"{w:.1f}"
+        r_text = "–" if r is None else f"{r:.1f}"
+        rows.append(f"| {b['ordinal'] + 1} {b['kind']} | {ip_text} | {c.get('text', '–')} | "
+                    f"{w_text} | {r_text} |")
+    head = f"**Results of session {summary.get('session_id')}** ({summary.get('status')})"
+    if summary.get("synthetic"):
+        head += " — synthetic data"
+    return head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
 
 
 def status_markdown(view: dict, loop_stats: dict | None) -> str:

@@ -1,0 +1,87 @@
+"""The operator console's text views, from a real controller and database (no browser)."""
+
+import importlib.util
+import socket
+import sqlite3
+import time
+from pathlib import Path
+
+import pytest
+
+from station.cli import main
+from station.analysis import session_summary
+from station.protocol.load import load_protocol
+from station.session.live import StationController
+from station.store.db import Store
+from station.ui.console import results_markdown, status_markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _client_module():
+    spec = importlib.util.spec_from_file_location("udp_device_client",
+                                                  ROOT / "examples" / "udp_device_client.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(pred, timeout_s=5.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_results_view_matches_the_stored_trials(tmp_path):
+    db = tmp_path / "r.db"
+    assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "4",
+                 "--db", str(db), "--quiet"]) == 0
+    text = results_markdown(session_summary(db, 1))
+    conn = sqlite3.connect(db)
+    for ordinal, kind, k, n in conn.execute(
+            "SELECT b.ordinal, b.kind, SUM(t.outcome = 'collision'), COUNT(*) FROM trials t "
+            "JOIN blocks b ON b.id = t.block_id GROUP BY b.id ORDER BY b.ordinal"):
+        assert f"| {ordinal + 1} {kind} |" in text and f"| {k}/{n} |" in text
+    assert "synthetic data" in text
+
+
+def test_operator_status_shows_a_stale_device_stream(tmp_path):
+    store = Store.open(tmp_path / "d.db")
+    demo = load_protocol("demo")
+    port = _free_udp_port()
+    c = StationController(store, demo, protocols={"demo": demo}, udp_port=port)
+    c.start()
+    try:
+        c.post("create", code="P-DEV", protocol="demo", input_source="device")
+        c.wait_idle()
+        assert c.view["device"]["stale"] and "STALE" in status_markdown(c.view, None)
+        client_mod = _client_module()
+        with client_mod.DeviceClient("127.0.0.1", port) as dev:
+            def live():
+                dev.send(1.0, 0.0)
+                c.post("log", kind="poll", detail={})  # republish the view
+                c.wait_idle()
+                return not c.view["device"]["stale"]
+            assert _wait(live), c.view["device"]
+            text = status_markdown(c.view, None)
+            assert "live" in text and "STALE" not in text
+            assert c.loop.core.last_fh[0] == pytest.approx(1.0)
+            dev.send_raw(b"garbage")
+            time.sleep(0.1)  # > stale_after_s (50 ms): the stream has stalled
+            c.post("log", kind="poll", detail={})
+            c.wait_idle()
+            assert c.view["device"]["stale"] and c.view["device"]["malformed"] >= 1
+            assert "STALE" in status_markdown(c.view, None)
+            assert _wait(lambda: c.loop.core.last_fh == (0.0, 0.0), 1.0)
+    finally:
+        c.stop()
+        store.close()
