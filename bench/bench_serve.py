@@ -93,14 +93,17 @@ def serve_loop(quick: bool) -> list[dict]:
             c.post("start_block")
             _wait(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
             time.sleep(1.0)
-            loaded, bare, rates = [], [], []
+            loaded, bare, rates, robot_rates = [], [], [], []
+            robot = next(st.robot for st in app.clients.values() if st.robot is not None)
 
             def segment_loaded():
                 loop = c.loop
                 loop.runner.stats.reset()
-                f0, t0 = frames[0], time.monotonic()
+                f0, r0, t0 = frames[0], robot.robot_updates, time.monotonic()
                 _pump(participant, segment_s)
-                rates.append((frames[0] - f0) / (time.monotonic() - t0))
+                el = time.monotonic() - t0
+                rates.append((frames[0] - f0) / el)
+                robot_rates.append((robot.robot_updates - r0) / el)
                 loaded.append(loop.runner.stats.summary())
 
             def segment_bare():
@@ -119,6 +122,9 @@ def serve_loop(quick: bool) -> list[dict]:
             rows.append(row("serve_update_rate", float(np.median(rates)), "frames/s", ">= 60",
                             "websocket frames received by the participant page while the "
                             f"point moves (median of {len(rates)} segments of {segment_s:.0f} s)"))
+            rows.append(row("serve_robot_view_rate", float(np.median(robot_rates)), "Hz", ">= 30",
+                            "3D view: IK of both arms + URDF pose updates sent to the operator "
+                            "page while the point moves (designed rate 30 Hz)"))
             # drag-to-force latency in a browser-input session
             c.post("abort", reason="benchmark")
             c.post("create", code="BENCH-2", protocol="hrc_obstacle", input_source="browser",

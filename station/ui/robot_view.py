@@ -58,6 +58,7 @@ class RobotView:
         self.urdf = ViserUrdf(client, Path(DUAL_URDF), root_node_name="/cell/robots")
         self.tracker = DualArmTracker(dt_s=1.0 / ROBOT_RATE_HZ)
         self.saturated = False
+        self.robot_updates = 0  # arm poses sent (the 3D view's update rate, for benchmarks)
         self._last_robot = -1.0
         self._cx, self._cy = viewport.center_xy
         w, h = viewport.size_m
@@ -114,6 +115,7 @@ class RobotView:
             res = self.tracker.update((snap.x, snap.y), rest)
             self.saturated = any(r.saturated for r in res.values())
             self.urdf.update_cfg(self.tracker.configuration())
+            self.robot_updates += 1
 
     def _flag(self, key, node, visible: bool) -> None:
         if self._flags.get(key) != visible:
