@@ -138,6 +138,15 @@ def test_a_stall_in_sleep_counts_the_same_way():
     assert runner.stats.missed == 7 and runner.stats.steps == 20
 
 
+def test_a_stall_past_the_end_of_a_run_counts_only_the_deadlines_inside_it():
+    clock = FakeClock()
+    rec = Recorder(clock, stalls={95: 30 * P})  # step 95 (of 100) takes 30 periods
+    reported: list[int] = []
+    stats = make(rec, clock, on_missed=reported.append).run_for(0.1)
+    assert stats.steps == 95 and reported == [5]  # deadlines 96..100: none ran
+    assert stats.deadlines == 100
+
+
 def test_late_by_less_than_a_period_is_caught_up_not_missed():
     clock = FakeClock()
     rec = Recorder(clock, stalls={10: 1.6 * P})  # next deadline found 0.6 periods late
@@ -244,4 +253,4 @@ def test_real_clock_smoke():
     """0.2 s at 1 kHz on the real clock: loose sanity only (this machine stalls)."""
     stats = FixedRateRunner(lambda: None, RATE).run_for(0.2)
     assert stats.steps > 100
-    assert stats.steps + stats.missed <= 201
+    assert stats.steps + stats.missed <= 200  # at most one step or miss per period

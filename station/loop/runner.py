@@ -21,7 +21,9 @@ pending deadline ``d`` is found at ``now = d + L``:
   steps and no bigger dt: simulated time lags wall time by ``m P`` after the stall, by
   design, and each trial records how many deadlines it missed.
 
-So ``steps + missed`` equals the number of deadlines that fell during a run. Example: a
+A stall that outlasts a timed run (:meth:`~FixedRateRunner.run_for`) ends it: the
+deadlines left before the end are counted as missed and no step runs after the end. So
+``steps + missed`` equals the number of deadlines that fell during a run. Example: a
 step that starts on time and then takes 50 periods (a stall of 50 periods) lets the
 deadlines of the next 50 periods pass; the next step starts 49 periods late (exactly on
 the 50th), so one step runs and 49 deadlines are counted as missed.
@@ -39,6 +41,7 @@ thread is busy; ``start()`` therefore lowers the switch interval while the loop 
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -286,10 +289,16 @@ class FixedRateRunner:
                 now = clock()
             late = now - deadline
             if late > period:
-                missed = int(late * rate + _FLOOR_EPS)
+                if end is not None and now >= end:
+                    # the stall outlasted the run: its deadlines left all passed unserved
+                    missed = math.ceil((end - deadline) * rate)
+                else:
+                    missed = int(late * rate + _FLOOR_EPS)
                 stats.note_missed(missed)
                 if on_missed is not None:
                     on_missed(missed)
+                if end is not None and now >= end:
+                    break
                 anchor, k = now, 0
             record(late)
             result = step()
