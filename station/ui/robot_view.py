@@ -23,7 +23,7 @@ from viser.extras import ViserUrdf
 
 from station.robot.cell import SCREEN_SIZE_M, monitor_screen_pose
 from station.robot.tracker import DualArmTracker
-from station.robot.urdf import DUAL_URDF
+from station.robot.urdf import DUAL_JOINT_NAMES, DUAL_URDF, revolute_joint_rotations
 from station.ui.layout import TaskViewport
 
 ROBOT_RATE_HZ = 30.0
@@ -45,6 +45,27 @@ def _wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
     y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0])
     z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1])
     return (w, x, y, z)
+
+
+def _moving_joint_frames(urdf: ViserUrdf):
+    """The scene frames of the 14 actuated joints, in DUAL_JOINT_NAMES order, or None.
+
+    ViserUrdf keeps one frame per URDF joint (private ``_joint_map_values`` and
+    ``_joint_frames`` in viser 1.1). Every revolute joint of our URDF has an origin without
+    rotation, so its frame's position never changes and its rotation is
+    :func:`~station.robot.urdf.revolute_joint_rotations` (tested against the URDF). If a
+    viser version lacks these attributes, ``update_cfg`` is used instead.
+    """
+    joints = getattr(urdf, "_joint_map_values", None)
+    frames = getattr(urdf, "_joint_frames", None)
+    if not joints or not frames:
+        return None
+    by_name: dict[str, list] = {}
+    for joint, frame in zip(joints, frames):
+        by_name.setdefault(joint.name, []).append(frame)
+    if any(name not in by_name for name in DUAL_JOINT_NAMES):
+        return None
+    return [by_name[name] for name in DUAL_JOINT_NAMES]
 
 
 class RobotView:
@@ -81,6 +102,7 @@ class RobotView:
         self._geom_key = None
         self._flags = {}
         self.urdf.update_cfg(self.tracker.configuration())  # home pose, tool down
+        self._moving_frames = _moving_joint_frames(self.urdf)
         cam = client.camera
         cam.min_orbit_distance, cam.max_orbit_distance = 0.05, 50.0
         cam.up_direction = (0.0, 1.0, 0.0)
@@ -114,7 +136,14 @@ class RobotView:
             rest = (setup.geom.start_x, setup.geom.start_y) if setup is not None else (snap.x, snap.y)
             res = self.tracker.update((snap.x, snap.y), rest)
             self.saturated = any(r.saturated for r in res.values())
-            self.urdf.update_cfg(self.tracker.configuration())
+            q = self.tracker.configuration()
+            if self._moving_frames is None:
+                self.urdf.update_cfg(q)
+            else:  # only the 14 joint rotations change: ~10x cheaper than update_cfg
+                with self.client.atomic():
+                    for frames, wxyz in zip(self._moving_frames, revolute_joint_rotations(q)):
+                        for frame in frames:
+                            frame.wxyz = tuple(wxyz)
             self.robot_updates += 1
 
     def _flag(self, key, node, visible: bool) -> None:
