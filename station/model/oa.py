@@ -101,7 +101,8 @@ class OAPlanner:
     """
 
     __slots__ = ("x", "y", "vx", "vy", "gx", "gy", "K", "D", "lam", "beta",
-                 "ax", "ay", "bx", "by", "shx", "shy", "radius", "obstacle", "running")
+                 "ax", "ay", "bx", "by", "shx", "shy", "radius", "obstacle", "running",
+                 "dx", "dy", "inv_den")
 
     def __init__(self, params: OAParams, geom: TrialGeometry, *, obstacle: bool | None = None,
                  x0: tuple[float, float] | None = None, point_radius_m: float = 0.004):
@@ -123,6 +124,8 @@ class OAPlanner:
         self.radius = point_radius_m
         self.obstacle = geom.has_obstacle if obstacle is None else obstacle
         self.running = False
+        self.dx, self.dy = self.bx - self.ax, self.by - self.ay
+        self.inv_den = 1.0 / (self.dx * self.dx + self.dy * self.dy)
 
     @classmethod
     def towards(cls, x0: tuple[float, float], goal: tuple[float, float], K: float,
@@ -137,6 +140,8 @@ class OAPlanner:
         plan.ax = plan.ay = plan.bx = plan.by = plan.shx = plan.shy = 0.0
         plan.obstacle = False
         plan.running = True
+        plan.dx = plan.dy = 0.0
+        plan.inv_den = 0.0
         return plan
 
     def acceleration(self, x: float, y: float, vx: float, vy: float):
@@ -144,9 +149,8 @@ class OAPlanner:
         accx = self.K * (self.gx - x) - self.D * vx
         accy = self.K * (self.gy - y) - self.D * vy
         if self.obstacle:
-            ax, ay = self.ax, self.ay
-            dx, dy = self.bx - ax, self.by - ay
-            t = ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)
+            ax, ay, dx, dy = self.ax, self.ay, self.dx, self.dy
+            t = ((x - ax) * dx + (y - ay) * dy) * self.inv_den
             t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
             w = 1.0 - abs(2.0 * t - 1.0)  # side shift: full at the centre, zero at the ends
             px, py = park_xy(x, y, vx, vy, ax + t * dx + w * self.shx,
