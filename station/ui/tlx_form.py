@@ -32,6 +32,10 @@ PAIR_QUESTION = "Which contributed more to your workload?"
 _INITIAL = (RATING_MIN + RATING_MAX) // 2
 
 
+SETTLE_S = 0.3
+"""Delay between the submit click and reading the sliders (longer than viser's throttle)."""
+
+
 def _heading(scale: Scale, rated: bool) -> str:
     """Title line of a scale: says whether the participant has rated it yet."""
     state = "rated" if rated else "*not rated yet*"
@@ -100,12 +104,23 @@ class TlxRatingForm:
         return on_move
 
     def _on_click(self, _event: viser.GuiEvent) -> None:
+        """Submit: the values are read ``SETTLE_S`` after the click.
+
+        The browser throttles slider updates (~20 Hz) but sends a click at once, so the last
+        movement of a slider can arrive just after the click; reading the values a moment
+        later stores what the participant saw, not the previous step.
+        """
         with self._lock:
             if self._submitted or self.unanswered:
                 return
             self._submitted = True
             self._submit.disabled = True
-            ratings = {k: int(round(self._sliders[k].value)) for k in SCALES}
+        timer = threading.Timer(SETTLE_S, self._deliver)
+        timer.daemon = True
+        timer.start()
+
+    def _deliver(self) -> None:
+        ratings = {k: int(round(self._sliders[k].value)) for k in SCALES}
         self._on_submit(ratings)
 
     def remove(self) -> None:
