@@ -8,6 +8,17 @@ command in order and is the only user of the session engine and the store; finis
 come from the loop thread into the same queue, so storage never happens on the loop's hot
 path and the engine is never used from two threads. :attr:`view` is a dict replaced
 atomically after every command (readers never see a half-made view).
+
+Storage failures (disk full, database read-only, I/O error): when a finished trial cannot
+be stored, the station stops recording instead of running on silently. The block is paused
+(no next trial is armed; the running trial has already ended), the finished trial is kept
+in memory (:attr:`StationController.unsaved`) and :attr:`view` ``["message"]`` says what
+failed and what to do; ``view["storage"]`` has the details. The worker retries the unsaved
+trials every :data:`STORAGE_RETRY_S` seconds (and on the ``retry_storage`` command); once
+they are stored the message says so and the operator continues the block with Continue.
+Continue is refused while trials are unsaved. Events that cannot be written to the store
+go to stderr. Any failure inside the worker's own bookkeeping (timers, the view) is caught,
+so the worker thread never dies with the station still looking alive.
 """
 
 from __future__ import annotations
@@ -15,21 +26,25 @@ from __future__ import annotations
 import io
 import queue
 import secrets
+import sys
 import threading
 import time
 import traceback
 
 import numpy as np
 
-from station.errors import StationError
+from station.errors import StationError, StoreError
 from station.loop.live import BrowserDragInput, LiveLoop
 from station.model.oa import OAParams, rollout
 from station.model.participant import SimulatedParticipant, draw_population
 from station.session.engine import ROBOT_KINDS, SessionEngine, observed_trials
+from station.store.errors import DuplicateTrialError
 
 INPUT_SOURCES = {"browser": "browser drag", "device": "external device (UDP)",
                  "simulated": "simulated participant (demo)"}
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+STORAGE_RETRY_S = 5.0
+"""How often the worker retries storing trials kept in memory after a storage failure [s]."""
 
 
 def new_pseudonym() -> str:
@@ -62,6 +77,10 @@ class StationController:
         self.message = ""
         self.last_trial: dict | None = None
         self.interrupted: list[dict] = []
+        #: finished trials that could not be stored yet: (planned, FinishedTrial, started_at)
+        self.unsaved: list[tuple] = []
+        self.storage_error: str | None = None
+        self._storage_retry_at: float | None = None
         self.view: dict = {}
         self.version = 0
         self.stopped = threading.Event()
@@ -124,18 +143,34 @@ class StationController:
             self._publish()
 
     def _tick(self) -> None:
-        """Timers: the break countdown ends on its own."""
-        if self.break_ends_at is not None and self.clock() >= self.break_ends_at:
-            self.break_ends_at = None
-            self._event("break_ended", {})
-            self._publish()
+        """Timers: the break countdown ends on its own; unsaved trials are retried.
+
+        Never raises: a failure here must not end the worker thread.
+        """
+        try:
+            if self.break_ends_at is not None and self.clock() >= self.break_ends_at:
+                self.break_ends_at = None
+                self._event("break_ended", {})
+                self._publish()
+            if self.unsaved and self._storage_retry_at is not None and \
+                    self.clock() >= self._storage_retry_at:
+                self._retry_unsaved()
+                self._publish()
+        except Exception as err:  # noqa: BLE001 - the worker must survive
+            self._internal_error("timer", err)
+
+    def _internal_error(self, where: str, err: Exception) -> None:
+        self.message = f"internal error in {where}: {err}"
+        print(f"station: internal error in {where}: {traceback.format_exc(limit=5)}",
+              file=sys.stderr)
 
     def _event(self, kind: str, detail: dict) -> None:
         sid = self.engine.session_id if self.engine is not None else None
         try:
             self.store.log_event(sid, kind, detail)
-        except StationError:
-            pass  # the store itself failed; the message is already on screen
+        except StationError as err:
+            # the store itself failed (full, read-only): keep what can be kept on stderr
+            print(f"station: could not log event {kind} {detail!r}: {err}", file=sys.stderr)
 
     # -- commands ---------------------------------------------------------------------------
     def _do_mark(self, event) -> None:
@@ -158,6 +193,7 @@ class StationController:
 
     def _do_create(self, code: str, protocol: str | None = None, input_source: str = "browser",
                    seed: int | None = None) -> None:
+        self._require_saved()
         if self.engine is not None and self.engine.status not in ("completed", "declined",
                                                                   "aborted"):
             raise StationError(f"session {self.engine.session_id} is still {self.engine.status}; "
@@ -176,6 +212,7 @@ class StationController:
         self._adopt(input_source)
 
     def _do_resume(self, session_id: int, input_source: str | None = None) -> None:
+        self._require_saved()
         if self.engine is not None and self.engine.status not in ("completed", "declined",
                                                                   "aborted"):
             raise StationError(f"session {self.engine.session_id} is still {self.engine.status}")
@@ -222,6 +259,11 @@ class StationController:
         if self.engine.status == "break":
             self._after_block()
 
+    def _require_saved(self) -> None:
+        if self.unsaved:
+            raise StationError(f"{len(self.unsaved)} finished trial(s) of the current session "
+                               "are not stored yet; fix the storage first")
+
     def _require_engine(self) -> SessionEngine:
         if self.engine is None:
             raise StationError("no session: create or resume one first")
@@ -233,11 +275,25 @@ class StationController:
 
     def _do_start_block(self) -> None:
         e = self._require_engine()
-        block = e.start_block()
+        e.start_block()
         self.break_ends_at = None
         self.paused = False
-        self.pending = e.pending_trials(block)
-        self._arm_next()
+        self._continue_block()
+
+    def _continue_block(self) -> None:
+        """Arm the next pending trial of the current block, or end the block when it has
+        none left. The latter also covers a block whose last trial was stored just before
+        the station stopped (the block was never marked completed): resuming it ends it."""
+        e = self.engine
+        block = e.current_block()
+        self.pending = e.pending_trials(block) if block is not None else []
+        if self.paused:
+            return
+        if self.pending:
+            self._arm_next()
+        elif e.status == "running":
+            e.finish_block()
+            self._after_block()
 
     def _arm_next(self) -> None:
         e = self.engine
@@ -250,17 +306,81 @@ class StationController:
     def _do_trial_done(self, done) -> None:
         e = self.engine
         planned = done.setup.tag
-        e.record_trial(planned, done, self.store.now())
+        started_at = self.store.now()
         self.last_trial = {"ordinal": planned.ordinal, "outcome": done.outcome,
                            "movement_time_s": done.movement_time_s,
                            "missed_deadlines": done.missed_deadlines}
+        if self.unsaved:  # storage is already failing: keep the order of the trials
+            self.unsaved.append((planned, done, started_at))
+            self._retry_unsaved()
+            return
+        try:
+            e.record_trial(planned, done, started_at)
+        except StoreError as err:
+            self._storage_failed(planned, done, started_at, err)
+            return
+        self._continue_block()
+
+    # -- storage failures -------------------------------------------------------------------
+    def _storage_failed(self, planned, done, started_at, err: StoreError) -> None:
+        """A finished trial could not be stored: stop recording (see the module docstring)."""
+        self.unsaved.append((planned, done, started_at))
+        self.storage_error = str(err)
+        self.paused = True
+        self._storage_retry_at = self.clock() + STORAGE_RETRY_S
+        if self.loop is not None:
+            self.loop.post("disarm")
+        e = self.engine
+        try:
+            if e.status == "running":
+                e.pause("storage")
+        except StationError:
+            pass  # the store cannot record the pause either; the message says it all
+        self._event("storage_failed", {"block_ordinal": planned.block_ordinal,
+                                       "trial_ordinal": planned.ordinal, "error": str(err)})
+        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
+
+    def _storage_message(self) -> str:
+        n = len(self.unsaved)
+        return (f"RECORDING STOPPED: {n} finished trial{'s' if n != 1 else ''} could not be "
+                f"stored ({self.storage_error}). The block is paused and the data are kept in "
+                f"memory; fix the disk or the database (free space, permissions), the station "
+                f"retries every {STORAGE_RETRY_S:.0f} s; do not shut the station down.")
+
+    def _retry_unsaved(self) -> bool:
+        """Try to store the unsaved trials in order; True when none is left."""
+        e = self.engine
+        while self.unsaved:
+            planned, done, started_at = self.unsaved[0]
+            try:
+                e.record_trial(planned, done, started_at)
+            except DuplicateTrialError:
+                pass  # an earlier attempt did commit (the error came after COMMIT)
+            except StoreError as err:
+                self.storage_error = str(err)
+                self._storage_retry_at = self.clock() + STORAGE_RETRY_S
+                return False
+            self.unsaved.pop(0)
+        self.storage_error = None
+        self._storage_retry_at = None
+        try:
+            if e.status == "running":  # the pause itself could not be recorded: record it now
+                e.pause("storage")
+        except StationError:
+            pass
+        self._event("storage_recovered", {})
         block = e.current_block()
         self.pending = e.pending_trials(block) if block is not None else []
-        if self.pending:
-            self._arm_next()
-        elif e.status == "running":
-            e.finish_block()
-            self._after_block()
+        self.message = ("storage works again: every finished trial is stored; press Continue "
+                        "to go on with the block")
+        return True
+
+    def _do_retry_storage(self) -> None:
+        """Operator command: retry storing the trials kept in memory now."""
+        if not self.unsaved:
+            raise StationError("no unsaved trials: recording works")
+        if not self._retry_unsaved():
+            raise StationError(f"storing still fails: {self.storage_error}")
 
     def _after_block(self) -> None:
         e = self.engine
@@ -282,9 +402,12 @@ class StationController:
 
     def _do_unpause(self) -> None:
         e = self._require_engine()
+        if self.unsaved:
+            raise StationError(f"recording is stopped: {len(self.unsaved)} finished trial(s) "
+                               f"are not stored yet ({self.storage_error})")
         e.unpause()
         self.paused = False
-        self._arm_next()
+        self._continue_block()
 
     def _do_abort(self, reason: str = "operator") -> None:
         e = self._require_engine()
@@ -347,6 +470,9 @@ class StationController:
             self._maybe_fit()  # refit (the operator may also abort the session)
 
     def _shutdown(self) -> None:
+        if self.unsaved and not self._retry_unsaved():
+            print(f"station: {len(self.unsaved)} finished trial(s) could not be stored and are "
+                  f"lost: {self.storage_error}", file=sys.stderr)
         if self.loop is not None:
             try:
                 self.loop.post("abort")
@@ -354,12 +480,16 @@ class StationController:
                 self.loop.stop()
             except Exception:  # noqa: BLE001 - shutting down regardless
                 pass
-        if self.engine is not None and self.engine.status in ("running", "paused", "break",
-                                                              "fitting", "consented"):
-            self.engine.mark_interrupted("station shut down by the operator")
-        if self.device is not None:
-            self.device.close()
-        self.stopped.set()
+        try:
+            if self.engine is not None and self.engine.status in ("running", "paused", "break",
+                                                                  "fitting", "consented"):
+                self.engine.mark_interrupted("station shut down by the operator")
+        except StationError as err:  # the next start-up marks it interrupted instead
+            print(f"station: could not mark the session interrupted: {err}", file=sys.stderr)
+        finally:
+            if self.device is not None:
+                self.device.close()
+            self.stopped.set()
 
     # -- the view -------------------------------------------------------------------------
     def _refresh_interrupted(self) -> None:
@@ -393,8 +523,23 @@ class StationController:
         return "waiting"
 
     def _publish(self) -> None:
+        """Replace :attr:`view`; a failure (e.g. the database became unreadable) keeps the
+        last view with the error as its message instead of ending the worker."""
+        try:
+            self._build_view()
+        except Exception as err:  # noqa: BLE001 - the worker must survive
+            self._internal_error("the status view", err)
+            self.version += 1
+            self.view = {**self.view, "version": self.version, "message": self.message}
+
+    def _build_view(self) -> None:
         e = self.engine
-        view: dict = {"version": self.version + 1, "message": self.message,
+        message = self.message
+        if self.unsaved:
+            message = self._storage_message() + (f" | {message}" if message else "")
+        view: dict = {"version": self.version + 1, "message": message,
+                      "storage": {"ok": not self.unsaved, "unsaved_trials": len(self.unsaved),
+                                  "error": self.storage_error},
                       "device": self.device.status() if self.device is not None and
                       self.input_source == "device" else None,
                       "interrupted": self.interrupted, "input_source": self.input_source,

@@ -1,0 +1,192 @@
+"""The disk fills up or the database turns read-only while a session records.
+
+Defined behaviour (``station/session/live.py``, module docstring): the station stops
+recording instead of running on silently. The finished trial that could not be stored is
+kept in memory, the block is paused (no next trial is armed), the operator's view carries a
+clear message and ``view["storage"]`` the details; Continue is refused while trials are
+unsaved; the worker retries (every ``STORAGE_RETRY_S`` and on ``retry_storage``), and once
+the trial is stored the block continues with Continue and the trial is there exactly once.
+
+The failures are real SQLite failures on the station's own connection: ``PRAGMA
+max_page_count`` at the current size makes the next growing write fail with "database or
+disk is full" (SQLITE_FULL, as on a full disk: root ignores chmod, and a tiny file system
+cannot be mounted here), and ``PRAGMA query_only`` makes every write fail with "attempt to
+write a readonly database" (as for a file that became read-only).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+
+import pytest
+
+from station.protocol.load import load_protocol
+from station.session import live
+from station.session.live import StationController
+from station.store.db import Store
+
+PROTOCOL = """
+name = "storage_test"
+title = "Storage fault test"
+description = "One short individual block and a robot block."
+participants_per_session = 1
+
+[consent]
+version = "s-1"
+text = "Synthetic consent for the storage fault test."
+
+[timing]
+hold_at_start_s = 0.1
+dwell_s = 0.1
+reach_timeout_s = 3.0
+return_timeout_s = 1.0
+
+[break]
+duration_s = 1.0
+
+[fit]
+min_successful_trials = 3
+max_evaluations = 40
+
+[[blocks]]
+kind = "individual"
+repeats = 1
+
+[[blocks]]
+kind = "robot_equal"
+repeats = 1
+"""
+
+
+def _wait(predicate, timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _trials(db) -> list[tuple[int, int, int]]:
+    conn = sqlite3.connect(db)
+    try:
+        return conn.execute("SELECT t.ordinal, t.n_samples, (SELECT COUNT(*) FROM samples s "
+                            "WHERE s.trial_id = t.id) FROM trials t ORDER BY t.ordinal").fetchall()
+    finally:
+        conn.close()
+
+
+@pytest.fixture
+def station(tmp_path, monkeypatch):
+    monkeypatch.setattr(live, "STORAGE_RETRY_S", 0.5)
+    path = tmp_path / "storage_test.toml"
+    path.write_text(PROTOCOL, encoding="utf-8")
+    loaded = load_protocol(path)
+    db = tmp_path / "station.db"
+    store = Store.open(db)
+    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
+    controller.start()
+    yield controller, store, db
+    controller.stop()
+    if controller.loop is not None:
+        controller.loop.stop()
+    store.close()
+
+
+def _break_storage(store: Store, how: str) -> None:
+    with store._lock:  # the worker uses the same connection; the store serializes on it
+        conn = store.connection
+        if how == "full":
+            pages = conn.execute("PRAGMA page_count").fetchone()[0]
+            conn.execute(f"PRAGMA max_page_count = {pages}")
+        else:
+            conn.execute("PRAGMA query_only = 1")
+
+
+def _repair_storage(store: Store, how: str) -> None:
+    with store._lock:
+        conn = store.connection
+        if how == "full":
+            conn.execute("PRAGMA max_page_count = 1073741823")
+        else:
+            conn.execute("PRAGMA query_only = 0")
+
+
+@pytest.mark.parametrize("how, words, retry", [
+    ("full", "disk is full", "automatic"),
+    ("readonly", "read-only", "command"),
+])
+def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, how, words,
+                                                                      retry):
+    c, store, db = station
+    c.post("create", code="STORE-1", input_source="simulated", seed=3)
+    c.post("consent", agreed=True)
+    c.post("start_block")
+    _wait(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
+
+    _break_storage(store, how)
+    _wait(lambda: not c.view.get("storage", {}).get("ok", True), 15, "the storage failure")
+    view = c.view
+    assert view["storage"]["unsaved_trials"] == 1
+    assert "RECORDING STOPPED" in view["message"] and words in view["message"]
+    assert view["session"]["paused"] is True
+    stored_at_failure = _trials(db)
+    unsaved_ordinal = c.unsaved[0][0].ordinal
+    assert unsaved_ordinal not in [t[0] for t in stored_at_failure]
+    # nothing runs on: no trial is armed, nothing more is stored (a trial takes ~1.5 s)
+    time.sleep(2.5)
+    assert c.loop.core.mode == "idle"
+    assert _trials(db) == stored_at_failure
+    assert c.view["storage"]["unsaved_trials"] == 1
+    # Continue is refused while the trial is unsaved, with the reason
+    c.post("unpause")
+    c.wait_idle()
+    assert "recording is stopped" in c.view["message"]
+    assert c.view["session"]["paused"] is True
+
+    _repair_storage(store, how)
+    if retry == "command":
+        c.post("retry_storage")
+        c.wait_idle()
+    _wait(lambda: c.view["storage"]["ok"], 10, "the retry to store the trial")
+    assert "storage works again" in c.view["message"]
+    after = _trials(db)
+    assert [t[0] for t in after] == [t[0] for t in stored_at_failure] + [unsaved_ordinal]
+    assert all(n == m > 0 for _, n, m in after)  # the kept trial has all its samples
+
+    c.post("unpause")
+    _wait(lambda: c.view["session"]["status"] == "break", 60, "the end of the block")
+    final = _trials(db)
+    assert [t[0] for t in final] == list(range(len(final)))  # no gap, nothing twice
+    assert len(final) >= 9
+    conn = sqlite3.connect(db)
+    try:
+        kinds = [r[0] for r in conn.execute("SELECT kind FROM events ORDER BY id")]
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    finally:
+        conn.close()
+    assert "storage_recovered" in kinds
+    assert "session_paused" in kinds  # recorded when possible, at the latest on recovery
+
+
+def test_retry_storage_without_a_failure_is_a_clear_error(station):
+    c, _, _ = station
+    c.post("retry_storage")
+    c.wait_idle()
+    assert c.view["message"] == "no unsaved trials: recording works"
+    assert c.view["storage"] == {"ok": True, "unsaved_trials": 0, "error": None}
+
+
+def test_a_store_that_fails_for_every_command_leaves_the_worker_alive(station):
+    """With every write failing, commands give messages and the worker keeps answering."""
+    c, store, _ = station
+    _break_storage(store, "readonly")
+    c.post("create", code="STORE-2", input_source="simulated", seed=4)
+    c.wait_idle()
+    assert "read-only" in c.view["message"]
+    assert c.view["session"] is None
+    _repair_storage(store, "readonly")
+    c.post("create", code="STORE-2", input_source="simulated", seed=4)
+    c.wait_idle()
+    assert c.view["session"]["code"] == "STORE-2"
