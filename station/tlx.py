@@ -153,6 +153,9 @@ def check_choices(choices: Iterable[Any]) -> list[PairChoice]:
     every one of the 15 unordered pairs is answered exactly once (either left/right order).
     Items may be ``(scale_a, scale_b, chosen)`` tuples or mappings with those keys.
     """
+    if isinstance(choices, (str, bytes, Mapping)) or not isinstance(choices, Iterable):
+        raise TlxError(f"pair choices must be a list of (scale_a, scale_b, chosen) "
+                       f"(got {_short(choices)})")
     checked: list[PairChoice] = []
     seen: dict[tuple[str, str], int] = {}
     problems: list[str] = []
@@ -326,7 +329,9 @@ class TlxPairsForm(_Form):
 def _form_message(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors(include_url=False):
-        where = ".".join(str(p) for p in err["loc"])
+        # field names come from the submission: keep odd ones (newlines, blanks) on one line
+        where = ".".join(str(p) if str(p).isidentifier() or isinstance(p, int) else repr(p)
+                         for p in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown field"
@@ -338,8 +343,21 @@ def _form_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def _short(value: Any) -> str:
+    """``repr`` of a submitted value, cut to one short line for an error message."""
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def parse_ratings(data: Mapping[str, Any], step: int = DEFAULT_STEP) -> dict[str, int]:
-    """Validate a submitted ratings form (see :class:`TlxRatingsForm`); raises :class:`TlxError`."""
+    """Validate a submitted ratings form (see :class:`TlxRatingsForm`); raises :class:`TlxError`.
+
+    Anything that is not a mapping of the six scale names is refused with a TlxError too
+    (never a TypeError), so a malformed submission can never crash the caller.
+    """
+    if not isinstance(data, Mapping):
+        raise TlxError(f"TLX ratings: must be a mapping of the six scales to ratings "
+                       f"(got {_short(data)})")
     try:
         return TlxRatingsForm.model_validate(dict(data), context={"step": step}).ratings()
     except ValidationError as exc:

@@ -91,8 +91,20 @@ def resolve_protocol_path(name_or_path: str | os.PathLike[str]) -> Path:
     """The file for a built-in name or a path; :class:`ProtocolError` lists the built-ins.
 
     A string that names an existing file, ends in ``.toml`` or contains a path separator is a
-    path; anything else is a built-in name.
+    path; anything else is a built-in name. A name the file system refuses (too long, NUL
+    bytes, no permission to look) is a ProtocolError as well, never an OSError.
     """
+    try:
+        return _resolve(name_or_path)
+    except (OSError, ValueError) as exc:
+        shown = str(name_or_path)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ProtocolError(f"{shown!r}: not a usable protocol name or path ({reason}; "
+                            f"{_builtin_hint()})") from None
+
+
+def _resolve(name_or_path: str | os.PathLike[str]) -> Path:
     if isinstance(name_or_path, os.PathLike) or _looks_like_path(str(name_or_path)) \
             or Path(name_or_path).is_file():
         path = Path(name_or_path)

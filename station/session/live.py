@@ -447,7 +447,12 @@ class StationController:
         e = self._require_engine()
         if self.ratings is None:
             raise StationError("the ratings come before the pairwise comparisons")
-        e.submit_tlx(self.ratings, [tuple(c) for c in choices])
+        try:  # the browser sends lists; the engine stores (scale_a, scale_b, chosen) tuples
+            items = [tuple(c) for c in choices]
+        except TypeError:
+            raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
+                               "chosen)") from None
+        e.submit_tlx(self.ratings, items)
         self.ratings = None
         self._maybe_fit()
 
