@@ -13,9 +13,41 @@ from pathlib import Path
 from station.errors import StationError
 
 
+MAX_PARTICIPANTS = 10_000
+"""Upper limit of ``simulate --participants`` (a typo like 10**17 would never finish)."""
+
+
+def _seed(text: str) -> int:
+    """``--seed``: a non-negative integer (numpy's seeding refuses negative ones)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer (got {value})")
+    return value
+
+
+def _participants(text: str) -> int:
+    """``--participants``: an integer up to MAX_PARTICIPANTS (>= 1 is checked by simulate)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value > MAX_PARTICIPANTS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_PARTICIPANTS} (got {value})")
+    return value
+
+
+def one_line(text: str) -> str:
+    """``text`` with line breaks shown as ``\\n``: user input (a path with a newline) must
+    not split an error message over several lines."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2
-        self.exit(2, f"station: error: {message} (see `{self.prog} --help`)\n")
+        self.exit(2, f"station: error: {one_line(message)} (see `{self.prog} --help`)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,9 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
-    s.add_argument("--participants", type=int, default=None,
-                   help="number of sessions (>= 1; default 1)")
-    s.add_argument("--seed", type=int, default=None, help="seed of the whole simulation (default 0)")
+    s.add_argument("--participants", type=_participants, default=None,
+                   help=f"number of sessions (1..{MAX_PARTICIPANTS}; default 1)")
+    s.add_argument("--seed", type=_seed, default=None,
+                   help="seed of the whole simulation, >= 0 (default 0)")
     s.add_argument("--db", type=Path, required=True, help="SQLite database file")
     s.add_argument("--resume", action="store_true",
                    help="finish the interrupted simulated sessions in --db first; with "
@@ -98,7 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _run(args)
     except StationError as err:
-        print(f"station: error: {err}", file=sys.stderr)
+        from station.protocol._issues import ProtocolValidationError
+
+        # a protocol's rule violations are a list, one line per problem (by design); any
+        # other message is kept on one line
+        text = str(err) if isinstance(err, ProtocolValidationError) else one_line(str(err))
+        print(f"station: error: {text}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("station: interrupted", file=sys.stderr)

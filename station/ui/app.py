@@ -25,7 +25,7 @@ from station.ui.operator import OperatorLogin
 from station.ui.participant import ParticipantScreen
 from station.ui.robot_view import RobotView
 
-UI_RATE_HZ = 60.0
+UI_RATE_HZ = 64.0  # a little above 60 Hz, so that jitter still leaves >= 60 updates/s
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
 
 
@@ -81,7 +81,8 @@ class StationApp:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host  # IPv6 literal
+        return f"http://{host}:{self.port}"
 
     def start(self) -> None:
         self._thread.start()
@@ -241,24 +242,60 @@ class StationApp:
             thickness_units="screen", visible=False)
 
 
+def check_bindable(host: str) -> None:
+    """Raise StationError unless a TCP server can listen on ``host``.
+
+    viser tries to bind in a background thread and, when every attempt fails (an address
+    of no local interface, a name that does not resolve), never signals that it is ready:
+    ``ViserServer()`` would then wait forever without a word. So the address is tried
+    here first, on an ephemeral port.
+    """
+    import socket
+
+    from station.errors import StationError
+
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (OSError, UnicodeError, ValueError) as err:
+        raise StationError(f"cannot listen on --host {host!r}: the address does not resolve "
+                           f"({getattr(err, 'strerror', None) or err})") from None
+    family, kind, proto, _, address = infos[0]
+    try:
+        with socket.socket(family, kind, proto) as sock:
+            sock.bind(address)
+    except OSError as err:
+        raise StationError(f"cannot listen on --host {host!r}: {err.strerror or err} (use an "
+                           "address of this machine, e.g. 127.0.0.1)") from None
+
+
 def serve_command(args) -> int:
-    """Entry point of ``station serve``."""
+    """Entry point of ``station serve``.
+
+    Every argument is checked (protocol, database, ports, bind address, token file) before
+    the station starts, so bad input gives one error line and leaves the database as it was.
+    """
     import sys
 
+    from station.errors import StationError
     from station.protocol.load import list_builtin, load_protocol
     from station.session.live import StationController
     from station.store.db import Store
+    from station.ui.auth import TokenFileError
 
+    if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65536:
+        raise StationError(f"--port and --udp-port must be valid port numbers "
+                           f"(got {args.port}, {args.udp_port})")
+    check_bindable(args.host)
     default = load_protocol(args.protocol)
     protocols = {name: load_protocol(name) for name in list_builtin()}
     protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
     protocols[default.name] = default
     store = Store.open(args.db)
-    if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65536:
-        from station.errors import StationError
-
-        raise StationError(f"--port and --udp-port must be valid port numbers "
-                           f"(got {args.port}, {args.udp_port})")
+    try:
+        load_or_create_token(Path(args.db))
+    except (TokenFileError, OSError) as err:
+        store.close()
+        raise StationError(f"operator token: {err}") from None
     controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port)
     controller.start()
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
