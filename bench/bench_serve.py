@@ -2,8 +2,8 @@
 
 ``serve_loop``: the 1 kHz loop's lateness while a session runs (simulated participant as
 input) with one operator and one participant page connected, in interleaved segments with
-the bare reference loop (same deadline scheme, no work) run in the same process while the
-same pages stay connected and the UI thread keeps refreshing them. Also the rate at which
+the bare reference loop (same deadline scheme, no work) run in its own process, like the
+live loop, while the same pages stay connected and the UI thread keeps refreshing them. Also the rate at which
 the participant page receives updates (websocket frames per second while the point moves)
 and the server-side drag-to-force latency (drag event arrival -> first loop step whose
 force uses it) while Playwright drags on the participant page in a browser-input session.
@@ -52,7 +52,7 @@ def _login(page, token):
 def serve_loop(quick: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
-    from station.loop.runner import bare_runner
+    from station.loop.process import run_bare_loop_process
     from station.protocol.load import load_protocol
     from station.session.live import StationController
     from station.store.db import Store
@@ -93,26 +93,35 @@ def serve_loop(quick: bool) -> list[dict]:
             c.post("start_block")
             _wait(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
             time.sleep(1.0)
-            loaded, bare, rates, robot_rates = [], [], [], []
+            loaded, bare, rates, robot_rates, ui_rates = [], [], [], [], []
             robot = next(st.robot for st in app.clients.values() if st.robot is not None)
 
             def segment_loaded():
                 loop = c.loop
-                loop.runner.stats.reset()
-                f0, r0, t0 = frames[0], robot.robot_updates, time.monotonic()
+                loop.stats.reset()
+                f0, r0, u0, t0 = frames[0], robot.robot_updates, app.frames, time.monotonic()
                 _pump(participant, segment_s)
                 el = time.monotonic() - t0
                 rates.append((frames[0] - f0) / el)
                 robot_rates.append((robot.robot_updates - r0) / el)
-                loaded.append(loop.runner.stats.summary())
+                ui_rates.append((app.frames - u0) / el)
+                time.sleep(1.1)  # the loop process publishes its statistics once a second
+                loaded.append(loop.stats.summary())
 
             def segment_bare():
                 loop = c.loop
-                loop.stop()  # the station's loop rests; pages and UI thread stay live
-                runner = bare_runner(1000.0)
-                runner.start()
-                _pump(participant, segment_s)
-                bare.append(runner.stop().summary())
+                loop.pause_stepping()  # the station's loop rests; pages and UI thread stay live
+                # the pages keep showing a moving point (as in the loaded segments), so the
+                # browsers' rendering load on this machine is the same for both loops
+                c.loop = _Animated(loop)
+                result = {}
+                t = threading.Thread(target=lambda: result.update(
+                    run_bare_loop_process(1000.0, segment_s)))
+                t.start()
+                while t.is_alive():
+                    _pump(participant, 0.2)
+                bare.append(result)
+                c.loop = loop
                 loop.start()
 
             for _ in range(n_pairs):
@@ -122,6 +131,8 @@ def serve_loop(quick: bool) -> list[dict]:
             rows.append(row("serve_update_rate", float(np.median(rates)), "frames/s", ">= 60",
                             "websocket frames received by the participant page while the "
                             f"point moves (median of {len(rates)} segments of {segment_s:.0f} s)"))
+            rows.append(row("serve_ui_frame_rate", float(np.median(ui_rates)), "Hz", ">= 60",
+                            "server-side UI refreshes per second (all clients)"))
             rows.append(row("serve_robot_view_rate", float(np.median(robot_rates)), "Hz", ">= 30",
                             "3D view: IK of both arms + URDF pose updates sent to the operator "
                             "page while the point moves (designed rate 30 Hz)"))
@@ -134,7 +145,7 @@ def serve_loop(quick: bool) -> list[dict]:
             _wait(lambda: c.engine.status == "running" and c.drag is not None, 20, "block 2")
             participant.get_by_text("Reach the red target").wait_for(timeout=20000)
             drag = c.drag
-            drag.latencies_s.clear()
+            drag.clear_latencies()
             box = participant.viewport_size
             cx, cy = box["width"] * 0.33, box["height"] * 0.8
             participant.mouse.move(cx, cy)
@@ -161,6 +172,26 @@ def serve_loop(quick: bool) -> list[dict]:
         store.close()
         tmp.cleanup()
     return rows
+
+
+class _Animated:
+    """Stands in for the paused live loop: its snapshot moves the point on a small circle."""
+
+    def __init__(self, loop):
+        self._loop = loop
+        self._t0 = time.monotonic()
+
+    def __getattr__(self, name):
+        return getattr(self._loop, name)
+
+    @property
+    def snapshot(self):
+        import dataclasses
+
+        snap = self._loop.snapshot
+        t = time.monotonic() - self._t0
+        return dataclasses.replace(snap, x=snap.x + 0.02 * np.cos(3 * t),
+                                   y=snap.y + 0.02 * np.sin(3 * t))
 
 
 def _pump(page, seconds):

@@ -74,14 +74,14 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
             assert _wait(live), c.view["device"]
             text = status_markdown(c.view, None)
             assert "live" in text and "STALE" not in text
-            assert c.loop.core.last_fh[0] == pytest.approx(1.0)
+            assert _wait(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0)
             dev.send_raw(b"garbage")
             time.sleep(0.1)  # > stale_after_s (50 ms): the stream has stalled
             c.post("log", kind="poll", detail={})
             c.wait_idle()
             assert c.view["device"]["stale"] and c.view["device"]["malformed"] >= 1
             assert "STALE" in status_markdown(c.view, None)
-            assert _wait(lambda: c.loop.core.last_fh == (0.0, 0.0), 1.0)
+            assert _wait(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0)
     finally:
         c.stop()
         store.close()

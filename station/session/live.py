@@ -34,9 +34,10 @@ import traceback
 import numpy as np
 
 from station.errors import StationError, StoreError
-from station.loop.live import BrowserDragInput, LiveLoop
+from station.loop.live import BrowserDragInput
+from station.loop.process import LoopProcess
 from station.model.oa import OAParams, rollout
-from station.model.participant import SimulatedParticipant, draw_population
+from station.model.participant import draw_population
 from station.session.engine import ROBOT_KINDS, SessionEngine, observed_trials
 from station.store.errors import DuplicateTrialError
 
@@ -63,11 +64,11 @@ class StationController:
         self.clock = clock
         self.queue: queue.Queue = queue.Queue()
         self.engine: SessionEngine | None = None
-        self.loop: LiveLoop | None = None
+        self.loop: LoopProcess | None = None
         self.drag = BrowserDragInput()
         self.input_source = "browser"
         self.udp_host, self.udp_port = udp_host, udp_port
-        self.device = None  # UdpForceInput, opened when a session first uses it
+        self.device = None  # DeviceProxy of the loop process when the input is a UDP device
         self.pending: list = []
         self.paused = False
         self.break_ends_at: float | None = None
@@ -232,27 +233,20 @@ class StationController:
             self.loop.stop()
         start = tuple(p.task.start_m)
         if input_source == "simulated":
-            traits = draw_population(1, self.engine.seed)[0]
-            inputs = [SimulatedParticipant(traits, seed=self.engine.seed,
-                                           mass_kg=p.plant.mass_kg,
-                                           damping_n_s_per_m=p.plant.damping_n_s_per_m)]
-            inputs[0].set_rest(*start)
+            spec = ("simulated", draw_population(1, self.engine.seed)[0], self.engine.seed)
         elif input_source == "device":
-            if self.device is None:
-                from station.loop.udp_input import UdpForceInput
-
-                self.device = UdpForceInput(self.udp_host, self.udp_port)
-                self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
-            inputs = [self.device]
+            spec = ("device", self.udp_host, self.udp_port)
         else:
-            self.drag = BrowserDragInput()
-            self.drag.set_handle(*start)
-            inputs = [self.drag]
-        self.loop = LiveLoop(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m, inputs,
-                             on_trial=lambda done: self.post("trial_done", done=done),
-                             record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
-                             start_xy=start)
-        self.loop.start()
+            spec = ("browser",)
+        # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
+        self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m, spec,
+                                on_trial=lambda done: self.post("trial_done", done=done),
+                                record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
+                                start_xy=start)
+        self.drag = self.loop.drag
+        self.device = self.loop.device
+        if self.device is not None:
+            self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
         self.pending, self.paused, self.break_ends_at = [], False, None
         self.ratings = self.pair_order = self.fit_view = None
         self.last_trial = None
@@ -491,9 +485,7 @@ class StationController:
                 self.engine.mark_interrupted("station shut down by the operator")
         except StationError as err:  # the next start-up marks it interrupted instead
             print(f"station: could not mark the session interrupted: {err}", file=sys.stderr)
-        finally:
-            if self.device is not None:
-                self.device.close()
+        finally:  # the device socket lives in the loop process, closed with it
             self.stopped.set()
 
     # -- the view -------------------------------------------------------------------------

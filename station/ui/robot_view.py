@@ -26,7 +26,7 @@ from station.robot.tracker import DualArmTracker
 from station.robot.urdf import DUAL_JOINT_NAMES, DUAL_URDF, revolute_joint_rotations
 from station.ui.layout import TaskViewport
 
-ROBOT_RATE_HZ = 30.0
+ROBOT_RATE_HZ = 32.0  # >= 30 Hz after frame jitter
 # The clients' scenes are +y up (the task view's convention); the cell is modelled z-up, so
 # it hangs under a frame rotated -90 deg about x: cell (x, y, z) -> scene (x, z, -y).
 CELL_WXYZ = (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)
@@ -131,7 +131,9 @@ class RobotView:
         self._flag("target", self.target, live)
         self._flag("obstacle", self.obstacle, live and setup.obstacle)
         self.point.position = self._uv(snap.x, snap.y, 0.008)
-        if now_s - self._last_robot >= 1.0 / ROBOT_RATE_HZ:
+        # a few ms of tolerance: display frames jitter, and a strict test would skip every
+        # third frame at a 60 Hz display rate
+        if now_s - self._last_robot >= 1.0 / ROBOT_RATE_HZ - 0.004:
             self._last_robot = now_s
             rest = (setup.geom.start_x, setup.geom.start_y) if setup is not None else (snap.x, snap.y)
             res = self.tracker.update((snap.x, snap.y), rest)

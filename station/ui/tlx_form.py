@@ -32,7 +32,7 @@ PAIR_QUESTION = "Which contributed more to your workload?"
 _INITIAL = (RATING_MIN + RATING_MAX) // 2
 
 
-SETTLE_S = 0.3
+SETTLE_S = 0.5
 """Delay between the submit click and reading the sliders (longer than viser's throttle)."""
 
 

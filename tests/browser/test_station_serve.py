@@ -121,9 +121,17 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
                     sliders.nth(i).press("ArrowRight")
                     presses[scale] += 1
     expect(submit).to_be_enabled()
-    # what the participant set, read off the sliders themselves
-    shown_values = {scale: int(float(sliders.nth(i).get_attribute("aria-valuenow")))
-                    for i, scale in enumerate(SCALES)}
+    # what the participant set, read off the sliders themselves once they are settled
+    def shown():
+        return {scale: int(float(sliders.nth(i).get_attribute("aria-valuenow")))
+                for i, scale in enumerate(SCALES)}
+    shown_values = shown()
+    for _ in range(20):
+        time.sleep(0.25)
+        now = shown()
+        if now == shown_values:
+            break
+        shown_values = now
     assert all(v > 50 for v in shown_values.values()), shown_values
     submit.click()
     chosen = []

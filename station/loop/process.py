@@ -1,0 +1,424 @@
+"""The live loop in its own process: the 1 kHz plant + controller never share a GIL with the UI.
+
+Measured on this 2-vCPU machine: with the loop as a thread of the server process, every
+millisecond the UI thread or viser's event loop holds the GIL is a millisecond the loop can
+be late, and with two browsers connected the loop missed ~3x the deadlines of a bare loop.
+So :class:`LoopProcess` runs :class:`~station.loop.core.StationCore` on a
+:class:`~station.loop.runner.FixedRateRunner` in a child process (``spawn``) and talks to it
+only through
+
+* a command pipe (parent -> child: arm, abort, disarm, reset_stats, stop), drained at the
+  start of a step with a non-blocking ``poll()``;
+* a result pipe (child -> parent: finished trials, each with its samples), read by a parent
+  thread that calls ``on_trial``;
+* shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
+  the loop's timing statistics, the browser handle position (parent -> child), the
+  drag-to-force latencies and the external device's status (child -> parent). A reader can
+  see a half-written snapshot at worst one step old; a sequence counter written last lets
+  it retry.
+
+Inputs are built inside the child from specs: ``("browser",)``, ``("simulated", traits,
+seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
+:class:`DeviceProxy` give the UI the same methods as the in-process inputs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+
+import numpy as np
+
+from station.loop.live import Snapshot
+
+# -- shared-memory layout -------------------------------------------------------------
+PHASES = ("idle", "hold", "reach", "dwell", "return", "done")
+_S = dict(seq=0, wall=1, x=2, y=3, vx=4, vy=5, phase=6, t=7, ref_x=8, ref_y=9, fhx=10, fhy=11,
+          frx=12, fry=13, tag=14, steps=15)
+N_SNAP = 16
+_T = dict(steps=0, missed=1, p50=2, p99=3, max=4, miss_rate=5, late_half=6)
+N_STATS = 8
+N_LAT = 1024  # drag-to-force latency ring
+N_DEV = 10  # device status: rate, age, malformed, received, stale, port, out_of_order, kind, last_seq, valid
+
+
+class _StatsView:
+    """Parent-side view of the child's LatenessStats (same ``summary()``/``reset()``)."""
+
+    def __init__(self, arr, send):
+        self._a, self._send = arr, send
+
+    def summary(self) -> dict:
+        a = self._a
+        return {"steps": int(a[_T["steps"]]), "missed": int(a[_T["missed"]]),
+                "miss_rate": a[_T["miss_rate"]], "p50_ms": a[_T["p50"]],
+                "p99_ms": a[_T["p99"]], "max_ms": a[_T["max"]],
+                "late_over_half_ms_fraction": a[_T["late_half"]]}
+
+    def reset(self) -> None:
+        """Restart the statistics window (takes effect within a few ms)."""
+        self._send(("reset_stats",))
+        time.sleep(0.01)
+
+
+class DragProxy:
+    """The browser handle as the UI sees it: ``set_handle`` writes shared memory."""
+
+    def __init__(self, handle_arr, lat_arr):
+        self._h, self._lat = handle_arr, lat_arr
+
+    def set_handle(self, x: float, y: float, arrived_s: float | None = None) -> None:
+        h = self._h
+        h[0], h[1] = float(x), float(y)
+        h[2] = time.monotonic() if arrived_s is None else float(arrived_s)  # written last
+
+    @property
+    def latencies_s(self) -> list[float]:
+        n = int(self._lat[0])
+        vals = list(self._lat[1:1 + min(n, N_LAT)])
+        return vals
+
+    def clear_latencies(self) -> None:
+        self._lat[0] = 0.0
+
+
+class DeviceProxy:
+    """The external device's status (``UdpForceInput.status()`` published by the child)."""
+
+    def __init__(self, arr, port: int):
+        self._a, self.port = arr, port
+
+    def status(self) -> dict:
+        a = self._a
+        age = a[1]
+        return {"packet_rate_hz": a[0], "last_packet_age_s": None if age < 0 else age,
+                "malformed": int(a[2]), "received": int(a[3]), "stale": bool(a[4]),
+                "port": int(a[5]), "out_of_order": int(a[6]),
+                "kind": {1: "force", 2: "position"}.get(int(a[7])),
+                "last_seq": None if a[8] < 0 else int(a[8])}
+
+
+class LoopProcess:
+    """Parent side: same role as :class:`~station.loop.live.LiveLoop`, across a process."""
+
+    def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
+                 on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
+                 startup_timeout_s: float = 30.0):
+        ctx = mp.get_context("spawn")
+        self.rate_hz = rate_hz
+        self.on_trial = on_trial
+        self._snap = ctx.RawArray("d", N_SNAP)
+        self._stats = ctx.RawArray("d", N_STATS)
+        self._handle = ctx.RawArray("d", 3)
+        self._lat = ctx.RawArray("d", 1 + N_LAT)
+        self._dev = ctx.RawArray("d", N_DEV)
+        self._handle[0], self._handle[1], self._handle[2] = start_xy[0], start_xy[1], -1.0
+        self._dev[1], self._dev[4], self._dev[8] = -1.0, 1.0, -1.0  # no packet yet: stale
+        cmd_r, self._cmd = ctx.Pipe(duplex=False)
+        self._res, res_w = ctx.Pipe(duplex=False)
+        self._tags: dict[int, object] = {}
+        self._next_tag = 1
+        self._lock = threading.Lock()
+        self.drag = DragProxy(self._handle, self._lat)
+        self.stats = _StatsView(self._stats, self._send)
+        self.proc = ctx.Process(
+            target=_child_main, name="station-loop", daemon=True,
+            args=(rate_hz, mass_kg, damping_n_s_per_m, input_spec, record_every, start_xy,
+                  snapshot_every, cmd_r, res_w, self._snap, self._stats, self._handle,
+                  self._lat, self._dev))
+        self.proc.start()
+        cmd_r.close()
+        res_w.close()
+        ready = self._res.poll(startup_timeout_s)
+        if not ready:
+            self.proc.kill()
+            raise RuntimeError("the loop process did not start")
+        kind, payload = self._res.recv()
+        if kind == "error":
+            self.proc.join(5)
+            raise RuntimeError(f"the loop process failed to start: {payload}")
+        self.device = None
+        if input_spec[0] == "device":
+            self._dev[5] = payload
+            self.device = DeviceProxy(self._dev, payload)
+        self._reader = threading.Thread(target=self._read_results, name="loop-results",
+                                        daemon=True)
+        self._reader.start()
+
+    # -- API used by the controller, the UI and the benchmarks ----------------------------
+    def _send(self, message: tuple) -> None:
+        with self._lock:
+            try:
+                self._cmd.send(message)
+            except (BrokenPipeError, OSError):
+                pass  # the child is gone; stop() reports it
+
+    def post(self, command: str, *args) -> None:
+        """arm(setup) | abort() | disarm() | pause_runner() | resume_runner()."""
+        if command == "arm":
+            setup = args[0]
+            tag_id = self._next_tag
+            self._next_tag += 1
+            self._tags[tag_id] = setup.tag
+            self._send(("arm", setup, tag_id))
+        else:
+            self._send((command, *args))
+
+    def start(self) -> None:
+        """Resume stepping after :meth:`pause_stepping` (the process runs from creation)."""
+        self._send(("resume_runner",))
+
+    def pause_stepping(self) -> None:
+        """Stop stepping (the process stays; benchmarks use it to run a bare loop)."""
+        self._send(("pause_runner",))
+        time.sleep(0.02)
+
+    def stop(self, timeout: float = 5.0):
+        self._send(("stop",))
+        self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(1.0)
+        return self.stats
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        a = self._snap
+        for _ in range(3):
+            seq = a[_S["seq"]]
+            vals = a[:]
+            if vals[_S["seq"]] == seq and seq > 0:
+                break
+        else:
+            if a[_S["seq"]] <= 0:
+                return None
+            vals = a[:]
+        tag_id = int(vals[_S["tag"]])
+        rx, ry = vals[_S["ref_x"]], vals[_S["ref_y"]]
+        return Snapshot(
+            wall_s=vals[_S["wall"]], x=vals[_S["x"]], y=vals[_S["y"]], vx=vals[_S["vx"]],
+            vy=vals[_S["vy"]], phase=PHASES[int(vals[_S["phase"]])], trial_t=vals[_S["t"]],
+            ref_x=None if np.isnan(rx) else rx, ref_y=None if np.isnan(ry) else ry,
+            fhx=vals[_S["fhx"]], fhy=vals[_S["fhy"]], frx=vals[_S["frx"]], fry=vals[_S["fry"]],
+            tag=self._tags.get(tag_id), steps=int(vals[_S["steps"]]))
+
+    def _read_results(self) -> None:
+        while True:
+            try:
+                kind, payload = self._res.recv()
+            except (EOFError, OSError):
+                return
+            if kind == "trial":
+                tag_id, done = payload
+                tag = self._tags.pop(tag_id, None)
+                if tag is not None:
+                    done.setup = _with_tag(done.setup, tag)
+                self.on_trial(done)
+
+
+def _with_tag(setup, tag):
+    import dataclasses
+
+    return dataclasses.replace(setup, tag=tag)
+
+
+# -- the child --------------------------------------------------------------------------
+def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, snapshot_every,
+                cmd, res, snap, stats_arr, handle, lat, dev) -> None:
+    import math
+
+    from station.loop.core import StationCore
+    from station.loop.live import BrowserDragInput
+    from station.loop.runner import FixedRateRunner
+    from station.model.plant import PointMass
+
+    try:
+        kind = input_spec[0]
+        device = None
+        if kind == "browser":
+            src = _SharedDragInput(handle, lat)
+        elif kind == "simulated":
+            from station.model.participant import SimulatedParticipant
+
+            _, traits, seed = input_spec
+            src = SimulatedParticipant(traits, seed=seed, mass_kg=mass_kg,
+                                       damping_n_s_per_m=damping)
+            src.set_rest(*start_xy)
+        elif kind == "device":
+            from station.loop.udp_input import UdpForceInput
+
+            _, host, port = input_spec
+            src = device = UdpForceInput(host, port)
+        else:
+            raise ValueError(f"unknown input spec {input_spec!r}")
+        plant = PointMass(mass_kg, damping)
+        plant.place(*start_xy)
+        core = StationCore(plant, 1.0 / rate_hz, [src], record_every=record_every)
+    except Exception as err:  # reported to the parent, which raises
+        res.send(("error", f"{type(err).__name__}: {err}"))
+        return
+    state = {"tag": 0, "n": 0, "running": True, "stop": False}
+    codes = {p: float(i) for i, p in enumerate(PHASES)}
+    nan = math.nan
+    publish = device.publish_core if device is not None else None
+
+    def write_snapshot() -> None:
+        p, partner = core.plant, core.partner
+        phase = core.phase
+        live = partner is not None and (phase == "reach" or phase == "dwell")
+        seq = snap[0] + 1.0
+        snap[0] = -seq  # writing
+        snap[1] = time.monotonic()
+        snap[2], snap[3], snap[4], snap[5] = p.x, p.y, p.vx, p.vy
+        snap[6] = codes.get(phase, 0.0)
+        snap[7] = core.logic.t if core.logic is not None else 0.0
+        snap[8] = partner.plan.x if live else nan
+        snap[9] = partner.plan.y if live else nan
+        snap[10], snap[11] = core.last_fh
+        snap[12], snap[13] = core.last_fr
+        snap[14] = float(state["tag"] if core.mode != "idle" else 0)
+        snap[15] = float(state["n"])
+        snap[0] = seq
+
+    def handle_command(msg):
+        kind = msg[0]
+        if kind == "arm":
+            if core.mode != "trial":
+                state["tag"] = msg[2]
+                core.arm(msg[1])
+        elif kind == "abort":
+            return core.abort()
+        elif kind == "disarm":
+            core.disarm()
+        elif kind == "reset_stats":
+            runner.stats.reset()
+        elif kind == "pause_runner":
+            state["running"] = False
+        elif kind == "resume_runner":
+            state["running"] = True
+        elif kind == "stop":
+            state["stop"] = True
+            runner._stop_requested = True
+        return None
+
+    def step():
+        aborted = None
+        while cmd.poll():
+            try:
+                aborted = handle_command(cmd.recv()) or aborted
+            except (EOFError, OSError):
+                state["stop"] = True
+                runner._stop_requested = True
+                return None
+        done = core.step()
+        if publish is not None:
+            publish(core)
+        state["n"] += 1
+        n = state["n"]
+        if n % snapshot_every == 0 or done is not None:
+            write_snapshot()
+        if n % 1000 == 0:
+            _publish_stats(runner.stats, stats_arr)
+        if device is not None and n % 20 == 0:
+            _publish_device(device, dev)
+        done = done or aborted
+        if done is not None:
+            res.send(("trial", (state["tag"], done)))
+            state["tag"] = 0
+        return None
+
+    runner = FixedRateRunner(step, rate_hz, on_missed=core.note_missed_deadlines,
+                             stats_window_s=10.0)
+    write_snapshot()
+    res.send(("ready", device.port if device is not None else 0))
+    while not state["stop"]:
+        if state["running"]:
+            runner._stop_requested = False
+            # run in slices so a pause request is seen between them
+            runner.run_for(0.5)
+            if not state["running"] or state["stop"]:
+                continue
+        else:
+            if cmd.poll(0.05):
+                try:
+                    handle_command(cmd.recv())
+                except (EOFError, OSError):
+                    break
+    if device is not None:
+        device.close()
+
+
+def _publish_stats(stats, arr) -> None:
+    s = stats.summary()
+    arr[_T["steps"]] = s["steps"]
+    arr[_T["missed"]] = s["missed"]
+    arr[_T["p50"]] = s["p50_ms"]
+    arr[_T["p99"]] = s["p99_ms"]
+    arr[_T["max"]] = s["max_ms"]
+    arr[_T["miss_rate"]] = s["miss_rate"]
+    arr[_T["late_half"]] = s["late_over_half_ms_fraction"]
+
+
+def _publish_device(device, arr) -> None:
+    s = device.status()
+    arr[0] = s["packet_rate_hz"]
+    arr[1] = -1.0 if s["last_packet_age_s"] is None else s["last_packet_age_s"]
+    arr[2], arr[3] = s["malformed"], s["received"]
+    arr[4] = 1.0 if s["stale"] else 0.0
+    arr[5] = s["port"]
+    arr[6] = s["out_of_order"]
+    arr[7] = {"force": 1.0, "position": 2.0}.get(s["kind"], 0.0)
+    arr[8] = -1.0 if s["last_seq"] is None else s["last_seq"]
+
+
+class _SharedDragInput:
+    """BrowserDragInput whose handle target comes from shared memory (child side)."""
+
+    def __init__(self, handle, lat):
+        from station.loop.live import BrowserDragInput
+
+        self._inner = BrowserDragInput()
+        self._h, self._lat = handle, lat
+        self._seen_t = None
+
+    def begin_trial(self, *args) -> None:
+        pass
+
+    def end_trial(self) -> None:
+        pass
+
+    def force(self, t, dt, phase, x, y, vx, vy):
+        h = self._h
+        arrived = h[2]
+        if arrived >= 0 and arrived != self._seen_t:
+            self._seen_t = arrived
+            inner = self._inner
+            inner._target = (h[0], h[1], arrived)
+            lat = self._lat
+            n = int(lat[0])
+            lat[1 + n % N_LAT] = time.monotonic() - arrived
+            lat[0] = n + 1
+        return self._inner.force(t, dt, phase, x, y, vx, vy)
+
+
+def _bare_main(rate_hz: float, seconds: float, out) -> None:
+    from station.loop.runner import bare_runner
+
+    out.send(bare_runner(rate_hz).run_for(seconds).summary())
+
+
+def run_bare_loop_process(rate_hz: float, seconds: float) -> dict:
+    """The bare reference loop (same runner, no work) in its own process, like the live
+    loop: returns its lateness summary. Benchmarks compare the live loop against it."""
+    ctx = mp.get_context("spawn")
+    r, w = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_bare_main, args=(rate_hz, seconds, w), daemon=True)
+    proc.start()
+    w.close()
+    if not r.poll(seconds + 30):
+        proc.kill()
+        raise RuntimeError("the bare loop process did not report")
+    summary = r.recv()
+    proc.join(5)
+    return summary
