@@ -39,7 +39,7 @@ from station.loop.process import LoopProcess
 from station.model.oa import OAParams, rollout
 from station.model.participant import draw_population
 from station.session.engine import ROBOT_KINDS, SessionEngine, observed_trials
-from station.store.errors import DuplicateTrialError
+from station.store.errors import DuplicateTrialError, translate_sqlite_errors
 
 INPUT_SOURCES = {"browser": "browser drag", "device": "external device (UDP)",
                  "simulated": "simulated participant (demo)"}
@@ -89,19 +89,38 @@ class StationController:
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> None:
-        """Find sessions a previous run left unfinished (mark them interrupted), start."""
-        for row in self.store.unfinished_sessions():
-            engine = SessionEngine.load(self.store, row["id"])
-            if engine.status != "interrupted":
-                engine.mark_interrupted("station stopped while the session was "
-                                        f"{engine.status} (found at start-up)")
-        for row in self.store.connection.execute(
-                "SELECT id FROM sessions WHERE status = 'registered'").fetchall():
-            SessionEngine.load(self.store, row[0]).mark_interrupted(
-                "station stopped before consent (found at start-up)")
-        self._refresh_interrupted()
+        """Find sessions a previous run left unfinished (mark them interrupted), start.
+
+        Raises StationError (never a decoding error) when the database cannot be read back:
+        a damaged file is refused with one clear message. A session whose stored protocol
+        text no longer parses is marked interrupted without rebuilding its engine (it
+        cannot be resumed; the audit trail says why).
+        """
+        with translate_sqlite_errors("reading the unfinished sessions", str(self.store.path)):
+            found = [(r["id"], "was " + r["status"]) for r in self.store.unfinished_sessions()]
+            found += [(r[0], "before consent") for r in self.store.connection.execute(
+                "SELECT id FROM sessions WHERE status = 'registered'").fetchall()]
+            for session_id, when in found:
+                self._interrupt_found(session_id, when)
+            self._refresh_interrupted()
         self._publish()
         self._worker.start()
+
+    def _interrupt_found(self, session_id: int, when: str) -> None:
+        try:
+            engine = SessionEngine.load(self.store, session_id)
+        except (StationError, ValueError) as err:  # e.g. tomllib's error on a damaged text
+            if self.store.get_session(session_id)["status"] != "interrupted":
+                with self.store.atomic():
+                    self.store.set_session_status(session_id, "interrupted")
+                    self.store.log_event(session_id, "session_interrupted",
+                                         {"reason": "found unfinished at start-up; its stored "
+                                          f"protocol cannot be read: {err}"})
+            return
+        if engine.status != "interrupted":
+            engine.mark_interrupted(
+                "station stopped before consent (found at start-up)" if when == "before consent"
+                else f"station stopped while the session was {engine.status} (found at start-up)")
 
     def post(self, command: str, **kwargs) -> None:
         """Queue a command (from any thread). See the ``_do_*`` methods for the commands."""

@@ -56,11 +56,24 @@ def translate_sqlite_errors(action: str, where: str) -> Iterator[None]:
         yield
     except sqlite3.Error as err:
         raise _translate(err, action, where) from err
+    except UnicodeDecodeError as err:
+        # sqlite3 decodes SQLite's error messages and text values as UTF-8; a damaged file
+        # (e.g. a corrupted schema page quoted in "malformed database schema (...)") makes
+        # that decoding fail instead
+        raise NotAStationDatabaseError(
+            f"{action}: {where} is damaged (it holds text that is not valid UTF-8)"
+        ) from err
 
 
 def _translate(err: sqlite3.Error, action: str, where: str) -> StoreError:
-    text = str(err)
+    # SQLite may quote stored text in its message (a damaged row, a schema): one short line
+    text = " ".join(str(err).split())
+    text = text if len(text) <= 160 else text[:157] + "..."
     low = text.lower()
+    if "could not decode to utf-8" in low:
+        return NotAStationDatabaseError(
+            f"{action}: {where} is damaged (a text value is not valid UTF-8: {text})"
+        )
     if isinstance(err, sqlite3.IntegrityError):
         return ConstraintError(f"{action} in {where}: the row breaks a schema rule ({text})")
     if "database or disk is full" in low:

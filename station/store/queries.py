@@ -28,7 +28,11 @@ class StoreQueries(StoreCore):
         for row in rows:
             for column in _JSON_COLUMNS:
                 if isinstance(row.get(column), str):
-                    row[column] = json.loads(row[column])
+                    try:
+                        row[column] = json.loads(row[column])
+                    except ValueError:  # only a damaged file holds invalid JSON there
+                        raise StoreError(f"reading {self._where}: the {column} of a row is "
+                                         "not valid JSON (the file is damaged)") from None
         return rows
 
     def _one(self, table: str, row_id: int, what: str) -> dict[str, Any]:
