@@ -1,0 +1,186 @@
+"""Browsers that go away during a session (real headless Chromium against `station serve`).
+
+* The participant's browser closes mid-trial (browser drag input): the running trial ends
+  ``aborted`` and is stored, the block pauses, the operator's page shows why; after the
+  participant's page is back and the operator presses Continue the block goes on and the
+  aborted trial is repeated at the end of the block (same condition, ``repeat_of_ordinal``).
+* The operator's browser closes while a block runs (simulated participant as input): the
+  session goes on recording; a new page gets no console until the token is entered, then
+  the console is back and shows the running session.
+
+The protocol is short (trials time out after 1 s when nobody drags) so a block ends in
+seconds.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+
+import pytest
+
+from station.protocol.load import load_protocol
+from station.session.live import StationController
+from station.store.db import Store
+from station.ui.app import StationApp
+
+from .conftest import THREE_HOOK, TIMEOUT_MS, VIEWPORT, wait_for_text
+from .test_operator_access import log_in
+
+pytestmark = pytest.mark.browser
+
+PROTOCOL = """
+name = "faults"
+title = "Browser fault test"
+description = "Fast trials: without a drag every trial times out after 1 s."
+participants_per_session = 1
+
+[consent]
+version = "f-1"
+text = "Synthetic consent for the browser fault test."
+
+[timing]
+hold_at_start_s = 0.2
+dwell_s = 0.1
+reach_timeout_s = 1.0
+return_timeout_s = 0.3
+
+[break]
+duration_s = 1.0
+
+[fit]
+min_successful_trials = 1
+
+[[blocks]]
+kind = "individual"
+repeats = 1
+
+[[blocks]]
+kind = "robot_equal"
+repeats = 1
+"""
+
+
+@pytest.fixture
+def station(tmp_path, browser):
+    path = tmp_path / "faults.toml"
+    path.write_text(PROTOCOL, encoding="utf-8")
+    loaded = load_protocol(path)
+    db = tmp_path / "station.db"
+    store = Store.open(db)
+    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
+    controller.start()
+    app = StationApp(controller, db, host="127.0.0.1", port=18_680)
+    app.start()
+    contexts = []
+
+    def open_page():
+        context = browser.new_context(viewport=VIEWPORT)
+        context.set_default_timeout(TIMEOUT_MS)
+        context.add_init_script(THREE_HOOK)
+        page = context.new_page()
+        page.goto(app.url)
+        page.get_by_text("Connected", exact=True).first.wait_for(state="visible")
+        contexts.append(context)
+        return context, page
+
+    yield app, controller, db, open_page
+    for context in contexts:
+        try:
+            context.close()
+        except Exception:  # noqa: BLE001 - already closed by the test
+            pass
+    controller.stop()
+    app.stop()
+    store.close()
+
+
+def _wait(predicate, timeout_s, what):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _trials(db):
+    conn = sqlite3.connect(db)
+    try:
+        return conn.execute("SELECT ordinal, outcome, condition_index, repeat_of_ordinal FROM "
+                            "trials ORDER BY ordinal").fetchall()
+    finally:
+        conn.close()
+
+
+def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
+    app, controller, db, open_page = station
+    _, operator = open_page()
+    p_context, participant = open_page()
+    log_in(operator, app.token)
+    operator.get_by_role("button", name="Create session").wait_for(state="visible")
+    controller.post("create", code="P-FAULT", input_source="browser", seed=8)
+    controller.wait_idle()
+    participant.get_by_role("button", name="I agree").click()
+    _wait(lambda: controller.view["session"]["status"] == "consented", 10, "consent")
+    operator.get_by_role("button", name="Start next block").click()
+    wait_for_text(participant, "Reach the red target")
+    # let one trial finish, then close the participant's browser during the next reach
+    _wait(lambda: len(_trials(db)) >= 1, 20, "the first trial")
+    _wait(lambda: controller.loop.snapshot.phase == "reach", 10, "a trial's reach")
+    running = controller.loop.snapshot.tag.ordinal
+    p_context.close()
+    _wait(lambda: controller.view["session"]["paused"], 10, "the pause")
+    _wait(lambda: any(t[0] == running for t in _trials(db)), 10, "the aborted trial's row")
+    aborted = next(t for t in _trials(db) if t[0] == running)
+    assert aborted[1] == "aborted"
+    assert "participant's browser disconnected" in controller.view["message"]
+    wait_for_text(operator, "participant's browser disconnected")
+    # nothing runs while paused
+    n = len(_trials(db))
+    time.sleep(2.0)
+    assert len(_trials(db)) == n
+
+    _, participant = open_page()  # the participant's page is back: it waits while paused
+    wait_for_text(participant, "Please wait")
+    operator.get_by_role("button", name="Continue").click()
+    wait_for_text(participant, "Reach the red target")
+    _wait(lambda: controller.view["session"]["status"] == "break", 60, "the end of the block")
+    trials = _trials(db)
+    assert [t[0] for t in trials] == list(range(10))  # 9 planned + 1 repeat, none twice
+    repeat = trials[-1]
+    assert repeat[3] == running and repeat[2] == aborted[2]  # same condition, later
+    assert repeat[1] != "aborted"
+    assert sum(t[1] == "aborted" for t in trials) == 1
+    conn = sqlite3.connect(db)
+    kinds = [r[0] for r in conn.execute("SELECT kind FROM events ORDER BY id")]
+    conn.close()
+    assert "client_disconnected" in kinds and "session_paused" in kinds
+    assert kinds.index("session_paused") > kinds.index("client_disconnected")
+
+
+def test_operator_browser_closing_leaves_the_session_running(station):
+    app, controller, db, open_page = station
+    o_context, operator = open_page()
+    _, participant = open_page()
+    log_in(operator, app.token)
+    operator.get_by_role("button", name="Create session").wait_for(state="visible")
+    controller.post("create", code="P-OPCLOSE", input_source="simulated", seed=9)
+    controller.post("consent", agreed=True)
+    controller.post("start_block")
+    _wait(lambda: len(_trials(db)) >= 1, 30, "a first trial")
+    o_context.close()
+    n = len(_trials(db))
+    _wait(lambda: len(_trials(db)) >= n + 2, 30, "trials recorded without an operator")
+    assert controller.view["session"]["status"] == "running"
+    assert not controller.view["session"]["paused"]
+    assert sum(st.role == "operator" for st in app.clients.values()) == 0
+
+    _, again = open_page()
+    time.sleep(1.0)
+    assert again.get_by_role("button", name="Start next block").count() == 0
+    log_in(again, app.token)
+    again.get_by_role("button", name="Start next block").wait_for(state="visible")
+    wait_for_text(again, "P-OPCLOSE")  # the status shows the running session
+    assert participant.get_by_role("button", name="Start next block").count() == 0
+    _wait(lambda: controller.view["session"]["status"] == "break", 60, "the end of the block")
