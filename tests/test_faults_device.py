@@ -1,17 +1,19 @@
-"""The external device stream floods (10x the loop rate) or stalls, with the real live loop.
+"""The external device stream floods (10x the loop rate) or stalls, with the station's loop.
 
 The device is another process (as a haptic device's driver would be) sending STN1 force
-packets to a :class:`~station.loop.udp_input.UdpForceInput` that feeds a
-:class:`~station.loop.live.LiveLoop` running its 1 kHz :class:`FixedRateRunner` thread.
+packets to the station's loop as the station runs it: a
+:class:`~station.loop.process.LoopProcess` with the ``device`` input (the UDP receiver and
+the 1 kHz :class:`FixedRateRunner` live in the loop's own process; the parent reads the
+snapshot, the loop's statistics and the device status from shared memory).
 
-* Flood: 10 kHz of valid packets (ten per millisecond). The loop keeps its rate (steps +
-  missed deadlines match the wall time, and nearly every deadline is served), the force it
+* Flood: 10 kHz of valid packets (ten per millisecond). The loop keeps its rate (the
+  deadlines that fell match the wall time, and nearly all were served), the force it
   applies is the device's, and the receiver keeps up (it counts about 10 000 packets/s).
-  A bare reference loop is measured in the same run, in between, for comparison.
+  The bare reference loop (also in its own process) is measured in the same run.
 * Flood of garbage: 10 kHz of malformed packets beside a valid 1 kHz stream: all counted
   malformed, the force stays the device's, the loop keeps its rate.
-* Stall: the device stops sending mid-stream: F_h is zero within ``stale_after_s`` (plus
-  one snapshot), the console status says stale, and the loop keeps stepping at 1 kHz.
+* Stall: the device stops sending mid-stream: F_h is zero within ``stale_after_s`` (50 ms,
+  plus one snapshot), the status says stale, and the loop keeps stepping at 1 kHz.
 """
 
 from __future__ import annotations
@@ -22,9 +24,7 @@ import time
 
 import pytest
 
-from station.loop.live import LiveLoop
-from station.loop.runner import bare_runner
-from station.loop.udp_input import UdpForceInput
+from station.loop.process import LoopProcess, run_bare_loop_process
 
 # Sends bursts of `per_ms` packets every millisecond (rate = 1000 * per_ms per second), for
 # `seconds`, then exits. Garbage mode interleaves one valid packet per ms with junk.
@@ -79,94 +79,86 @@ def _wait(predicate, timeout_s: float) -> bool:
 
 
 @pytest.fixture
-def device_loop():
-    inp = UdpForceInput(port=0, stale_after_s=0.05)
-    loop = LiveLoop(1000, 2.0, 8.0, [inp], on_trial=lambda done: None)
-    yield inp, loop
-    try:
-        loop.stop()
-    finally:
-        inp.close()
+def loop():
+    """The station's loop process with the UDP device as input, on a free port."""
+    lp = LoopProcess(1000, 2.0, 8.0, ("device", "127.0.0.1", 0), on_trial=lambda done: None)
+    yield lp
+    lp.stop()
 
 
-def _segment(loop: LiveLoop, seconds: float) -> tuple[dict, float]:
-    """Stats of the running loop over the next ``seconds``, and the wall time they cover."""
-    loop.stats.reset()
+def _segment(lp: LoopProcess, seconds: float) -> tuple[dict, float]:
+    """Stats of the running loop over the next ``seconds``, and the wall time they cover.
+
+    The loop process publishes its statistics once per 1000 steps, so the summary read at
+    the end may be up to one second old.
+    """
+    lp.stats.reset()
     t0 = time.perf_counter()
     time.sleep(seconds)
-    summary = loop.stats.summary()
-    return summary, time.perf_counter() - t0
+    return lp.stats.summary(), time.perf_counter() - t0
 
 
-def _bare(seconds: float) -> dict:
-    runner = bare_runner(1000.0)
-    runner.start()
-    time.sleep(seconds)
-    return runner.stop().summary()
+def _kept_rate(stats: dict, wall: float) -> None:
+    deadlines = stats["steps"] + stats["missed"]
+    assert 1000 * (wall - 1.1) <= deadlines <= 1000 * wall + 20, (stats, wall)
 
 
-def test_a_10_khz_flood_keeps_the_loop_rate_and_the_force(device_loop):
-    inp, loop = device_loop
-    loop.start()
-    sender = _sender(inp.port, per_ms=10, seconds=5.0, fx=3.0)
+def test_a_10_khz_flood_keeps_the_loop_rate_and_the_force(loop):
+    port = loop.device.port
+    sender = _sender(port, per_ms=10, seconds=6.0, fx=3.0)
     try:
-        assert _wait(lambda: inp.status()["received"] > 500, 3.0)
+        assert _wait(lambda: loop.device.status()["received"] > 500, 3.0)
         time.sleep(0.3)  # the receive-rate window fills
-        flood, wall = _segment(loop, 2.5)
-        status = inp.status()
-        fh = (loop.snapshot.fhx, loop.snapshot.fhy)
+        flood, wall = _segment(loop, 3.5)
+        status = loop.device.status()
+        snap = loop.snapshot
     finally:
         sender.wait(15)
-    loop.stop()
-    bare = _bare(2.5)
+    loop.pause_stepping()
+    bare = run_bare_loop_process(1000.0, 3.0)
     print(f"flood: {flood}, status {status}; bare: {bare}")
-    # the loop keeps its rate: the deadlines that fell match the wall time and are served
-    assert flood["steps"] + flood["missed"] == pytest.approx(1000 * wall, rel=0.02)
+    _kept_rate(flood, wall)
     assert flood["miss_rate"] <= max(0.02, 3 * bare["miss_rate"])
     # the station used the device's force and kept up with the stream
-    assert fh == (3.0, 0.0)
+    assert (snap.fhx, snap.fhy) == (3.0, 0.0)
     assert status["packet_rate_hz"] > 5000, status
     assert status["malformed"] == 0 and not status["stale"]
 
 
-def test_a_garbage_flood_is_counted_and_ignored(device_loop):
-    inp, loop = device_loop
-    loop.start()
-    sender = _sender(inp.port, per_ms=10, seconds=3.0, fx=-2.0, mode="garbage")
+def test_a_garbage_flood_is_counted_and_ignored(loop):
+    sender = _sender(loop.device.port, per_ms=10, seconds=4.0, fx=-2.0, mode="garbage")
     try:
-        assert _wait(lambda: inp.status()["received"] > 200, 3.0)
-        stats, wall = _segment(loop, 1.5)
+        assert _wait(lambda: loop.device.status()["received"] > 200, 3.0)
+        stats, wall = _segment(loop, 2.5)
         forces = set()
         for _ in range(200):
             snap = loop.snapshot
             forces.add((snap.fhx, snap.fhy))
             time.sleep(0.002)
-        status = inp.status()
+        status = loop.device.status()
     finally:
         out = sender.communicate(timeout=15)[0]
     valid_sent = int(out.split()[-1])
     assert forces == {(-2.0, 0.0)}  # never a garbage value, never zero while the stream lives
     assert status["malformed"] > 5 * status["received"] > 0
-    assert stats["steps"] + stats["missed"] == pytest.approx(1000 * wall, rel=0.02)
+    _kept_rate(stats, wall)
     assert stats["miss_rate"] <= 0.05
-    final = inp.status()
-    assert final["received"] <= valid_sent  # no junk packet was ever accepted
+    time.sleep(0.1)
+    assert loop.device.status()["received"] <= valid_sent  # no junk packet was ever accepted
 
 
-def test_a_stalled_stream_zeroes_the_force_and_the_loop_goes_on(device_loop):
-    inp, loop = device_loop
-    loop.start()
-    sender = _sender(inp.port, per_ms=1, seconds=1.0, fx=5.0)
+def test_a_stalled_stream_zeroes_the_force_and_the_loop_goes_on(loop):
+    sender = _sender(loop.device.port, per_ms=1, seconds=1.0, fx=5.0)
     assert _wait(lambda: loop.snapshot.fhx == 5.0, 3.0)
     sender.wait(10)  # the device stops: the stream stalls
-    last = inp._s.latest[5]  # receive time of the last packet (station clock)
+    ended = time.monotonic()  # at or after its last packet
     assert _wait(lambda: (loop.snapshot.fhx, loop.snapshot.fhy) == (0.0, 0.0), 1.0)
-    zero_after = time.monotonic() - last
-    # zero within stale_after_s (50 ms) plus the snapshot period and this thread's polling
+    zero_after = time.monotonic() - ended
+    # zero within stale_after_s (50 ms) plus a snapshot period and this thread's polling
     assert zero_after < 0.05 + 0.03, zero_after
-    assert inp.status()["stale"] and inp.stale
+    assert _wait(lambda: loop.device.status()["stale"], 0.5)
     steps0 = loop.snapshot.steps
-    stats, wall = _segment(loop, 1.0)
-    assert loop.snapshot.steps - steps0 >= 900
-    assert stats["steps"] + stats["missed"] == pytest.approx(1000 * wall, rel=0.02)
+    stats, wall = _segment(loop, 2.0)
+    assert loop.snapshot.steps - steps0 >= 1800
+    _kept_rate(stats, wall)
     assert (loop.snapshot.fhx, loop.snapshot.fhy) == (0.0, 0.0)

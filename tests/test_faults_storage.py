@@ -136,7 +136,7 @@ def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, h
     assert unsaved_ordinal not in [t[0] for t in stored_at_failure]
     # nothing runs on: no trial is armed, nothing more is stored (a trial takes ~1.5 s)
     time.sleep(2.5)
-    assert c.loop.core.mode == "idle"
+    assert c.loop.snapshot.phase == "idle"  # no trial armed or running
     assert _trials(db) == stored_at_failure
     assert c.view["storage"]["unsaved_trials"] == 1
     # Continue is refused while the trial is unsaved, with the reason
@@ -190,3 +190,36 @@ def test_a_store_that_fails_for_every_command_leaves_the_worker_alive(station):
     c.post("create", code="STORE-2", input_source="simulated", seed=4)
     c.wait_idle()
     assert c.view["session"]["code"] == "STORE-2"
+
+
+def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path):
+    """The device input's UDP port is taken: the loop process cannot start. The operator
+    gets a clear message, Start next block is refused instead of running a block in which
+    nothing ever happens, and the session can be aborted and replaced."""
+    import socket
+
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    demo = load_protocol("demo")
+    store = Store.open(tmp_path / "loop.db")
+    c = StationController(store, demo, protocols={"demo": demo}, udp_port=busy.getsockname()[1])
+    c.start()
+    try:
+        c.post("create", code="LOOP-1", input_source="device", seed=1)
+        c.wait_idle(60)
+        assert c.view["message"].startswith("the control loop could not start"), \
+            c.view["message"]
+        c.post("consent", agreed=True)
+        c.post("start_block")
+        c.wait_idle()
+        assert "control loop is not running" in c.view["message"]
+        assert _trials(tmp_path / "loop.db") == []
+        c.post("abort", reason="no loop")
+        c.post("create", code="LOOP-2", input_source="simulated", seed=2)
+        c.post("consent", agreed=True)
+        c.post("start_block")
+        _wait(lambda: len(_trials(tmp_path / "loop.db")) >= 1, 30, "a trial of the new session")
+    finally:
+        c.stop()
+        store.close()
+        busy.close()

@@ -250,6 +250,7 @@ class StationController:
         self.input_source = input_source
         if self.loop is not None:
             self.loop.stop()
+            self.loop = None  # never post to a stopped loop (its commands would be lost)
         start = tuple(p.task.start_m)
         if input_source == "simulated":
             spec = ("simulated", draw_population(1, self.engine.seed)[0], self.engine.seed)
@@ -258,10 +259,15 @@ class StationController:
         else:
             spec = ("browser",)
         # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
-        self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m, spec,
-                                on_trial=lambda done: self.post("trial_done", done=done),
-                                record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
-                                start_xy=start)
+        try:
+            self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m,
+                                    spec, on_trial=lambda done: self.post("trial_done", done=done),
+                                    record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
+                                    start_xy=start)
+        except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
+            raise StationError(f"the control loop could not start ({err}); abort session "
+                               f"{self.engine.session_id} and create a new one once the cause "
+                               "is fixed (or resume it later)") from None
         self.drag = self.loop.drag
         self.device = self.loop.device
         if self.device is not None:
@@ -312,6 +318,9 @@ class StationController:
         e = self.engine
         if self.paused or not self.pending:
             return
+        if self.loop is None:
+            raise StationError("the control loop is not running (it failed to start); abort "
+                               "the session and create a new one")
         setup = e.trial_setup(self.pending[0])
         self.loop.post("arm", setup)
         self.current_setup = setup
@@ -411,7 +420,8 @@ class StationController:
         e = self._require_engine()
         e.pause("operator")
         self.paused = True
-        self.loop.post("abort")  # the running trial ends 'aborted' and is repeated later
+        if self.loop is not None:
+            self.loop.post("abort")  # the running trial ends 'aborted' and is repeated later
 
     def _do_unpause(self) -> None:
         e = self._require_engine()
