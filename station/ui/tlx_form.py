@@ -36,9 +36,12 @@ SETTLE_S = 0.5
 """Delay between the submit click and reading the sliders (longer than viser's throttle)."""
 
 
-def _heading(scale: Scale, rated: bool) -> str:
-    """Title line of a scale: says whether the participant has rated it yet."""
-    state = "rated" if rated else "*not rated yet*"
+def _heading(scale: Scale, rated: bool, value: int | None = None) -> str:
+    """Title line of a scale: whether it is rated yet and, once it is, the value the station
+    received (viser throttles slider updates, so the participant can see that the station
+    has the value the slider shows)."""
+    state = f"rated: {value}" if rated and value is not None else ("rated" if rated else
+                                                                    "*not rated yet*")
     return f"**{scale.title}** ({state})  \n{scale.definition}"
 
 
@@ -94,10 +97,13 @@ class TlxRatingForm:
     def _moved_callback(self, key: str) -> Callable[[viser.GuiEvent], None]:
         def on_move(_event: viser.GuiEvent) -> None:
             with self._lock:
-                if key in self._moved or self._submitted:
+                if self._submitted:
+                    return
+                value = int(round(self._sliders[key].value))
+                self._headings[key].content = _heading(SCALE_INFO[key], rated=True, value=value)
+                if key in self._moved:
                     return
                 self._moved.add(key)
-                self._headings[key].content = _heading(SCALE_INFO[key], rated=True)
                 self._status.content = self._status_text()
                 self._submit.disabled = bool(self.unanswered)
 

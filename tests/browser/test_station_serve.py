@@ -121,17 +121,26 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
                     sliders.nth(i).press("ArrowRight")
                     presses[scale] += 1
     expect(submit).to_be_enabled()
-    # what the participant set, read off the sliders themselves once they are settled
+    # the value each slider shows must be the one the station received (its heading says
+    # "rated: v"); viser throttles slider updates, so a quick last press can be dropped:
+    # then the participant (here: the test) nudges the slider again
     def shown():
         return {scale: int(float(sliders.nth(i).get_attribute("aria-valuenow")))
                 for i, scale in enumerate(SCALES)}
-    shown_values = shown()
     for _ in range(20):
-        time.sleep(0.25)
-        now = shown()
-        if now == shown_values:
+        shown_values = shown()
+        missing = [s for s in SCALES if participant.get_by_text(
+            f"{SCALE_INFO[s].title} (rated: {shown_values[s]})").count() == 0]
+        if not missing:
             break
-        shown_values = now
+        time.sleep(0.5)
+        for scale in missing:
+            i = SCALES.index(scale)
+            sliders.nth(i).press("ArrowLeft")
+            time.sleep(0.15)
+            sliders.nth(i).press("ArrowRight")
+            time.sleep(0.15)
+    assert not missing, missing
     assert all(v > 50 for v in shown_values.values()), shown_values
     submit.click()
     chosen = []
