@@ -1,0 +1,216 @@
+"""Load benchmark of `station serve`: the 1 kHz loop with 1 operator + 3 participant browsers.
+
+``load_loop``: a `station serve` app (StationApp + StationController, the hrc_obstacle
+protocol, the simulated participant as input so trials run without a human) with four
+headless Chromium pages connected: the operator (logged in: console, status panel, 3D view
+of the arms) and three participant screens (the task view, software WebGL). The loop runs
+in its own process (:mod:`station.loop.process`); its lateness is measured in loaded
+segments while a block runs, interleaved with segments of the bare reference loop (the same
+runner with no work, also in its own process) while the same pages stay connected, the UI
+thread keeps refreshing them and the point keeps moving on their screens (the station's
+loop rests meanwhile, as in ``bench_serve.py``), so the browsers' load is the same for both.
+
+Full run: 10 minutes of loaded loop (60 segments of 10 s; the loop process keeps a 10 s
+lateness window) interleaved with 60 bare segments of 4 s: about 16 minutes in all.
+Quick: 3 x 10 s loaded and 3 x 5 s bare. Between segments (outside the measurements) the
+driver moves the session on like an operator: NASA-TLX, fit acceptance (the fit runs
+there), end of break, next block, and a new session when one completes.
+
+Figures: p50 and p99 lateness (median over the segments; the worst segment's p99 in the
+note), the maximum lateness, and the missed-deadline rate pooled over all segments, for
+the loaded and the bare loop; the ratios loaded / bare (target <= 1.5).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--enable-unsafe-swiftshader"]
+RATINGS = {"mental": 40, "physical": 30, "temporal": 35, "performance": 25, "effort": 45,
+           "frustration": 15}
+
+
+def row(benchmark, value, unit, target="", note=""):
+    return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
+
+
+def _login(page, token):
+    button = page.get_by_role("button", name="Log in as operator")
+    if not button.is_visible():
+        page.get_by_text("Operator", exact=True).click()
+    field = page.get_by_role("textbox").last
+    field.fill(token)
+    field.press("Tab")
+    button.click()
+    page.get_by_role("button", name="Create session").wait_for(state="visible", timeout=30000)
+
+
+def _advance(c, sessions: list[int]) -> None:
+    """Move the session on like an operator until a block runs (outside measurements)."""
+    for _ in range(50):
+        s = c.view.get("session")
+        status = None if s is None else s["status"]
+        if status == "running" and not s["paused"]:
+            return
+        if status in (None, "completed", "aborted", "declined"):
+            sessions.append(len(sessions) + 1)
+            c.post("create", code=f"LOAD-{len(sessions)}", protocol="hrc_obstacle",
+                   input_source="simulated", seed=100 + len(sessions))
+            c.post("consent", agreed=True)
+            c.post("start_block")
+        elif status in ("break", "fitting"):
+            if s["tlx_due"]:
+                if s["ratings_given"]:
+                    c.post("tlx_pairs", choices=[(a, b, a) for a, b in s["pairs"]])
+                else:
+                    c.post("tlx_ratings", ratings=dict(RATINGS))
+            elif s["fit"] is not None and status == "fitting":
+                c.post("accept_fit", accepted=True)
+            elif s["break_left_s"] is not None:
+                c.post("skip_break")
+            else:
+                c.post("start_block")
+        elif status == "consented":
+            c.post("start_block")
+        c.wait_idle(180)
+    raise RuntimeError(f"the session did not get to a running block: {c.view.get('message')}")
+
+
+def _pump(pages, seconds):
+    """Keep Playwright's event loop turning for ``seconds`` (the pages keep rendering)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pages[0].wait_for_timeout(100)
+
+
+class _Animated:
+    """Stands in for the resting loop during bare segments: the point keeps moving."""
+
+    def __init__(self, loop):
+        self._loop = loop
+        self._t0 = time.monotonic()
+
+    def __getattr__(self, name):
+        return getattr(self._loop, name)
+
+    @property
+    def snapshot(self):
+        import dataclasses
+
+        snap = self._loop.snapshot
+        t = time.monotonic() - self._t0
+        return dataclasses.replace(snap, x=snap.x + 0.02 * np.cos(3 * t),
+                                   y=snap.y + 0.02 * np.sin(3 * t))
+
+
+def _aggregate(segments: list[dict]) -> dict:
+    steps = sum(s["steps"] for s in segments)
+    missed = sum(s["missed"] for s in segments)
+    return {"p50_ms": float(np.median([s["p50_ms"] for s in segments])),
+            "p99_ms": float(np.median([s["p99_ms"] for s in segments])),
+            "p99_worst_ms": float(max(s["p99_ms"] for s in segments)),
+            "max_ms": float(max(s["max_ms"] for s in segments)),
+            "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
+            "steps": steps, "missed": missed}
+
+
+def load_loop(quick: bool) -> list[dict]:
+    from playwright.sync_api import sync_playwright
+
+    from station.loop.process import run_bare_loop_process
+    from station.protocol.load import load_protocol
+    from station.session.live import StationController
+    from station.store.db import Store
+    from station.ui.app import StationApp
+
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        raise RuntimeError("chromium is not installed (bash .ci/install_browser.sh)")
+    loaded_s, bare_s, n_pairs = (10.0, 5.0, 3) if quick else (10.0, 4.0, 60)
+    tmp = tempfile.TemporaryDirectory()
+    db = Path(tmp.name) / "load.db"
+    store = Store.open(db)
+    hrc = load_protocol("hrc_obstacle")
+    c = StationController(store, hrc, protocols={"hrc_obstacle": hrc}, udp_port=0)
+    c.start()
+    app = StationApp(c, db, port=18_950)
+    app.start()
+    loaded, bare, ui_rates, sessions = [], [], [], []
+    t_start = time.monotonic()
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=ARGS)
+            pages = []
+            for _ in range(4):
+                ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+                page = ctx.new_page()
+                page.goto(app.url)
+                page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
+                pages.append(page)
+            _login(pages[0], app.token)
+            _advance(c, sessions)
+            for page in pages[1:]:
+                page.get_by_text("Reach the red target").wait_for(timeout=30000)
+            time.sleep(1.0)
+            n_trials0 = store.count("trials")
+            for _ in range(n_pairs):
+                _advance(c, sessions)
+                loop = c.loop
+                loop.stats.reset()
+                f0, t0 = app.frames, time.monotonic()
+                _pump(pages, loaded_s)
+                ui_rates.append((app.frames - f0) / (time.monotonic() - t0))
+                _pump(pages, 1.1)  # the loop process publishes its statistics once a second
+                loaded.append(loop.stats.summary())
+                loop.pause_stepping()  # the station's loop rests; pages and UI stay live
+                c.loop = _Animated(loop)
+                result: dict = {}
+                worker = threading.Thread(target=lambda: result.update(
+                    run_bare_loop_process(1000.0, bare_s)))
+                worker.start()
+                while worker.is_alive():
+                    _pump(pages, 0.2)
+                bare.append(result)
+                c.loop = loop
+                loop.start()
+            n_trials = store.count("trials") - n_trials0
+            browser.close()
+    finally:
+        c.stop()
+        app.stop()
+        store.close()
+        tmp.cleanup()
+    lo, ba = _aggregate(loaded), _aggregate(bare)
+    where = (f"1 operator + 3 participant pages; {len(loaded)} x {loaded_s:.0f} s loaded "
+             f"interleaved with {len(bare)} x {bare_s:.0f} s bare")
+    rows = [row("load_loop_p50", lo["p50_ms"], "ms", "",
+                f"bare loop: {ba['p50_ms']:.4f} ms; median over segments; {where}"),
+            row("load_loop_p99", lo["p99_ms"], "ms", "",
+                f"bare loop: {ba['p99_ms']:.3f} ms; median over segments (worst segment "
+                f"{lo['p99_worst_ms']:.2f} ms, bare {ba['p99_worst_ms']:.2f} ms)"),
+            row("load_loop_max", lo["max_ms"], "ms", "", f"bare loop: {ba['max_ms']:.2f} ms"),
+            row("load_loop_miss_rate", 100 * lo["miss_rate"], "%", "",
+                f"bare loop: {100 * ba['miss_rate']:.3f} %; {lo['missed']} of "
+                f"{lo['steps'] + lo['missed']} deadlines missed (bare {ba['missed']} of "
+                f"{ba['steps'] + ba['missed']})"),
+            row("load_loop_p99_ratio", lo["p99_ms"] / ba["p99_ms"] if ba["p99_ms"] else
+                float("inf"), "x bare", "<= 1.5", "p99 lateness, loaded / bare")]
+    ratio = (lo["miss_rate"] / ba["miss_rate"]) if ba["miss_rate"] else \
+        (1.0 if lo["miss_rate"] == 0 else float("inf"))
+    rows.append(row("load_loop_miss_ratio", ratio, "x bare", "<= 1.5",
+                    "missed-deadline rate, loaded / bare"))
+    rows.append(row("load_ui_refresh_rate", float(np.median(ui_rates)), "frames/s", ">= 50",
+                    f"UI thread refreshes of all 4 clients (designed 64); {n_trials} trials "
+                    f"recorded in {len(sessions)} session(s); wall {time.monotonic() - t_start:.0f} s"))
+    return rows
+
+
+BENCHMARKS = {"load_loop": load_loop}
