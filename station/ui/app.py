@@ -198,10 +198,11 @@ class StationApp:
             st.screen.show_waiting(WAITING_TEXT)
         elif screen_name == "task":
             st.shown = ("task",)
-            return self._draw_task(st, view, snap, operator=False)
+            return self._draw_task(st, view, snap)
         return None
 
-    def _draw_task(self, st: _Client, view, snap, operator: bool):
+    def _draw_task(self, st: _Client, view, snap):
+        """Update a participant's task view; returns its handle sample."""
         s = view.get("session") or {}
         setup = s.get("setup")
         if setup is None or snap is None:
@@ -215,10 +216,7 @@ class StationApp:
                                     0.5 * g.target_width_m, (g.obstacle_ax, g.obstacle_ay),
                                     (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
             first = st.screen.screen != "task"  # a new block: the handle starts on the start dot
-            if operator:
-                task.show(geometry)
-            else:
-                st.screen.show_task(geometry, reset_handle=first)
+            st.screen.show_task(geometry, reset_handle=first)
             self._draw_plan_path(st, s.get("plan_path"))
         live = snap.tag is setup.tag and snap.phase in ("reach", "dwell")
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
@@ -226,7 +224,7 @@ class StationApp:
         task.update((snap.x, snap.y), live, live and setup.obstacle, plan_xy)
         if st.plan_node is not None:
             st.plan_node.visible = live
-        return None if operator else st.screen.handle_position()
+        return st.screen.handle_position()
 
     def _draw_plan_path(self, st: _Client, path) -> None:
         if st.plan_node is not None:
