@@ -12,7 +12,7 @@ only through
 * a result pipe (child -> parent: finished trials, each with its samples), read by a parent
   thread that calls ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
-  the loop's timing statistics, the browser handle position (parent -> child), the
+  the loop's timing statistics (every 250 steps), the browser handle position (parent -> child), the
   drag-to-force latencies and the external device's status (child -> parent). A reader can
   see a half-written snapshot at worst one step old; a sequence counter written last lets
   it retry.
@@ -118,6 +118,7 @@ class LoopProcess:
         cmd_r, self._cmd = ctx.Pipe(duplex=False)
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
+        self._last_snapshot: Snapshot | None = None
         self._next_tag = 1
         self._lock = threading.Lock()
         self.drag = DragProxy(self._handle, self._lat)
@@ -184,24 +185,25 @@ class LoopProcess:
 
     @property
     def snapshot(self) -> Snapshot | None:
+        """The newest consistent snapshot (the previous one if the child is mid-write)."""
         a = self._snap
-        for _ in range(3):
+        for _ in range(5):
             seq = a[_S["seq"]]
             vals = a[:]
             if vals[_S["seq"]] == seq and seq > 0:
                 break
         else:
-            if a[_S["seq"]] <= 0:
-                return None
-            vals = a[:]
+            return self._last_snapshot
         tag_id = int(vals[_S["tag"]])
         rx, ry = vals[_S["ref_x"]], vals[_S["ref_y"]]
-        return Snapshot(
+        snap = Snapshot(
             wall_s=vals[_S["wall"]], x=vals[_S["x"]], y=vals[_S["y"]], vx=vals[_S["vx"]],
             vy=vals[_S["vy"]], phase=PHASES[int(vals[_S["phase"]])], trial_t=vals[_S["t"]],
             ref_x=None if np.isnan(rx) else rx, ref_y=None if np.isnan(ry) else ry,
             fhx=vals[_S["fhx"]], fhy=vals[_S["fhy"]], frx=vals[_S["frx"]], fry=vals[_S["fry"]],
             tag=self._tags.get(tag_id), steps=int(vals[_S["steps"]]))
+        self._last_snapshot = snap
+        return snap
 
     def _read_results(self) -> None:
         while True:
@@ -318,7 +320,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
         n = state["n"]
         if n % snapshot_every == 0 or done is not None:
             write_snapshot()
-        if n % 1000 == 0:
+        if n % 250 == 0:
             _publish_stats(runner.stats, stats_arr)
         if device is not None and n % 20 == 0:
             _publish_device(device, dev)

@@ -62,17 +62,19 @@ def test_operator_sees_both_arms_and_the_monitor(tmp_path, browser):
         c.post("start_block")
         deadline = time.monotonic() + 60
         found = {"n": 0, "xs": []}
-        while time.monotonic() < deadline:
+        def spread(pts):
+            return max((sum((a - b) ** 2 for a, b in zip(p, q)) ** 0.5
+                        for p in pts for q in pts), default=0.0)
+
+        while time.monotonic() < deadline:  # the links, then their joint transforms, arrive
             found = page.evaluate(ORANGE_MESHES_JS)
-            if found["n"] >= 14:
+            if found["n"] >= 14 and spread(found["xs"]) > 0.8:
                 break
             time.sleep(0.5)
         # 7 orange links per arm (the KUKA links), on both sides of the table
         assert found["n"] >= 14, found
         # two arms: the orange links form two groups about 0.9 m apart (the bases)
-        pts = found["xs"]
-        spread = max(sum((a - b) ** 2 for a, b in zip(p, q)) ** 0.5 for p in pts for q in pts)
-        assert spread > 0.8, pts
+        assert spread(found["xs"]) > 0.8, found["xs"]
         assert len(DUAL_JOINT_NAMES) == 14
         time.sleep(2.0)  # let the arm follow the moving point for a moment
         save_screenshot(page, "serve_operator_3d")
