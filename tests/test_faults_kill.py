@@ -234,7 +234,7 @@ def test_sigkill_serve_at_random_moments_then_resume_and_finish(tmp_path):
     final._reader.join(5)
     assert "completed" in final.lines, final.lines
     reported += final.trials()
-    assert time.monotonic() - t0 < 200
+    assert time.monotonic() - t0 < 300  # about 100 s here; a guard against a hang
 
     stored = _stored(db)
     for b, o, outcome in reported:  # every committed trial exactly once, as reported

@@ -189,6 +189,9 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
         _log_in(client, f"wrong-{attempt}")
         time.sleep(0.3)
     assert "Wrong token" in client.everything()
+    end = time.monotonic() + 10  # the fifth refusal says the client is locked now
+    while "Locked for" not in client.everything() and time.monotonic() < end:
+        time.sleep(0.05)
     _log_in(client, app.token)  # the right token, but locked out now
     time.sleep(1.0)
     assert "Too many wrong tokens" in client.everything()
