@@ -61,7 +61,10 @@ def test_kill_then_resume_completes_without_loss_or_duplicates(tmp_path, seed, r
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
-            kills += 1
+            conn = sqlite3.connect(db)  # a kill after the last session finished interrupts nothing
+            open_sessions = conn.execute("SELECT COUNT(*) FROM sessions WHERE status != 'completed'").fetchone()[0]
+            conn.close()
+            kills += open_sessions > 0
         else:
             break
     done = subprocess.run(CMD + ["--db", str(db), "--resume"], capture_output=True, text=True)
