@@ -216,10 +216,8 @@ def test_submit_tlx_with_bad_input_changes_nothing(due, ratings, pairs):
     store, engine = due
     before = _fingerprint(store)
     items = _items(pairs)
-    # the engine stores the items as given: it takes (a, b, chosen) sequences, the form the
-    # browser sends; mapping items are refused by the schema (a StationError, nothing stored)
-    sequences = items is not None and all(not isinstance(i, Mapping) for i in pairs)
-    valid = _valid_ratings(ratings) and _valid_pairs(pairs) and sequences
+    # the engine takes (a, b, chosen) sequences and mappings with those keys alike
+    valid = _valid_ratings(ratings) and _valid_pairs(pairs) and items is not None
     if valid:
         with pytest.raises(_Rollback), store.atomic():
             result = engine.submit_tlx(ratings, pairs)

@@ -80,9 +80,18 @@ def test_tlx_bad_input_is_rejected_and_nothing_is_stored(store):
         e.start_block()
     from station.tlx import ALL_PAIRS
 
-    scores = e.submit_tlx(good, [(a, b, a) for a, b in ALL_PAIRS])
+    # the pairs as the participant form sends them (mappings); stored in presentation order
+    pairs = [{"scale_a": a, "scale_b": b, "chosen": b} for a, b in reversed(ALL_PAIRS)]
+    scores = e.submit_tlx(good, pairs)
     assert scores["raw_score"] == pytest.approx(160 / 6)
     assert store.count("tlx") == 1 and store.count("tlx_pairs") == 15
+    stored = store.tlx_pairs_of(e.session_id)
+    assert [(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored] == \
+        [(p["scale_a"], p["scale_b"], p["chosen"]) for p in pairs]
+    from station.tlx import score, weights
+
+    w = weights([(p["scale_a"], p["scale_b"], p["chosen"]) for p in pairs])
+    assert scores["weighted_score"] == pytest.approx(score(good, w).weighted_score)
     assert e.needs_fit()
     fit_id, res = e.fit()
     with pytest.raises(SessionError, match="fit"):

@@ -270,7 +270,8 @@ class SessionEngine:
     def submit_tlx(self, ratings: dict, pair_choices: list | None = None) -> dict:
         """Store the TLX of the last completed block (and, once per session, the pairs).
 
-        ``pair_choices``: ``(scale_a, scale_b, chosen)`` in presentation order. Returns the
+        ``pair_choices``: ``(scale_a, scale_b, chosen)`` tuples or mappings with those keys, in
+        presentation order (checked by :func:`station.tlx.check_choices`). Returns the
         scores. Raises TlxError/SessionError for bad or unexpected input; nothing is stored
         then.
         """
@@ -279,10 +280,12 @@ class SessionEngine:
         if block is None:
             raise SessionError("no NASA-TLX is due")
         clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
+        checked: list = []
         if self.pairs_needed():
             if pair_choices is None:
                 raise SessionError("the 15 pairwise comparisons are due with this TLX")
-            w = tlx_scoring.weights(pair_choices)
+            checked = tlx_scoring.check_choices(pair_choices)  # tuples or mappings
+            w = tlx_scoring.weights(checked)
         else:
             stored = self.store.tlx_pairs_of(self.session_id)
             w = tlx_scoring.weights([(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored]) \
@@ -292,7 +295,7 @@ class SessionEngine:
             if self.pairs_needed():
                 self.store.record_tlx_pairs(
                     self.session_id, self.participant_id,
-                    [(a, b, ch, i) for i, (a, b, ch) in enumerate(pair_choices)],
+                    [(c.scale_a, c.scale_b, c.chosen, i) for i, c in enumerate(checked)],
                     block_id=block["id"])
             self.store.record_tlx(self.session_id, block["id"], self.participant_id, clean,
                                   result.raw_score, result.weighted_score)
