@@ -85,3 +85,28 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
     finally:
         c.stop()
         store.close()
+
+
+def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
+    from station.session import live
+    from station.ui.console import storage_failing
+
+    ok = {"storage": {"ok": True, "unsaved_trials": 0, "error": None}, "session": None}
+    assert not storage_failing(ok) and not storage_failing({})
+    assert "RECORDING STOPPED" not in status_markdown(ok, None)
+    assert "Retry storage" not in status_markdown(ok, None)
+
+    monkeypatch.setattr(live, "STORAGE_RETRY_S", 7.5)
+    failing = {"storage": {"ok": False, "unsaved_trials": 2,
+                           "error": "database or disk is full (`station.db`)"}, "session": None}
+    assert storage_failing(failing)
+    text = status_markdown(failing, None)
+    head = text.split("\n\n")[1]  # right under the title, before everything else
+    assert head.startswith("**RECORDING STOPPED")
+    assert "2 finished trials are kept in memory only" in text
+    assert "database or disk is full ('station.db')" in text  # no stray backtick
+    assert "block is paused" in text and "every 7.5 s" in text
+    assert "free disk space" in text and "permissions" in text
+    assert text.index("**Retry storage**") < text.index("**Continue**")
+    one = {"storage": {"ok": False, "unsaved_trials": 1, "error": "x"}, "session": None}
+    assert "1 finished trial is kept" in status_markdown(one, None)

@@ -25,6 +25,7 @@ from station.protocol.load import load_protocol
 from station.session import live
 from station.session.live import StationController
 from station.store.db import Store
+from station.ui.console import status_markdown
 
 PROTOCOL = """
 name = "storage_test"
@@ -131,6 +132,9 @@ def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, h
     assert view["storage"]["unsaved_trials"] == 1
     assert "RECORDING STOPPED" in view["message"] and words in view["message"]
     assert view["session"]["paused"] is True
+    status = status_markdown(view, None)  # the operator console's status panel
+    assert "RECORDING STOPPED" in status and words in status
+    assert "1 finished trial is kept in memory only" in status and "Retry storage" in status
     stored_at_failure = _trials(db)
     unsaved_ordinal = c.unsaved[0][0].ordinal
     assert unsaved_ordinal not in [t[0] for t in stored_at_failure]
@@ -151,6 +155,7 @@ def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, h
         c.wait_idle()
     _wait(lambda: c.view["storage"]["ok"], 10, "the retry to store the trial")
     assert "storage works again" in c.view["message"]
+    assert "RECORDING STOPPED" not in status_markdown(c.view, None)
     after = _trials(db)
     assert [t[0] for t in after] == [t[0] for t in stored_at_failure] + [unsaved_ordinal]
     assert all(n == m > 0 for _, n, m in after)  # the kept trial has all its samples
@@ -223,3 +228,73 @@ def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path
         c.stop()
         store.close()
         busy.close()
+
+
+def _visible(client, uuid: str):
+    """The element's visibility as the client last heard it (creation props, then updates)."""
+    shown = None
+    for m in list(client.messages):
+        if m.get("uuid") != uuid:
+            continue
+        if m["type"] == "GuiUpdateMessage" and "visible" in m["updates"]:
+            shown = m["updates"]["visible"]
+        elif isinstance(m.get("props"), dict) and "visible" in m["props"]:
+            shown = m["props"]["visible"]
+    return shown
+
+
+def test_the_console_retry_storage_button(station, monkeypatch):
+    """The operator's console over viser's real websocket (no browser): the Retry storage
+    button is hidden while storage works, appears with the status lines when a finished
+    trial cannot be stored, a press while the fault is still there shows why it failed, and
+    a press after the fault is removed stores the kept trial and hides the button again."""
+    from test_security import RawClient, _log_in
+
+    from station.ui.app import StationApp
+
+    c, store, db = station
+    app = StationApp(c, db, host="127.0.0.1", port=18_760)
+    app.start()
+    client = RawClient(app.url)
+    try:
+        _log_in(client, app.token)
+        retry = client.wait_for("Retry storage")
+        continue_ = client.wait_for("Continue")
+        assert _visible(client, retry) is False
+        c.post("create", code="STORE-UI", input_source="simulated", seed=5)
+        c.post("consent", agreed=True)
+        c.post("start_block")
+        _wait(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
+        # only the button stores the trial in this test, not the automatic retry
+        monkeypatch.setattr(live, "STORAGE_RETRY_S", 600.0)
+
+        _break_storage(store, "readonly")
+        _wait(lambda: _visible(client, retry) is True, 20, "the Retry storage button")
+        _wait(lambda: "1 finished trial is kept in memory only" in client.everything(), 10,
+              "the storage status lines")
+        assert "every 600 s" in client.everything()
+        stored_at_failure = _trials(db)
+        unsaved_ordinal = c.unsaved[0][0].ordinal
+
+        client.click(retry)  # the fault is still there: the press says so, nothing breaks
+        _wait(lambda: "storing still fails" in client.everything(), 10, "the failed retry")
+        c.wait_idle()
+        assert "read-only" in c.view["message"] and c.view["storage"]["unsaved_trials"] == 1
+        assert _trials(db) == stored_at_failure
+        assert _visible(client, retry) is True
+
+        _repair_storage(store, "readonly")
+        client.click(retry)
+        _wait(lambda: c.view["storage"]["ok"], 10, "the retry by the button")
+        assert [t[0] for t in _trials(db)] == [t[0] for t in stored_at_failure] + \
+            [unsaved_ordinal]
+        _wait(lambda: _visible(client, retry) is False, 10, "the button to hide again")
+        _wait(lambda: "storage works again" in client.everything(), 10, "the recovery note")
+        assert "RECORDING STOPPED" not in status_markdown(c.view, None)
+
+        client.click(continue_)  # and the block goes on
+        n = len(_trials(db))
+        _wait(lambda: len(_trials(db)) > n, 30, "a trial after Continue")
+    finally:
+        client.close()
+        app.stop()

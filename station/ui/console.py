@@ -3,7 +3,8 @@
 Folders: Session (new session: participant code, protocol, input source; resume of an
 interrupted session), Block (start / pause / continue / abort), Break (extend / skip),
 Fit (result, overlay plot, accept / refit), Data (downloads), Station (shutdown), plus a
-live status panel. Every control posts a command to the
+live status panel and, only while storing finished trials fails, a *Retry storage* button
+under it. Every control posts a command to the
 :class:`~station.session.live.StationController`, which also writes the audit trail.
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from station.session import live
 from station.session.live import INPUT_SOURCES, new_pseudonym
 
 
@@ -36,6 +38,8 @@ class OperatorPanel:
         gui.main_panel.set_width(460)
         self.status = gui.add_markdown("**Station**: starting")
         self.message = gui.add_markdown("")
+        # shown only while finished trials cannot be stored (view["storage"]["ok"] false)
+        self.retry_storage = gui.add_button("Retry storage", color="orange", visible=False)
         with gui.add_folder("Session"):
             self.code = gui.add_text("Participant code", initial_value=new_pseudonym())
             self.protocol = gui.add_dropdown("Protocol", options=list(controller.protocols),
@@ -80,6 +84,7 @@ class OperatorPanel:
                                                protocol=self.protocol.value,
                                                input_source=sources[self.source.value]))
         self.resume.on_click(self._on_resume)
+        self.retry_storage.on_click(lambda _e: c.post("retry_storage"))
         self.start_block.on_click(lambda _e: c.post("start_block"))
         self.pause.on_click(lambda _e: c.post("pause"))
         self.unpause.on_click(lambda _e: c.post("unpause"))
@@ -169,6 +174,9 @@ class OperatorPanel:
         msg = view.get("message") or ""
         if self.message.content != (f"**Note:** {msg}" if msg else ""):
             self.message.content = f"**Note:** {msg}" if msg else ""
+        failing = storage_failing(view)
+        if self.retry_storage.visible != failing:
+            self.retry_storage.visible = failing
         options = ["(none)"] + [f"session {r['session_id']} ({r['code']}, {r['protocol']})"
                                 for r in view.get("interrupted", [])]
         if tuple(self.resume_choice.options) != tuple(options):
@@ -226,10 +234,31 @@ def results_markdown(summary: dict) -> str:
     return head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
 
 
+def storage_failing(view: dict) -> bool:
+    """True while finished trials could not be stored (the controller's ``view["storage"]``)."""
+    return (view.get("storage") or {}).get("ok") is False
+
+
+def storage_markdown(view: dict) -> list[str]:
+    """The status lines while storage fails (none while it works)."""
+    if not storage_failing(view):
+        return []
+    st = view["storage"]
+    n = st.get("unsaved_trials", 0)
+    error = str(st.get("error") or "unknown error").replace("`", "'")
+    return [f"**RECORDING STOPPED: storing trials fails.** {n} finished "
+            f"trial{'s are' if n != 1 else ' is'} kept in memory only, not in the database. "
+            f"Error: `{error}`",
+            f"The block is paused. The station retries storing by itself every "
+            f"{live.STORAGE_RETRY_S:g} s. **What to do:** free disk space or fix the database "
+            "file's permissions, press **Retry storage**, then **Continue** (Block). Do not "
+            "shut the station down: trials still unsaved then are lost."]
+
+
 def status_markdown(view: dict, loop_stats: dict | None) -> str:
     """The live status panel as Markdown."""
     s = view.get("session")
-    lines = ["### Station"]
+    lines = ["### Station", *storage_markdown(view)]
     if s is None:
         lines.append("No session. Create one in **Session** (or resume an interrupted one).")
     else:
