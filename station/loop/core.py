@@ -55,6 +55,16 @@ class FinishedTrial:
     missed_deadlines: int
     return_timed_out: bool
     samples: list = field(repr=False)
+    #: wall-clock times (Unix seconds) of target onset and of the trial's end, set by the
+    #: code that runs the loop (the core itself never reads a clock); None when unknown
+    wall_start_s: float | None = None
+    wall_end_s: float | None = None
+
+    def stamp_wall_end(self, wall_end_s: float, dt: float) -> None:
+        """Record the end time and derive the onset: the trial lasted ``duration_s`` of loop
+        time plus one period per missed deadline (the runner skipped those steps)."""
+        self.wall_end_s = wall_end_s
+        self.wall_start_s = wall_end_s - (self.duration_s + self.missed_deadlines * dt)
 
 
 class StationCore:

@@ -161,6 +161,7 @@ class LiveLoop:
         return None
 
     def _finished(self, done) -> None:
+        done.stamp_wall_end(time.time(), self.core.dt)
         self.on_trial(done)
 
     def _take_snapshot(self) -> None:

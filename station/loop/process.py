@@ -326,6 +326,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             _publish_device(device, dev)
         done = done or aborted
         if done is not None:
+            done.stamp_wall_end(time.time(), core.dt)
             res.send(("trial", (state["tag"], done)))
             state["tag"] = 0
         return None

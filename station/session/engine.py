@@ -21,6 +21,7 @@ queued ordinal without a stored row, so a resumed session continues exactly ther
 
 from __future__ import annotations
 
+import datetime as _dt
 import tomllib
 from dataclasses import dataclass
 
@@ -36,6 +37,7 @@ from station.protocol.load import LoadedProtocol, parse_protocol
 from station.protocol.plan import (Condition, ScheduledBlock, block_specs_in_order,
                                    next_block_order, plan_block_trials)
 from station import tlx as tlx_scoring
+from station.store.clock import iso_utc
 
 ROBOT_KINDS = ("robot_follower", "robot_equal", "robot_leader")
 
@@ -231,8 +233,15 @@ class SessionEngine:
             tag=planned)
 
     def record_trial(self, planned: PlannedTrial, done: FinishedTrial, started_at: str) -> int:
-        """Commit a finished trial (row + samples) in one transaction."""
+        """Commit a finished trial (row + samples) in one transaction.
+
+        ``started_at``/``ended_at`` come from the trial's wall-clock stamps
+        (``done.wall_start_s``/``wall_end_s``, set where the loop runs); ``started_at`` is the
+        fallback for a trial without them, ``ended_at`` then the time of storing.
+        """
         c, g = planned.condition, done.setup.geom
+        if done.wall_start_s is not None:
+            started_at = iso_utc(_dt.datetime.fromtimestamp(done.wall_start_s, _dt.timezone.utc))
         row = {
             "block_id": planned.block_id, "ordinal": planned.ordinal,
             "condition_index": c.index, "repeat_of_ordinal": planned.repeat_of_ordinal,
@@ -249,6 +258,9 @@ class SessionEngine:
             "min_clearance_m": done.min_clearance_m, "missed_deadlines": done.missed_deadlines,
             "duration_s": done.duration_s, "started_at": started_at,
         }
+        if done.wall_end_s is not None:
+            row["ended_at"] = iso_utc(_dt.datetime.fromtimestamp(done.wall_end_s,
+                                                                 _dt.timezone.utc))
         return self.store.write_trial(row, done.samples)
 
     def finish_block(self) -> None:

@@ -17,6 +17,7 @@ the trials an uninterrupted run would have.
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 
@@ -92,9 +93,13 @@ def run_session(engine: SessionEngine, traits, on_trial=None) -> None:
                 core = StationCore(plant, dt, [sp], record_every=stride)
                 core.arm(setup)
                 started_at = engine.store.now()
+                wall_start_s = time.time()
                 step = core.step
                 while (done := step()) is None:
                     pass
+                # simulated time runs faster than the clock: the stamps are the real moments
+                # the simulation of this trial began and ended
+                done.wall_start_s, done.wall_end_s = wall_start_s, time.time()
                 writer.put(planned, done, started_at)
                 if on_trial is not None:
                     on_trial(done)
