@@ -270,6 +270,8 @@ class StationController:
                                "is fixed (or resume it later)") from None
         self.drag = self.loop.drag
         self.device = self.loop.device
+        self._event("loop_started", {"rate_hz": p.loop.rate_hz, "input_source": input_source,
+                                     "scheduling": self.loop.scheduling})
         if self.device is not None:
             self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
         self.pending, self.paused, self.break_ends_at = [], False, None
@@ -569,6 +571,7 @@ class StationController:
                       "device": self.device.status() if self.device is not None and
                       self.input_source == "device" else None,
                       "interrupted": self.interrupted, "input_source": self.input_source,
+                      "loop_scheduling": getattr(self.loop, "scheduling", None),
                       "screen": self.participant_screen(), "session": None}
         if e is not None:
             row = self.store.get_session(e.session_id)

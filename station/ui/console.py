@@ -301,6 +301,8 @@ def status_markdown(view: dict, loop_stats: dict | None) -> str:
     if robot:
         lines.append("3D view: the arm is at its joint-speed limit (it lags the point)")
     if loop_stats:
+        sched = view.get("loop_scheduling")
         lines.append(f"Loop: p99 lateness {loop_stats['p99_ms']:.2f} ms, missed deadlines "
-                     f"{loop_stats['missed']} ({100 * loop_stats['miss_rate']:.2f} %)")
+                     f"{loop_stats['missed']} ({100 * loop_stats['miss_rate']:.2f} %)"
+                     + (f"; {sched}" if sched else ""))
     return "\n\n".join(lines)
