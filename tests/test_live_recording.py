@@ -4,7 +4,7 @@ A real `StationController` (the loop in its own process, the simulated participa
 a real SQLite file) runs the first trials of a demo block at real time. For each stored
 trial:
 
-* no sample is lost: ``n_samples`` = the rows in ``samples`` = duration x recording rate + 1
+* no sample is lost (also not of a trial cut short by a pause): ``n_samples`` = the rows in ``samples`` = duration x recording rate + 1
   (the state at target onset is sample 0), and the sample times step by exactly one
   recording period from 0 to ``duration_s``;
 * ``started_at``/``ended_at`` are the wall-clock moments of target onset and of the end
@@ -52,6 +52,13 @@ def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
         c.post("consent", agreed=True)
         c.post("start_block")
         assert _wait(lambda: store.count("trials") >= 3, 120), c.view.get("message")
+        # pause in the middle of a reach: that trial ends 'aborted' with what it recorded
+        # (more than one chunk of samples has gone to the parent by then)
+        assert _wait(lambda: c.loop.snapshot.phase == "reach" and
+                     c.loop.snapshot.trial_t > 0.3, 60)
+        n_before = store.count("trials")
+        c.post("pause")
+        assert _wait(lambda: store.count("trials") > n_before, 30), c.view.get("message")
         c.post("abort", reason="test over")
         c.wait_idle(30)
     finally:
@@ -64,9 +71,11 @@ def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
                         "ended_at, outcome FROM trials ORDER BY id").fetchall()
     finished = [r for r in rows if r[6] != "aborted"]
     assert len(finished) >= 3
+    aborted = [r for r in rows if r[6] == "aborted"]
+    assert len(aborted) == 1 and aborted[0][2] > 0.3
     period = 1.0 / rec_hz
     previous_end = None
-    for tid, n, duration_s, missed, started_at, ended_at, _ in finished:
+    for tid, n, duration_s, missed, started_at, ended_at, _ in rows:
         ts = [r[0] for r in conn.execute("SELECT t FROM samples WHERE trial_id = ? "
                                          "ORDER BY rowid", (tid,))]
         assert len(ts) == n == math.floor(duration_s * rec_hz + 1e-6) + 1

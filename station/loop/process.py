@@ -9,7 +9,8 @@ only through
 
 * a command pipe (parent -> child: arm, abort, disarm, reset_stats, stop), drained at the
   start of a step with a non-blocking ``poll()``;
-* a result pipe (child -> parent: finished trials, each with its samples), read by a parent
+* a result pipe (child -> parent: the samples of the running trial in chunks of
+  :data:`SAMPLE_CHUNK`, then the finished trial), read by a parent
   thread that calls ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
   the loop's timing statistics (every 250 steps), the browser handle position (parent -> child), the
@@ -25,6 +26,7 @@ seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 import threading
 import time
 
@@ -40,6 +42,7 @@ N_SNAP = 16
 _T = dict(steps=0, missed=1, p50=2, p99=3, max=4, miss_rate=5, late_half=6)
 N_STATS = 8
 N_LAT = 1024  # drag-to-force latency ring
+SAMPLE_CHUNK = 100  # samples per message while a trial runs (~13 kB pickled)
 N_DEV = 10  # device status: rate, age, malformed, received, stale, port, out_of_order, kind, last_seq, valid
 
 
@@ -104,7 +107,7 @@ class LoopProcess:
 
     def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
                  on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
-                 startup_timeout_s: float = 30.0):
+                 startup_timeout_s: float = 30.0, realtime: bool = True):
         ctx = mp.get_context("spawn")
         self.rate_hz = rate_hz
         self.on_trial = on_trial
@@ -118,6 +121,7 @@ class LoopProcess:
         cmd_r, self._cmd = ctx.Pipe(duplex=False)
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
+        self._chunks: dict[int, list] = {}  # samples of running trials, as they arrive
         self._last_snapshot: Snapshot | None = None
         self._next_tag = 1
         self._lock = threading.Lock()
@@ -127,7 +131,7 @@ class LoopProcess:
             target=_child_main, name="station-loop", daemon=True,
             args=(rate_hz, mass_kg, damping_n_s_per_m, input_spec, record_every, start_xy,
                   snapshot_every, cmd_r, res_w, self._snap, self._stats, self._handle,
-                  self._lat, self._dev))
+                  self._lat, self._dev, realtime))
         self.proc.start()
         cmd_r.close()
         res_w.close()
@@ -140,9 +144,11 @@ class LoopProcess:
             self.proc.join(5)
             raise RuntimeError(f"the loop process failed to start: {payload}")
         self.device = None
+        #: what the operating system granted the loop (see station.loop.priority)
+        self.scheduling: str = payload["scheduling"]
         if input_spec[0] == "device":
-            self._dev[5] = payload
-            self.device = DeviceProxy(self._dev, payload)
+            self._dev[5] = payload["port"]
+            self.device = DeviceProxy(self._dev, payload["port"])
         self._reader = threading.Thread(target=self._read_results, name="loop-results",
                                         daemon=True)
         self._reader.start()
@@ -211,8 +217,16 @@ class LoopProcess:
                 kind, payload = self._res.recv()
             except (EOFError, OSError):
                 return
-            if kind == "trial":
-                tag_id, done = payload
+            if kind == "samples":
+                tag_id, chunk = payload
+                self._chunks.setdefault(tag_id, []).extend(chunk)
+            elif kind == "trial":
+                tag_id, done, n_samples = payload
+                done.samples = self._chunks.pop(tag_id, []) + done.samples
+                if len(done.samples) != n_samples:  # cannot happen with an intact pipe
+                    # say so, and still hand the trial on: the reader must not die
+                    print(f"station: trial samples lost in transfer from the loop process: "
+                          f"{len(done.samples)} of {n_samples} arrived", file=sys.stderr)
                 tag = self._tags.pop(tag_id, None)
                 if tag is not None:
                     done.setup = _with_tag(done.setup, tag)
@@ -227,9 +241,12 @@ def _with_tag(setup, tag):
 
 # -- the child --------------------------------------------------------------------------
 def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, snapshot_every,
-                cmd, res, snap, stats_arr, handle, lat, dev) -> None:
+                cmd, res, snap, stats_arr, handle, lat, dev, realtime=True) -> None:
     import math
 
+    from station.loop.priority import request_realtime
+
+    scheduling = request_realtime() if realtime else "normal scheduling (not requested)"
     from station.loop.core import StationCore
     from station.loop.live import BrowserDragInput
     from station.loop.runner import FixedRateRunner
@@ -261,6 +278,10 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
         res.send(("error", f"{type(err).__name__}: {err}"))
         return
     state = {"tag": 0, "n": 0, "running": True, "stop": False}
+    # samples go to the parent in chunks while the trial runs: a whole trial's samples in
+    # one message (~400 kB) would block in send() until the parent, busy with the UI,
+    # read the pipe (measured: 3-20 ms stalls of the loop at every trial's end)
+    sent = {"list": None, "upto": 0}
     codes = {p: float(i) for i, p in enumerate(PHASES)}
     nan = math.nan
     publish = device.publish_core if device is not None else None
@@ -313,7 +334,16 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                 state["stop"] = True
                 runner._stop_requested = True
                 return None
-        done = core.step()
+        done = core.step() or aborted
+        samples = core.samples
+        if done is not None:
+            pass  # core.samples is already the next trial's list; done.samples is handled below
+        elif samples is not sent["list"]:
+            sent["list"], sent["upto"] = samples, 0
+        elif len(samples) - sent["upto"] >= SAMPLE_CHUNK:
+            upto = sent["upto"]
+            res.send(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK])))
+            sent["upto"] = upto + SAMPLE_CHUNK
         if publish is not None:
             publish(core)
         state["n"] += 1
@@ -324,17 +354,21 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             _publish_stats(runner.stats, stats_arr)
         if device is not None and n % 20 == 0:
             _publish_device(device, dev)
-        done = done or aborted
         if done is not None:
             done.stamp_wall_end(time.time(), core.dt)
-            res.send(("trial", (state["tag"], done)))
+            n_samples = len(done.samples)
+            if done.samples is sent["list"]:
+                done.samples = done.samples[sent["upto"]:]  # the rest went in chunks
+            sent["list"], sent["upto"] = None, 0
+            res.send(("trial", (state["tag"], done, n_samples)))
             state["tag"] = 0
         return None
 
     runner = FixedRateRunner(step, rate_hz, on_missed=core.note_missed_deadlines,
                              stats_window_s=10.0)
     write_snapshot()
-    res.send(("ready", device.port if device is not None else 0))
+    res.send(("ready", {"port": device.port if device is not None else 0,
+                        "scheduling": scheduling}))
     while not state["stop"]:
         if state["running"]:
             runner._stop_requested = False
@@ -405,18 +439,22 @@ class _SharedDragInput:
         return self._inner.force(t, dt, phase, x, y, vx, vy)
 
 
-def _bare_main(rate_hz: float, seconds: float, out) -> None:
+def _bare_main(rate_hz: float, seconds: float, out, realtime: bool) -> None:
+    from station.loop.priority import request_realtime
     from station.loop.runner import bare_runner
 
-    out.send(bare_runner(rate_hz).run_for(seconds).summary())
+    scheduling = request_realtime() if realtime else "normal scheduling (not requested)"
+    summary = bare_runner(rate_hz).run_for(seconds).summary()
+    out.send({**summary, "scheduling": scheduling})
 
 
-def run_bare_loop_process(rate_hz: float, seconds: float) -> dict:
+def run_bare_loop_process(rate_hz: float, seconds: float, realtime: bool = True) -> dict:
     """The bare reference loop (same runner, no work) in its own process, like the live
-    loop: returns its lateness summary. Benchmarks compare the live loop against it."""
+    loop and with the same scheduling request: returns its lateness summary (and
+    ``scheduling``). Benchmarks compare the live loop against it."""
     ctx = mp.get_context("spawn")
     r, w = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_bare_main, args=(rate_hz, seconds, w), daemon=True)
+    proc = ctx.Process(target=_bare_main, args=(rate_hz, seconds, w, realtime), daemon=True)
     proc.start()
     w.close()
     if not r.poll(seconds + 30):
