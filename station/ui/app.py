@@ -151,6 +151,9 @@ class StationApp:
                         h = self._refresh_participant(st, view, snap)
                         if h is not None and (newest is None or h.t > newest.t):
                             newest = h
+                    # the updates went into this client's own buffer, which viser sends in
+                    # windows of 1/60 s unless flushed: flush it, or the page gets ~57/s
+                    st.handle.flush()
                 except Exception:  # a client that went away mid-update
                     continue
             if newest is not None and newest.t > getattr(self, "_handle_t", 0.0):
