@@ -23,34 +23,14 @@ the loaded and the bare loop; the ratios loaded / bare (target <= 1.5).
 
 from __future__ import annotations
 
-import shutil
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--enable-unsafe-swiftshader"]
-RATINGS = {"mental": 40, "physical": 30, "temporal": 35, "performance": 25, "effort": 45,
-           "frustration": 15}
-
-
-def row(benchmark, value, unit, target="", note=""):
-    return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
-
-
-def _login(page, token):
-    button = page.get_by_role("button", name="Log in as operator")
-    if not button.is_visible():
-        page.get_by_text("Operator", exact=True).click()
-    field = page.get_by_role("textbox").last
-    field.fill(token)
-    field.press("Tab")
-    button.click()
-    page.get_by_role("button", name="Create session").wait_for(state="visible", timeout=30000)
+from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, log_in, open_page,
+                     pump, row)
 
 
 def _advance(c, sessions: list[int]) -> None:
@@ -58,57 +38,13 @@ def _advance(c, sessions: list[int]) -> None:
     for _ in range(50):
         s = c.view.get("session")
         status = None if s is None else s["status"]
-        if status == "running" and not s["paused"]:
-            return
         if status in (None, "completed", "aborted", "declined"):
             sessions.append(len(sessions) + 1)
-            c.post("create", code=f"LOAD-{len(sessions)}", protocol="hrc_obstacle",
-                   input_source="simulated", seed=100 + len(sessions))
-            c.post("consent", agreed=True)
-            c.post("start_block")
-        elif status in ("break", "fitting"):
-            if s["tlx_due"]:
-                if s["ratings_given"]:
-                    c.post("tlx_pairs", choices=[(a, b, a) for a, b in s["pairs"]])
-                else:
-                    c.post("tlx_ratings", ratings=dict(RATINGS))
-            elif s["fit"] is not None and status == "fitting":
-                c.post("accept_fit", accepted=True)
-            elif s["break_left_s"] is not None:
-                c.post("skip_break")
-            else:
-                c.post("start_block")
-        elif status == "consented":
-            c.post("start_block")
+        if advance_session(c, code=f"LOAD-{len(sessions)}", protocol="hrc_obstacle",
+                           seed=100 + len(sessions)) == "running":
+            return
         c.wait_idle(180)
     raise RuntimeError(f"the session did not get to a running block: {c.view.get('message')}")
-
-
-def _pump(pages, seconds):
-    """Keep Playwright's event loop turning for ``seconds`` (the pages keep rendering)."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        pages[0].wait_for_timeout(100)
-
-
-class _Animated:
-    """Stands in for the resting loop during bare segments: the point keeps moving."""
-
-    def __init__(self, loop):
-        self._loop = loop
-        self._t0 = time.monotonic()
-
-    def __getattr__(self, name):
-        return getattr(self._loop, name)
-
-    @property
-    def snapshot(self):
-        import dataclasses
-
-        snap = self._loop.snapshot
-        t = time.monotonic() - self._t0
-        return dataclasses.replace(snap, x=snap.x + 0.02 * np.cos(3 * t),
-                                   y=snap.y + 0.02 * np.sin(3 * t))
 
 
 def _aggregate(segments: list[dict]) -> dict:
@@ -131,9 +67,7 @@ def load_loop(quick: bool) -> list[dict]:
     from station.store.db import Store
     from station.ui.app import StationApp
 
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        raise RuntimeError("chromium is not installed (bash .ci/install_browser.sh)")
+    chromium = chromium_path()
     loaded_s, bare_s, n_pairs = (10.0, 5.0, 3) if quick else (10.0, 4.0, 60)
     tmp = tempfile.TemporaryDirectory()
     db = Path(tmp.name) / "load.db"
@@ -147,15 +81,10 @@ def load_loop(quick: bool) -> list[dict]:
     t_start = time.monotonic()
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=ARGS)
-            pages = []
-            for _ in range(4):
-                ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-                page = ctx.new_page()
-                page.goto(app.url)
-                page.get_by_text("Connected", exact=True).first.wait_for(timeout=30000)
-                pages.append(page)
-            _login(pages[0], app.token)
+            browser = pw.chromium.launch(executable_path=chromium, headless=True,
+                                         args=CHROMIUM_ARGS)
+            pages = [open_page(browser, app.url) for _ in range(4)]
+            log_in(pages[0], app.token)
             _advance(c, sessions)
             for page in pages[1:]:
                 page.get_by_text("Reach the red target").wait_for(timeout=30000)
@@ -166,18 +95,18 @@ def load_loop(quick: bool) -> list[dict]:
                 loop = c.loop
                 loop.stats.reset()
                 f0, t0 = app.frames, time.monotonic()
-                _pump(pages, loaded_s)
+                pump(pages[0], loaded_s)
                 ui_rates.append((app.frames - f0) / (time.monotonic() - t0))
-                _pump(pages, 1.1)  # the loop process publishes its statistics once a second
+                pump(pages[0], 1.1)  # the loop process publishes its statistics once a second
                 loaded.append(loop.stats.summary())
                 loop.pause_stepping()  # the station's loop rests; pages and UI stay live
-                c.loop = _Animated(loop)
+                c.loop = Animated(loop)
                 result: dict = {}
                 worker = threading.Thread(target=lambda: result.update(
                     run_bare_loop_process(1000.0, bare_s)))
                 worker.start()
                 while worker.is_alive():
-                    _pump(pages, 0.2)
+                    pump(pages[0], 0.2)
                 bare.append(result)
                 c.loop = loop
                 loop.start()

@@ -11,42 +11,16 @@ force uses it) while Playwright drags on the participant page in a browser-input
 
 from __future__ import annotations
 
-import shutil
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import (CHROMIUM_ARGS, Animated, chromium_path, log_in, open_page, pump, row,
+                     viser_window, wait_until)
 
-
-def row(benchmark, value, unit, target="", note=""):
-    return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
-
-
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--enable-unsafe-swiftshader"]
-
-
-def _wait(pred, timeout, what):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise RuntimeError(f"timed out waiting for {what}")
-
-
-def _login(page, token):
-    button = page.get_by_role("button", name="Log in as operator")
-    if not button.is_visible():
-        page.get_by_text("Operator", exact=True).click()
-    field = page.get_by_role("textbox").last
-    field.fill(token)
-    field.press("Tab")
-    button.click()
-    page.get_by_role("button", name="Create session").wait_for(state="visible", timeout=20000)
+POINT_NODE = "/task/items/point"
 
 
 def serve_loop(quick: bool) -> list[dict]:
@@ -58,9 +32,7 @@ def serve_loop(quick: bool) -> list[dict]:
     from station.store.db import Store
     from station.ui.app import StationApp
 
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        raise RuntimeError("chromium is not installed (bash .ci/install_browser.sh)")
+    chromium = chromium_path()
     segment_s, n_pairs = (3.0, 2) if quick else (10.0, 3)
     tmp = tempfile.TemporaryDirectory()
     db = Path(tmp.name) / "bench.db"
@@ -73,25 +45,24 @@ def serve_loop(quick: bool) -> list[dict]:
     rows = []
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=ARGS)
-            pages = []
-            frames = [0]
-            for role in ("operator", "participant"):
-                ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-                page = ctx.new_page()
-                if role == "participant":
-                    page.on("websocket", lambda ws: ws.on(
-                        "framereceived", lambda _p: frames.__setitem__(0, frames[0] + 1)))
-                page.goto(app.url)
-                page.get_by_text("Connected", exact=True).first.wait_for(timeout=20000)
-                pages.append(page)
-            operator, participant = pages
-            _login(operator, app.token)
+            browser = pw.chromium.launch(executable_path=chromium, headless=True,
+                                         args=CHROMIUM_ARGS)
+            sent: list[float] = []  # server send stamps of the participant page's frames
+
+            def on_frame(payload):
+                try:
+                    sent.append(viser_window(payload)[0])
+                except ValueError:
+                    pass
+
+            operator = open_page(browser, app.url)
+            participant = open_page(browser, app.url, on_frame)
+            log_in(operator, app.token)
             c.post("create", code="BENCH-1", protocol="hrc_obstacle", input_source="simulated",
                    seed=5)
             c.post("consent", agreed=True)
             c.post("start_block")
-            _wait(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
+            wait_until(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
             time.sleep(1.0)
             loaded, bare, rates, robot_rates, ui_rates = [], [], [], [], []
             robot = next(st.robot for st in app.clients.values() if st.robot is not None)
@@ -99,10 +70,13 @@ def serve_loop(quick: bool) -> list[dict]:
             def segment_loaded():
                 loop = c.loop
                 loop.stats.reset()
-                f0, r0, u0, t0 = frames[0], robot.robot_updates, app.frames, time.monotonic()
-                _pump(participant, segment_s)
+                r0, u0, t0 = robot.robot_updates, app.frames, time.monotonic()
+                p0 = time.perf_counter()
+                pump(participant, segment_s)
                 el = time.monotonic() - t0
-                rates.append((frames[0] - f0) / el)
+                p1 = time.perf_counter()
+                pump(participant, 0.3)  # frames sent in the segment are handed over by now
+                rates.append(sum(p0 <= t < p1 for t in sent) / (p1 - p0))
                 robot_rates.append((robot.robot_updates - r0) / el)
                 ui_rates.append((app.frames - u0) / el)
                 time.sleep(1.1)  # the loop process publishes its statistics once a second
@@ -113,13 +87,13 @@ def serve_loop(quick: bool) -> list[dict]:
                 loop.pause_stepping()  # the station's loop rests; pages and UI thread stay live
                 # the pages keep showing a moving point (as in the loaded segments), so the
                 # browsers' rendering load on this machine is the same for both loops
-                c.loop = _Animated(loop)
+                c.loop = Animated(loop)
                 result = {}
                 t = threading.Thread(target=lambda: result.update(
                     run_bare_loop_process(1000.0, segment_s)))
                 t.start()
                 while t.is_alive():
-                    _pump(participant, 0.2)
+                    pump(participant, 0.2)
                 bare.append(result)
                 c.loop = loop
                 loop.start()
@@ -129,8 +103,9 @@ def serve_loop(quick: bool) -> list[dict]:
                 segment_bare()
             rows += _lateness_rows(loaded, bare, segment_s)
             rows.append(row("serve_update_rate", float(np.median(rates)), "frames/s", ">= 60",
-                            "websocket frames received by the participant page while the "
-                            f"point moves (median of {len(rates)} segments of {segment_s:.0f} s)"))
+                            "websocket frames received by the participant page while a "
+                            "block runs, timed by the server's send stamp in each frame "
+                            f"(median of {len(rates)} segments of {segment_s:.0f} s)"))
             rows.append(row("serve_ui_frame_rate", float(np.median(ui_rates)), "Hz", ">= 60",
                             "server-side UI refreshes per second (all clients)"))
             rows.append(row("serve_robot_view_rate", float(np.median(robot_rates)), "Hz", ">= 30",
@@ -142,7 +117,7 @@ def serve_loop(quick: bool) -> list[dict]:
                    seed=6)
             c.post("consent", agreed=True)
             c.post("start_block")
-            _wait(lambda: c.engine.status == "running" and c.drag is not None, 20, "block 2")
+            wait_until(lambda: c.engine.status == "running" and c.drag is not None, 20, "block 2")
             participant.get_by_text("Reach the red target").wait_for(timeout=20000)
             drag = c.drag
             drag.clear_latencies()
@@ -174,31 +149,6 @@ def serve_loop(quick: bool) -> list[dict]:
     return rows
 
 
-class _Animated:
-    """Stands in for the paused live loop: its snapshot moves the point on a small circle."""
-
-    def __init__(self, loop):
-        self._loop = loop
-        self._t0 = time.monotonic()
-
-    def __getattr__(self, name):
-        return getattr(self._loop, name)
-
-    @property
-    def snapshot(self):
-        import dataclasses
-
-        snap = self._loop.snapshot
-        t = time.monotonic() - self._t0
-        return dataclasses.replace(snap, x=snap.x + 0.02 * np.cos(3 * t),
-                                   y=snap.y + 0.02 * np.sin(3 * t))
-
-
-def _pump(page, seconds):
-    """Keep Playwright's event loop turning (frame counting) for ``seconds``."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        page.wait_for_timeout(100)
 
 
 def _lateness_rows(loaded, bare, segment_s):

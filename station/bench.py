@@ -57,6 +57,8 @@ def load_registry(bench_dir: Path = BENCH_DIR) -> dict[str, BenchFn]:
     with the import error, so the other benchmarks still run.
     """
     registry: dict[str, BenchFn] = {}
+    if str(bench_dir) not in sys.path:  # the files share helpers (bench/_common.py)
+        sys.path.insert(0, str(bench_dir))
     for path in sorted(bench_dir.glob("bench_*.py")):
         stem = path.stem.removeprefix("bench_")
         try:
