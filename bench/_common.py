@@ -150,3 +150,16 @@ def viser_window(payload) -> tuple[float, list[dict]]:
                                                     max_output_size=n_inner)
     window = msgspec.msgpack.decode(inner)
     return float(window["timestampSec"]), list(window["messages"])
+
+
+def miss_rate_ratio(missed_loaded: int, deadlines_loaded: int, missed_bare: int,
+                    deadlines_bare: int) -> float:
+    """Missed-deadline rate of the loaded loop over the bare loop's, from the counts.
+
+    With a real-time loop both counts are often 0 or a handful, where the plain ratio is
+    0/0 or infinite; so each count gets the usual +0.5 continuity correction (the ratio
+    of two Poisson rates, Haldane): ``((m_l + 0.5) / n_l) / ((m_b + 0.5) / n_b)``.
+    """
+    if deadlines_loaded <= 0 or deadlines_bare <= 0:
+        return float("nan")
+    return ((missed_loaded + 0.5) / deadlines_loaded) / ((missed_bare + 0.5) / deadlines_bare)

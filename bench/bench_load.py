@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, log_in, open_page,
-                     pump, row)
+from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, log_in,
+                     miss_rate_ratio, open_page, pump, row)
 
 
 def _advance(c, sessions: list[int]) -> None:
@@ -132,10 +132,10 @@ def load_loop(quick: bool) -> list[dict]:
                 f"{ba['steps'] + ba['missed']})"),
             row("load_loop_p99_ratio", lo["p99_ms"] / ba["p99_ms"] if ba["p99_ms"] else
                 float("inf"), "x bare", "<= 1.5", "p99 lateness, loaded / bare")]
-    ratio = (lo["miss_rate"] / ba["miss_rate"]) if ba["miss_rate"] else \
-        (1.0 if lo["miss_rate"] == 0 else float("inf"))
+    ratio = miss_rate_ratio(lo["missed"], lo["steps"] + lo["missed"], ba["missed"],
+                            ba["steps"] + ba["missed"])
     rows.append(row("load_loop_miss_ratio", ratio, "x bare", "<= 1.5",
-                    "missed-deadline rate, loaded / bare"))
+                    "missed-deadline rate, loaded / bare (pooled counts, +0.5 each)"))
     rows.append(row("load_ui_refresh_rate", float(np.median(ui_rates)), "frames/s", ">= 50",
                     f"UI thread refreshes of all 4 clients (designed 64); {n_trials} trials "
                     f"recorded in {len(sessions)} session(s); wall {time.monotonic() - t_start:.0f} s"))

@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import (CHROMIUM_ARGS, Animated, chromium_path, log_in, open_page, pump, row,
-                     viser_window, wait_until)
+from _common import (CHROMIUM_ARGS, Animated, chromium_path, log_in, miss_rate_ratio, open_page,
+                     pump, row, viser_window, wait_until)
 
 POINT_NODE = "/task/items/point"
 
@@ -136,7 +136,7 @@ def serve_loop(quick: bool) -> list[dict]:
             if len(lat):
                 rows.append(row("drag_to_force_latency_p50", float(np.median(lat)), "ms", "",
                                 f"server side: drag event arrival -> loop force; n={len(lat)}, "
-                                f"p99 {np.percentile(lat, 99):.1f} ms (UI thread polls at 60 Hz)"))
+                                f"p99 {np.percentile(lat, 99):.1f} ms (UI thread polls at 64 Hz)"))
             else:
                 rows.append(row("drag_to_force_latency_p50", "n/a", "ms", "",
                                 "no drag events reached the server"))
@@ -166,9 +166,11 @@ def _lateness_rows(loaded, bare, segment_s):
     out.append(row("serve_loop_p99_ratio", lp99 / bp99 if bp99 else float("inf"), "x bare",
                    "<= 1.5", f"{len(loaded)} + {len(bare)} interleaved segments of {segment_s:.0f} s, "
                    "1 operator + 1 participant page"))
-    ratio = (lmiss / bmiss) if bmiss else (1.0 if lmiss == 0 else float("inf"))
-    out.append(row("serve_loop_miss_ratio", ratio, "x bare", "<= 1.5",
-                   "missed-deadline rate, loaded / bare"))
+    ml, nl = sum(s["missed"] for s in loaded), sum(s["steps"] + s["missed"] for s in loaded)
+    mb, nb = sum(s["missed"] for s in bare), sum(s["steps"] + s["missed"] for s in bare)
+    out.append(row("serve_loop_miss_ratio", miss_rate_ratio(ml, nl, mb, nb), "x bare", "<= 1.5",
+                   f"missed-deadline rate, loaded / bare, pooled counts +0.5 each: {ml} of "
+                   f"{nl} vs {mb} of {nb}"))
     return out
 
 

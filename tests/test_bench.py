@@ -1,0 +1,82 @@
+"""The benchmark harness and the measuring code of the benchmarks (not their figures)."""
+
+from __future__ import annotations
+
+import sqlite3
+import sys
+
+import pytest
+
+from station.bench import BENCH_DIR, load_registry, markdown_table, target_met
+from station.cli import main
+
+EXPECTED = {"sim_speed", "runner_lateness", "fit_time", "simulate_session", "store", "robot",
+            "report", "serve_loop", "load_loop", "e2e_session"}
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return load_registry(BENCH_DIR)
+
+
+def test_every_benchmark_file_loads(registry):
+    assert EXPECTED <= set(registry)
+    import _common  # put on sys.path by load_registry
+    assert str(BENCH_DIR) in sys.path and _common.row("x", 1, "s")["benchmark"] == "x"
+
+
+def test_targets_are_checked():
+    assert target_met(61.0, ">= 60") == "yes" and target_met(59.9, ">= 60") == "no"
+    assert target_met(0, "<= 0") == "yes" and target_met(1, "<= 0") == "no"
+    assert target_met("n/a", ">= 1") == "" and target_met(1.0, "") == ""
+    table = markdown_table([{"benchmark": "a|b", "value": 2.0, "unit": "x", "target": "<= 1"}])
+    assert "a\\|b" in table and "| no |" in table
+
+
+def test_miss_rate_ratio_handles_zero_counts():
+    import _common
+
+    assert _common.miss_rate_ratio(0, 1000, 0, 1000) == pytest.approx(1.0)
+    assert _common.miss_rate_ratio(10, 1000, 4, 1000) == pytest.approx(10.5 / 4.5)
+    assert _common.miss_rate_ratio(3, 2000, 0, 500) == pytest.approx((3.5 / 2000) / (0.5 / 500))
+
+
+def test_moving_spans():
+    import bench_e2e  # noqa: F401 - loaded by path as a benchmark; importable by name too
+
+    samples = [(0.00, False), (0.02, True), (0.04, True), (0.30, True), (0.32, False),
+               (0.40, True), (0.45, True), (0.50, False)]
+    assert bench_e2e._moving_spans(samples, min_s=0.2) == [(0.02, 0.30)]
+    assert bench_e2e._moving_spans([(0.0, True), (0.5, True)], min_s=0.2) == [(0.0, 0.5)]
+
+
+def test_sample_audit_counts_a_missing_or_skipped_sample(tmp_path):
+    import bench_e2e
+
+    db = tmp_path / "s.db"
+    assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "2",
+                 "--db", str(db), "--quiet"]) == 0
+    conn = sqlite3.connect(db)
+    assert bench_e2e.sample_audit(conn)["lost"] == 0
+    tid, n = conn.execute("SELECT id, n_samples FROM trials ORDER BY id LIMIT 1").fetchone()
+    # a sample in the middle of a trial goes missing: counted once as missing, once as a gap
+    conn.execute("DELETE FROM samples WHERE rowid = (SELECT rowid FROM samples WHERE "
+                 "trial_id = ? ORDER BY rowid LIMIT 1 OFFSET ?)", (tid, n // 2))
+    assert bench_e2e.sample_audit(conn)["lost"] >= 2
+    conn.close()
+
+
+def test_viser_frames_decode():
+    import msgspec
+    import zstandard
+    import _common
+
+    inner = msgspec.msgpack.encode({"messages": [{"type": "SetPositionMessage",
+                                                  "name": "/task/items/point"}],
+                                    "timestampSec": 12.5, "binaryBufferLengths": []})
+    comp = zstandard.ZstdCompressor(level=1).compress(inner)
+    frame = len(inner).to_bytes(8, "little") + len(comp).to_bytes(8, "little") + comp
+    sent, messages = _common.viser_window(frame)
+    assert sent == 12.5 and messages[0]["name"] == "/task/items/point"
+    with pytest.raises(ValueError):
+        _common.viser_window("text frame")
