@@ -26,6 +26,7 @@ seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
 import sys
 import threading
 import time
@@ -282,6 +283,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     # one message (~400 kB) would block in send() until the parent, busy with the UI,
     # read the pipe (measured: 3-20 ms stalls of the loop at every trial's end)
     sent = {"list": None, "upto": 0}
+    outbox = queue.SimpleQueue()  # results for the sender thread (see _send_results)
+    sys.setswitchinterval(0.0002)  # the loop gets the GIL back soon after the sender took it
     codes = {p: float(i) for i, p in enumerate(PHASES)}
     nan = math.nan
     publish = device.publish_core if device is not None else None
@@ -342,7 +345,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             sent["list"], sent["upto"] = samples, 0
         elif len(samples) - sent["upto"] >= SAMPLE_CHUNK:
             upto = sent["upto"]
-            res.send(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK])))
+            outbox.put(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK])))
             sent["upto"] = upto + SAMPLE_CHUNK
         if publish is not None:
             publish(core)
@@ -360,7 +363,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             if done.samples is sent["list"]:
                 done.samples = done.samples[sent["upto"]:]  # the rest went in chunks
             sent["list"], sent["upto"] = None, 0
-            res.send(("trial", (state["tag"], done, n_samples)))
+            outbox.put(("trial", (state["tag"], done, n_samples)))
             state["tag"] = 0
         return None
 
@@ -369,6 +372,9 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     write_snapshot()
     res.send(("ready", {"port": device.port if device is not None else 0,
                         "scheduling": scheduling}))
+    sender = threading.Thread(target=_send_results, args=(outbox, res), name="loop-sender",
+                              daemon=True)
+    sender.start()
     while not state["stop"]:
         if state["running"]:
             runner._stop_requested = False
@@ -382,9 +388,24 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                     handle_command(cmd.recv())
                 except (EOFError, OSError):
                     break
+    outbox.put(None)
+    sender.join(10.0)  # the last trial reaches the parent before the process ends
     if device is not None:
         device.close()
 
+
+def _send_results(outbox, res) -> None:
+    """The child's sender thread: the loop only queues its results (never blocks on the
+    pipe, which is full whenever the parent, busy with the UI, has not read it for a while;
+    measured: a 407 ms stall of the loop in `station bench load_loop` before this thread)."""
+    while True:
+        message = outbox.get()
+        if message is None:
+            return
+        try:
+            res.send(message)
+        except (BrokenPipeError, OSError):
+            return  # the parent is gone
 
 def _publish_stats(stats, arr) -> None:
     s = stats.summary()
