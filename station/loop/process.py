@@ -395,9 +395,10 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
 
 
 def _send_results(outbox, res) -> None:
-    """The child's sender thread: the loop only queues its results (never blocks on the
-    pipe, which is full whenever the parent, busy with the UI, has not read it for a while;
-    measured: a 407 ms stall of the loop in `station bench load_loop` before this thread)."""
+    """The child's sender thread: the loop only queues its results and never blocks on the
+    pipe, which is full whenever the parent, busy with the UI, has not read it for a while
+    (a probe with three GIL-busy threads in the parent: worst loop lateness 36 ms with the
+    step writing the pipe, 4 ms with this thread)."""
     while True:
         message = outbox.get()
         if message is None:
