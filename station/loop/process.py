@@ -244,6 +244,7 @@ def _with_tag(setup, tag):
 def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, snapshot_every,
                 cmd, res, snap, stats_arr, handle, lat, dev, realtime=True) -> None:
     import math
+    from multiprocessing.reduction import ForkingPickler
 
     from station.loop.priority import request_realtime
 
@@ -283,7 +284,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     # one message (~400 kB) would block in send() until the parent, busy with the UI,
     # read the pipe (measured: 3-20 ms stalls of the loop at every trial's end)
     sent = {"list": None, "upto": 0}
-    outbox = queue.SimpleQueue()  # results for the sender thread (see _send_results)
+    outbox = queue.SimpleQueue()  # pickled results for the sender thread (_send_results)
+    dumps = ForkingPickler.dumps  # what Connection.send does; the parent's recv() reads it
     sys.setswitchinterval(0.0002)  # the loop gets the GIL back soon after the sender took it
     codes = {p: float(i) for i, p in enumerate(PHASES)}
     nan = math.nan
@@ -345,7 +347,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             sent["list"], sent["upto"] = samples, 0
         elif len(samples) - sent["upto"] >= SAMPLE_CHUNK:
             upto = sent["upto"]
-            outbox.put(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK])))
+            outbox.put(dumps(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK]))))
             sent["upto"] = upto + SAMPLE_CHUNK
         if publish is not None:
             publish(core)
@@ -363,7 +365,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             if done.samples is sent["list"]:
                 done.samples = done.samples[sent["upto"]:]  # the rest went in chunks
             sent["list"], sent["upto"] = None, 0
-            outbox.put(("trial", (state["tag"], done, n_samples)))
+            outbox.put(dumps(("trial", (state["tag"], done, n_samples))))
             state["tag"] = 0
         return None
 
@@ -398,13 +400,15 @@ def _send_results(outbox, res) -> None:
     """The child's sender thread: the loop only queues its results and never blocks on the
     pipe, which is full whenever the parent, busy with the UI, has not read it for a while
     (a probe with three GIL-busy threads in the parent: worst loop lateness 36 ms with the
-    step writing the pipe, 4 ms with this thread)."""
+    step writing the pipe, 4 ms with this thread). The loop pickles the messages itself,
+    right after its step: pickling here would hold the GIL for ~0.1 ms at moments the loop
+    cannot choose (its p99 lateness in `serve_loop` went from 3 to 17 us that way)."""
     while True:
         message = outbox.get()
         if message is None:
             return
         try:
-            res.send(message)
+            res.send_bytes(message)
         except (BrokenPipeError, OSError):
             return  # the parent is gone
 
