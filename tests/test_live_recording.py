@@ -19,6 +19,7 @@ import math
 import sqlite3
 import time
 
+from station.loop.process import SAMPLE_CHUNK
 from station.protocol.load import load_protocol
 from station.session.live import StationController
 from station.store.db import Store
@@ -52,10 +53,10 @@ def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
         c.post("consent", agreed=True)
         c.post("start_block")
         assert _wait(lambda: store.count("trials") >= 3, 120), c.view.get("message")
-        # pause in the middle of a reach: that trial ends 'aborted' with what it recorded
-        # (more than one chunk of samples has gone to the parent by then)
-        assert _wait(lambda: c.loop.snapshot.phase == "reach" and
-                     c.loop.snapshot.trial_t > 0.3, 60)
+        # pause in the middle of a trial: it ends 'aborted' with what it recorded (by
+        # then at least one chunk of samples has gone to the parent, the rest comes with it)
+        assert _wait(lambda: c.loop.snapshot.phase in ("reach", "dwell") and
+                     c.loop.snapshot.trial_t > 0.6, 60)
         n_before = store.count("trials")
         c.post("pause")
         assert _wait(lambda: store.count("trials") > n_before, 30), c.view.get("message")
@@ -72,7 +73,8 @@ def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
     finished = [r for r in rows if r[6] != "aborted"]
     assert len(finished) >= 3
     aborted = [r for r in rows if r[6] == "aborted"]
-    assert len(aborted) == 1 and aborted[0][2] > 0.3
+    assert len(aborted) == 1 and aborted[0][2] > 0.6
+    assert aborted[0][1] > SAMPLE_CHUNK >= 100  # chunks and a remainder
     period = 1.0 / rec_hz
     previous_end = None
     for tid, n, duration_s, missed, started_at, ended_at, _ in rows:

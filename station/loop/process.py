@@ -43,7 +43,7 @@ N_SNAP = 16
 _T = dict(steps=0, missed=1, p50=2, p99=3, max=4, miss_rate=5, late_half=6)
 N_STATS = 8
 N_LAT = 1024  # drag-to-force latency ring
-SAMPLE_CHUNK = 100  # samples per message while a trial runs (~13 kB pickled)
+SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
 N_DEV = 10  # device status: rate, age, malformed, received, stale, port, out_of_order, kind, last_seq, valid
 
 
