@@ -114,7 +114,6 @@ def e2e_session(quick: bool) -> list[dict]:
     app.start()
     point_frames: list[float] = []  # server send time of each frame that moves the point
     motion: list[tuple[float, bool]] = []
-    actions: list[str] = []
     undecodable = [0]
 
     def on_frame(payload):
@@ -158,8 +157,6 @@ def e2e_session(quick: bool) -> list[dict]:
                     continue
                 if done == "created":
                     raise RuntimeError(f"the session ended early: {c.view.get('message')}")
-                if done != "waiting":
-                    actions.append(done)
                 c.wait_idle(300)
                 participant.wait_for_timeout(200)
             wall_s = time.monotonic() - t0

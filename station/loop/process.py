@@ -340,12 +340,10 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                 runner._stop_requested = True
                 return None
         done = core.step() or aborted
-        samples = core.samples
-        if done is not None:
-            pass  # core.samples is already the next trial's list; done.samples is handled below
-        elif samples is not sent["list"]:
+        samples = core.samples  # after a finished trial: already the next trial's list
+        if done is None and samples is not sent["list"]:
             sent["list"], sent["upto"] = samples, 0
-        elif len(samples) - sent["upto"] >= SAMPLE_CHUNK:
+        elif done is None and len(samples) - sent["upto"] >= SAMPLE_CHUNK:
             upto = sent["upto"]
             outbox.put(dumps(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK]))))
             sent["upto"] = upto + SAMPLE_CHUNK

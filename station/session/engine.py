@@ -241,7 +241,7 @@ class SessionEngine:
         """
         c, g = planned.condition, done.setup.geom
         if done.wall_start_s is not None:
-            started_at = iso_utc(_dt.datetime.fromtimestamp(done.wall_start_s, _dt.timezone.utc))
+            started_at = _iso_from_unix(done.wall_start_s)
         row = {
             "block_id": planned.block_id, "ordinal": planned.ordinal,
             "condition_index": c.index, "repeat_of_ordinal": planned.repeat_of_ordinal,
@@ -259,8 +259,7 @@ class SessionEngine:
             "duration_s": done.duration_s, "started_at": started_at,
         }
         if done.wall_end_s is not None:
-            row["ended_at"] = iso_utc(_dt.datetime.fromtimestamp(done.wall_end_s,
-                                                                 _dt.timezone.utc))
+            row["ended_at"] = _iso_from_unix(done.wall_end_s)
         return self.store.write_trial(row, done.samples)
 
     def finish_block(self) -> None:
@@ -423,3 +422,8 @@ def observed_trials(store, block_id: int) -> list[ObservedTrial]:
                                  onset_s=float(t["onset_s"]), end_s=float(arr[-1, 0]),
                                  side=t["side_passed"]))
     return out
+
+
+def _iso_from_unix(seconds: float) -> str:
+    """Unix seconds as stored (ISO-8601 UTC, ms)."""
+    return iso_utc(_dt.datetime.fromtimestamp(seconds, _dt.timezone.utc))
