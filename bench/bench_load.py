@@ -97,7 +97,7 @@ def load_loop(quick: bool) -> list[dict]:
                 f0, t0 = app.frames, time.monotonic()
                 pump(pages[0], loaded_s)
                 ui_rates.append((app.frames - f0) / (time.monotonic() - t0))
-                pump(pages[0], 1.1)  # the loop process publishes its statistics once a second
+                pump(pages[0], 0.1)  # the loop process publishes its counters every 50 steps
                 loaded.append(loop.stats.summary())
                 loop.pause_stepping()  # the station's loop rests; pages and UI stay live
                 c.loop = Animated(loop)

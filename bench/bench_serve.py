@@ -79,7 +79,7 @@ def serve_loop(quick: bool) -> list[dict]:
                 rates.append(sum(p0 <= t < p1 for t in sent) / (p1 - p0))
                 robot_rates.append((robot.robot_updates - r0) / el)
                 ui_rates.append((app.frames - u0) / el)
-                time.sleep(1.1)  # the loop process publishes its statistics once a second
+                time.sleep(0.1)  # the loop process publishes its counters every 50 steps
                 loaded.append(loop.stats.summary())
 
             def segment_bare():

@@ -82,16 +82,14 @@ def _wait(predicate, timeout_s: float) -> bool:
 def loop():
     """The station's loop process with the UDP device as input, on a free port."""
     lp = LoopProcess(1000, 2.0, 8.0, ("device", "127.0.0.1", 0), on_trial=lambda done: None)
+    assert lp.python_threads == 2  # the loop and the UDP receiver
     yield lp
     lp.stop()
 
 
 def _segment(lp: LoopProcess, seconds: float) -> tuple[dict, float]:
-    """Stats of the running loop over the next ``seconds``, and the wall time they cover.
-
-    The loop process publishes its statistics once per 1000 steps, so the summary read at
-    the end may be up to one second old.
-    """
+    """Stats of the running loop over the next ``seconds``, and the wall time they cover
+    (the loop process publishes its counters every 50 steps)."""
     lp.stats.reset()
     t0 = time.perf_counter()
     time.sleep(seconds)

@@ -13,10 +13,24 @@ only through
   :data:`SAMPLE_CHUNK`, then the finished trial), read by a parent
   thread that calls ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
-  the loop's timing statistics (every 250 steps), the browser handle position (parent -> child), the
+  the loop's lateness window (written every step; the parent takes the percentiles) and
+  counters (every 50 steps), the browser handle position (parent -> child), the
   drag-to-force latencies and the external device's status (child -> parent). A reader can
   see a half-written snapshot at worst one step old; a sequence counter written last lets
   it retry.
+
+The child is built to keep time like the bare reference loop, so its one thread does
+nothing at unchosen moments:
+
+* no second Python thread: the loop thread writes the result pipe itself, non-blocking,
+  a little each step (:class:`_ResultWriter`); a sender thread would take the GIL at
+  moments the loop cannot choose;
+* no automatic garbage collection: everything built at start-up is frozen
+  (``gc.freeze``) and the young generation is collected right after a step, every
+  :data:`GC_EVERY` steps (:class:`_GcPacer`). Measured in a probe: the automatic
+  collector ran inside steps for 0.08 ms (young), 0.7 ms (middle) and 13.5 ms (full,
+  over every module's objects: 13 missed deadlines);
+* no percentiles in the loop: they are computed by the parent from the shared window.
 
 Inputs are built inside the child from specs: ``("browser",)``, ``("simulated", traits,
 seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
@@ -25,8 +39,10 @@ seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
-import queue
+import os
+import struct
 import sys
 import threading
 import time
@@ -34,36 +50,50 @@ import time
 import numpy as np
 
 from station.loop.live import Snapshot
+from station.loop.runner import window_percentile_ms
 
 # -- shared-memory layout -------------------------------------------------------------
 PHASES = ("idle", "hold", "reach", "dwell", "return", "done")
 _S = dict(seq=0, wall=1, x=2, y=3, vx=4, vy=5, phase=6, t=7, ref_x=8, ref_y=9, fhx=10, fhy=11,
           frx=12, fry=13, tag=14, steps=15)
 N_SNAP = 16
-_T = dict(steps=0, missed=1, p50=2, p99=3, max=4, miss_rate=5, late_half=6)
+_T = dict(steps=0, missed=1, missed_events=2, max=3, late_half=4, window=5, reset_seq=6)
 N_STATS = 8
+STATS_WINDOW_S = 10.0  # the lateness window the percentiles are taken over
+STATS_EVERY = 50  # steps between publications of the lateness counters
+GC_EVERY = 100  # steps between collections of the young generation
 N_LAT = 1024  # drag-to-force latency ring
 SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
 N_DEV = 10  # device status: rate, age, malformed, received, stale, port, out_of_order, kind, last_seq, valid
 
 
 class _StatsView:
-    """Parent-side view of the child's LatenessStats (same ``summary()``/``reset()``)."""
+    """Parent-side view of the child's LatenessStats (same ``summary()``/``reset()``):
+    the counters the child publishes every :data:`STATS_EVERY` steps, and percentiles
+    taken here over the shared lateness window."""
 
-    def __init__(self, arr, send):
-        self._a, self._send = arr, send
+    def __init__(self, counters, window, send):
+        self._a, self._window, self._send = counters, window, send
 
     def summary(self) -> dict:
         a = self._a
-        return {"steps": int(a[_T["steps"]]), "missed": int(a[_T["missed"]]),
-                "miss_rate": a[_T["miss_rate"]], "p50_ms": a[_T["p50"]],
-                "p99_ms": a[_T["p99"]], "max_ms": a[_T["max"]],
-                "late_over_half_ms_fraction": a[_T["late_half"]]}
+        filled = int(a[_T["window"]])
+        values = np.array(np.frombuffer(self._window, dtype=np.float64)[:filled])
+        steps, missed = int(a[_T["steps"]]), int(a[_T["missed"]])
+        return {"steps": steps, "missed": missed, "missed_events": int(a[_T["missed_events"]]),
+                "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
+                "p50_ms": window_percentile_ms(values, filled, 50),
+                "p99_ms": window_percentile_ms(values, filled, 99),
+                "max_ms": a[_T["max"]] * 1e3,
+                "late_over_half_ms_fraction": a[_T["late_half"]] / steps if steps else 0.0}
 
-    def reset(self) -> None:
-        """Restart the statistics window (takes effect within a few ms)."""
-        self._send(("reset_stats",))
-        time.sleep(0.01)
+    def reset(self, timeout_s: float = 2.0) -> None:
+        """Restart the statistics window; returns once the loop has done so."""
+        target = self._a[_T["reset_seq"]] + 1.0
+        self._send(("reset_stats", target))
+        end = time.monotonic() + timeout_s
+        while self._a[_T["reset_seq"]] < target and time.monotonic() < end:
+            time.sleep(0.002)
 
 
 class DragProxy:
@@ -114,6 +144,7 @@ class LoopProcess:
         self.on_trial = on_trial
         self._snap = ctx.RawArray("d", N_SNAP)
         self._stats = ctx.RawArray("d", N_STATS)
+        self._window = ctx.RawArray("d", max(1, int(round(STATS_WINDOW_S * rate_hz))))
         self._handle = ctx.RawArray("d", 3)
         self._lat = ctx.RawArray("d", 1 + N_LAT)
         self._dev = ctx.RawArray("d", N_DEV)
@@ -127,12 +158,12 @@ class LoopProcess:
         self._next_tag = 1
         self._lock = threading.Lock()
         self.drag = DragProxy(self._handle, self._lat)
-        self.stats = _StatsView(self._stats, self._send)
+        self.stats = _StatsView(self._stats, self._window, self._send)
         self.proc = ctx.Process(
             target=_child_main, name="station-loop", daemon=True,
             args=(rate_hz, mass_kg, damping_n_s_per_m, input_spec, record_every, start_xy,
-                  snapshot_every, cmd_r, res_w, self._snap, self._stats, self._handle,
-                  self._lat, self._dev, realtime))
+                  snapshot_every, cmd_r, res_w, self._snap, self._stats, self._window,
+                  self._handle, self._lat, self._dev, realtime))
         self.proc.start()
         cmd_r.close()
         res_w.close()
@@ -147,6 +178,8 @@ class LoopProcess:
         self.device = None
         #: what the operating system granted the loop (see station.loop.priority)
         self.scheduling: str = payload["scheduling"]
+        #: Python threads in the loop process: 1 (the loop), 2 with the UDP device's receiver
+        self.python_threads: int = payload["python_threads"]
         if input_spec[0] == "device":
             self._dev[5] = payload["port"]
             self.device = DeviceProxy(self._dev, payload["port"])
@@ -169,7 +202,9 @@ class LoopProcess:
             tag_id = self._next_tag
             self._next_tag += 1
             self._tags[tag_id] = setup.tag
-            self._send(("arm", setup, tag_id))
+            # the tag stays here: pickled, it would make the loop process import the
+            # session engine (and with it pydantic, scipy, sqlite) in the middle of a step
+            self._send(("arm", _with_tag(setup, None), tag_id))
         else:
             self._send((command, *args))
 
@@ -242,7 +277,7 @@ def _with_tag(setup, tag):
 
 # -- the child --------------------------------------------------------------------------
 def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, snapshot_every,
-                cmd, res, snap, stats_arr, handle, lat, dev, realtime=True) -> None:
+                cmd, res, snap, stats_arr, window, handle, lat, dev, realtime=True) -> None:
     import math
     from multiprocessing.reduction import ForkingPickler
 
@@ -251,7 +286,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     scheduling = request_realtime() if realtime else "normal scheduling (not requested)"
     from station.loop.core import StationCore
     from station.loop.live import BrowserDragInput
-    from station.loop.runner import FixedRateRunner
+    from station.loop.runner import FixedRateRunner, LatenessStats
     from station.model.plant import PointMass
 
     try:
@@ -284,9 +319,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     # one message (~400 kB) would block in send() until the parent, busy with the UI,
     # read the pipe (measured: 3-20 ms stalls of the loop at every trial's end)
     sent = {"list": None, "upto": 0}
-    outbox = queue.SimpleQueue()  # pickled results for the sender thread (_send_results)
     dumps = ForkingPickler.dumps  # what Connection.send does; the parent's recv() reads it
-    sys.setswitchinterval(0.0002)  # the loop gets the GIL back soon after the sender took it
     codes = {p: float(i) for i, p in enumerate(PHASES)}
     nan = math.nan
     publish = device.publish_core if device is not None else None
@@ -321,6 +354,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             core.disarm()
         elif kind == "reset_stats":
             runner.stats.reset()
+            _publish_stats(runner.stats, stats_arr)
+            stats_arr[_T["reset_seq"]] = msg[1]
         elif kind == "pause_runner":
             state["running"] = False
         elif kind == "resume_runner":
@@ -345,7 +380,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             sent["list"], sent["upto"] = samples, 0
         elif done is None and len(samples) - sent["upto"] >= SAMPLE_CHUNK:
             upto = sent["upto"]
-            outbox.put(dumps(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK]))))
+            writer.put(dumps(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK]))))
             sent["upto"] = upto + SAMPLE_CHUNK
         if publish is not None:
             publish(core)
@@ -353,7 +388,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
         n = state["n"]
         if n % snapshot_every == 0 or done is not None:
             write_snapshot()
-        if n % 250 == 0:
+        if n % STATS_EVERY == 0:
             _publish_stats(runner.stats, stats_arr)
         if device is not None and n % 20 == 0:
             _publish_device(device, dev)
@@ -363,18 +398,20 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             if done.samples is sent["list"]:
                 done.samples = done.samples[sent["upto"]:]  # the rest went in chunks
             sent["list"], sent["upto"] = None, 0
-            outbox.put(dumps(("trial", (state["tag"], done, n_samples))))
+            writer.put(dumps(("trial", (state["tag"], done, n_samples))))
             state["tag"] = 0
+        writer.pump()
+        gc_pacer.after_step(n)
         return None
 
     runner = FixedRateRunner(step, rate_hz, on_missed=core.note_missed_deadlines,
-                             stats_window_s=10.0)
+                             stats=LatenessStats(len(window), buffer=window))
     write_snapshot()
     res.send(("ready", {"port": device.port if device is not None else 0,
-                        "scheduling": scheduling}))
-    sender = threading.Thread(target=_send_results, args=(outbox, res), name="loop-sender",
-                              daemon=True)
-    sender.start()
+                        "scheduling": scheduling,
+                        "python_threads": threading.active_count()}))
+    writer = _ResultWriter(res)
+    gc_pacer = _GcPacer(GC_EVERY)
     while not state["stop"]:
         if state["running"]:
             runner._stop_requested = False
@@ -388,37 +425,110 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                     handle_command(cmd.recv())
                 except (EOFError, OSError):
                     break
-    outbox.put(None)
-    sender.join(10.0)  # the last trial reaches the parent before the process ends
+    gc_pacer.close()
+    writer.flush(10.0)  # the last trial reaches the parent before the process ends
     if device is not None:
         device.close()
 
 
-def _send_results(outbox, res) -> None:
-    """The child's sender thread: the loop only queues its results and never blocks on the
-    pipe, which is full whenever the parent, busy with the UI, has not read it for a while
-    (a probe with three GIL-busy threads in the parent: worst loop lateness 36 ms with the
-    step writing the pipe, 4 ms with this thread). The loop pickles the messages itself,
-    right after its step: pickling here would hold the GIL for ~0.1 ms at moments the loop
-    cannot choose (its p99 lateness in `serve_loop` went from 3 to 17 us that way)."""
-    while True:
-        message = outbox.get()
-        if message is None:
+class _ResultWriter:
+    """Writes pickled messages to the result pipe in Connection's framing (a 4-byte size,
+    then the bytes; the parent's ``recv()`` reads them) without ever blocking the loop.
+
+    The pipe is full whenever the parent, busy with the UI, has not read it for a while,
+    so the write end is non-blocking: :meth:`put` only queues, and :meth:`pump`, called
+    after every step, writes what the pipe takes (nothing to do: one truth test; else one
+    ``write`` call of at most the pipe's 64 kB). History: a blocking ``send`` in the step
+    stalled the loop 3-20 ms at trial ends; a sender thread fixed that but took the GIL at
+    moments the loop could not choose.
+    """
+
+    def __init__(self, conn):
+        import collections
+
+        self._conn = conn  # keeps the descriptor open
+        self._fd = conn.fileno()
+        os.set_blocking(self._fd, False)
+        self._pending = collections.deque()
+        self.broken = False  # the parent is gone: messages are dropped
+
+    def put(self, payload: bytes) -> None:
+        if len(payload) > 0x7FFFFFFF:
+            raise ValueError("a result message over 2 GiB")  # not with chunked samples
+        if not self.broken:
+            self._pending.append(memoryview(struct.pack("!i", len(payload))))
+            self._pending.append(memoryview(payload))
+
+    def pump(self) -> None:
+        pending = self._pending
+        while pending:
+            view = pending[0]
+            try:
+                k = os.write(self._fd, view)
+            except BlockingIOError:
+                return
+            except OSError:  # EPIPE: the parent is gone
+                self.broken = True
+                pending.clear()
+                return
+            if k < len(view):
+                pending[0] = view[k:]
+                return
+            pending.popleft()
+
+    def flush(self, timeout_s: float) -> None:
+        """Write everything left, waiting for the parent to read, at most ``timeout_s``."""
+        import select
+
+        end = time.monotonic() + timeout_s
+        while self._pending and not self.broken and time.monotonic() < end:
+            select.select([], [self._fd], [], max(0.0, end - time.monotonic()))
+            self.pump()
+
+
+class _GcPacer:
+    """Garbage collection at chosen moments: right after a step, when the next deadline
+    is nearly a period away.
+
+    At creation: one full collection, then ``gc.freeze()`` (everything built so far -
+    modules, the model, the inputs - is never scanned again) and automatic collection
+    off. :meth:`after_step` collects the young generation every ``every`` steps and the
+    two older ones in turn every ``100 * every`` steps; after the freeze they hold only
+    what the loop built since. Measured in the loop process with a simulated participant:
+    young 12 us median, older ones 0.1-0.15 ms, against 0.08 / 0.7 / 13.5 ms when the
+    automatic collector ran inside steps over everything.
+    """
+
+    def __init__(self, every: int):
+        self.every = int(every)
+        self._was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self.collections = [0, 0, 0]
+
+    def after_step(self, n: int) -> None:
+        if n % self.every:
             return
-        try:
-            res.send_bytes(message)
-        except (BrokenPipeError, OSError):
-            return  # the parent is gone
+        k = n // self.every
+        generation = 0 if k % 100 else (1 if k % 200 else 2)
+        gc.collect(generation)
+        self.collections[generation] += 1
+
+    def close(self) -> None:
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()
+
 
 def _publish_stats(stats, arr) -> None:
-    s = stats.summary()
-    arr[_T["steps"]] = s["steps"]
-    arr[_T["missed"]] = s["missed"]
-    arr[_T["p50"]] = s["p50_ms"]
-    arr[_T["p99"]] = s["p99_ms"]
-    arr[_T["max"]] = s["max_ms"]
-    arr[_T["miss_rate"]] = s["miss_rate"]
-    arr[_T["late_half"]] = s["late_over_half_ms_fraction"]
+    """The counters of the child's LatenessStats (the window itself is shared)."""
+    arr[_T["steps"]] = stats.steps
+    arr[_T["missed"]] = stats.missed
+    arr[_T["missed_events"]] = stats.missed_events
+    arr[_T["max"]] = stats.max_s
+    arr[_T["late_half"]] = stats.late_over_half_ms
+    arr[_T["window"]] = stats.window_filled
 
 
 def _publish_device(device, arr) -> None:

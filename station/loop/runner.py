@@ -50,7 +50,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["FixedRateRunner", "LatenessStats", "bare_reference_loop", "bare_runner"]
+__all__ = ["FixedRateRunner", "LatenessStats", "bare_reference_loop", "bare_runner",
+           "window_percentile_ms"]
 
 _FLOOR_EPS = 1e-6  # in periods: 49 periods computed as 48.9999999 still count as 49
 
@@ -62,17 +63,32 @@ class LatenessStats:
     Percentiles are taken over the last ``capacity`` steps (the window); ``steps``,
     ``missed``, ``max_s`` and ``late_over_half_ms`` cover everything recorded since the
     last :meth:`reset`.
+
+    ``buffer`` (optional): any writable buffer of ``capacity`` doubles to keep the window
+    in, e.g. shared memory, so that another process can take the percentiles (they cost
+    ~0.1 ms over 10 000 values, which a real-time loop should not spend).
     """
 
     __slots__ = ("capacity", "_buf", "_next", "_filled", "steps", "missed", "missed_events",
                  "max_s", "late_over_half_ms")
 
-    def __init__(self, capacity: int = 60_000):
+    def __init__(self, capacity: int = 60_000, buffer=None):
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         self.capacity = int(capacity)
-        self._buf = array("d", bytes(8 * self.capacity))
+        if buffer is None:
+            self._buf = array("d", bytes(8 * self.capacity))
+        else:
+            view = memoryview(buffer).cast("B").cast("d")
+            if len(view) != self.capacity:
+                raise ValueError(f"buffer holds {len(view)} doubles, capacity is {capacity}")
+            self._buf = view
         self.reset()
+
+    @property
+    def window_filled(self) -> int:
+        """How many values of the window hold lateness (``capacity`` once it wrapped)."""
+        return self.capacity if self._filled else self._next
 
     def reset(self) -> None:
         """Forget everything recorded (the buffer is reused, not reallocated)."""
@@ -113,11 +129,7 @@ class LatenessStats:
 
     def percentile_ms(self, q: float) -> float:
         """The q-th percentile (0..100) of the lateness in the window [ms]; nan if empty."""
-        n = self.capacity if self._filled else self._next
-        if n == 0:
-            return float("nan")
-        buf = np.frombuffer(self._buf, dtype=np.float64)[:n]
-        return float(np.percentile(buf, q)) * 1e3
+        return window_percentile_ms(self._buf, self.window_filled, q)
 
     @property
     def p50_ms(self) -> float:
@@ -156,6 +168,15 @@ class LatenessStats:
         }
 
 
+def window_percentile_ms(buffer, n_filled: int, q: float) -> float:
+    """The q-th percentile (0..100) of the first ``n_filled`` lateness values [s] of a
+    window buffer, in ms; nan if empty (the order of the values does not matter)."""
+    if n_filled <= 0:
+        return float("nan")
+    values = np.frombuffer(buffer, dtype=np.float64)[:n_filled]
+    return float(np.percentile(values, q)) * 1e3
+
+
 class FixedRateRunner:
     """Runs ``step()`` at ``rate_hz`` on fixed deadlines (see the module doc for the rules).
 
@@ -168,6 +189,8 @@ class FixedRateRunner:
     on_missed : receives ``n`` when ``n`` deadlines were skipped at once.
     spin_s : how long before a deadline sleeping stops and busy-waiting starts [s].
     stats_window_s : length of the lateness window kept for percentiles [s].
+    stats : a :class:`LatenessStats` to record into (e.g. over shared memory) instead of
+        one of ``stats_window_s`` made here.
     """
 
     def __init__(self, step: Callable[[], object], rate_hz: float, *,
@@ -175,7 +198,8 @@ class FixedRateRunner:
                  sleep: Callable[[float], object] = time.sleep,
                  on_result: Callable[[object], object] | None = None,
                  on_missed: Callable[[int], object] | None = None,
-                 spin_s: float = 0.0003, stats_window_s: float = 60.0):
+                 spin_s: float = 0.0003, stats_window_s: float = 60.0,
+                 stats: LatenessStats | None = None):
         if not rate_hz > 0:
             raise ValueError("rate_hz must be > 0")
         if spin_s < 0:
@@ -188,7 +212,8 @@ class FixedRateRunner:
         self.on_result = on_result
         self.on_missed = on_missed
         self.spin_s = float(spin_s)
-        self.stats = LatenessStats(max(1, int(round(stats_window_s * self.rate_hz))))
+        self.stats = stats if stats is not None else LatenessStats(
+            max(1, int(round(stats_window_s * self.rate_hz))))
         self._stop_requested = False
         self._thread: threading.Thread | None = None
         self._saved_switch: float | None = None

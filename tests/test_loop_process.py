@@ -1,0 +1,188 @@
+"""The loop process keeps to itself: one thread, a pipe it never blocks on, garbage
+collection only at chosen moments, and lateness statistics the parent can read.
+
+* :class:`_ResultWriter` writes Connection-framed messages without ever blocking: with no
+  reader, ``pump`` returns; once the reader reads, every message arrives whole and in
+  order (also one larger than the pipe's buffer); a vanished reader drops messages
+  instead of raising.
+* :class:`_GcPacer` freezes what exists, turns automatic collection off, collects the
+  young generation every ``every`` steps, and gives everything back on ``close``.
+* :class:`LatenessStats` over a shared buffer: the values land in the buffer, and the
+  parent's :class:`_StatsView` reports what the child's stats would.
+* A real :class:`LoopProcess`: its child runs exactly one thread, ``reset()`` returns once
+  the loop has restarted its window, and an armed trial's tag never crosses the pipe.
+"""
+
+from __future__ import annotations
+
+import gc
+import multiprocessing as mp
+import threading
+import time
+import weakref
+from multiprocessing.reduction import ForkingPickler
+
+import numpy as np
+import pytest
+
+from station.loop.core import TrialSetup
+from station.loop.process import (N_STATS, LoopProcess, _GcPacer, _publish_stats,
+                                  _ResultWriter, _StatsView)
+from station.loop.runner import LatenessStats, window_percentile_ms
+
+
+def _pipe():
+    return mp.get_context("spawn").Pipe(duplex=False)
+
+
+def _returns_within(fn, timeout_s=5.0) -> bool:
+    t = threading.Thread(target=fn, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
+def test_the_writer_never_blocks_and_delivers_every_message_in_order():
+    reader, conn = _pipe()
+    writer = _ResultWriter(conn)
+    messages = [("samples", (1, [(float(i), "reach")] * 50)) for i in range(20)]
+    messages.insert(7, ("big", b"x" * 300_000))  # several times the pipe's 64 kB buffer
+    for m in messages:
+        writer.put(ForkingPickler.dumps(m))
+    # nobody reads yet: the pipe fills, and pump() still returns at once
+    assert _returns_within(writer.pump)
+    assert writer._pending  # what the pipe did not take is kept, not dropped
+    got = []
+
+    def read_all():
+        while len(got) < len(messages):
+            got.append(reader.recv())
+
+    t = threading.Thread(target=read_all, daemon=True)
+    t.start()
+    end = time.monotonic() + 20
+    while t.is_alive() and time.monotonic() < end:
+        writer.pump()  # as the loop does after each step
+        time.sleep(0.001)
+    assert got == messages
+    assert not writer._pending and not writer.broken
+
+
+def test_the_writer_drops_messages_once_the_reader_is_gone():
+    reader, conn = _pipe()
+    writer = _ResultWriter(conn)
+    reader.close()
+    writer.put(ForkingPickler.dumps(("trial", (1, None, 0))))
+    writer.pump()  # EPIPE: no exception reaches the loop
+    assert writer.broken and not writer._pending
+    writer.put(b"more")
+    assert not writer._pending
+
+
+def test_flush_waits_for_the_reader_but_not_forever():
+    reader, conn = _pipe()
+    writer = _ResultWriter(conn)
+    writer.put(b"y" * 200_000)
+    t0 = time.monotonic()
+    writer.flush(0.3)  # nobody reads: gives up after its timeout
+    assert 0.25 < time.monotonic() - t0 < 5.0
+    assert writer._pending
+    got = []
+    t = threading.Thread(target=lambda: got.append(reader.recv_bytes()))
+    t.start()
+    writer.flush(10.0)
+    t.join(10.0)
+    assert got == [b"y" * 200_000] and not writer._pending
+
+
+class _Node:
+    me: object = None
+
+
+def test_the_gc_pacer_collects_only_when_asked_and_restores_everything():
+    was_enabled = gc.isenabled()
+    pacer = _GcPacer(every=10)
+    try:
+        assert not gc.isenabled()
+        assert gc.get_freeze_count() > 1000  # the modules' objects are frozen
+        for n in range(1, 10):
+            pacer.after_step(n)
+        assert pacer.collections == [0, 0, 0]
+        pacer.after_step(10)
+        assert pacer.collections == [1, 0, 0]
+        for n in range(11, 2001):
+            pacer.after_step(n)
+        # 200 chances: the middle generation at the 100th, the oldest at the 200th
+        assert pacer.collections == [198, 1, 1]
+        # a cycle made after the freeze: kept while nothing collects, then collected
+        node = _Node()
+        node.me = node
+        alive = weakref.ref(node)
+        del node
+        pacer.after_step(2005)
+        assert alive() is not None  # automatic collection is off
+        pacer.after_step(2010)
+        assert alive() is None
+    finally:
+        pacer.close()
+    assert gc.isenabled() == was_enabled
+    assert gc.get_freeze_count() == 0
+
+
+def test_lateness_stats_over_a_shared_buffer_and_the_parents_view():
+    ctx = mp.get_context("spawn")
+    window = ctx.RawArray("d", 100)
+    counters = ctx.RawArray("d", N_STATS)
+    stats = LatenessStats(100, buffer=window)
+    rng = np.random.default_rng(1)
+    values = rng.exponential(2e-5, 130)  # wraps the window once
+    for v in values:
+        stats.record(float(v))
+    stats.note_missed(3)
+    assert np.array_equal(np.frombuffer(window)[:30], values[100:])  # written in place
+    _publish_stats(stats, counters)
+    view = _StatsView(counters, window, send=lambda msg: None).summary()
+    mine = stats.summary()
+    for key in ("steps", "missed", "missed_events", "miss_rate", "p50_ms", "p99_ms", "max_ms",
+                "late_over_half_ms_fraction"):
+        assert view[key] == pytest.approx(mine[key]), key
+    assert view["p99_ms"] == pytest.approx(np.percentile(values[30:], 99) * 1e3)
+    assert np.isnan(window_percentile_ms(window, 0, 50))
+    with pytest.raises(ValueError, match="capacity"):
+        LatenessStats(50, buffer=window)
+
+
+def test_the_loop_process_runs_one_thread_and_reports_fresh_statistics():
+    lp = LoopProcess(1000, 2.0, 8.0, ("browser",), on_trial=lambda done: None)
+    try:
+        assert lp.python_threads == 1  # (numpy's BLAS may add an idle C thread)
+        time.sleep(0.5)
+        before = lp.stats.summary()
+        assert before["steps"] > 200
+        lp.stats.reset()  # returns once the loop has restarted its window
+        after = lp.stats.summary()
+        assert after["steps"] < before["steps"]
+        time.sleep(0.3)
+        s = lp.stats.summary()
+        assert 200 < s["steps"] < 2000
+        assert 0 <= s["p50_ms"] <= s["p99_ms"] <= s["max_ms"] + 1e-9
+    finally:
+        lp.stop()
+
+
+def test_an_armed_trials_tag_stays_in_the_parent():
+    lp = LoopProcess(1000, 2.0, 8.0, ("browser",), on_trial=lambda done: None)
+    sent = []
+    try:
+        lp._send = sent.append  # what would go down the command pipe
+        tag = object()  # e.g. the session engine's planned trial
+        setup = TrialSetup(geom=None, rules=None, obstacle=False, leader_coefficient=0.0,
+                           partner_params=None, kp_n_per_m=0.0, kd_n_s_per_m=0.0,
+                           partner_start_delay_s=0.0, hold_at_start_s=0.0, tag=tag)
+        lp.post("arm", setup)
+        (kind, shipped, tag_id), = sent
+        assert kind == "arm" and shipped.tag is None
+        assert lp._tags[tag_id] is tag
+    finally:
+        del lp._send
+        lp.stop()
