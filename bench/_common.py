@@ -163,3 +163,13 @@ def miss_rate_ratio(missed_loaded: int, deadlines_loaded: int, missed_bare: int,
     if deadlines_loaded <= 0 or deadlines_bare <= 0:
         return float("nan")
     return ((missed_loaded + 0.5) / deadlines_loaded) / ((missed_bare + 0.5) / deadlines_bare)
+
+
+def pooled_lateness_ms(segments: list) -> dict:
+    """p50/p99 lateness [ms] over the steps of all segments together (arrays of lateness
+    in s): the statistic of the whole run, unlike a median of per-segment percentiles."""
+    values = np.concatenate([np.asarray(v, dtype=float) for v in segments]) if segments else []
+    if len(values) == 0:
+        return {"p50_ms": float("nan"), "p99_ms": float("nan"), "steps": 0}
+    p50, p99 = np.percentile(values, [50, 99]) * 1e3
+    return {"p50_ms": float(p50), "p99_ms": float(p99), "steps": int(len(values))}

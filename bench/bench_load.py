@@ -16,9 +16,10 @@ Quick: 3 x 10 s loaded and 3 x 5 s bare. Between segments (outside the measureme
 driver moves the session on like an operator: NASA-TLX, fit acceptance (the fit runs
 there), end of break, next block, and a new session when one completes.
 
-Figures: p50 and p99 lateness (median over the segments; the worst segment's p99 in the
-note), the maximum lateness, and the missed-deadline rate pooled over all segments, for
-the loaded and the bare loop; the ratios loaded / bare (target <= 1.5).
+Figures: p50 and p99 lateness over all steps of all segments pooled (the note also gives
+the median over segments of each segment's p99, the statistic of earlier runs, and the
+worst segment's), the maximum lateness, and the missed-deadline rate pooled over all
+segments, for the loaded and the bare loop; the ratios loaded / bare (target <= 1.5).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, log_in,
-                     miss_rate_ratio, open_page, pump, row)
+                     miss_rate_ratio, open_page, pooled_lateness_ms, pump, row)
 
 
 def _advance(c, sessions: list[int]) -> None:
@@ -50,8 +51,9 @@ def _advance(c, sessions: list[int]) -> None:
 def _aggregate(segments: list[dict]) -> dict:
     steps = sum(s["steps"] for s in segments)
     missed = sum(s["missed"] for s in segments)
-    return {"p50_ms": float(np.median([s["p50_ms"] for s in segments])),
-            "p99_ms": float(np.median([s["p99_ms"] for s in segments])),
+    pooled = pooled_lateness_ms([s["lateness_s"] for s in segments])
+    return {"p50_ms": pooled["p50_ms"], "p99_ms": pooled["p99_ms"],
+            "p99_segment_median_ms": float(np.median([s["p99_ms"] for s in segments])),
             "p99_worst_ms": float(max(s["p99_ms"] for s in segments)),
             "max_ms": float(max(s["max_ms"] for s in segments)),
             "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
@@ -98,12 +100,13 @@ def load_loop(quick: bool) -> list[dict]:
                 pump(pages[0], loaded_s)
                 ui_rates.append((app.frames - f0) / (time.monotonic() - t0))
                 pump(pages[0], 0.1)  # the loop process publishes its counters every 50 steps
-                loaded.append(loop.stats.summary())
+                loaded.append({**loop.stats.summary(),
+                               "lateness_s": loop.stats.window_values_s()})
                 loop.pause_stepping()  # the station's loop rests; pages and UI stay live
                 c.loop = Animated(loop)
                 result: dict = {}
                 worker = threading.Thread(target=lambda: result.update(
-                    run_bare_loop_process(1000.0, bare_s)))
+                    run_bare_loop_process(1000.0, bare_s, values=True)))
                 worker.start()
                 while worker.is_alive():
                     pump(pages[0], 0.2)
@@ -121,10 +124,12 @@ def load_loop(quick: bool) -> list[dict]:
     where = (f"1 operator + 3 participant pages; {len(loaded)} x {loaded_s:.0f} s loaded "
              f"interleaved with {len(bare)} x {bare_s:.0f} s bare")
     rows = [row("load_loop_p50", lo["p50_ms"], "ms", "",
-                f"bare loop: {ba['p50_ms']:.4f} ms; median over segments; {where}"),
+                f"bare loop: {ba['p50_ms']:.4f} ms; over all steps pooled; {where}"),
             row("load_loop_p99", lo["p99_ms"], "ms", "",
-                f"bare loop: {ba['p99_ms']:.3f} ms; median over segments (worst segment "
-                f"{lo['p99_worst_ms']:.2f} ms, bare {ba['p99_worst_ms']:.2f} ms)"),
+                f"bare loop: {ba['p99_ms']:.4f} ms; over all steps pooled ({lo['steps']} and "
+                f"{ba['steps']}); median of the segments' p99: {lo['p99_segment_median_ms']:.4f} "
+                f"ms, bare {ba['p99_segment_median_ms']:.4f} ms; worst segment "
+                f"{lo['p99_worst_ms']:.3f} ms, bare {ba['p99_worst_ms']:.3f} ms"),
             row("load_loop_max", lo["max_ms"], "ms", "", f"bare loop: {ba['max_ms']:.2f} ms"),
             row("load_loop_miss_rate", 100 * lo["miss_rate"], "%", "",
                 f"bare loop: {100 * ba['miss_rate']:.3f} %; {lo['missed']} of "

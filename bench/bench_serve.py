@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import (CHROMIUM_ARGS, Animated, chromium_path, log_in, miss_rate_ratio, open_page,
-                     pump, row, viser_window, wait_until)
+                     pooled_lateness_ms, pump, row, viser_window, wait_until)
 
 POINT_NODE = "/task/items/point"
 
@@ -80,7 +80,8 @@ def serve_loop(quick: bool) -> list[dict]:
                 robot_rates.append((robot.robot_updates - r0) / el)
                 ui_rates.append((app.frames - u0) / el)
                 time.sleep(0.1)  # the loop process publishes its counters every 50 steps
-                loaded.append(loop.stats.summary())
+                loaded.append({**loop.stats.summary(),
+                               "lateness_s": loop.stats.window_values_s()})
 
             def segment_bare():
                 loop = c.loop
@@ -90,7 +91,7 @@ def serve_loop(quick: bool) -> list[dict]:
                 c.loop = Animated(loop)
                 result = {}
                 t = threading.Thread(target=lambda: result.update(
-                    run_bare_loop_process(1000.0, segment_s)))
+                    run_bare_loop_process(1000.0, segment_s, values=True)))
                 t.start()
                 while t.is_alive():
                     pump(participant, 0.2)
@@ -155,11 +156,17 @@ def _lateness_rows(loaded, bare, segment_s):
     def agg(stats, key):
         return float(np.median([s[key] for s in stats]))
 
-    out = []
-    for key, unit in (("p50_ms", "ms"), ("p99_ms", "ms"), ("max_ms", "ms")):
-        out.append(row(f"serve_loop_{key[:-3]}", agg(loaded, key), unit, "",
-                       f"bare loop: {agg(bare, key):.3f} ms"))
-    lp99, bp99 = agg(loaded, "p99_ms"), agg(bare, "p99_ms")
+    lo = pooled_lateness_ms([s["lateness_s"] for s in loaded])
+    ba = pooled_lateness_ms([s["lateness_s"] for s in bare])
+    out = [row("serve_loop_p50", lo["p50_ms"], "ms", "",
+               f"bare loop: {ba['p50_ms']:.4f} ms; over all steps pooled"),
+           row("serve_loop_p99", lo["p99_ms"], "ms", "",
+               f"bare loop: {ba['p99_ms']:.4f} ms; over all steps pooled ({lo['steps']} and "
+               f"{ba['steps']}); median of the segments' p99 {agg(loaded, 'p99_ms'):.4f} ms, "
+               f"bare {agg(bare, 'p99_ms'):.4f} ms"),
+           row("serve_loop_max", max(s["max_ms"] for s in loaded), "ms", "",
+               f"bare loop: {max(s['max_ms'] for s in bare):.3f} ms")]
+    lp99, bp99 = lo["p99_ms"], ba["p99_ms"]
     lmiss, bmiss = agg(loaded, "miss_rate"), agg(bare, "miss_rate")
     out.append(row("serve_loop_miss_rate", 100 * lmiss, "%", "",
                    f"bare loop: {100 * bmiss:.3f} %"))

@@ -41,6 +41,22 @@ def test_miss_rate_ratio_handles_zero_counts():
     assert _common.miss_rate_ratio(3, 2000, 0, 500) == pytest.approx((3.5 / 2000) / (0.5 / 500))
 
 
+def test_pooled_lateness_is_taken_over_all_steps(registry):
+    import _common
+    import numpy as np
+
+    quiet = [np.zeros(990)] * 10  # ten quiet segments
+    bursty = [np.concatenate([np.zeros(900), np.full(100, 0.002)])]  # one with a burst
+    pooled = _common.pooled_lateness_ms(quiet + bursty)
+    assert pooled["steps"] == 10_900
+    # 100 late steps of 10 900 (0.9 %): the pooled p99 stays quiet, though the bursty
+    # segment's own p99 is 2 ms
+    assert pooled["p99_ms"] == pytest.approx(0.0)
+    pooled = _common.pooled_lateness_ms(quiet[:2] + bursty)
+    assert pooled["p99_ms"] == pytest.approx(2.0)  # 100 of 2 980: over 1 %
+    assert np.isnan(_common.pooled_lateness_ms([])["p99_ms"])
+
+
 def test_moving_spans():
     import bench_e2e  # noqa: F401 - loaded by path as a benchmark; importable by name too
 

@@ -27,7 +27,7 @@ import pytest
 
 from station.loop.core import TrialSetup
 from station.loop.process import (N_STATS, LoopProcess, _GcPacer, _publish_stats,
-                                  _ResultWriter, _StatsView)
+                                  _ResultWriter, _StatsView, run_bare_loop_process)
 from station.loop.runner import LatenessStats, window_percentile_ms
 
 
@@ -166,8 +166,14 @@ def test_the_loop_process_runs_one_thread_and_reports_fresh_statistics():
         s = lp.stats.summary()
         assert 200 < s["steps"] < 2000
         assert 0 <= s["p50_ms"] <= s["p99_ms"] <= s["max_ms"] + 1e-9
+        values = lp.stats.window_values_s()
+        assert len(values) >= s["steps"] - 1  # the window holds the steps since the reset
+        assert values.max() <= lp.stats.summary()["max_ms"] / 1e3 + 1e-12
     finally:
         lp.stop()
+    bare = run_bare_loop_process(1000.0, 0.3, values=True)
+    assert len(bare["lateness_s"]) == bare["steps"]
+    assert bare["p99_ms"] == pytest.approx(np.percentile(bare["lateness_s"], 99) * 1e3)
 
 
 def test_an_armed_trials_tag_stays_in_the_parent():

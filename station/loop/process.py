@@ -87,6 +87,12 @@ class _StatsView:
                 "max_ms": a[_T["max"]] * 1e3,
                 "late_over_half_ms_fraction": a[_T["late_half"]] / steps if steps else 0.0}
 
+    def window_values_s(self) -> np.ndarray:
+        """A copy of the lateness values in the window [s] (not in time order), e.g. to
+        pool the percentiles of several segments."""
+        filled = int(self._a[_T["window"]])
+        return np.array(np.frombuffer(self._window, dtype=np.float64)[:filled])
+
     def reset(self, timeout_s: float = 2.0) -> None:
         """Restart the statistics window; returns once the loop has done so."""
         target = self._a[_T["reset_seq"]] + 1.0
@@ -573,22 +579,26 @@ class _SharedDragInput:
         return self._inner.force(t, dt, phase, x, y, vx, vy)
 
 
-def _bare_main(rate_hz: float, seconds: float, out, realtime: bool) -> None:
+def _bare_main(rate_hz: float, seconds: float, out, realtime: bool, values: bool) -> None:
     from station.loop.priority import request_realtime
     from station.loop.runner import bare_runner
 
     scheduling = request_realtime() if realtime else "normal scheduling (not requested)"
-    summary = bare_runner(rate_hz).run_for(seconds).summary()
-    out.send({**summary, "scheduling": scheduling})
+    stats = bare_runner(rate_hz, stats_window_s=max(seconds, 1.0)).run_for(seconds)
+    extra = {"lateness_s": stats.lateness_s()} if values else {}
+    out.send({**stats.summary(), "scheduling": scheduling, **extra})
 
 
-def run_bare_loop_process(rate_hz: float, seconds: float, realtime: bool = True) -> dict:
+def run_bare_loop_process(rate_hz: float, seconds: float, realtime: bool = True,
+                          values: bool = False) -> dict:
     """The bare reference loop (same runner, no work) in its own process, like the live
     loop and with the same scheduling request: returns its lateness summary (and
-    ``scheduling``). Benchmarks compare the live loop against it."""
+    ``scheduling``; with ``values``, every step's lateness as ``lateness_s``). Benchmarks
+    compare the live loop against it."""
     ctx = mp.get_context("spawn")
     r, w = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_bare_main, args=(rate_hz, seconds, w, realtime), daemon=True)
+    proc = ctx.Process(target=_bare_main, args=(rate_hz, seconds, w, realtime, values),
+                       daemon=True)
     proc.start()
     w.close()
     if not r.poll(seconds + 30):
