@@ -48,6 +48,10 @@ def _advance(c, sessions: list[int]) -> None:
     raise RuntimeError(f"the session did not get to a running block: {c.view.get('message')}")
 
 
+def _ratio(loaded: float, bare: float) -> float:
+    return loaded / bare if bare else float("inf")
+
+
 def _aggregate(segments: list[dict]) -> dict:
     steps = sum(s["steps"] for s in segments)
     missed = sum(s["missed"] for s in segments)
@@ -124,7 +128,7 @@ def load_loop(quick: bool) -> list[dict]:
     where = (f"1 operator + 3 participant pages; {len(loaded)} x {loaded_s:.0f} s loaded "
              f"interleaved with {len(bare)} x {bare_s:.0f} s bare")
     rows = [row("load_loop_p50", lo["p50_ms"], "ms", "",
-                f"bare loop: {ba['p50_ms']:.4f} ms; over all steps pooled; {where}"),
+                f"bare loop: {ba['p50_ms']:.2e} ms; over all steps pooled; {where}"),
             row("load_loop_p99", lo["p99_ms"], "ms", "",
                 f"bare loop: {ba['p99_ms']:.4f} ms; over all steps pooled ({lo['steps']} and "
                 f"{ba['steps']}); median of the segments' p99: {lo['p99_segment_median_ms']:.4f} "
@@ -135,8 +139,13 @@ def load_loop(quick: bool) -> list[dict]:
                 f"bare loop: {100 * ba['miss_rate']:.3f} %; {lo['missed']} of "
                 f"{lo['steps'] + lo['missed']} deadlines missed (bare {ba['missed']} of "
                 f"{ba['steps'] + ba['missed']})"),
-            row("load_loop_p99_ratio", lo["p99_ms"] / ba["p99_ms"] if ba["p99_ms"] else
-                float("inf"), "x bare", "<= 1.5", "p99 lateness, loaded / bare")]
+            row("load_loop_p50_ratio", _ratio(lo["p50_ms"], ba["p50_ms"]), "x bare", "<= 1.5",
+                "p50 lateness, loaded / bare"),
+            row("load_loop_p99_ratio", _ratio(lo["p99_ms"], ba["p99_ms"]), "x bare", "<= 1.5",
+                "p99 lateness, loaded / bare (median of the segments' p99, loaded / bare: "
+                f"{_ratio(lo['p99_segment_median_ms'], ba['p99_segment_median_ms']):.2f})"),
+            row("load_loop_max_ratio", _ratio(lo["max_ms"], ba["max_ms"]), "x bare", "<= 1.5",
+                "maximum lateness, loaded / bare")]
     ratio = miss_rate_ratio(lo["missed"], lo["steps"] + lo["missed"], ba["missed"],
                             ba["steps"] + ba["missed"])
     rows.append(row("load_loop_miss_ratio", ratio, "x bare", "<= 1.5",

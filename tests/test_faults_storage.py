@@ -230,24 +230,30 @@ def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path
         busy.close()
 
 
-def _visible(client, uuid: str):
-    """The element's visibility as the client last heard it (creation props, then updates)."""
-    shown = None
+def _prop(client, uuid: str, name: str):
+    """An element's property as the client last heard it (creation props, then updates)."""
+    value = None
     for m in list(client.messages):
         if m.get("uuid") != uuid:
             continue
-        if m["type"] == "GuiUpdateMessage" and "visible" in m["updates"]:
-            shown = m["updates"]["visible"]
-        elif isinstance(m.get("props"), dict) and "visible" in m["props"]:
-            shown = m["props"]["visible"]
-    return shown
+        if m["type"] == "GuiUpdateMessage" and name in m["updates"]:
+            value = m["updates"][name]
+        elif isinstance(m.get("props"), dict) and name in m["props"]:
+            value = m["props"][name]
+    return value
+
+
+def _visible(client, uuid: str):
+    return _prop(client, uuid, "visible")
 
 
 def test_the_console_retry_storage_button(station, monkeypatch):
     """The operator's console over viser's real websocket (no browser): the Retry storage
     button is hidden while storage works, appears with the status lines when a finished
     trial cannot be stored, a press while the fault is still there shows why it failed, and
-    a press after the fault is removed stores the kept trial and hides the button again."""
+    a press after the fault is removed stores the kept trial and hides the button again.
+    Meanwhile Continue is disabled, and a first press of Shut down says that the unsaved
+    trial would be lost."""
     from test_security import RawClient, _log_in
 
     from station.ui.app import StationApp
@@ -273,6 +279,12 @@ def test_the_console_retry_storage_button(station, monkeypatch):
         _wait(lambda: "1 finished trial is kept in memory only" in client.everything(), 10,
               "the storage status lines")
         assert "every 600 s" in client.everything()
+        _wait(lambda: _prop(client, continue_, "disabled") is True, 10, "Continue disabled")
+        shutdown = client.wait_for("Shut down the station")
+        client.click(shutdown)  # the first press only arms it, and says what it costs
+        _wait(lambda: _prop(client, shutdown, "label") ==
+              "Press again to confirm: Shut down the station and LOSE 1 unsaved trial", 10,
+              "the shutdown warning")
         stored_at_failure = _trials(db)
         unsaved_ordinal = c.unsaved[0][0].ordinal
 
@@ -289,6 +301,7 @@ def test_the_console_retry_storage_button(station, monkeypatch):
         assert [t[0] for t in _trials(db)] == [t[0] for t in stored_at_failure] + \
             [unsaved_ordinal]
         _wait(lambda: _visible(client, retry) is False, 10, "the button to hide again")
+        _wait(lambda: _prop(client, continue_, "disabled") is False, 10, "Continue enabled")
         _wait(lambda: "storage works again" in client.everything(), 10, "the recovery note")
         assert "RECORDING STOPPED" not in status_markdown(c.view, None)
 

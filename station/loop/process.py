@@ -426,6 +426,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             if not state["running"] or state["stop"]:
                 continue
         else:
+            writer.pump()  # what the pipe did not take before the pause still goes out
             if cmd.poll(0.05):
                 try:
                     handle_command(cmd.recv())

@@ -97,13 +97,23 @@ class OperatorPanel:
         self.dl_db.on_click(lambda _e: self._download_db())
         self.dl_export.on_click(lambda _e: self._download_export())
         self.dl_report.on_click(lambda _e: self._download_report())
-        self.shutdown.on_click(self._confirm(self.shutdown, "Shut down the station", on_shutdown))
+        self.shutdown.on_click(self._confirm(self.shutdown, "Shut down the station", on_shutdown,
+                                             warning=self._unsaved_warning))
 
-    def _confirm(self, button, label, action):
+    def _unsaved_warning(self) -> str:
+        """What a shutdown would lose now (storage failing with trials kept in memory)."""
+        st = self.c.view.get("storage") or {}
+        n = st.get("unsaved_trials", 0) if st.get("ok") is False else 0
+        return f" and LOSE {n} unsaved trial{'s' if n != 1 else ''}" if n else ""
+
+    def _confirm(self, button, label, action, warning=None):
+        """A button that acts on the second press; the first shows what it will do
+        (``warning()`` adds what would be lost, e.g. unsaved trials)."""
         def on_click(_e) -> None:
             if not self._armed.get(label):
                 self._armed[label] = True
-                button.label = f"Press again to confirm: {label}"
+                extra = warning() if warning is not None else ""
+                button.label = f"Press again to confirm: {label}{extra}"
                 return
             self._armed[label] = False
             button.label = label
@@ -177,6 +187,8 @@ class OperatorPanel:
         failing = storage_failing(view)
         if self.retry_storage.visible != failing:
             self.retry_storage.visible = failing
+            # Continue would only be refused while trials cannot be stored
+            self.unpause.disabled = failing
         options = ["(none)"] + [f"session {r['session_id']} ({r['code']}, {r['protocol']})"
                                 for r in view.get("interrupted", [])]
         if tuple(self.resume_choice.options) != tuple(options):
