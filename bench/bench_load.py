@@ -11,8 +11,9 @@ thread keeps refreshing them and the point keeps moving on their screens (the st
 loop rests meanwhile, as in ``bench_serve.py``), so the browsers' load is the same for both.
 
 Full run: 10 minutes of loaded loop (60 segments of 10 s; the loop process keeps a 10 s
-lateness window) interleaved with 60 bare segments of 4 s: about 16 minutes in all.
-Quick: 3 x 10 s loaded and 3 x 5 s bare. Between segments (outside the measurements) the
+lateness window) interleaved with 60 bare segments of 10 s, so that both loops are watched
+for the same time (a maximum grows with the time observed): about 24 minutes in all.
+Quick: 3 x 5 s of each. Between segments (outside the measurements) the
 driver moves the session on like an operator: NASA-TLX, fit acceptance (the fit runs
 there), end of break, next block, and a new session when one completes.
 
@@ -74,7 +75,8 @@ def load_loop(quick: bool) -> list[dict]:
     from station.ui.app import StationApp
 
     chromium = chromium_path()
-    loaded_s, bare_s, n_pairs = (10.0, 5.0, 3) if quick else (10.0, 4.0, 60)
+    # equal lengths: a maximum (and a burst's weight) grows with the time observed
+    loaded_s, bare_s, n_pairs = (5.0, 5.0, 3) if quick else (10.0, 10.0, 60)
     tmp = tempfile.TemporaryDirectory()
     db = Path(tmp.name) / "load.db"
     store = Store.open(db)
