@@ -177,17 +177,25 @@ def test_the_loop_process_runs_one_thread_and_reports_fresh_statistics():
 
 
 def test_an_armed_trials_tag_stays_in_the_parent():
+    """The session engine's planned trial (the tag) once went down the pipe with each
+    setup: unpickling it made the loop process import the engine (pydantic, scipy,
+    sqlite) inside a step, a 0.35 s stall (374 missed deadlines) at each session's first
+    trial (`station serve` probe, 2026-12-12)."""
+    from station.session.engine import PlannedTrial
+
     lp = LoopProcess(1000, 2.0, 8.0, ("browser",), on_trial=lambda done: None)
     sent = []
     try:
         lp._send = sent.append  # what would go down the command pipe
-        tag = object()  # e.g. the session engine's planned trial
+        tag = PlannedTrial(block_id=1, block_ordinal=0, ordinal=0, condition=None,
+                           obstacles=False)
         setup = TrialSetup(geom=None, rules=None, obstacle=False, leader_coefficient=0.0,
                            partner_params=None, kp_n_per_m=0.0, kd_n_s_per_m=0.0,
                            partner_start_delay_s=0.0, hold_at_start_s=0.0, tag=tag)
         lp.post("arm", setup)
         (kind, shipped, tag_id), = sent
         assert kind == "arm" and shipped.tag is None
+        assert b"station.session" not in ForkingPickler.dumps(sent[0])
         assert lp._tags[tag_id] is tag
     finally:
         del lp._send
