@@ -165,6 +165,11 @@ def miss_rate_ratio(missed_loaded: int, deadlines_loaded: int, missed_bare: int,
     return ((missed_loaded + 0.5) / deadlines_loaded) / ((missed_bare + 0.5) / deadlines_bare)
 
 
+def ratio(loaded: float, bare: float) -> float:
+    """loaded / bare, infinite when the bare figure is 0."""
+    return loaded / bare if bare else float("inf")
+
+
 def pooled_lateness_ms(segments: list) -> dict:
     """p50/p99 lateness [ms] over the steps of all segments together (arrays of lateness
     in s): the statistic of the whole run, unlike a median of per-segment percentiles."""

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, log_in,
-                     miss_rate_ratio, open_page, pooled_lateness_ms, pump, row)
+                     miss_rate_ratio, open_page, pooled_lateness_ms, pump, ratio, row)
 
 
 def _advance(c, sessions: list[int]) -> None:
@@ -47,10 +47,6 @@ def _advance(c, sessions: list[int]) -> None:
             return
         c.wait_idle(180)
     raise RuntimeError(f"the session did not get to a running block: {c.view.get('message')}")
-
-
-def _ratio(loaded: float, bare: float) -> float:
-    return loaded / bare if bare else float("inf")
 
 
 def _aggregate(segments: list[dict]) -> dict:
@@ -141,16 +137,16 @@ def load_loop(quick: bool) -> list[dict]:
                 f"bare loop: {100 * ba['miss_rate']:.3f} %; {lo['missed']} of "
                 f"{lo['steps'] + lo['missed']} deadlines missed (bare {ba['missed']} of "
                 f"{ba['steps'] + ba['missed']})"),
-            row("load_loop_p50_ratio", _ratio(lo["p50_ms"], ba["p50_ms"]), "x bare", "<= 1.5",
+            row("load_loop_p50_ratio", ratio(lo["p50_ms"], ba["p50_ms"]), "x bare", "<= 1.5",
                 "p50 lateness, loaded / bare"),
-            row("load_loop_p99_ratio", _ratio(lo["p99_ms"], ba["p99_ms"]), "x bare", "<= 1.5",
+            row("load_loop_p99_ratio", ratio(lo["p99_ms"], ba["p99_ms"]), "x bare", "<= 1.5",
                 "p99 lateness, loaded / bare (median of the segments' p99, loaded / bare: "
-                f"{_ratio(lo['p99_segment_median_ms'], ba['p99_segment_median_ms']):.2f})"),
-            row("load_loop_max_ratio", _ratio(lo["max_ms"], ba["max_ms"]), "x bare", "<= 1.5",
+                f"{ratio(lo['p99_segment_median_ms'], ba['p99_segment_median_ms']):.2f})"),
+            row("load_loop_max_ratio", ratio(lo["max_ms"], ba["max_ms"]), "x bare", "<= 1.5",
                 "maximum lateness, loaded / bare")]
-    ratio = miss_rate_ratio(lo["missed"], lo["steps"] + lo["missed"], ba["missed"],
-                            ba["steps"] + ba["missed"])
-    rows.append(row("load_loop_miss_ratio", ratio, "x bare", "<= 1.5",
+    miss_ratio = miss_rate_ratio(lo["missed"], lo["steps"] + lo["missed"], ba["missed"],
+                                 ba["steps"] + ba["missed"])
+    rows.append(row("load_loop_miss_ratio", miss_ratio, "x bare", "<= 1.5",
                     "missed-deadline rate, loaded / bare (pooled counts, +0.5 each)"))
     rows.append(row("load_ui_refresh_rate", float(np.median(ui_rates)), "frames/s", ">= 50",
                     f"UI thread refreshes of all 4 clients (designed 64); {n_trials} trials "

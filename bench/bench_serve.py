@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from _common import (CHROMIUM_ARGS, Animated, chromium_path, log_in, miss_rate_ratio, open_page,
-                     pooled_lateness_ms, pump, row, viser_window, wait_until)
+                     pooled_lateness_ms, pump, ratio, row, viser_window, wait_until)
 
 POINT_NODE = "/task/items/point"
 
@@ -170,7 +170,7 @@ def _lateness_rows(loaded, bare, segment_s):
     lmiss, bmiss = agg(loaded, "miss_rate"), agg(bare, "miss_rate")
     out.append(row("serve_loop_miss_rate", 100 * lmiss, "%", "",
                    f"bare loop: {100 * bmiss:.3f} %"))
-    out.append(row("serve_loop_p99_ratio", lp99 / bp99 if bp99 else float("inf"), "x bare",
+    out.append(row("serve_loop_p99_ratio", ratio(lp99, bp99), "x bare",
                    "<= 1.5", f"{len(loaded)} + {len(bare)} interleaved segments of {segment_s:.0f} s, "
                    "1 operator + 1 participant page"))
     ml, nl = sum(s["missed"] for s in loaded), sum(s["steps"] + s["missed"] for s in loaded)

@@ -77,8 +77,8 @@ class _StatsView:
 
     def summary(self) -> dict:
         a = self._a
-        filled = int(a[_T["window"]])
-        values = np.array(np.frombuffer(self._window, dtype=np.float64)[:filled])
+        values = self.window_values_s()
+        filled = len(values)
         steps, missed = int(a[_T["steps"]]), int(a[_T["missed"]])
         return {"steps": steps, "missed": missed, "missed_events": int(a[_T["missed_events"]]),
                 "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
