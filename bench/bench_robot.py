@@ -7,7 +7,8 @@ Run ``python bench/bench_robot.py [--quick]``. ``run(quick)`` returns rows
   60 Hz) through :class:`station.robot.ArmTracker`; every ``solve`` is timed.
 * ``udp_latency``: the example client (``examples/udp_device_client.py``, a separate
   process) sends force packets at 1 kHz; in this process a 1 kHz deadline loop (sleep,
-  then spin; switch interval lowered as the real runner does) steps a
+  then spin; switch interval lowered as the real runner does) reads the socket at the
+  start of each step, as the station's loop process does (``receiver="poll"``), steps a
   :class:`~station.loop.core.StationCore` fed by :class:`~station.loop.udp_input.UdpForceInput`
   and replies with the state after the step that used the packet. One-way = station time
   of the reply - device send time (one host, one monotonic clock); round trip on the
@@ -102,7 +103,8 @@ def bench_ik(quick: bool) -> list[dict]:
 
 
 class _Loop:
-    """1 kHz deadline loop in a thread: core.step() then the UDP state reply."""
+    """1 kHz deadline loop in a thread: the socket read (a polled link), core.step(), then
+    the UDP state reply."""
 
     def __init__(self, inp: UdpForceInput, rate_hz: float = 1000.0):
         self.inp = inp
@@ -110,6 +112,7 @@ class _Loop:
         self.period = 1.0 / rate_hz
         self.stop = threading.Event()
         self.steps = 0
+        self.poll = inp.link.poll if inp.link.receiver == "poll" else None
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
@@ -124,6 +127,8 @@ class _Loop:
                 time.sleep(deadline - now - 0.0004 if deadline - now > 0.0006 else 0)
             if now - deadline > self.period:  # fell behind (stall): re-anchor
                 t0, k = now, 0
+            if self.poll is not None:
+                self.poll()
             self.core.step()
             self.inp.publish_core(self.core)
             self.steps += 1
@@ -151,7 +156,7 @@ def _client(port: int, rate_hz: float, duration_s: float) -> dict:
 
 def bench_udp_latency(quick: bool) -> list[dict]:
     duration = 0.5 if quick else 3.0
-    inp = UdpForceInput(port=0, stale_after_s=0.05)
+    inp = UdpForceInput(port=0, stale_after_s=0.05, receiver="poll")
     try:
         with _Loop(inp):
             s = _client(inp.port, 1000.0, duration)
@@ -173,7 +178,7 @@ def bench_udp_rate(quick: bool) -> list[dict]:
     duration = 0.2 if quick else 1.0
     rows, best, clean = [], 0, True
     for rate in RATES_HZ:
-        inp = UdpForceInput(port=0, stale_after_s=0.05)
+        inp = UdpForceInput(port=0, stale_after_s=0.05, receiver="poll")
         try:
             with _Loop(inp):
                 s = _client(inp.port, rate, duration)

@@ -2,9 +2,10 @@
 
 The device is another process (as a haptic device's driver would be) sending STN1 force
 packets to the station's loop as the station runs it: a
-:class:`~station.loop.process.LoopProcess` with the ``device`` input (the UDP receiver and
-the 1 kHz :class:`FixedRateRunner` live in the loop's own process; the parent reads the
-snapshot, the loop's statistics and the device status from shared memory).
+:class:`~station.loop.process.LoopProcess` with the ``device`` input (the 1 kHz
+:class:`FixedRateRunner` lives in the loop's own process and drains the UDP socket at the
+start of each step; the parent reads the snapshot, the loop's statistics and the device
+status from shared memory).
 
 * Flood: 10 kHz of valid packets (ten per millisecond). The loop keeps its rate (the
   deadlines that fell match the wall time, and its miss rate stays near that of quiet
@@ -82,7 +83,7 @@ def _wait(predicate, timeout_s: float) -> bool:
 def loop():
     """The station's loop process with the UDP device as input, on a free port."""
     lp = LoopProcess(1000, 2.0, 8.0, ("device", "127.0.0.1", 0), on_trial=lambda done: None)
-    assert lp.python_threads == 2  # the loop and the UDP receiver
+    assert lp.python_threads == 1  # the loop reads the socket itself: no receiver thread
     yield lp
     lp.stop()
 

@@ -268,6 +268,33 @@ def test_two_slots_share_one_port():
         link.close()
 
 
+def test_a_polled_link_has_no_thread_and_reads_only_when_polled():
+    before = threading.active_count()
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0, receiver="poll")
+    try:
+        assert threading.active_count() == before and inp.link.alive
+        with client.DeviceClient(port=inp.port) as dev:
+            for k in range(100):
+                dev.send(float(k), 0.0)
+            time.sleep(0.05)  # all queued in the kernel, none read yet
+            assert inp.status()["received"] == 0
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, 0.0)  # nothing yet
+            # one poll reads at most max_packets; the rest waits for the next poll
+            assert inp.link.poll(max_packets=64) == 64
+            assert inp.status()["received"] == 64
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (63.0, 0.0)
+            assert inp.link.poll() == 36 and inp.link.poll() == 0
+            assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (99.0, 0.0)
+            dev.send_raw(b"junk")
+            time.sleep(0.02)
+            assert inp.link.poll() == 1 and inp.status()["malformed"] == 1
+    finally:
+        inp.close()
+    assert not inp.link.alive and inp.link.poll() == 0  # closed: reads nothing, no error
+    with pytest.raises(ValueError, match="receiver"):
+        ui.UdpDeviceLink(port=0, receiver="select")
+
+
 def test_state_reply_fields_and_at_most_one_reply_per_packet():
     inp = ui.UdpForceInput(port=0, stale_after_s=10.0)
     try:

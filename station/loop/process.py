@@ -23,8 +23,10 @@ The child is built to keep time like the bare reference loop, so its one thread 
 nothing at unchosen moments:
 
 * no second Python thread: the loop thread writes the result pipe itself, non-blocking,
-  a little each step (:class:`_ResultWriter`); a sender thread would take the GIL at
-  moments the loop cannot choose;
+  a little each step (:class:`_ResultWriter`), and drains the external device's UDP
+  socket at the start of each step (``receiver="poll"``); a sender or receiver thread
+  would take the GIL at moments the loop cannot choose (a receiver thread under a 10 kHz
+  flood cost the loop 3.9 % of its deadlines in one CI run);
 * no automatic garbage collection: everything built at start-up is frozen
   (``gc.freeze``) and the young generation is collected right after a step, every
   :data:`GC_EVERY` steps (:class:`_GcPacer`). Measured in a probe: the automatic
@@ -184,7 +186,7 @@ class LoopProcess:
         self.device = None
         #: what the operating system granted the loop (see station.loop.priority)
         self.scheduling: str = payload["scheduling"]
-        #: Python threads in the loop process: 1 (the loop), 2 with the UDP device's receiver
+        #: Python threads in the loop process: 1, the loop (it also reads the UDP device)
         self.python_threads: int = payload["python_threads"]
         if input_spec[0] == "device":
             self._dev[5] = payload["port"]
@@ -311,7 +313,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
             from station.loop.udp_input import UdpForceInput
 
             _, host, port = input_spec
-            src = device = UdpForceInput(host, port)
+            # read by the loop thread itself, each step: no receiver thread in this process
+            src = device = UdpForceInput(host, port, receiver="poll")
         else:
             raise ValueError(f"unknown input spec {input_spec!r}")
         plant = PointMass(mass_kg, damping)
@@ -329,6 +332,7 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
     codes = {p: float(i) for i, p in enumerate(PHASES)}
     nan = math.nan
     publish = device.publish_core if device is not None else None
+    poll_device = device.link.poll if device is not None else None
 
     def write_snapshot() -> None:
         p, partner = core.plant, core.partner
@@ -380,6 +384,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                 state["stop"] = True
                 runner._stop_requested = True
                 return None
+        if poll_device is not None:
+            poll_device()
         done = core.step() or aborted
         samples = core.samples  # after a finished trial: already the next trial's list
         if done is None and samples is not sent["list"]:
@@ -427,6 +433,8 @@ def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, s
                 continue
         else:
             writer.pump()  # what the pipe did not take before the pause still goes out
+            if poll_device is not None:
+                poll_device(4096)  # no backlog of old packets when stepping resumes
             if cmd.poll(0.05):
                 try:
                     handle_command(cmd.recv())

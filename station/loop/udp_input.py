@@ -54,12 +54,23 @@ the device sends), when the loop calls :meth:`UdpForceInput.publish_state`::
    104     24   float64  target x, y, width [m] (NaN when no target is shown)
    128     32   float64  obstacle ax, ay, bx, by [m] (NaN when the obstacle is not live)
 
-Threading: one receiver thread per :class:`UdpDeviceLink` waits on the socket with a
-selector (timeout 50 ms, so :meth:`close` returns quickly), drains every queued datagram,
-validates it and stores the latest value per slot as one tuple (a single attribute
-assignment, atomic under the GIL). :meth:`UdpForceInput.force`, called by the 1 kHz loop,
-reads that tuple and the clock and never blocks. A slot whose last valid packet is older
-than ``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and reports ``stale``.
+Receiving, two ways (``receiver=`` of :class:`UdpDeviceLink` and :class:`UdpForceInput`):
+
+* ``"thread"`` (default): one receiver thread per link waits on the socket with a
+  selector (timeout 50 ms, so :meth:`~UdpDeviceLink.close` returns quickly), drains every
+  queued datagram, validates it and stores the latest value per slot as one tuple (a
+  single attribute assignment, atomic under the GIL). For a loop that shares its process
+  with other Python threads anyway.
+* ``"poll"``: no thread; the loop calls :meth:`UdpDeviceLink.poll` once per step, which
+  drains the queued datagrams without blocking (at most ``max_packets``; the kernel queues
+  the rest for the next step). The station's loop process uses this: a second Python
+  thread there would take the GIL from the 1 kHz loop at moments it cannot choose
+  (measured in CI: a 10 kHz flood through the receiver thread cost the loop 3.9 % of its
+  deadlines). A packet then waits at most one period in the kernel before it counts.
+
+Either way :meth:`UdpForceInput.force`, called by the 1 kHz loop, reads the latest tuple
+and the clock and never blocks. A slot whose last valid packet is older than
+``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and reports ``stale``.
 """
 
 from __future__ import annotations
@@ -147,15 +158,22 @@ class _Slot:
         self.replied_seq: int | None = None
 
 
+RECEIVERS = ("thread", "poll")
+
+
 class UdpDeviceLink:
-    """One UDP socket and its receiver thread, shared by the inputs of slots 0 and 1."""
+    """One UDP socket, shared by the inputs of slots 0 and 1, read by its own receiver
+    thread (``receiver="thread"``) or by the loop calling :meth:`poll` (``"poll"``)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  max_force_n: float = 200.0, max_position_m: float = 2.0,
                  stale_after_s: float = 0.05, clock: Callable[[], float] = time.monotonic,
-                 recv_buffer_bytes: int = 1 << 20):
+                 recv_buffer_bytes: int = 1 << 20, receiver: str = "thread"):
         if not stale_after_s > 0:
             raise ValueError("stale_after_s must be > 0")
+        if receiver not in RECEIVERS:
+            raise ValueError(f"receiver must be one of {RECEIVERS} (got {receiver!r})")
+        self.receiver = receiver
         self.max_force_n = float(max_force_n)
         self.max_position_m = float(max_position_m)
         self.stale_after_s = float(stale_after_s)
@@ -171,10 +189,35 @@ class UdpDeviceLink:
             raise
         self._sock.setblocking(False)
         self.host, self.port = self._sock.getsockname()[:2]
+        self._recv = self._sock.recvfrom
+        self._closed = False
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"udp-input-{self.port}",
-                                        daemon=True)
-        self._thread.start()
+        self._thread = None
+        if receiver == "thread":
+            self._thread = threading.Thread(target=self._run, name=f"udp-input-{self.port}",
+                                            daemon=True)
+            self._thread.start()
+
+    # -- receiving (the loop, receiver="poll") ------------------------------------------
+    def poll(self, max_packets: int = 64) -> int:
+        """Drain up to ``max_packets`` queued datagrams without blocking; returns how many
+        were read. Call once per loop step (``receiver="poll"``). The bound keeps a step
+        short under any flood (a datagram costs ~2 us here, so 64 cost ~0.15 ms): 64 per
+        millisecond is 6x the 10 kHz a device could sensibly send, and what is left waits
+        in the kernel for the next step."""
+        recv, handle = self._recv, self._handle
+        now = self.clock()
+        n = 0
+        while n < max_packets:
+            try:
+                data, addr = recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from a reply, or closed
+                break
+            handle(data, addr, now)
+            n += 1
+        return n
 
     # -- receiving (receiver thread) ----------------------------------------------------
     def _run(self) -> None:
@@ -201,8 +244,9 @@ class UdpDeviceLink:
         finally:
             sel.close()
 
-    def _handle(self, data: bytes, addr) -> None:
-        now = self.clock()
+    def _handle(self, data: bytes, addr, now: float | None = None) -> None:
+        if now is None:
+            now = self.clock()
         if len(data) != PACKET.size:
             self.malformed += 1
             return
@@ -249,13 +293,18 @@ class UdpDeviceLink:
 
     @property
     def alive(self) -> bool:
+        """Receiving: the thread runs (``"thread"``), or the link is open (``"poll"``)."""
+        if self._thread is None:
+            return not self._closed
         return self._thread.is_alive()
 
     def close(self) -> None:
-        """Stop the receiver thread and close the socket (idempotent)."""
+        """Stop the receiver thread (if any) and close the socket (idempotent)."""
         self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
+        t = self._thread
+        if t is not None and t.is_alive() and threading.current_thread() is not t:
+            t.join(timeout=2.0)
+        self._closed = True
         self._sock.close()
 
     def __enter__(self):
@@ -270,6 +319,8 @@ class UdpForceInput:
 
     ``UdpForceInput(port=9870)`` (the default port) opens its own :class:`UdpDeviceLink`;
     for two devices on one port pass a shared link: ``UdpForceInput(slot=1, link=link)``.
+    ``receiver="poll"`` (own link only) leaves the reading to the loop, which then calls
+    ``input.link.poll()`` every step (see the module doc).
     ``k_n_per_m`` and ``b_n_s_per_m`` are the virtual coupling of kind-2 (position)
     devices.
     """
@@ -277,14 +328,16 @@ class UdpForceInput:
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, slot: int = 0,
                  link: UdpDeviceLink | None = None, stale_after_s: float = 0.05,
                  k_n_per_m: float = 300.0, b_n_s_per_m: float = 10.0,
-                 max_force_n: float = 200.0, clock: Callable[[], float] = time.monotonic):
+                 max_force_n: float = 200.0, clock: Callable[[], float] = time.monotonic,
+                 receiver: str = "thread"):
         if slot not in SLOTS:
             raise ValueError(f"slot must be 0 or 1 (got {slot})")
         if k_n_per_m < 0 or b_n_s_per_m < 0:
             raise ValueError("k_n_per_m and b_n_s_per_m must be >= 0")
         self._own_link = link is None
         self.link = link if link is not None else UdpDeviceLink(
-            host, port, max_force_n=max_force_n, stale_after_s=stale_after_s, clock=clock)
+            host, port, max_force_n=max_force_n, stale_after_s=stale_after_s, clock=clock,
+            receiver=receiver)
         self.slot = slot
         self._s = self.link.slots[slot]
         self.stale_after_s = float(stale_after_s)
