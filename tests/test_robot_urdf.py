@@ -8,6 +8,7 @@ import pytest
 import yourdfpy
 
 from station.robot import cell, kinematics, lwr
+from station.robot.urdf import PACKAGE_ASSET_DIR, REPO_ASSET_DIR
 from station.robot.urdf import ASSET_DIR, DUAL_JOINT_NAMES, DUAL_URDF, SINGLE_URDF, load_urdf
 
 
@@ -28,10 +29,17 @@ def dual():
     return yourdfpy.URDF.load(str(DUAL_URDF), build_scene_graph=True, load_meshes=False)
 
 
+def test_a_checkout_reads_its_own_assets_folder():
+    assert ASSET_DIR == REPO_ASSET_DIR and DUAL_URDF.parent == REPO_ASSET_DIR
+
+
 def test_committed_files_equal_the_generator_output():
     gen = _generator()
     for name, text in gen.outputs().items():
         assert (ASSET_DIR / name).read_text() == text, f"{name} is stale: run generate.py"
+        # the package's copy (what a wheel installs) too
+        assert (PACKAGE_ASSET_DIR / name).read_text() == text, f"{name}: run generate.py"
+    assert sorted(p.name for p in PACKAGE_ASSET_DIR.glob("*.urdf")) == sorted(gen.outputs())
     assert gen.main(["--check"]) == 0
 
 

@@ -1,7 +1,11 @@
 """Write lwr4plus.urdf (one KUKA LWR 4+) and dual_lwr_table.urdf (the two-arm cell).
 
-    python assets/lwr_urdf/generate.py           # rewrite both files next to this script
+    python assets/lwr_urdf/generate.py           # rewrite both files here and in the package
     python assets/lwr_urdf/generate.py --check   # exit 1 if the committed files differ
+
+The files are written next to this script and copied into ``station/robot/lwr_urdf/``, the
+package data a wheel installs (``station.robot.urdf`` reads this folder in a source checkout
+and the package's copy otherwise).
 
 Every number comes from :mod:`station.robot.lwr` (kinematics, limits, masses) and
 :mod:`station.robot.cell` (table, base poses, monitor), the same constants the kinematics
@@ -24,6 +28,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+PACKAGE_COPY = HERE.parents[1] / "station" / "robot" / "lwr_urdf"
 sys.path.insert(0, str(HERE.parents[1]))
 
 from station.robot import cell, lwr  # noqa: E402
@@ -228,12 +233,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     stale = []
     for name, text in outputs().items():
-        path = HERE / name
-        if args.check:
-            if not path.exists() or path.read_text() != text:
-                stale.append(name)
-        else:
-            path.write_text(text)
+        for path in (HERE / name, PACKAGE_COPY / name):
+            if args.check:
+                if not path.exists() or path.read_text() != text:
+                    stale.append(str(path.relative_to(HERE.parents[1])))
+            else:
+                path.parent.mkdir(exist_ok=True)
+                path.write_text(text)
     if stale:
         print("out of date: " + ", ".join(stale) + " (run assets/lwr_urdf/generate.py)")
         return 1

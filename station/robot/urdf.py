@@ -2,7 +2,9 @@
 
 ``assets/lwr_urdf/lwr4plus.urdf`` (one arm) and ``assets/lwr_urdf/dual_lwr_table.urdf``
 (the cell of :mod:`station.robot.cell`) are written by ``assets/lwr_urdf/generate.py``
-from the constants of :mod:`station.robot.lwr` and :mod:`station.robot.cell`.
+from the constants of :mod:`station.robot.lwr` and :mod:`station.robot.cell`, which also
+copies them into ``station/robot/lwr_urdf/``: the package data an installed wheel reads.
+A source checkout reads ``assets/lwr_urdf/`` itself (:data:`ASSET_DIR`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,20 @@ import numpy as np
 from station.robot.cell import SIDES
 from station.robot.lwr import AXES, JOINT_NAMES
 
-ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "lwr_urdf"
+REPO_ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "lwr_urdf"
+"""``assets/lwr_urdf/`` of the source checkout (used when it exists beside ``pyproject.toml``)."""
+PACKAGE_ASSET_DIR = Path(__file__).resolve().parent / "lwr_urdf"
+"""The copies shipped inside the package (byte-identical, checked by the tests)."""
+
+
+def asset_dir() -> Path:
+    """Where the URDFs are read from: the checkout's ``assets/lwr_urdf`` or the package's."""
+    if REPO_ASSET_DIR.is_dir() and (REPO_ASSET_DIR.parents[1] / "pyproject.toml").is_file():
+        return REPO_ASSET_DIR
+    return PACKAGE_ASSET_DIR
+
+
+ASSET_DIR = asset_dir()
 SINGLE_URDF = ASSET_DIR / "lwr4plus.urdf"
 DUAL_URDF = ASSET_DIR / "dual_lwr_table.urdf"
 DUAL_JOINT_NAMES = tuple(f"{side}_{name}" for side in SIDES for name in JOINT_NAMES)
