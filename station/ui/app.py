@@ -41,6 +41,7 @@ class _Client:
     robot: RobotView | None = None
     last_handle_t: float = 0.0
     extra: dict = field(default_factory=dict)
+    gone: bool = False  # disconnected: the UI loop stops updating it
 
 
 def viewport_for(protocol) -> TaskViewport:
@@ -105,6 +106,7 @@ class StationApp:
         with self._lock:
             state = self.clients.pop(client.client_id, None)
         if state is not None:
+            state.gone = True
             self.c.post("client_disconnected", client_id=client.client_id, role=state.role)
 
     def _on_login(self, client: viser.ClientHandle) -> None:
@@ -144,6 +146,8 @@ class StationApp:
                 clients = list(self.clients.values())
             newest = None
             for st in clients:
+                if st.gone:  # went away since the list was taken
+                    continue
                 try:
                     if st.role == "operator":
                         self._refresh_operator(st, view, snap, stats, slow)
