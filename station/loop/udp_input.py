@@ -66,7 +66,8 @@ Receiving, two ways (``receiver=`` of :class:`UdpDeviceLink` and :class:`UdpForc
   the rest for the next step). The station's loop process uses this: a second Python
   thread there would take the GIL from the 1 kHz loop at moments it cannot choose
   (measured in CI: a 10 kHz flood through the receiver thread cost the loop 3.9 % of its
-  deadlines). A packet then waits at most one period in the kernel before it counts.
+  deadlines). A packet then waits in the kernel until the next step (at most one
+  period, unless more than ``max_packets`` arrived within one).
 
 Either way :meth:`UdpForceInput.force`, called by the 1 kHz loop, reads the latest tuple
 and the clock and never blocks. A slot whose last valid packet is older than
