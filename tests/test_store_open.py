@@ -161,3 +161,48 @@ def test_disk_full_is_a_store_error_and_writes_nothing(tmp_path):
             store.write_trial(make_trial_row(ids["blocks"][0], 99), make_samples(20_000))
         assert (store.count("samples"), store.count("trials")) == before
         store.log_event(None, "still_usable")  # the connection is not left in a transaction
+
+
+def _schema_1_file(path: Path, monkeypatch) -> None:
+    """A database as the first schema wrote it: a participant, a session and one block."""
+    from station.store import opening, schema
+
+    with monkeypatch.context() as m:
+        m.setattr(opening, "MIGRATIONS", schema.MIGRATIONS[:1])
+        m.setattr(opening, "SCHEMA_VERSION", 1)
+        with Store.open(path) as store:
+            pid = store.create_participant("old")
+            sid = store.create_session(pid, "demo", "name = 'demo'", ["individual"], 1)
+            store.connection.execute(
+                "INSERT INTO blocks (session_id, ordinal, kind, n_trials_planned) "
+                "VALUES (?, 0, 'individual', 9)", (sid,))
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == 1
+    assert "participant_id" not in {r[1] for r in conn.execute("PRAGMA table_info(blocks)")}
+    conn.close()
+
+
+def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_path,
+                                                                         monkeypatch):
+    from station.store.export import export_database
+
+    assert SCHEMA_VERSION == 2
+    path = tmp_path / "v1.db"
+    _schema_1_file(path, monkeypatch)
+    # read-only (report, export): read as it is, never changed
+    with Store.open(path, readonly=True) as store:
+        assert store.blocks_of(1)[0]["kind"] == "individual"
+    counts = export_database(path, tmp_path / "out", "csv")
+    assert counts["blocks"] == 1
+    header = (tmp_path / "out" / "blocks.csv").read_text().splitlines()[0].split(",")
+    assert "participant_id" not in header and "kind" in header
+    dictionary = (tmp_path / "out" / "data_dictionary.csv").read_text()
+    assert "blocks,participant_id" not in dictionary and "blocks,kind" in dictionary
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 1
+    # opened for writing: migrated to the current schema, data kept
+    with Store.open(path) as store:
+        assert store.count("migrations") == 2
+        block = store.blocks_of(1)[0]
+        assert block["kind"] == "individual" and block["participant_id"] is None
+        assert store.get_participant(1)["code"] == "old"
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2

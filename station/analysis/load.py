@@ -13,7 +13,8 @@ Identity rules
     *different* stations would merge two people into one; that is an error naming the codes.
 
 The analysis unit (``unit``) is the participant code of a session, or ``"A+B"`` for a
-human dyad (``sessions.second_participant_id``). The 1 kHz samples are not loaded here;
+human dyad (``sessions.second_participant_id``); a block one participant of a dyad session
+does alone (``blocks.participant_id``, the individual blocks) is that participant's. The 1 kHz samples are not loaded here;
 :func:`read_paths` reads the positions of selected trials on demand.
 """
 
@@ -238,7 +239,10 @@ def _add_db(pooled: Pooled, index: int, db: _DbRows, take: set[int]) -> None:
     for b in db.blocks:
         s = sessions.get(b["session_id"])
         if s is not None:
-            blocks[b["id"]] = dict(b, key=(st, b["id"]), session_key=s["key"], unit=s["unit"],
+            # a block done alone in a dyad session is that participant's, not the pair's
+            alone = b.get("participant_id")
+            unit = s["unit"] if alone is None else db.codes.get(alone, "?")
+            blocks[b["id"]] = dict(b, key=(st, b["id"]), session_key=s["key"], unit=unit,
                                    synthetic=s["synthetic"])
             pooled.blocks.append(blocks[b["id"]])
     for t in db.trials:

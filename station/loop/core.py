@@ -139,11 +139,14 @@ class StationCore:
         else:
             phase, t = "idle", 0.0
         fhx = fhy = 0.0
+        f1x = f1y = 0.0
         f2x = f2y = None
         for i, src in enumerate(self.inputs):
             fx, fy = src.force(t, dt, phase, x0, y0, vx0, vy0)
             if i:
                 f2x, f2y = fx, fy
+            else:
+                f1x, f1y = fx, fy
             fhx += fx
             fhy += fy
         frx = fry = 0.0
@@ -159,8 +162,9 @@ class StationCore:
         if mode == "trial":
             logic.update(x0, y0, plant.x, plant.y, plant.vx, plant.vy, dt)
             if self.step_index % self.record_every == 0:
+                # fhx/fhy: the first participant's force; a dyad's second one in fh2x/fh2y
                 self.samples.append((logic.t, phase, plant.x, plant.y, plant.vx, plant.vy,
-                                     fhx, fhy, frx, fry, refx, refy, f2x, f2y))
+                                     f1x, f1y, frx, fry, refx, refy, f2x, f2y))
             if logic.phase is DONE:
                 return self._finish()
         elif mode == "hold":
@@ -191,9 +195,10 @@ class StationCore:
         self.missed = 0
         self.step_index = 0
         p = self.plant
-        # the state at target onset is the first sample (t = 0)
+        # the state at target onset is the first sample (t = 0); no force acted yet
+        f2 = 0.0 if len(self.inputs) > 1 else None  # a second participant's: null if none
         self.samples = [(0.0, REACH, p.x, p.y, p.vx, p.vy, 0.0, 0.0, 0.0, 0.0,
-                         None, None, None, None)]
+                         None, None, f2, f2)]
 
     def _finish(self) -> FinishedTrial:
         logic, s = self.logic, self.setup

@@ -13,6 +13,10 @@ Force on the point (reach and dwell):
 with n(t) a unit-variance first-order low-pass Gaussian process (time constant
 ``noise_tau_s``). Before its reaction time has elapsed and between trials it holds the
 point at the start with the same impedance.
+
+In a human dyad two of them act on one point, :math:`F = F_{h1} + F_{h2}`; each then
+takes on its ``effort_share`` (0.5) of the commanded force, so that two partners with
+the same plan move the point as one would alone.
 """
 
 from __future__ import annotations
@@ -85,8 +89,11 @@ class SimulatedParticipant:
     """Input source: computes F_h every loop step from the point's state."""
 
     def __init__(self, traits: ParticipantTraits, seed: int, mass_kg: float = 2.0,
-                 damping_n_s_per_m: float = 8.0):
+                 damping_n_s_per_m: float = 8.0, effort_share: float = 1.0):
+        if not 0.0 < effort_share <= 1.0:
+            raise ValueError(f"effort_share must be in (0, 1] (got {effort_share})")
         self.traits = traits
+        self.effort_share = float(effort_share)
         self.rng = random.Random(seed)
         self._np_rng = np.random.default_rng(self.rng.getrandbits(63))
         self._gauss: list[float] = []
@@ -143,9 +150,10 @@ class SimulatedParticipant:
             ax, ay = intent.acceleration(x, y, vx, vy)
         else:
             ax, ay = self.rest.acceleration(x, y, vx, vy)
-        # the arm realises the intended acceleration on the point: M a + B v
-        cx = self.mass_kg * ax + self.damping * vx
-        cy = self.mass_kg * ay + self.damping * vy
+        # the arm realises the intended acceleration on the point: M a + B v (its share)
+        share = self.effort_share
+        cx = share * (self.mass_kg * ax + self.damping * vx)
+        cy = share * (self.mass_kg * ay + self.damping * vy)
         a = dt / (tr.muscle_tau_s + dt)  # first-order neuromuscular lag
         self.fx += a * (cx - self.fx)
         self.fy += a * (cy - self.fy)

@@ -6,15 +6,20 @@ import argparse
 
 from station.errors import StationError
 from station.protocol.load import LoadedProtocol, builtin_dir, list_builtin, load_protocol
+from station.protocol.plan import session_trial_count
 
 
 def summary(loaded: LoadedProtocol) -> str:
     """One line: name, blocks, trials, participants and the sha256 prefix of the file."""
     p = loaded.protocol
     per_block = "+".join(str(p.block_trial_count(i)) for i in range(len(p.blocks)))
+    if p.participants_per_session == 1:
+        who = "1 participant per session"
+    else:  # each does the individual blocks alone: more trials per session than planned
+        who = (f"{p.participants_per_session} participants per session "
+               f"({session_trial_count(p)} trials: each does the individual blocks alone)")
     return (f"{loaded.name}: {len(p.blocks)} blocks, {p.total_trials} trials ({per_block}), "
-            f"{p.participants_per_session} participant{'s' if p.participants_per_session > 1 else ''} "
-            f"per session, sha256 {loaded.sha256_short}")
+            f"{who}, sha256 {loaded.sha256_short}")
 
 
 def protocol_command(args: argparse.Namespace) -> int:

@@ -73,11 +73,16 @@ class TrialSpec:
 
 @dataclass(frozen=True)
 class ScheduledBlock:
-    """A block at its place in one session: ``ordinal`` in the session, index in the protocol."""
+    """A block at its place in one session: ``ordinal`` in the session, index in the protocol.
+
+    ``slot`` is set for the individual blocks of a two-participant session: the
+    participant (0: first, 1: second) who does this block alone (:func:`session_blocks`).
+    """
 
     ordinal: int
     protocol_index: int
     block: Block
+    slot: int | None = None
 
     @property
     def kind(self) -> str:
@@ -132,15 +137,22 @@ def block_rng(session_seed: int, block_index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(session_seed) % 2**64, int(block_index)]))
 
 
-def plan_block_trials(protocol: Protocol, block_index: int, session_seed: int) -> list[TrialSpec]:
-    """The shuffled trials of ``protocol.blocks[block_index]``: each condition ``repeats`` times."""
+def plan_block_trials(protocol: Protocol, block_index: int, session_seed: int,
+                      slot: int | None = None) -> list[TrialSpec]:
+    """The shuffled trials of ``protocol.blocks[block_index]``: each condition ``repeats`` times.
+
+    ``slot`` 1 (the second participant's own block in a dyad session) gets a shuffle of its
+    own; ``None`` and 0 give the session's shuffle.
+    """
     if not 0 <= block_index < len(protocol.blocks):
         raise IndexError(f"protocol {protocol.name!r} has {len(protocol.blocks)} blocks; "
                          f"block_index {block_index} is out of range")
     block = protocol.blocks[block_index]
     conds = conditions(protocol.task)
     pool = [c for _ in range(block.repeats) for c in conds]
-    order = block_rng(session_seed, block_index).permutation(len(pool))
+    rng = block_rng(session_seed, block_index) if not slot else np.random.default_rng(
+        np.random.SeedSequence([int(session_seed) % 2**64, int(block_index), int(slot)]))
+    order = rng.permutation(len(pool))
     return [TrialSpec(ordinal=k, condition=pool[int(i)], obstacles=block.obstacles)
             for k, i in enumerate(order)]
 
@@ -215,3 +227,31 @@ def block_specs_in_order(protocol: Protocol, order: Sequence[str]) -> list[Sched
                                     f"{expected[slot]!r} in protocol {protocol.name!r} (got {kind!r})")
         out.append(ScheduledBlock(ordinal=slot, protocol_index=index, block=protocol.blocks[index]))
     return out
+
+
+def session_blocks(protocol: Protocol, order: Sequence[str]) -> list[ScheduledBlock]:
+    """The blocks of one session, as stored in its ``blocks`` rows (``ordinal`` = row order).
+
+    :func:`block_specs_in_order`, except that in a two-participant protocol every
+    ``individual`` block is done by each participant alone, one after the other: it becomes
+    two blocks, ``slot`` 0 (the first participant) then ``slot`` 1 (the second), each with
+    all of the block's trials in a shuffle of its own. The blocks where both act on one
+    point (``dyad``) stay one block.
+    """
+    specs = block_specs_in_order(protocol, order)
+    if protocol.participants_per_session == 1:
+        return specs
+    out: list[ScheduledBlock] = []
+    for sb in specs:
+        for slot in ((0, 1) if sb.kind == "individual" else (None,)):
+            out.append(ScheduledBlock(ordinal=len(out), protocol_index=sb.protocol_index,
+                                      block=sb.block, slot=slot))
+    return out
+
+
+def session_trial_count(protocol: Protocol) -> int:
+    """Trials in one whole session, over :func:`session_blocks` (without repeats of aborted
+    trials): ``protocol.total_trials`` plus, with two participants, the second participant's
+    individual blocks."""
+    return sum(protocol.block_trial_count(sb.protocol_index)
+               for sb in session_blocks(protocol, protocol_order(protocol)))

@@ -1,4 +1,9 @@
-"""The session state machine: one participant's session of a protocol, UI-independent.
+"""The session state machine: one session of a protocol, UI-independent.
+
+A session has one participant, or two in a human dyad protocol
+(``participants_per_session = 2``): both consent, each does the individual block alone
+in turn (two blocks, ``blocks.participant_id``), then both move one point together in
+the dyad block (:func:`~station.protocol.plan.session_blocks`).
 
 States (``sessions.status``)::
 
@@ -34,8 +39,8 @@ from station.model.geometry import TrialGeometry
 from station.model.oa import OAParams
 from station.model.trial import TrialRules
 from station.protocol.load import LoadedProtocol, parse_protocol
-from station.protocol.plan import (Condition, ScheduledBlock, block_specs_in_order,
-                                   next_block_order, plan_block_trials)
+from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
+                                   plan_block_trials, session_blocks)
 from station import tlx as tlx_scoring
 from station.store.clock import iso_utc
 
@@ -65,36 +70,58 @@ class SessionEngine:
         row = store.get_session(session_id)
         self.seed = int(row["seed"])
         self.participant_id = int(row["participant_id"])
+        second = row.get("second_participant_id")
+        self.second_participant_id: int | None = None if second is None else int(second)
         self.order = tuple(row["block_order"])
-        self.schedule: list[ScheduledBlock] = block_specs_in_order(protocol, self.order)
+        self.schedule: list[ScheduledBlock] = session_blocks(protocol, self.order)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
     def create(cls, store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
-               input_source: str = "mouse", synthetic: bool = False) -> "SessionEngine":
-        """Register a participant and a session with a counterbalanced block order."""
+               input_source: str = "mouse", synthetic: bool = False,
+               second_participant_code: str | None = None) -> "SessionEngine":
+        """Register the participant(s) and a session with a counterbalanced block order.
+
+        A two-participant protocol needs ``second_participant_code`` (and no NASA-TLX: one
+        form per block and rater is not wired); a one-participant protocol refuses it.
+        """
         protocol = loaded.protocol
-        if protocol.participants_per_session != 1:
-            raise SessionError(
-                f"protocol {loaded.name!r} needs {protocol.participants_per_session} participants "
-                "per session; this engine runs one-participant protocols (hrc_obstacle, demo)")
+        n = protocol.participants_per_session
+        if n == 2 and second_participant_code is None:
+            raise SessionError(f"protocol {loaded.name!r} is for two participants: give the "
+                               "second participant's code too")
+        if n == 1 and second_participant_code is not None:
+            raise SessionError(f"protocol {loaded.name!r} is for one participant; a second "
+                               "participant code was given")
+        if n == 2 and protocol.tlx.enabled:
+            raise SessionError(f"protocol {loaded.name!r}: a NASA-TLX for each of two "
+                               "participants is not supported; set [tlx] enabled = false")
+        if second_participant_code == participant_code:
+            raise SessionError(f"the two participants need different codes (both "
+                               f"{participant_code!r})")
         with store.atomic():
             order = next_block_order(protocol, store.completed_block_orders(loaded.name))
             pid = store.create_participant(participant_code, synthetic=synthetic)
+            pid2 = None if second_participant_code is None else store.create_participant(
+                second_participant_code, synthetic=synthetic)
             sid = store.create_session(pid, loaded.name, loaded.text, list(order), seed,
                                        protocol_sha256=loaded.sha256, input_source=input_source,
-                                       synthetic=synthetic)
+                                       synthetic=synthetic, second_participant_id=pid2)
             engine = cls(store, protocol, loaded.name, sid)
             for sb in engine.schedule:
                 store.create_block(sid, sb.ordinal, sb.block.kind,
                                    protocol.block_trial_count(sb.protocol_index),
                                    leader_coefficient=sb.block.leader_coefficient or None,
                                    obstacles=sb.block.obstacles,
-                                   show_partner_plan=sb.block.show_partner_plan)
-            store.log_event(sid, "session_registered",
-                            {"participant_code": participant_code, "block_order": list(order),
-                             "seed": seed, "protocol_sha256": loaded.sha256,
-                             "input_source": input_source, "synthetic": synthetic})
+                                   show_partner_plan=sb.block.show_partner_plan,
+                                   participant_id=engine.participant_ids[sb.slot]
+                                   if sb.slot is not None else None)
+            detail = {"participant_code": participant_code, "block_order": list(order),
+                      "seed": seed, "protocol_sha256": loaded.sha256,
+                      "input_source": input_source, "synthetic": synthetic}
+            if second_participant_code is not None:
+                detail["second_participant_code"] = second_participant_code
+            store.log_event(sid, "session_registered", detail)
         return engine
 
     @classmethod
@@ -106,6 +133,21 @@ class SessionEngine:
         return cls(store, protocol, row["protocol_name"], session_id)
 
     # -- derived state ------------------------------------------------------------------
+    @property
+    def participant_ids(self) -> tuple[int, ...]:
+        """The session's participants: (first,) or (first, second) in a dyad session."""
+        if self.second_participant_id is None:
+            return (self.participant_id,)
+        return (self.participant_id, self.second_participant_id)
+
+    def drivers(self, block: dict) -> tuple[int, ...]:
+        """Whose force moves the point in ``block``: the participant of a block done alone
+        (``blocks.participant_id``), else every participant of the session (both in a
+        dyad block, F_h = F_h1 + F_h2), in session order."""
+        if block.get("participant_id") is not None:
+            return (int(block["participant_id"]),)
+        return self.participant_ids
+
     @property
     def status(self) -> str:
         return self.store.get_session(self.session_id)["status"]
@@ -124,7 +166,7 @@ class SessionEngine:
     def trial_queue(self, block: dict) -> list[PlannedTrial]:
         """The block's plan followed by one repeat per aborted trial (module docstring)."""
         sb = self.schedule[block["ordinal"]]
-        plan = plan_block_trials(self.protocol, sb.protocol_index, self.seed)
+        plan = plan_block_trials(self.protocol, sb.protocol_index, self.seed, slot=sb.slot)
         queue = [PlannedTrial(block["id"], block["ordinal"], spec.ordinal, spec.condition,
                               spec.obstacles) for spec in plan]
         stored = {t["ordinal"]: t for t in self.store.trials_of(block["id"])}
@@ -174,13 +216,23 @@ class SessionEngine:
             raise SessionError(f"session {self.session_id} is {s!r}; this needs {' or '.join(statuses)}")
         return s
 
-    def consent(self, agreed: bool) -> None:
-        """Record the participant's answer to the consent form. Declining ends the session."""
+    def consent(self, agreed: bool, second_agreed: bool | None = None) -> None:
+        """Record the answer(s) to the consent form: the participant's, and in a dyad session
+        the second participant's (``second_agreed``, required there). Anyone declining ends
+        the session."""
         self._require("registered")
+        if (second_agreed is None) != (self.second_participant_id is None):
+            raise SessionError("this session has two participants: both answers are needed"
+                               if second_agreed is None else
+                               "this session has one participant: one answer is needed")
         c = self.protocol.consent
+        answers = [(self.participant_id, agreed)]
+        if second_agreed is not None:
+            answers.append((self.second_participant_id, second_agreed))
+            agreed = agreed and second_agreed
         with self.store.atomic():
-            self.store.record_consent(self.session_id, self.participant_id, c.version, c.text,
-                                      agreed)
+            for pid, answer in answers:
+                self.store.record_consent(self.session_id, pid, c.version, c.text, answer)
             if agreed:
                 self._set_status("consented", consent_version=c.version)
             else:
@@ -379,8 +431,8 @@ class SessionEngine:
         finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))
                     for b in self.blocks()}
         agreed = self.store.connection.execute(
-            "SELECT 1 FROM consents WHERE session_id = ? AND agreed = 1",
-            (self.session_id,)).fetchone() is not None
+            "SELECT COUNT(DISTINCT participant_id) FROM consents WHERE session_id = ? "
+            "AND agreed = 1", (self.session_id,)).fetchone()[0] == len(self.participant_ids)
         with self.store.atomic():
             self.store.log_event(self.session_id, "session_resumed",
                                  {"finished_trials_per_block": finished})

@@ -7,6 +7,11 @@ time, TLX ratings and pairwise choices from the simulated participant, the fit a
 individual block (accepted automatically; the acceptance is logged). Participants, sessions
 and the data are marked synthetic.
 
+Human dyad protocols (two participants per session): participants 1 and 2 form the first
+pair, 3 and 4 the second, and so on (``--participants`` must be even). Both consent, each
+does the individual block alone in turn, and in the dyad block both act on the point,
+each with half of the commanded force (``effort_share`` 0.5), F = F_h1 + F_h2.
+
 Determinism: participant k of seed S is ``draw_population(k, S)[k-1]`` with code
 ``SIM-S-kkk``; every trial re-seeds the participant's noise from (session seed, block,
 trial ordinal) and starts with the point at rest at the start. The same seed therefore gives
@@ -25,6 +30,7 @@ from station.errors import SessionError, StationError
 from station.loop.core import StationCore
 from station.model.participant import SimulatedParticipant, draw_population
 from station.model.plant import PointMass
+from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
 
 
@@ -46,15 +52,26 @@ def traits_for(code: str):
     return draw_population(k, seed)[k - 1]
 
 
-def run_session(engine: SessionEngine, traits, on_trial=None) -> None:
-    """Drive an engine to the end with a simulated participant (resumes where it is)."""
+def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None) -> None:
+    """Drive an engine to the end with a simulated participant, or two in a dyad session
+    (``second_traits``); resumes where it is."""
     p = engine.protocol
     dt = 1.0 / p.loop.rate_hz
     stride = p.loop.rate_hz // p.loop.recording_rate_hz
+    people = {engine.participant_id: traits}
+    if engine.second_participant_id is not None:
+        if second_traits is None:
+            raise SessionError(f"session {engine.session_id} has two participants: the "
+                               "second one's traits are needed")
+        people[engine.second_participant_id] = second_traits
     status = engine.status
     if status == "registered":
-        agreed = traits.consents
-        engine.consent(agreed)
+        if second_traits is None:
+            agreed = traits.consents
+            engine.consent(agreed)
+        else:
+            agreed = traits.consents and second_traits.consents
+            engine.consent(traits.consents, second_traits.consents)
         if not agreed:
             return
     pair_rng = np.random.default_rng([engine.seed, 15])
@@ -81,16 +98,21 @@ def run_session(engine: SessionEngine, traits, on_trial=None) -> None:
             engine.accept_fit(fit_id, True)
             continue
         block = engine.start_block()
+        drivers = engine.drivers(block)
+        share = 1.0 / len(drivers)
         setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
         with _TrialWriter(engine) as writer:
             for planned, setup in setups:
-                sp = SimulatedParticipant(traits, seed=(engine.seed * 1000 + planned.block_ordinal)
-                                          * 100_000 + planned.ordinal,
-                                          mass_kg=p.plant.mass_kg,
-                                          damping_n_s_per_m=p.plant.damping_n_s_per_m)
+                trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
+                # the first driver keeps the one-participant seed (same data as before)
+                inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
+                                               mass_kg=p.plant.mass_kg,
+                                               damping_n_s_per_m=p.plant.damping_n_s_per_m,
+                                               effort_share=share)
+                          for j, pid in enumerate(drivers)]
                 plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
                 plant.place(setup.geom.start_x, setup.geom.start_y)
-                core = StationCore(plant, dt, [sp], record_every=stride)
+                core = StationCore(plant, dt, inputs, record_every=stride)
                 core.arm(setup)
                 started_at = engine.store.now()
                 wall_start_s = time.time()
@@ -166,28 +188,38 @@ def simulate_command(args) -> int:
         if starting:
             seed = 0 if args.seed is None else args.seed
             n = 1 if args.participants is None else args.participants
-            codes = [participant_code(seed, k) for k in range(1, n + 1)]
-            taken = [c for c in codes if store.participant_by_code(c) is not None]
+            size = loaded.protocol.participants_per_session
+            if n % size:
+                raise StationError(f"--participants must be even for {loaded.name!r}, a "
+                                   f"protocol for pairs of participants (got {n})")
+            # one session per group of `size` participants: (k of its first, its codes)
+            groups = [(k, tuple(participant_code(seed, k + j) for j in range(size)))
+                      for k in range(1, n + 1, size)]
+            taken = [g[1][0] for g in groups if store.participant_by_code(g[1][0]) is not None]
             if taken and not args.resume:
                 raise StationError(
                     f"{args.db} already holds simulated participant(s) {', '.join(taken[:3])}; "
                     "use another --seed or --db, or --resume to finish that run")
-            todo = [(k, c) for k, c in enumerate(codes, start=1) if c not in taken]
+            todo = [g for g in groups if g[1][0] not in taken]
         if not resumed and not todo:
             print(f"nothing to resume in {args.db}")
             return 0
         total = sum(_pending(e) for e, _ in resumed)
         if todo:
-            total += loaded.protocol.total_trials * len(todo)
+            total += session_trial_count(loaded.protocol) * len(todo)
         bar = _progress(total, args.quiet)
         for e, traits in resumed:
-            run_session(e, traits, on_trial=lambda _d: bar.update(1))
+            run_session(e, traits[0], on_trial=lambda _d: bar.update(1),
+                        second_traits=traits[1] if len(traits) > 1 else None)
         if todo:
-            people = draw_population(max(k for k, _ in todo), seed)
-            for k, code in todo:
-                e = SessionEngine.create(store, loaded, code, session_seed(seed, k),
-                                         input_source="simulated", synthetic=True)
-                run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1))
+            people = draw_population(max(k + len(codes) - 1 for k, codes in todo), seed)
+            for k, codes in todo:
+                e = SessionEngine.create(store, loaded, codes[0], session_seed(seed, k),
+                                         input_source="simulated", synthetic=True,
+                                         second_participant_code=codes[1] if len(codes) > 1
+                                         else None)
+                run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),
+                            second_traits=people[k] if len(codes) > 1 else None)
         bar.close()
         _summary(store)
     finally:
@@ -205,8 +237,9 @@ def _resume_all(store) -> list:
         if e.status != "interrupted":
             e.mark_interrupted("the process ended before the session finished")
         finished = e.resume()
-        code = store.get_participant(e.participant_id)["code"]
-        out.append((e, traits_for(code)))
+        codes = [store.get_participant(pid)["code"] for pid in e.participant_ids]
+        code = " + ".join(codes)
+        out.append((e, tuple(traits_for(c) for c in codes)))
         print(f"resuming session {e.session_id} ({code}); finished trials per block: "
               f"{finished}", file=sys.stderr)
     return out
@@ -247,8 +280,9 @@ def _progress(total: int, quiet: bool) -> _Counter:
 
 def _summary(store) -> None:
     rows = store.connection.execute(
-        "SELECT s.id, p.code, s.status, s.block_order, "
+        "SELECT s.id, p.code || COALESCE(' + ' || q.code, ''), s.status, s.block_order, "
         "(SELECT COUNT(*) FROM trials t JOIN blocks b ON t.block_id = b.id WHERE b.session_id = s.id) "
-        "FROM sessions s JOIN participants p ON p.id = s.participant_id ORDER BY s.id").fetchall()
+        "FROM sessions s JOIN participants p ON p.id = s.participant_id "
+        "LEFT JOIN participants q ON q.id = s.second_participant_id ORDER BY s.id").fetchall()
     for sid, code, status, order, n in rows:
         print(f"session {sid} {code}: {status}, {n} trials, blocks {order}")

@@ -113,6 +113,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("status", _T, "", "block state: pending, running, paused, completed, aborted"),
         ("started_at", _T, TIME, "when the block first started running; null if never"),
         ("ended_at", _T, TIME, "when the block was completed or aborted; null while open"),
+        ("participant_id", _I, "-", "participants.id of the participant who does this block "
+         "alone in a two-participant session (each does the individual block in turn); "
+         "null: the session's participant, or both in a dyad block"),
     ])
     + _table("fits", [
         ("id", _I, "-", "fit id"),

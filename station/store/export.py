@@ -56,6 +56,11 @@ def export_database(
             with translate_sqlite_errors("exporting", str(db_path)), _read_snapshot(conn):
                 anonymizer = Anonymizer.from_connection(conn) if anonymize else None
                 for table in TABLES:
+                    # the columns this file has (a file of an older schema lacks later ones)
+                    present = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
+                    missing = {(table, c.name) for c in columns_of(table)
+                               if c.name not in present}
+                    excluded = excluded | missing
                     columns = [c for c in columns_of(table) if (table, c.name) not in excluded]
                     target = out / f"{table}.{EXTENSIONS[fmt]}"
                     counts[table] = _export_table(conn, table, columns, target, make_writer,

@@ -234,8 +234,17 @@ class Migration(NamedTuple):
     sql: str
 
 
+#: Version 2: who does a block alone in a two-participant session (the individual blocks
+#: of a human dyad); null: the session's participant(s), as before.
+SCHEMA_V2 = """
+ALTER TABLE blocks ADD COLUMN participant_id INTEGER REFERENCES participants(id);
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
-MIGRATIONS: tuple[Migration, ...] = (Migration(1, "initial_schema", SCHEMA_V1),)
+MIGRATIONS: tuple[Migration, ...] = (
+    Migration(1, "initial_schema", SCHEMA_V1),
+    Migration(2, "block_participant", SCHEMA_V2),
+)
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
 SCHEMA_VERSION = MIGRATIONS[-1].version

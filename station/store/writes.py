@@ -130,8 +130,11 @@ class StoreWrites(StoreQueries):
         obstacles: bool = True,
         show_partner_plan: bool = False,
         fit_id: int | None = None,
+        participant_id: int | None = None,
     ) -> int:
-        """Add a (pending) block to a session; return its id. (session, ordinal) is unique."""
+        """Add a (pending) block to a session; return its id. (session, ordinal) is unique.
+
+        ``participant_id``: who does the block alone in a two-participant session."""
         require_in(kind, BLOCK_KINDS, "block kind")
         row = {
             "session_id": session_id,
@@ -143,11 +146,14 @@ class StoreWrites(StoreQueries):
             "show_partner_plan": int(bool(show_partner_plan)),
             "fit_id": fit_id,
             "status": "pending",
+            "participant_id": participant_id,
         }
         with self._tx(f"creating block {ordinal} of session {session_id}"):
             self._require_row("sessions", session_id, "session")
             if fit_id is not None:
                 self._require_row("fits", fit_id, "fit")
+            if participant_id is not None:
+                self._require_row("participants", participant_id, "participant")
             return self._insert("blocks", row)
 
     def set_block_status(self, block_id: int, status: str) -> None:

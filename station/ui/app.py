@@ -292,6 +292,11 @@ def serve_command(args) -> int:
                            f"(got {args.port}, {args.udp_port})")
     check_bindable(args.host)
     default = load_protocol(args.protocol)
+    if default.protocol.participants_per_session != 1:
+        raise StationError(
+            f"protocol {default.name!r} is for two participants, and the browser station has "
+            "one participant screen and one input; `station simulate` runs it with simulated "
+            "participants")
     protocols = {name: load_protocol(name) for name in list_builtin()}
     protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
     protocols[default.name] = default
