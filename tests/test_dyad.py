@@ -246,3 +246,15 @@ def test_protocol_check_counts_the_trials_of_a_dyad_session():
     assert "180 trials (90+90), 2 participants per session (270 trials: each does the " \
            "individual blocks alone)" in line
     assert "1 participant per session" in summary(load_protocol("demo"))
+
+
+def test_an_anonymized_export_of_a_dyad_session_names_neither_participant(small_dyad,
+                                                                         tmp_path):
+    from station.store.export import export_database
+
+    db = tmp_path / "d.db"
+    assert simulate(db, small_dyad, 2, 12) == 0
+    export_database(db, tmp_path / "out", "csv", anonymize=True)
+    text = "".join(p.read_text() for p in (tmp_path / "out").glob("*.csv"))
+    assert "SIM-12-001" not in text and "SIM-12-002" not in text
+    assert "P001" in text and "P002" in text
