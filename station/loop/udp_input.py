@@ -191,7 +191,6 @@ class UdpDeviceLink:
         self._sock.setblocking(False)
         self.host, self.port = self._sock.getsockname()[:2]
         self._recv = self._sock.recvfrom
-        self._closed = False
         self._stop = threading.Event()
         self._thread = None
         if receiver == "thread":
@@ -212,9 +211,7 @@ class UdpDeviceLink:
         while n < max_packets:
             try:
                 data, addr = recv(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ICMP port unreachable from a reply, or closed
+            except OSError:  # nothing queued (EAGAIN), ICMP port unreachable, or closed
                 break
             handle(data, addr, now)
             n += 1
@@ -296,7 +293,7 @@ class UdpDeviceLink:
     def alive(self) -> bool:
         """Receiving: the thread runs (``"thread"``), or the link is open (``"poll"``)."""
         if self._thread is None:
-            return not self._closed
+            return self._sock.fileno() != -1
         return self._thread.is_alive()
 
     def close(self) -> None:
@@ -305,7 +302,6 @@ class UdpDeviceLink:
         t = self._thread
         if t is not None and t.is_alive() and threading.current_thread() is not t:
             t.join(timeout=2.0)
-        self._closed = True
         self._sock.close()
 
     def __enter__(self):

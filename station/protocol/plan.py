@@ -127,14 +127,17 @@ def conditions(task: Task) -> list[Condition]:
     return out
 
 
-def block_rng(session_seed: int, block_index: int) -> np.random.Generator:
+def block_rng(session_seed: int, block_index: int, slot: int | None = None) -> np.random.Generator:
     """The generator that shuffles ``blocks[block_index]`` of a session with ``session_seed``.
 
-    Any Python int is a valid seed (it is taken modulo 2**64).
+    Any Python int is a valid seed (it is taken modulo 2**64). ``slot`` 1, the second
+    participant's own copy of a block in a dyad session, gets a stream of its own; ``None``
+    and 0 give the session's.
     """
     if isinstance(session_seed, bool) or not isinstance(session_seed, (int, np.integer)):
         raise TypeError(f"session_seed must be an integer (got {session_seed!r})")
-    return np.random.default_rng(np.random.SeedSequence([int(session_seed) % 2**64, int(block_index)]))
+    key = [int(session_seed) % 2**64, int(block_index)] + ([int(slot)] if slot else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
 
 
 def plan_block_trials(protocol: Protocol, block_index: int, session_seed: int,
@@ -150,9 +153,7 @@ def plan_block_trials(protocol: Protocol, block_index: int, session_seed: int,
     block = protocol.blocks[block_index]
     conds = conditions(protocol.task)
     pool = [c for _ in range(block.repeats) for c in conds]
-    rng = block_rng(session_seed, block_index) if not slot else np.random.default_rng(
-        np.random.SeedSequence([int(session_seed) % 2**64, int(block_index), int(slot)]))
-    order = rng.permutation(len(pool))
+    order = block_rng(session_seed, block_index, slot).permutation(len(pool))
     return [TrialSpec(ordinal=k, condition=pool[int(i)], obstacles=block.obstacles)
             for k, i in enumerate(order)]
 

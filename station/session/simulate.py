@@ -66,13 +66,9 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         people[engine.second_participant_id] = second_traits
     status = engine.status
     if status == "registered":
-        if second_traits is None:
-            agreed = traits.consents
-            engine.consent(agreed)
-        else:
-            agreed = traits.consents and second_traits.consents
-            engine.consent(traits.consents, second_traits.consents)
-        if not agreed:
+        engine.consent(traits.consents,
+                       None if second_traits is None else second_traits.consents)
+        if engine.status == "declined":
             return
     pair_rng = np.random.default_rng([engine.seed, 15])
     while True:

@@ -45,15 +45,15 @@ def connect(
                 _use_wal(conn, path)
                 conn.execute("PRAGMA synchronous = NORMAL")
             if version < SCHEMA_VERSION:
-                if readonly and version < 1:
+                if not readonly:
+                    migrate(conn, now)
+                elif version < 1:
                     raise StoreReadOnlyError(
                         f"{path} has schema {version} < {SCHEMA_VERSION} and needs an upgrade; "
                         "open it once without read-only to migrate it"
                     )
-                # read-only: an older station schema is read as it is (every later
+                # else read-only: an older station schema is read as it is (every later
                 # migration only adds columns, and readers take the columns the file has)
-                if not readonly:
-                    migrate(conn, now)
     except BaseException:
         conn.close()
         if not exists and path.exists() and path.stat().st_size == 0:
