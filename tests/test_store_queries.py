@@ -126,3 +126,17 @@ def test_store_can_be_shared_by_threads(store):
     assert errors == []
     assert store.count("trials") == 40 and store.count("samples") == 800
     assert store.count("events") == 40
+
+
+def test_sessions_with_status_and_backup_to(tmp_path):
+    from station.store.db import Store
+
+    store = Store.open(tmp_path / "s.db")
+    pid = store.create_participant("P-AAAAA")
+    sid = store.create_session(pid, "demo", "text", ["individual"], 1, input_source="browser")
+    rows = store.sessions_with_status("registered", "interrupted")
+    assert [(r["id"], r["code"], r["status"]) for r in rows] == [(sid, "P-AAAAA", "registered")]
+    assert store.sessions_with_status("completed") == []
+    copy = store.backup_to(tmp_path / "copy.db")
+    again = Store.open(copy, readonly=True)
+    assert again.count("participants") == 1 and again.get_session(sid)["protocol_name"] == "demo"

@@ -7,6 +7,8 @@ Rows come back as plain dicts keyed by column name. JSON columns (``block_order`
 from __future__ import annotations
 
 import json
+import sqlite3
+from pathlib import Path
 from typing import Any
 
 from station.errors import StoreError
@@ -146,3 +148,31 @@ class StoreQueries(StoreCore):
         if table not in TABLES:
             raise StoreError(f"unknown table {table!r}; tables: {', '.join(TABLES)}")
         return self._rows(f"SELECT count(*) AS n FROM {table}")[0]["n"]
+
+    def sessions_with_status(self, *statuses: str) -> list[dict[str, Any]]:
+        """Sessions in any of ``statuses`` with their participant's code, oldest first:
+        ``id``, ``code``, ``protocol_name``, ``status``, ``started_at``, ``input_source``."""
+        if not statuses:
+            raise StoreError("sessions_with_status needs at least one status")
+        marks = ", ".join("?" for _ in statuses)
+        return self._rows(
+            "SELECT s.id, p.code, s.protocol_name, s.status, s.started_at, s.input_source "
+            "FROM sessions s JOIN participants p ON p.id = s.participant_id "
+            f"WHERE s.status IN ({marks}) ORDER BY s.id", tuple(str(s) for s in statuses))
+
+    def backup_to(self, destination: str | Path) -> Path:
+        """Write a consistent copy of the whole database to ``destination`` (SQLite's online
+        backup API, through a read-only connection of its own, so any thread may call it
+        while the station records). Returns the destination path."""
+        destination = Path(destination)
+        with translate_sqlite_errors("copying the database", str(self.path)):
+            src = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            try:
+                dst = sqlite3.connect(destination)
+                try:
+                    src.backup(dst)
+                finally:
+                    dst.close()
+            finally:
+                src.close()
+        return destination
