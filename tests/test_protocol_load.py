@@ -21,15 +21,12 @@ def test_builtin_names_are_listed_from_the_repository() -> None:
     assert builtin_dir() == REPO / "protocols" == REPO_PROTOCOLS_DIR
 
 
-@pytest.mark.parametrize("name", BUILTINS)
-def test_packaged_copies_are_byte_identical_to_protocols_dir(name: str) -> None:
-    source = REPO / "protocols" / f"{name}.toml"
-    copy = PACKAGE_PROTOCOLS_DIR / f"{name}.toml"
-    assert copy.is_file(), f"missing {copy}; run: cp protocols/*.toml station/protocol/builtin/"
-    assert copy.read_bytes() == source.read_bytes(), \
-        f"{copy} differs from {source}; run: cp protocols/*.toml station/protocol/builtin/"
-    assert sorted(p.name for p in PACKAGE_PROTOCOLS_DIR.glob("*.toml")) == \
-        sorted(p.name for p in (REPO / "protocols").glob("*.toml"))
+def test_the_top_level_protocols_folder_is_the_package_folder() -> None:
+    # one copy: protocols/ is a relative symlink to station/protocol/builtin/ (what a wheel ships)
+    top = REPO / "protocols"
+    assert top.is_symlink() and not Path(top.readlink()).is_absolute()
+    assert top.resolve() == PACKAGE_PROTOCOLS_DIR.resolve()
+    assert sorted(p.stem for p in PACKAGE_PROTOCOLS_DIR.glob("*.toml")) == list(BUILTINS)
 
 
 @pytest.mark.parametrize("name", BUILTINS)

@@ -37,8 +37,10 @@ def test_committed_files_equal_the_generator_output():
     gen = _generator()
     for name, text in gen.outputs().items():
         assert (ASSET_DIR / name).read_text() == text, f"{name} is stale: run generate.py"
-        # the package's copy (what a wheel installs) too
-        assert (PACKAGE_ASSET_DIR / name).read_text() == text, f"{name}: run generate.py"
+        # one copy: assets/lwr_urdf/*.urdf are relative symlinks to the package's files
+        link = REPO_ASSET_DIR / name
+        assert link.is_symlink() and not link.readlink().is_absolute(), name
+        assert link.resolve() == (PACKAGE_ASSET_DIR / name).resolve(), name
     assert sorted(p.name for p in PACKAGE_ASSET_DIR.glob("*.urdf")) == sorted(gen.outputs())
     assert gen.main(["--check"]) == 0
 

@@ -1,11 +1,11 @@
 """Write lwr4plus.urdf (one KUKA LWR 4+) and dual_lwr_table.urdf (the two-arm cell).
 
-    python assets/lwr_urdf/generate.py           # rewrite both files here and in the package
+    python assets/lwr_urdf/generate.py           # rewrite both files in the package
     python assets/lwr_urdf/generate.py --check   # exit 1 if the committed files differ
 
-The files are written next to this script and copied into ``station/robot/lwr_urdf/``, the
-package data a wheel installs (``station.robot.urdf`` reads this folder in a source checkout
-and the package's copy otherwise).
+The files are written to ``station/robot/lwr_urdf/``, the package data a wheel installs and
+their one copy. The ``*.urdf`` next to this script are relative symlinks to them, so the
+top-level path ``assets/lwr_urdf/`` shows the same files (``--check`` checks the links too).
 
 Every number comes from :mod:`station.robot.lwr` (kinematics, limits, masses) and
 :mod:`station.robot.cell` (table, base poses, monitor), the same constants the kinematics
@@ -28,7 +28,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PACKAGE_COPY = HERE.parents[1] / "station" / "robot" / "lwr_urdf"
+PACKAGE_DIR = HERE.parents[1] / "station" / "robot" / "lwr_urdf"
+"""Where the URDFs are written (the package data; ``HERE/*.urdf`` are symlinks to them)."""
 sys.path.insert(0, str(HERE.parents[1]))
 
 from station.robot import cell, lwr  # noqa: E402
@@ -233,13 +234,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     stale = []
     for name, text in outputs().items():
-        for path in (HERE / name, PACKAGE_COPY / name):
-            if args.check:
-                if not path.exists() or path.read_text() != text:
-                    stale.append(str(path.relative_to(HERE.parents[1])))
-            else:
-                path.parent.mkdir(exist_ok=True)
-                path.write_text(text)
+        path = PACKAGE_DIR / name
+        if args.check:
+            if not path.exists() or path.read_text() != text:
+                stale.append(str(path.relative_to(HERE.parents[1])))
+            link = HERE / name
+            if not link.is_symlink() or link.resolve() != path.resolve():
+                stale.append(f"{link.relative_to(HERE.parents[1])} (not a symlink to {path.name})")
+        else:
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(text)
     if stale:
         print("out of date: " + ", ".join(stale) + " (run assets/lwr_urdf/generate.py)")
         return 1

@@ -1,10 +1,10 @@
 """Where the LWR URDFs live, and the one function here that reads a file: :func:`load_urdf`.
 
-``assets/lwr_urdf/lwr4plus.urdf`` (one arm) and ``assets/lwr_urdf/dual_lwr_table.urdf``
-(the cell of :mod:`station.robot.cell`) are written by ``assets/lwr_urdf/generate.py``
-from the constants of :mod:`station.robot.lwr` and :mod:`station.robot.cell`, which also
-copies them into ``station/robot/lwr_urdf/``: the package data an installed wheel reads.
-A source checkout reads ``assets/lwr_urdf/`` itself (:data:`ASSET_DIR`).
+``station/robot/lwr_urdf/lwr4plus.urdf`` (one arm) and ``dual_lwr_table.urdf`` (the cell
+of :mod:`station.robot.cell`) are written by ``assets/lwr_urdf/generate.py`` from the
+constants of :mod:`station.robot.lwr` and :mod:`station.robot.cell`: package data, the one
+copy, which an installed wheel reads. ``assets/lwr_urdf/*.urdf`` are relative symlinks to
+them; a source checkout reads them through that folder (:data:`ASSET_DIR`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from station.robot.lwr import AXES, JOINT_NAMES
 REPO_ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "lwr_urdf"
 """``assets/lwr_urdf/`` of the source checkout (used when it exists beside ``pyproject.toml``)."""
 PACKAGE_ASSET_DIR = Path(__file__).resolve().parent / "lwr_urdf"
-"""The copies shipped inside the package (byte-identical, checked by the tests)."""
+"""The URDFs shipped inside the package (``assets/lwr_urdf/*.urdf`` link to them)."""
 
 
 def asset_dir() -> Path:
