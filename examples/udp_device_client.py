@@ -1,4 +1,4 @@
-"""Example UDP device client for the station (protocol STN1 v1, see station/loop/UDP_PROTOCOL.md).
+"""Example UDP device client for the station (protocol STN1 v1, see docs/udp.md).
 
 Sends force packets at a fixed rate and reads the station's state replies, e.g.
 

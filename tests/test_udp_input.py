@@ -73,7 +73,7 @@ def test_formats_of_the_example_client_match_the_station():
                                                                   ui.VERSION)
     assert client.pack_packet(7, 1.5, 2.0, -3.0) == ui.pack_packet(1, 0, 7, 1.5, 2.0, -3.0)
     assert list(ui.PHASE_CODES) == list(client.PHASES)
-    doc = (ROOT / "station" / "loop" / "UDP_PROTOCOL.md").read_text()
+    doc = (ROOT / "docs" / "udp.md").read_text()
     assert ui.PACKET.format in doc and ui.REPLY.format in doc
 
 

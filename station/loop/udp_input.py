@@ -1,6 +1,6 @@
 r"""External device input over UDP: a haptic device (or any program) supplies F_h.
 
-Protocol ``STN1`` version 1 (also in ``station/loop/UDP_PROTOCOL.md``). All fields are
+Protocol ``STN1`` version 1 (specified in ``docs/udp.md``). All fields are
 little-endian and packed (no padding). The station listens on ``host:port`` (default
 127.0.0.1:9870; the port is configurable, 0 picks a free one: read
 :attr:`UdpDeviceLink.port`).
