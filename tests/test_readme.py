@@ -45,7 +45,7 @@ def test_the_wire_spec_and_the_dictionary_have_one_home():
 
     spec = (ROOT / "docs" / "udp.md").read_text()
     assert udp_input.PACKET.format in spec and udp_input.REPLY.format in spec
-    assert not (ROOT / "station" / "loop" / "UDP_PROTOCOL.md").exists()
+    assert not list((ROOT / "station").rglob("*.md"))  # no second copy inside the package
     # the README links them instead of carrying copies
     assert udp_input.PACKET.format not in README and udp_input.REPLY.format not in README
     assert "### `samples`" not in README
