@@ -28,9 +28,11 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from station.errors import StationError
+from station.vocabulary import TLX_SCALES
 
-SCALES: tuple[str, ...] = ("mental", "physical", "temporal", "performance", "effort", "frustration")
-"""The six subscales, in the order of the official form (and of the ``tlx`` table columns)."""
+SCALES: tuple[str, ...] = TLX_SCALES
+"""The six subscales, in the order of the official form (and of the ``tlx`` table columns):
+:data:`station.vocabulary.TLX_SCALES` under this module's short name."""
 
 RATING_MIN = 0
 RATING_MAX = 100

@@ -27,6 +27,7 @@ from station.protocol.plan import session_blocks, session_trial_count
 from station.session.engine import SessionEngine
 from station.session.simulate import simulate_command
 from station.store.db import Store
+from station.store.testing import raw_connection
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -91,7 +92,7 @@ def test_both_consent_or_the_session_ends(tmp_path):
             e.consent(True)
         e.consent(True, False)
         assert e.status == "declined"
-        rows = store.connection.execute(
+        rows = raw_connection(store).execute(
             "SELECT participant_id, agreed FROM consents ORDER BY id").fetchall()
         assert rows == [(e.participant_id, 1), (e.second_participant_id, 0)]
         e2 = SessionEngine.create(store, loaded, "C", 2, second_participant_code="D")

@@ -31,6 +31,7 @@ from station.errors import StationError, StoreError
 from station.protocol.load import load_protocol
 from station.session.live import StationController
 from station.store import Store
+from station.store.testing import raw_connection
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = 4096
@@ -69,7 +70,7 @@ def pristine(tmp_path_factory) -> bytes:
                     str(d / "small.toml"), "--participants", "1", "--seed", "5", "--db",
                     str(db), "--quiet"], check=True, capture_output=True, cwd=ROOT)
     with Store.open(db) as store:
-        sid = store.connection.execute("SELECT id FROM sessions").fetchone()[0]
+        sid = raw_connection(store).execute("SELECT id FROM sessions").fetchone()[0]
         store.set_session_status(sid, "running")  # as if the station had died mid-session
     con = __import__("sqlite3").connect(db)
     con.execute("PRAGMA wal_checkpoint(TRUNCATE)")

@@ -30,7 +30,7 @@ from station.protocol.load import load_protocol
 from station.session.engine import SessionEngine
 from station.session.live import StationController
 from station.store.db import Store
-from station.store.testing import make_samples, make_trial_row
+from station.store.testing import make_samples, make_trial_row, raw_connection
 from station.tlx import (ALL_PAIRS, SCALES, TlxError, TlxPairsForm, TlxRatingsForm,
                          check_choices, parse_ratings, weights)
 
@@ -195,7 +195,7 @@ def _session_with_tlx_due(tmp_path):
 
 
 def _fingerprint(store) -> tuple:
-    conn = store.connection
+    conn = raw_connection(store)
     return tuple(conn.execute(q).fetchall() for q in (
         "SELECT * FROM tlx", "SELECT * FROM tlx_pairs", "SELECT * FROM events",
         "SELECT id, status, ended_at FROM sessions", "SELECT id, status FROM blocks"))

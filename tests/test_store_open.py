@@ -9,6 +9,7 @@ import pytest
 
 from station.errors import StationError, StoreError
 from station.store import (
+    ConstraintError,
     NewerSchemaError,
     NotAStationDatabaseError,
     Store,
@@ -16,7 +17,7 @@ from station.store import (
     StoreReadOnlyError,
 )
 from station.store.schema import SCHEMA_VERSION
-from station.store.testing import make_samples, make_trial_row, populate
+from station.store.testing import make_samples, make_trial_row, populate, raw_connection
 
 
 def test_creates_a_new_database(tmp_path):
@@ -154,8 +155,8 @@ def test_two_stores_on_one_file(tmp_path):
 def test_disk_full_is_a_store_error_and_writes_nothing(tmp_path):
     with Store.open(tmp_path / "s.db") as store:
         ids = populate(store, trials_per_block=1, samples_per_trial=10)
-        pages = store.connection.execute("PRAGMA page_count").fetchone()[0]
-        store.connection.execute(f"PRAGMA max_page_count = {pages + 2}")
+        pages = raw_connection(store).execute("PRAGMA page_count").fetchone()[0]
+        raw_connection(store).execute(f"PRAGMA max_page_count = {pages + 2}")
         before = store.count("samples"), store.count("trials")
         with pytest.raises(StoreFullError, match="disk is full"):
             store.write_trial(make_trial_row(ids["blocks"][0], 99), make_samples(20_000))
@@ -173,7 +174,7 @@ def _schema_1_file(path: Path, monkeypatch) -> None:
         with Store.open(path) as store:
             pid = store.create_participant("old")
             sid = store.create_session(pid, "demo", "name = 'demo'", ["individual"], 1)
-            store.connection.execute(
+            raw_connection(store).execute(
                 "INSERT INTO blocks (session_id, ordinal, kind, n_trials_planned) "
                 "VALUES (?, 0, 'individual', 9)", (sid,))
     conn = sqlite3.connect(path)
@@ -186,7 +187,6 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
                                                                          monkeypatch):
     from station.store.export import export_database
 
-    assert SCHEMA_VERSION == 2
     path = tmp_path / "v1.db"
     _schema_1_file(path, monkeypatch)
     # read-only (report, export): read as it is, never changed
@@ -201,8 +201,72 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
     assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 1
     # opened for writing: migrated to the current schema, data kept
     with Store.open(path) as store:
-        assert store.count("migrations") == 2
+        assert store.count("migrations") == SCHEMA_VERSION
         block = store.blocks_of(1)[0]
         assert block["kind"] == "individual" and block["participant_id"] is None
         assert store.get_participant(1)["code"] == "old"
+        # the session schema 1 stored with the old default "mouse" (not synthetic)
+        assert store.get_session(1)["input_source"] == "browser"
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+
+
+def _schema_2_file(path: Path, monkeypatch) -> None:
+    """A database as schema 2 wrote it: the sessions the old default input source "mouse"
+    gave (one real, one synthetic) and one with a source of no known meaning."""
+    from station.store import opening, schema
+
+    with monkeypatch.context() as m:
+        m.setattr(opening, "MIGRATIONS", schema.MIGRATIONS[:2])
+        m.setattr(opening, "SCHEMA_VERSION", 2)
+        with Store.open(path) as store:
+            for code, synthetic, source in (("real", 0, "mouse"), ("sim", 1, "mouse"),
+                                            ("odd", 0, "tablet")):
+                pid = store.create_participant(code, synthetic=bool(synthetic))
+                raw_connection(store).execute(
+                    "INSERT INTO sessions (participant_id, protocol_name, protocol_sha256, "
+                    "protocol_text, block_order, seed, input_source, synthetic, started_at) "
+                    "VALUES (?, 'demo', ?, 't', '[]', 1, ?, ?, 'now')",
+                    (pid, "0" * 64, source, synthetic))
     assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2
+
+
+def _input_sources(path: Path) -> list[str]:
+    conn = sqlite3.connect(path)
+    try:
+        return [r[0] for r in conn.execute("SELECT input_source FROM sessions ORDER BY id")]
+    finally:
+        conn.close()
+
+
+def test_migration_3_rewrites_mouse_to_what_it_meant_and_guards_input_source(tmp_path,
+                                                                           monkeypatch):
+    from station.store.schema import MIGRATIONS
+
+    path = tmp_path / "v2.db"
+    _schema_2_file(path, monkeypatch)
+    with Store.open(path, readonly=True) as store:  # read as it is, never changed
+        assert [s["input_source"] for s in store.sessions_with_status("registered")] == \
+            ["mouse", "mouse", "tablet"]
+    assert _input_sources(path) == ["mouse", "mouse", "tablet"]
+    with Store.open(path) as store:
+        assert [m.name for m in MIGRATIONS][2] == "input_source_vocabulary"
+        assert store.count("migrations") == SCHEMA_VERSION >= 3
+        # "mouse": synthetic -> simulated, else browser; an unknown value is kept as it is
+        assert [store.get_session(i)["input_source"] for i in (1, 2, 3)] == \
+            ["browser", "simulated", "tablet"]
+        pid = store.create_participant("new")
+        with pytest.raises(ConstraintError, match=r"'mouse' is not one of: browser, device, "
+                                                  r"simulated"):
+            store.create_session(pid, "demo", "t", [], 1, input_source="mouse")
+        conn = raw_connection(store)
+        # below the store's own check, the file itself refuses other values
+        with pytest.raises(sqlite3.IntegrityError, match="input_source must be one of"):
+            conn.execute("INSERT INTO sessions (participant_id, protocol_name, protocol_sha256, "
+                         "protocol_text, block_order, seed, input_source, started_at) "
+                         "VALUES (?, 'demo', ?, 't', '[]', 1, 'mouse', 'now')", (pid, "0" * 64))
+        with pytest.raises(sqlite3.IntegrityError, match="input_source must be one of"):
+            conn.execute("UPDATE sessions SET input_source = 'joystick' WHERE id = 1")
+        assert store.get_session(1)["input_source"] == "browser"
+        sid = store.create_session(pid, "demo", "t", [], 1, input_source="device")
+        assert store.get_session(sid)["input_source"] == "device"
+    assert _input_sources(path) == ["browser", "simulated", "tablet", "device"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import uuid
 
@@ -10,6 +11,7 @@ import pytest
 from station.store import Store
 from station.store.dictionary import COLUMNS, TABLE_MEANINGS, columns_of, render_markdown
 from station.store.schema import APPLICATION_ID, SCHEMA_VERSION, TABLES
+from station.store.testing import raw_connection
 
 CONTRACT = {
     "participants": "id code created_at synthetic",
@@ -49,18 +51,18 @@ def _columns(conn: sqlite3.Connection, table: str) -> dict[str, tuple]:
     (t, c) for t, cols in CONTRACT.items() for c in cols.split()
 ])
 def test_contract_column_exists(store, table, column):
-    assert column in _columns(store.connection, table)
+    assert column in _columns(raw_connection(store), table)
 
 
 def test_no_undocumented_tables(store):
-    names = {r[0] for r in store.connection.execute(
+    names = {r[0] for r in raw_connection(store).execute(
         "SELECT name FROM sqlite_master WHERE type = 'table'")}
     assert names == set(TABLES) == set(CONTRACT) == set(TABLE_MEANINGS)
 
 
 @pytest.mark.parametrize("table", TABLES)
 def test_dictionary_matches_schema_column_for_column(store, table):
-    schema = [(r[1], r[2]) for r in store.connection.execute(f"PRAGMA table_info({table})")]
+    schema = [(r[1], r[2]) for r in raw_connection(store).execute(f"PRAGMA table_info({table})")]
     documented = [(c.name, c.type) for c in columns_of(table)]
     assert documented == schema
 
@@ -79,7 +81,7 @@ def test_render_markdown_has_one_row_per_column():
 
 
 def test_samples_is_a_compact_rowid_table_indexed_by_trial(store):
-    conn = store.connection
+    conn = raw_connection(store)
     sql = conn.execute("SELECT sql FROM sqlite_master WHERE name = 'samples'").fetchone()[0]
     assert "WITHOUT ROWID" not in sql.upper()
     assert "id" not in _columns(conn, "samples")
@@ -89,7 +91,7 @@ def test_samples_is_a_compact_rowid_table_indexed_by_trial(store):
 
 
 def test_pragmas(store):
-    conn = store.connection
+    conn = raw_connection(store)
     assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
     assert conn.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
@@ -98,7 +100,7 @@ def test_pragmas(store):
 
 
 def test_migrations_recorded_in_order(store):
-    rows = store.connection.execute("SELECT version, name FROM migrations ORDER BY rowid").fetchall()
+    rows = raw_connection(store).execute("SELECT version, name FROM migrations ORDER BY rowid").fetchall()
     assert [r[0] for r in rows] == list(range(1, SCHEMA_VERSION + 1))
     assert rows[0][1] == "initial_schema"
 
@@ -120,7 +122,7 @@ def test_station_id_is_stable_across_reopen_and_differs_between_files(tmp_path):
 
 def test_foreign_keys_enforced(store):
     with pytest.raises(sqlite3.IntegrityError, match="FOREIGN KEY"):
-        store.connection.execute(
+        raw_connection(store).execute(
             "INSERT INTO samples (trial_id, t, phase, x, y, vx, vy, fhx, fhy, frx, fry) "
             "VALUES (999, 0, 'reach', 0, 0, 0, 0, 0, 0, 0, 0)")
     assert store.count("samples") == 0
@@ -131,7 +133,7 @@ def _raw_trial_setup(conn: sqlite3.Connection) -> int:
     conn.execute(
         "INSERT INTO sessions (id, participant_id, protocol_name, protocol_sha256, protocol_text, "
         "block_order, seed, input_source, started_at) "
-        "VALUES (1, 1, 'x', ?, 'toml', '[]', 0, 'mouse', 'now')", ("0" * 64,))
+        "VALUES (1, 1, 'x', ?, 'toml', '[]', 0, 'browser', 'now')", ("0" * 64,))
     conn.execute("INSERT INTO blocks (id, session_id, ordinal, kind, n_trials_planned) "
                  "VALUES (1, 1, 0, 'individual', 1)")
     return 1
@@ -149,7 +151,7 @@ _TRIAL_SQL = (
     ("crash", False), ("SUCCESS", False), ("", False), (None, False),
 ])
 def test_check_trial_outcome(store, outcome, ok):
-    conn = store.connection
+    conn = raw_connection(store)
     _raw_trial_setup(conn)
     if ok:
         conn.execute(_TRIAL_SQL, (0, outcome))
@@ -163,7 +165,7 @@ def test_check_trial_outcome(store, outcome, ok):
     (None, False),
 ])
 def test_check_sample_phase(store, phase, ok):
-    conn = store.connection
+    conn = raw_connection(store)
     _raw_trial_setup(conn)
     conn.execute(_TRIAL_SQL, (0, "success"))
     sql = ("INSERT INTO samples (trial_id, t, phase, x, y, vx, vy, fhx, fhy, frx, fry) "
@@ -180,7 +182,7 @@ def test_check_sample_phase(store, phase, ok):
     (-5, False), (105, False), (52, False), (55.5, False), ("50x", False), (None, False),
 ])
 def test_check_tlx_rating(store, rating, ok):
-    conn = store.connection
+    conn = raw_connection(store)
     _raw_trial_setup(conn)
     sql = ("INSERT INTO tlx (session_id, block_id, participant_id, mental, physical, temporal, "
            "performance, effort, frustration, raw_score, submitted_at) "
@@ -196,14 +198,14 @@ def test_check_tlx_rating(store, rating, ok):
                          ids=lambda c: f"{c.table}.{c.name}")
 def test_every_text_column_has_a_check(store, column):
     # the CSV convention (empty field = NULL) relies on TEXT never holding ''
-    sql = store.connection.execute(
+    sql = raw_connection(store).execute(
         "SELECT sql FROM sqlite_master WHERE name = ?", (column.table,)).fetchone()[0]
     line = next(l for l in sql.splitlines() if l.strip().startswith(column.name + " "))
     assert "CHECK" in line, line
 
 
 def test_text_columns_reject_the_empty_string(store):
-    conn = store.connection
+    conn = raw_connection(store)
     with pytest.raises(sqlite3.IntegrityError):
         conn.execute("INSERT INTO participants (code, created_at) VALUES ('', 'now')")
     _raw_trial_setup(conn)
@@ -215,12 +217,32 @@ def test_text_columns_reject_the_empty_string(store):
     ('["individual"]', True), ("[]", True), ('{"a": 1}', False), ("not json", False),
 ])
 def test_block_order_must_be_a_json_list(store, block_order, ok):
-    conn = store.connection
+    conn = raw_connection(store)
     conn.execute("INSERT INTO participants (id, code, created_at) VALUES (1, 'p', 'now')")
     sql = ("INSERT INTO sessions (participant_id, protocol_name, protocol_sha256, protocol_text, "
-           "block_order, seed, input_source, started_at) VALUES (1, 'x', ?, 't', ?, 0, 'm', 'now')")
+           "block_order, seed, input_source, started_at) VALUES (1, 'x', ?, 't', ?, 0, 'browser', 'now')")
     if ok:
         conn.execute(sql, ("0" * 64, block_order))
     else:
         with pytest.raises(sqlite3.IntegrityError):
             conn.execute(sql, ("0" * 64, block_order))
+
+
+def test_input_source_is_guarded_in_a_new_file_with_the_vocabulary(store):
+    from station.store.schema import SCHEMA_V3
+    from station.vocabulary import INPUT_SOURCES
+
+    conn = raw_connection(store)
+    triggers = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")}
+    assert {"sessions_input_source_insert", "sessions_input_source_update"} <= triggers
+    # the migration spells the values out (it is history): they are the vocabulary's
+    assert f"must be one of: {', '.join(INPUT_SOURCES)}'" in SCHEMA_V3
+    assert re.findall(r"NEW\.input_source = '(\w+)'", SCHEMA_V3) == [*INPUT_SOURCES] * 2
+    pid = store.create_participant("p")
+    for source in INPUT_SOURCES:
+        store.create_session(pid, "x", "t", [], 1, input_source=source)
+    with pytest.raises(sqlite3.IntegrityError, match="browser, device, simulated"):
+        conn.execute(
+            "INSERT INTO sessions (participant_id, protocol_name, protocol_sha256, protocol_text, "
+            "block_order, seed, input_source, started_at) "
+            "VALUES (?, 'x', ?, 't', '[]', 0, 'mouse', 'now')", (pid, "0" * 64))

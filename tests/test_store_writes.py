@@ -14,7 +14,7 @@ from station.store import (
     Store,
     UnknownRowError,
 )
-from station.store.testing import FakeClock, make_samples, make_trial_row
+from station.store.testing import FakeClock, make_samples, make_trial_row, raw_connection
 
 START = "2026-01-01T09:00:00.000Z"
 
@@ -38,7 +38,7 @@ def block(store):
 
 
 def _rows(store, sql, params=()):
-    return store.connection.execute(sql, params).fetchall()
+    return raw_connection(store).execute(sql, params).fetchall()
 
 
 def _counts(store):
@@ -61,7 +61,7 @@ def test_participant_codes_are_unique(store):
 def test_session_row_and_status_changes(store, clock):
     pid = store.create_participant("p-01")
     sid = store.create_session(pid, "hrc_obstacle", "toml text", ["individual", "robot_equal"], 42,
-                               input_source="tablet")
+                               input_source="device")
     session = store.get_session(sid)
     assert session["block_order"] == ["individual", "robot_equal"]
     assert session["status"] == "registered" and session["ended_at"] is None
@@ -143,7 +143,7 @@ def test_write_trial_failure_midway_leaves_nothing(store, block):
     with pytest.raises(ConstraintError, match="NOT NULL constraint failed: samples.t"):
         store.write_trial(make_trial_row(block, 1), samples)
     assert (_rows(store, "SELECT * FROM samples"), _rows(store, "SELECT * FROM trials")) == before
-    assert not store.connection.in_transaction
+    assert not store.in_transaction
     tid = store.write_trial(make_trial_row(block, 1), make_samples(100, seed=1))
     assert store.count("samples") == 110 and store.finished_trial_ordinals(block) == {0, 1}
     assert len(store.samples_of(tid)) == 100
@@ -284,3 +284,16 @@ def test_clock_is_injectable(tmp_path):
         pid = store.create_participant("p")
         assert store.get_participant(pid)["created_at"] == "2030-06-01T12:30:00.000Z"
         assert store.now() == "2030-06-01T12:30:00.250Z"
+
+
+def test_input_source_is_one_of_the_stations_and_defaults_by_synthetic(store):
+    pid = store.create_participant("p-01")
+    real = store.create_session(pid, "hrc_obstacle", "t", [], 1)
+    simulated = store.create_session(pid, "hrc_obstacle", "t", [], 1, synthetic=True)
+    assert store.get_session(real)["input_source"] == "browser"
+    assert store.get_session(simulated)["input_source"] == "simulated"
+    for bad in ("mouse", "", "tablet"):
+        with pytest.raises(ConstraintError, match=f"input source {bad!r} is not one of: "
+                                                  "browser, device, simulated"):
+            store.create_session(pid, "hrc_obstacle", "t", [], 1, input_source=bad)
+    assert store.count("sessions") == 2

@@ -20,7 +20,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from station.analysis.metrics import ROBOT_KINDS, spread
+from station.analysis.metrics import spread
+from station.vocabulary import ROBOT_KINDS, BlockKind
 
 HOLDS = "holds"
 FAILS = "does not hold"
@@ -53,13 +54,13 @@ def check_ip(ip_rows: Sequence[Mapping]) -> Check:
         by_kind.setdefault(r["kind"], {})[r["unit"]] = r["ip_bit_per_s"]
     robots = [k for k in ROBOT_KINDS if by_kind.get(k)]
     missing = []
-    if not by_kind.get("individual"):
+    if not by_kind.get(BlockKind.INDIVIDUAL):
         missing.append("individual block with successful trials")
     if not robots:
         missing.append("robot blocks with successful trials")
     if missing:
         return Check("a", claim, UNKNOWN, "", tuple(missing))
-    alone = by_kind["individual"]
+    alone = by_kind[BlockKind.INDIVIDUAL]
     base = spread(alone.values())
     parts, ok = [f"individual {base.mean:.2f} bit/s (n={base.n})"], True
     for kind in robots:
@@ -87,7 +88,7 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
         p[1] += n
     robots = [k for k in ROBOT_KINDS if pooled.get(k, [0, 0])[1] > 0]
     missing = []
-    if pooled.get("individual", [0, 0])[1] == 0:
+    if pooled.get(BlockKind.INDIVIDUAL, [0, 0])[1] == 0:
         missing.append("individual block trials")
     if not robots:
         missing.append("robot block trials")
@@ -100,8 +101,8 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
     def text(kind: str) -> str:
         return f"{kind} {pooled[kind][0]}/{pooled[kind][1]} ({100 * rate(kind):.1f}%)"
 
-    ok = all(rate(k) > rate("individual") for k in robots)
-    parts = [text("individual")] + [text(k) for k in robots]
+    ok = all(rate(k) > rate(BlockKind.INDIVIDUAL) for k in robots)
+    parts = [text(BlockKind.INDIVIDUAL)] + [text(k) for k in robots]
     k_all, n_all = (sum(pooled[k][i] for k in robots) for i in (0, 1))
     parts.append(f"robot blocks pooled {k_all}/{n_all} ({100 * k_all / n_all:.1f}%)")
     absent = [k for k in ROBOT_KINDS if k not in robots]

@@ -16,9 +16,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from station.analysis.metrics import TLX_ABBREV, kind_order
+from station.analysis.metrics import kind_order
 from station.analysis.paths import GRID, DistancePaths
-from station.store.schema import TLX_SCALES
+from station.vocabulary import TLX_ABBREVIATIONS, TLX_SCALES
 
 KIND_LABEL = {"individual": "individual", "robot_follower": "robot follower\n(K_l = 0.75)",
               "robot_equal": "robot equal\n(K_l = 1.0)", "robot_leader": "robot leader\n(K_l = 1.25)",
@@ -126,7 +126,7 @@ def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str
     ax = fig.add_axes((0.07, 0.15, 0.9, 0.6))
     kinds = kind_order(r["kind"] for r in summary)
     measures = (*TLX_SCALES, "weighted", "raw")
-    labels = [TLX_ABBREV[m] for m in TLX_SCALES] + ["total\n(weighted)", "raw TLX\n(mean of 6)"]
+    labels = [TLX_ABBREVIATIONS[m] for m in TLX_SCALES] + ["total\n(weighted)", "raw TLX\n(mean of 6)"]
     if not kinds:
         _empty(ax, "no NASA-TLX forms in the data")
     else:

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from station.analysis import html as h
 from station.analysis.figures import KIND_LABEL
-from station.analysis.metrics import TLX_ABBREV, kind_order
+from station.analysis.metrics import kind_order
 from station.analysis.quality import short_station
 from station.analysis.results import Results
-from station.store.schema import TLX_SCALES
+from station.vocabulary import TLX_ABBREVIATIONS, TLX_SCALES
 
 DEFINITIONS = (
     "Definitions. ID = log2(D/W + 1) [bit] (Shannon); MT [s] = target onset to the start of "
@@ -105,14 +105,14 @@ def _collisions(r, figs, notes, tables) -> list[str]:
 
 def _tlx(r, figs, notes, tables) -> list[str]:
     measures = [*TLX_SCALES, "weighted", "raw"]
-    names = {**{s: f"{TLX_ABBREV[s]} ({s})" for s in TLX_SCALES},
+    names = {**{s: f"{TLX_ABBREVIATIONS[s]} ({s})" for s in TLX_SCALES},
              "weighted": "total (weighted)", "raw": "raw TLX"}
     cell = {(x["kind"], x["measure"]): x for x in r.tlx_summary}
     kinds = kind_order(x["kind"] for x in r.tlx_summary)
     summary = [{"measure": names[m], **{_label(k): _msd(cell[(k, m)]) for k in kinds}}
                for m in measures]
     forms = [{"rater": x["rater"], "block type": _label(x["kind"]),
-              **{TLX_ABBREV[s]: x[s] for s in TLX_SCALES},
+              **{TLX_ABBREVIATIONS[s]: x[s] for s in TLX_SCALES},
               "weights (MD..FR)": "-" if x["w_mental"] is None else
               " ".join(str(x[f"w_{s}"]) for s in TLX_SCALES),
               "raw": x["raw"], "weighted (recomputed)": x["weighted"],

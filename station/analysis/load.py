@@ -33,10 +33,11 @@ import numpy as np
 from station.analysis.errors import ParticipantCodeCollision, ReportError
 from station.errors import StationError
 from station.store.db import Store
-from station.store.errors import translate_sqlite_errors
+from station.vocabulary import Phase
 
 Key = tuple[str, int]
-_CHUNK = 500  # trial ids per samples query (well below SQLite's variable limit)
+#: The phases a path figure draws (the return, without obstacle, is left out).
+_PATH_PHASES = (Phase.REACH, Phase.DWELL)
 
 
 @dataclass
@@ -125,16 +126,9 @@ def read_paths(pooled: Pooled, trials: Iterable[dict]) -> dict[Key, np.ndarray]:
     out: dict[Key, np.ndarray] = {}
     for index, ids in by_source.items():
         src = pooled.sources[index]
-        with open_readonly(src.path) as store, \
-                translate_sqlite_errors("reading samples", str(src.path)):
-            conn = store.connection
-            for i in range(0, len(ids), _CHUNK):
-                chunk = ids[i:i + _CHUNK]
-                marks = ",".join("?" * len(chunk))
-                rows = conn.execute(
-                    f"SELECT trial_id, t, x, y FROM samples WHERE trial_id IN ({marks}) "
-                    "AND phase IN ('reach', 'dwell')", chunk).fetchall()
-                out.update(_split_by_trial(src.station_id, rows))
+        with open_readonly(src.path) as store:
+            rows = store.sample_positions(ids, _PATH_PHASES)
+        out.update(_split_by_trial(src.station_id, rows))
     return out
 
 
@@ -148,42 +142,17 @@ def _split_by_trial(station_id: str, rows: list[tuple]) -> dict[Key, np.ndarray]
     return {(station_id, int(i)): p for i, p in zip(ids, parts)}
 
 
-def _rows(conn, sql: str, params: tuple = ()) -> list[dict]:
-    cur = conn.execute(sql, params)
-    names = [d[0] for d in cur.description]
-    return [dict(zip(names, r)) for r in cur.fetchall()]
-
-
 def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
     """Every row the report uses from one file (one session's rows with ``session_id``)."""
-    one = session_id is not None
-    args = (session_id,) if one else ()
-    by_session = "WHERE session_id = ?" if one else ""
-    with open_readonly(path) as store, translate_sqlite_errors("reading the report data", str(path)):
-        conn = store.connection
-        meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
-        station_id = meta.get("station_id") or f"file:{path.resolve()}"
-        sessions = _rows(conn, f"SELECT * FROM sessions {'WHERE id = ?' if one else ''} "
-                               "ORDER BY id", args)
-        people = _rows(conn, "SELECT id, code, synthetic FROM participants")
-        blocks = _rows(conn, f"SELECT * FROM blocks {by_session} ORDER BY session_id, ordinal",
-                       args)
-        trials = _rows(conn, "SELECT t.*, b.session_id FROM trials t "
-                             "JOIN blocks b ON b.id = t.block_id "
-                             f"{'WHERE b.session_id = ?' if one else ''} "
-                             "ORDER BY b.session_id, b.ordinal, t.ordinal", args)
-        tlx = _rows(conn, f"SELECT * FROM tlx {by_session} ORDER BY id", args)
-        pairs = _rows(conn, f"SELECT * FROM tlx_pairs {by_session} ORDER BY id", args)
-        fits = _rows(conn, f"SELECT * FROM fits {by_session} ORDER BY id", args)
-        interrupted = dict(conn.execute(
-            "SELECT session_id, count(*) FROM events WHERE kind = 'session_interrupted' "
-            "GROUP BY session_id").fetchall())
-    codes = {p["id"]: p["code"] for p in people}
-    synthetic = {p["code"] for p in people if p["synthetic"]}
-    for s in sessions:
-        s["interruptions"] = int(interrupted.get(s["id"], 0))
-    return _DbRows(Source(path, station_id), codes, synthetic, sessions, blocks, trials,
-                   tlx, pairs, fits)
+    with open_readonly(path) as store:
+        rows = store.analysis_rows(session_id)
+    station_id = rows.station_id or f"file:{path.resolve()}"
+    codes = {p["id"]: p["code"] for p in rows.participants}
+    synthetic = {p["code"] for p in rows.participants if p["synthetic"]}
+    for s in rows.sessions:
+        s["interruptions"] = int(rows.interruptions.get(s["id"], 0))
+    return _DbRows(Source(path, station_id), codes, synthetic, rows.sessions, rows.blocks,
+                   rows.trials, rows.tlx, rows.tlx_pairs, rows.fits)
 
 
 def _check_codes(per_db: list[_DbRows]) -> None:

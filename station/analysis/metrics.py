@@ -32,12 +32,14 @@ from itertools import combinations
 
 import numpy as np
 
-from station.store.schema import BLOCK_KINDS, TLX_SCALES
+from station.vocabulary import (
+    BLOCK_KINDS,
+    COUNTED_OUTCOMES,
+    ROBOT_KINDS,
+    TLX_SCALES,
+    TrialOutcome,
+)
 
-ROBOT_KINDS = ("robot_follower", "robot_equal", "robot_leader")
-TLX_ABBREV = {"mental": "MD", "physical": "PD", "temporal": "TD", "performance": "PE",
-              "effort": "EF", "frustration": "FR"}
-COUNTED_OUTCOMES = ("success", "collision", "timeout")
 TLX_TOLERANCE = 1e-6  # stored vs recomputed TLX scores (0..100 scale)
 _ALL_PAIRS = frozenset(frozenset(p) for p in combinations(TLX_SCALES, 2))
 
@@ -69,7 +71,7 @@ def spread(values: Iterable[float]) -> Spread:
 def trial_ip(trial: Mapping) -> float | None:
     """IP = ID / MT [bit/s] of a successful trial with a positive MT, else ``None``."""
     mt = trial.get("movement_time_s")
-    if trial.get("outcome") != "success" or mt is None or not mt > 0:
+    if trial.get("outcome") != TrialOutcome.SUCCESS or mt is None or not mt > 0:
         return None
     return float(trial["index_of_difficulty"]) / float(mt)
 
@@ -109,7 +111,7 @@ def collision_counts(trials: Iterable[Mapping]) -> dict[tuple[str, str], tuple[i
     for t in trials:
         if t["outcome"] in COUNTED_OUTCOMES:
             c = counts.setdefault((t["unit"], t["kind"]), [0, 0])
-            c[0] += t["outcome"] == "collision"
+            c[0] += t["outcome"] == TrialOutcome.COLLISION
             c[1] += 1
     return {k: (v[0], v[1]) for k, v in counts.items()}
 
@@ -135,7 +137,7 @@ def collisions_by_distance(trials: Iterable[Mapping]) -> list[dict]:
         if t["outcome"] in COUNTED_OUTCOMES and t.get("has_obstacle", True):
             o = round(float(t["target_distance_m"]) / 2.0, 6)
             g = groups.setdefault((t["kind"], o), [0, 0])
-            g[0] += t["outcome"] == "collision"
+            g[0] += t["outcome"] == TrialOutcome.COLLISION
             g[1] += 1
     order = {k: i for i, k in enumerate(BLOCK_KINDS)}
     return [{"kind": k, "obstacle_distance_m": o, "collisions": v[0], "trials": v[1]}

@@ -12,8 +12,9 @@ from collections.abc import Sequence
 
 from station.analysis.load import Pooled
 from station.analysis.metrics import kind_order
+from station.vocabulary import BlockStatus, TrialOutcome
 
-COMPLETED = "completed"
+COMPLETED = BlockStatus.COMPLETED
 
 
 def short_station(station_id: str) -> str:
@@ -43,9 +44,8 @@ def session_quality(pooled: Pooled) -> list[dict]:
             "unfinished_blocks": ", ".join(f"{b['kind']} ({b['status']})" for b in blocks
                                            if b["status"] != COMPLETED),
             "trials": len(trials), "trials_planned": sum(b["n_trials_planned"] for b in blocks),
-            "success": outcomes.count("success"), "collision": outcomes.count("collision"),
-            "timeout": outcomes.count("timeout"), "aborted": outcomes.count("aborted"),
-            "success_without_mt": sum(1 for t in trials if t["outcome"] == "success"
+            **{o.value: outcomes.count(o) for o in TrialOutcome},
+            "success_without_mt": sum(1 for t in trials if t["outcome"] == TrialOutcome.SUCCESS
                                       and not (t["movement_time_s"] or 0) > 0),
             "tlx_forms": len(forms),
             "tlx_expected": len(done) * len(s["raters"]) if s["tlx_expected"] else 0,

@@ -19,6 +19,7 @@ from station.analysis.load import Pooled, read_paths
 from station.analysis.paths import DistancePaths, mean_paths
 from station.analysis.quality import fit_rows, missing_notes, session_quality
 from station.model.oa import OAParams
+from station.vocabulary import BlockKind, TrialOutcome
 
 
 @dataclass
@@ -111,6 +112,6 @@ def _session_fits(pooled: Pooled, notes: list[str]) -> dict[tuple, dict]:
 
 
 def _paths(pooled: Pooled, fits: dict[tuple, dict]) -> list[DistancePaths]:
-    chosen = [t for t in pooled.trials if t["kind"] == "individual" and t["outcome"] == "success"
+    chosen = [t for t in pooled.trials if t["kind"] == BlockKind.INDIVIDUAL and t["outcome"] == TrialOutcome.SUCCESS
               and t["has_obstacle"]]
     return mean_paths(chosen, read_paths(pooled, chosen), fits)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from station.analysis import metrics as m
 from station.analysis.load import load_session
+from station.vocabulary import COUNTED_OUTCOMES, TLX_SCALES, TrialOutcome
 
 
 def session_summary(db_path: Path, session_id: int) -> dict:
@@ -35,13 +36,13 @@ def session_summary(db_path: Path, session_id: int) -> dict:
         sp = m.spread(x for x in (m.trial_ip(t) for t in trials) if x is not None)
         ip[o] = {"kind": b["kind"], "ip_bit_per_s": None if sp.n == 0 else sp.mean,
                  "ip_sd_bit_per_s": None if sp.n < 2 else sp.sd, "n_trials": sp.n}
-        counted = [t for t in trials if t["outcome"] in m.COUNTED_OUTCOMES]
-        k = sum(t["outcome"] == "collision" for t in counted)
+        counted = [t for t in trials if t["outcome"] in COUNTED_OUTCOMES]
+        k = sum(t["outcome"] == TrialOutcome.COLLISION for t in counted)
         coll[o] = {"kind": b["kind"], "collisions": k, "trials": len(counted),
                    "text": f"{k}/{len(counted)}"}
         f = tlx.get(o)
         forms[o] = None if f is None else {
-            "kind": b["kind"], "ratings": {sc: f[sc] for sc in m.TLX_SCALES},
+            "kind": b["kind"], "ratings": {sc: f[sc] for sc in TLX_SCALES},
             "raw": f["raw"], "weighted": f["weighted"], "mismatch": f["mismatch"]}
     return {"session_id": s["id"], "unit": s["unit"], "status": s["status"],
             "synthetic": bool(s["synthetic"]), "blocks": blocks, "ip_by_block": ip,

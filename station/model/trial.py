@@ -23,8 +23,13 @@ from dataclasses import dataclass
 
 from station.model.geometry import (TrialGeometry, point_segment_distance,
                                     segment_segment_distance)
+from station.vocabulary import Phase, TrialOutcome
 
-REACH, DWELL, RETURN, DONE = "reach", "dwell", "return", "done"
+# Plain str objects (the member values themselves): the loop compares them with ``is``.
+REACH, DWELL, RETURN, DONE = (Phase.REACH.value, Phase.DWELL.value, Phase.RETURN.value,
+                              Phase.DONE.value)
+SUCCESS, COLLISION, TIMEOUT, ABORTED = (TrialOutcome.SUCCESS.value, TrialOutcome.COLLISION.value,
+                                        TrialOutcome.TIMEOUT.value, TrialOutcome.ABORTED.value)
 RETURN_SETTLE_SPEED_M_PER_S = 0.02
 
 
@@ -70,7 +75,7 @@ class TrialLogic:
 
     def abort(self) -> None:
         """End the trial now with outcome ``aborted`` (operator or disconnect)."""
-        self.outcome = "aborted"
+        self.outcome = ABORTED
         self.phase = DONE
 
     def update(self, x0: float, y0: float, x1: float, y1: float, vx: float, vy: float,
@@ -94,7 +99,7 @@ class TrialLogic:
                     if d < self.min_clearance_m:
                         self.min_clearance_m = d
                     if d <= self.rules.point_radius_m:
-                        self._end_reach("collision")
+                        self._end_reach(COLLISION)
                         return
             if self.onset_s is None and vx * vx + vy * vy >= self.rules.onset_speed_m_per_s ** 2:
                 self.onset_s = t
@@ -107,13 +112,13 @@ class TrialLogic:
                     if self.target_entry_s is None:
                         self.target_entry_s = t
                 elif t >= self.rules.reach_timeout_s:
-                    self._end_reach("timeout")
+                    self._end_reach(TIMEOUT)
             else:
                 if not inside:
                     self.phase = REACH
                 elif t - self.dwell_start_s >= self.rules.dwell_s - 1e-12:
                     self.movement_time_s = self.dwell_start_s
-                    self._end_reach("success")
+                    self._end_reach(SUCCESS)
         elif phase is RETURN:
             sx, sy = x1 - self.g.start_x, y1 - self.g.start_y
             if (sx * sx + sy * sy <= self.rules.start_radius_m ** 2

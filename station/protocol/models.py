@@ -43,20 +43,19 @@ from pydantic import (
 )
 
 from station.protocol._issues import Issue, RuleViolations, format_value
+from station.vocabulary import BLOCK_KINDS, ROBOT_KINDS, BlockKind
 
-BlockKind = Literal["individual", "robot_follower", "robot_equal", "robot_leader", "dyad"]
-"""The five kinds of block (the ``blocks.kind`` column of the database)."""
-
-BLOCK_KINDS: tuple[str, ...] = ("individual", "robot_follower", "robot_equal", "robot_leader", "dyad")
-ROBOT_KINDS: frozenset[str] = frozenset({"robot_follower", "robot_equal", "robot_leader"})
-"""Kinds with a robot partner (they need a fitted OA model and ``leader_coefficient > 0``)."""
+BlockKindName = Literal[BLOCK_KINDS]  # type: ignore[valid-type]
+"""The five kinds of block as the protocol file spells them (the values of
+:class:`station.vocabulary.BlockKind`; a ``Literal`` so that pydantic's strict mode takes
+the plain strings of a TOML file)."""
 
 DEFAULT_LEADER_COEFFICIENTS: dict[str, float] = {
-    "individual": 0.0,
-    "robot_follower": 0.75,
-    "robot_equal": 1.0,
-    "robot_leader": 1.25,
-    "dyad": 0.0,
+    BlockKind.INDIVIDUAL: 0.0,
+    BlockKind.ROBOT_FOLLOWER: 0.75,
+    BlockKind.ROBOT_EQUAL: 1.0,
+    BlockKind.ROBOT_LEADER: 1.25,
+    BlockKind.DYAD: 0.0,
 }
 """``K_l`` used when a block does not set ``leader_coefficient`` (the paper's values)."""
 
@@ -396,7 +395,7 @@ class Block(_Table):
     the reach, so only robot blocks may set it.
     """
 
-    kind: BlockKind = Field(description="individual, robot_follower, robot_equal, robot_leader or dyad.")
+    kind: BlockKindName = Field(description=f"{', '.join(BLOCK_KINDS[:-1])} or {BLOCK_KINDS[-1]}.")
     leader_coefficient: float = Field(
         0.0, ge=0, le=10, description="K_l scaling the robot partner's force [-], 0..10; default by kind."
     )
@@ -498,7 +497,7 @@ class Protocol(_Table):
         robot = [i for i, b in enumerate(self.blocks) if b.has_robot]
         if robot:
             first = self.blocks[0]
-            if first.kind != "individual":
+            if first.kind != BlockKind.INDIVIDUAL:
                 issues.append(Issue(("blocks", 0, "kind"),
                                     "must be 'individual' in a protocol with robot blocks: the robot partner "
                                     f"is fitted from the first block (got {first.kind!r})"))
@@ -522,7 +521,7 @@ class Protocol(_Table):
                                     f"block (the partner is fitted to one participant) "
                                     f"(got {self.participants_per_session})"))
         for i, block in enumerate(self.blocks):
-            if block.kind == "dyad" and self.participants_per_session != 2:
+            if block.kind == BlockKind.DYAD and self.participants_per_session != 2:
                 issues.append(Issue(("participants_per_session",),
                                     f"must be 2 because blocks[{i}] is a dyad block "
                                     f"(got {self.participants_per_session})"))

@@ -33,6 +33,7 @@ import numpy as np
 
 from station.errors import ProtocolError
 from station.protocol.models import Block, Protocol, Task
+from station.vocabulary import BlockKind
 
 Point = tuple[float, float]
 
@@ -244,7 +245,7 @@ def session_blocks(protocol: Protocol, order: Sequence[str]) -> list[ScheduledBl
         return specs
     out: list[ScheduledBlock] = []
     for sb in specs:
-        for slot in ((0, 1) if sb.kind == "individual" else (None,)):
+        for slot in ((0, 1) if sb.kind == BlockKind.INDIVIDUAL else (None,)):
             out.append(ScheduledBlock(ordinal=len(out), protocol_index=sb.protocol_index,
                                       block=sb.block, slot=slot))
     return out

@@ -43,8 +43,8 @@ from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
                                    plan_block_trials, session_blocks)
 from station import tlx as tlx_scoring
 from station.store.clock import iso_utc
-
-ROBOT_KINDS = ("robot_follower", "robot_equal", "robot_leader")
+from station.store.db import default_input_source
+from station.vocabulary import ROBOT_KINDS  # noqa: F401 (also imported from here by session/live.py)
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ class SessionEngine:
     # -- construction -------------------------------------------------------------------
     @classmethod
     def create(cls, store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
-               input_source: str = "mouse", synthetic: bool = False,
+               input_source: str | None = None, synthetic: bool = False,
                second_participant_code: str | None = None) -> "SessionEngine":
         """Register the participant(s) and a session with a counterbalanced block order.
 
@@ -86,6 +86,8 @@ class SessionEngine:
         form per block and rater is not wired); a one-participant protocol refuses it.
         """
         protocol = loaded.protocol
+        if input_source is None:
+            input_source = default_input_source(synthetic)
         n = protocol.participants_per_session
         if n == 2 and second_participant_code is None:
             raise SessionError(f"protocol {loaded.name!r} is for two participants: give the "
@@ -430,9 +432,7 @@ class SessionEngine:
         self._require("interrupted")
         finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))
                     for b in self.blocks()}
-        agreed = self.store.connection.execute(
-            "SELECT COUNT(DISTINCT participant_id) FROM consents WHERE session_id = ? "
-            "AND agreed = 1", (self.session_id,)).fetchone()[0] == len(self.participant_ids)
+        agreed = self.store.agreed_participant_ids(self.session_id) >= set(self.participant_ids)
         with self.store.atomic():
             self.store.log_event(self.session_id, "session_resumed",
                                  {"finished_trials_per_block": finished})

@@ -21,6 +21,7 @@ the trials an uninterrupted run would have.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -32,6 +33,7 @@ from station.model.participant import SimulatedParticipant, draw_population
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
+from station.vocabulary import ENDED_SESSION_STATUSES, BlockStatus, InputSource, SessionStatus
 
 
 def participant_code(seed: int, k: int) -> str:
@@ -65,17 +67,17 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
                                "second one's traits are needed")
         people[engine.second_participant_id] = second_traits
     status = engine.status
-    if status == "registered":
+    if status == SessionStatus.REGISTERED:
         engine.consent(traits.consents,
                        None if second_traits is None else second_traits.consents)
-        if engine.status == "declined":
+        if engine.status == SessionStatus.DECLINED:
             return
     pair_rng = np.random.default_rng([engine.seed, 15])
     while True:
         status = engine.status
-        if status in ("completed", "declined", "aborted"):
+        if status in ENDED_SESSION_STATUSES:
             return
-        if status == "break" and engine.tlx_missing() is not None:
+        if status == SessionStatus.BREAK and engine.tlx_missing() is not None:
             block = engine.tlx_missing()
             sp = SimulatedParticipant(traits, seed=engine.seed * 7 + block["ordinal"])
             trials = engine.store.trials_of(block["id"])
@@ -211,7 +213,7 @@ def simulate_command(args) -> int:
             people = draw_population(max(k + len(codes) - 1 for k, codes in todo), seed)
             for k, codes in todo:
                 e = SessionEngine.create(store, loaded, codes[0], session_seed(seed, k),
-                                         input_source="simulated", synthetic=True,
+                                         input_source=InputSource.SIMULATED, synthetic=True,
                                          second_participant_code=codes[1] if len(codes) > 1
                                          else None)
                 run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),
@@ -226,11 +228,11 @@ def simulate_command(args) -> int:
 def _resume_all(store) -> list:
     """Mark every unfinished simulated session interrupted and resume it."""
     out = []
-    for r in store.unfinished_sessions() + [s for s in _registered(store)]:
+    for r in store.unfinished_sessions() + store.sessions_with_status(SessionStatus.REGISTERED):
         if not r["synthetic"]:
             continue
         e = SessionEngine.load(store, r["id"])
-        if e.status != "interrupted":
+        if e.status != SessionStatus.INTERRUPTED:
             e.mark_interrupted("the process ended before the session finished")
         finished = e.resume()
         codes = [store.get_participant(pid)["code"] for pid in e.participant_ids]
@@ -241,14 +243,9 @@ def _resume_all(store) -> list:
     return out
 
 
-def _registered(store) -> list:
-    return [dict(zip(("id", "synthetic"), row)) for row in store.connection.execute(
-        "SELECT id, synthetic FROM sessions WHERE status = 'registered' ORDER BY id")]
-
-
 def _pending(engine) -> int:
     return sum(len(engine.pending_trials(b)) for b in engine.blocks()
-               if b["status"] != "completed")
+               if b["status"] != BlockStatus.COMPLETED)
 
 
 class _Counter:
@@ -275,10 +272,7 @@ def _progress(total: int, quiet: bool) -> _Counter:
 
 
 def _summary(store) -> None:
-    rows = store.connection.execute(
-        "SELECT s.id, p.code || COALESCE(' + ' || q.code, ''), s.status, s.block_order, "
-        "(SELECT COUNT(*) FROM trials t JOIN blocks b ON t.block_id = b.id WHERE b.session_id = s.id) "
-        "FROM sessions s JOIN participants p ON p.id = s.participant_id "
-        "LEFT JOIN participants q ON q.id = s.second_participant_id ORDER BY s.id").fetchall()
-    for sid, code, status, order, n in rows:
-        print(f"session {sid} {code}: {status}, {n} trials, blocks {order}")
+    for s in store.session_overview():
+        order = json.dumps(s["block_order"], separators=(",", ":"))  # as stored
+        print(f"session {s['id']} {s['codes']}: {s['status']}, {s['n_trials']} trials, "
+              f"blocks {order}")

@@ -11,7 +11,13 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import NamedTuple
 
-from station.store.schema import BLOCK_KINDS, SESSION_STATUSES, TLX_SCALES, TRIAL_OUTCOMES
+from station.vocabulary import (
+    BLOCK_KINDS,
+    SESSION_STATUSES,
+    TLX_SCALES,
+    TRIAL_OUTCOMES,
+    InputSource,
+)
 
 
 class Column(NamedTuple):
@@ -83,8 +89,8 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("block_order", _T, "JSON", "JSON list of the block kinds in presentation order"),
         ("seed", _I, "-", "random seed of the session (trial shuffling, simulation)"),
         ("status", _T, "", "session state: " + ", ".join(SESSION_STATUSES)),
-        ("input_source", _T, "", "where the participant's input came from (e.g. mouse, "
-         "tablet, simulated)"),
+        ("input_source", _T, "", "who moved the participant's handle: "
+         + "; ".join(f"{s.value} ({s.description})" for s in InputSource)),
         ("synthetic", _I, "0/1", "1 if the session was run by a simulated participant"),
         ("started_at", _T, TIME, "when the session was registered"),
         ("ended_at", _T, TIME, "when the session ended (completed, declined or aborted); null while open"),

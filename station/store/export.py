@@ -9,12 +9,11 @@ so a multi-million-row ``samples`` table never sits in memory.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import os
 import sqlite3
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 from station.errors import StoreError
@@ -51,9 +50,9 @@ def export_database(
     counts: dict[str, int] = {}
     with Store.open(db_path, create=False, readonly=True) as store:
         out = _prepare_out_dir(Path(out_dir))
-        conn = store.connection
         try:
-            with translate_sqlite_errors("exporting", str(db_path)), _read_snapshot(conn):
+            with translate_sqlite_errors("exporting", str(db_path)), \
+                    store._read_snapshot("exporting") as conn:  # noqa: SLF001 (same room)
                 anonymizer = Anonymizer.from_connection(conn) if anonymize else None
                 for table in TABLES:
                     # the columns this file has (a file of an older schema lacks later ones)
@@ -81,17 +80,6 @@ def _prepare_out_dir(out: Path) -> Path:
     if not os.access(out, os.W_OK):
         raise StoreError(f"the export directory {out} is not writable")
     return out
-
-
-@contextlib.contextmanager
-def _read_snapshot(conn: sqlite3.Connection) -> Iterator[None]:
-    """Hold one read transaction: every SELECT inside sees the same committed state."""
-    conn.execute("BEGIN")
-    try:
-        conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # starts the snapshot
-        yield
-    finally:
-        conn.execute("COMMIT")
 
 
 def _export_table(

@@ -16,28 +16,28 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from station.vocabulary import (
+    BLOCK_KINDS,
+    BLOCK_STATUSES,
+    INPUT_SOURCES,
+    SAMPLE_COLUMNS,
+    SAMPLE_PHASES,
+    SESSION_STATUSES,
+    TLX_SCALES,
+    TRIAL_OUTCOMES,
+    UNFINISHED_SESSION_STATUSES,
+)
+
 #: ``PRAGMA application_id`` of a station database (ASCII "STN1").
 APPLICATION_ID = 0x53544E31
 
-SESSION_STATUSES = (
-    "registered", "consented", "running", "paused", "break", "fitting",
-    "completed", "declined", "aborted", "interrupted",
-)
-#: Session statuses a session can be resumed from (see ``Store.unfinished_sessions``).
-UNFINISHED_SESSION_STATUSES = (
-    "consented", "running", "paused", "break", "fitting", "interrupted",
-)
-BLOCK_KINDS = ("individual", "robot_follower", "robot_equal", "robot_leader", "dyad")
-BLOCK_STATUSES = ("pending", "running", "paused", "completed", "aborted")
-TRIAL_OUTCOMES = ("success", "collision", "timeout", "aborted")
-SAMPLE_PHASES = ("reach", "dwell", "return")
-TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
-
-#: Column order of a sample tuple given to ``Store.write_trial`` (``trial_id`` is added).
-SAMPLE_COLUMNS = (
-    "t", "phase", "x", "y", "vx", "vy", "fhx", "fhy", "frx", "fry",
-    "ref_x", "ref_y", "fh2x", "fh2y",
-)
+# The vocabularies the DDL enforces come from the one vocabulary of the station; they are
+# re-exported here for the readers of the schema.
+__all__ = [
+    "APPLICATION_ID", "BLOCK_KINDS", "BLOCK_STATUSES", "INPUT_SOURCES", "MIGRATIONS",
+    "Migration", "SAMPLE_COLUMNS", "SAMPLE_PHASES", "SCHEMA_VERSION", "SESSION_STATUSES",
+    "TABLES", "TLX_SCALES", "TRIAL_OUTCOMES", "UNFINISHED_SESSION_STATUSES",
+]
 
 
 def _one_of(column: str, values: tuple[str, ...]) -> str:
@@ -240,10 +240,39 @@ SCHEMA_V2 = """
 ALTER TABLE blocks ADD COLUMN participant_id INTEGER REFERENCES participants(id);
 """
 
+#: Version 3: the input source is one of the station's (browser, device, simulated). Early
+#: stores defaulted it to ``"mouse"``, written only by callers that did not name a source:
+#: the station's own paths always name one (the controller its source, ``station simulate``
+#: ``simulated``), so a stored ``"mouse"`` is a synthetic session (tests, benchmarks:
+#: ``simulated``) or otherwise a session driven from the browser (``browser``).
+#: Triggers, not a CHECK: SQLite adds a CHECK to an existing column only by rebuilding the
+#: table (and ``sessions`` has six child tables), while ``CREATE TRIGGER ... RAISE(ABORT)``
+#: is a plain, documented schema change that guards every later insert and update the same
+#: way in new and in migrated files. The values are spelt out (a migration is history; a
+#: test keeps them equal to ``INPUT_SOURCES``). Values other than ``"mouse"`` that an old
+#: file may hold are kept as they are: their meaning is unknown.
+SCHEMA_V3 = """
+UPDATE sessions SET input_source = CASE WHEN synthetic = 1 THEN 'simulated' ELSE 'browser' END
+    WHERE input_source = 'mouse';
+CREATE TRIGGER sessions_input_source_insert BEFORE INSERT ON sessions
+WHEN NOT (NEW.input_source = 'browser' OR NEW.input_source = 'device'
+          OR NEW.input_source = 'simulated')
+BEGIN
+    SELECT RAISE(ABORT, 'sessions.input_source must be one of: browser, device, simulated');
+END;
+CREATE TRIGGER sessions_input_source_update BEFORE UPDATE OF input_source ON sessions
+WHEN NOT (NEW.input_source = 'browser' OR NEW.input_source = 'device'
+          OR NEW.input_source = 'simulated')
+BEGIN
+    SELECT RAISE(ABORT, 'sessions.input_source must be one of: browser, device, simulated');
+END;
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
     Migration(2, "block_participant", SCHEMA_V2),
+    Migration(3, "input_source_vocabulary", SCHEMA_V3),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).

@@ -123,3 +123,10 @@ def populate(
         ids["participants"].append(pid)
         ids["sessions"].append(sid)
     return ids
+
+
+def raw_connection(store: Store):
+    """The store's SQLite connection, for tests that check what the SQL layer itself does
+    (pragmas, CHECK constraints, triggers, a full disk). The station's rooms never use it:
+    they ask the store by its methods."""
+    return store._conn  # noqa: SLF001 (tests of the store's own SQL)
