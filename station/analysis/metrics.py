@@ -35,7 +35,6 @@ import numpy as np
 from station.vocabulary import (
     BLOCK_KINDS,
     COUNTED_OUTCOMES,
-    ROBOT_KINDS,
     TLX_SCALES,
     TrialOutcome,
 )

@@ -44,7 +44,13 @@ from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
 from station import tlx as tlx_scoring
 from station.store.clock import iso_utc
 from station.store.db import default_input_source
-from station.vocabulary import ROBOT_KINDS  # noqa: F401 (also imported from here by session/live.py)
+from station.vocabulary import (  # ROBOT_KINDS: session/live.py imports it from here too
+    ROBOT_KINDS,
+    BlockKind,
+    BlockStatus,
+    SessionStatus,
+    TrialOutcome,
+)
 
 
 @dataclass(frozen=True)
@@ -159,10 +165,10 @@ class SessionEngine:
 
     def current_block(self) -> dict | None:
         """The first block that is not completed (None when all are)."""
-        return next((b for b in self.blocks() if b["status"] != "completed"), None)
+        return next((b for b in self.blocks() if b["status"] != BlockStatus.COMPLETED), None)
 
     def last_completed_block(self) -> dict | None:
-        done = [b for b in self.blocks() if b["status"] == "completed"]
+        done = [b for b in self.blocks() if b["status"] == BlockStatus.COMPLETED]
         return done[-1] if done else None
 
     def trial_queue(self, block: dict) -> list[PlannedTrial]:
@@ -175,7 +181,7 @@ class SessionEngine:
         k = 0
         while k < len(queue):
             t = stored.get(queue[k].ordinal)
-            if t is not None and t["outcome"] == "aborted":
+            if t is not None and t["outcome"] == TrialOutcome.ABORTED:
                 q = queue[k]
                 queue.append(PlannedTrial(q.block_id, q.block_ordinal, len(queue), q.condition,
                                           q.obstacles, repeat_of_ordinal=q.ordinal))
@@ -207,7 +213,7 @@ class SessionEngine:
                 and not self.store.tlx_pairs_of(self.session_id))
 
     # -- transitions --------------------------------------------------------------------
-    def _set_status(self, status: str, *, ended: bool = False, **detail) -> None:
+    def _set_status(self, status: SessionStatus, *, ended: bool = False, **detail) -> None:
         with self.store.atomic():
             self.store.set_session_status(self.session_id, status, ended=ended)
             self.store.log_event(self.session_id, f"session_{status}", detail)
@@ -222,7 +228,7 @@ class SessionEngine:
         """Record the answer(s) to the consent form: the participant's, and in a dyad session
         the second participant's (``second_agreed``, required there). Anyone declining ends
         the session."""
-        self._require("registered")
+        self._require(SessionStatus.REGISTERED)
         if (second_agreed is None) != (self.second_participant_id is None):
             raise SessionError("this session has two participants: both answers are needed"
                                if second_agreed is None else
@@ -236,16 +242,17 @@ class SessionEngine:
             for pid, answer in answers:
                 self.store.record_consent(self.session_id, pid, c.version, c.text, answer)
             if agreed:
-                self._set_status("consented", consent_version=c.version)
+                self._set_status(SessionStatus.CONSENTED, consent_version=c.version)
             else:
                 for b in self.blocks():
-                    self.store.set_block_status(b["id"], "aborted")
-                self._set_status("declined", ended=True, consent_version=c.version)
+                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
+                self._set_status(SessionStatus.DECLINED, ended=True, consent_version=c.version)
 
     def start_block(self) -> dict:
         """Start (or continue) the current block."""
-        status = self._require("consented", "break", "running", "interrupted", "paused")
-        if status == "break" and self.tlx_missing() is not None:
+        status = self._require(SessionStatus.CONSENTED, SessionStatus.BREAK, SessionStatus.RUNNING,
+                               SessionStatus.INTERRUPTED, SessionStatus.PAUSED)
+        if status == SessionStatus.BREAK and self.tlx_missing() is not None:
             raise SessionError("the NASA-TLX of the last block is not submitted yet")
         if self.needs_fit():
             raise SessionError("the robot blocks need an accepted fit of the individual block")
@@ -253,12 +260,13 @@ class SessionEngine:
         if block is None:
             raise SessionError("all blocks are completed")
         with self.store.atomic():
-            self.store.set_block_status(block["id"], "running")
+            self.store.set_block_status(block["id"], BlockStatus.RUNNING)
             if self.store.latest_fit(self.session_id, accepted_only=True) and \
                     block["kind"] in ROBOT_KINDS and block["fit_id"] is None:
                 self.store.set_block_fit(block["id"], self.store.latest_fit(
                     self.session_id, accepted_only=True)["id"])
-            self._set_status("running", block_ordinal=block["ordinal"], kind=block["kind"])
+            self._set_status(SessionStatus.RUNNING, block_ordinal=block["ordinal"],
+                             kind=block["kind"])
         return self.store.get_block(block["id"])
 
     def trial_setup(self, planned: PlannedTrial) -> TrialSetup:
@@ -318,18 +326,18 @@ class SessionEngine:
 
     def finish_block(self) -> None:
         """The current block has no pending trials left: go to the break."""
-        self._require("running")
+        self._require(SessionStatus.RUNNING)
         block = self.current_block()
         if self.pending_trials(block):
             raise SessionError(f"block {block['ordinal']} still has trials to run")
         with self.store.atomic():
-            self.store.set_block_status(block["id"], "completed")
+            self.store.set_block_status(block["id"], BlockStatus.COMPLETED)
             self.store.log_event(self.session_id, "block_completed",
                                  {"block_ordinal": block["ordinal"], "kind": block["kind"]})
             if self.current_block() is None and self.tlx_missing() is None:
-                self._set_status("completed", ended=True)
+                self._set_status(SessionStatus.COMPLETED, ended=True)
             else:
-                self._set_status("break", after_block=block["ordinal"],
+                self._set_status(SessionStatus.BREAK, after_block=block["ordinal"],
                                  break_s=self.protocol.break_.duration_s)
 
     def submit_tlx(self, ratings: dict, pair_choices: list | None = None) -> dict:
@@ -340,7 +348,7 @@ class SessionEngine:
         scores. Raises TlxError/SessionError for bad or unexpected input; nothing is stored
         then.
         """
-        self._require("break")
+        self._require(SessionStatus.BREAK)
         block = self.tlx_missing()
         if block is None:
             raise SessionError("no NASA-TLX is due")
@@ -368,16 +376,16 @@ class SessionEngine:
                                  {"block_ordinal": block["ordinal"], "raw": result.raw_score,
                                   "weighted": result.weighted_score})
             if self.current_block() is None:
-                self._set_status("completed", ended=True)
+                self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
 
     def fit(self) -> tuple[int, FitResult]:
         """Fit the OA model to the individual block's successful trials; store it (undecided)."""
-        block = next((b for b in self.blocks() if b["kind"] == "individual"
-                      and b["status"] == "completed"), None)
+        block = next((b for b in self.blocks() if b["kind"] == BlockKind.INDIVIDUAL
+                      and b["status"] == BlockStatus.COMPLETED), None)
         if block is None:
             raise SessionError("the individual block is not completed")
-        self._set_status("fitting", source_block_ordinal=block["ordinal"])
+        self._set_status(SessionStatus.FITTING, source_block_ordinal=block["ordinal"])
         trials = observed_trials(self.store, block["id"])
         f = self.protocol.fit
         if len(trials) < f.min_successful_trials:
@@ -401,27 +409,27 @@ class SessionEngine:
         """The operator's decision on a fit; accepting it lets the robot blocks start."""
         with self.store.atomic():
             self.store.set_fit_accepted(fit_id, accepted)
-            self._set_status("break" if accepted else "fitting", fit_id=fit_id,
-                             accepted=accepted)
+            self._set_status(SessionStatus.BREAK if accepted else SessionStatus.FITTING,
+                             fit_id=fit_id, accepted=accepted)
 
     def pause(self, reason: str = "operator") -> None:
-        self._require("running")
-        self._set_status("paused", reason=reason)
+        self._require(SessionStatus.RUNNING)
+        self._set_status(SessionStatus.PAUSED, reason=reason)
 
     def unpause(self) -> None:
-        self._require("paused")
-        self._set_status("running")
+        self._require(SessionStatus.PAUSED)
+        self._set_status(SessionStatus.RUNNING)
 
     def abort(self, reason: str = "operator") -> None:
         with self.store.atomic():
             for b in self.blocks():
-                if b["status"] in ("pending", "running", "paused"):
-                    self.store.set_block_status(b["id"], "aborted")
-            self._set_status("aborted", ended=True, reason=reason)
+                if b["status"] in (BlockStatus.PENDING, BlockStatus.RUNNING, BlockStatus.PAUSED):
+                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
+            self._set_status(SessionStatus.ABORTED, ended=True, reason=reason)
 
     def mark_interrupted(self, reason: str) -> None:
         """Record that the session stopped unexpectedly (found unfinished at start-up)."""
-        self._set_status("interrupted", reason=reason, was=self.status)
+        self._set_status(SessionStatus.INTERRUPTED, reason=reason, was=self.status)
 
     def resume(self) -> dict:
         """Continue an interrupted session where it stopped; returns finished trials per block.
@@ -429,7 +437,7 @@ class SessionEngine:
         The state is derived from the database: no consent yet -> registered; no block
         finished -> consented; otherwise break (the TLX, fit or next block follow from there).
         """
-        self._require("interrupted")
+        self._require(SessionStatus.INTERRUPTED)
         finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))
                     for b in self.blocks()}
         agreed = self.store.agreed_participant_ids(self.session_id) >= set(self.participant_ids)
@@ -437,13 +445,13 @@ class SessionEngine:
             self.store.log_event(self.session_id, "session_resumed",
                                  {"finished_trials_per_block": finished})
             if not agreed:
-                self._set_status("registered")
+                self._set_status(SessionStatus.REGISTERED)
             elif self.current_block() is None and self.tlx_missing() is None:
-                self._set_status("completed", ended=True)
+                self._set_status(SessionStatus.COMPLETED, ended=True)
             elif self.last_completed_block() is None:
-                self._set_status("consented")
+                self._set_status(SessionStatus.CONSENTED)
             else:
-                self._set_status("break")
+                self._set_status(SessionStatus.BREAK)
         return finished
 
 
@@ -460,7 +468,7 @@ def observed_trials(store, block_id: int) -> list[ObservedTrial]:
     """The block's successful trials as fit input (reach and dwell samples)."""
     out = []
     for t in store.trials_of(block_id):
-        if t["outcome"] != "success" or t["onset_s"] is None:
+        if t["outcome"] != TrialOutcome.SUCCESS or t["onset_s"] is None:
             continue
         rows = [s for s in store.samples_of(t["id"]) if s[1] != "return"]
         arr = np.array([(s[0], s[2], s[3]) for s in rows])
