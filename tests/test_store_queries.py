@@ -140,3 +140,79 @@ def test_sessions_with_status_and_backup_to(tmp_path):
     copy = store.backup_to(tmp_path / "copy.db")
     again = Store.open(copy, readonly=True)
     assert again.count("participants") == 1 and again.get_session(sid)["protocol_name"] == "demo"
+
+
+def test_sessions_with_status_names_only_known_statuses_and_gives_synthetic(store):
+    sid = _session(store, "sim", ORDERS[0], "registered", synthetic=True)
+    assert [(r["id"], r["synthetic"], r["input_source"]) for r in
+            store.sessions_with_status("registered")] == [(sid, 1, "simulated")]
+    with pytest.raises(StoreError, match="session status 'finished' is not one of"):
+        store.sessions_with_status("finished")
+
+
+def test_session_overview_counts_stored_trials_and_names_both_participants(store):
+    ids = populate(store, n_sessions=2, trials_per_block=2, samples_per_trial=10)
+    a, b = store.create_participant("A"), store.create_participant("B")
+    dyad = store.create_session(a, "dyad_obstacle", "t", ["dyad"], 3, second_participant_id=b)
+    rows = store.session_overview()
+    assert [r["id"] for r in rows] == [*ids["sessions"], dyad]
+    assert [r["n_trials"] for r in rows] == [8, 8, 0]
+    assert rows[-1]["codes"] == "A + B" and rows[0]["codes"] == "synthetic-0-000"
+    assert rows[0]["status"] == "completed" and rows[0]["block_order"] == ORDERS[0]
+
+
+def test_agreed_participant_ids(store):
+    a, b = store.create_participant("A"), store.create_participant("B")
+    sid = store.create_session(a, "dyad_obstacle", "t", ["dyad"], 3, second_participant_id=b)
+    assert store.agreed_participant_ids(sid) == set()
+    store.record_consent(sid, a, "1", "text", True)
+    store.record_consent(sid, b, "1", "text", False)
+    assert store.agreed_participant_ids(sid) == {a}
+    store.record_consent(sid, b, "1", "text", True)
+    assert store.agreed_participant_ids(sid) == {a, b}
+
+
+def test_sample_positions_of_chosen_trials_and_phases(store):
+    ids = populate(store, n_sessions=1, trials_per_block=2, samples_per_trial=50)
+    chosen = ids["trials"][:3]
+    rows = store.sample_positions(chosen, ("reach", "dwell"))
+    expected = [(tid, s[0], s[2], s[3]) for tid in chosen for s in store.samples_of(tid)
+                if s[1] in ("reach", "dwell")]
+    assert sorted(rows) == sorted(expected) and len(rows) == 3 * 30
+    assert store.sample_positions([], ("reach",)) == []
+    with pytest.raises(StoreError, match="sample phase 'hold' is not one of"):
+        store.sample_positions(chosen, ("hold",))
+
+
+def test_sample_positions_reads_more_trials_than_one_query_binds(store):
+    block = populate(store, n_sessions=1, trials_per_block=1)["blocks"][0]
+    tids = [store.write_trial(make_trial_row(block, k), make_samples(4, seed=k))
+            for k in range(1, 1201)]  # > 2 chunks of 500 ids
+    rows = store.sample_positions(tids, ("reach", "dwell", "return"))
+    assert len(rows) == 4 * 1200 and {r[0] for r in rows} == set(tids)
+
+
+def test_analysis_rows_of_all_sessions_or_one(store):
+    ids = populate(store, n_sessions=2, trials_per_block=2, samples_per_trial=10)
+    store.log_event(ids["sessions"][1], "session_interrupted", {"reason": "test"})
+    rows = store.analysis_rows()
+    assert rows.station_id == store.station_id
+    assert [s["id"] for s in rows.sessions] == ids["sessions"]
+    assert len(rows.blocks) == 8 and len(rows.trials) == 16 and len(rows.fits) == 2
+    assert len(rows.tlx) == 8 and len(rows.tlx_pairs) == 4 and len(rows.participants) == 2
+    assert all("session_id" in t for t in rows.trials)
+    assert rows.interruptions == {ids["sessions"][1]: 1}
+    one = store.analysis_rows(ids["sessions"][1])
+    assert [s["id"] for s in one.sessions] == [ids["sessions"][1]]
+    assert {t["session_id"] for t in one.trials} == {ids["sessions"][1]} and len(one.trials) == 8
+    assert {b["session_id"] for b in one.blocks} == {ids["sessions"][1]}
+    assert store.analysis_rows(404).sessions == []
+
+
+def test_checkpoint_empties_the_write_ahead_log(store):
+    populate(store, n_sessions=1, trials_per_block=2, samples_per_trial=200)
+    wal = store.path.with_name(store.path.name + "-wal")
+    assert wal.stat().st_size > 0
+    store.checkpoint()
+    assert wal.stat().st_size == 0
+    assert store.count("samples") == 8 * 200
