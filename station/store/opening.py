@@ -52,8 +52,9 @@ def connect(
                         f"{path} has schema {version} < {SCHEMA_VERSION} and needs an upgrade; "
                         "open it once without read-only to migrate it"
                     )
-                # else read-only: an older station schema is read as it is (every later
-                # migration only adds columns, and readers take the columns the file has)
+                # else read-only: an older station schema is read as it is (later migrations
+                # add columns, which readers take as the file has them, and guards; 3 also
+                # rewrites a stored input_source "mouse", which a read-only reader sees as is)
     except BaseException:
         conn.close()
         if not exists and path.exists() and path.stat().st_size == 0:
