@@ -10,15 +10,15 @@ import pytest
 from station.cli import main
 from station.errors import ProtocolError
 from station.protocol import list_builtin, load_protocol
-from station.protocol.load import PACKAGE_PROTOCOLS_DIR, REPO_PROTOCOLS_DIR, builtin_dir
+from station.protocol.load import PACKAGE_PROTOCOLS_DIR, builtin_dir
 
 REPO = Path(__file__).resolve().parents[1]
 BUILTINS = ("demo", "dyad_obstacle", "hrc_obstacle")
 
 
-def test_builtin_names_are_listed_from_the_repository() -> None:
+def test_builtin_names_are_listed_from_the_package_folder() -> None:
     assert list_builtin() == list(BUILTINS)
-    assert builtin_dir() == REPO / "protocols" == REPO_PROTOCOLS_DIR
+    assert builtin_dir() == PACKAGE_PROTOCOLS_DIR
 
 
 def test_the_top_level_protocols_folder_is_the_package_folder() -> None:
@@ -138,12 +138,8 @@ def test_cli_list(capsys: pytest.CaptureFixture[str]) -> None:
     assert [line.split(":")[0] for line in lines] == list(BUILTINS)
 
 
-def test_installed_package_falls_back_to_its_copies(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    import station.protocol.load as load_module
-
-    monkeypatch.setattr(load_module, "REPO_PROTOCOLS_DIR", tmp_path / "not-a-checkout" / "protocols")
-    assert builtin_dir() == PACKAGE_PROTOCOLS_DIR
-    assert list_builtin() == list(BUILTINS)
+def test_a_builtin_loads_from_the_package_folder() -> None:
     loaded = load_protocol("hrc_obstacle")
     assert loaded.path.parent == PACKAGE_PROTOCOLS_DIR
     assert loaded.sha256 == hashlib.sha256((REPO / "protocols" / "hrc_obstacle.toml").read_bytes()).hexdigest()
+

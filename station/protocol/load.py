@@ -1,15 +1,9 @@
 """Read a protocol TOML file (or a built-in protocol by name) into a validated model.
 
-Built-in protocols are the files ``protocols/<name>.toml`` at the top of the repository;
-``protocols/`` is their single source. They are looked up in two places, first match wins:
-
-1. ``<repository>/protocols/`` (``parents[2]`` of this file, used when that directory sits
-   beside a ``pyproject.toml``), so a source checkout or an editable install reads the
-   files you edit;
-2. ``station/protocol/builtin/``, byte-identical copies shipped inside the package for a
-   regular (wheel) install. ``tests/test_protocol_load.py`` fails when the copies drift.
-
-Because the copies are byte-identical, a protocol's ``sha256`` is the same either way.
+The built-in protocols are the files ``station/protocol/builtin/<name>.toml`` inside the
+package; that folder is their one source (the top-level ``protocols/`` of a checkout is a
+symlink to it, and a wheel carries it as package data). A name is looked up there; a path
+(``protocols/demo.toml`` or any other file) is read as given.
 """
 
 from __future__ import annotations
@@ -29,10 +23,8 @@ from station.protocol._issues import ProtocolValidationError, issues_from_valida
 from station.protocol.models import Protocol
 
 _HERE = Path(__file__).resolve().parent
-REPO_PROTOCOLS_DIR = _HERE.parents[1] / "protocols"
-"""``protocols/`` of the source checkout (used only when it exists beside ``pyproject.toml``)."""
 PACKAGE_PROTOCOLS_DIR = _HERE / "builtin"
-"""Copies of the built-in protocols shipped inside the package."""
+"""The built-in protocols (the one copy; ``protocols/`` of a checkout links here)."""
 
 
 @dataclass(frozen=True)
@@ -57,8 +49,6 @@ class LoadedProtocol:
 
 def builtin_dir() -> Path:
     """The directory built-in protocols are read from (see the module docstring)."""
-    if REPO_PROTOCOLS_DIR.is_dir() and (REPO_PROTOCOLS_DIR.parent / "pyproject.toml").is_file():
-        return REPO_PROTOCOLS_DIR
     return PACKAGE_PROTOCOLS_DIR
 
 
@@ -161,7 +151,6 @@ def load_protocol(name_or_path: str | os.PathLike[str]) -> LoadedProtocol:
 __all__ = [
     "LoadedProtocol",
     "PACKAGE_PROTOCOLS_DIR",
-    "REPO_PROTOCOLS_DIR",
     "builtin_dir",
     "list_builtin",
     "load_protocol",

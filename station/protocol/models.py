@@ -5,7 +5,7 @@ A protocol is one TOML file (see ``protocols/*.toml``). Every table is a model w
 strict types (``"5"`` is not a number, ``1`` is not ``true``; integers are accepted where
 a float is expected). Physical quantities carry their SI unit in the key name
 (``_m``, ``_s``, ``_kg``, ``_hz``, ...). Every default below is the value the paper uses or,
-where the paper gives none, the value our prototype showed to work (DESIGN.md section 3).
+where the paper gives none, the value our prototype showed to work.
 
 Rules that involve several keys (geometry of the obstacle against the start and the target,
 the order of blocks, who can fit the robot partner) are checked by model validators and

@@ -1,7 +1,7 @@
 """The data dictionary: type, unit and meaning of every column of every table.
 
-The exporters write it next to the data (``data_dictionary.csv`` and ``.md``) and the README
-embeds :func:`render_markdown`. A test checks that it matches the schema column for column.
+The exporters write it next to the data (``data_dictionary.csv`` and ``.md``) and
+``docs/data_dictionary.md`` is generated from :func:`render_markdown` (``python -m station.docs``). A test checks that it matches the schema column for column.
 Units: SI; ``-`` dimensionless; ``bit`` for Fitts' index of difficulty; time stamps are
 ISO-8601 UTC text with milliseconds; "s from target onset" is relative time within a trial.
 """
