@@ -115,7 +115,7 @@ def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, str
                 assert inputs[s].force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (0.0, 0.0)
                 continue
             seq, kind, x, y = expect[s]
-            assert latest[6] == seq and latest[0] == kind
+            assert latest.seq == seq and latest.kind == kind
             fx, fy = inputs[s].force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
             assert math.isfinite(fx) and math.isfinite(fy)
             if kind == ui.KIND_FORCE:

@@ -158,7 +158,7 @@ def test_stale_stream_sets_the_force_to_zero_within_the_timeout():
                 dev.send(5.0, 0.0)
                 time.sleep(0.001)
             assert wait_for(lambda: inp.status()["received"] == 20)
-            arrived = inp._s.latest[5]  # the station's receive time of the last packet
+            arrived = inp._s.latest.received_s  # the station's receive time of the last packet
             calls = []  # (clock before, clock after, force) relative to the arrival
             while not calls or calls[-1][2] != (0.0, 0.0):
                 before = time.monotonic() - arrived

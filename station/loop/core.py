@@ -18,10 +18,9 @@ from station.model.oa import OAParams
 from station.model.partner import RobotPartner
 from station.model.plant import PointMass
 from station.model.trial import DONE, REACH, RETURN, TrialLogic, TrialRules
+from station.vocabulary import SAMPLE_COLUMNS  # noqa: F401 - the samples' order, re-exported
 
 HOLD_SPEED_M_PER_S = 0.02
-SAMPLE_COLUMNS = ("t", "phase", "x", "y", "vx", "vy", "fhx", "fhy", "frx", "fry",
-                  "ref_x", "ref_y", "fh2x", "fh2y")
 
 
 @dataclass(frozen=True)

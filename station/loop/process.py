@@ -7,17 +7,19 @@ So :class:`LoopProcess` runs :class:`~station.loop.core.StationCore` on a
 :class:`~station.loop.runner.FixedRateRunner` in a child process (``spawn``) and talks to it
 only through
 
-* a command pipe (parent -> child: arm, abort, disarm, reset_stats, stop), drained at the
-  start of a step with a non-blocking ``poll()``;
+* a command pipe (parent -> child: the :class:`~station.loop.commands.LoopCommand`
+  members, with their arguments), drained at the start of a step with a non-blocking
+  ``poll()``;
 * a result pipe (child -> parent: the samples of the running trial in chunks of
   :data:`SAMPLE_CHUNK`, then the finished trial), read by a parent
   thread that calls ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
   the loop's lateness window (written every step; the parent takes the percentiles) and
   counters (every 50 steps), the browser handle position (parent -> child), the
-  drag-to-force latencies and the external device's status (child -> parent). A reader can
-  see a half-written snapshot at worst one step old; a sequence counter written last lets
-  it retry.
+  drag-to-force latencies and the external device's status (child -> parent), each laid
+  out by one IntEnum of :mod:`station.loop.shared` that the writer and the reader both
+  index with. A reader can see a half-written snapshot at worst one step old; a sequence
+  counter written last lets it retry.
 
 The child is built to keep time like the bare reference loop, so its one thread does
 nothing at unchosen moments:
@@ -36,37 +38,42 @@ nothing at unchosen moments:
 
 Inputs are built inside the child from specs: ``("browser",)``, ``("simulated", traits,
 seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
-:class:`DeviceProxy` give the UI the same methods as the in-process inputs.
+:class:`DeviceProxy` give the UI the same methods as the in-process inputs. The child's
+side is one object, :class:`_LoopChild`.
 """
 
 from __future__ import annotations
 
 import gc
+import math
 import multiprocessing as mp
 import os
 import struct
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from station.loop.live import Snapshot
+from station.loop.commands import LoopCommand
 from station.loop.runner import window_percentile_ms
+from station.loop.shared import (DEVICE_KIND_CODES, SNAPSHOT_BODY, DeviceField, HandleField,
+                                 LatencyField, Snapshot, SnapshotField, StatsField)
+from station.vocabulary import PHASE_CODES, PHASES, Phase
 
-# -- shared-memory layout -------------------------------------------------------------
-PHASES = ("idle", "hold", "reach", "dwell", "return", "done")
-_S = dict(seq=0, wall=1, x=2, y=3, vx=4, vy=5, phase=6, t=7, ref_x=8, ref_y=9, fhx=10, fhy=11,
-          frx=12, fry=13, tag=14, steps=15)
-N_SNAP = 16
-_T = dict(steps=0, missed=1, missed_events=2, max=3, late_half=4, window=5, reset_seq=6)
-N_STATS = 8
+# -- shared-memory sizes (the layouts are the IntEnums of station.loop.shared) ----------
+N_SNAP = len(SnapshotField)
+N_STATS = len(StatsField)
+N_HANDLE = len(HandleField)
+N_DEV = len(DeviceField)
+N_LAT = 1024  # drag-to-force latency ring
 STATS_WINDOW_S = 10.0  # the lateness window the percentiles are taken over
 STATS_EVERY = 50  # steps between publications of the lateness counters
+DEVICE_EVERY = 20  # steps between publications of the device's status
 GC_EVERY = 100  # steps between collections of the young generation
-N_LAT = 1024  # drag-to-force latency ring
 SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
-N_DEV = 10  # device status: rate, age, malformed, received, stale, port, out_of_order, kind, last_seq, valid
+_REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
 
 
 class _StatsView:
@@ -81,26 +88,28 @@ class _StatsView:
         a = self._a
         values = self.window_values_s()
         filled = len(values)
-        steps, missed = int(a[_T["steps"]]), int(a[_T["missed"]])
-        return {"steps": steps, "missed": missed, "missed_events": int(a[_T["missed_events"]]),
+        steps, missed = int(a[StatsField.STEPS]), int(a[StatsField.MISSED])
+        return {"steps": steps, "missed": missed,
+                "missed_events": int(a[StatsField.MISSED_EVENTS]),
                 "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
                 "p50_ms": window_percentile_ms(values, filled, 50),
                 "p99_ms": window_percentile_ms(values, filled, 99),
-                "max_ms": a[_T["max"]] * 1e3,
-                "late_over_half_ms_fraction": a[_T["late_half"]] / steps if steps else 0.0}
+                "max_ms": a[StatsField.MAX_S] * 1e3,
+                "late_over_half_ms_fraction":
+                    a[StatsField.LATE_OVER_HALF_MS] / steps if steps else 0.0}
 
     def window_values_s(self) -> np.ndarray:
         """A copy of the lateness values in the window [s] (not in time order), e.g. to
         pool the percentiles of several segments."""
-        filled = int(self._a[_T["window"]])
+        filled = int(self._a[StatsField.WINDOW_FILLED])
         return np.array(np.frombuffer(self._window, dtype=np.float64)[:filled])
 
     def reset(self, timeout_s: float = 2.0) -> None:
         """Restart the statistics window; returns once the loop has done so."""
-        target = self._a[_T["reset_seq"]] + 1.0
-        self._send(("reset_stats", target))
+        target = self._a[StatsField.RESET_SEQ] + 1.0
+        self._send((LoopCommand.RESET_STATS, target))
         end = time.monotonic() + timeout_s
-        while self._a[_T["reset_seq"]] < target and time.monotonic() < end:
+        while self._a[StatsField.RESET_SEQ] < target and time.monotonic() < end:
             time.sleep(0.002)
 
 
@@ -112,37 +121,102 @@ class DragProxy:
 
     def set_handle(self, x: float, y: float, arrived_s: float | None = None) -> None:
         h = self._h
-        h[0], h[1] = float(x), float(y)
-        h[2] = time.monotonic() if arrived_s is None else float(arrived_s)  # written last
+        h[HandleField.X], h[HandleField.Y] = float(x), float(y)
+        # written last: the child takes the position once this changes
+        h[HandleField.ARRIVED_S] = time.monotonic() if arrived_s is None else float(arrived_s)
 
     @property
     def latencies_s(self) -> list[float]:
-        n = int(self._lat[0])
-        vals = list(self._lat[1:1 + min(n, N_LAT)])
-        return vals
+        n = int(self._lat[LatencyField.COUNT])
+        return list(self._lat[LatencyField.RING:LatencyField.RING + min(n, N_LAT)])
 
     def clear_latencies(self) -> None:
-        self._lat[0] = 0.0
+        self._lat[LatencyField.COUNT] = 0.0
 
 
 class DeviceProxy:
     """The external device's status (``UdpForceInput.status()`` published by the child)."""
+
+    _KINDS = {code: kind for kind, code in DEVICE_KIND_CODES.items()}
 
     def __init__(self, arr, port: int):
         self._a, self.port = arr, port
 
     def status(self) -> dict:
         a = self._a
-        age = a[1]
-        return {"packet_rate_hz": a[0], "last_packet_age_s": None if age < 0 else age,
-                "malformed": int(a[2]), "received": int(a[3]), "stale": bool(a[4]),
-                "port": int(a[5]), "out_of_order": int(a[6]),
-                "kind": {1: "force", 2: "position"}.get(int(a[7])),
-                "last_seq": None if a[8] < 0 else int(a[8])}
+        age, last_seq = a[DeviceField.LAST_PACKET_AGE_S], a[DeviceField.LAST_SEQ]
+        return {"packet_rate_hz": a[DeviceField.PACKET_RATE_HZ],
+                "last_packet_age_s": None if age < 0 else age,
+                "malformed": int(a[DeviceField.MALFORMED]),
+                "received": int(a[DeviceField.RECEIVED]),
+                "stale": bool(a[DeviceField.STALE]), "port": int(a[DeviceField.PORT]),
+                "out_of_order": int(a[DeviceField.OUT_OF_ORDER]),
+                "kind": self._KINDS.get(a[DeviceField.KIND]),
+                "last_seq": None if last_seq < 0 else int(last_seq)}
+
+
+@dataclass(frozen=True)
+class _ChildConfig:
+    """What the loop process is built from (pickled to the ``spawn`` child)."""
+
+    rate_hz: int
+    mass_kg: float
+    damping_n_s_per_m: float
+    #: ``("browser",)``, ``("simulated", traits, seed)`` or ``("device", host, port)``
+    input_spec: tuple
+    record_every: int
+    start_xy: tuple[float, float]
+    snapshot_every: int
+    realtime: bool
+
+
+@dataclass(frozen=True)
+class _SharedArrays:
+    """The shared memory of one loop process (layouts in :mod:`station.loop.shared`)."""
+
+    snapshot: object  # N_SNAP doubles, SnapshotField
+    stats: object  # N_STATS doubles, StatsField
+    window: object  # the lateness window [s], STATS_WINDOW_S * rate_hz doubles
+    handle: object  # N_HANDLE doubles, HandleField
+    latencies: object  # 1 + N_LAT doubles, LatencyField
+    device: object  # N_DEV doubles, DeviceField
+
+    @classmethod
+    def allocate(cls, ctx, rate_hz: int, start_xy) -> _SharedArrays:
+        arrays = cls(ctx.RawArray("d", N_SNAP), ctx.RawArray("d", N_STATS),
+                     ctx.RawArray("d", max(1, int(round(STATS_WINDOW_S * rate_hz)))),
+                     ctx.RawArray("d", N_HANDLE), ctx.RawArray("d", 1 + N_LAT),
+                     ctx.RawArray("d", N_DEV))
+        h, d = arrays.handle, arrays.device
+        h[HandleField.X], h[HandleField.Y] = start_xy[0], start_xy[1]
+        h[HandleField.ARRIVED_S] = -1.0  # no drag yet
+        # no packet yet: stale
+        d[DeviceField.LAST_PACKET_AGE_S], d[DeviceField.LAST_SEQ] = -1.0, -1.0
+        d[DeviceField.STALE] = 1.0
+        return arrays
+
+
+def read_snapshot(arr, tags: dict) -> Snapshot | None:
+    """The snapshot in the shared array ``arr`` (SnapshotField layout) if it is
+    consistent and was ever written, else None; ``tags`` maps the child's tag ids back to
+    the parent's tags."""
+    seq = arr[SnapshotField.SEQ]
+    vals = arr[:]
+    if vals[SnapshotField.SEQ] != seq or seq <= 0:
+        return None
+    F = SnapshotField
+    rx, ry = vals[F.REF_X], vals[F.REF_Y]
+    return Snapshot(
+        wall_s=vals[F.WALL_S], x=vals[F.X], y=vals[F.Y], vx=vals[F.VX], vy=vals[F.VY],
+        phase=PHASES[int(vals[F.PHASE])], trial_t=vals[F.TRIAL_T],
+        ref_x=None if np.isnan(rx) else rx, ref_y=None if np.isnan(ry) else ry,
+        fhx=vals[F.FHX], fhy=vals[F.FHY], frx=vals[F.FRX], fry=vals[F.FRY],
+        tag=tags.get(int(vals[F.TAG])), steps=int(vals[F.STEPS]))
 
 
 class LoopProcess:
-    """Parent side: same role as :class:`~station.loop.live.LiveLoop`, across a process."""
+    """Parent side of the loop process: commands in, snapshots, statistics and finished
+    trials out."""
 
     def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
                  on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
@@ -150,14 +224,8 @@ class LoopProcess:
         ctx = mp.get_context("spawn")
         self.rate_hz = rate_hz
         self.on_trial = on_trial
-        self._snap = ctx.RawArray("d", N_SNAP)
-        self._stats = ctx.RawArray("d", N_STATS)
-        self._window = ctx.RawArray("d", max(1, int(round(STATS_WINDOW_S * rate_hz))))
-        self._handle = ctx.RawArray("d", 3)
-        self._lat = ctx.RawArray("d", 1 + N_LAT)
-        self._dev = ctx.RawArray("d", N_DEV)
-        self._handle[0], self._handle[1], self._handle[2] = start_xy[0], start_xy[1], -1.0
-        self._dev[1], self._dev[4], self._dev[8] = -1.0, 1.0, -1.0  # no packet yet: stale
+        shared = _SharedArrays.allocate(ctx, rate_hz, start_xy)
+        self._snap, self._stats, self._dev = shared.snapshot, shared.stats, shared.device
         cmd_r, self._cmd = ctx.Pipe(duplex=False)
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
@@ -165,13 +233,13 @@ class LoopProcess:
         self._last_snapshot: Snapshot | None = None
         self._next_tag = 1
         self._lock = threading.Lock()
-        self.drag = DragProxy(self._handle, self._lat)
-        self.stats = _StatsView(self._stats, self._window, self._send)
-        self.proc = ctx.Process(
-            target=_child_main, name="station-loop", daemon=True,
-            args=(rate_hz, mass_kg, damping_n_s_per_m, input_spec, record_every, start_xy,
-                  snapshot_every, cmd_r, res_w, self._snap, self._stats, self._window,
-                  self._handle, self._lat, self._dev, realtime))
+        self.drag = DragProxy(shared.handle, shared.latencies)
+        self.stats = _StatsView(shared.stats, shared.window, self._send)
+        config = _ChildConfig(rate_hz, mass_kg, damping_n_s_per_m, tuple(input_spec),
+                              record_every, (float(start_xy[0]), float(start_xy[1])),
+                              snapshot_every, realtime)
+        self.proc = ctx.Process(target=_child_main, name="station-loop", daemon=True,
+                                args=(config, shared, cmd_r, res_w))
         self.proc.start()
         cmd_r.close()
         res_w.close()
@@ -189,7 +257,7 @@ class LoopProcess:
         #: Python threads in the loop process: 1, the loop (it also reads the UDP device)
         self.python_threads: int = payload["python_threads"]
         if input_spec[0] == "device":
-            self._dev[5] = payload["port"]
+            self._dev[DeviceField.PORT] = payload["port"]
             self.device = DeviceProxy(self._dev, payload["port"])
         self._reader = threading.Thread(target=self._read_results, name="loop-results",
                                         daemon=True)
@@ -203,30 +271,33 @@ class LoopProcess:
             except (BrokenPipeError, OSError):
                 pass  # the child is gone; stop() reports it
 
-    def post(self, command: str, *args) -> None:
-        """arm(setup) | abort() | disarm() | pause_runner() | resume_runner()."""
-        if command == "arm":
+    def post(self, command: LoopCommand | str, *args) -> None:
+        """Send a command to the loop: ``ARM`` (setup) | ``ABORT`` | ``DISARM`` |
+        ``PAUSE_RUNNER`` | ``RESUME_RUNNER`` (see :class:`LoopCommand`; a plain string
+        of the same value works too). Raises ValueError for an unknown command."""
+        command = LoopCommand(command)
+        if command is LoopCommand.ARM:
             setup = args[0]
             tag_id = self._next_tag
             self._next_tag += 1
             self._tags[tag_id] = setup.tag
             # the tag stays here: pickled, it would make the loop process import the
             # session engine (and with it pydantic, scipy, sqlite) in the middle of a step
-            self._send(("arm", _with_tag(setup, None), tag_id))
+            self._send((command, _with_tag(setup, None), tag_id))
         else:
             self._send((command, *args))
 
     def start(self) -> None:
         """Resume stepping after :meth:`pause_stepping` (the process runs from creation)."""
-        self._send(("resume_runner",))
+        self._send((LoopCommand.RESUME_RUNNER,))
 
     def pause_stepping(self) -> None:
         """Stop stepping (the process stays; benchmarks use it to run a bare loop)."""
-        self._send(("pause_runner",))
+        self._send((LoopCommand.PAUSE_RUNNER,))
         time.sleep(0.02)
 
     def stop(self, timeout: float = 5.0):
-        self._send(("stop",))
+        self._send((LoopCommand.STOP,))
         self.proc.join(timeout)
         if self.proc.is_alive():
             self.proc.kill()
@@ -236,24 +307,13 @@ class LoopProcess:
     @property
     def snapshot(self) -> Snapshot | None:
         """The newest consistent snapshot (the previous one if the child is mid-write)."""
-        a = self._snap
         for _ in range(5):
-            seq = a[_S["seq"]]
-            vals = a[:]
-            if vals[_S["seq"]] == seq and seq > 0:
-                break
-        else:
-            return self._last_snapshot
-        tag_id = int(vals[_S["tag"]])
-        rx, ry = vals[_S["ref_x"]], vals[_S["ref_y"]]
-        snap = Snapshot(
-            wall_s=vals[_S["wall"]], x=vals[_S["x"]], y=vals[_S["y"]], vx=vals[_S["vx"]],
-            vy=vals[_S["vy"]], phase=PHASES[int(vals[_S["phase"]])], trial_t=vals[_S["t"]],
-            ref_x=None if np.isnan(rx) else rx, ref_y=None if np.isnan(ry) else ry,
-            fhx=vals[_S["fhx"]], fhy=vals[_S["fhy"]], frx=vals[_S["frx"]], fry=vals[_S["fry"]],
-            tag=self._tags.get(tag_id), steps=int(vals[_S["steps"]]))
-        self._last_snapshot = snap
-        return snap
+            snap = read_snapshot(self._snap, self._tags)
+            if snap is not None:
+                self._last_snapshot = snap
+                return snap
+        return self._last_snapshot
+
 
     def _read_results(self) -> None:
         while True:
@@ -284,166 +344,225 @@ def _with_tag(setup, tag):
 
 
 # -- the child --------------------------------------------------------------------------
-def _child_main(rate_hz, mass_kg, damping, input_spec, record_every, start_xy, snapshot_every,
-                cmd, res, snap, stats_arr, window, handle, lat, dev, realtime=True) -> None:
-    import math
-    from multiprocessing.reduction import ForkingPickler
-
+def _child_main(config: _ChildConfig, shared: _SharedArrays, cmd, res) -> None:
+    """The loop process: ask for real-time scheduling first (before the imports that
+    build the core), build the loop, report ``ready`` (or the error) and run it."""
     from station.loop.priority import request_realtime
 
-    scheduling = request_realtime() if realtime else "normal scheduling (not requested)"
-    from station.loop.core import StationCore
-    from station.loop.live import BrowserDragInput
-    from station.loop.runner import FixedRateRunner, LatenessStats
-    from station.model.plant import PointMass
-
+    scheduling = (request_realtime() if config.realtime
+                  else "normal scheduling (not requested)")
     try:
-        kind = input_spec[0]
-        device = None
-        if kind == "browser":
-            src = _SharedDragInput(handle, lat)
-        elif kind == "simulated":
-            from station.model.participant import SimulatedParticipant
-
-            _, traits, seed = input_spec
-            src = SimulatedParticipant(traits, seed=seed, mass_kg=mass_kg,
-                                       damping_n_s_per_m=damping)
-            src.set_rest(*start_xy)
-        elif kind == "device":
-            from station.loop.udp_input import UdpForceInput
-
-            _, host, port = input_spec
-            # read by the loop thread itself, each step: no receiver thread in this process
-            src = device = UdpForceInput(host, port, receiver="poll")
-        else:
-            raise ValueError(f"unknown input spec {input_spec!r}")
-        plant = PointMass(mass_kg, damping)
-        plant.place(*start_xy)
-        core = StationCore(plant, 1.0 / rate_hz, [src], record_every=record_every)
+        child = _LoopChild(config, shared, cmd, res)
     except Exception as err:  # reported to the parent, which raises
         res.send(("error", f"{type(err).__name__}: {err}"))
         return
-    state = {"tag": 0, "n": 0, "running": True, "stop": False}
-    # samples go to the parent in chunks while the trial runs: a whole trial's samples in
-    # one message (~400 kB) would block in send() until the parent, busy with the UI,
-    # read the pipe (measured: 3-20 ms stalls of the loop at every trial's end)
-    sent = {"list": None, "upto": 0}
-    dumps = ForkingPickler.dumps  # what Connection.send does; the parent's recv() reads it
-    codes = {p: float(i) for i, p in enumerate(PHASES)}
-    nan = math.nan
-    publish = device.publish_core if device is not None else None
-    poll_device = device.link.poll if device is not None else None
+    child.run(scheduling)
 
-    def write_snapshot() -> None:
-        p, partner = core.plant, core.partner
-        phase = core.phase
-        live = partner is not None and (phase == "reach" or phase == "dwell")
-        seq = snap[0] + 1.0
-        snap[0] = -seq  # writing
-        snap[1] = time.monotonic()
-        snap[2], snap[3], snap[4], snap[5] = p.x, p.y, p.vx, p.vy
-        snap[6] = codes.get(phase, 0.0)
-        snap[7] = core.logic.t if core.logic is not None else 0.0
-        snap[8] = partner.plan.x if live else nan
-        snap[9] = partner.plan.y if live else nan
-        snap[10], snap[11] = core.last_fh
-        snap[12], snap[13] = core.last_fr
-        snap[14] = float(state["tag"] if core.mode != "idle" else 0)
-        snap[15] = float(state["n"])
-        snap[0] = seq
 
-    def handle_command(msg):
-        kind = msg[0]
-        if kind == "arm":
-            if core.mode != "trial":
-                state["tag"] = msg[2]
-                core.arm(msg[1])
-        elif kind == "abort":
-            return core.abort()
-        elif kind == "disarm":
-            core.disarm()
-        elif kind == "reset_stats":
-            runner.stats.reset()
-            _publish_stats(runner.stats, stats_arr)
-            stats_arr[_T["reset_seq"]] = msg[1]
-        elif kind == "pause_runner":
-            state["running"] = False
-        elif kind == "resume_runner":
-            state["running"] = True
-        elif kind == "stop":
-            state["stop"] = True
-            runner._stop_requested = True
-        return None
+class _LoopChild:
+    """The loop process's one thread: the core on a fixed-rate runner, fed by the command
+    pipe, publishing to shared memory and writing finished trials to the result pipe.
 
-    def step():
+    :meth:`step` is the runner's step (the hot path: everything it needs is bound to
+    attributes here, once). Between the runner's slices of 0.5 s, :meth:`run` sees pause
+    and stop requests; while paused, :meth:`_rest` keeps the pipes and the device socket
+    drained.
+    """
+
+    def __init__(self, config: _ChildConfig, shared: _SharedArrays, cmd, res):
+        from multiprocessing.reduction import ForkingPickler
+
+        from station.loop.core import StationCore
+        from station.loop.runner import FixedRateRunner, LatenessStats
+        from station.model.plant import PointMass
+
+        self.src, self.device = _build_input(config, shared)
+        plant = PointMass(config.mass_kg, config.damping_n_s_per_m)
+        plant.place(*config.start_xy)
+        self.core = StationCore(plant, 1.0 / config.rate_hz, [self.src],
+                                record_every=config.record_every)
+        self.cmd, self.res = cmd, res
+        self.snap, self.stats_arr, self.dev_arr = shared.snapshot, shared.stats, shared.device
+        self.snapshot_every = config.snapshot_every
+        self.tag_id = 0  # the parent's id of the armed trial's tag (0: none)
+        self.n = 0  # steps run
+        self.running = True  # stepping (False: paused)
+        self.stopping = False
+        # samples go to the parent in chunks while the trial runs: a whole trial's
+        # samples in one message (~400 kB) would block in send() until the parent, busy
+        # with the UI, read the pipe (measured: 3-20 ms stalls of the loop at every
+        # trial's end). sent_list is the trial's sample list, sent_upto how many went.
+        self.sent_list: list | None = None
+        self.sent_upto = 0
+        self.dumps = ForkingPickler.dumps  # what Connection.send does; recv() reads it
+        self.phase_codes = {p: float(c) for p, c in PHASE_CODES.items()}
+        device = self.device
+        self.publish_reply = device.publish_core if device is not None else None
+        self.poll_device = device.link.poll if device is not None else None
+        self.handlers = {LoopCommand.ARM: self._arm, LoopCommand.ABORT: self.core.abort,
+                         LoopCommand.DISARM: self.core.disarm,
+                         LoopCommand.RESET_STATS: self._reset_stats,
+                         LoopCommand.PAUSE_RUNNER: self._pause,
+                         LoopCommand.RESUME_RUNNER: self._resume, LoopCommand.STOP: self._stop}
+        self.runner = FixedRateRunner(
+            self.step, config.rate_hz, on_missed=self.core.note_missed_deadlines,
+            stats=LatenessStats(len(shared.window), buffer=shared.window))
+        self.writer: _ResultWriter | None = None  # made in run(), after "ready"
+        self.gc_pacer: _GcPacer | None = None
+
+    # -- running --------------------------------------------------------------------------
+    def run(self, scheduling: str) -> None:
+        self.write_snapshot()
+        device = self.device
+        self.res.send(("ready", {"port": device.port if device is not None else 0,
+                                 "scheduling": scheduling,
+                                 "python_threads": threading.active_count()}))
+        self.writer = _ResultWriter(self.res)
+        self.gc_pacer = _GcPacer(GC_EVERY)
+        runner = self.runner
+        while not self.stopping:
+            if self.running:
+                runner.run_for(0.5)  # in slices, so that a pause is seen between them
+            else:
+                self._rest()
+        self.gc_pacer.close()
+        self.writer.flush(10.0)  # the last trial reaches the parent before the process ends
+        if device is not None:
+            device.close()
+
+    def _rest(self) -> None:
+        """One wait of at most 50 ms for a command while paused."""
+        self.writer.pump()  # what the pipe did not take before the pause still goes out
+        if self.poll_device is not None:
+            self.poll_device(4096)  # no backlog of old packets when stepping resumes
+        if self.cmd.poll(0.05):
+            try:
+                done = self._handle(self.cmd.recv())
+            except (EOFError, OSError):  # the parent is gone
+                self._stop()
+                return
+            if done is not None:  # an abort while paused: the trial still goes out
+                self._send_trial(done)
+
+    def step(self) -> None:
+        """One step of the loop (called by the runner on each deadline)."""
         aborted = None
+        cmd = self.cmd
         while cmd.poll():
             try:
-                aborted = handle_command(cmd.recv()) or aborted
-            except (EOFError, OSError):
-                state["stop"] = True
-                runner._stop_requested = True
+                message = cmd.recv()
+            except (EOFError, OSError):  # the parent is gone
+                self._stop()
                 return None
-        if poll_device is not None:
-            poll_device()
+            aborted = self._handle(message) or aborted
+        if self.poll_device is not None:
+            self.poll_device()
+        core = self.core
         done = core.step() or aborted
-        samples = core.samples  # after a finished trial: already the next trial's list
-        if done is None and samples is not sent["list"]:
-            sent["list"], sent["upto"] = samples, 0
-        elif done is None and len(samples) - sent["upto"] >= SAMPLE_CHUNK:
-            upto = sent["upto"]
-            writer.put(dumps(("samples", (state["tag"], samples[upto:upto + SAMPLE_CHUNK]))))
-            sent["upto"] = upto + SAMPLE_CHUNK
-        if publish is not None:
-            publish(core)
-        state["n"] += 1
-        n = state["n"]
-        if n % snapshot_every == 0 or done is not None:
-            write_snapshot()
+        if done is None:
+            samples = core.samples  # after a finished trial: already the next trial's list
+            if samples is not self.sent_list:
+                self.sent_list, self.sent_upto = samples, 0
+            elif len(samples) - self.sent_upto >= SAMPLE_CHUNK:
+                self._send_chunk(samples)
+        if self.publish_reply is not None:
+            self.publish_reply(core)
+        n = self.n = self.n + 1
+        if n % self.snapshot_every == 0 or done is not None:
+            self.write_snapshot()
         if n % STATS_EVERY == 0:
-            _publish_stats(runner.stats, stats_arr)
-        if device is not None and n % 20 == 0:
-            _publish_device(device, dev)
+            _publish_stats(self.runner.stats, self.stats_arr)
+        if self.device is not None and n % DEVICE_EVERY == 0:
+            _publish_device(self.device, self.dev_arr)
         if done is not None:
-            done.stamp_wall_end(time.time(), core.dt)
-            n_samples = len(done.samples)
-            if done.samples is sent["list"]:
-                done.samples = done.samples[sent["upto"]:]  # the rest went in chunks
-            sent["list"], sent["upto"] = None, 0
-            writer.put(dumps(("trial", (state["tag"], done, n_samples))))
-            state["tag"] = 0
-        writer.pump()
-        gc_pacer.after_step(n)
+            self._send_trial(done)
+        self.writer.pump()
+        self.gc_pacer.after_step(n)
         return None
 
-    runner = FixedRateRunner(step, rate_hz, on_missed=core.note_missed_deadlines,
-                             stats=LatenessStats(len(window), buffer=window))
-    write_snapshot()
-    res.send(("ready", {"port": device.port if device is not None else 0,
-                        "scheduling": scheduling,
-                        "python_threads": threading.active_count()}))
-    writer = _ResultWriter(res)
-    gc_pacer = _GcPacer(GC_EVERY)
-    while not state["stop"]:
-        if state["running"]:
-            runner._stop_requested = False
-            # run in slices so a pause request is seen between them
-            runner.run_for(0.5)
-            if not state["running"] or state["stop"]:
-                continue
-        else:
-            writer.pump()  # what the pipe did not take before the pause still goes out
-            if poll_device is not None:
-                poll_device(4096)  # no backlog of old packets when stepping resumes
-            if cmd.poll(0.05):
-                try:
-                    handle_command(cmd.recv())
-                except (EOFError, OSError):
-                    break
-    gc_pacer.close()
-    writer.flush(10.0)  # the last trial reaches the parent before the process ends
-    if device is not None:
-        device.close()
+    # -- results ----------------------------------------------------------------------------
+    def write_snapshot(self) -> None:
+        """The point's state into shared memory (SnapshotField layout, SEQ last)."""
+        core = self.core
+        p, partner, logic = core.plant, core.partner, core.logic
+        phase = core.phase
+        live = partner is not None and (phase == _REACH or phase == _DWELL)
+        snap = self.snap
+        seq = snap[SnapshotField.SEQ] + 1.0
+        snap[SnapshotField.SEQ] = -seq  # writing
+        fhx, fhy = core.last_fh
+        frx, fry = core.last_fr
+        # WALL_S .. STEPS, in SnapshotField order
+        snap[SNAPSHOT_BODY] = (
+            time.monotonic(), p.x, p.y, p.vx, p.vy, self.phase_codes.get(phase, 0.0),
+            logic.t if logic is not None else 0.0,
+            partner.plan.x if live else math.nan, partner.plan.y if live else math.nan,
+            fhx, fhy, frx, fry, float(self.tag_id if core.mode != "idle" else 0),
+            float(self.n))
+        snap[SnapshotField.SEQ] = seq
+
+    def _send_chunk(self, samples: list) -> None:
+        upto = self.sent_upto
+        self.writer.put(self.dumps(("samples", (self.tag_id,
+                                                samples[upto:upto + SAMPLE_CHUNK]))))
+        self.sent_upto = upto + SAMPLE_CHUNK
+
+    def _send_trial(self, done) -> None:
+        done.stamp_wall_end(time.time(), self.core.dt)
+        n_samples = len(done.samples)
+        if done.samples is self.sent_list:
+            done.samples = done.samples[self.sent_upto:]  # the rest went in chunks
+        self.sent_list, self.sent_upto = None, 0
+        self.writer.put(self.dumps(("trial", (self.tag_id, done, n_samples))))
+        self.tag_id = 0
+
+    # -- commands ---------------------------------------------------------------------------
+    def _handle(self, message: tuple):
+        """Run one command; returns the trial an abort ended (else None)."""
+        return self.handlers[message[0]](*message[1:])
+
+    def _arm(self, setup, tag_id: int) -> None:
+        if self.core.mode != "trial":
+            self.tag_id = tag_id
+            self.core.arm(setup)
+
+    def _reset_stats(self, reset_seq: float) -> None:
+        self.runner.stats.reset()
+        _publish_stats(self.runner.stats, self.stats_arr)
+        self.stats_arr[StatsField.RESET_SEQ] = reset_seq  # the parent waits for this
+
+    def _pause(self) -> None:
+        self.running = False
+
+    def _resume(self) -> None:
+        self.running = True
+
+    def _stop(self) -> None:
+        self.stopping = True
+        self.runner.request_stop()
+
+
+def _build_input(config: _ChildConfig, shared: _SharedArrays):
+    """The participant's input from its spec; returns (input, the UDP device or None)."""
+    kind = config.input_spec[0]
+    if kind == "browser":
+        return _SharedDragInput(shared.handle, shared.latencies), None
+    if kind == "simulated":
+        from station.model.participant import SimulatedParticipant
+
+        _, traits, seed = config.input_spec
+        src = SimulatedParticipant(traits, seed=seed, mass_kg=config.mass_kg,
+                                   damping_n_s_per_m=config.damping_n_s_per_m)
+        src.set_rest(*config.start_xy)
+        return src, None
+    if kind == "device":
+        from station.loop.udp_input import UdpForceInput
+
+        _, host, port = config.input_spec
+        # read by the loop thread itself, each step: no receiver thread in this process
+        device = UdpForceInput(host, port, receiver="poll")
+        return device, device
+    raise ValueError(f"unknown input spec {config.input_spec!r}")
 
 
 class _ResultWriter:
@@ -538,31 +657,33 @@ class _GcPacer:
 
 def _publish_stats(stats, arr) -> None:
     """The counters of the child's LatenessStats (the window itself is shared)."""
-    arr[_T["steps"]] = stats.steps
-    arr[_T["missed"]] = stats.missed
-    arr[_T["missed_events"]] = stats.missed_events
-    arr[_T["max"]] = stats.max_s
-    arr[_T["late_half"]] = stats.late_over_half_ms
-    arr[_T["window"]] = stats.window_filled
+    arr[StatsField.STEPS] = stats.steps
+    arr[StatsField.MISSED] = stats.missed
+    arr[StatsField.MISSED_EVENTS] = stats.missed_events
+    arr[StatsField.MAX_S] = stats.max_s
+    arr[StatsField.LATE_OVER_HALF_MS] = stats.late_over_half_ms
+    arr[StatsField.WINDOW_FILLED] = stats.window_filled
 
 
 def _publish_device(device, arr) -> None:
     s = device.status()
-    arr[0] = s["packet_rate_hz"]
-    arr[1] = -1.0 if s["last_packet_age_s"] is None else s["last_packet_age_s"]
-    arr[2], arr[3] = s["malformed"], s["received"]
-    arr[4] = 1.0 if s["stale"] else 0.0
-    arr[5] = s["port"]
-    arr[6] = s["out_of_order"]
-    arr[7] = {"force": 1.0, "position": 2.0}.get(s["kind"], 0.0)
-    arr[8] = -1.0 if s["last_seq"] is None else s["last_seq"]
+    age, last_seq = s["last_packet_age_s"], s["last_seq"]
+    arr[DeviceField.PACKET_RATE_HZ] = s["packet_rate_hz"]
+    arr[DeviceField.LAST_PACKET_AGE_S] = -1.0 if age is None else age
+    arr[DeviceField.MALFORMED] = s["malformed"]
+    arr[DeviceField.RECEIVED] = s["received"]
+    arr[DeviceField.STALE] = 1.0 if s["stale"] else 0.0
+    arr[DeviceField.PORT] = s["port"]
+    arr[DeviceField.OUT_OF_ORDER] = s["out_of_order"]
+    arr[DeviceField.KIND] = DEVICE_KIND_CODES.get(s["kind"], 0.0)
+    arr[DeviceField.LAST_SEQ] = -1.0 if last_seq is None else last_seq
 
 
 class _SharedDragInput:
     """BrowserDragInput whose handle target comes from shared memory (child side)."""
 
     def __init__(self, handle, lat):
-        from station.loop.live import BrowserDragInput
+        from station.loop.drag import BrowserDragInput
 
         self._inner = BrowserDragInput()
         self._h, self._lat = handle, lat
@@ -576,15 +697,14 @@ class _SharedDragInput:
 
     def force(self, t, dt, phase, x, y, vx, vy):
         h = self._h
-        arrived = h[2]
+        arrived = h[HandleField.ARRIVED_S]
         if arrived >= 0 and arrived != self._seen_t:
             self._seen_t = arrived
-            inner = self._inner
-            inner._target = (h[0], h[1], arrived)
+            self._inner.set_handle(h[HandleField.X], h[HandleField.Y], arrived)
             lat = self._lat
-            n = int(lat[0])
-            lat[1 + n % N_LAT] = time.monotonic() - arrived
-            lat[0] = n + 1
+            n = int(lat[LatencyField.COUNT])
+            lat[LatencyField.RING + n % N_LAT] = time.monotonic() - arrived
+            lat[LatencyField.COUNT] = n + 1
         return self._inner.force(t, dt, phase, x, y, vx, vy)
 
 

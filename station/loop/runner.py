@@ -259,10 +259,16 @@ class FixedRateRunner:
                                         daemon=True)
         self._thread.start()
 
+    def request_stop(self) -> None:
+        """End the running loop after the current step, without waiting: from ``step``
+        itself or from another thread. The next ``run_for``/``run_steps``/``start``
+        begins afresh (they clear the request)."""
+        self._stop_requested = True
+
     def stop(self, timeout: float = 5.0) -> LatenessStats:
         """Stop the loop thread and wait for it; re-raises an exception raised by ``step``."""
         thread = self._thread
-        self._stop_requested = True
+        self.request_stop()
         if thread is not None:
             thread.join(timeout)
             if thread.is_alive():

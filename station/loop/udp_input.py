@@ -58,9 +58,9 @@ Receiving, two ways (``receiver=`` of :class:`UdpDeviceLink` and :class:`UdpForc
 
 * ``"thread"`` (default): one receiver thread per link waits on the socket with a
   selector (timeout 50 ms, so :meth:`~UdpDeviceLink.close` returns quickly), drains every
-  queued datagram, validates it and stores the latest value per slot as one tuple (a
-  single attribute assignment, atomic under the GIL). For a loop that shares its process
-  with other Python threads anyway.
+  queued datagram, validates it and stores the latest value per slot as one
+  :class:`LatestPacket` (a single attribute assignment, atomic under the GIL). For a
+  loop that shares its process with other Python threads anyway.
 * ``"poll"``: no thread; the loop calls :meth:`UdpDeviceLink.poll` once per step, which
   drains the queued datagrams without blocking (at most ``max_packets``; the kernel queues
   the rest for the next step). The station's loop process uses this: a second Python
@@ -69,9 +69,9 @@ Receiving, two ways (``receiver=`` of :class:`UdpDeviceLink` and :class:`UdpForc
   deadlines). A packet then waits in the kernel until the next step (at most one
   period, unless more than ``max_packets`` arrived within one).
 
-Either way :meth:`UdpForceInput.force`, called by the 1 kHz loop, reads the latest tuple
-and the clock and never blocks. A slot whose last valid packet is older than
-``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and reports ``stale``.
+Either way :meth:`UdpForceInput.force`, called by the 1 kHz loop, reads the latest
+:class:`LatestPacket` and the clock and never blocks. A slot whose last valid packet is
+older than ``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and reports ``stale``.
 """
 
 from __future__ import annotations
@@ -83,7 +83,10 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
+
+from station.vocabulary import PHASE_CODES as _PHASE_CODES
+from station.vocabulary import Phase
 
 DEFAULT_PORT = 9870
 MAGIC = b"STN1"
@@ -94,7 +97,9 @@ KIND_POSITION = 2
 SLOTS = (0, 1)
 PACKET = struct.Struct("<4sBBHIddd")
 REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")
-PHASE_CODES = {"idle": 0, "hold": 1, "reach": 2, "dwell": 3, "return": 4}
+#: The reply's phase codes (idle 0 .. return 4: the vocabulary's codes without ``done``,
+#: which a device never sees; an unknown phase is sent as 0).
+PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
 FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE = 1, 2, 4
 _SEQ_MOD = 1 << 32
 _NAN = float("nan")
@@ -144,12 +149,26 @@ def state_from_core(core) -> StationState:
     return StationState(0.0, phase, p.x, p.y, p.vx, p.vy, frx, fry, target, obstacle)
 
 
+class LatestPacket(NamedTuple):
+    """The latest valid packet of a slot, as the loop reads it. The receiver replaces it
+    whole (one attribute assignment, atomic under the GIL), so the loop never sees the
+    fields of two different packets."""
+
+    kind: int  # KIND_FORCE or KIND_POSITION
+    x: float  # force x [N] or handle x [m]
+    y: float
+    hdx: float  # handle velocity from the last two packets [m/s] (kind 2; else 0)
+    hdy: float
+    received_s: float  # the station's clock when it was read
+    seq: int
+    device_time_s: float  # the device's timestamp (echoed in the reply)
+
+
 class _Slot:
     """Per-slot receive state; written by the receiver thread only."""
 
     def __init__(self) -> None:
-        # latest valid sample: (kind, x, y, hdx, hdy, t_recv, seq, device_time)
-        self.latest: tuple | None = None
+        self.latest: LatestPacket | None = None
         self.addr = None
         self.received = 0
         self.out_of_order = 0
@@ -261,14 +280,15 @@ class UdpDeviceLink:
         s = self.slots[slot]
         prev = s.latest
         hdx = hdy = 0.0
-        if prev is not None and now - prev[5] <= self.stale_after_s:
-            if not seq_newer(seq, prev[6]):
+        if prev is not None and now - prev.received_s <= self.stale_after_s:
+            if not seq_newer(seq, prev.seq):
                 s.out_of_order += 1
                 return
-            if kind == KIND_POSITION and prev[0] == KIND_POSITION and dev_t > prev[7]:
-                dt = dev_t - prev[7]
-                hdx, hdy = (x - prev[1]) / dt, (y - prev[2]) / dt
-        s.latest = (kind, x, y, hdx, hdy, now, seq, dev_t)
+            if (kind == KIND_POSITION and prev.kind == KIND_POSITION
+                    and dev_t > prev.device_time_s):
+                dt = dev_t - prev.device_time_s
+                hdx, hdy = (x - prev.x) / dt, (y - prev.y) / dt
+        s.latest = LatestPacket(kind, x, y, hdx, hdy, now, seq, dev_t)
         s.addr = addr
         s.received += 1
         s._win_n += 1
@@ -362,12 +382,12 @@ class UdpForceInput:
               vy: float) -> tuple[float, float]:
         """F_h [N] from the latest valid packet; (0, 0) when the stream is stale."""
         latest = self._s.latest  # one atomic read of the receiver's tuple
-        if latest is None or self.clock() - latest[5] > self.stale_after_s:
+        if latest is None or self.clock() - latest.received_s > self.stale_after_s:
             self.stale = True
             self.last_force = (0.0, 0.0)
             return 0.0, 0.0
         self.stale = False
-        kind, hx, hy, hdx, hdy = latest[:5]
+        kind, hx, hy, hdx, hdy = latest[:5]  # LatestPacket's first five fields
         if kind == KIND_FORCE:
             f = (hx, hy)
         else:
@@ -385,17 +405,17 @@ class UdpForceInput:
     def reply_due(self) -> bool:
         """A valid packet arrived since the last reply (publish_state would send)."""
         latest = self._s.latest
-        return latest is not None and latest[6] != self._s.replied_seq
+        return latest is not None and latest.seq != self._s.replied_seq
 
     def publish_state(self, snapshot: StationState) -> bool:
         """Send the state reply to the device if a new valid packet came in since the last
         reply (so replies never outpace the device). Returns True when one was sent."""
         latest = self._s.latest
-        if latest is None or latest[6] == self._s.replied_seq:
+        if latest is None or latest.seq == self._s.replied_seq:
             return False
-        self._s.replied_seq = latest[6]
+        self._s.replied_seq = latest.seq
         now = self.clock()
-        stale = now - latest[5] > self.stale_after_s
+        stale = now - latest.received_s > self.stale_after_s
         fx, fy = (0.0, 0.0) if stale else self.last_force
         tgt = snapshot.target or (_NAN, _NAN, _NAN)
         obs = snapshot.obstacle or (_NAN, _NAN, _NAN, _NAN)
@@ -403,7 +423,7 @@ class UdpForceInput:
                  | (FLAG_OBSTACLE if snapshot.obstacle else 0))
         payload = REPLY.pack(
             REPLY_MAGIC, VERSION, PHASE_CODES.get(snapshot.phase, 0), flags, self.slot,
-            latest[6], self.link.malformed % _SEQ_MOD, snapshot.t or now, latest[7],
+            latest.seq, self.link.malformed % _SEQ_MOD, snapshot.t or now, latest.device_time_s,
             snapshot.x, snapshot.y, snapshot.vx, snapshot.vy, fx, fy,
             snapshot.frx, snapshot.fry, *tgt, *obs)
         return self.link.send_reply(self.slot, payload)
@@ -420,7 +440,7 @@ class UdpForceInput:
         s = self._s
         latest = s.latest
         now = self.clock()
-        age = None if latest is None else now - latest[5]
+        age = None if latest is None else now - latest.received_s
         stale = age is None or age > self.stale_after_s
         rate = 0.0 if age is None or age > 2 * _RATE_WINDOW_S else s.rate_hz
         return {
@@ -430,8 +450,8 @@ class UdpForceInput:
             "received": s.received,
             "out_of_order": s.out_of_order,
             "stale": stale,
-            "last_seq": None if latest is None else latest[6],
-            "kind": None if latest is None else ("force", "position")[latest[0] - 1],
+            "last_seq": None if latest is None else latest.seq,
+            "kind": None if latest is None else ("force", "position")[latest.kind - 1],
             "port": self.link.port,
             "slot": self.slot,
         }

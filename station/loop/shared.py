@@ -1,0 +1,110 @@
+"""What the parent and the loop process share without a lock: one named index map per
+shared-memory array, and the parent's :class:`Snapshot` of the point.
+
+Each array is a ``multiprocessing.RawArray`` of doubles. The child writes it, the parent
+reads it (the browser handle the other way round), and both index it through the
+``IntEnum`` below, so a field has one position for the writer and the reader.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class SnapshotField(IntEnum):
+    """The point's snapshot (child -> parent, every ``snapshot_every`` steps).
+
+    ``SEQ`` is negative while the child writes and is written last: a reader that sees the
+    same positive value before and after copying the array has a consistent snapshot."""
+
+    SEQ = 0
+    WALL_S = 1
+    X = 2
+    Y = 3
+    VX = 4
+    VY = 5
+    PHASE = 6  # the phase's code, station.vocabulary.PHASE_CODES
+    TRIAL_T = 7
+    REF_X = 8  # NaN when no partner plan is live
+    REF_Y = 9
+    FHX = 10
+    FHY = 11
+    FRX = 12
+    FRY = 13
+    TAG = 14  # the parent's id of the armed trial's tag; 0 when idle
+    STEPS = 15
+
+
+#: The fields the child writes between the two writes of ``SEQ``, in index order (it
+#: writes them as one slice: one ctypes call instead of fifteen).
+SNAPSHOT_BODY = slice(SnapshotField.WALL_S, len(SnapshotField))
+
+
+class StatsField(IntEnum):
+    """The loop's lateness counters (child -> parent, every ``STATS_EVERY`` steps); the
+    lateness values themselves are in a separate shared window."""
+
+    STEPS = 0
+    MISSED = 1
+    MISSED_EVENTS = 2
+    MAX_S = 3
+    LATE_OVER_HALF_MS = 4
+    WINDOW_FILLED = 5
+    RESET_SEQ = 6  # the last reset request served (the parent waits for it)
+
+
+class HandleField(IntEnum):
+    """The browser handle (parent -> child). ``ARRIVED_S`` is written last and is < 0
+    until the first drag."""
+
+    X = 0
+    Y = 1
+    ARRIVED_S = 2
+
+
+class LatencyField(IntEnum):
+    """The drag-to-force latency ring (child -> parent): a count, then the ring."""
+
+    COUNT = 0
+    RING = 1  # first slot of the ring
+
+
+class DeviceField(IntEnum):
+    """The external device's status (child -> parent, every 20 steps); see
+    :meth:`UdpForceInput.status <station.loop.udp_input.UdpForceInput.status>`."""
+
+    PACKET_RATE_HZ = 0
+    LAST_PACKET_AGE_S = 1  # < 0: no packet yet
+    MALFORMED = 2
+    RECEIVED = 3
+    STALE = 4  # 1.0 or 0.0
+    PORT = 5
+    OUT_OF_ORDER = 6
+    KIND = 7  # DEVICE_KIND_CODES; 0 before the first packet
+    LAST_SEQ = 8  # < 0: no packet yet
+
+
+#: ``DeviceField.KIND`` codes (the packet kinds of the UDP protocol).
+DEVICE_KIND_CODES: dict[str, float] = {"force": 1.0, "position": 2.0}
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the UI needs about the point and the trial at one instant."""
+
+    wall_s: float
+    x: float
+    y: float
+    vx: float
+    vy: float
+    phase: str  # a station.vocabulary.Phase value: idle, hold, reach, dwell, return
+    trial_t: float
+    ref_x: float | None
+    ref_y: float | None
+    fhx: float
+    fhy: float
+    frx: float
+    fry: float
+    tag: object
+    steps: int
