@@ -10,11 +10,11 @@ from station.model.field import park_acceleration, park_potential, park_xy
 from station.model.fitts import index_of_difficulty, index_of_performance
 from station.model.geometry import TrialGeometry, default_conditions, make_geometry
 from station.model.oa import OAParams, OAPlanner, rollout
-from station.model.partner import RobotPartner, partner_force
+from station.model.partner import RobotPartner
 from station.model.plant import PointMass
 
 __all__ = [
     "park_acceleration", "park_potential", "park_xy", "index_of_difficulty",
     "index_of_performance", "TrialGeometry", "default_conditions", "make_geometry",
-    "OAParams", "OAPlanner", "rollout", "RobotPartner", "partner_force", "PointMass",
+    "OAParams", "OAPlanner", "rollout", "RobotPartner", "PointMass",
 ]

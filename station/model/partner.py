@@ -41,8 +41,3 @@ class RobotPartner:
         return (k * (self.kp * (plan.x - x) + self.kd * (plan.vx - vx)),
                 k * (self.kp * (plan.y - y) + self.kd * (plan.vy - vy)))
 
-
-def partner_force(leader_coefficient, kp, kd, p, p_t, v, v_t):
-    """F_r = K_l (K_p (p_t - p) + K_d (v_t - v)) for 2-sequences (the equation alone)."""
-    return tuple(leader_coefficient * (kp * (pt - pp) + kd * (vt - vv))
-                 for pp, pt, vv, vt in zip(p, p_t, v, v_t))
