@@ -1,7 +1,7 @@
 """Helpers shared by the browser benchmarks (``bench_serve``, ``bench_load``, ``bench_e2e``).
 
-Not a benchmark itself (the registry loads only ``bench_*.py``); ``station bench`` puts
-this directory on ``sys.path`` while it loads them.
+Not a benchmark itself (the registry loads only ``bench_*.py``); the runner
+(``bench/run.py``) puts this directory on ``sys.path`` while it loads them.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ RATINGS = {"mental": 40, "physical": 30, "temporal": 35, "performance": 25, "eff
 
 
 def row(benchmark, value, unit, target="", note=""):
-    """One result row of the table (see ``station/bench.py``)."""
+    """One result row of the table (see ``bench/run.py``)."""
     return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
 
 

@@ -1,6 +1,6 @@
 """Model and loop benchmarks: simulation speed, real-time lateness, OA fit time.
 
-Loaded by :mod:`station.bench` from this file's path; ``BENCHMARKS`` maps a name to a
+Imported by the runner (``bench/run.py``); ``BENCHMARKS`` maps a name to a
 function ``(quick: bool) -> list[row]`` with rows ``{"benchmark", "value", "unit",
 "target", "note"}``.
 

@@ -1,201 +1,45 @@
-"""``station bench [names...] [--quick]``: run benchmarks, print and save a Markdown table.
+"""``station bench [names...] [--quick]``: run the benchmarks of a source checkout.
 
-The benchmarks live in the source checkout's ``bench/`` directory, in files
-``bench/bench_*.py`` loaded by path. A file contributes either
-
-* ``BENCHMARKS``: a dict name -> ``fn(quick: bool) -> rows`` (e.g. ``bench/bench_model.py``:
-  ``sim_speed``, ``runner_lateness``, ``fit_time``), or
-* ``run(quick: bool) -> rows``: one benchmark named after the file without ``bench_``
-  (``bench/bench_store.py`` -> ``store``).
-
-A row is ``{"benchmark", "value", "unit", "target", "note"}`` (missing keys are blank).
-Targets of the form ``>= x`` / ``<= x`` / ``> x`` / ``< x`` are checked into the ``met``
-column. The table is printed and written to ``bench/results/latest.md`` with the date,
-host, CPU model and command. A benchmark that raises gives one ``failed`` row and the
-command exits 1; missed targets are reported, not turned into a failing exit code.
+The benchmarks and their runner are not part of the package: they live in the checkout's
+``bench/`` folder (``python -m bench`` there, see ``bench/run.py``). This command finds
+that folder - next to the imported ``station`` package, else in the working directory or
+one of its parents - and runs the runner there in a child process with this interpreter
+(``python -m bench`` in the checkout's root, so the checkout's ``station`` is the one
+measured); its exit code is the command's. Without a checkout it says so in one line.
 """
 
 from __future__ import annotations
 
-import contextlib
-import datetime as _dt
-import importlib.util
 import os
-import platform
-import re
+import subprocess
 import sys
-import time
-import traceback
 from pathlib import Path
-from typing import Callable
 
 from station.errors import StationError
 
-BENCH_DIR = Path(__file__).resolve().parent.parent / "bench"
-COLUMNS = ("benchmark", "value", "unit", "target", "met", "note")
-
-BenchFn = Callable[[bool], list]
-
-
-def _load_module(path: Path):
-    spec = importlib.util.spec_from_file_location(f"_station_bench_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+#: The checkout's ``bench/`` folder to use; None: look for one (:func:`find_bench_dir`).
+BENCH_DIR: Path | None = None
+_RUNNER = "run.py"
 
 
-def _failing(message: str) -> BenchFn:
-    def fn(quick: bool) -> list:
-        raise StationError(message)
-    return fn
-
-
-def load_registry(bench_dir: Path = BENCH_DIR) -> dict[str, BenchFn]:
-    """Name -> benchmark function, from ``bench_dir/bench_*.py`` in file-name order.
-
-    A file that cannot be imported registers one benchmark (named after it) that fails
-    with the import error, so the other benchmarks still run.
-    """
-    registry: dict[str, BenchFn] = {}
-    if str(bench_dir) not in sys.path:  # the files share helpers (bench/_common.py)
-        sys.path.insert(0, str(bench_dir))
-    for path in sorted(bench_dir.glob("bench_*.py")):
-        stem = path.stem.removeprefix("bench_")
-        try:
-            module = _load_module(path)
-        except Exception as err:  # another file's bug must not hide the other benchmarks
-            registry[stem] = _failing(f"cannot load {path.name}: {type(err).__name__}: {err}")
-            continue
-        table = getattr(module, "BENCHMARKS", None)
-        if isinstance(table, dict):
-            registry.update(table)
-        elif callable(getattr(module, "run", None)):
-            registry[stem] = module.run
-    return registry
-
-
-def _fmt(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, bool) or isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if value != value or value in (float("inf"), float("-inf")):
-            return str(value)
-        return f"{value:.4g}" if abs(value) < 1e5 else f"{value:,.0f}"
-    return str(value)
-
-
-_TARGET = re.compile(r"^\s*(>=|<=|>|<)\s*([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)")
-
-
-def target_met(value, target) -> str:
-    """``yes``/``no`` for a numeric value and a target like ``>= 200``; blank otherwise."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not target:
-        return ""
-    m = _TARGET.match(str(target))
-    if not m:
-        return ""
-    op, bound = m.group(1), float(m.group(2))
-    ok = {">=": value >= bound, "<=": value <= bound, ">": value > bound,
-          "<": value < bound}[op]
-    return "yes" if ok else "no"
-
-
-def markdown_table(rows: list[dict]) -> str:
-    """The rows as a Markdown table (COLUMNS)."""
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
-    for r in rows:
-        cells = [_fmt(r.get("benchmark")), _fmt(r.get("value")), _fmt(r.get("unit")),
-                 _fmt(r.get("target")), target_met(r.get("value"), r.get("target")),
-                 _fmt(r.get("note"))]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
-    return "\n".join(lines)
-
-
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo (``platform.processor()`` elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _header(command: str) -> str:
-    import numpy
-
-    now = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    return "\n".join([
-        "# station benchmarks",
-        "",
-        f"- date: {now}",
-        f"- host: {platform.node()}",
-        f"- cpu: {cpu_model()} ({os.cpu_count()} logical CPUs)",
-        f"- python: {platform.python_version()}, numpy {numpy.__version__}, "
-        f"{platform.system()} {platform.release()}",
-        f"- load average (1 min) at the start: {_load()}",
-        f"- command: `{command}`",
-    ])
-
-
-def _load() -> str:
-    try:
-        return f"{os.getloadavg()[0]:.2f}"
-    except OSError:
-        return "unknown"
-
-
-def run_benchmarks(registry: dict[str, BenchFn], names: list[str], quick: bool,
-                   progress=None) -> tuple[list[dict], bool]:
-    """Run the named benchmarks; returns the rows and whether all of them ran.
-
-    Whatever a benchmark prints goes to ``progress`` (stderr), so stdout carries only the
-    table.
-    """
-    progress = sys.stderr if progress is None else progress
-    rows: list[dict] = []
-    ok = True
-    for name in names:
-        print(f"bench: {name} ...", file=progress, flush=True)
-        t0 = time.perf_counter()
-        try:
-            with contextlib.redirect_stdout(progress):
-                got = list(registry[name](quick))
-        except Exception as err:
-            ok = False
-            detail = traceback.format_exception_only(type(err), err)[-1].strip()
-            rows.append({"benchmark": name, "value": None, "unit": "", "target": "",
-                         "note": f"failed: {detail}"})
-            continue
-        print(f"bench: {name} done in {time.perf_counter() - t0:.1f} s", file=progress,
-              flush=True)
-        rows.extend(got)
-    return rows, ok
+def find_bench_dir(cwd: Path | None = None) -> Path | None:
+    """The ``bench/`` folder of a source checkout: next to the ``station`` package first
+    (the checkout this code runs from), then in ``cwd`` or above; None if there is none."""
+    package_root = Path(__file__).resolve().parent.parent
+    here = Path.cwd() if cwd is None else cwd
+    for root in (package_root, here, *here.parents):
+        if (root / "bench" / _RUNNER).is_file():
+            return root / "bench"
+    return None
 
 
 def bench_command(names: list[str], quick: bool) -> int:
-    """Run the selected benchmarks (default: all), print the table, save it; exit code."""
-    if not BENCH_DIR.is_dir():
-        raise StationError(f"benchmarks live in the source checkout; {BENCH_DIR} is missing")
-    registry = load_registry(BENCH_DIR)
-    unknown = [n for n in names if n not in registry]
-    if unknown:
-        raise StationError(f"unknown benchmark(s): {', '.join(unknown)}; valid: "
-                           f"{', '.join(registry) or '(none found in ' + str(BENCH_DIR) + ')'}")
-    selected = list(dict.fromkeys(names)) if names else list(registry)
-    command = " ".join(["station", "bench", *names] + (["--quick"] if quick else []))
-    header = _header(command)
-    t0 = time.perf_counter()
-    rows, ok = run_benchmarks(registry, selected, quick)
-    header += (f"\n- load average (1 min) at the end: {_load()}; "
-               f"total {time.perf_counter() - t0:.0f} s")
-    text = header + "\n\n" + markdown_table(rows) + "\n"
-    print(markdown_table(rows))
-    out = BENCH_DIR / "results" / "latest.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    print(f"bench: written to {out}", file=sys.stderr)
-    return 0 if ok else 1
+    """Run ``python -m bench`` in the checkout found; its exit code."""
+    bench_dir = BENCH_DIR if BENCH_DIR is not None else find_bench_dir()
+    if bench_dir is None or not (bench_dir / _RUNNER).is_file():
+        where = bench_dir if bench_dir is not None else Path.cwd()
+        raise StationError(f"no benchmarks at {where}: `station bench` runs the bench/ "
+                           "folder of a source checkout (run it inside one)")
+    env = dict(os.environ, STATION_BENCH_PROG="station bench")
+    argv = [sys.executable, "-m", "bench", *names] + (["--quick"] if quick else [])
+    return subprocess.run(argv, cwd=bench_dir.parent, env=env).returncode

@@ -1,14 +1,25 @@
-"""The benchmark harness and the measuring code of the benchmarks (not their figures)."""
+"""The benchmark harness and the measuring code of the benchmarks (not their figures).
+
+The runner is ``bench/run.py`` in the checkout (``python -m bench``); ``station bench``
+runs it when it finds a checkout and says so in one line when it does not.
+"""
 
 from __future__ import annotations
 
 import sqlite3
+import subprocess
 import sys
 
 import pytest
+from conftest import ROOT
 
-from station.bench import BENCH_DIR, load_registry, markdown_table, target_met
-from station.cli import main
+if str(ROOT) not in sys.path:  # the checkout's bench/ is imported as the package ``bench``
+    sys.path.insert(0, str(ROOT))
+
+from bench.run import BENCH_DIR, load_registry, markdown_table, target_met  # noqa: E402
+
+from station import bench as station_bench  # noqa: E402
+from station.cli import main  # noqa: E402
 
 EXPECTED = {"sim_speed", "runner_lateness", "fit_time", "simulate_session", "store", "robot",
             "report", "serve_loop", "load_loop", "e2e_session"}
@@ -96,3 +107,22 @@ def test_viser_frames_decode():
     assert sent == 12.5 and messages[0]["name"] == "/task/items/point"
     with pytest.raises(ValueError):
         _common.viser_window("text frame")
+
+
+def test_station_bench_finds_the_checkout_and_runs_its_runner(tmp_path):
+    assert station_bench.find_bench_dir() == BENCH_DIR
+    assert station_bench.find_bench_dir(cwd=tmp_path) == BENCH_DIR  # next to the package
+    # the runner's own refusal of an unknown name comes back through the command
+    done = subprocess.run([sys.executable, "-m", "station", "bench", "no_such_benchmark"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1].startswith(
+        "bench: error: unknown benchmark(s): no_such_benchmark; valid: ")
+    assert "serve_loop" in done.stderr
+
+
+def test_station_bench_without_a_checkout_says_so_in_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(station_bench, "BENCH_DIR", tmp_path / "bench")
+    assert main(["bench", "store"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("station: error: no benchmarks at ")
