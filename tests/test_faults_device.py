@@ -24,6 +24,7 @@ import sys
 import time
 
 import pytest
+from conftest import wait_until
 
 from station.loop.process import LoopProcess
 
@@ -70,15 +71,6 @@ def _sender(port: int, per_ms: int, seconds: float, fx: float, mode: str = "vali
     return proc
 
 
-def _wait(predicate, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.001)
-    return predicate()
-
-
 @pytest.fixture
 def loop():
     """The station's loop process with the UDP device as input, on a free port."""
@@ -114,8 +106,11 @@ def _flood_and_quiet(loop, mode: str, fx: float, pairs: int = 3, seconds: float 
     for _ in range(pairs):
         sender = _sender(loop.device.port, per_ms=10, seconds=seconds + 0.8, fx=fx, mode=mode)
         try:
-            assert _wait(lambda: loop.device.status()["received"] > 100, 3.0)
-            time.sleep(0.3)  # the receive-rate window fills
+            wait_until(lambda: loop.device.status()["received"] > 100, 10.0,
+                       "the flood reaching the loop")
+            # the receive-rate window (0.25 s) fills and the status is published
+            wait_until(lambda: loop.device.status()["packet_rate_hz"] > 0, 10.0,
+                       "a receive rate")
             stats, wall = _segment(loop, seconds)
             _kept_rate(stats, wall)
             flood.append(stats)
@@ -138,6 +133,7 @@ def _flood_and_quiet(loop, mode: str, fx: float, pairs: int = 3, seconds: float 
     return pooled(flood), pooled(quiet), forces, statuses, valid_sent
 
 
+@pytest.mark.slow
 def test_a_10_khz_flood_keeps_the_loop_rate_and_the_force(loop):
     flood, quiet, forces, statuses, _ = _flood_and_quiet(loop, "valid", 3.0)
     print(f"miss rate: flood {flood:.4f}, quiet {quiet:.4f}; status {statuses[-1]}")
@@ -151,6 +147,7 @@ def test_a_10_khz_flood_keeps_the_loop_rate_and_the_force(loop):
     assert all(st["malformed"] == 0 for st in statuses)
 
 
+@pytest.mark.slow
 def test_a_garbage_flood_is_counted_and_ignored(loop):
     flood, quiet, forces, statuses, valid_sent = _flood_and_quiet(loop, "garbage", -2.0)
     # never a garbage value; zero only while the sender itself was held up for > 50 ms (the
@@ -166,16 +163,17 @@ def test_a_garbage_flood_is_counted_and_ignored(loop):
 
 def test_a_stalled_stream_zeroes_the_force_and_the_loop_goes_on(loop):
     sender = _sender(loop.device.port, per_ms=1, seconds=1.0, fx=5.0)
-    assert _wait(lambda: loop.snapshot.fhx == 5.0, 3.0)
+    wait_until(lambda: loop.snapshot.fhx == 5.0, 10.0, "the device's force in the loop")
     sender.wait(10)  # the device stops: the stream stalls
     ended = time.monotonic()  # at or after its last packet
-    assert _wait(lambda: (loop.snapshot.fhx, loop.snapshot.fhy) == (0.0, 0.0), 1.0)
+    wait_until(lambda: (loop.snapshot.fhx, loop.snapshot.fhy) == (0.0, 0.0), 2.0,
+               "F_h = 0 after the stall", poll_s=0.001)
     zero_after = time.monotonic() - ended
     # zero within stale_after_s (50 ms) plus a snapshot period, this thread's polling and,
     # on a loaded 2-vCPU machine, scheduling delays of the loop process (generous margin:
     # the rule itself is exact, see UdpForceInput.force)
-    assert zero_after < 0.05 + 0.3, zero_after
-    assert _wait(lambda: loop.device.status()["stale"], 0.5)
+    assert zero_after < 0.05 + 0.5, zero_after
+    wait_until(lambda: loop.device.status()["stale"], 2.0, "the device reported stale")
     steps0 = loop.snapshot.steps
     stats, wall = _segment(loop, 2.0)
     # the loop goes on stepping (how many deadlines a busy machine costs it is the

@@ -32,6 +32,9 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+from conftest import wait_until  # also when run as a script: it sits next to this file
+
 ROOT = Path(__file__).resolve().parents[1]
 N_KILLS = 22
 PROTOCOL = """
@@ -163,13 +166,16 @@ class _Run:
         for line in self.proc.stdout:
             self.lines.append(line.strip())
 
-    def wait_for(self, prefix: str, timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end and self.proc.poll() is None:
-            if any(line.startswith(prefix) for line in self.lines):
-                return True
-            time.sleep(0.02)
+    def has(self, prefix: str) -> bool:
         return any(line.startswith(prefix) for line in self.lines)
+
+    def wait_for(self, prefix: str, timeout_s: float) -> bool:
+        """Whether a line starting with ``prefix`` came before the process ended."""
+        wait_until(lambda: self.has(prefix) or self.proc.poll() is not None, timeout_s,
+                   f"a line {prefix!r} from the station")
+        if self.proc.poll() is not None:
+            self._reader.join(5)  # the lines it printed before it ended
+        return self.has(prefix)
 
     def kill(self) -> None:
         self.proc.send_signal(signal.SIGKILL)
@@ -185,8 +191,28 @@ class _Run:
         return out
 
 
+def _read_only(db: Path) -> sqlite3.Connection:
+    """A read-only connection (``mode=ro``: a missing file stays missing)."""
+    return sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+
+
+def _has_schema(db: Path) -> bool:
+    """The station has created its tables (a kill during start-up may come first)."""
+    if not db.exists():
+        return False
+    conn = _read_only(db)
+    try:
+        return conn.execute("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND "
+                            "name = 'trials'").fetchone()[0] == 1
+    finally:
+        conn.close()
+
+
 def _stored(db: Path) -> dict[tuple[int, int], list[str]]:
-    conn = sqlite3.connect(db)
+    """(block ordinal, trial ordinal) -> the outcomes stored; empty before the schema."""
+    if not _has_schema(db):
+        return {}
+    conn = _read_only(db)
     try:
         rows = conn.execute("SELECT b.ordinal, t.ordinal, t.outcome FROM trials t "
                             "JOIN blocks b ON b.id = t.block_id").fetchall()
@@ -198,22 +224,24 @@ def _stored(db: Path) -> dict[tuple[int, int], list[str]]:
     return out
 
 
+@pytest.mark.slow
 def test_sigkill_serve_at_random_moments_then_resume_and_finish(tmp_path):
     rng = random.Random(7)
     db = tmp_path / "station.db"
     protocol = tmp_path / "kill_test.toml"
     protocol.write_text(PROTOCOL, encoding="utf-8")
     reported: list[tuple[int, int, str]] = []
-    kills = kills_open = 0
+    kills = kills_open = early_kills = 0
     t0 = time.monotonic()
     while kills < N_KILLS:
         run = _Run(db, protocol, seed=11)
-        # a few kills fall into start-up / resume, most into the running session
+        # a few kills fall into start-up / resume (maybe before the schema exists: the
+        # next run must then start cleanly), most into the running session
         if rng.random() < 0.15:
             time.sleep(rng.uniform(0.2, 1.5))
-            was_open = any(line.startswith("open") for line in run.lines)
+            was_open = run.has("open")
         else:
-            assert run.wait_for("open", 60), run.proc.stderr.read()
+            assert run.wait_for("open", 180), run.proc.stderr.read()
             time.sleep(rng.uniform(0.1, 3.0))
             was_open = True
         if run.proc.poll() is not None:  # finished (or failed) before the kill
@@ -222,6 +250,7 @@ def test_sigkill_serve_at_random_moments_then_resume_and_finish(tmp_path):
         run.kill()
         kills += 1
         kills_open += was_open and not any(line == "completed" for line in run.lines)
+        early_kills += not _has_schema(db)
         reported += run.trials()
         stored = _stored(db)
         for key in {(b, o) for b, o, _ in reported}:
@@ -230,17 +259,18 @@ def test_sigkill_serve_at_random_moments_then_resume_and_finish(tmp_path):
         assert [m for m in run.lines if m.startswith("message")] == [], run.lines
     assert kills >= 20, f"the session finished after only {kills} kills"
     final = _Run(db, protocol, seed=11)
-    assert final.proc.wait(150) == 0, final.proc.stderr.read()
+    assert final.proc.wait(600) == 0, final.proc.stderr.read()
     final._reader.join(5)
     assert "completed" in final.lines, final.lines
     reported += final.trials()
-    assert time.monotonic() - t0 < 300  # about 100 s here; a guard against a hang
+    # about 100 s on an idle 2-CPU machine; a guard against a hang, not a speed test
+    assert time.monotonic() - t0 < 1800, early_kills
 
     stored = _stored(db)
     for b, o, outcome in reported:  # every committed trial exactly once, as reported
         assert stored[(b, o)] == [outcome]
     assert len(reported) == len(set((b, o) for b, o, _ in reported))  # never written twice
-    conn = sqlite3.connect(db)
+    conn = _read_only(db)
     try:
         assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
         assert conn.execute("PRAGMA foreign_key_check").fetchall() == []

@@ -19,6 +19,7 @@ import struct
 import time
 
 import pytest
+from conftest import wait_until
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -132,9 +133,7 @@ def test_a_junk_stream_through_a_real_socket_is_counted_and_ignored():
     try:
         good = ui.pack_packet(ui.KIND_FORCE, 0, 1, 0.0, 1.5, -0.5)
         sock.sendto(good, ("127.0.0.1", inp.port))
-        end = time.monotonic() + 2
-        while inp.status()["received"] < 1 and time.monotonic() < end:
-            time.sleep(0.001)
+        wait_until(lambda: inp.status()["received"] >= 1, 10.0, "the good packet")
         junk = []
         for k in range(3000):
             choice = k % 6

@@ -24,10 +24,15 @@ from multiprocessing.reduction import ForkingPickler
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from station.loop.core import TrialSetup
-from station.loop.process import (N_STATS, LoopProcess, _GcPacer, _publish_stats,
-                                  _ResultWriter, _StatsView, run_bare_loop_process)
+from station.loop.commands import LoopCommand
+from station.loop.process import (N_STATS, DeviceProxy, LoopProcess, _ChildConfig, _GcPacer,
+                                  _LoopChild, _publish_device, _publish_stats, _ResultWriter,
+                                  _SharedArrays, _StatsView, read_snapshot,
+                                  run_bare_loop_process)
+from station.loop.shared import SnapshotField
 from station.loop.runner import LatenessStats, window_percentile_ms
 
 
@@ -152,19 +157,24 @@ def test_lateness_stats_over_a_shared_buffer_and_the_parents_view():
         LatenessStats(50, buffer=window)
 
 
+def _summary_after(lp: LoopProcess, steps: int) -> dict | None:
+    """The loop's statistics once they count more than ``steps`` steps, else None."""
+    summary = lp.stats.summary()
+    return summary if summary["steps"] > steps else None
+
+
 def test_the_loop_process_runs_one_thread_and_reports_fresh_statistics():
     lp = LoopProcess(1000, 2.0, 8.0, ("browser",), on_trial=lambda done: None)
     try:
         assert lp.python_threads == 1  # (numpy's BLAS may add an idle C thread)
-        time.sleep(0.5)
-        before = lp.stats.summary()
-        assert before["steps"] > 200
+        before = wait_until(lambda: _summary_after(lp, 200), 30, "200 steps")
         lp.stats.reset()  # returns once the loop has restarted its window
         after = lp.stats.summary()
         assert after["steps"] < before["steps"]
-        time.sleep(0.3)
-        s = lp.stats.summary()
-        assert 200 < s["steps"] < 2000
+        t_reset = time.monotonic()
+        s = wait_until(lambda: _summary_after(lp, 200), 30, "200 steps after the reset")
+        # no more steps than deadlines since the reset (+ one publication of 50 steps)
+        assert s["steps"] <= 1000 * (time.monotonic() - t_reset) + 50
         assert 0 <= s["p50_ms"] <= s["p99_ms"] <= s["max_ms"] + 1e-9
         values = lp.stats.window_values_s()
         assert len(values) >= s["steps"] - 1  # the window holds the steps since the reset
@@ -192,11 +202,67 @@ def test_an_armed_trials_tag_stays_in_the_parent():
         setup = TrialSetup(geom=None, rules=None, obstacle=False, leader_coefficient=0.0,
                            partner_params=None, kp_n_per_m=0.0, kd_n_s_per_m=0.0,
                            partner_start_delay_s=0.0, hold_at_start_s=0.0, tag=tag)
-        lp.post("arm", setup)
+        lp.post("arm", setup)  # a plain string still works
         (kind, shipped, tag_id), = sent
-        assert kind == "arm" and shipped.tag is None
+        assert kind is LoopCommand.ARM and shipped.tag is None
+        with pytest.raises(ValueError):
+            lp.post("arm_now", setup)  # refused in the parent, nothing sent
+        assert len(sent) == 1
         assert b"station.session" not in ForkingPickler.dumps(sent[0])
         assert lp._tags[tag_id] is tag
     finally:
         del lp._send
         lp.stop()
+
+
+def test_the_child_writes_the_snapshot_the_parent_reads_field_by_field():
+    """Writer (the child's ``write_snapshot``) and reader (``read_snapshot``) agree on every
+    field of the SnapshotField layout, here without a process."""
+    ctx = mp.get_context("spawn")
+    shared = _SharedArrays.allocate(ctx, 1000, (0.01, 0.02))
+    cmd_r, cmd_w = ctx.Pipe(duplex=False)
+    res_r, res_w = ctx.Pipe(duplex=False)
+    config = _ChildConfig(1000, 2.0, 8.0, ("browser",), 1, (0.01, 0.02), 4, False)
+    child = _LoopChild(config, shared, cmd_r, res_w)
+    assert read_snapshot(shared.snapshot, {}) is None  # never written
+    plant = child.core.plant
+    plant.place(0.125, -0.25)
+    plant.vx, plant.vy = 0.5, -0.75
+    child.core.last_fh, child.core.last_fr = (1.5, -2.5), (3.5, -4.5)
+    child.n = 42
+    child.write_snapshot()
+    snap = read_snapshot(shared.snapshot, {})
+    assert shared.snapshot[SnapshotField.SEQ] == 1.0
+    assert (snap.x, snap.y, snap.vx, snap.vy) == (0.125, -0.25, 0.5, -0.75)
+    assert (snap.fhx, snap.fhy, snap.frx, snap.fry) == (1.5, -2.5, 3.5, -4.5)
+    assert snap.phase == "idle" and snap.trial_t == 0.0 and snap.steps == 42
+    assert snap.ref_x is None and snap.ref_y is None and snap.tag is None
+    assert snap.wall_s == pytest.approx(time.monotonic(), abs=5.0)
+    shared.snapshot[SnapshotField.SEQ] = -2.0  # mid-write: no snapshot
+    assert read_snapshot(shared.snapshot, {}) is None
+    for conn in (cmd_r, cmd_w, res_r, res_w):
+        conn.close()
+
+
+def test_the_device_status_crosses_shared_memory_unchanged():
+    class Device:
+        def __init__(self, status):
+            self._status = status
+
+        def status(self):
+            return self._status
+
+    ctx = mp.get_context("spawn")
+    arr = _SharedArrays.allocate(ctx, 1000, (0.0, 0.0)).device
+    proxy = DeviceProxy(arr, 9870)
+    assert proxy.status()["stale"] and proxy.status()["last_seq"] is None  # no packet yet
+    status = {"packet_rate_hz": 998.5, "last_packet_age_s": 0.002, "malformed": 3,
+              "received": 12000, "stale": False, "port": 9870, "out_of_order": 2,
+              "kind": "position", "last_seq": 11999}
+    _publish_device(Device({**status, "slot": 0}), arr)
+    assert proxy.status() == status
+    _publish_device(Device({**status, "last_packet_age_s": None, "last_seq": None,
+                            "kind": None, "stale": True}), arr)
+    got = proxy.status()
+    assert got["last_packet_age_s"] is None and got["last_seq"] is None
+    assert got["kind"] is None and got["stale"] is True

@@ -8,14 +8,14 @@ import signal
 import sqlite3
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT, wait_until
 
 from station.store import Store, export_database
-
-ROOT = Path(__file__).resolve().parents[1]
 
 # Resumes at the first unfinished ordinal, like the session engine, and prints each ordinal
 # only after write_trial returned (i.e. after COMMIT).
@@ -35,26 +35,42 @@ while True:
 """
 
 
-def _kill_while_writing(db: Path, block_id: int, delay_s: float) -> list[int]:
+def _kill_while_writing(db: Path, block_id: int, after_trials: int, delay_s: float) -> list[int]:
+    """Start a writer, let it commit ``after_trials`` trials (counted by what it reports,
+    not by time: at load 10 a fixed delay may hold no commit), then SIGKILL it
+    ``delay_s`` later, mostly in the middle of the next transaction. Returns the ordinals
+    it reported as committed."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(db), str(block_id)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in proc.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
-        ready = proc.stdout.readline()
-        assert ready == "ready\n", proc.stderr.read()
-        time.sleep(delay_s)
+        wait_until(lambda: proc.poll() is not None or len(lines) > after_trials, 120,
+                   f"the writer's first {after_trials} trials")
+        time.sleep(delay_s)  # a random moment inside a later write: the point of the test
         proc.send_signal(signal.SIGKILL)
-        out, err = proc.communicate(timeout=10)
+        proc.wait(10)
+        reader.join(10)
+        err = proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    assert lines and lines[0] == "ready\n", err
     assert proc.returncode == -signal.SIGKILL, err
-    return [int(line) for line in out.split()]
+    return [int(line) for line in lines[1:] if line.endswith("\n")]
 
 
 def _check_consistent(db: Path) -> list[int]:
-    conn = sqlite3.connect(db)
+    # read-only: nothing here may create, checkpoint or change the file
+    conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
         assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
         assert conn.execute("PRAGMA foreign_key_check").fetchall() == []
@@ -71,6 +87,7 @@ def _check_consistent(db: Path) -> list[int]:
         conn.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_sigkill_during_writes_loses_no_committed_trial(tmp_path, seed):
     rng = random.Random(seed)
@@ -81,7 +98,8 @@ def test_sigkill_during_writes_loses_no_committed_trial(tmp_path, seed):
         block_id = store.create_block(sid, 0, "individual", 10_000)
     confirmed: list[int] = []
     for kills in range(1, 4):
-        confirmed += _kill_while_writing(db, block_id, rng.uniform(0.05, 0.35))
+        confirmed += _kill_while_writing(db, block_id, rng.randint(1, 4),
+                                         rng.uniform(0.0, 0.05))
         stored = _check_consistent(db)
         assert set(confirmed) <= set(stored), "a trial reported as written is missing"
         assert stored == list(range(len(stored))), "trials are missing or doubled"

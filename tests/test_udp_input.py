@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 
 from station.loop import udp_input as ui
 from station.loop.core import StationCore, TrialSetup
@@ -28,15 +29,6 @@ def _client_module():
 
 
 client = _client_module()
-
-
-def wait_for(cond, timeout=2.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.001)
-    return cond()
 
 
 def sleep_until(deadline):
@@ -85,7 +77,7 @@ def test_constant_force_at_1_khz_drives_the_core_in_real_time():
         core = StationCore(plant, 1e-3, [inp])
         th = threading.Thread(target=sender, args=(inp.port, 1.4, F, 0.0))
         th.start()
-        assert wait_for(lambda: inp.status()["received"] > 0)
+        wait_until(lambda: inp.status()["received"] > 0, 10.0, "inp received > 0")
         replies = 0
         t0 = time.perf_counter()
         for k in range(1200):  # 1.2 s of 1 kHz steps in real time
@@ -131,18 +123,19 @@ def test_garbage_is_counted_as_malformed_and_does_not_change_the_force():
     try:
         with client.DeviceClient(port=inp.port) as dev:
             dev.send(2.0, -1.0)
-            assert wait_for(lambda: inp.status()["received"] == 1)
+            wait_until(lambda: inp.status()["received"] == 1, 10.0, "inp received == 1")
             bad = garbage_packets()
             for data in bad:
                 dev.send_raw(data)
-            assert wait_for(lambda: inp.status()["malformed"] == len(bad))
+            wait_until(lambda: inp.status()["malformed"] == len(bad), 10.0,
+                       "every bad packet counted")
             time.sleep(0.05)
             st = inp.status()
             assert st["malformed"] == len(bad) and st["received"] == 1 and st["last_seq"] == 0
             assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (2.0, -1.0)
             assert inp.link.alive
             dev.send(0.5, 0.25)  # still listening
-            assert wait_for(lambda: inp.status()["received"] == 2)
+            wait_until(lambda: inp.status()["received"] == 2, 10.0, "inp received == 2")
             assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (0.5, 0.25)
     finally:
         inp.close()
@@ -157,7 +150,7 @@ def test_stale_stream_sets_the_force_to_zero_within_the_timeout():
             for _ in range(20):
                 dev.send(5.0, 0.0)
                 time.sleep(0.001)
-            assert wait_for(lambda: inp.status()["received"] == 20)
+            wait_until(lambda: inp.status()["received"] == 20, 10.0, "inp received == 20")
             arrived = inp._s.latest.received_s  # the station's receive time of the last packet
             calls = []  # (clock before, clock after, force) relative to the arrival
             while not calls or calls[-1][2] != (0.0, 0.0):
@@ -189,14 +182,14 @@ def test_stale_threshold_with_a_fake_clock_and_resync_after_a_device_restart():
         with client.DeviceClient(port=inp.port) as dev:
             dev.seq = 1000
             dev.send(1.0, 2.0)
-            assert wait_for(lambda: inp.status()["received"] == 1)
+            wait_until(lambda: inp.status()["received"] == 1, 10.0, "inp received == 1")
             clock.t += 0.05
             assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (1.0, 2.0)
             clock.t += 0.0011
             assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, 0.0) and inp.stale
             dev.seq = 0  # the device restarted: after a stale period any sequence counts
             dev.send(3.0, 0.0)
-            assert wait_for(lambda: inp.status()["received"] == 2)
+            wait_until(lambda: inp.status()["received"] == 2, 10.0, "inp received == 2")
             assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (3.0, 0.0) and not inp.stale
     finally:
         inp.close()
@@ -209,11 +202,12 @@ def test_sequence_wrap_and_out_of_order_packets():
             dev.seq = 2**32 - 2
             for f in (1.0, 2.0, 3.0, 4.0):  # seq 2^32-2, 2^32-1, 0, 1
                 dev.send(f, 0.0)
-            assert wait_for(lambda: inp.status()["received"] == 4)
+            wait_until(lambda: inp.status()["received"] == 4, 10.0, "inp received == 4")
             assert inp.status()["last_seq"] == 1
             dev.send_raw(client.pack_packet(2**32 - 1, 0.0, 9.0, 0.0))  # late duplicate
             dev.send_raw(client.pack_packet(1, 0.0, 9.0, 0.0))  # duplicate
-            assert wait_for(lambda: inp.status()["out_of_order"] == 2)
+            wait_until(lambda: inp.status()["out_of_order"] == 2, 10.0,
+                       "inp out_of_order == 2")
             assert inp.force(0, 1e-3, "idle", 0, 0, 0, 0) == (4.0, 0.0)
             assert inp.status()["malformed"] == 0
     finally:
@@ -230,13 +224,13 @@ def test_position_device_couples_through_a_spring_damper():
         with client.DeviceClient(port=inp.port, kind=client.KIND_POSITION) as dev:
             dev.send(0.10, 0.00, device_time_s=1.000)
             dev.send(0.11, 0.02, device_time_s=1.010)  # handle velocity (1, 2) m/s
-            assert wait_for(lambda: inp.status()["received"] == 2)
+            wait_until(lambda: inp.status()["received"] == 2, 10.0, "inp received == 2")
             fx, fy = inp.force(0, 1e-3, "idle", 0.01, 0.0, 0.5, 0.0)
             assert fx == pytest.approx(k * (0.11 - 0.01) + b * (1.0 - 0.5))
             assert fy == pytest.approx(k * 0.02 + b * 2.0)
             assert inp.status()["kind"] == "position"
             dev.send(1.9, 0.0, device_time_s=1.020)  # far away: the force is clipped
-            assert wait_for(lambda: inp.status()["received"] == 3)
+            wait_until(lambda: inp.status()["received"] == 3, 10.0, "inp received == 3")
             f = inp.force(0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
             assert math.hypot(*f) == pytest.approx(200.0)
     finally:
@@ -252,7 +246,8 @@ def test_two_slots_share_one_port():
                 client.DeviceClient(port=link.port, slot=1) as d1:
             d0.send(1.0, 0.0)
             d1.send(0.0, -2.0)
-            assert wait_for(lambda: a.status()["received"] == 1 and b.status()["received"] == 1)
+            wait_until(lambda: a.status()["received"] == 1 and b.status()["received"] == 1,
+                       10.0, "one packet in each slot")
             assert a.force(0, 1e-3, "idle", 0, 0, 0, 0) == (1.0, 0.0)
             assert b.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, -2.0)
             plant = PointMass(2.0, 8.0)
@@ -306,7 +301,7 @@ def test_state_reply_fields_and_at_most_one_reply_per_packet():
         with client.DeviceClient(port=inp.port) as dev:
             assert not inp.publish_core(core)  # nothing received yet: no reply
             dev.send(0.0, 0.0, device_time_s=12.5)
-            assert wait_for(lambda: inp.reply_due)
+            wait_until(lambda: inp.reply_due, 10.0, "inp.reply_due")
             for _ in range(3):
                 core.step()
             assert core.phase == "reach"
@@ -325,7 +320,7 @@ def test_state_reply_fields_and_at_most_one_reply_per_packet():
             # idle: no target, NaN fields
             inp.publish_state(ui.StationState(phase="idle"))  # not due: nothing sent
             dev.send(0.0, 0.0)
-            assert wait_for(lambda: inp.reply_due)
+            wait_until(lambda: inp.reply_due, 10.0, "inp.reply_due")
             assert inp.publish_state(ui.StationState(phase="idle", x=0.5))
             r = dev.wait_reply()
             assert r["phase"] == "idle" and math.isnan(r["target_x"]) and r["x"] == 0.5
@@ -368,7 +363,7 @@ def test_example_client_cli_json(capsys):
     try:
         assert client.main(["--port", str(inp.port), "--rate", "200", "--duration", "0.1",
                             "--fx", "1.5", "--json"]) == 0
-        assert wait_for(lambda: inp.status()["received"] == 20)
+        wait_until(lambda: inp.status()["received"] == 20, 10.0, "inp received == 20")
     finally:
         inp.close()
     assert '"sent": 20' in capsys.readouterr().out
