@@ -87,7 +87,6 @@ def _check_consistent(db: Path) -> list[int]:
         conn.close()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_sigkill_during_writes_loses_no_committed_trial(tmp_path, seed):
     rng = random.Random(seed)
