@@ -266,3 +266,26 @@ def test_the_device_status_crosses_shared_memory_unchanged():
     got = proxy.status()
     assert got["last_packet_age_s"] is None and got["last_seq"] is None
     assert got["kind"] is None and got["stale"] is True
+
+
+def test_pausing_stops_the_steps_at_once_and_resuming_restarts_them():
+    lp = LoopProcess(1000, 2.0, 8.0, ("browser",), on_trial=lambda done: None)
+    try:
+        wait_until(lambda: lp.snapshot is not None and lp.snapshot.steps > 100, 30,
+                   "the loop stepping")
+        lp.pause_stepping()
+        # the runner's slices are 0.5 s long: stopped sooner, the pause ended the slice
+        paused_at = time.monotonic()
+        steps = wait_until(lambda: _steady_steps(lp), 5, "the steps to stop")
+        assert time.monotonic() - paused_at < 0.45
+        lp.start()
+        wait_until(lambda: lp.snapshot.steps > steps + 100, 30, "the steps to restart")
+    finally:
+        lp.stop()
+
+
+def _steady_steps(lp: LoopProcess) -> int | None:
+    """The step count if it does not change over 50 ms, else None."""
+    before = lp.snapshot.steps
+    time.sleep(0.05)
+    return before if lp.snapshot.steps == before else None

@@ -292,7 +292,8 @@ class LoopProcess:
         self._send((LoopCommand.RESUME_RUNNER,))
 
     def pause_stepping(self) -> None:
-        """Stop stepping (the process stays; benchmarks use it to run a bare loop)."""
+        """Stop stepping (the process stays; benchmarks use it to run a bare loop). The
+        loop stops after the step that reads the command; this waits 20 ms for it."""
         self._send((LoopCommand.PAUSE_RUNNER,))
         time.sleep(0.02)
 
@@ -533,6 +534,7 @@ class _LoopChild:
 
     def _pause(self) -> None:
         self.running = False
+        self.runner.request_stop()  # now, not at the end of the runner's 0.5 s slice
 
     def _resume(self) -> None:
         self.running = True

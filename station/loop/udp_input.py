@@ -101,6 +101,7 @@ REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")
 #: which a device never sees; an unknown phase is sent as 0).
 PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
 FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE = 1, 2, 4
+_TARGET_PHASES = (Phase.REACH.value, Phase.DWELL.value)  # the target is shown
 _SEQ_MOD = 1 << 32
 _NAN = float("nan")
 _RATE_WINDOW_S = 0.25
@@ -123,7 +124,7 @@ class StationState:
     """What the station sends back to a device (see the reply layout in the module doc)."""
 
     t: float = 0.0  # station clock [s]; filled in by publish_state when left at 0
-    phase: str = "idle"
+    phase: str = Phase.IDLE.value
     x: float = 0.0
     y: float = 0.0
     vx: float = 0.0
@@ -140,7 +141,7 @@ def state_from_core(core) -> StationState:
     phase = core.phase
     target = obstacle = None
     setup = core.setup
-    if setup is not None and phase in ("reach", "dwell"):
+    if setup is not None and phase in _TARGET_PHASES:
         g = setup.geom
         target = (g.target_x, g.target_y, g.target_width_m)
         if core.logic is not None and core.logic.obstacle_live:
