@@ -81,6 +81,22 @@ def test_run_steps_runs_exactly_n():
     assert len(rec.starts) == 250 == runner.stats.steps
 
 
+def test_request_stop_ends_the_run_after_the_current_step_and_the_next_run_starts_afresh():
+    clock = FakeClock()
+    calls = []
+
+    def step():
+        calls.append(clock())
+        if len(calls) == 5:
+            runner.request_stop()  # from inside the step, as the loop process does
+
+    runner = make(step, clock)
+    runner.run_for(1.0)
+    assert len(calls) == 5 == runner.stats.steps
+    runner.run_steps(10)  # the request was for that run only
+    assert len(calls) == 15
+
+
 def test_a_stall_of_50_periods_gives_one_step_and_49_missed_deadlines():
     """Step 100 starts on time and takes 50 periods: the deadlines of steps 101..150 pass.
     The next step starts 49 periods late (on the 50th deadline): it runs once, the other
