@@ -423,7 +423,7 @@ class _LoopChild:
         runner = self.runner
         while not self.stopping:
             if self.running:
-                runner.run_for(0.5)  # in slices, so that a pause is seen between them
+                runner.run_for(0.5)  # a pause or a stop ends the slice early (request_stop)
             else:
                 self._rest()
         self.gc_pacer.close()
