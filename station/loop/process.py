@@ -365,9 +365,9 @@ class _LoopChild:
     pipe, publishing to shared memory and writing finished trials to the result pipe.
 
     :meth:`step` is the runner's step (the hot path: everything it needs is bound to
-    attributes here, once). Between the runner's slices of 0.5 s, :meth:`run` sees pause
-    and stop requests; while paused, :meth:`_rest` keeps the pipes and the device socket
-    drained.
+    attributes here, once). :meth:`run` runs the runner in slices of 0.5 s; a pause or a
+    stop command ends the current slice at once (``FixedRateRunner.request_stop``), and
+    while paused :meth:`_rest` keeps the pipes and the device socket drained.
     """
 
     def __init__(self, config: _ChildConfig, shared: _SharedArrays, cmd, res):
