@@ -25,7 +25,6 @@ import argparse
 import contextlib
 import datetime as _dt
 import importlib
-import importlib.util
 import os
 import platform
 import re
@@ -180,8 +179,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench") -> int:
     parser.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (smoke tests)")
     args = parser.parse_args(argv)
-    if importlib.util.find_spec("station") is None:  # run as a file from a checkout
-        sys.path.append(str(BENCH_DIR.parent))
+    root = BENCH_DIR.parent
+    if (root / "station").is_dir() and str(root) not in sys.path:
+        # run as a file (python bench/run.py): measure this checkout's station
+        sys.path.insert(0, str(root))
     registry = load_registry(BENCH_DIR)
     unknown = [n for n in args.names if n not in registry]
     if unknown:
