@@ -160,5 +160,15 @@ class SampleColumn(IntEnum):
     FH2Y = 13
 
 
+class ClockReadingReason(StrEnum):
+    """When the station read its clocks side by side (the ``clock_readings.reason`` column)."""
+
+    SESSION_START = "session_start"
+    BLOCK_START = "block_start"
+
+
+CLOCK_READING_REASONS: tuple[str, ...] = tuple(r.value for r in ClockReadingReason)
+
+
 #: Column names of a sample tuple, in order (``trial_id`` is added by the store).
 SAMPLE_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in SampleColumn)

@@ -24,7 +24,7 @@ CONTRACT = {
               "start_y obstacle_ax obstacle_ay obstacle_bx obstacle_by index_of_difficulty "
               "outcome movement_time_s missed_deadlines started_at ended_at condition_index "
               "onset_s target_entry_s side_passed min_clearance_m n_samples repeat_of_ordinal "
-              "duration_s",
+              "duration_s onset_clock_s",
     "samples": "trial_id t phase x y vx vy fhx fhy frx fry ref_x ref_y fh2x fh2y",
     "tlx": "id session_id block_id mental physical temporal performance effort frustration "
            "raw_score weighted_score submitted_at participant_id",
@@ -34,6 +34,8 @@ CONTRACT = {
     "events": "id session_id at kind detail",
     "meta": "key value",
     "migrations": "version name applied_at",
+    "clock_readings": "id session_id block_id reason station_clock_s lsl_clock_s unix_s "
+                      "uncertainty_s at",
 }
 
 

@@ -44,6 +44,7 @@ from station.store.values import INT64_RANGE, plain, require_in, require_text, s
 from station.vocabulary import (
     BLOCK_KINDS,
     BLOCK_STATUSES,
+    CLOCK_READING_REASONS,
     INPUT_SOURCES,
     SAMPLE_COLUMNS,
     SAMPLE_PHASES,
@@ -440,6 +441,12 @@ class Store:
             return self._rows("SELECT * FROM events WHERE session_id IS NULL ORDER BY id")
         return self._rows("SELECT * FROM events WHERE session_id = ? ORDER BY id", (session_id,))
 
+    def clock_readings_of(self, session_id: int) -> list[dict[str, Any]]:
+        """The clock readings of a session (station / LSL / Unix clock side by side), oldest
+        first."""
+        return self._rows("SELECT * FROM clock_readings WHERE session_id = ? ORDER BY id",
+                          (session_id,))
+
     def count(self, table: str) -> int:
         """Number of rows of one of the schema's tables."""
         if table not in TABLES:
@@ -491,7 +498,9 @@ class Store:
                 yield conn
             finally:
                 if conn.in_transaction:
-                    conn.execute("COMMIT")
+                    # a damaged file can fail here too: a StoreError, never a raw sqlite3 one
+                    with translate_sqlite_errors(action, self._where):
+                        conn.execute("COMMIT")
 
     # -- writes: participants, sessions, consent -----------------------------------------
 
@@ -788,6 +797,25 @@ class Store:
         value = None if accepted is None else int(bool(accepted))
         with self._tx(f"setting fit {fit_id} accepted"):
             self._update("fits", fit_id, "fit", "accepted = ?", (value,))
+
+    def record_clock_reading(
+        self, session_id: int, reason: str, *, station_clock_s: float,
+        lsl_clock_s: float | None, unix_s: float, uncertainty_s: float,
+        block_id: int | None = None,
+    ) -> int:
+        """Store one reading of the three clocks side by side (see ``clock_readings``);
+        ``reason`` is a :class:`~station.vocabulary.ClockReadingReason`."""
+        require_in(reason, CLOCK_READING_REASONS, "clock reading reason")
+        row = {"session_id": session_id, "block_id": block_id, "reason": str(reason),
+               "station_clock_s": float(station_clock_s),
+               "lsl_clock_s": None if lsl_clock_s is None else float(lsl_clock_s),
+               "unix_s": float(unix_s), "uncertainty_s": float(uncertainty_s),
+               "at": self.now()}
+        with self._tx(f"recording a clock reading ({reason})"):
+            self._require_row("sessions", session_id, "session")
+            if block_id is not None:
+                self._require_row("blocks", block_id, "block")
+            return self._insert("clock_readings", row)
 
     def log_event(
         self, session_id: int | None, kind: str, detail: Mapping[str, Any] | None = None

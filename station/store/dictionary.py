@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 from station.vocabulary import (
     BLOCK_KINDS,
+    CLOCK_READING_REASONS,
     SESSION_STATUSES,
     TLX_SCALES,
     TRIAL_OUTCOMES,
@@ -46,6 +47,9 @@ TABLE_MEANINGS: dict[str, str] = {
     "tlx": "NASA-TLX ratings given after a block.",
     "tlx_pairs": "Every NASA-TLX pairwise comparison choice (15 per form).",
     "events": "Audit trail: every operator action and session state change.",
+    "clock_readings": "The station clock, the Lab Streaming Layer clock and the Unix clock "
+                      "read side by side at session start and at every block start (to align "
+                      "samples with an XDF recording; docs/lsl.md).",
 }
 
 
@@ -172,6 +176,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("duration_s", _R, "s", "length of the trial record, s from target onset to its end"),
         ("started_at", _T, TIME, "wall-clock time of target onset"),
         ("ended_at", _T, TIME, "wall-clock time the trial ended"),
+        ("onset_clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
+         "recorded sample 0 (target onset); sample k was recorded near onset_clock_s + t. "
+         "Null where the loop does not stamp its steps (station simulate)"),
     ])
     + _table("samples", [
         ("trial_id", _I, "-", "trials.id"),
@@ -218,6 +225,18 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("at", _T, TIME, "when it happened"),
         ("kind", _T, "", "what happened (e.g. session_started, paused, resumed, interrupted)"),
         ("detail", _T, "JSON", "JSON object with the event's details"),
+    ])
+    + _table("clock_readings", [
+        ("id", _I, "-", "reading id"),
+        ("session_id", _I, "-", "sessions.id"),
+        ("block_id", _I, "-", "blocks.id of the block that started; null at session start"),
+        ("reason", _T, "", "when it was read: " + ", ".join(CLOCK_READING_REASONS)),
+        ("station_clock_s", _R, "s", "station clock (monotonic, as trials.onset_clock_s)"),
+        ("lsl_clock_s", _R, "s", "LSL clock (pylsl.local_clock()) at the same moment; null "
+         "without pylsl. lsl_clock_s - station_clock_s maps station to LSL times (0 on Linux)"),
+        ("unix_s", _R, "s", "Unix wall clock (time.time()) at the same moment"),
+        ("uncertainty_s", _R, "s", "span of the two station-clock reads bracketing the others"),
+        ("at", _T, TIME, "when it was read"),
     ])
 )
 

@@ -48,6 +48,7 @@ def export_database(
     make_writer = writer_factory(fmt)
     excluded = DROPPED_COLUMNS if anonymize else frozenset()
     counts: dict[str, int] = {}
+    tables: list[str] = []  # the tables this file has (a file of an older schema lacks later ones)
     with Store.open(db_path, create=False, readonly=True) as store:
         out = _prepare_out_dir(Path(out_dir))
         try:
@@ -57,6 +58,9 @@ def export_database(
                 for table in TABLES:
                     # the columns this file has (a file of an older schema lacks later ones)
                     present = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
+                    if not present:
+                        continue
+                    tables.append(table)
                     missing = {(table, c.name) for c in columns_of(table)
                                if c.name not in present}
                     excluded = excluded | missing
@@ -64,7 +68,7 @@ def export_database(
                     target = out / f"{table}.{EXTENSIONS[fmt]}"
                     counts[table] = _export_table(conn, table, columns, target, make_writer,
                                                   anonymizer, progress)
-            _write_dictionary(out, excluded)
+            _write_dictionary(out, tables, excluded)
         except OSError as err:
             raise StoreError(f"cannot write the export into {out}: {err.strerror or err}") from err
     return counts
@@ -113,15 +117,15 @@ def _export_table(
     return done
 
 
-def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
-    rows = [c for t in TABLES for c in columns_of(t) if (c.table, c.name) not in excluded]
+def _write_dictionary(out: Path, tables: list[str], excluded: frozenset[tuple[str, str]]) -> None:
+    rows = [c for t in tables for c in columns_of(t) if (c.table, c.name) not in excluded]
     partial = out / "data_dictionary.csv.partial"
     with partial.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["table", "column", "type", "unit", "meaning"])
         writer.writerows([c.table, c.name, c.type, c.unit, c.meaning] for c in rows)
     os.replace(partial, out / "data_dictionary.csv")
-    text = "# Data dictionary\n\n" + render_markdown(TABLES, exclude=excluded)
+    text = "# Data dictionary\n\n" + render_markdown(tables, exclude=excluded)
     partial_md = out / "data_dictionary.md.partial"
     partial_md.write_text(text, encoding="utf-8")
     os.replace(partial_md, out / "data_dictionary.md")

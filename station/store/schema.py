@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 from station.vocabulary import (
     BLOCK_KINDS,
+    CLOCK_READING_REASONS,
     BLOCK_STATUSES,
     INPUT_SOURCES,
     SAMPLE_COLUMNS,
@@ -268,11 +269,38 @@ BEGIN
 END;
 """
 
+def _clock_readings_sql() -> str:
+    """The DDL of the clock mapping (a function: it does not depend on its number)."""
+    return f"""
+CREATE TABLE clock_readings (
+    id INTEGER PRIMARY KEY,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    block_id INTEGER REFERENCES blocks(id),
+    reason TEXT NOT NULL CHECK ({_one_of('reason', CLOCK_READING_REASONS)}),
+    station_clock_s REAL NOT NULL,
+    lsl_clock_s REAL,
+    unix_s REAL NOT NULL,
+    uncertainty_s REAL NOT NULL CHECK (uncertainty_s >= 0),
+    at TEXT NOT NULL CHECK (at <> '')
+);
+CREATE INDEX clock_readings_session ON clock_readings(session_id);
+ALTER TABLE trials ADD COLUMN onset_clock_s REAL;
+"""
+
+
+#: The mapping between the station clock (the loop's ``time.monotonic()``), the Lab
+#: Streaming Layer clock and the Unix wall clock, read at session start and at every block
+#: start, and each trial's target onset on the station clock, so that stored samples can be
+#: placed on an XDF recording's time axis to the sample.
+SCHEMA_CLOCK_READINGS = _clock_readings_sql()
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
     Migration(2, "block_participant", SCHEMA_V2),
     Migration(3, "input_source_vocabulary", SCHEMA_V3),
+    # the number is the only thing tied to the order: renumber freely before it ships
+    Migration(4, "clock_readings", SCHEMA_CLOCK_READINGS),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
@@ -281,5 +309,5 @@ SCHEMA_VERSION = MIGRATIONS[-1].version
 #: Tables in export order (parents before children).
 TABLES = (
     "meta", "migrations", "participants", "sessions", "consents", "blocks", "fits",
-    "trials", "samples", "tlx", "tlx_pairs", "events",
+    "trials", "samples", "tlx", "tlx_pairs", "events", "clock_readings",
 )
