@@ -58,6 +58,9 @@ class FinishedTrial:
     #: code that runs the loop (the core itself never reads a clock); None when unknown
     wall_start_s: float | None = None
     wall_end_s: float | None = None
+    #: the station clock (``time.monotonic()``, the LSL clock on Linux) at the step of each
+    #: sample, set by the code that runs the loop when it stamps them; None when not
+    clock_s: list | None = None
 
     def stamp_wall_end(self, wall_end_s: float, dt: float) -> None:
         """Record the end time and derive the onset: the trial lasted ``duration_s`` of loop

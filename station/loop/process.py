@@ -52,6 +52,7 @@ import struct
 import sys
 import threading
 import time
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +169,8 @@ class _ChildConfig:
     start_xy: tuple[float, float]
     snapshot_every: int
     realtime: bool
+    #: stamp each recorded sample with the station clock (time.monotonic()) of its step
+    stamp_clock: bool = True
 
 
 @dataclass(frozen=True)
@@ -220,16 +223,22 @@ class LoopProcess:
 
     def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
                  on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
-                 startup_timeout_s: float = 30.0, realtime: bool = True):
+                 startup_timeout_s: float = 30.0, realtime: bool = True,
+                 stamp_clock: bool = True, on_samples=None):
         ctx = mp.get_context("spawn")
         self.rate_hz = rate_hz
         self.on_trial = on_trial
+        #: called on the results thread with (samples, their step times [s, station
+        #: clock] or None) as each chunk arrives, in order, before on_trial (e.g. the LSL
+        #: state outlet); it must not block for long: it delays the next chunk
+        self.on_samples = on_samples
         shared = _SharedArrays.allocate(ctx, rate_hz, start_xy)
         self._snap, self._stats, self._dev = shared.snapshot, shared.stats, shared.device
         cmd_r, self._cmd = ctx.Pipe(duplex=False)
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
         self._chunks: dict[int, list] = {}  # samples of running trials, as they arrive
+        self._chunk_stamps: dict[int, list] = {}  # and their step times (stamp_clock)
         self._last_snapshot: Snapshot | None = None
         self._next_tag = 1
         self._lock = threading.Lock()
@@ -237,7 +246,7 @@ class LoopProcess:
         self.stats = _StatsView(shared.stats, shared.window, self._send)
         config = _ChildConfig(rate_hz, mass_kg, damping_n_s_per_m, tuple(input_spec),
                               record_every, (float(start_xy[0]), float(start_xy[1])),
-                              snapshot_every, realtime)
+                              snapshot_every, realtime, stamp_clock)
         self.proc = ctx.Process(target=_child_main, name="station-loop", daemon=True,
                                 args=(config, shared, cmd_r, res_w))
         self.proc.start()
@@ -323,10 +332,16 @@ class LoopProcess:
             except (EOFError, OSError):
                 return
             if kind == "samples":
-                tag_id, chunk = payload
+                tag_id, chunk, stamps = payload
                 self._chunks.setdefault(tag_id, []).extend(chunk)
+                if stamps is not None:
+                    self._chunk_stamps.setdefault(tag_id, []).extend(stamps)
+                self._hand_samples(chunk, stamps)
             elif kind == "trial":
                 tag_id, done, n_samples = payload
+                self._hand_samples(done.samples, done.clock_s)
+                if done.clock_s is not None:
+                    done.clock_s = self._chunk_stamps.pop(tag_id, []) + list(done.clock_s)
                 done.samples = self._chunks.pop(tag_id, []) + done.samples
                 if len(done.samples) != n_samples:  # cannot happen with an intact pipe
                     # say so, and still hand the trial on: the reader must not die
@@ -336,6 +351,16 @@ class LoopProcess:
                 if tag is not None:
                     done.setup = _with_tag(done.setup, tag)
                 self.on_trial(done)
+
+
+    def _hand_samples(self, samples, stamps) -> None:
+        if self.on_samples is None or not samples:
+            return
+        try:
+            self.on_samples(samples, stamps)
+        except Exception as err:  # a failing consumer must not stop the trials' delivery
+            print(f"station: the sample consumer failed: {type(err).__name__}: {err}",
+                  file=sys.stderr)
 
 
 def _with_tag(setup, tag):
@@ -395,6 +420,11 @@ class _LoopChild:
         # trial's end). sent_list is the trial's sample list, sent_upto how many went.
         self.sent_list: list | None = None
         self.sent_upto = 0
+        # the station clock at the step of each sample of sent_list (stamp_clock only):
+        # one clock read per step, an array append per recorded sample
+        self.stamping = config.stamp_clock
+        self.stamps = array("d")
+        self.clock = time.monotonic
         self.dumps = ForkingPickler.dumps  # what Connection.send does; recv() reads it
         self.phase_codes = {p: float(c) for p, c in PHASE_CODES.items()}
         device = self.device
@@ -447,6 +477,7 @@ class _LoopChild:
 
     def step(self) -> None:
         """One step of the loop (called by the runner on each deadline)."""
+        now = self.clock() if self.stamping else 0.0  # the step's time, first
         aborted = None
         cmd = self.cmd
         while cmd.poll():
@@ -464,8 +495,16 @@ class _LoopChild:
             samples = core.samples  # after a finished trial: already the next trial's list
             if samples is not self.sent_list:
                 self.sent_list, self.sent_upto = samples, 0
-            elif len(samples) - self.sent_upto >= SAMPLE_CHUNK:
-                self._send_chunk(samples)
+                if self.stamping:
+                    self.stamps = array("d")
+                    self._stamp(samples, now)
+            else:
+                if self.stamping:
+                    self._stamp(samples, now)
+                if len(samples) - self.sent_upto >= SAMPLE_CHUNK:
+                    self._send_chunk(samples)
+        elif self.stamping and done.samples is self.sent_list:
+            self._stamp(done.samples, now)  # the trial's last sample
         if self.publish_reply is not None:
             self.publish_reply(core)
         n = self.n = self.n + 1
@@ -502,16 +541,25 @@ class _LoopChild:
             float(self.n))
         snap[SnapshotField.SEQ] = seq
 
+    def _stamp(self, samples: list, now: float) -> None:
+        """Stamp the samples this step recorded (none or one)."""
+        stamps = self.stamps
+        while len(stamps) < len(samples):
+            stamps.append(now)
+
     def _send_chunk(self, samples: list) -> None:
         upto = self.sent_upto
-        self.writer.put(self.dumps(("samples", (self.tag_id,
-                                                samples[upto:upto + SAMPLE_CHUNK]))))
-        self.sent_upto = upto + SAMPLE_CHUNK
+        end = upto + SAMPLE_CHUNK
+        stamps = self.stamps[upto:end] if self.stamping else None
+        self.writer.put(self.dumps(("samples", (self.tag_id, samples[upto:end], stamps))))
+        self.sent_upto = end
 
     def _send_trial(self, done) -> None:
         done.stamp_wall_end(time.time(), self.core.dt)
         n_samples = len(done.samples)
         if done.samples is self.sent_list:
+            if self.stamping:
+                done.clock_s = self.stamps[self.sent_upto:]
             done.samples = done.samples[self.sent_upto:]  # the rest went in chunks
         self.sent_list, self.sent_upto = None, 0
         self.writer.put(self.dumps(("trial", (self.tag_id, done, n_samples))))

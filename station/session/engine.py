@@ -319,6 +319,7 @@ class SessionEngine:
             "movement_time_s": done.movement_time_s, "side_passed": done.side_passed,
             "min_clearance_m": done.min_clearance_m, "missed_deadlines": done.missed_deadlines,
             "duration_s": done.duration_s, "started_at": started_at,
+            "onset_clock_s": done.clock_s[0] if done.clock_s else None,
         }
         if done.wall_end_s is not None:
             row["ended_at"] = _iso_from_unix(done.wall_end_s)
