@@ -73,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="finish the interrupted simulated sessions in --db first; with "
                         "--participants and --seed also start those of that run not begun yet")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--realtime", action="store_true",
+                   help="run the trials at real time (the loop's rate), stamping every sample")
+    s.add_argument("--lsl", action="store_true",
+                   help="stream the samples and markers on the Lab Streaming Layer (implies "
+                        "--realtime; needs pip install 'station[lsl]')")
 
     e = sub.add_parser("export", help="export every table plus a data dictionary")
     e.add_argument("db", type=Path)

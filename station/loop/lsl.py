@@ -207,6 +207,15 @@ class LslOutlets:
         self.markers.push_sample([text], stamp)
         self.markers_pushed += 1
 
+    def wait_for_consumers(self, timeout_s: float) -> bool:
+        """Wait until both streams have a consumer (e.g. LabRecorder recording them);
+        False if ``timeout_s`` passed first."""
+        end = time.monotonic() + timeout_s
+        for outlet in (self.state, self.markers):
+            if not outlet.wait_for_consumers(max(0.0, end - time.monotonic())):
+                return False
+        return True
+
     def close(self) -> None:
         """Close both outlets (LabRecorder sees the streams disappear)."""
         self.state = self.markers = None

@@ -17,6 +17,13 @@ Determinism: participant k of seed S is ``draw_population(k, S)[k-1]`` with code
 trial ordinal) and starts with the point at rest at the start. The same seed therefore gives
 the same database content apart from wall-clock timestamps, and a resumed session produces
 the trials an uninterrupted run would have.
+
+Real time (``--realtime``, implied by ``--lsl``): every trial's steps run on the loop's
+deadlines (:class:`RealtimeTrialRunner`), each recorded sample is stamped with the station
+clock of its step like in the live loop, and clock readings and ``onset_clock_s`` are
+stored; with ``--lsl`` the samples and the session's markers go to LSL outlets (a lab
+tests its LabRecorder setup without a participant). Breaks and the fit still take no
+time. The data is the same as without real time.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from array import array
 
 import numpy as np
 
@@ -54,10 +62,57 @@ def traits_for(code: str):
     return draw_population(k, seed)[k - 1]
 
 
-def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None) -> None:
+class RealtimeTrialRunner:
+    """Runs a core's trial on real deadlines of ``dt`` and stamps each recorded sample with
+    the station clock (``time.monotonic()``) of its step; ``on_samples(samples, stamps)``
+    gets them in chunks of ``chunk`` samples (and the rest at the trial's end), in order.
+
+    Like the live loop's runner, a deadline missed by more than a period is not caught up:
+    the schedule restarts from now."""
+
+    def __init__(self, dt: float, on_samples=None, chunk: int = 100, spin_s: float = 0.0003):
+        self.dt, self.on_samples, self.chunk, self.spin_s = dt, on_samples, chunk, spin_s
+
+    def run(self, core: StationCore):
+        clock, sleep, dt, spin = time.monotonic, time.sleep, self.dt, self.spin_s
+        stamps, listed, sent = array("d"), None, 0
+        deadline = clock()
+        while True:
+            now = clock()
+            while now < deadline:
+                if deadline - now > spin:
+                    sleep(deadline - now - spin)
+                now = clock()
+            if now - deadline > dt:
+                deadline = now  # missed: no burst of catch-up steps
+            done = core.step()
+            samples = core.samples if done is None else done.samples
+            if samples is not listed:
+                if done is not None:  # cannot happen: a trial ends in a step of its own list
+                    raise RuntimeError("a trial ended with samples of another list")
+                listed, stamps, sent = samples, array("d"), 0
+            while len(stamps) < len(samples):
+                stamps.append(now)
+            if self.on_samples is not None and (done is not None or
+                                                len(samples) - sent >= self.chunk):
+                if len(samples) > sent:
+                    self.on_samples(samples[sent:], stamps[sent:])
+                sent = len(samples)
+            if done is not None:
+                done.clock_s = list(stamps)
+                return done
+            deadline += dt
+
+
+def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None, *,
+                realtime: RealtimeTrialRunner | None = None, timeline=None) -> None:
     """Drive an engine to the end with a simulated participant, or two in a dyad session
-    (``second_traits``); resumes where it is."""
+    (``second_traits``); resumes where it is. With ``realtime`` the trials run on real
+    deadlines; ``timeline`` (a :class:`~station.session.timeline.SessionTimeline`) gets the
+    session's moments (clock readings, LSL markers)."""
     p = engine.protocol
+    if timeline is not None:
+        timeline.session_start(engine.session_id)
     dt = 1.0 / p.loop.rate_hz
     stride = p.loop.rate_hz // p.loop.recording_rate_hz
     people = {engine.participant_id: traits}
@@ -71,11 +126,15 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         engine.consent(traits.consents,
                        None if second_traits is None else second_traits.consents)
         if engine.status == SessionStatus.DECLINED:
+            if timeline is not None:
+                timeline.session_end(engine.status)
             return
     pair_rng = np.random.default_rng([engine.seed, 15])
     while True:
         status = engine.status
         if status in ENDED_SESSION_STATUSES:
+            if timeline is not None:
+                timeline.session_end(status)
             return
         if status == SessionStatus.BREAK and engine.tlx_missing() is not None:
             block = engine.tlx_missing()
@@ -90,12 +149,16 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
 
                 pairs = [(a, b, sp.choose_pair(a, b)) for a, b in presentation_order(pair_rng)]
             engine.submit_tlx(ratings, pairs)
+            if timeline is not None:
+                timeline.tlx_submitted(block["ordinal"])
             continue
         if engine.needs_fit():
             fit_id, _ = engine.fit()
             engine.accept_fit(fit_id, True)
             continue
         block = engine.start_block()
+        if timeline is not None:
+            timeline.block_start(engine.session_id, block)
         drivers = engine.drivers(block)
         share = 1.0 / len(drivers)
         setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
@@ -112,18 +175,34 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
                 plant.place(setup.geom.start_x, setup.geom.start_y)
                 core = StationCore(plant, dt, inputs, record_every=stride)
                 core.arm(setup)
+                if timeline is not None:
+                    timeline.trial_armed(planned)
                 started_at = engine.store.now()
                 wall_start_s = time.time()
-                step = core.step
-                while (done := step()) is None:
-                    pass
+                if realtime is not None:
+                    done = realtime.run(core)
+                else:
+                    step = core.step
+                    while (done := step()) is None:
+                        pass
                 # simulated time runs faster than the clock: the stamps are the real moments
                 # the simulation of this trial began and ended
                 done.wall_start_s, done.wall_end_s = wall_start_s, time.time()
-                writer.put(planned, done, started_at)
+                if realtime is not None:
+                    # target onset, not the arming: the hold before it took real time too
+                    done.wall_start_s = done.wall_end_s - (time.monotonic() - done.clock_s[0])
+                    # stored here, not on the writer: the trial's markers must go out before
+                    # the next trial's (the writer's thread would race this one)
+                    trial_id = engine.record_trial(planned, done, started_at)
+                    if timeline is not None:
+                        timeline.trial_stored(trial_id, planned, done)
+                else:
+                    writer.put(planned, done, started_at)
                 if on_trial is not None:
                     on_trial(done)
         engine.finish_block()
+        if timeline is not None and engine.status == SessionStatus.BREAK:
+            timeline.break_start(block["ordinal"])
 
 
 class _TrialWriter:
@@ -179,8 +258,33 @@ def simulate_command(args) -> int:
         raise StationError(f"--participants must be >= 1 (got {args.participants})")
     starting = not args.resume or (args.participants is not None and args.seed is not None)
     loaded = load_protocol(args.protocol) if starting else None  # bad protocol: db untouched
+    lsl = getattr(args, "lsl", False)
+    if lsl:
+        from station.loop.lsl import require_pylsl
+
+        require_pylsl()  # no pylsl: one error line, the database untouched
     store = Store.open(args.db)
+    outlets = None
     try:
+        realtime = timeline = None
+        if lsl or getattr(args, "realtime", False):
+            from station.session.timeline import SessionTimeline
+
+            if lsl:
+                from station.loop.lsl import LslOutlets
+
+                rec_hz = loaded.protocol.loop.recording_rate_hz if loaded else 1000
+                outlets = LslOutlets(store.station_id, rate_hz=rec_hz)
+                # LabRecorder lists only streams that exist: the session waits for it
+                print(f"station: LSL streams {outlets.state_name} and {outlets.markers_name} "
+                      "are open; the session starts once both have a consumer (start "
+                      "recording them in LabRecorder; Ctrl-C to stop)", file=sys.stderr)
+                while not outlets.wait_for_consumers(1.0):
+                    pass
+            timeline = SessionTimeline(store, outlets)
+            dt = 1.0 / (loaded.protocol.loop.rate_hz if loaded else 1000)
+            realtime = RealtimeTrialRunner(
+                dt, on_samples=outlets.push_samples if outlets is not None else None)
         resumed = _resume_all(store) if args.resume else []
         todo = []
         if starting:
@@ -208,7 +312,8 @@ def simulate_command(args) -> int:
         bar = _progress(total, args.quiet)
         for e, traits in resumed:
             run_session(e, traits[0], on_trial=lambda _d: bar.update(1),
-                        second_traits=traits[1] if len(traits) > 1 else None)
+                        second_traits=traits[1] if len(traits) > 1 else None,
+                        realtime=realtime, timeline=timeline)
         if todo:
             people = draw_population(max(k + len(codes) - 1 for k, codes in todo), seed)
             for k, codes in todo:
@@ -217,10 +322,13 @@ def simulate_command(args) -> int:
                                          second_participant_code=codes[1] if len(codes) > 1
                                          else None)
                 run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),
-                            second_traits=people[k] if len(codes) > 1 else None)
+                            second_traits=people[k] if len(codes) > 1 else None,
+                            realtime=realtime, timeline=timeline)
         bar.close()
         _summary(store)
     finally:
+        if outlets is not None:
+            outlets.close()
         store.close()
     return 0
 
