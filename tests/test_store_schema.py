@@ -25,7 +25,7 @@ CONTRACT = {
               "outcome movement_time_s missed_deadlines started_at ended_at condition_index "
               "onset_s target_entry_s side_passed min_clearance_m n_samples repeat_of_ordinal "
               "duration_s onset_clock_s",
-    "samples": "trial_id t phase x y vx vy fhx fhy frx fry ref_x ref_y fh2x fh2y",
+    "samples": "trial_id t phase x y vx vy fhx fhy frx fry ref_x ref_y fh2x fh2y clock_s",
     "tlx": "id session_id block_id mental physical temporal performance effort frustration "
            "raw_score weighted_score submitted_at participant_id",
     "tlx_pairs": "id session_id scale_a scale_b chosen participant_id presented_index at",

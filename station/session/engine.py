@@ -323,7 +323,7 @@ class SessionEngine:
         }
         if done.wall_end_s is not None:
             row["ended_at"] = _iso_from_unix(done.wall_end_s)
-        return self.store.write_trial(row, done.samples)
+        return self.store.write_trial(row, done.samples, clock_s=done.clock_s)
 
     def finish_block(self) -> None:
         """The current block has no pending trials left: go to the break."""

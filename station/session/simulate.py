@@ -83,8 +83,9 @@ class RealtimeTrialRunner:
                 if deadline - now > spin:
                     sleep(deadline - now - spin)
                 now = clock()
-            if now - deadline > dt:
-                deadline = now  # missed: no burst of catch-up steps
+            if now - deadline > dt:  # missed: counted, no burst of catch-up steps
+                core.note_missed_deadlines(int((now - deadline) / dt))
+                deadline = now
             done = core.step()
             samples = core.samples if done is None else done.samples
             if samples is not listed:

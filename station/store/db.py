@@ -62,6 +62,10 @@ _INSERT_SAMPLES = (
     f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}) "
     f"VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 1))})"
 )
+_INSERT_STAMPED_SAMPLES = (
+    f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}, clock_s) "
+    f"VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 2))})"
+)
 _SELECT_SAMPLES = f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE trial_id = ? ORDER BY rowid"
 _PHASES = frozenset(SAMPLE_PHASES)
 _CHUNK = 500  # ids per ``IN (...)`` query, well below SQLite's bound-variable limit
@@ -342,6 +346,15 @@ class Store:
         with self._lock, translate_sqlite_errors("reading samples", self._where):
             return self._require_open("reading samples").execute(
                 _SELECT_SAMPLES, (trial_id,)).fetchall()
+
+    def sample_clocks_of(self, trial_id: int) -> list[float | None]:
+        """The station clock at the step of each sample of a trial, in time order (None
+        for samples recorded without stamps)."""
+        with self._lock, translate_sqlite_errors("reading samples", self._where):
+            rows = self._require_open("reading samples").execute(
+                "SELECT clock_s FROM samples WHERE trial_id = ? ORDER BY rowid",
+                (trial_id,)).fetchall()
+        return [r[0] for r in rows]
 
     def sample_positions(
         self, trial_ids: Iterable[int], phases: Iterable[str]
@@ -657,16 +670,19 @@ class Store:
 
     # -- trials ------------------------------------------------------------------------------
 
-    def write_trial(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]]) -> int:
+    def write_trial(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]],
+                    clock_s: Sequence[float] | None = None) -> int:
         """Store one finished trial and all its samples in one transaction; return its id.
 
         ``trial`` maps ``trials`` column names to values (``n_samples`` is set from
         ``samples``; ``ended_at`` defaults to now). Each sample is a tuple in
         :data:`~station.vocabulary.SAMPLE_COLUMNS` order. If the block already has a
         trial with this ordinal, :class:`DuplicateTrialError` is raised and nothing is
-        written.
+        written. ``clock_s``: the station clock at each sample's step (``samples.clock_s``).
         """
         row = self._trial_row(trial, samples)
+        if clock_s is not None and len(clock_s) != len(samples):
+            raise ConstraintError(f"{len(clock_s)} sample clock times for {len(samples)} samples")
         block_id, ordinal = row["block_id"], row["ordinal"]
         columns = sorted(row)
         sql = (f"INSERT INTO trials ({', '.join(columns)}) "
@@ -680,7 +696,11 @@ class Store:
                     "nothing was written"
                 )
             trial_id = conn.execute(sql, [row[c] for c in columns]).lastrowid
-            conn.executemany(_INSERT_SAMPLES, [(trial_id, *s) for s in samples])
+            if clock_s is None:
+                conn.executemany(_INSERT_SAMPLES, [(trial_id, *s) for s in samples])
+            else:
+                conn.executemany(_INSERT_STAMPED_SAMPLES,
+                                 [(trial_id, *s, c) for s, c in zip(samples, clock_s)])
         return int(trial_id)
 
     @functools.cached_property

@@ -177,8 +177,8 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("started_at", _T, TIME, "wall-clock time of target onset"),
         ("ended_at", _T, TIME, "wall-clock time the trial ended"),
         ("onset_clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
-         "recorded sample 0 (target onset); sample k was recorded near onset_clock_s + t. "
-         "Null where the loop does not stamp its steps (station simulate)"),
+         "recorded sample 0 (target onset), = samples.clock_s of sample 0. Null where the loop "
+         "does not stamp its steps (station simulate without --realtime)"),
     ])
     + _table("samples", [
         ("trial_id", _I, "-", "trials.id"),
@@ -196,6 +196,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("ref_y", _R, "m", "partner's planned position p_t, y; null without partner"),
         ("fh2x", _R, "N", "force of the second participant of a dyad, x; null otherwise"),
         ("fh2y", _R, "N", "force of the second participant of a dyad, y; null otherwise"),
+        ("clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
+         "recorded the sample; with clock_readings it maps to LSL and Unix time. Null where "
+         "the loop does not stamp its steps (station simulate without --realtime)"),
     ])
     + _table("tlx", [
         ("id", _I, "-", "TLX form id"),

@@ -285,13 +285,14 @@ CREATE TABLE clock_readings (
 );
 CREATE INDEX clock_readings_session ON clock_readings(session_id);
 ALTER TABLE trials ADD COLUMN onset_clock_s REAL;
+ALTER TABLE samples ADD COLUMN clock_s REAL;
 """
 
 
 #: The mapping between the station clock (the loop's ``time.monotonic()``), the Lab
 #: Streaming Layer clock and the Unix wall clock, read at session start and at every block
-#: start, and each trial's target onset on the station clock, so that stored samples can be
-#: placed on an XDF recording's time axis to the sample.
+#: start, and the station clock at each sample's step (and at each trial's target onset), so
+#: that stored samples can be placed on an XDF recording's time axis to the sample.
 SCHEMA_CLOCK_READINGS = _clock_readings_sql()
 
 #: Every migration, in order. Append only; never edit one that has shipped.
