@@ -22,7 +22,7 @@ from station import bench as station_bench  # noqa: E402
 from station.cli import main  # noqa: E402
 
 EXPECTED = {"sim_speed", "runner_lateness", "fit_time", "simulate_session", "store", "robot",
-            "report", "serve_loop", "load_loop", "e2e_session"}
+            "report", "serve_loop", "load_loop", "e2e_session", "lsl"}
 
 
 @pytest.fixture(scope="module")
