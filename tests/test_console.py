@@ -4,18 +4,18 @@ import importlib.util
 import socket
 import sqlite3
 import time
-from pathlib import Path
 
 import pytest
+from conftest import ROOT, wait_until
 
-from station.cli import main
 from station.analysis import session_summary
+from station.cli import main
 from station.protocol.load import load_protocol
-from station.session.live import StationController
+from station.session.commands import Create, Log
+from station.session.controller import StationController
+from station.session.view import StationView, StorageView
 from station.store.db import Store
 from station.ui.console import results_markdown, status_markdown
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _client_module():
@@ -30,15 +30,6 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _wait(pred, timeout_s=5.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_results_view_matches_the_stored_trials(tmp_path):
@@ -61,44 +52,45 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
     c = StationController(store, demo, protocols={"demo": demo}, udp_port=port)
     c.start()
     try:
-        c.post("create", code="P-DEV", protocol="demo", input_source="device")
+        c.post(Create(code="P-DEV", protocol="demo", input_source="device"))
         c.wait_idle()
-        assert c.view["device"]["stale"] and "STALE" in status_markdown(c.view, None)
+        assert c.view.device.stale and "STALE" in status_markdown(c.view, None)
         client_mod = _client_module()
         with client_mod.DeviceClient("127.0.0.1", port) as dev:
             def live():
                 dev.send(1.0, 0.0)
-                c.post("log", kind="poll", detail={})  # republish the view
+                c.post(Log("poll", {}))  # republish the view
                 c.wait_idle()
-                return not c.view["device"]["stale"]
-            assert _wait(live), c.view["device"]
+                return not c.view.device.stale
+            wait_until(live, 5.0, "a live device stream")
             text = status_markdown(c.view, None)
             assert "live" in text and "STALE" not in text
-            assert _wait(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0)
+            wait_until(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0, "F_h = 1 N")
             dev.send_raw(b"garbage")
             time.sleep(0.1)  # > stale_after_s (50 ms): the stream has stalled
-            c.post("log", kind="poll", detail={})
+            c.post(Log("poll", {}))
             c.wait_idle()
-            assert c.view["device"]["stale"] and c.view["device"]["malformed"] >= 1
+            assert c.view.device.stale and c.view.device.malformed >= 1
             assert "STALE" in status_markdown(c.view, None)
-            assert _wait(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0)
+            wait_until(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0,
+                       "F_h = 0 on a stale stream")
     finally:
         c.stop()
         store.close()
 
 
 def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
-    from station.session import live
+    from station.session import recovery
     from station.ui.console import storage_failing
 
-    ok = {"storage": {"ok": True, "unsaved_trials": 0, "error": None}, "session": None}
-    assert not storage_failing(ok) and not storage_failing({})
+    ok = StationView(storage=StorageView(ok=True, unsaved_trials=0, error=None))
+    assert not storage_failing(ok) and not storage_failing(StationView())
     assert "RECORDING STOPPED" not in status_markdown(ok, None)
     assert "Retry storage" not in status_markdown(ok, None)
 
-    monkeypatch.setattr(live, "STORAGE_RETRY_S", 7.5)
-    failing = {"storage": {"ok": False, "unsaved_trials": 2,
-                           "error": "database or disk is full (`station.db`)"}, "session": None}
+    monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 7.5)
+    failing = StationView(storage=StorageView(ok=False, unsaved_trials=2,
+                                              error="database or disk is full (`station.db`)"))
     assert storage_failing(failing)
     text = status_markdown(failing, None)
     head = text.split("\n\n")[1]  # right under the title, before everything else
@@ -108,5 +100,5 @@ def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
     assert "block is paused" in text and "every 7.5 s" in text
     assert "free disk space" in text and "permissions" in text
     assert text.index("**Retry storage**") < text.index("**Continue**")
-    one = {"storage": {"ok": False, "unsaved_trials": 1, "error": "x"}, "session": None}
+    one = StationView(storage=StorageView(ok=False, unsaved_trials=1, error="x"))
     assert "1 finished trial is kept" in status_markdown(one, None)

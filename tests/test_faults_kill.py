@@ -82,7 +82,9 @@ def drive(db: Path, protocol_path: Path, seed: int) -> None:
     """Run the station on ``db`` and play operator + participant until the session ends."""
     from station.protocol.load import load_protocol
     from station.session.engine import SessionEngine
-    from station.session.live import StationController
+    from station.session.commands import (AcceptFit, Consent, Create, Resume, SkipBreak,
+                                          StartBlock, TlxPairs, TlxRatings)
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.ui.app import StationApp
 
@@ -101,41 +103,41 @@ def drive(db: Path, protocol_path: Path, seed: int) -> None:
     controller.start()
     app = StationApp(controller, db, port=19_300 + seed % 500)
     app.start()
-    interrupted = [r["session_id"] for r in controller.view["interrupted"]]
+    interrupted = [r.session_id for r in controller.view.interrupted]
     if interrupted:
-        controller.post("resume", session_id=interrupted[-1])
+        controller.post(Resume(session_id=interrupted[-1]))
     else:
-        controller.post("create", code="KILL-1", protocol=loaded.name,
-                        input_source="simulated", seed=seed)
+        controller.post(Create(code="KILL-1", protocol=loaded.name,
+                               input_source="simulated", seed=seed))
     controller.wait_idle(60)
-    print(f"open {controller.view['session']['id']}", flush=True)
+    print(f"open {controller.view.session.id}", flush=True)
     last_message = ""
     while True:
         view = controller.view
-        s = view["session"]
-        if view["message"] and view["message"] != last_message:
-            last_message = view["message"]
+        s = view.session
+        if view.message and view.message != last_message:
+            last_message = view.message
             print("message " + json.dumps(last_message), flush=True)
-        status = s["status"]
+        status = s.status
         if status == "completed":
             print("completed", flush=True)
             break
         if status == "registered":
-            controller.post("consent", agreed=True)
+            controller.post(Consent(agreed=True))
         elif status == "consented":
-            controller.post("start_block")
+            controller.post(StartBlock())
         elif status in ("break", "fitting"):
-            if s["tlx_due"]:
-                if s["ratings_given"]:
-                    controller.post("tlx_pairs", choices=[(a, b, a) for a, b in s["pairs"]])
+            if s.tlx_due:
+                if s.ratings_given:
+                    controller.post(TlxPairs(choices=[(a, b, a) for a, b in s.pairs]))
                 else:
-                    controller.post("tlx_ratings", ratings=dict(RATINGS))
-            elif s["fit"] is not None and status == "fitting":
-                controller.post("accept_fit", accepted=True)
-            elif s["break_left_s"] is not None:
-                controller.post("skip_break")
+                    controller.post(TlxRatings(ratings=dict(RATINGS)))
+            elif s.fit is not None and status == "fitting":
+                controller.post(AcceptFit(accepted=True))
+            elif s.break_left_s is not None:
+                controller.post(SkipBreak())
             else:
-                controller.post("start_block")
+                controller.post(StartBlock())
         elif status not in ("running",):
             print(f"unexpected status {status}", flush=True)
             break
@@ -278,7 +280,8 @@ def test_resume_after_a_kill_between_the_last_trial_and_the_end_of_its_block(tmp
     about the kill windows of the test above; the window is too short to hit at random."""
     from station.protocol.load import load_protocol
     from station.session.engine import SessionEngine
-    from station.session.live import StationController
+    from station.session.commands import Resume, StartBlock
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.store.testing import make_samples, make_trial_row
 
@@ -298,14 +301,14 @@ def test_resume_after_a_kill_between_the_last_trial_and_the_end_of_its_block(tmp
     controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
     controller.start()  # finds the session unfinished: interrupted
     try:
-        assert [r["session_id"] for r in controller.view["interrupted"]] == [engine.session_id]
-        controller.post("resume", session_id=engine.session_id)
-        controller.post("start_block")
+        assert [r.session_id for r in controller.view.interrupted] == [engine.session_id]
+        controller.post(Resume(session_id=engine.session_id))
+        controller.post(StartBlock())
         controller.wait_idle(30)
-        view = controller.view["session"]
-        assert view["status"] == "break", controller.view["message"]
-        assert view["blocks"][0]["status"] == "completed"
-        assert view["tlx_due"] is True
+        view = controller.view.session
+        assert view.status == "break", controller.view.message
+        assert view.blocks[0].status == "completed"
+        assert view.tlx_due is True
         assert len(store.trials_of(block["id"])) == 9
     finally:
         controller.stop()

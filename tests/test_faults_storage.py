@@ -1,10 +1,10 @@
 """The disk fills up or the database turns read-only while a session records.
 
-Defined behaviour (``station/session/live.py``, module docstring): the station stops
+Defined behaviour (``station/session/controller.py`` and ``recovery.py``, module docstrings): the station stops
 recording instead of running on silently. The finished trial that could not be stored is
 kept in memory, the block is paused (no next trial is armed), the operator's view carries a
-clear message and ``view["storage"]`` the details; Continue is refused while trials are
-unsaved; the worker retries (every ``STORAGE_RETRY_S`` and on ``retry_storage``), and once
+clear message and ``view.storage`` the details; Continue is refused while trials are
+unsaved; the worker retries (every ``STORAGE_RETRY_S`` and on ``RetryStorage``), and once
 the trial is stored the block continues with Continue and the trial is there exactly once.
 
 The failures are real SQLite failures on the station's own connection: ``PRAGMA
@@ -21,9 +21,13 @@ import time
 
 import pytest
 
+from conftest import protocol_file, wait_until
+
 from station.protocol.load import load_protocol
-from station.session import live
-from station.session.live import StationController
+from station.session import recovery
+from station.session.commands import Abort, Consent, Create, RetryStorage, StartBlock, Unpause
+from station.session.controller import StationController
+from station.session.view import StorageView
 from station.store.db import Store
 from station.ui.console import status_markdown
 
@@ -60,15 +64,6 @@ repeats = 1
 """
 
 
-def _wait(predicate, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def _trials(db) -> list[tuple[int, int, int]]:
     conn = sqlite3.connect(db)
     try:
@@ -80,10 +75,8 @@ def _trials(db) -> list[tuple[int, int, int]]:
 
 @pytest.fixture
 def station(tmp_path, monkeypatch):
-    monkeypatch.setattr(live, "STORAGE_RETRY_S", 0.5)
-    path = tmp_path / "storage_test.toml"
-    path.write_text(PROTOCOL, encoding="utf-8")
-    loaded = load_protocol(path)
+    monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 0.5)
+    loaded = load_protocol(protocol_file(tmp_path, PROTOCOL, "storage_test.toml"))
     db = tmp_path / "station.db"
     store = Store.open(db)
     controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
@@ -121,47 +114,47 @@ def _repair_storage(store: Store, how: str) -> None:
 def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, how, words,
                                                                       retry):
     c, store, db = station
-    c.post("create", code="STORE-1", input_source="simulated", seed=3)
-    c.post("consent", agreed=True)
-    c.post("start_block")
-    _wait(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
+    c.post(Create(code="STORE-1", input_source="simulated", seed=3))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    wait_until(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
 
     _break_storage(store, how)
-    _wait(lambda: not c.view.get("storage", {}).get("ok", True), 15, "the storage failure")
+    wait_until(lambda: not c.view.storage.ok, 15, "the storage failure")
     view = c.view
-    assert view["storage"]["unsaved_trials"] == 1
-    assert "RECORDING STOPPED" in view["message"] and words in view["message"]
-    assert view["session"]["paused"] is True
+    assert view.storage.unsaved_trials == 1
+    assert "RECORDING STOPPED" in view.message and words in view.message
+    assert view.session.paused is True
     status = status_markdown(view, None)  # the operator console's status panel
     assert "RECORDING STOPPED" in status and words in status
     assert "1 finished trial is kept in memory only" in status and "Retry storage" in status
     stored_at_failure = _trials(db)
-    unsaved_ordinal = c.unsaved[0][0].ordinal
+    unsaved_ordinal = c.unsaved[0].planned.ordinal
     assert unsaved_ordinal not in [t[0] for t in stored_at_failure]
     # nothing runs on: no trial is armed, nothing more is stored (a trial takes ~1.5 s)
     time.sleep(2.5)
     assert c.loop.snapshot.phase == "idle"  # no trial armed or running
     assert _trials(db) == stored_at_failure
-    assert c.view["storage"]["unsaved_trials"] == 1
+    assert c.view.storage.unsaved_trials == 1
     # Continue is refused while the trial is unsaved, with the reason
-    c.post("unpause")
+    c.post(Unpause())
     c.wait_idle()
-    assert "recording is stopped" in c.view["message"]
-    assert c.view["session"]["paused"] is True
+    assert "recording is stopped" in c.view.message
+    assert c.view.session.paused is True
 
     _repair_storage(store, how)
     if retry == "command":
-        c.post("retry_storage")
+        c.post(RetryStorage())
         c.wait_idle()
-    _wait(lambda: c.view["storage"]["ok"], 10, "the retry to store the trial")
-    assert "storage works again" in c.view["message"]
+    wait_until(lambda: c.view.storage.ok, 10, "the retry to store the trial")
+    assert "storage works again" in c.view.message
     assert "RECORDING STOPPED" not in status_markdown(c.view, None)
     after = _trials(db)
     assert [t[0] for t in after] == [t[0] for t in stored_at_failure] + [unsaved_ordinal]
     assert all(n == m > 0 for _, n, m in after)  # the kept trial has all its samples
 
-    c.post("unpause")
-    _wait(lambda: c.view["session"]["status"] == "break", 60, "the end of the block")
+    c.post(Unpause())
+    wait_until(lambda: c.view.session.status == "break", 60, "the end of the block")
     final = _trials(db)
     assert [t[0] for t in final] == list(range(len(final)))  # no gap, nothing twice
     assert len(final) >= 9
@@ -177,24 +170,24 @@ def test_storage_failure_stops_recording_keeps_the_trial_and_recovers(station, h
 
 def test_retry_storage_without_a_failure_is_a_clear_error(station):
     c, _, _ = station
-    c.post("retry_storage")
+    c.post(RetryStorage())
     c.wait_idle()
-    assert c.view["message"] == "no unsaved trials: recording works"
-    assert c.view["storage"] == {"ok": True, "unsaved_trials": 0, "error": None}
+    assert c.view.message == "no unsaved trials: recording works"
+    assert c.view.storage == StorageView(ok=True, unsaved_trials=0, error=None)
 
 
 def test_a_store_that_fails_for_every_command_leaves_the_worker_alive(station):
     """With every write failing, commands give messages and the worker keeps answering."""
     c, store, _ = station
     _break_storage(store, "readonly")
-    c.post("create", code="STORE-2", input_source="simulated", seed=4)
+    c.post(Create(code="STORE-2", input_source="simulated", seed=4))
     c.wait_idle()
-    assert "read-only" in c.view["message"]
-    assert c.view["session"] is None
+    assert "read-only" in c.view.message
+    assert c.view.session is None
     _repair_storage(store, "readonly")
-    c.post("create", code="STORE-2", input_source="simulated", seed=4)
+    c.post(Create(code="STORE-2", input_source="simulated", seed=4))
     c.wait_idle()
-    assert c.view["session"]["code"] == "STORE-2"
+    assert c.view.session.code == "STORE-2"
 
 
 def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path):
@@ -210,20 +203,20 @@ def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path
     c = StationController(store, demo, protocols={"demo": demo}, udp_port=busy.getsockname()[1])
     c.start()
     try:
-        c.post("create", code="LOOP-1", input_source="device", seed=1)
+        c.post(Create(code="LOOP-1", input_source="device", seed=1))
         c.wait_idle(60)
-        assert c.view["message"].startswith("the control loop could not start"), \
-            c.view["message"]
-        c.post("consent", agreed=True)
-        c.post("start_block")
+        assert c.view.message.startswith("the control loop could not start"), \
+            c.view.message
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
         c.wait_idle()
-        assert "control loop is not running" in c.view["message"]
+        assert "control loop is not running" in c.view.message
         assert _trials(tmp_path / "loop.db") == []
-        c.post("abort", reason="no loop")
-        c.post("create", code="LOOP-2", input_source="simulated", seed=2)
-        c.post("consent", agreed=True)
-        c.post("start_block")
-        _wait(lambda: len(_trials(tmp_path / "loop.db")) >= 1, 30, "a trial of the new session")
+        c.post(Abort(reason="no loop"))
+        c.post(Create(code="LOOP-2", input_source="simulated", seed=2))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
+        wait_until(lambda: len(_trials(tmp_path / "loop.db")) >= 1, 30, "a trial of the new session")
     finally:
         c.stop()
         store.close()
@@ -267,47 +260,47 @@ def test_the_console_retry_storage_button(station, monkeypatch):
         retry = client.wait_for("Retry storage")
         continue_ = client.wait_for("Continue")
         assert _visible(client, retry) is False
-        c.post("create", code="STORE-UI", input_source="simulated", seed=5)
-        c.post("consent", agreed=True)
-        c.post("start_block")
-        _wait(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
+        c.post(Create(code="STORE-UI", input_source="simulated", seed=5))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
+        wait_until(lambda: len(_trials(db)) >= 2, 30, "two stored trials")
         # only the button stores the trial in this test, not the automatic retry
-        monkeypatch.setattr(live, "STORAGE_RETRY_S", 600.0)
+        monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 600.0)
 
         _break_storage(store, "readonly")
-        _wait(lambda: _visible(client, retry) is True, 20, "the Retry storage button")
-        _wait(lambda: "1 finished trial is kept in memory only" in client.everything(), 10,
+        wait_until(lambda: _visible(client, retry) is True, 20, "the Retry storage button")
+        wait_until(lambda: "1 finished trial is kept in memory only" in client.everything(), 10,
               "the storage status lines")
         assert "every 600 s" in client.everything()
-        _wait(lambda: _prop(client, continue_, "disabled") is True, 10, "Continue disabled")
+        wait_until(lambda: _prop(client, continue_, "disabled") is True, 10, "Continue disabled")
         shutdown = client.wait_for("Shut down the station")
         client.click(shutdown)  # the first press only arms it, and says what it costs
-        _wait(lambda: _prop(client, shutdown, "label") ==
+        wait_until(lambda: _prop(client, shutdown, "label") ==
               "Press again to confirm: Shut down the station and LOSE 1 unsaved trial", 10,
               "the shutdown warning")
         stored_at_failure = _trials(db)
-        unsaved_ordinal = c.unsaved[0][0].ordinal
+        unsaved_ordinal = c.unsaved[0].planned.ordinal
 
         client.click(retry)  # the fault is still there: the press says so, nothing breaks
-        _wait(lambda: "storing still fails" in client.everything(), 10, "the failed retry")
+        wait_until(lambda: "storing still fails" in client.everything(), 10, "the failed retry")
         c.wait_idle()
-        assert "read-only" in c.view["message"] and c.view["storage"]["unsaved_trials"] == 1
+        assert "read-only" in c.view.message and c.view.storage.unsaved_trials == 1
         assert _trials(db) == stored_at_failure
         assert _visible(client, retry) is True
 
         _repair_storage(store, "readonly")
         client.click(retry)
-        _wait(lambda: c.view["storage"]["ok"], 10, "the retry by the button")
+        wait_until(lambda: c.view.storage.ok, 10, "the retry by the button")
         assert [t[0] for t in _trials(db)] == [t[0] for t in stored_at_failure] + \
             [unsaved_ordinal]
-        _wait(lambda: _visible(client, retry) is False, 10, "the button to hide again")
-        _wait(lambda: _prop(client, continue_, "disabled") is False, 10, "Continue enabled")
-        _wait(lambda: "storage works again" in client.everything(), 10, "the recovery note")
+        wait_until(lambda: _visible(client, retry) is False, 10, "the button to hide again")
+        wait_until(lambda: _prop(client, continue_, "disabled") is False, 10, "Continue enabled")
+        wait_until(lambda: "storage works again" in client.everything(), 10, "the recovery note")
         assert "RECORDING STOPPED" not in status_markdown(c.view, None)
 
         client.click(continue_)  # and the block goes on
         n = len(_trials(db))
-        _wait(lambda: len(_trials(db)) > n, 30, "a trial after Continue")
+        wait_until(lambda: len(_trials(db)) > n, 30, "a trial after Continue")
     finally:
         client.close()
         app.stop()

@@ -24,7 +24,8 @@ import pytest
 
 from station import bench as bench_module
 from station.cli import main
-from station.session import live, simulate
+from station.session import controller as session_controller
+from station.session import simulate
 from station.store import Store
 from station.store.testing import populate
 
@@ -51,7 +52,7 @@ def _no_session(*args, **kwargs):
 def sandbox(tmp_path, monkeypatch):
     """A working directory with good and bad inputs; long commands stubbed (see module doc)."""
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(live, "StationController", _NoController)
+    monkeypatch.setattr(session_controller, "StationController", _NoController)
     monkeypatch.setattr(simulate, "run_session", _no_session)
     empty = tmp_path / "no_benchmarks"
     empty.mkdir()

@@ -29,7 +29,7 @@ import pytest
 from station.cli import main
 from station.errors import StationError, StoreError
 from station.protocol.load import load_protocol
-from station.session.live import StationController
+from station.session.controller import StationController
 from station.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]

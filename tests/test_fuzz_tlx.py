@@ -28,7 +28,8 @@ from pydantic import ValidationError
 from station.errors import StationError
 from station.protocol.load import load_protocol
 from station.session.engine import SessionEngine
-from station.session.live import StationController
+from station.session.commands import Resume, TlxPairs, TlxRatings
+from station.session.controller import StationController
 from station.store.db import Store
 from station.store.testing import make_samples, make_trial_row
 from station.tlx import (ALL_PAIRS, SCALES, TlxError, TlxPairsForm, TlxRatingsForm,
@@ -239,37 +240,37 @@ def test_controller_answers_garbage_tlx_commands_with_clear_messages(tmp_path):
     c = StationController(store, loaded, protocols={"demo": loaded}, udp_port=0)
     c.start()
     try:
-        c.post("resume", session_id=engine.session_id, input_source="browser")
+        c.post(Resume(session_id=engine.session_id, input_source="browser"))
         c.wait_idle()
-        assert c.view["session"]["tlx_due"] and c.view["session"]["pairs"] is not None
+        assert c.view.session.tlx_due and c.view.session.pairs is not None
         before = _fingerprint(store)[:2]
         cases = [None, 5, "x", [], [1, 2], {"mental": 50}, {s: 50 for s in SCALES[:5]},
                  {s: "50" for s in SCALES}, {s: 101 for s in SCALES}, {s: None for s in SCALES},
                  {s: 47 for s in SCALES}, {s: 50.0 for s in SCALES}, {**{s: 50 for s in SCALES},
                                                                       "extra": 1}]
         for ratings in cases:
-            c.post("tlx_ratings", ratings=ratings)
+            c.post(TlxRatings(ratings=ratings))
             c.wait_idle()
-            assert c.view["message"] and not c.view["message"].startswith("internal error"), \
-                (ratings, c.view["message"])
-            assert c.view["session"]["ratings_given"] is False
+            assert c.view.message and not c.view.message.startswith("internal error"), \
+                (ratings, c.view.message)
+            assert c.view.session.ratings_given is False
         pair_cases = [None, 5, "abc", [1, 2, 3], [None] * 15, [[1, 2, 3]] * 15, [{"a": 1}],
                       [("mental", "mental", "mental")] * 15, [["mental", "physical"]] * 15,
                       [("mental", "physical", "effort")] + [tuple(p) + (p[0],)
                                                             for p in ALL_PAIRS[1:]]]
-        c.post("tlx_ratings", ratings={s: 50 for s in SCALES})
+        c.post(TlxRatings(ratings={s: 50 for s in SCALES}))
         c.wait_idle()
-        assert c.view["session"]["ratings_given"] is True
+        assert c.view.session.ratings_given is True
         for choices in pair_cases:
-            c.post("tlx_pairs", choices=choices)
+            c.post(TlxPairs(choices=choices))
             c.wait_idle()
-            assert c.view["message"] and not c.view["message"].startswith("internal error"), \
-                (choices, c.view["message"])
+            assert c.view.message and not c.view.message.startswith("internal error"), \
+                (choices, c.view.message)
         assert _fingerprint(store)[:2] == before
         # and the real answer is still accepted afterwards
-        c.post("tlx_pairs", choices=[(a, b, a) for a, b in c.view["session"]["pairs"]])
+        c.post(TlxPairs(choices=[(a, b, a) for a, b in c.view.session.pairs]))
         c.wait_idle(60)
-        assert not c.view["session"]["tlx_due"], c.view["message"]
+        assert not c.view.session.tlx_due, c.view.message
     finally:
         c.stop()
         if c.loop is not None:

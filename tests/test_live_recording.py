@@ -19,25 +19,21 @@ import math
 import sqlite3
 import time
 
+import pytest
+from conftest import wait_until
+
 from station.loop.process import SAMPLE_CHUNK
 from station.protocol.load import load_protocol
-from station.session.live import StationController
+from station.session.commands import Abort, Consent, Create, Pause, StartBlock
+from station.session.controller import StationController
 from station.store.db import Store
-
-
-def _wait(pred, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _seconds(iso: str) -> float:
     return dt.datetime.fromisoformat(iso.replace("Z", "+00:00")).timestamp()
 
 
+@pytest.mark.slow
 def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
     db = tmp_path / "live.db"
     store = Store.open(db)
@@ -49,18 +45,18 @@ def test_live_trials_keep_every_sample_and_their_wall_times(tmp_path):
     c.start()
     t_before = time.time()
     try:
-        c.post("create", code="LIVE-1", protocol="demo", input_source="simulated", seed=3)
-        c.post("consent", agreed=True)
-        c.post("start_block")
-        assert _wait(lambda: store.count("trials") >= 3, 120), c.view.get("message")
+        c.post(Create(code="LIVE-1", protocol="demo", input_source="simulated", seed=3))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
+        wait_until(lambda: store.count("trials") >= 3, 120, "three stored trials")
         # pause in the middle of a trial: it ends 'aborted' with what it recorded (by
         # then at least one chunk of samples has gone to the parent, the rest comes with it)
-        assert _wait(lambda: c.loop.snapshot.phase in ("reach", "dwell") and
-                     c.loop.snapshot.trial_t > 0.6, 60)
+        wait_until(lambda: c.loop.snapshot.phase in ("reach", "dwell") and
+                   c.loop.snapshot.trial_t > 0.6, 60, "the middle of a trial")
         n_before = store.count("trials")
-        c.post("pause")
-        assert _wait(lambda: store.count("trials") > n_before, 30), c.view.get("message")
-        c.post("abort", reason="test over")
+        c.post(Pause())
+        wait_until(lambda: store.count("trials") > n_before, 30, "the aborted trial's row")
+        c.post(Abort(reason="test over"))
         c.wait_idle(30)
     finally:
         c.stop()

@@ -33,12 +33,14 @@ import pytest
 import viser
 import zstandard
 from websockets.sync.client import connect
+from conftest import wait_until
 
 from station.cli import build_parser, main
 from station.loop.udp_input import UdpForceInput
 from station.protocol.load import load_protocol
+from station.session.commands import Abort, Consent, Create
+from station.session.controller import StationController
 from station.session.engine import SessionEngine
-from station.session.live import StationController
 from station.store.db import Store
 from station.store.testing import CONSENT_TEXT, populate
 from station.ui import app as app_module
@@ -169,17 +171,14 @@ def test_no_operator_action_is_reachable_without_the_token(station):
         participant.click(ids[label])
     time.sleep(1.0)
     controller.wait_idle()
-    assert controller.view["session"] is None
+    assert controller.view.session is None
     assert not app.shutdown_requested.is_set()
     assert not any(m["type"].startswith("FileTransfer") for m in participant.messages)
     assert "session_registered" not in _kinds(db)
     assert sum(st.role == "operator" for st in app.clients.values()) == 1
     # the same click from the operator's connection works (the ids were right)
     operator.click(ids["Create session"])
-    end = time.monotonic() + 10
-    while controller.view.get("session") is None and time.monotonic() < end:
-        time.sleep(0.05)
-    assert controller.view["session"] is not None
+    wait_until(lambda: controller.view.session is not None, 10, "the operator's session")
 
 
 def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
@@ -214,11 +213,11 @@ def test_a_participant_client_never_receives_session_data(station):
     _log_in(operator, app.token)
     operator.wait_for("Create session")
     for code in ("SECRET-AAA1", "SECRET-BBB2"):
-        controller.post("create", code=code, input_source="browser", seed=1)
-        controller.post("consent", agreed=True)
+        controller.post(Create(code=code, input_source="browser", seed=1))
+        controller.post(Consent(agreed=True))
         controller.wait_idle()
         time.sleep(0.7)  # the UI thread refreshes every client
-        controller.post("abort", reason="test")
+        controller.post(Abort(reason="test"))
         controller.wait_idle()
         time.sleep(0.5)
     late = new_client()  # connects after both sessions
@@ -261,7 +260,7 @@ def test_token_file_is_owner_only_and_a_readable_one_is_refused(tmp_path, monkey
         load_or_create_token(db)
     # `station serve` refuses it with one line, before anything starts
     started = []
-    monkeypatch.setattr("station.session.live.StationController",
+    monkeypatch.setattr("station.session.controller.StationController",
                         lambda *a, **k: started.append(1))
     assert main(["serve", "--db", str(db), "--protocol", "demo"]) == 1
     err = capsys.readouterr().err

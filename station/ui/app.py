@@ -18,12 +18,15 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from station.session.commands import ClientDisconnected, Consent, Log, TlxPairs, TlxRatings
+from station.session.view import Screen, SessionView, StationView
 from station.ui.auth import LoginThrottle, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
 from station.ui.participant import ParticipantScreen
 from station.ui.robot_view import RobotView
+from station.vocabulary import Phase
 
 UI_RATE_HZ = 64.0  # a little above 60 Hz, so that jitter still leaves >= 60 updates/s
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
@@ -100,14 +103,14 @@ class StationApp:
         with self._lock:
             self.clients[client.client_id] = state
         OperatorLogin(client, self.token, self._on_login, throttle=self.throttle)
-        self.c.post("log", kind="client_connected", detail={"client_id": client.client_id})
+        self.c.post(Log("client_connected", {"client_id": client.client_id}))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             state = self.clients.pop(client.client_id, None)
         if state is not None:
             state.gone = True
-            self.c.post("client_disconnected", client_id=client.client_id, role=state.role)
+            self.c.post(ClientDisconnected(client_id=client.client_id, role=state.role))
 
     def _on_login(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -119,10 +122,10 @@ class StationApp:
         state.role = "operator"
         state.panel = OperatorPanel(client, self.c, self.db_path, self.request_shutdown)
         state.robot = RobotView(client, self.viewport)
-        self.c.post("log", kind="operator_login", detail={"client_id": client.client_id})
+        self.c.post(Log("operator_login", {"client_id": client.client_id}))
 
     def request_shutdown(self) -> None:
-        self.c.post("log", kind="shutdown_requested", detail={})
+        self.c.post(Log("shutdown_requested", {}))
         self.shutdown_requested.set()
 
     # -- the UI loop --------------------------------------------------------------------------
@@ -171,63 +174,63 @@ class StationApp:
             else:
                 next_t = time.monotonic()
 
-    def _refresh_operator(self, st: _Client, view, snap, stats, slow) -> None:
+    def _refresh_operator(self, st: _Client, view: StationView, snap, stats, slow) -> None:
         if slow:
-            st.panel.refresh({**view, "robot_saturated": st.robot.saturated}, stats)
-        s = view.get("session") or {}
-        st.robot.update(s.get("setup"), snap, time.monotonic())
+            st.panel.refresh(view, stats, robot_saturated=st.robot.saturated)
+        st.robot.update(view.session.setup if view.session is not None else None, snap,
+                        time.monotonic())
 
-    def _refresh_participant(self, st: _Client, view, snap):
-        screen_name = view.get("screen", "waiting")
-        s = view.get("session") or {}
-        key = (screen_name, s.get("id"), s.get("status"))
+    def _refresh_participant(self, st: _Client, view: StationView, snap):
+        screen = view.screen
+        s = view.session
+        key = (screen, s.id if s else None, s.status if s else None)
+        session_id = s.id if s else None
         c = self.c
-        if screen_name == "consent" and st.shown != key:
+        if screen is Screen.CONSENT and st.shown != key:
             st.shown = key
-            st.screen.show_consent(s["consent_text"],
-                                   on_agree=lambda: c.post("consent", agreed=True),
-                                   on_decline=lambda: c.post("consent", agreed=False))
-        elif screen_name == "tlx" and st.shown[:1] != ("tlx",):
-            st.shown = ("tlx", s.get("id"))
-            st.screen.show_tlx(lambda ratings: c.post("tlx_ratings", ratings=ratings))
-        elif screen_name == "pairs" and st.shown[:1] != ("pairs",):
-            st.shown = ("pairs", s.get("id"))
-            st.screen.show_pairs(s["pairs"], lambda choices: c.post(
-                "tlx_pairs", choices=[tuple(ch) for ch in choices]))
-        elif screen_name == "break":
-            st.shown = ("break",)
-            st.screen.show_break(s.get("break_left_s") or 0.0)
-        elif screen_name == "thanks" and st.shown[:1] != ("thanks",):
-            st.shown = ("thanks",)
+            st.screen.show_consent(s.consent_text,
+                                   on_agree=lambda: c.post(Consent(agreed=True)),
+                                   on_decline=lambda: c.post(Consent(agreed=False)))
+        elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
+            st.shown = (Screen.TLX, session_id)
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)))
+        elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
+            st.shown = (Screen.PAIRS, session_id)
+            st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
+                TlxPairs(choices=[tuple(ch) for ch in choices])))
+        elif screen is Screen.BREAK:
+            st.shown = (Screen.BREAK,)
+            st.screen.show_break(s.break_left_s or 0.0)
+        elif screen is Screen.THANKS and st.shown[:1] != (Screen.THANKS,):
+            st.shown = (Screen.THANKS,)
             st.screen.show_thanks()
-        elif screen_name == "waiting" and st.shown[:1] != ("waiting",):
-            st.shown = ("waiting",)
+        elif screen is Screen.WAITING and st.shown[:1] != (Screen.WAITING,):
+            st.shown = (Screen.WAITING,)
             st.screen.show_waiting(WAITING_TEXT)
-        elif screen_name == "task":
-            st.shown = ("task",)
-            return self._draw_task(st, view, snap)
+        elif screen is Screen.TASK:
+            st.shown = (Screen.TASK,)
+            return self._draw_task(st, s, snap)
         return None
 
-    def _draw_task(self, st: _Client, view, snap):
+    def _draw_task(self, st: _Client, s: SessionView, snap):
         """Update a participant's task view; returns its handle sample."""
-        s = view.get("session") or {}
-        setup = s.get("setup")
+        setup = s.setup
         if setup is None or snap is None:
             return None
         task = st.screen.task
-        key = (s.get("id"), id(setup))
+        key = (s.id, id(setup))
         if st.trial_key != key:
             st.trial_key = key
             g = setup.geom
             geometry = TaskGeometry((g.start_x, g.start_y), (g.target_x, g.target_y),
                                     0.5 * g.target_width_m, (g.obstacle_ax, g.obstacle_ay),
                                     (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
-            first = st.screen.screen != "task"  # a new block: the handle starts on the start dot
+            first = st.screen.screen != Screen.TASK  # a new block: the handle starts on the start dot
             st.screen.show_task(geometry, reset_handle=first)
-            self._draw_plan_path(st, s.get("plan_path"))
-        live = snap.tag is setup.tag and snap.phase in ("reach", "dwell")
+            self._draw_plan_path(st, s.plan_path)
+        live = snap.tag is setup.tag and snap.phase in (Phase.REACH, Phase.DWELL)
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
-                                              s.get("plan_path") is not None) else None
+                                              s.plan_path is not None) else None
         task.update((snap.x, snap.y), live, live and setup.obstacle, plan_xy)
         if st.plan_node is not None:
             st.plan_node.visible = live
@@ -283,7 +286,7 @@ def serve_command(args) -> int:
 
     from station.errors import StationError
     from station.protocol.load import list_builtin, load_protocol
-    from station.session.live import StationController
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.ui.auth import TokenFileError
 

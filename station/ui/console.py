@@ -4,23 +4,32 @@ Folders: Session (new session: participant code, protocol, input source; resume 
 interrupted session), Block (start / pause / continue / abort), Break (extend / skip),
 Fit (result, overlay plot, accept / refit), Data (downloads), Station (shutdown), plus a
 live status panel and, only while storing finished trials fails, a *Retry storage* button
-under it. Every control posts a command to the
-:class:`~station.session.live.StationController`, which also writes the audit trail.
+under it. Every control posts a typed command (:mod:`station.session.commands`) to the
+:class:`~station.session.controller.StationController`, which also writes the audit trail;
+what the console shows comes from the controller's :class:`~station.session.view.StationView`.
 """
 
 from __future__ import annotations
 
 import io
-import sqlite3
 import tempfile
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import viser
 
-from station.session import live
-from station.session.live import INPUT_SOURCES, new_pseudonym
+from station.session import recovery
+from station.session.commands import (
+    Abort, AcceptFit, Create, ExtendBreak, Log, Pause, Resume, RetryStorage, SkipBreak,
+    StartBlock, Unpause)
+from station.session.controller import new_pseudonym
+from station.session.view import SessionView, StationView
+from station.vocabulary import (
+    INPUT_SOURCE_DESCRIPTIONS, BlockStatus, InputSource, SessionStatus, TrialOutcome)
+from station.vocabulary import INPUT_SOURCES as SOURCES
+
+#: The input dropdown's labels and the source each one names.
+SOURCE_BY_LABEL = {label: source for source, label in INPUT_SOURCE_DESCRIPTIONS.items()}
 
 
 class OperatorPanel:
@@ -38,14 +47,14 @@ class OperatorPanel:
         gui.main_panel.set_width(460)
         self.status = gui.add_markdown("**Station**: starting")
         self.message = gui.add_markdown("")
-        # shown only while finished trials cannot be stored (view["storage"]["ok"] false)
+        # shown only while finished trials cannot be stored (view.storage.ok false)
         self.retry_storage = gui.add_button("Retry storage", color="orange", visible=False)
         with gui.add_folder("Session"):
             self.code = gui.add_text("Participant code", initial_value=new_pseudonym())
             self.protocol = gui.add_dropdown("Protocol", options=list(controller.protocols),
                                              initial_value=controller.default_protocol.name)
-            self.source = gui.add_dropdown("Input", options=list(INPUT_SOURCES.values()),
-                                           initial_value=INPUT_SOURCES["browser"])
+            self.source = gui.add_dropdown("Input", options=list(SOURCE_BY_LABEL),
+                                           initial_value=InputSource.BROWSER.description)
             self.create = gui.add_button("Create session", color="green")
             self.resume_choice = gui.add_dropdown("Interrupted", options=["(none)"],
                                                   initial_value="(none)")
@@ -79,21 +88,20 @@ class OperatorPanel:
     # -- wiring ---------------------------------------------------------------------------
     def _wire(self, on_shutdown) -> None:
         c = self.c
-        sources = {v: k for k, v in INPUT_SOURCES.items()}
-        self.create.on_click(lambda _e: c.post("create", code=self.code.value,
-                                               protocol=self.protocol.value,
-                                               input_source=sources[self.source.value]))
+        self.create.on_click(lambda _e: c.post(Create(
+            code=self.code.value, protocol=self.protocol.value,
+            input_source=SOURCE_BY_LABEL[self.source.value])))
         self.resume.on_click(self._on_resume)
-        self.retry_storage.on_click(lambda _e: c.post("retry_storage"))
-        self.start_block.on_click(lambda _e: c.post("start_block"))
-        self.pause.on_click(lambda _e: c.post("pause"))
-        self.unpause.on_click(lambda _e: c.post("unpause"))
+        self.retry_storage.on_click(lambda _e: c.post(RetryStorage()))
+        self.start_block.on_click(lambda _e: c.post(StartBlock()))
+        self.pause.on_click(lambda _e: c.post(Pause()))
+        self.unpause.on_click(lambda _e: c.post(Unpause()))
         self.abort.on_click(self._confirm(self.abort, "Abort session",
-                                          lambda: c.post("abort", reason="operator")))
-        self.extend.on_click(lambda _e: c.post("extend_break", seconds=60.0))
-        self.skip.on_click(lambda _e: c.post("skip_break"))
-        self.accept.on_click(lambda _e: c.post("accept_fit", accepted=True))
-        self.refit.on_click(lambda _e: c.post("accept_fit", accepted=False))
+                                          lambda: c.post(Abort(reason="operator"))))
+        self.extend.on_click(lambda _e: c.post(ExtendBreak(seconds=60.0)))
+        self.skip.on_click(lambda _e: c.post(SkipBreak()))
+        self.accept.on_click(lambda _e: c.post(AcceptFit(accepted=True)))
+        self.refit.on_click(lambda _e: c.post(AcceptFit(accepted=False)))
         self.dl_db.on_click(lambda _e: self._download_db())
         self.dl_export.on_click(lambda _e: self._download_export())
         self.dl_report.on_click(lambda _e: self._download_report())
@@ -102,8 +110,8 @@ class OperatorPanel:
 
     def _unsaved_warning(self) -> str:
         """What a shutdown would lose now (storage failing with trials kept in memory)."""
-        st = self.c.view.get("storage") or {}
-        n = st.get("unsaved_trials", 0) if st.get("ok") is False else 0
+        st = self.c.view.storage
+        n = 0 if st.ok else st.unsaved_trials
         return f" and LOSE {n} unsaved trial{'s' if n != 1 else ''}" if n else ""
 
     def _confirm(self, button, label, action, warning=None):
@@ -123,19 +131,15 @@ class OperatorPanel:
     def _on_resume(self, _e) -> None:
         choice = self.resume_choice.value
         if choice.startswith("session "):
-            self.c.post("resume", session_id=int(choice.split()[1]))
+            self.c.post(Resume(session_id=int(choice.split()[1])))
 
     def _download_db(self) -> None:
         """A consistent copy of the whole database (SQLite backup API)."""
         with tempfile.TemporaryDirectory() as tmp:
             copy = Path(tmp) / "station.db"
-            src = sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True)
-            dst = sqlite3.connect(copy)
-            src.backup(dst)
-            dst.close()
-            src.close()
+            self.c.store.backup_to(copy)  # its own read-only connection: safe on this thread
             self.client.send_file_download(self.db_path.name, copy.read_bytes())
-        self.c.post("log", kind="download_database", detail={})
+        self.c.post(Log("download_database", {}))
 
     def _download_export(self) -> None:
         from station.store.export import export_database
@@ -147,7 +151,7 @@ class OperatorPanel:
                 for f in sorted((Path(tmp) / "export").iterdir()):
                     z.write(f, f.name)
             self.client.send_file_download(f"{self.db_path.stem}_export.zip", buf.getvalue())
-        self.c.post("log", kind="download_export", detail={"rows": counts})
+        self.c.post(Log("download_export", {"rows": counts}))
 
     def _download_report(self) -> None:
         """`station report` of this database, zipped (report.html + PNG + CSV)."""
@@ -162,26 +166,30 @@ class OperatorPanel:
                     if f.is_file():
                         z.write(f, f.relative_to(out))
             self.client.send_file_download(f"{self.db_path.stem}_report.zip", buf.getvalue())
-        self.c.post("log", kind="download_report", detail={})
+        self.c.post(Log("download_report", {}))
 
-    def _show_results(self, session: dict | None) -> None:
+    def _show_results(self, session: SessionView | None) -> None:
         """IP, collisions and TLX by block of the session that just ended."""
-        if session is None or session["status"] not in ("completed", "aborted"):
+        if session is None or session.status not in (SessionStatus.COMPLETED,
+                                                     SessionStatus.ABORTED):
             return
-        if self._results_for == session["id"]:
+        if self._results_for == session.id:
             return
-        self._results_for = session["id"]
+        self._results_for = session.id
         from station.analysis import session_summary
 
-        self.results_md.content = results_markdown(session_summary(self.db_path, session["id"]))
+        self.results_md.content = results_markdown(session_summary(self.db_path, session.id))
 
     # -- refresh (UI thread, a few times a second) -------------------------------------------
-    def refresh(self, view: dict, loop_stats: dict | None) -> None:
-        text = status_markdown(view, loop_stats)
+    def refresh(self, view: StationView, loop_stats: dict | None,
+                robot_saturated: bool = False) -> None:
+        """Show ``view`` (the controller's newest), the loop's statistics and whether the
+        3D view's arm is at its joint-speed limit; only what changed is sent."""
+        text = status_markdown(view, loop_stats, robot_saturated)
         if text != self._shown_status:
             self._shown_status = text
             self.status.content = text
-        msg = view.get("message") or ""
+        msg = view.message
         if self.message.content != (f"**Note:** {msg}" if msg else ""):
             self.message.content = f"**Note:** {msg}" if msg else ""
         failing = storage_failing(view)
@@ -189,40 +197,40 @@ class OperatorPanel:
             self.retry_storage.visible = failing
             # Continue would only be refused while trials cannot be stored
             self.unpause.disabled = failing
-        options = ["(none)"] + [f"session {r['session_id']} ({r['code']}, {r['protocol']})"
-                                for r in view.get("interrupted", [])]
+        options = ["(none)"] + [f"session {r.session_id} ({r.code}, {r.protocol})"
+                                for r in view.interrupted]
         if tuple(self.resume_choice.options) != tuple(options):
             self.resume_choice.options = options
             self.resume_info.content = "\n".join(
-                f"- session {r['session_id']}: finished trials per block {r['finished_trials']}"
-                for r in view.get("interrupted", [])) or "No interrupted sessions."
-        self._show_results(view.get("session"))
-        fit = (view.get("session") or {}).get("fit")
-        fit_key = None if fit is None else fit["fit_id"]
+                f"- session {r.session_id}: finished trials per block {list(r.finished_trials)}"
+                for r in view.interrupted) or "No interrupted sessions."
+        self._show_results(view.session)
+        fit = view.session.fit if view.session is not None else None
+        fit_key = None if fit is None else fit.fit_id
         if fit_key != self._fit_shown:
             self._fit_shown = fit_key
+            if self.fit_img is not None:
+                self.fit_img.remove()
+                self.fit_img = None
             if fit is None:
                 self.fit_md.content = "No fit yet (it follows the individual block)."
-                if self.fit_img is not None:
-                    self.fit_img.remove()
-                    self.fit_img = None
             else:
-                p = fit["params"]
-                self.fit_md.content = (
-                    f"**Fit {fit['fit_id']}**: RMSE **{1000 * fit['rmse_m']:.1f} mm** over "
-                    f"{fit['n_trials']} successful trials ({fit['fit_seconds']:.1f} s)\n\n"
-                    f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
-                    f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
-                    f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
-                    f"side bias {1000 * p['side_bias_m']:.1f} mm")
-                import matplotlib.image as mpimg
-
-                img = mpimg.imread(io.BytesIO(fit["png"]), format="png")
-                img = (np.asarray(img)[..., :3] * 255).astype(np.uint8)
-                if self.fit_img is not None:
-                    self.fit_img.remove()
-                self.fit_img = self.client.gui.add_image(img, label="measured vs model",
+                self.fit_md.content = fit_markdown(fit)
+                # the figure comes as RGB pixels (station.analysis.fit_figure): viser
+                # encodes it once, as PNG, for the browser
+                self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
                                                          format="png", order=self.accept.order - 0.5)
+
+
+def fit_markdown(fit) -> str:
+    """The fit's summary line (a :class:`~station.session.view.FitView`)."""
+    p = fit.params
+    return (f"**Fit {fit.fit_id}**: RMSE **{1000 * fit.rmse_m:.1f} mm** over "
+            f"{fit.n_trials} successful trials ({fit.fit_seconds:.1f} s)\n\n"
+            f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
+            f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
+            f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
+            f"side bias {1000 * p['side_bias_m']:.1f} mm")
 
 
 def results_markdown(summary: dict) -> str:
@@ -246,74 +254,75 @@ def results_markdown(summary: dict) -> str:
     return head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
 
 
-def storage_failing(view: dict) -> bool:
-    """True while finished trials could not be stored (the controller's ``view["storage"]``)."""
-    return (view.get("storage") or {}).get("ok") is False
+def storage_failing(view: StationView) -> bool:
+    """True while finished trials could not be stored (the controller's ``view.storage``)."""
+    return not view.storage.ok
 
 
-def storage_markdown(view: dict) -> list[str]:
+def storage_markdown(view: StationView) -> list[str]:
     """The status lines while storage fails (none while it works)."""
     if not storage_failing(view):
         return []
-    st = view["storage"]
-    n = st.get("unsaved_trials", 0)
-    error = str(st.get("error") or "unknown error").replace("`", "'")
+    n = view.storage.unsaved_trials
+    error = str(view.storage.error or "unknown error").replace("`", "'")
     return [f"**RECORDING STOPPED: storing trials fails.** {n} finished "
             f"trial{'s are' if n != 1 else ' is'} kept in memory only, not in the database. "
             f"Error: `{error}`",
             f"The block is paused. The station retries storing by itself every "
-            f"{live.STORAGE_RETRY_S:g} s. **What to do:** free disk space or fix the database "
+            f"{recovery.STORAGE_RETRY_S:g} s. **What to do:** free disk space or fix the database "
             "file's permissions, press **Retry storage**, then **Continue** (Block). Do not "
             "shut the station down: trials still unsaved then are lost."]
 
 
-def status_markdown(view: dict, loop_stats: dict | None) -> str:
+def status_markdown(view: StationView, loop_stats: dict | None,
+                    robot_saturated: bool = False) -> str:
     """The live status panel as Markdown."""
-    s = view.get("session")
+    s = view.session
     lines = ["### Station", *storage_markdown(view)]
     if s is None:
         lines.append("No session. Create one in **Session** (or resume an interrupted one).")
     else:
-        lines.append(f"Session **{s['id']}**, participant **{s['code']}**, protocol "
-                     f"`{s['protocol']}`, status **{s['status']}**"
-                     + (" (paused)" if s.get("paused") else ""))
+        lines.append(f"Session **{s.id}**, participant **{s.code}**, protocol "
+                     f"`{s.protocol}`, status **{s.status}**"
+                     + (" (paused)" if s.paused else ""))
         lines.append("Block order: " + " → ".join(
-            f"{'**' if b['status'] == 'running' else ''}{b['kind']}"
-            f"{'**' if b['status'] == 'running' else ''} ({b['status']})" for b in s["blocks"]))
-        cb = s.get("current_block")
+            f"{'**' if b.status == BlockStatus.RUNNING else ''}{b.kind}"
+            f"{'**' if b.status == BlockStatus.RUNNING else ''} ({b.status})" for b in s.blocks))
+        cb = s.current_block
         if cb is not None:
-            out = ", ".join(f"{k} {v}" for k, v in sorted(cb["outcomes"].items())) or "none yet"
-            lines.append(f"Block {cb['ordinal'] + 1} `{cb['kind']}`: trial "
-                         f"**{min(cb['n_done'] + 1, cb['n_total'])} of {cb['n_total']}**; "
-                         f"outcomes: {out}; collisions: {cb['outcomes'].get('collision', 0)}")
-        t = s.get("trial")
-        if t is not None and s["status"] == "running":
-            lines.append(f"Condition: distance {100 * t['distance_m']:.0f} cm, width "
-                         f"{100 * t['width_m']:.0f} cm, ID {t['index_of_difficulty']:.2f} bit")
-        lt = s.get("last_trial")
+            out = ", ".join(f"{k} {v}" for k, v in sorted(cb.outcomes.items())) or "none yet"
+            lines.append(f"Block {cb.ordinal + 1} `{cb.kind}`: trial "
+                         f"**{min(cb.n_done + 1, cb.n_total)} of {cb.n_total}**; "
+                         f"outcomes: {out}; collisions: "
+                         f"{cb.outcomes.get(TrialOutcome.COLLISION, 0)}")
+        t = s.trial
+        if t is not None and s.status == SessionStatus.RUNNING:
+            lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
+                         f"{100 * t.width_m:.0f} cm, ID {t.index_of_difficulty:.2f} bit")
+        lt = s.last_trial
         if lt is not None:
-            mt = "–" if lt["movement_time_s"] is None else f"{lt['movement_time_s']:.3f} s"
-            lines.append(f"Last trial {lt['ordinal'] + 1}: {lt['outcome']}, MT {mt}, "
-                         f"missed deadlines {lt['missed_deadlines']}")
-        if s.get("break_left_s") is not None:
-            left = int(round(s["break_left_s"]))
+            mt = "–" if lt.movement_time_s is None else f"{lt.movement_time_s:.3f} s"
+            lines.append(f"Last trial {lt.ordinal + 1}: {lt.outcome}, MT {mt}, "
+                         f"missed deadlines {lt.missed_deadlines}")
+        if s.break_left_s is not None:
+            left = int(round(s.break_left_s))
             lines.append(f"Break: **{left // 60}:{left % 60:02d}** left")
-        if s["status"] in ("break", "fitting"):
-            tlx = "waiting for the participant" if s["tlx_due"] else "submitted"
+        if s.status in (SessionStatus.BREAK, SessionStatus.FITTING):
+            tlx = "waiting for the participant" if s.tlx_due else "submitted"
             lines.append(f"NASA-TLX: **{tlx}**")
-    lines.append(f"Input: {INPUT_SOURCES.get(view.get('input_source'), view.get('input_source'))}")
-    dev = view.get("device")
+    source = view.input_source
+    lines.append(f"Input: {InputSource(source).description if source in SOURCES else source}")
+    dev = view.device
     if dev is not None:
-        age = dev["last_packet_age_s"]
-        state = "**STALE: F_h = 0**" if dev["stale"] else "live"
-        lines.append(f"Device (UDP port {dev['port']}): {state}; {dev['packet_rate_hz']:.0f} "
+        age = dev.last_packet_age_s
+        state = "**STALE: F_h = 0**" if dev.stale else "live"
+        lines.append(f"Device (UDP port {dev.port}): {state}; {dev.packet_rate_hz:.0f} "
                      f"packets/s, last packet {'never' if age is None else f'{1000 * age:.0f} ms ago'}"
-                     f", malformed {dev['malformed']}, received {dev['received']}")
-    robot = view.get("robot_saturated")
-    if robot:
+                     f", malformed {dev.malformed}, received {dev.received}")
+    if robot_saturated:
         lines.append("3D view: the arm is at its joint-speed limit (it lags the point)")
     if loop_stats:
-        sched = view.get("loop_scheduling")
+        sched = view.loop_scheduling
         lines.append(f"Loop: p99 lateness {loop_stats['p99_ms']:.2f} ms, missed deadlines "
                      f"{loop_stats['missed']} ({100 * loop_stats['miss_rate']:.2f} %)"
                      + (f"; {sched}" if sched else ""))

@@ -119,10 +119,10 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     p_context, participant = open_page()
     log_in(operator, app.token)
     operator.get_by_role("button", name="Create session").wait_for(state="visible")
-    controller.post("create", code="P-FAULT", input_source="browser", seed=8)
+    controller.post(Create(code="P-FAULT", input_source="browser", seed=8))
     controller.wait_idle()
     participant.get_by_role("button", name="I agree").click()
-    _wait(lambda: controller.view["session"]["status"] == "consented", 10, "consent")
+    _wait(lambda: controller.view.session.status == "consented", 10, "consent")
     operator.get_by_role("button", name="Start next block").click()
     wait_for_text(participant, "Reach the red target")
     # let one trial finish, then close the participant's browser during the next reach
@@ -130,11 +130,11 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     _wait(lambda: controller.loop.snapshot.phase == "reach", 10, "a trial's reach")
     running = controller.loop.snapshot.tag.ordinal
     p_context.close()
-    _wait(lambda: controller.view["session"]["paused"], 10, "the pause")
+    _wait(lambda: controller.view.session.paused, 10, "the pause")
     _wait(lambda: any(t[0] == running for t in _trials(db)), 10, "the aborted trial's row")
     aborted = next(t for t in _trials(db) if t[0] == running)
     assert aborted[1] == "aborted"
-    assert "participant's browser disconnected" in controller.view["message"]
+    assert "participant's browser disconnected" in controller.view.message
     wait_for_text(operator, "participant's browser disconnected")
     # nothing runs while paused
     n = len(_trials(db))
@@ -145,7 +145,7 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     wait_for_text(participant, "Please wait")
     operator.get_by_role("button", name="Continue").click()
     wait_for_text(participant, "Reach the red target")
-    _wait(lambda: controller.view["session"]["status"] == "break", 60, "the end of the block")
+    _wait(lambda: controller.view.session.status == "break", 60, "the end of the block")
     trials = _trials(db)
     assert [t[0] for t in trials] == list(range(10))  # 9 planned + 1 repeat, none twice
     repeat = trials[-1]
@@ -165,15 +165,15 @@ def test_operator_browser_closing_leaves_the_session_running(station):
     _, participant = open_page()
     log_in(operator, app.token)
     operator.get_by_role("button", name="Create session").wait_for(state="visible")
-    controller.post("create", code="P-OPCLOSE", input_source="simulated", seed=9)
-    controller.post("consent", agreed=True)
-    controller.post("start_block")
+    controller.post(Create(code="P-OPCLOSE", input_source="simulated", seed=9))
+    controller.post(Consent(agreed=True))
+    controller.post(StartBlock())
     _wait(lambda: len(_trials(db)) >= 1, 30, "a first trial")
     o_context.close()
     n = len(_trials(db))
     _wait(lambda: len(_trials(db)) >= n + 2, 30, "trials recorded without an operator")
-    assert controller.view["session"]["status"] == "running"
-    assert not controller.view["session"]["paused"]
+    assert controller.view.session.status == "running"
+    assert not controller.view.session.paused
     assert sum(st.role == "operator" for st in app.clients.values()) == 0
 
     _, again = open_page()
@@ -183,4 +183,4 @@ def test_operator_browser_closing_leaves_the_session_running(station):
     again.get_by_role("button", name="Start next block").wait_for(state="visible")
     wait_for_text(again, "P-OPCLOSE")  # the status shows the running session
     assert participant.get_by_role("button", name="Start next block").count() == 0
-    _wait(lambda: controller.view["session"]["status"] == "break", 60, "the end of the block")
+    _wait(lambda: controller.view.session.status == "break", 60, "the end of the block")

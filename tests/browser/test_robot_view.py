@@ -57,9 +57,9 @@ def test_operator_sees_both_arms_and_the_monitor(tmp_path, browser):
         page.get_by_text("Connected", exact=True).first.wait_for(timeout=TIMEOUT_MS)
         log_in(page, app.token)
         page.get_by_role("button", name="Create session").wait_for(timeout=4 * TIMEOUT_MS)
-        c.post("create", code="P-ROBOT", protocol="demo", input_source="simulated", seed=3)
-        c.post("consent", agreed=True)
-        c.post("start_block")
+        c.post(Create(code="P-ROBOT", protocol="demo", input_source="simulated", seed=3))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
         deadline = time.monotonic() + 60
         found = {"n": 0, "xs": []}
         def spread(pts):

@@ -83,8 +83,8 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
     operator.get_by_role("option", name="simulated participant (demo)").click()
     expect(source).to_have_value("simulated participant (demo)")
     create.click()
-    _wait(lambda: controller.view.get("session") is not None, 10, "the session")
-    code = controller.view["session"]["code"]
+    _wait(lambda: controller.view.session is not None, 10, "the session")
+    code = controller.view.session.code
     assert code.startswith("P-")  # a generated pseudonym by default
     wait_for_text(operator, code)
 
@@ -94,7 +94,7 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
     _wait(lambda: controller.engine.status == "consented", 10, "consent")
     operator.get_by_role("button", name="Start next block").click()
     wait_for_text(participant, "Reach the red target")
-    _wait(lambda: (controller.view.get("session") or {}).get("trial") is not None, 10, "a trial")
+    _wait(lambda: (controller.view.session or {}).get("trial") is not None, 10, "a trial")
     time.sleep(1.0)
     save_screenshot(participant, "serve_participant_task")
     save_screenshot(operator, "serve_operator_console")
@@ -146,12 +146,12 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
     chosen = []
     for index in range(15):
         wait_for_text(participant, f"Pair {index + 1} of 15")
-        pair = controller.view["session"]["pairs"][index]
+        pair = controller.view.session.pairs[index]
         pick = pair[index % 2]
         participant.get_by_role("button", name=SCALE_INFO[pick].title, exact=True).click()
         chosen.append((pair[0], pair[1], pick))
-    _wait(lambda: not controller.view["session"]["tlx_due"], 20, "the TLX to be stored")
-    _wait(lambda: controller.view["screen"] in ("break", "waiting"), 20, "the break screen")
+    _wait(lambda: not controller.view.session.tlx_due, 20, "the TLX to be stored")
+    _wait(lambda: controller.view.screen in ("break", "waiting"), 20, "the break screen")
 
     conn = sqlite3.connect(db)
     assert conn.execute("SELECT agreed FROM consents").fetchall() == [(1,)]

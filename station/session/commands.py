@@ -1,0 +1,155 @@
+"""The commands the station controller runs, one frozen dataclass each.
+
+The UI (and tests, and the loop's finished-trial callback) build one of these and hand it to
+:meth:`station.session.controller.StationController.post`; the controller's worker thread
+runs it through one dispatch table (``StationController._handlers``), so ``grep StartBlock``
+finds both who posts a command and what runs it. ``name`` is the command's name in the
+audit trail (``operator_error`` / ``internal_error`` events).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from station.vocabulary import InputSource
+
+
+@dataclass(frozen=True)
+class Create:
+    """Register a new session (an empty ``code`` gets a random pseudonym, ``seed`` None a
+    random seed) and start the loop for ``input_source``."""
+
+    name: ClassVar[str] = "create"
+    code: str = ""
+    protocol: str | None = None
+    input_source: str = InputSource.BROWSER
+    seed: int | None = None
+
+
+@dataclass(frozen=True)
+class Resume:
+    """Continue an interrupted session (with its stored input source unless given)."""
+
+    name: ClassVar[str] = "resume"
+    session_id: int
+    input_source: str | None = None
+
+
+@dataclass(frozen=True)
+class Consent:
+    name: ClassVar[str] = "consent"
+    agreed: bool
+
+
+@dataclass(frozen=True)
+class StartBlock:
+    name: ClassVar[str] = "start_block"
+
+
+@dataclass(frozen=True)
+class Pause:
+    """Pause the block; the running trial ends aborted and is repeated later."""
+
+    name: ClassVar[str] = "pause"
+
+
+@dataclass(frozen=True)
+class Unpause:
+    """Continue a paused block (refused while finished trials are unsaved)."""
+
+    name: ClassVar[str] = "unpause"
+
+
+@dataclass(frozen=True)
+class Abort:
+    name: ClassVar[str] = "abort"
+    reason: str = "operator"
+
+
+@dataclass(frozen=True)
+class ExtendBreak:
+    name: ClassVar[str] = "extend_break"
+    seconds: float = 60.0
+
+
+@dataclass(frozen=True)
+class SkipBreak:
+    name: ClassVar[str] = "skip_break"
+
+
+@dataclass(frozen=True)
+class TlxRatings:
+    """The six NASA-TLX ratings as the browser sent them (checked by the controller)."""
+
+    name: ClassVar[str] = "tlx_ratings"
+    ratings: Any
+
+
+@dataclass(frozen=True)
+class TlxPairs:
+    """The pairwise comparisons as (scale_a, scale_b, chosen) triples."""
+
+    name: ClassVar[str] = "tlx_pairs"
+    choices: Any
+
+
+@dataclass(frozen=True)
+class AcceptFit:
+    """Accept the fit (robot blocks may follow) or reject it (refit)."""
+
+    name: ClassVar[str] = "accept_fit"
+    accepted: bool = True
+
+
+@dataclass(frozen=True)
+class RetryStorage:
+    """Try to store the trials kept in memory after a storage failure now."""
+
+    name: ClassVar[str] = "retry_storage"
+
+
+@dataclass(frozen=True)
+class TrialDone:
+    """A trial finished in the loop (posted by the loop's callback, never by the UI)."""
+
+    name: ClassVar[str] = "trial_done"
+    done: Any
+
+
+@dataclass(frozen=True)
+class ClientDisconnected:
+    name: ClassVar[str] = "client_disconnected"
+    client_id: int
+    role: str
+
+
+@dataclass(frozen=True)
+class Log:
+    """Write one event to the audit trail."""
+
+    name: ClassVar[str] = "log"
+    kind: str
+    detail: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Mark:
+    """Set ``event`` once every command posted before it has run (``wait_idle``)."""
+
+    name: ClassVar[str] = "mark"
+    event: threading.Event
+
+
+@dataclass(frozen=True)
+class Shutdown:
+    """End the worker: store what can be stored, stop the loop, mark the session."""
+
+    name: ClassVar[str] = "shutdown"
+
+
+Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
+           | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RetryStorage | TrialDone
+           | ClientDisconnected | Log | Mark | Shutdown)
+"""Any command :meth:`~station.session.controller.StationController.post` accepts."""

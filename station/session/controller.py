@@ -1,0 +1,613 @@
+"""The live station controller: one session engine, the live loop, and a worker thread.
+
+UI-independent: the browser app (``station.ui.app``) posts commands
+(:mod:`station.session.commands`) and reads :attr:`StationController.view`
+(:class:`station.session.view.StationView`); tests drive it the same way without a browser.
+
+Threads: UI callbacks call :meth:`StationController.post`, which only queues. One worker
+thread runs every command in order (:attr:`StationController._handlers`, one table from
+command type to method) and is the only user of the session engine and the store; finished
+trials come from the loop into the same queue (``TrialDone``), so storage never happens on
+the loop's hot path and the engine is never used from two threads. :attr:`view` is a frozen
+dataclass replaced atomically after every command (readers never see a half-made view).
+
+Storage failures (disk full, database read-only, I/O error): when a finished trial cannot
+be stored, the station stops recording instead of running on silently. The block is paused
+(no next trial is armed; the running trial has already ended), the finished trial is kept
+in memory (:class:`station.session.recovery.UnsavedTrials`) and ``view.message`` says what
+failed and what to do; ``view.storage`` has the details. The worker retries the unsaved
+trials every :data:`~station.session.recovery.STORAGE_RETRY_S` seconds (and on
+``RetryStorage``); once they are stored the message says so and the operator continues the
+block with Continue. Continue is refused while trials are unsaved. Events that cannot be
+written to the store go to stderr. Any failure inside the worker's own bookkeeping (timers,
+the view) is caught, so the worker thread never dies with the station still looking alive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import secrets
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable
+
+import numpy as np
+
+from station.errors import StationError, StoreError
+from station.loop.live import BrowserDragInput
+from station.loop.process import LoopProcess
+from station.model.oa import rollout
+from station.model.participant import draw_population
+from station.session.commands import (
+    Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
+    Pause, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock, TlxPairs, TlxRatings,
+    TrialDone, Unpause)
+from station.session.engine import SessionEngine, observed_trials
+from station.session.recovery import UnsavedTrial, UnsavedTrials
+from station.session.view import (
+    FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
+    build_view)
+from station.store.errors import translate_sqlite_errors
+from station.vocabulary import (
+    ENDED_SESSION_STATUSES, INPUT_SOURCES, BlockKind, InputSource, SessionStatus)
+
+_PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+PLAN_PATH_ROLLOUT_S = 2.5
+"""How long the robot's planned path is simulated for the participant's screen [s]."""
+PLAN_PATH_EVERY = 20
+"""Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
+#: Session statuses the station marks interrupted when it shuts down with them open.
+_OPEN_STATUSES = (SessionStatus.RUNNING, SessionStatus.PAUSED, SessionStatus.BREAK,
+                  SessionStatus.FITTING, SessionStatus.CONSENTED)
+
+
+def new_pseudonym() -> str:
+    """A random participant code like ``P-7KQ2M`` (no names, nothing identifying)."""
+    return "P-" + "".join(secrets.choice(_PSEUDONYM_ALPHABET) for _ in range(5))
+
+
+# -- store reads the view needs (to move into station.store: see the issue's store room) --
+def finished_trials_per_block(store, session_id: int) -> tuple[int, ...]:
+    """STORE QUERY (for the lead to move into the store): finished trials of each block."""
+    return tuple(len(store.finished_trial_ordinals(b["id"])) for b in store.blocks_of(session_id))
+
+
+def outcome_counts(store, block_id: int) -> dict[str, int]:
+    """STORE QUERY (for the lead to move into the store): stored trials by outcome."""
+    out: dict[str, int] = {}
+    for t in store.trials_of(block_id):
+        out[t["outcome"]] = out.get(t["outcome"], 0) + 1
+    return out
+
+
+class StationController:
+    """Runs sessions for one station database (see the module docstring)."""
+
+    def __init__(self, store, default_protocol, *, protocols: dict | None = None,
+                 clock: Callable[[], float] = time.monotonic, udp_host: str = "127.0.0.1",
+                 udp_port: int = 9870):
+        self.store = store
+        self.default_protocol = default_protocol
+        self.protocols = dict(protocols or {default_protocol.name: default_protocol})
+        self.clock = clock
+        self.queue: queue.Queue[Command] = queue.Queue()
+        self.engine: SessionEngine | None = None
+        self.loop: LoopProcess | None = None
+        self.drag = BrowserDragInput()
+        self.input_source: InputSource = InputSource.BROWSER
+        self.udp_host, self.udp_port = udp_host, udp_port
+        self.device = None  # DeviceProxy of the loop process when the input is a UDP device
+        self.pending: list = []
+        self.paused = False
+        self.break_ends_at: float | None = None
+        self.ratings: dict | None = None
+        self.pair_order: list | None = None
+        self.fit_view: FitView | None = None
+        self.message = ""
+        self.last_trial: LastTrialView | None = None
+        self.current_setup = None
+        self.interrupted: tuple[InterruptedSessionView, ...] = ()
+        self.unsaved = UnsavedTrials(clock)
+        self._plan_for: object = None  # the setup whose planned path is cached
+        self._plan_path: list | None = None
+        self.view: StationView = StationView()
+        self.version = 0
+        self.stopped = threading.Event()
+        self._handlers: dict[type, Callable] = {
+            Create: self._create, Resume: self._resume, Consent: self._consent,
+            StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
+            Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
+            TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
+            AcceptFit: self._accept_fit, RetryStorage: self._retry_storage,
+            TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
+            Log: self._log, Mark: self._mark,
+        }
+        """The one dispatch table: command type -> the method the worker runs for it."""
+        self._worker = threading.Thread(target=self._work, name="station-worker", daemon=True)
+
+    # -- life cycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        """Find sessions a previous run left unfinished (mark them interrupted), start.
+
+        Raises StationError (never a decoding error) when the database cannot be read back:
+        a damaged file is refused with one clear message. A session whose stored protocol
+        text no longer parses is marked interrupted without rebuilding its engine (it
+        cannot be resumed; the audit trail says why).
+        """
+        with translate_sqlite_errors("reading the unfinished sessions", str(self.store.path)):
+            found = [(r["id"], "was " + r["status"]) for r in self.store.unfinished_sessions()]
+            found += [(r["id"], "before consent")
+                      for r in self.store.sessions_with_status(SessionStatus.REGISTERED)]
+            for session_id, when in found:
+                self._interrupt_found(session_id, when)
+            self._refresh_interrupted()
+        self._publish()
+        self._worker.start()
+
+    def _interrupt_found(self, session_id: int, when: str) -> None:
+        try:
+            engine = SessionEngine.load(self.store, session_id)
+        except (StationError, ValueError) as err:  # e.g. tomllib's error on a damaged text
+            if self.store.get_session(session_id)["status"] != SessionStatus.INTERRUPTED:
+                with self.store.atomic():
+                    self.store.set_session_status(session_id, SessionStatus.INTERRUPTED)
+                    self.store.log_event(session_id, "session_interrupted",
+                                         {"reason": "found unfinished at start-up; its stored "
+                                          f"protocol cannot be read: {err}"})
+            return
+        if engine.status != SessionStatus.INTERRUPTED:
+            engine.mark_interrupted(
+                "station stopped before consent (found at start-up)" if when == "before consent"
+                else f"station stopped while the session was {engine.status} (found at start-up)")
+
+    def post(self, command: Command) -> None:
+        """Queue a command (from any thread); the worker runs it in order."""
+        if type(command) not in self._handlers and not isinstance(command, Shutdown):
+            raise TypeError(f"not a station command: {command!r}")
+        self.queue.put(command)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.post(Shutdown())
+        self._worker.join(timeout)
+
+    def wait_idle(self, timeout: float = 10.0) -> None:
+        """Block until every command posted so far has run (tests)."""
+        done = threading.Event()
+        self.post(Mark(done))
+        if not done.wait(timeout):
+            raise TimeoutError("the station worker did not catch up")
+
+    def break_left_s(self) -> float | None:
+        return None if self.break_ends_at is None else max(0.0, self.break_ends_at - self.clock())
+
+    # -- the worker -----------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            try:
+                command = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                self._tick()
+                continue
+            if isinstance(command, Shutdown):
+                self._shutdown()
+                return
+            if isinstance(command, (Create, Resume)):
+                self.message = ""  # a new session starts with a clean note
+            try:
+                self._handlers[type(command)](command)
+            except StationError as err:
+                self.message = str(err)
+                self._event("operator_error", {"command": command.name, "message": str(err)})
+            except Exception as err:  # keep the station alive; the audit trail says what broke
+                self.message = f"internal error in {command.name}: {err}"
+                self._event("internal_error", {"command": command.name,
+                                               "traceback": traceback.format_exc(limit=5)})
+            self._tick()
+            self._publish()
+
+    def _tick(self) -> None:
+        """Timers: the break countdown ends on its own; unsaved trials are retried.
+
+        Never raises: a failure here must not end the worker thread.
+        """
+        try:
+            if self.break_ends_at is not None and self.clock() >= self.break_ends_at:
+                self.break_ends_at = None
+                self._event("break_ended", {})
+                self._publish()
+            if self.unsaved.retry_due():
+                self._store_unsaved()
+                self._publish()
+        except Exception as err:  # noqa: BLE001 - the worker must survive
+            self._internal_error("timer", err)
+
+    def _internal_error(self, where: str, err: Exception) -> None:
+        self.message = f"internal error in {where}: {err}"
+        print(f"station: internal error in {where}: {traceback.format_exc(limit=5)}",
+              file=sys.stderr)
+
+    def _event(self, kind: str, detail: dict) -> None:
+        sid = self.engine.session_id if self.engine is not None else None
+        try:
+            self.store.log_event(sid, kind, detail)
+        except StationError as err:
+            # the store itself failed (full, read-only): keep what can be kept on stderr
+            print(f"station: could not log event {kind} {detail!r}: {err}", file=sys.stderr)
+
+    # -- commands ---------------------------------------------------------------------------
+    def _mark(self, command: Mark) -> None:
+        command.event.set()
+
+    def _log(self, command: Log) -> None:
+        self._event(command.kind, command.detail)
+
+    def _client_disconnected(self, command: ClientDisconnected) -> None:
+        """A participant browser that drives the point went away mid-block: pause (the
+        running trial ends aborted and is repeated later). An operator browser closing
+        changes nothing: the session goes on and a reconnecting operator logs in again."""
+        self._event("client_disconnected", {"client_id": command.client_id,
+                                            "role": command.role})
+        e = self.engine
+        if command.role == "participant" and self.input_source == InputSource.BROWSER and \
+                e is not None and e.status == SessionStatus.RUNNING:
+            self._pause(Pause())
+            self.message = ("the participant's browser disconnected: the block is paused and "
+                            "the running trial will be repeated; press Continue when ready")
+
+    def _require_no_open_session(self, hint: str) -> None:
+        if self.engine is not None and self.engine.status not in ENDED_SESSION_STATUSES:
+            raise StationError(f"session {self.engine.session_id} is still "
+                               f"{self.engine.status}{hint}")
+
+    def _create(self, command: Create) -> None:
+        self._require_saved()
+        self._require_no_open_session("; finish or abort it first")
+        if command.input_source not in INPUT_SOURCES:
+            raise StationError(f"unknown input source {command.input_source!r}; valid: "
+                               f"{', '.join(INPUT_SOURCES)}")
+        source = InputSource(command.input_source)
+        code = (command.code or "").strip() or new_pseudonym()
+        loaded = self.protocols.get(command.protocol or self.default_protocol.name)
+        if loaded is None:
+            raise StationError(f"unknown protocol {command.protocol!r}; valid: "
+                               f"{', '.join(self.protocols)}")
+        seed = secrets.randbits(31) if command.seed is None else command.seed
+        self.engine = SessionEngine.create(self.store, loaded, code, seed,
+                                           input_source=source,
+                                           synthetic=source == InputSource.SIMULATED)
+        self._adopt(source)
+
+    def _resume(self, command: Resume) -> None:
+        self._require_saved()
+        self._require_no_open_session("")
+        engine = SessionEngine.load(self.store, int(command.session_id))
+        finished = engine.resume()
+        self.engine = engine
+        row = self.store.get_session(engine.session_id)
+        self._adopt(InputSource(command.input_source or row["input_source"]))
+        self.message = f"resumed session {engine.session_id}; finished trials per block: {finished}"
+        self._refresh_interrupted()
+
+    def _adopt(self, input_source: InputSource) -> None:
+        """Set up the loop and the inputs for the current engine."""
+        p = self.engine.protocol
+        self.input_source = input_source
+        if self.loop is not None:
+            self.loop.stop()
+            self.loop = None  # never post to a stopped loop (its commands would be lost)
+        start = tuple(p.task.start_m)
+        if input_source == InputSource.SIMULATED:
+            spec = ("simulated", draw_population(1, self.engine.seed)[0], self.engine.seed)
+        elif input_source == InputSource.DEVICE:
+            spec = ("device", self.udp_host, self.udp_port)
+        else:
+            spec = ("browser",)
+        # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
+        try:
+            self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m,
+                                    spec, on_trial=lambda done: self.post(TrialDone(done)),
+                                    record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
+                                    start_xy=start)
+        except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
+            raise StationError(f"the control loop could not start ({err}); abort session "
+                               f"{self.engine.session_id} and create a new one once the cause "
+                               "is fixed (or resume it later)") from None
+        self.drag = self.loop.drag
+        self.device = self.loop.device
+        self._event("loop_started", {"rate_hz": p.loop.rate_hz, "input_source": input_source,
+                                     "scheduling": self.loop.scheduling})
+        if self.device is not None:
+            self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
+        self.pending, self.paused, self.break_ends_at = [], False, None
+        self.ratings = self.pair_order = self.fit_view = None
+        self.last_trial = None
+        if self.engine.status == SessionStatus.BREAK:
+            self._after_block()
+
+    def _require_saved(self) -> None:
+        if self.unsaved:
+            raise StationError(f"{len(self.unsaved)} finished trial(s) of the current session "
+                               "are not stored yet; fix the storage first")
+
+    def _require_engine(self) -> SessionEngine:
+        if self.engine is None:
+            raise StationError("no session: create or resume one first")
+        return self.engine
+
+    def _consent(self, command: Consent) -> None:
+        self._require_engine().consent(bool(command.agreed))
+
+    def _start_block(self, _command: StartBlock) -> None:
+        e = self._require_engine()
+        e.start_block()
+        self.break_ends_at = None
+        self.paused = False
+        self._continue_block()
+
+    def _continue_block(self) -> None:
+        """Arm the next pending trial of the current block, or end the block when it has
+        none left. The latter also covers a block whose last trial was stored just before
+        the station stopped (the block was never marked completed): resuming it ends it."""
+        e = self.engine
+        block = e.current_block()
+        self.pending = e.pending_trials(block) if block is not None else []
+        if self.paused:
+            return
+        if self.pending:
+            self._arm_next()
+        elif e.status == SessionStatus.RUNNING:
+            e.finish_block()
+            self._after_block()
+
+    def _arm_next(self) -> None:
+        e = self.engine
+        if self.paused or not self.pending:
+            return
+        if self.loop is None:
+            raise StationError("the control loop is not running (it failed to start); abort "
+                               "the session and create a new one")
+        setup = e.trial_setup(self.pending[0])
+        self.loop.post("arm", setup)
+        self.current_setup = setup
+
+    def _trial_done(self, command: TrialDone) -> None:
+        done = command.done
+        planned = done.setup.tag
+        trial = UnsavedTrial(planned, done, self.store.now())
+        self.last_trial = LastTrialView(planned.ordinal, done.outcome, done.movement_time_s,
+                                        done.missed_deadlines)
+        if self.unsaved:  # storage is already failing: keep the order of the trials
+            self.unsaved.append(trial)
+            self._store_unsaved()
+            return
+        try:
+            self.engine.record_trial(trial.planned, trial.done, trial.started_at)
+        except StoreError as err:
+            self._storage_failed(trial, err)
+            return
+        self._continue_block()
+
+    # -- storage failures -------------------------------------------------------------------
+    def _storage_failed(self, trial: UnsavedTrial, err: StoreError) -> None:
+        """A finished trial could not be stored: stop recording (see the module docstring)."""
+        self.unsaved.keep(trial, err)
+        self.paused = True
+        if self.loop is not None:
+            self.loop.post("disarm")
+        e = self.engine
+        try:
+            if e.status == SessionStatus.RUNNING:
+                e.pause("storage")
+        except StationError:
+            pass  # the store cannot record the pause either; the message says it all
+        self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
+                                       "trial_ordinal": trial.planned.ordinal,
+                                       "error": str(err)})
+        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
+
+    def _store_unsaved(self) -> bool:
+        """Try to store the unsaved trials in order; True when none is left (then the block
+        is ready to be continued)."""
+        e = self.engine
+        if not self.unsaved.store_all(e.record_trial):
+            return False
+        try:
+            if e.status == SessionStatus.RUNNING:  # the pause could not be recorded: now
+                e.pause("storage")
+        except StationError:
+            pass
+        self._event("storage_recovered", {})
+        block = e.current_block()
+        self.pending = e.pending_trials(block) if block is not None else []
+        self.message = ("storage works again: every finished trial is stored; press Continue "
+                        "to go on with the block")
+        return True
+
+    def _retry_storage(self, _command: RetryStorage) -> None:
+        """Operator command: retry storing the trials kept in memory now."""
+        if not self.unsaved:
+            raise StationError("no unsaved trials: recording works")
+        if not self._store_unsaved():
+            raise StationError(f"storing still fails: {self.unsaved.error}")
+
+    def _after_block(self) -> None:
+        e = self.engine
+        if e.status == SessionStatus.BREAK:
+            self.break_ends_at = self.clock() + e.protocol.break_.duration_s
+            self.ratings = None
+            self.pair_order = None
+            if e.tlx_missing() is not None and e.pairs_needed():
+                from station.tlx import presentation_order
+
+                self.pair_order = presentation_order(np.random.default_rng([e.seed, 15]))
+        self._maybe_fit()
+
+    def _pause(self, _command: Pause) -> None:
+        e = self._require_engine()
+        e.pause("operator")
+        self.paused = True
+        if self.loop is not None:
+            self.loop.post("abort")  # the running trial ends 'aborted' and is repeated later
+
+    def _unpause(self, _command: Unpause) -> None:
+        e = self._require_engine()
+        if self.unsaved:
+            raise StationError(f"recording is stopped: {len(self.unsaved)} finished trial(s) "
+                               f"are not stored yet ({self.unsaved.error})")
+        e.unpause()
+        self.paused = False
+        self._continue_block()
+
+    def _abort(self, command: Abort) -> None:
+        e = self._require_engine()
+        self.paused = True
+        self.pending = []
+        if self.loop is not None:
+            self.loop.post("abort")
+        e.abort(command.reason)
+        self.break_ends_at = None
+
+    def _extend_break(self, command: ExtendBreak) -> None:
+        if self.break_ends_at is None:
+            raise StationError("no break is running")
+        self.break_ends_at += command.seconds
+        self._event("break_extended", {"seconds": command.seconds})
+
+    def _skip_break(self, _command: SkipBreak) -> None:
+        if self.break_ends_at is None:
+            raise StationError("no break is running")
+        self.break_ends_at = None
+        self._event("break_skipped", {})
+
+    def _tlx_ratings(self, command: TlxRatings) -> None:
+        e = self._require_engine()
+        if e.tlx_missing() is None:
+            raise StationError("no NASA-TLX is due")
+        from station.tlx import parse_ratings
+
+        clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+        if e.pairs_needed():
+            self.ratings = clean  # the pairwise comparisons come next
+            return
+        e.submit_tlx(clean)
+        self._maybe_fit()
+
+    def _tlx_pairs(self, command: TlxPairs) -> None:
+        e = self._require_engine()
+        if self.ratings is None:
+            raise StationError("the ratings come before the pairwise comparisons")
+        try:  # the browser sends lists; the engine stores (scale_a, scale_b, chosen) tuples
+            items = [tuple(c) for c in command.choices]
+        except TypeError:
+            raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
+                               "chosen)") from None
+        e.submit_tlx(self.ratings, items)
+        self.ratings = None
+        self._maybe_fit()
+
+    def _maybe_fit(self) -> None:
+        e = self.engine
+        if e.status == SessionStatus.BREAK and e.tlx_missing() is None and e.needs_fit() and \
+                self.fit_view is None:
+            fit_id, res = e.fit()
+            from station.analysis.fit_figure import fit_overlay_image  # loads matplotlib
+
+            block = next(b for b in e.blocks() if b["kind"] == BlockKind.INDIVIDUAL)
+            image = fit_overlay_image(observed_trials(self.store, block["id"]), res.params)
+            self.fit_view = FitView(fit_id=fit_id, rmse_m=res.rmse_m, n_trials=res.n_trials,
+                                    params=res.params.to_dict(), fit_seconds=res.fit_seconds,
+                                    image=image)
+
+    def _accept_fit(self, command: AcceptFit) -> None:
+        e = self._require_engine()
+        if self.fit_view is None:
+            raise StationError("there is no fit to decide on")
+        e.accept_fit(self.fit_view.fit_id, bool(command.accepted))
+        if not command.accepted:
+            self.fit_view = None
+            self._maybe_fit()  # refit (the operator may also abort the session)
+
+    def _shutdown(self) -> None:
+        if self.unsaved and not self._store_unsaved():
+            print(f"station: {len(self.unsaved)} finished trial(s) could not be stored and are "
+                  f"lost: {self.unsaved.error}", file=sys.stderr)
+        if self.loop is not None:
+            try:
+                self.loop.post("abort")
+                time.sleep(0.01)
+                self.loop.stop()
+            except Exception:  # noqa: BLE001 - shutting down regardless
+                pass
+        try:
+            if self.engine is not None and self.engine.status in _OPEN_STATUSES:
+                self.engine.mark_interrupted("station shut down by the operator")
+        except StationError as err:  # the next start-up marks it interrupted instead
+            print(f"station: could not mark the session interrupted: {err}", file=sys.stderr)
+        finally:  # the device socket lives in the loop process, closed with it
+            self.stopped.set()
+
+    # -- the view -------------------------------------------------------------------------
+    def _refresh_interrupted(self) -> None:
+        self.interrupted = tuple(
+            InterruptedSessionView(r["id"], r["code"], r["protocol_name"], r["started_at"],
+                                   finished_trials_per_block(self.store, r["id"]))
+            for r in self.store.sessions_with_status(SessionStatus.INTERRUPTED))
+
+    def _publish(self) -> None:
+        """Replace :attr:`view`; a failure (e.g. the database became unreadable) keeps the
+        last view with the error as its message instead of ending the worker."""
+        try:
+            view = build_view(
+                version=self.version + 1, message=self.message, now=self.clock(),
+                input_source=self.input_source,
+                loop_scheduling=getattr(self.loop, "scheduling", None),
+                storage=StorageView(ok=not self.unsaved, unsaved_trials=len(self.unsaved),
+                                    error=self.unsaved.error),
+                storage_message=self.unsaved.message(),
+                device_status=self.device.status() if self.device is not None and
+                self.input_source == InputSource.DEVICE else None,
+                interrupted=self.interrupted, session=self._session_facts())
+        except Exception as err:  # noqa: BLE001 - the worker must survive
+            self._internal_error("the status view", err)
+            self.version += 1
+            self.view = dataclasses.replace(self.view, version=self.version,
+                                            message=self.message)
+            return
+        self.version += 1
+        self.view = view
+
+    def _session_facts(self) -> SessionFacts | None:
+        """The store reads and the controller state :func:`build_view` needs."""
+        e = self.engine
+        if e is None:
+            return None
+        row = self.store.get_session(e.session_id)
+        current = e.current_block()
+        setup = self.current_setup
+        return SessionFacts(
+            session_id=e.session_id, code=self.store.get_participant(e.participant_id)["code"],
+            protocol_name=e.protocol_name, status=row["status"],
+            block_order=list(row["block_order"]), consent_text=e.protocol.consent.text,
+            blocks=e.blocks(), current_block=current,
+            current_n_total=0 if current is None else len(e.trial_queue(current)),
+            current_outcomes={} if current is None else outcome_counts(self.store, current["id"]),
+            setup=setup, plan_path=self._planned_path(setup, current),
+            tlx_due=e.tlx_missing() is not None, pair_order=self.pair_order,
+            ratings_given=self.ratings is not None, break_ends_at=self.break_ends_at,
+            fit=self.fit_view, last_trial=self.last_trial, paused=self.paused)
+
+    def _planned_path(self, setup, current) -> list | None:
+        """The robot's planned path for the trial (block option show_partner_plan), computed
+        once per armed trial."""
+        if setup is None or current is None or not current["show_partner_plan"] or \
+                setup.partner_params is None:
+            return None
+        if self._plan_for is not setup:
+            _, xs, ys, _, _ = rollout(setup.partner_params, setup.geom, PLAN_PATH_ROLLOUT_S,
+                                      point_radius_m=setup.rules.point_radius_m)
+            self._plan_for = setup
+            self._plan_path = list(zip(xs[::PLAN_PATH_EVERY], ys[::PLAN_PATH_EVERY]))
+        return self._plan_path

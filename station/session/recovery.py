@@ -1,0 +1,97 @@
+"""Finished trials that could not be stored yet, kept in memory and retried.
+
+When storing a finished trial fails (disk full, database read-only, I/O error) the station
+stops recording instead of running on silently: the controller pauses the block and hands
+the trial to :class:`UnsavedTrials`, which keeps it (and every later one, in order) and is
+due for a retry every :data:`STORAGE_RETRY_S` seconds. The operator can retry at once
+(``RetryStorage``). Continue is refused while any trial is kept here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from station.errors import StoreError
+from station.store.errors import DuplicateTrialError
+
+STORAGE_RETRY_S = 5.0
+"""How often the worker retries storing trials kept in memory after a storage failure [s]."""
+
+
+@dataclass(frozen=True)
+class UnsavedTrial:
+    """One finished trial as :meth:`SessionEngine.record_trial` takes it."""
+
+    planned: Any
+    done: Any
+    started_at: str
+
+
+class UnsavedTrials:
+    """The finished trials of the current session that are not in the store yet, in order.
+
+    Owned by the controller's worker thread (never used from another thread).
+    """
+
+    def __init__(self, clock: Callable[[], float]):
+        self._clock = clock
+        self._trials: list[UnsavedTrial] = []
+        self.error: str | None = None
+        """The last storage error while trials are kept (None once all are stored)."""
+        self._retry_at: float | None = None
+
+    def __len__(self) -> int:
+        return len(self._trials)
+
+    def __bool__(self) -> bool:
+        return bool(self._trials)
+
+    def __getitem__(self, index: int) -> UnsavedTrial:
+        return self._trials[index]
+
+    def keep(self, trial: UnsavedTrial, err: Exception | str) -> None:
+        """Keep ``trial`` after storing it failed with ``err``; the retry clock starts."""
+        self._trials.append(trial)
+        self._failed(err)
+
+    def append(self, trial: UnsavedTrial) -> None:
+        """Keep ``trial`` behind those already kept (storage is known to be failing)."""
+        self._trials.append(trial)
+
+    def retry_due(self) -> bool:
+        return bool(self._trials) and self._retry_at is not None and \
+            self._clock() >= self._retry_at
+
+    def store_all(self, record: Callable[[Any, Any, str], object]) -> bool:
+        """Store the kept trials in order with ``record(planned, done, started_at)``; True
+        when none is left. On a failure the rest stay kept and the next retry is due in
+        :data:`STORAGE_RETRY_S` seconds."""
+        while self._trials:
+            t = self._trials[0]
+            try:
+                record(t.planned, t.done, t.started_at)
+            except DuplicateTrialError:
+                pass  # an earlier attempt did commit (the error came after COMMIT)
+            except StoreError as err:
+                self._failed(err)
+                return False
+            self._trials.pop(0)
+        self.error = None
+        self._retry_at = None
+        return True
+
+    def message(self) -> str:
+        """What the operator reads while trials are kept (empty when none is)."""
+        n = len(self._trials)
+        if not n:
+            return ""
+        return (f"RECORDING STOPPED: {n} finished trial{'s' if n != 1 else ''} could not be "
+                f"stored ({self.error}). The block is paused and the data are kept in "
+                f"memory; fix the disk or the database (free space, permissions), the station "
+                f"retries every {STORAGE_RETRY_S:.0f} s; do not shut the station down.")
+
+    def _failed(self, err: Exception | str) -> None:
+        self.error = str(err)
+        self._retry_at = self._clock() + STORAGE_RETRY_S

@@ -1,0 +1,249 @@
+"""What the station shows, as frozen dataclasses built by one pure function.
+
+The controller's worker gathers the facts (its own state plus a few store reads) and calls
+:func:`build_view`; the result replaces ``StationController.view`` in one assignment, so
+the UI thread always reads a whole, consistent :class:`StationView` and never touches the
+store or the engine. :class:`Screen` is what the participant's browser shows; the
+controller decides it (:func:`participant_screen`) and ``station.ui.app`` draws it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from station.vocabulary import ENDED_SESSION_STATUSES, SessionStatus
+
+
+class Screen(StrEnum):
+    """What the participant's browser shows."""
+
+    WAITING = "waiting"
+    CONSENT = "consent"
+    TASK = "task"
+    BREAK = "break"
+    TLX = "tlx"
+    PAIRS = "pairs"
+    THANKS = "thanks"
+
+
+@dataclass(frozen=True)
+class StorageView:
+    """Whether finished trials are being stored (``ok``) or kept in memory."""
+
+    ok: bool = True
+    unsaved_trials: int = 0
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class DeviceView:
+    """The UDP device link as the loop process reports it."""
+
+    port: int
+    stale: bool
+    packet_rate_hz: float
+    last_packet_age_s: float | None
+    malformed: int
+    received: int
+    out_of_order: int = 0
+    kind: str | None = None
+    last_seq: int | None = None
+
+    @classmethod
+    def from_status(cls, status: Mapping[str, Any]) -> DeviceView:
+        """From ``DeviceProxy.status()`` (the loop process's dict)."""
+        return cls(**{k: status[k] for k in cls.__dataclass_fields__ if k in status})
+
+
+@dataclass(frozen=True)
+class InterruptedSessionView:
+    """A session that can be resumed, with its finished trials per block."""
+
+    session_id: int
+    code: str
+    protocol: str
+    started_at: str | None
+    finished_trials: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class BlockView:
+    ordinal: int
+    kind: str
+    status: str
+    planned: int
+
+
+@dataclass(frozen=True)
+class CurrentBlockView:
+    """The first block that is not completed, with the outcomes stored so far."""
+
+    ordinal: int
+    kind: str
+    n_total: int
+    n_done: int
+    outcomes: Mapping[str, int]
+    show_partner_plan: bool
+
+
+@dataclass(frozen=True)
+class TrialView:
+    """The condition of the armed trial."""
+
+    ordinal: int
+    distance_m: float
+    width_m: float
+    index_of_difficulty: float
+
+
+@dataclass(frozen=True)
+class LastTrialView:
+    ordinal: int
+    outcome: str
+    movement_time_s: float | None
+    missed_deadlines: int
+
+
+@dataclass(frozen=True)
+class FitView:
+    """The fit waiting for the operator's decision, with its overlay figure."""
+
+    fit_id: int
+    rmse_m: float
+    n_trials: int
+    params: Mapping[str, float]
+    fit_seconds: float
+    image: np.ndarray = field(compare=False, repr=False)
+    """Measured vs fitted paths (``station.analysis.fit_figure``), RGB uint8 (H, W, 3)."""
+
+
+@dataclass(frozen=True)
+class SessionView:
+    id: int
+    code: str
+    protocol: str
+    status: str
+    block_order: tuple[str, ...]
+    consent_text: str
+    blocks: tuple[BlockView, ...]
+    current_block: CurrentBlockView | None
+    trial: TrialView | None
+    setup: Any  # the armed trial's TrialSetup (what the loop runs), None between trials
+    plan_path: tuple[tuple[float, float], ...] | None
+    tlx_due: bool
+    pairs: tuple[tuple[str, str], ...] | None
+    ratings_given: bool
+    break_left_s: float | None
+    fit: FitView | None
+    last_trial: LastTrialView | None
+    paused: bool
+
+
+@dataclass(frozen=True)
+class StationView:
+    """Everything the UI shows, replaced as a whole after every command."""
+
+    version: int = 0
+    message: str = ""
+    storage: StorageView = StorageView()
+    device: DeviceView | None = None
+    interrupted: tuple[InterruptedSessionView, ...] = ()
+    input_source: str = "browser"
+    loop_scheduling: str | None = None
+    screen: Screen = Screen.WAITING
+    session: SessionView | None = None
+
+
+@dataclass(frozen=True)
+class SessionFacts:
+    """What the controller read for the view: the session's stored state and its own."""
+
+    session_id: int
+    code: str
+    protocol_name: str
+    status: str
+    block_order: Sequence[str]
+    consent_text: str
+    blocks: Sequence[Mapping[str, Any]]  # store rows of the session's blocks
+    current_block: Mapping[str, Any] | None  # store row of the first block not completed
+    current_n_total: int
+    current_outcomes: Mapping[str, int]
+    setup: Any
+    plan_path: Sequence[tuple[float, float]] | None
+    tlx_due: bool
+    pair_order: Sequence[tuple[str, str]] | None
+    ratings_given: bool
+    break_ends_at: float | None
+    fit: FitView | None
+    last_trial: LastTrialView | None
+    paused: bool
+
+
+def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
+                       break_running: bool) -> Screen:
+    """What the participant's browser shows for a session in ``status`` (None: no session)."""
+    if status is None:
+        return Screen.WAITING
+    if status == SessionStatus.REGISTERED:
+        return Screen.CONSENT
+    if status in ENDED_SESSION_STATUSES:
+        return Screen.THANKS
+    if status == SessionStatus.RUNNING:
+        return Screen.TASK
+    if status in (SessionStatus.BREAK, SessionStatus.FITTING):
+        if tlx_due:
+            return Screen.PAIRS if ratings_given else Screen.TLX
+        return Screen.BREAK if break_running else Screen.WAITING
+    return Screen.WAITING
+
+
+def build_view(*, version: int, message: str, now: float, input_source: str,
+               loop_scheduling: str | None, storage: StorageView, storage_message: str,
+               device_status: Mapping[str, Any] | None,
+               interrupted: Sequence[InterruptedSessionView],
+               session: SessionFacts | None) -> StationView:
+    """The station's view from the facts (pure: no store, no engine, no clock of its own).
+
+    ``storage_message`` (non-empty while trials are unsaved) goes before ``message``;
+    ``now`` is the controller's clock, for the break countdown.
+    """
+    if storage_message:
+        message = storage_message + (f" | {message}" if message else "")
+    device = DeviceView.from_status(device_status) if device_status is not None else None
+    if session is None:
+        return StationView(version=version, message=message, storage=storage, device=device,
+                           interrupted=tuple(interrupted), input_source=input_source,
+                           loop_scheduling=loop_scheduling, screen=Screen.WAITING)
+    s = session
+    cur = s.current_block
+    current = None if cur is None else CurrentBlockView(
+        ordinal=cur["ordinal"], kind=cur["kind"], n_total=s.current_n_total,
+        n_done=sum(s.current_outcomes.values()), outcomes=dict(s.current_outcomes),
+        show_partner_plan=bool(cur["show_partner_plan"]))
+    planned = s.setup.tag if s.setup is not None else None
+    trial = None if planned is None else TrialView(
+        ordinal=planned.ordinal, distance_m=planned.condition.distance_m,
+        width_m=planned.condition.width_m,
+        index_of_difficulty=planned.condition.index_of_difficulty)
+    view = SessionView(
+        id=s.session_id, code=s.code, protocol=s.protocol_name, status=s.status,
+        block_order=tuple(s.block_order), consent_text=s.consent_text,
+        blocks=tuple(BlockView(b["ordinal"], b["kind"], b["status"], b["n_trials_planned"])
+                     for b in s.blocks),
+        current_block=current, trial=trial, setup=s.setup,
+        plan_path=None if s.plan_path is None else tuple(tuple(p) for p in s.plan_path),
+        tlx_due=s.tlx_due,
+        pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
+        ratings_given=s.ratings_given,
+        break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
+        fit=s.fit, last_trial=s.last_trial, paused=s.paused)
+    screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
+                                break_running=s.break_ends_at is not None)
+    return StationView(version=version, message=message, storage=storage, device=device,
+                       interrupted=tuple(interrupted), input_source=input_source,
+                       loop_scheduling=loop_scheduling, screen=screen, session=view)
