@@ -1,24 +1,39 @@
-"""Fixtures for the browser tests: a real headless Chromium against a real viser server.
+"""Fixtures for the browser tests: a real headless Chromium against the real station.
+
+Every page talks to `station serve`'s own app: :class:`~station.ui.app.StationApp` with a
+:class:`~station.session.controller.StationController`, a real SQLite store and, once a
+session runs, the loop process. :func:`station_factory` builds one such station per test;
+the session-wide :func:`idle_station` (no session is ever created on it) serves the tests
+of the participant's building blocks, which drive a page's
+:class:`~station.ui.participant.ParticipantScreen` directly.
 
 Chromium is Debian's package (``.ci/install_browser.sh``), driven by Playwright
 with ``executable_path``; Playwright's own browser download is never used. On a
 developer machine without Chromium the tests skip; on CI (``CI=true``) they fail.
+
+Screenshots go to a temporary folder; ``STATION_REFRESH_SCREENSHOTS=1`` writes them to
+``docs/screenshots/`` instead (to refresh the tracked ones), so the suite leaves the
+checkout as it found it.
 """
 
 from __future__ import annotations
 
 import os
-import queue
-import secrets
 import shutil
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
+from conftest import protocol_file, wait_until
 
-from station.ui.demo_app import DemoApp
+from station.protocol.load import load_protocol
+from station.session.controller import StationController
+from station.session.view import Screen
+from station.store.db import Store
+from station.ui.app import StationApp
 from station.ui.participant import ParticipantScreen
 
 CHROMIUM_ARGS = [
@@ -34,7 +49,9 @@ CHROMIUM_ARGS = [
 VIEWPORT = {"width": 1280, "height": 800}
 """A landscape tablet-sized window."""
 TIMEOUT_MS = 15_000
-SCREENSHOT_DIR = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+DOCS_SCREENSHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+REFRESH_SCREENSHOTS = os.environ.get("STATION_REFRESH_SCREENSHOTS") == "1"
+"""Write the screenshots into docs/screenshots (else into a temporary folder)."""
 
 # Runs before any page script: viser's three.js announces its scene to the devtools
 # hook, which lets a test read what is really rendered.
@@ -109,32 +126,19 @@ def browser(chromium_path: str) -> Iterator[object]:
         instance.close()
 
 
-@pytest.fixture(scope="session")
-def operator_token() -> str:
-    return secrets.token_urlsafe(16)
-
-
-@pytest.fixture(scope="session")
-def app(operator_token: str, browser: object) -> Iterator[DemoApp]:
-    """The demo app on 127.0.0.1; its real port comes from ``server.get_port()``.
-
-    The demo's circling point is paused: under software WebGL a 60 Hz moving
-    scene slows every page interaction several times. Tests that need the
-    motion switch ``app.moving`` on themselves.
-    """
-    demo = DemoApp(operator_token, host="127.0.0.1", port=18_470)
-    demo.moving = False
-    yield demo
-    demo.stop()
-
-
 @dataclass
 class RolePage:
-    """A page opened for one role, with every URL it requested."""
+    """A page opened for one role, with every URL it requested.
+
+    ``client_id`` is the page's viser client and ``screen`` its participant screen in the
+    app (the operator's page keeps the screen object, closed, after logging in).
+    """
 
     role: str
     page: object
-    screen: ParticipantScreen | None
+    client_id: int
+    screen: ParticipantScreen
+    context: object = None
     requests: list[str] = field(default_factory=list)
 
     def hosts(self) -> set[str]:
@@ -164,48 +168,155 @@ def wait_for_text(page: object, text: str) -> object:
     return locator
 
 
+def log_in(page, token: str) -> None:
+    """Open the Operator folder, type ``token`` and press the button."""
+    button = page.get_by_role("button", name="Log in as operator")
+    if not button.is_visible():
+        page.get_by_text("Operator", exact=True).click()
+    button.wait_for(state="visible")
+    field = page.get_by_role("textbox").last  # the token field is the panel's last text input
+    field.fill(token)
+    field.press("Tab")  # commit the value before the click is sent
+    button.click()
+
+
+_screenshot_tmp: Path | None = None
+
+
+def screenshot_dir() -> Path:
+    """``docs/screenshots`` with ``STATION_REFRESH_SCREENSHOTS=1``, else a temporary folder."""
+    global _screenshot_tmp
+    if REFRESH_SCREENSHOTS:
+        return DOCS_SCREENSHOTS
+    if _screenshot_tmp is None:
+        _screenshot_tmp = Path(tempfile.mkdtemp(prefix="station-screenshots-"))
+    return _screenshot_tmp
+
+
 def save_screenshot(page: object, name: str) -> Path:
-    """Write ``docs/screenshots/<name>.png`` (creating the folder) and return its path."""
-    SCREENSHOT_DIR.mkdir(parents=True, exist_ok=True)
-    path = SCREENSHOT_DIR / f"{name}.png"
+    """Write ``<name>.png`` into :func:`screenshot_dir` and return its path."""
+    folder = screenshot_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.png"
     # The software-WebGL notice is only a headless-Chromium artefact: close it first.
     close = page.locator(".mantine-Notification-root button").first
     if close.count():
         close.click()
         close.wait_for(state="detached", timeout=TIMEOUT_MS)
     page.screenshot(path=str(path))
+    assert path.stat().st_size > 0
     return path
 
 
-@pytest.fixture
-def page_factory(browser: object, app: DemoApp) -> Iterator[object]:
-    """Open pages, each in its own context: ``page_factory("participant")``.
+@dataclass
+class Station:
+    """A running `station serve` stack: its app, controller, store and database file."""
 
-    The returned :class:`RolePage` is connected; for each page the matching
-    :class:`ParticipantScreen` of the app is attached. All contexts close at the
-    end of the test, before the server would have to wait for them.
-    """
-    opened: list[tuple[object, RolePage]] = []
+    app: StationApp
+    controller: StationController
+    store: Store
+    db: Path
+    browser: object
+    pages: list[RolePage] = field(default_factory=list)
 
-    def open_page(role: str) -> RolePage:
-        context = browser.new_context(viewport=VIEWPORT)
+    def open_page(self, role: str = "participant") -> RolePage:
+        """A new connected page in its own browser context, with its client in the app.
+
+        A page starts as a participant's: the app has shown it the waiting screen (with
+        no session running) or whatever the session needs, and its login folder.
+        """
+        context = self.browser.new_context(viewport=VIEWPORT)
         context.set_default_timeout(TIMEOUT_MS)
         context.add_init_script(THREE_HOOK)
         page = context.new_page()
-        role_page = RolePage(role, page, None)
-        page.on("request", lambda request: role_page.requests.append(request.url))
-        page.on("websocket", lambda ws: role_page.requests.append(ws.url))
-        while True:  # forget screens of pages from earlier tests
-            try:
-                app.new_screens.get_nowait()
-            except queue.Empty:
-                break
-        page.goto(app.url)
+        requests: list[str] = []
+        page.on("request", lambda request: requests.append(request.url))
+        page.on("websocket", lambda ws: requests.append(ws.url))
+        before = set(self.app.clients)
+        page.goto(self.app.url)
         wait_connected(page)
-        role_page.screen = app.new_screens.get(timeout=TIMEOUT_MS / 1000)
-        opened.append((context, role_page))
+        # the page's client is the one the app did not have before (pages open one by one)
+        new = wait_until(lambda: set(self.app.clients) - before, TIMEOUT_MS / 1000,
+                         "the page's client in the app")
+        (client_id,) = new
+        state = self.app.clients[client_id]
+        if self.controller.view.session is None:
+            # the app's first refresh shows the waiting screen: wait for it, so a test that
+            # shows a screen itself is not overtaken by it
+            wait_until(lambda: state.shown[:1] == (Screen.WAITING,), TIMEOUT_MS / 1000,
+                       "the waiting screen")
+        role_page = RolePage(role, page, client_id, state.screen, context, requests)
+        self.pages.append(role_page)
         return role_page
 
-    yield open_page
-    for context, _ in opened:
-        context.close()
+    def operators(self) -> list[int]:
+        """Client ids of the pages that have the console."""
+        return [cid for cid, st in list(self.app.clients.items()) if st.role == "operator"]
+
+    def close(self) -> None:
+        for p in self.pages:
+            try:
+                p.context.close()
+            except Exception:  # noqa: BLE001 - already closed by the test
+                pass
+        self.pages.clear()
+        self.controller.stop()
+        self.app.stop()
+        self.store.close()
+
+
+def start_station(browser, db: Path, protocol: str = "demo", port: int = 18_650,
+                  protocol_text: str | None = None) -> Station:
+    """Store, controller and app as ``station serve`` builds them (see its serve_command).
+
+    ``protocol`` is a built-in name, or with ``protocol_text`` the file name to write the
+    inline TOML protocol to (next to the database).
+    """
+    loaded = load_protocol(protocol_file(db.parent, protocol_text, protocol) if protocol_text
+                           else protocol)
+    store = Store.open(db)
+    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
+    controller.start()
+    app = StationApp(controller, db, host="127.0.0.1", port=port)
+    app.start()
+    return Station(app, controller, store, db, browser)
+
+
+@pytest.fixture
+def station_factory(tmp_path, browser) -> Iterator[Callable[..., Station]]:
+    """``station_factory(protocol="demo", protocol_text=None)``: a fresh station for this
+    test (stopped at its end), as :func:`start_station` builds it."""
+    made: list[Station] = []
+
+    def make(protocol: str = "demo", protocol_text: str | None = None) -> Station:
+        station = start_station(browser, tmp_path / f"station{len(made)}.db", protocol,
+                                18_650 + 10 * len(made), protocol_text)
+        made.append(station)
+        return station
+
+    yield make
+    for station in made:
+        station.close()
+
+
+@pytest.fixture(scope="session")
+def idle_station(browser, tmp_path_factory) -> Iterator[Station]:
+    """One station for the whole run on which no session is ever created: its pages show
+    the waiting screen until a test drives their participant screen itself."""
+    station = start_station(browser, tmp_path_factory.mktemp("idle") / "idle.db",
+                            port=18_470)
+    yield station
+    station.close()
+
+
+@pytest.fixture
+def page_factory(idle_station: Station) -> Iterator[Callable[[str], RolePage]]:
+    """Open pages on :func:`idle_station`, each in its own context: ``page_factory("participant")``.
+
+    All contexts close at the end of the test, before the server would have to wait for
+    them.
+    """
+    yield idle_station.open_page
+    for p in idle_station.pages:
+        p.context.close()
+    idle_station.pages.clear()

@@ -18,14 +18,12 @@ import sqlite3
 import time
 
 import pytest
+from conftest import wait_until
 
-from station.protocol.load import load_protocol
-from station.session.live import StationController
-from station.store.db import Store
-from station.ui.app import StationApp
+from station.session.commands import Consent, Create, StartBlock
+from station.vocabulary import Phase, SessionStatus
 
-from .conftest import THREE_HOOK, TIMEOUT_MS, VIEWPORT, wait_for_text
-from .test_operator_access import log_in
+from .conftest import log_in, wait_for_text
 
 pytestmark = pytest.mark.browser
 
@@ -62,46 +60,15 @@ repeats = 1
 
 
 @pytest.fixture
-def station(tmp_path, browser):
-    path = tmp_path / "faults.toml"
-    path.write_text(PROTOCOL, encoding="utf-8")
-    loaded = load_protocol(path)
-    db = tmp_path / "station.db"
-    store = Store.open(db)
-    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
-    controller.start()
-    app = StationApp(controller, db, host="127.0.0.1", port=18_680)
-    app.start()
-    contexts = []
+def station(station_factory):
+    """The short protocol's station, and ``open_page()`` -> (context, page)."""
+    st = station_factory("faults.toml", PROTOCOL)
 
     def open_page():
-        context = browser.new_context(viewport=VIEWPORT)
-        context.set_default_timeout(TIMEOUT_MS)
-        context.add_init_script(THREE_HOOK)
-        page = context.new_page()
-        page.goto(app.url)
-        page.get_by_text("Connected", exact=True).first.wait_for(state="visible")
-        contexts.append(context)
-        return context, page
+        opened = st.open_page()
+        return opened.context, opened.page
 
-    yield app, controller, db, open_page
-    for context in contexts:
-        try:
-            context.close()
-        except Exception:  # noqa: BLE001 - already closed by the test
-            pass
-    controller.stop()
-    app.stop()
-    store.close()
-
-
-def _wait(predicate, timeout_s, what):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return st.app, st.controller, st.db, open_page
 
 
 def _trials(db):
@@ -113,6 +80,7 @@ def _trials(db):
         conn.close()
 
 
+@pytest.mark.slow
 def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     app, controller, db, open_page = station
     _, operator = open_page()
@@ -122,16 +90,16 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     controller.post(Create(code="P-FAULT", input_source="browser", seed=8))
     controller.wait_idle()
     participant.get_by_role("button", name="I agree").click()
-    _wait(lambda: controller.view.session.status == "consented", 10, "consent")
+    wait_until(lambda: controller.view.session.status == SessionStatus.CONSENTED, 10, "consent")
     operator.get_by_role("button", name="Start next block").click()
     wait_for_text(participant, "Reach the red target")
     # let one trial finish, then close the participant's browser during the next reach
-    _wait(lambda: len(_trials(db)) >= 1, 20, "the first trial")
-    _wait(lambda: controller.loop.snapshot.phase == "reach", 10, "a trial's reach")
+    wait_until(lambda: len(_trials(db)) >= 1, 20, "the first trial")
+    wait_until(lambda: controller.loop.snapshot.phase == Phase.REACH, 10, "a trial's reach")
     running = controller.loop.snapshot.tag.ordinal
     p_context.close()
-    _wait(lambda: controller.view.session.paused, 10, "the pause")
-    _wait(lambda: any(t[0] == running for t in _trials(db)), 10, "the aborted trial's row")
+    wait_until(lambda: controller.view.session.paused, 10, "the pause")
+    wait_until(lambda: any(t[0] == running for t in _trials(db)), 10, "the aborted trial's row")
     aborted = next(t for t in _trials(db) if t[0] == running)
     assert aborted[1] == "aborted"
     assert "participant's browser disconnected" in controller.view.message
@@ -145,7 +113,7 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     wait_for_text(participant, "Please wait")
     operator.get_by_role("button", name="Continue").click()
     wait_for_text(participant, "Reach the red target")
-    _wait(lambda: controller.view.session.status == "break", 60, "the end of the block")
+    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 60, "the end of the block")
     trials = _trials(db)
     assert [t[0] for t in trials] == list(range(10))  # 9 planned + 1 repeat, none twice
     repeat = trials[-1]
@@ -159,6 +127,7 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     assert kinds.index("session_paused") > kinds.index("client_disconnected")
 
 
+@pytest.mark.slow
 def test_operator_browser_closing_leaves_the_session_running(station):
     app, controller, db, open_page = station
     o_context, operator = open_page()
@@ -168,11 +137,11 @@ def test_operator_browser_closing_leaves_the_session_running(station):
     controller.post(Create(code="P-OPCLOSE", input_source="simulated", seed=9))
     controller.post(Consent(agreed=True))
     controller.post(StartBlock())
-    _wait(lambda: len(_trials(db)) >= 1, 30, "a first trial")
+    wait_until(lambda: len(_trials(db)) >= 1, 30, "a first trial")
     o_context.close()
     n = len(_trials(db))
-    _wait(lambda: len(_trials(db)) >= n + 2, 30, "trials recorded without an operator")
-    assert controller.view.session.status == "running"
+    wait_until(lambda: len(_trials(db)) >= n + 2, 30, "trials recorded without an operator")
+    assert controller.view.session.status == SessionStatus.RUNNING
     assert not controller.view.session.paused
     assert sum(st.role == "operator" for st in app.clients.values()) == 0
 
@@ -183,4 +152,4 @@ def test_operator_browser_closing_leaves_the_session_running(station):
     again.get_by_role("button", name="Start next block").wait_for(state="visible")
     wait_for_text(again, "P-OPCLOSE")  # the status shows the running session
     assert participant.get_by_role("button", name="Start next block").count() == 0
-    _wait(lambda: controller.view.session.status == "break", 60, "the end of the block")
+    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 60, "the end of the block")

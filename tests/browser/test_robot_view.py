@@ -6,14 +6,12 @@ import time
 
 import pytest
 
-from station.protocol.load import load_protocol
-from station.robot.urdf import DUAL_JOINT_NAMES
-from station.session.live import StationController
-from station.store.db import Store
-from station.ui.app import StationApp
+from conftest import wait_until
 
-from .conftest import THREE_HOOK, TIMEOUT_MS, VIEWPORT, save_screenshot
-from .test_operator_access import log_in
+from station.robot.urdf import DUAL_JOINT_NAMES
+from station.session.commands import Consent, Create, StartBlock
+
+from .conftest import TIMEOUT_MS, log_in, save_screenshot
 
 pytestmark = pytest.mark.browser
 
@@ -41,45 +39,29 @@ ORANGE_MESHES_JS = """
 """
 
 
-def test_operator_sees_both_arms_and_the_monitor(tmp_path, browser):
-    db = tmp_path / "robot.db"
-    store = Store.open(db)
-    demo = load_protocol("demo")
-    c = StationController(store, demo, protocols={"demo": demo})
-    c.start()
-    app = StationApp(c, db, port=18_700)
-    app.start()
-    try:
-        context = browser.new_context(viewport=VIEWPORT)
-        context.add_init_script(THREE_HOOK)
-        page = context.new_page()
-        page.goto(app.url)
-        page.get_by_text("Connected", exact=True).first.wait_for(timeout=TIMEOUT_MS)
-        log_in(page, app.token)
-        page.get_by_role("button", name="Create session").wait_for(timeout=4 * TIMEOUT_MS)
-        c.post(Create(code="P-ROBOT", protocol="demo", input_source="simulated", seed=3))
-        c.post(Consent(agreed=True))
-        c.post(StartBlock())
-        deadline = time.monotonic() + 60
-        found = {"n": 0, "xs": []}
-        def spread(pts):
-            return max((sum((a - b) ** 2 for a, b in zip(p, q)) ** 0.5
-                        for p in pts for q in pts), default=0.0)
+def spread(pts) -> float:
+    """The largest distance between two of the points [m]."""
+    return max((sum((a - b) ** 2 for a, b in zip(p, q)) ** 0.5 for p in pts for q in pts),
+               default=0.0)
 
-        while time.monotonic() < deadline:  # the links, then their joint transforms, arrive
-            found = page.evaluate(ORANGE_MESHES_JS)
-            if found["n"] >= 14 and spread(found["xs"]) > 0.8:
-                break
-            time.sleep(0.5)
-        # 7 orange links per arm (the KUKA links), on both sides of the table
-        assert found["n"] >= 14, found
-        # two arms: the orange links form two groups about 0.9 m apart (the bases)
-        assert spread(found["xs"]) > 0.8, found["xs"]
-        assert len(DUAL_JOINT_NAMES) == 14
-        time.sleep(2.0)  # let the arm follow the moving point for a moment
-        save_screenshot(page, "serve_operator_3d")
-        context.close()
-    finally:
-        c.stop()
-        app.stop()
-        store.close()
+
+@pytest.mark.slow
+def test_operator_sees_both_arms_and_the_monitor(station_factory):
+    station = station_factory("demo")
+    c = station.controller
+    page = station.open_page("operator").page
+    log_in(page, station.app.token)
+    page.get_by_role("button", name="Create session").wait_for(timeout=4 * TIMEOUT_MS)
+    c.post(Create(code="P-ROBOT", protocol="demo", input_source="simulated", seed=3))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    # the links, then their joint transforms, arrive
+    found = wait_until(lambda: (lambda f: f if f["n"] >= 14 and spread(f["xs"]) > 0.8 else None)(
+        page.evaluate(ORANGE_MESHES_JS)), 60, "both arms' orange links", poll_s=0.5)
+    # 7 orange links per arm (the KUKA links), on both sides of the table
+    assert found["n"] >= 14, found
+    # two arms: the orange links form two groups about 0.9 m apart (the bases)
+    assert spread(found["xs"]) > 0.8, found["xs"]
+    assert len(DUAL_JOINT_NAMES) == 14
+    time.sleep(2.0)  # the screenshot shows the arm after following the point for a moment
+    save_screenshot(page, "serve_operator_3d")

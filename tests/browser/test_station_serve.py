@@ -13,67 +13,31 @@ import time
 from urllib.parse import urlsplit
 
 import pytest
+from conftest import wait_until
 from playwright.sync_api import expect
 
-from station.protocol.load import load_protocol
-from station.session.live import StationController
-from station.store.db import Store
-from station.tlx import SCALES, SCALE_INFO
-from station.ui.app import StationApp
+from station.session.view import Screen
+from station.tlx import SCALE_INFO, SCALES
 
-from .conftest import CHROMIUM_ARGS, THREE_HOOK, TIMEOUT_MS, VIEWPORT, save_screenshot, wait_for_text
-from .test_operator_access import log_in
+from .conftest import log_in, save_screenshot, wait_for_text
 
 pytestmark = pytest.mark.browser
 
 
-@pytest.fixture
-def station(tmp_path, browser):
-    db = tmp_path / "station.db"
-    store = Store.open(db)
-    demo = load_protocol("demo")
-    controller = StationController(store, demo, protocols={"demo": demo})
-    controller.start()
-    app = StationApp(controller, db, host="127.0.0.1", port=18_650)
-    app.start()
-    yield app, controller, db
-    controller.stop()
-    app.stop()
-    store.close()
-
-
-def _page(browser, url, requests):
-    context = browser.new_context(viewport=VIEWPORT)
-    context.add_init_script(THREE_HOOK)
-    page = context.new_page()
-    page.on("request", lambda r: requests.append(r.url))
-    page.on("websocket", lambda ws: requests.append(ws.url))
-    page.goto(url)
-    page.get_by_text("Connected", exact=True).first.wait_for(state="visible", timeout=TIMEOUT_MS)
-    return page
-
-
-def _wait(predicate, timeout_s, what):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def test_operator_and_participant_run_a_demo_block(station, browser):
-    app, controller, db = station
-    op_requests, p_requests = [], []
-    operator = _page(browser, app.url, op_requests)
-    participant = _page(browser, app.url, p_requests)
+@pytest.mark.slow
+def test_operator_and_participant_run_a_demo_block(station_factory):
+    station = station_factory("demo")
+    app, controller, db = station.app, station.controller, station.db
+    operator_page, participant_page = station.open_page("operator"), station.open_page()
+    operator, participant = operator_page.page, participant_page.page
+    op_requests, p_requests = operator_page.requests, participant_page.requests
 
     # a wrong token is refused; the right one opens the console on that page only
     log_in(operator, "wrong-token")
     wait_for_text(operator, "Wrong token. Access refused.")
     log_in(operator, app.token)
     create = operator.get_by_role("button", name="Create session")
-    create.wait_for(state="visible", timeout=TIMEOUT_MS)
+    create.wait_for(state="visible")
     assert participant.get_by_role("button", name="Create session").count() == 0
 
     boxes = operator.get_by_role("combobox")
@@ -83,7 +47,7 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
     operator.get_by_role("option", name="simulated participant (demo)").click()
     expect(source).to_have_value("simulated participant (demo)")
     create.click()
-    _wait(lambda: controller.view.session is not None, 10, "the session")
+    wait_until(lambda: controller.view.session is not None, 10, "the session")
     code = controller.view.session.code
     assert code.startswith("P-")  # a generated pseudonym by default
     wait_for_text(operator, code)
@@ -91,18 +55,18 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
     # the participant agrees on their own screen
     wait_for_text(participant, controller.engine.protocol.consent.text.splitlines()[0][:40])
     participant.get_by_role("button", name="I agree").click()
-    _wait(lambda: controller.engine.status == "consented", 10, "consent")
+    wait_until(lambda: controller.engine.status == "consented", 10, "consent")
     operator.get_by_role("button", name="Start next block").click()
     wait_for_text(participant, "Reach the red target")
-    _wait(lambda: (controller.view.session or {}).get("trial") is not None, 10, "a trial")
-    time.sleep(1.0)
+    wait_until(lambda: controller.view.session.trial is not None, 10, "a trial")
+    time.sleep(1.0)  # the screenshots show the point on its way
     save_screenshot(participant, "serve_participant_task")
     save_screenshot(operator, "serve_operator_console")
 
     # the block runs to its end at real time (9 trials)
-    _wait(lambda: controller.engine.status == "break", 120, "the end of the block")
+    wait_until(lambda: controller.engine.status == "break", 120, "the end of the block")
     sliders = participant.get_by_role("slider")
-    sliders.first.wait_for(state="visible", timeout=TIMEOUT_MS)
+    sliders.first.wait_for(state="visible")
     presses = {scale: 0 for scale in SCALES}
     for i, scale in enumerate(SCALES):
         for _ in range(i + 1):
@@ -150,8 +114,8 @@ def test_operator_and_participant_run_a_demo_block(station, browser):
         pick = pair[index % 2]
         participant.get_by_role("button", name=SCALE_INFO[pick].title, exact=True).click()
         chosen.append((pair[0], pair[1], pick))
-    _wait(lambda: not controller.view.session.tlx_due, 20, "the TLX to be stored")
-    _wait(lambda: controller.view.screen in ("break", "waiting"), 20, "the break screen")
+    wait_until(lambda: not controller.view.session.tlx_due, 20, "the TLX to be stored")
+    wait_until(lambda: controller.view.screen in (Screen.BREAK, Screen.WAITING), 20, "the break screen")
 
     conn = sqlite3.connect(db)
     assert conn.execute("SELECT agreed FROM consents").fetchall() == [(1,)]

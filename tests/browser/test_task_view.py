@@ -1,23 +1,42 @@
-"""The participant's task view as rendered by headless Chromium."""
+"""The participant's task view as rendered by headless Chromium (a page of the real app,
+whose participant screen the test drives itself)."""
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import pytest
 
-from station.ui.demo_app import DEMO_GEOMETRY
-from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M
+from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry
 from station.ui.task_view import FOV_RAD, OBSTACLE_RGB, POINT_RGB, SCREEN_RGB, START_RGB, TARGET_RGB
 
 from .conftest import TIMEOUT_MS, save_screenshot, wait_for_text
 
 pytestmark = pytest.mark.browser
-OBSTACLE_MID = (
-    (DEMO_GEOMETRY.obstacle_a[0] + DEMO_GEOMETRY.obstacle_b[0]) / 2,
-    (DEMO_GEOMETRY.obstacle_a[1] + DEMO_GEOMETRY.obstacle_b[1]) / 2,
+GEOMETRY = TaskGeometry(
+    start_xy=(0.0, -0.12),
+    target_xy=(0.0, 0.13),
+    target_radius_m=0.015,
+    obstacle_a=(-0.02, 0.005),
+    obstacle_b=(0.02, 0.005),
+    point_radius_m=0.004,
 )
+"""The longest reach of the demo protocol (start, 25 cm target, 4 cm obstacle half-way),
+inside the app's viewport for it."""
+OBSTACLE_MID = (
+    (GEOMETRY.obstacle_a[0] + GEOMETRY.obstacle_b[0]) / 2,
+    (GEOMETRY.obstacle_a[1] + GEOMETRY.obstacle_b[1]) / 2,
+)
+CIRCLE_CENTER, CIRCLE_RADIUS_M, CIRCLE_PERIOD_S = (0.0, 0.005), 0.06, 4.0
+
+
+def point_on_circle(t: float) -> tuple[float, float]:
+    """A moving point (m) at time ``t`` (s): once round the circle per CIRCLE_PERIOD_S."""
+    phase = 2 * math.pi * t / CIRCLE_PERIOD_S
+    return (CIRCLE_CENTER[0] + CIRCLE_RADIUS_M * math.cos(phase),
+            CIRCLE_CENTER[1] + CIRCLE_RADIUS_M * math.sin(phase))
 
 
 def hex_of(rgb: tuple[int, int, int]) -> str:
@@ -49,22 +68,35 @@ def rendered_until(page, condition) -> list[dict]:
         page.wait_for_timeout(30)
 
 
-def test_task_view_renders_items_and_follows_python(page_factory, app) -> None:
+@pytest.mark.slow
+def test_task_view_renders_items_and_follows_python(page_factory) -> None:
     participant = page_factory("participant")
     page, screen = participant.page, participant.screen
+    screen.show_task(GEOMETRY)
     wait_for_text(page, "Reach the red target")
 
     def white_point(meshes: list[dict]) -> tuple[float, float] | None:
         return next(((m["x"], m["y"]) for m in meshes if m["color"] == hex_of(POINT_RGB)), None)
 
-    # The demo's motion thread circles the point: its rendering moves by itself.
-    app.moving = True
+    # A thread circles the point at 60 Hz, as the app's UI loop moves it: the rendering
+    # moves by itself.
+    stop = threading.Event()
+
+    def circle() -> None:
+        t0 = time.monotonic()
+        while not stop.wait(1 / 60):
+            t = time.monotonic() - t0
+            screen.update_task(point_on_circle(t), True, True, point_on_circle(t + 0.3))
+
+    mover = threading.Thread(target=circle, daemon=True)
+    mover.start()
     try:
         first = white_point(rendered_until(page, lambda m: white_point(m) is not None))
         rendered_until(page, lambda m: white_point(m) not in (None, first))
     finally:
-        app.moving = False
-    g = DEMO_GEOMETRY
+        stop.set()
+        mover.join()
+    g = GEOMETRY
     screen.show_task(g)
     screen.update_task((0.03, 0.04), True, True)
     meshes = rendered_until(page, lambda m: find_mesh(m, POINT_RGB, (0.03, 0.04)) is not None)
@@ -85,10 +117,10 @@ def test_task_view_renders_items_and_follows_python(page_factory, app) -> None:
     assert point["z"] > obstacle["z"] > target["z"] > start["z"]
 
     # Python moves the point and hides the obstacle: the rendering follows.
-    screen.update_task((-0.05, 0.2), True, False)
+    screen.update_task((-0.05, 0.15), True, False)
     meshes = rendered_until(
         page,
-        lambda m: find_mesh(m, POINT_RGB, (-0.05, 0.2)) is not None
+        lambda m: find_mesh(m, POINT_RGB, (-0.05, 0.15)) is not None
         and find_mesh(m, OBSTACLE_RGB, OBSTACLE_MID) is None,
     )
     assert find_mesh(meshes, POINT_RGB, (0.03, 0.04)) is None
@@ -123,16 +155,17 @@ def wait_handle(screen, predicate) -> object:
         time.sleep(0.02)
 
 
-def test_drag_moves_handle_in_task_plane_and_camera_stays(page_factory, app) -> None:
+@pytest.mark.slow
+def test_drag_moves_handle_in_task_plane_and_camera_stays(page_factory) -> None:
     participant = page_factory("participant")
     page, screen = participant.page, participant.screen
+    screen.show_task(GEOMETRY)
     wait_for_text(page, "Reach the red target")
-    screen.show_task(DEMO_GEOMETRY)
-    wait_handle(screen, lambda s: s.xy == DEMO_GEOMETRY.start_xy)
+    wait_handle(screen, lambda s: s.xy == GEOMETRY.start_xy)
     t_before = screen.handle_position().t
 
     # Grab the handle on the start dot and drag it 6 cm right, 10 cm up.
-    x0, y0 = canvas_point(page, screen, DEMO_GEOMETRY.start_xy)
+    x0, y0 = canvas_point(page, screen, GEOMETRY.start_xy)
     x1, y1 = canvas_point(page, screen, (0.06, 0.10))
     page.mouse.move(x0, y0)
     page.mouse.down()
@@ -141,9 +174,10 @@ def test_drag_moves_handle_in_task_plane_and_camera_stays(page_factory, app) -> 
     sample = wait_handle(screen, lambda s: not s.dragging and s.t > t_before and s.xy[1] > 0.05)
     assert sample.xy == pytest.approx((0.06, 0.10), abs=0.002)
 
-    # A drag elsewhere on the screen moves the handle by the pointer's displacement.
-    xa, ya = canvas_point(page, screen, (-0.08, 0.20))
-    xb, yb = canvas_point(page, screen, (-0.10, 0.17))
+    # A drag elsewhere on the screen moves the handle by the pointer's displacement (low
+    # on the screen: headless Chromium's software-WebGL notice covers the top left).
+    xa, ya = canvas_point(page, screen, (-0.08, -0.05))
+    xb, yb = canvas_point(page, screen, (-0.10, -0.08))
     page.mouse.move(xa, ya)
     page.mouse.down()
     page.mouse.move(xb, yb, steps=8)
