@@ -101,13 +101,7 @@ class RawClient:
         return repr(self.messages)
 
     def wait_for(self, label: str, timeout_s: float = 10.0) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            uuid = self.elements().get(label)
-            if uuid is not None:
-                return uuid
-            time.sleep(0.05)
-        raise AssertionError(f"{label!r} never arrived")
+        return wait_until(lambda: self.elements().get(label), timeout_s, f"{label!r} to arrive")
 
     def close(self) -> None:
         self.ws.close()
@@ -188,9 +182,8 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
         _log_in(client, f"wrong-{attempt}")
         time.sleep(0.3)
     assert "Wrong token" in client.everything()
-    end = time.monotonic() + 10  # the fifth refusal says the client is locked now
-    while "Locked for" not in client.everything() and time.monotonic() < end:
-        time.sleep(0.05)
+    # the fifth refusal says the client is locked now
+    wait_until(lambda: "Locked for" in client.everything(), 10, "the lock-out")
     _log_in(client, app.token)  # the right token, but locked out now
     time.sleep(1.0)
     assert "Too many wrong tokens" in client.everything()
@@ -201,10 +194,8 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
     other = new_client()
     _log_in(other, app.token)
     other.wait_for("Create session")
-    end = time.monotonic() + 20  # the login is logged once the console (and 3D view) is built
-    while "operator_login" not in _kinds(db) and time.monotonic() < end:
-        time.sleep(0.1)
-    assert "operator_login" in _kinds(db)
+    # the login is logged once the console (and 3D view) is built
+    wait_until(lambda: "operator_login" in _kinds(db), 20, "the operator_login event")
 
 
 def test_a_participant_client_never_receives_session_data(station):

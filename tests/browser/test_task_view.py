@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+from conftest import wait_until
 
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry
 from station.ui.task_view import FOV_RAD, OBSTACLE_RGB, POINT_RGB, SCREEN_RGB, START_RGB, TARGET_RGB
@@ -145,14 +146,8 @@ def canvas_point(page, screen, xy_m: tuple[float, float]) -> tuple[float, float]
 
 def wait_handle(screen, predicate) -> object:
     """Poll the handle sample until ``predicate(sample)``; return it."""
-    deadline = time.monotonic() + TIMEOUT_MS / 1000
-    while True:
-        sample = screen.handle_position()
-        if predicate(sample):
-            return sample
-        if time.monotonic() > deadline:
-            raise AssertionError(f"handle never matched: {sample}")
-        time.sleep(0.02)
+    return wait_until(lambda: (lambda s: s if predicate(s) else None)(screen.handle_position()),
+                      TIMEOUT_MS / 1000, "the handle sample")
 
 
 @pytest.mark.slow
@@ -194,11 +189,7 @@ def test_drag_moves_handle_in_task_plane_and_camera_stays(page_factory) -> None:
     page.mouse.down(button="right")
     page.mouse.move(x1 + 120, y1 + 60, steps=10)
     page.mouse.up(button="right")
-    deadline = time.monotonic() + TIMEOUT_MS / 1000
-    while not (
-        lock.restores > restores
-        and camera.position == pytest.approx(position, abs=1e-3)
-        and camera.look_at == pytest.approx(look_at, abs=1e-3)
-    ):
-        assert time.monotonic() < deadline, f"camera not restored: {camera.position}"
-        time.sleep(0.02)
+    wait_until(lambda: lock.restores > restores
+               and camera.position == pytest.approx(position, abs=1e-3)
+               and camera.look_at == pytest.approx(look_at, abs=1e-3),
+               TIMEOUT_MS / 1000, "the camera lock to restore the view")
