@@ -32,6 +32,7 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_results_view_matches_the_stored_trials(tmp_path):
     db = tmp_path / "r.db"
     assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "4",

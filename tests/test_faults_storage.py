@@ -107,6 +107,7 @@ def _repair_storage(store: Store, how: str) -> None:
             conn.execute("PRAGMA query_only = 0")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how, words, retry", [
     ("full", "disk is full", "automatic"),
     ("readonly", "read-only", "command"),
@@ -190,6 +191,7 @@ def test_a_store_that_fails_for_every_command_leaves_the_worker_alive(station):
     assert c.view.session.code == "STORE-2"
 
 
+@pytest.mark.slow
 def test_a_loop_that_cannot_start_is_a_clear_error_not_a_silent_session(tmp_path):
     """The device input's UDP port is taken: the loop process cannot start. The operator
     gets a clear message, Start next block is refused instead of running a block in which
@@ -240,6 +242,7 @@ def _visible(client, uuid: str):
     return _prop(client, uuid, "visible")
 
 
+@pytest.mark.slow
 def test_the_console_retry_storage_button(station, monkeypatch):
     """The operator's console over viser's real websocket (no browser): the Retry storage
     button is hidden while storage works, appears with the status lines when a finished

@@ -175,6 +175,7 @@ def test_no_operator_action_is_reachable_without_the_token(station):
     wait_until(lambda: controller.view.session is not None, 10, "the operator's session")
 
 
+@pytest.mark.slow
 def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
     app, controller, db, new_client = station
     client = new_client()

@@ -14,7 +14,7 @@ from station.ui.tlx_form import PAIR_QUESTION, TITLES
 
 from .conftest import TIMEOUT_MS, save_screenshot, wait_for_text
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]  # each over 5 s under software WebGL
 WAIT_S = TIMEOUT_MS / 1000
 
 
