@@ -103,3 +103,68 @@ def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
     assert text.index("**Retry storage**") < text.index("**Continue**")
     one = StationView(storage=StorageView(ok=False, unsaved_trials=1, error="x"))
     assert "1 finished trial is kept" in status_markdown(one, None)
+
+
+@pytest.mark.slow
+def test_the_console_shows_the_fit_figure_once_as_sent(tmp_path):
+    """The fit's figure comes to the console as RGB pixels (station.analysis.fit_figure) and
+    goes to the operator's browser as one PNG of exactly those pixels, with the fit's line;
+    a participant's connection gets neither. The view is the controller's dataclass, set
+    here directly (the controller replaces it only after a command)."""
+    import dataclasses
+    import io
+
+    import matplotlib.image as mpimg
+    import numpy as np
+    from test_security import RawClient, _log_in
+
+    from station.session.view import FitView, SessionView
+    from station.ui.app import StationApp
+
+    store = Store.open(tmp_path / "fit.db")
+    demo = load_protocol("demo")
+    c = StationController(store, demo, protocols={"demo": demo}, udp_port=0)
+    c.start()
+    app = StationApp(c, tmp_path / "fit.db", host="127.0.0.1", port=18_790)
+    app.start()
+    operator, participant = RawClient(app.url), RawClient(app.url)
+    try:
+        _log_in(operator, app.token)
+        operator.wait_for("Accept fit, allow robot blocks")
+        pixels = np.random.default_rng(1).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+        params = {"a_k": 30.0, "b_k": 5.0, "a_d": 8.0, "l1": 1e-4, "l2": 0.018, "c0": 4.0,
+                  "c1": 0.0, "c2": 0.0, "side": 1, "side_bias_m": 0.003}
+        fit = FitView(fit_id=5, rmse_m=0.0042, n_trials=8, params=params, fit_seconds=1.5,
+                      image=pixels)
+        session = SessionView(
+            id=1, code="P-FIT", protocol="demo", status="fitting", block_order=("individual",),
+            consent_text="", blocks=(), current_block=None, trial=None, setup=None,
+            plan_path=None, tlx_due=False, pairs=None, ratings_given=False, break_left_s=None,
+            fit=fit, last_trial=None, paused=False)
+        wait_until(lambda: "operator_login" in [e["kind"] for e in store.events_of(None)], 10,
+                   "the login's event")  # the last command the app posts on its own
+        c.wait_idle()
+        c.view = dataclasses.replace(c.view, session=session, version=c.view.version + 1)
+
+        def images(client):
+            return [m for m in list(client.messages) if m["type"] == "GuiImageMessage"]
+        def image_data(uuid):  # viser sends the encoded image in an update after the element
+            return next((m["updates"]["_data"] for m in list(operator.messages)
+                         if m["type"] == "GuiUpdateMessage" and m.get("uuid") == uuid
+                         and m["updates"].get("_data")), None)
+        (sent,) = wait_until(lambda: images(operator), 10, "the fit figure")
+        assert sent["props"]["label"] == "measured vs model" and sent["props"]["_format"] == "png"
+        data = wait_until(lambda: image_data(sent["uuid"]), 10, "the figure's pixels")
+        shown = mpimg.imread(io.BytesIO(data), format="png")
+        assert np.array_equal((np.asarray(shown)[..., :3] * 255).round().astype(np.uint8),
+                              pixels)
+        wait_until(lambda: "RMSE **4.2 mm** over 8 successful trials" in operator.everything(),
+                   10, "the fit's line")
+        time.sleep(0.5)  # a few refreshes later the figure is still the one sent once
+        assert len(images(operator)) == 1 and images(participant) == []
+    finally:
+        operator.close()
+        participant.close()
+        app.stop()
+        c.stop()
+        store.close()

@@ -69,6 +69,13 @@ def new_pseudonym() -> str:
     return "P-" + "".join(secrets.choice(_PSEUDONYM_ALPHABET) for _ in range(5))
 
 
+def _input_source(value: str) -> InputSource:
+    """``value`` as an InputSource; StationError (a message for the operator) otherwise."""
+    if value not in INPUT_SOURCES:
+        raise StationError(f"unknown input source {value!r}; valid: {', '.join(INPUT_SOURCES)}")
+    return InputSource(value)
+
+
 # -- store reads the view needs (to move into station.store: see the issue's store room) --
 def finished_trials_per_block(store, session_id: int) -> tuple[int, ...]:
     """STORE QUERY (for the lead to move into the store): finished trials of each block."""
@@ -194,10 +201,10 @@ class StationController:
             if isinstance(command, Shutdown):
                 self._shutdown()
                 return
-            if isinstance(command, (Create, Resume)):
-                self.message = ""  # a new session starts with a clean note
             try:
                 self._handlers[type(command)](command)
+                if isinstance(command, (Create, Resume)):
+                    self.message = ""  # a session that started starts with a clean note
             except StationError as err:
                 self.message = str(err)
                 self._event("operator_error", {"command": command.name, "message": str(err)})
@@ -265,10 +272,7 @@ class StationController:
     def _create(self, command: Create) -> None:
         self._require_saved()
         self._require_no_open_session("; finish or abort it first")
-        if command.input_source not in INPUT_SOURCES:
-            raise StationError(f"unknown input source {command.input_source!r}; valid: "
-                               f"{', '.join(INPUT_SOURCES)}")
-        source = InputSource(command.input_source)
+        source = _input_source(command.input_source)
         code = (command.code or "").strip() or new_pseudonym()
         loaded = self.protocols.get(command.protocol or self.default_protocol.name)
         if loaded is None:
@@ -284,11 +288,10 @@ class StationController:
         self._require_saved()
         self._require_no_open_session("")
         engine = SessionEngine.load(self.store, int(command.session_id))
-        finished = engine.resume()
+        engine.resume()  # it logs the finished trials per block (session_resumed)
         self.engine = engine
         row = self.store.get_session(engine.session_id)
-        self._adopt(InputSource(command.input_source or row["input_source"]))
-        self.message = f"resumed session {engine.session_id}; finished trials per block: {finished}"
+        self._adopt(_input_source(command.input_source or row["input_source"]))
         self._refresh_interrupted()
 
     def _adopt(self, input_source: InputSource) -> None:

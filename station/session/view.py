@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from station.vocabulary import ENDED_SESSION_STATUSES, SessionStatus
+from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, SessionStatus
 
 
 class Screen(StrEnum):
@@ -153,7 +153,7 @@ class StationView:
     storage: StorageView = StorageView()
     device: DeviceView | None = None
     interrupted: tuple[InterruptedSessionView, ...] = ()
-    input_source: str = "browser"
+    input_source: str = InputSource.BROWSER
     loop_scheduling: str | None = None
     screen: Screen = Screen.WAITING
     session: SessionView | None = None
