@@ -45,3 +45,61 @@ def protocol_file(folder: Path, text: str, name: str = "protocol.toml") -> Path:
     path = Path(folder) / name
     path.write_text(text, encoding="utf-8")
     return path
+
+
+# -- the live station: store + controller (+ the viser app), as `station serve` builds it --
+import pytest  # noqa: E402 - appended section
+
+
+class LiveStation:
+    """A running station on one database: ``store``, ``controller`` and, unless started
+    without, the viser ``app`` (its ``url`` and ``token``). :meth:`close` stops all."""
+
+    def __init__(self, db: Path, protocol: str = "demo", *, protocol_text: str | None = None,
+                 port: int | None = 18_650):
+        from station.protocol.load import load_protocol
+        from station.session.controller import StationController
+        from station.store.db import Store
+
+        self.db = Path(db)
+        self.loaded = load_protocol(protocol_file(self.db.parent, protocol_text, protocol)
+                                    if protocol_text else protocol)
+        self.store = Store.open(self.db)
+        self.controller = StationController(self.store, self.loaded,
+                                            protocols={self.loaded.name: self.loaded},
+                                            udp_port=0)
+        self.controller.start()
+        self.app = None
+        if port is not None:
+            from station.ui.app import StationApp
+
+            self.app = StationApp(self.controller, self.db, host="127.0.0.1", port=port)
+            self.app.start()
+
+    def close(self) -> None:
+        self.controller.stop()
+        if self.controller.loop is not None:
+            self.controller.loop.stop()
+        if self.app is not None:
+            self.app.stop()
+        self.store.close()
+
+
+@pytest.fixture
+def live_station(tmp_path):
+    """``live_station(protocol="demo", protocol_text=None, port=18_650)``: a
+    :class:`LiveStation` on a new database in ``tmp_path`` (``port=None``: no app), closed
+    at the end of the test. ``protocol`` is a built-in name, or with ``protocol_text`` the
+    file name the inline TOML protocol is written to."""
+    made: list[LiveStation] = []
+
+    def make(protocol: str = "demo", *, protocol_text: str | None = None,
+             port: int | None = 18_650) -> LiveStation:
+        station = LiveStation(tmp_path / f"station{len(made) or ''}.db", protocol,
+                              protocol_text=protocol_text, port=port)
+        made.append(station)
+        return station
+
+    yield make
+    for station in made:
+        station.close()

@@ -106,7 +106,7 @@ def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
 
 
 @pytest.mark.slow
-def test_the_console_shows_the_fit_figure_once_as_sent(tmp_path):
+def test_the_console_shows_the_fit_figure_once_as_sent(live_station):
     """The fit's figure comes to the console as RGB pixels (station.analysis.fit_figure) and
     goes to the operator's browser as one PNG of exactly those pixels, with the fit's line;
     a participant's connection gets neither. The view is the controller's dataclass, set
@@ -119,14 +119,9 @@ def test_the_console_shows_the_fit_figure_once_as_sent(tmp_path):
     from test_security import RawClient, _log_in
 
     from station.session.view import FitView, SessionView
-    from station.ui.app import StationApp
 
-    store = Store.open(tmp_path / "fit.db")
-    demo = load_protocol("demo")
-    c = StationController(store, demo, protocols={"demo": demo}, udp_port=0)
-    c.start()
-    app = StationApp(c, tmp_path / "fit.db", host="127.0.0.1", port=18_790)
-    app.start()
+    st = live_station("demo", port=18_790)
+    c, store, app = st.controller, st.store, st.app
     operator, participant = RawClient(app.url), RawClient(app.url)
     try:
         _log_in(operator, app.token)
@@ -165,6 +160,3 @@ def test_the_console_shows_the_fit_figure_once_as_sent(tmp_path):
     finally:
         operator.close()
         participant.close()
-        app.stop()
-        c.stop()
-        store.close()

@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from conftest import protocol_file, wait_until
+from conftest import wait_until
 
 from station.protocol.load import load_protocol
 from station.session import recovery
@@ -74,18 +74,11 @@ def _trials(db) -> list[tuple[int, int, int]]:
 
 
 @pytest.fixture
-def station(tmp_path, monkeypatch):
+def station(live_station, monkeypatch):
+    """The storage-test protocol's controller (no app), its store and database file."""
     monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 0.5)
-    loaded = load_protocol(protocol_file(tmp_path, PROTOCOL, "storage_test.toml"))
-    db = tmp_path / "station.db"
-    store = Store.open(db)
-    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
-    controller.start()
-    yield controller, store, db
-    controller.stop()
-    if controller.loop is not None:
-        controller.loop.stop()
-    store.close()
+    st = live_station("storage_test.toml", protocol_text=PROTOCOL, port=None)
+    return st.controller, st.store, st.db
 
 
 def _break_storage(store: Store, how: str) -> None:

@@ -124,29 +124,18 @@ def _kinds(db: Path) -> list[str]:
 
 
 @pytest.fixture
-def station(tmp_path):
-    db = tmp_path / "station.db"
-    store = Store.open(db)
-    demo = load_protocol("demo")
-    controller = StationController(store, demo, protocols={"demo": demo}, udp_port=0)
-    controller.start()
-    app = StationApp(controller, db, host="127.0.0.1", port=18_720)
-    app.start()
+def station(live_station):
+    st = live_station("demo", port=18_720)
     clients: list[RawClient] = []
 
     def new_client() -> RawClient:
-        client = RawClient(app.url)
+        client = RawClient(st.app.url)
         clients.append(client)
         return client
 
-    yield app, controller, db, new_client
+    yield st.app, st.controller, st.db, new_client
     for client in clients:
         client.close()
-    controller.stop()
-    if controller.loop is not None:
-        controller.loop.stop()
-    app.stop()
-    store.close()
 
 
 def test_no_operator_action_is_reachable_without_the_token(station):

@@ -27,9 +27,8 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
-from conftest import protocol_file, wait_until
+from conftest import LiveStation, wait_until
 
-from station.protocol.load import load_protocol
 from station.session.controller import StationController
 from station.session.view import Screen
 from station.store.db import Store
@@ -212,12 +211,25 @@ def save_screenshot(page: object, name: str) -> Path:
 class Station:
     """A running `station serve` stack: its app, controller, store and database file."""
 
-    app: StationApp
-    controller: StationController
-    store: Store
-    db: Path
+    live: LiveStation
     browser: object
     pages: list[RolePage] = field(default_factory=list)
+
+    @property
+    def app(self) -> StationApp:
+        return self.live.app
+
+    @property
+    def controller(self) -> StationController:
+        return self.live.controller
+
+    @property
+    def store(self) -> Store:
+        return self.live.store
+
+    @property
+    def db(self) -> Path:
+        return self.live.db
 
     def open_page(self, role: str = "participant") -> RolePage:
         """A new connected page in its own browser context, with its client in the app.
@@ -260,26 +272,14 @@ class Station:
             except Exception:  # noqa: BLE001 - already closed by the test
                 pass
         self.pages.clear()
-        self.controller.stop()
-        self.app.stop()
-        self.store.close()
+        self.live.close()
 
 
 def start_station(browser, db: Path, protocol: str = "demo", port: int = 18_650,
                   protocol_text: str | None = None) -> Station:
-    """Store, controller and app as ``station serve`` builds them (see its serve_command).
-
-    ``protocol`` is a built-in name, or with ``protocol_text`` the file name to write the
-    inline TOML protocol to (next to the database).
-    """
-    loaded = load_protocol(protocol_file(db.parent, protocol_text, protocol) if protocol_text
-                           else protocol)
-    store = Store.open(db)
-    controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
-    controller.start()
-    app = StationApp(controller, db, host="127.0.0.1", port=port)
-    app.start()
-    return Station(app, controller, store, db, browser)
+    """Store, controller and app as ``station serve`` builds them (tests/conftest.py's
+    :class:`LiveStation`), with pages of ``browser`` to open on it."""
+    return Station(LiveStation(db, protocol, protocol_text=protocol_text, port=port), browser)
 
 
 @pytest.fixture
