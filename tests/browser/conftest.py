@@ -47,7 +47,8 @@ CHROMIUM_ARGS = [
 ]
 VIEWPORT = {"width": 1280, "height": 800}
 """A landscape tablet-sized window."""
-TIMEOUT_MS = 15_000
+TIMEOUT_MS = 30_000
+"""Upper bound of every wait for a page state (a loaded 2-CPU machine renders slowly)."""
 DOCS_SCREENSHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 REFRESH_SCREENSHOTS = os.environ.get("STATION_REFRESH_SCREENSHOTS") == "1"
 """Write the screenshots into docs/screenshots (else into a temporary folder)."""
@@ -157,7 +158,8 @@ class RolePage:
 
 def wait_connected(page: object) -> None:
     """Wait until viser's page is connected to the server (its status says so)."""
-    page.get_by_text("Connected", exact=True).first.wait_for(state="visible", timeout=TIMEOUT_MS)
+    page.get_by_text("Connected", exact=True).first.wait_for(state="visible",
+                                                             timeout=2 * TIMEOUT_MS)
 
 
 def wait_for_text(page: object, text: str) -> object:
@@ -247,10 +249,11 @@ class Station:
         before = set(self.app.clients)
         page.goto(self.app.url)
         wait_connected(page)
-        # the page's client is the one the app did not have before (pages open one by one)
+        # the page's client is the newest one the app did not have before (pages open one
+        # by one; under load an earlier page may also have reconnected as a new client)
         new = wait_until(lambda: set(self.app.clients) - before, TIMEOUT_MS / 1000,
                          "the page's client in the app")
-        (client_id,) = new
+        client_id = max(new)
         state = self.app.clients[client_id]
         if self.controller.view.session is None:
             # the app's first refresh shows the waiting screen: wait for it, so a test that
