@@ -8,8 +8,9 @@
   session goes on recording; a new page gets no console until the token is entered, then
   the console is back and shows the running session.
 
-The protocol is short (trials time out after 1 s when nobody drags) so a block ends in
-seconds.
+The protocol is short (trials time out after 3 s when nobody drags) so a block ends in
+well under a minute; 3 s (not less) leaves the disconnect time to pause the block before
+the running trial would time out on a loaded machine.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ pytestmark = pytest.mark.browser
 PROTOCOL = """
 name = "faults"
 title = "Browser fault test"
-description = "Fast trials: without a drag every trial times out after 1 s."
+description = "Fast trials: without a drag every trial times out after 3 s."
 participants_per_session = 1
 
 [consent]
@@ -40,7 +41,7 @@ text = "Synthetic consent for the browser fault test."
 [timing]
 hold_at_start_s = 0.2
 dwell_s = 0.1
-reach_timeout_s = 1.0
+reach_timeout_s = 3.0
 return_timeout_s = 0.3
 
 [break]
@@ -113,7 +114,8 @@ def test_participant_disconnect_mid_trial_aborts_and_repeats_the_trial(station):
     wait_for_text(participant, "Please wait")
     operator.get_by_role("button", name="Continue").click()
     wait_for_text(participant, "Reach the red target")
-    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 60, "the end of the block")
+    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 120,
+               "the end of the block")
     trials = _trials(db)
     assert [t[0] for t in trials] == list(range(10))  # 9 planned + 1 repeat, none twice
     repeat = trials[-1]
@@ -152,4 +154,5 @@ def test_operator_browser_closing_leaves_the_session_running(station):
     again.get_by_role("button", name="Start next block").wait_for(state="visible")
     wait_for_text(again, "P-OPCLOSE")  # the status shows the running session
     assert participant.get_by_role("button", name="Start next block").count() == 0
-    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 60, "the end of the block")
+    wait_until(lambda: controller.view.session.status == SessionStatus.BREAK, 120,
+               "the end of the block")
