@@ -12,6 +12,9 @@ import time
 
 import numpy as np
 
+from station.session.commands import (AcceptFit, Consent, Create, SkipBreak, StartBlock,
+                                      TlxPairs, TlxRatings, Unpause)
+
 #: Debian's Chromium in a container: no sandbox (root), software WebGL, nothing that
 #: would talk to another host.
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -98,35 +101,35 @@ def advance_session(c, *, code: str, protocol: str, seed: int, skip_breaks: bool
     Returns what was done (``"running"`` when a block runs and nothing was needed). The
     NASA-TLX is posted as the participant's form posts it; breaks are skipped.
     """
-    s = c.view.get("session")
-    status = None if s is None else s["status"]
-    if status == "running" and not s["paused"]:
+    s = c.view.session
+    status = None if s is None else s.status
+    if status == "running" and not s.paused:
         return "running"
     if status in (None, "completed", "aborted", "declined"):
-        c.post("create", code=code, protocol=protocol, input_source="simulated", seed=seed)
-        c.post("consent", agreed=True)
-        c.post("start_block")
+        c.post(Create(code=code, protocol=protocol, input_source="simulated", seed=seed))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
         return "created"
     if status in ("break", "fitting"):
-        if s["tlx_due"]:
-            if s["ratings_given"]:
-                c.post("tlx_pairs", choices=[(a, b, a) for a, b in s["pairs"]])
+        if s.tlx_due:
+            if s.ratings_given:
+                c.post(TlxPairs(choices=[(a, b, a) for a, b in s.pairs]))
                 return "tlx_pairs"
-            c.post("tlx_ratings", ratings=dict(RATINGS))
+            c.post(TlxRatings(ratings=dict(RATINGS)))
             return "tlx_ratings"
-        if s["fit"] is not None and status == "fitting":
-            c.post("accept_fit", accepted=True)
+        if s.fit is not None and status == "fitting":
+            c.post(AcceptFit(accepted=True))
             return "accept_fit"
-        if s["break_left_s"] is not None and skip_breaks:
-            c.post("skip_break")
+        if s.break_left_s is not None and skip_breaks:
+            c.post(SkipBreak())
             return "skip_break"
-        c.post("start_block")
+        c.post(StartBlock())
         return "start_block"
     if status == "consented":
-        c.post("start_block")
+        c.post(StartBlock())
         return "start_block"
-    if s.get("paused"):
-        c.post("unpause")
+    if s.paused:
+        c.post(Unpause())
         return "unpause"
     return "waiting"
 

@@ -97,7 +97,8 @@ def e2e_session(quick: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
     from station.protocol.load import load_protocol
-    from station.session.live import StationController
+    from station.session.commands import Create, StartBlock
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.store.export import export_database
     from station.ui.app import StationApp
@@ -135,16 +136,16 @@ def e2e_session(quick: bool) -> list[dict]:
             operator = open_page(browser, app.url)
             participant = open_page(browser, app.url, on_frame)
             log_in(operator, app.token)
-            c.post("create", code="E2E-1", protocol=name, input_source="simulated", seed=21)
+            c.post(Create(code="E2E-1", protocol=name, input_source="simulated", seed=21))
             participant.get_by_role("button", name="I agree").click(timeout=30000)
             wait_until(lambda: c.engine is not None and c.engine.status == "consented", 30,
                        "the participant's consent")
-            c.post("start_block")
+            c.post(StartBlock())
             c.wait_idle(60)
             t0, frames0 = time.monotonic(), app.frames
             while True:
-                s = c.view.get("session")
-                if s is not None and s["status"] == "completed":
+                s = c.view.session
+                if s is not None and s.status == "completed":
                     break
                 done = advance_session(c, code="E2E-1", protocol=name, seed=21)
                 if done == "running":
@@ -156,7 +157,7 @@ def e2e_session(quick: bool) -> list[dict]:
                         motion.append((time.perf_counter(), moving))
                     continue
                 if done == "created":
-                    raise RuntimeError(f"the session ended early: {c.view.get('message')}")
+                    raise RuntimeError(f"the session ended early: {c.view.message}")
                 c.wait_idle(300)
                 participant.wait_for_timeout(200)
             wall_s = time.monotonic() - t0

@@ -38,25 +38,25 @@ from _common import (CHROMIUM_ARGS, Animated, advance_session, chromium_path, lo
 def _advance(c, sessions: list[int]) -> None:
     """Move the session on like an operator until a block runs (outside measurements)."""
     for _ in range(50):
-        s = c.view.get("session")
-        status = None if s is None else s["status"]
+        s = c.view.session
+        status = None if s is None else s.status
         if status in (None, "completed", "aborted", "declined"):
             sessions.append(len(sessions) + 1)
         if advance_session(c, code=f"LOAD-{len(sessions)}", protocol="hrc_obstacle",
                            seed=100 + len(sessions)) == "running":
             return
         c.wait_idle(180)
-    raise RuntimeError(f"the session did not get to a running block: {c.view.get('message')}")
+    raise RuntimeError(f"the session did not get to a running block: {c.view.message}")
 
 
 def _aggregate(segments: list[dict]) -> dict:
-    steps = sum(s["steps"] for s in segments)
-    missed = sum(s["missed"] for s in segments)
-    pooled = pooled_lateness_ms([s["lateness_s"] for s in segments])
+    steps = sum(s.steps for s in segments)
+    missed = sum(s.missed for s in segments)
+    pooled = pooled_lateness_ms([s.lateness_s for s in segments])
     return {"p50_ms": pooled["p50_ms"], "p99_ms": pooled["p99_ms"],
-            "p99_segment_median_ms": float(np.median([s["p99_ms"] for s in segments])),
-            "p99_worst_ms": float(max(s["p99_ms"] for s in segments)),
-            "max_ms": float(max(s["max_ms"] for s in segments)),
+            "p99_segment_median_ms": float(np.median([s.p99_ms for s in segments])),
+            "p99_worst_ms": float(max(s.p99_ms for s in segments)),
+            "max_ms": float(max(s.max_ms for s in segments)),
             "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
             "steps": steps, "missed": missed}
 
@@ -66,7 +66,7 @@ def load_loop(quick: bool) -> list[dict]:
 
     from station.loop.process import run_bare_loop_process
     from station.protocol.load import load_protocol
-    from station.session.live import StationController
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.ui.app import StationApp
 

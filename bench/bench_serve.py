@@ -28,7 +28,8 @@ def serve_loop(quick: bool) -> list[dict]:
 
     from station.loop.process import run_bare_loop_process
     from station.protocol.load import load_protocol
-    from station.session.live import StationController
+    from station.session.commands import Abort, Consent, Create, StartBlock
+    from station.session.controller import StationController
     from station.store.db import Store
     from station.ui.app import StationApp
 
@@ -58,10 +59,10 @@ def serve_loop(quick: bool) -> list[dict]:
             operator = open_page(browser, app.url)
             participant = open_page(browser, app.url, on_frame)
             log_in(operator, app.token)
-            c.post("create", code="BENCH-1", protocol="hrc_obstacle", input_source="simulated",
-                   seed=5)
-            c.post("consent", agreed=True)
-            c.post("start_block")
+            c.post(Create(code="BENCH-1", protocol="hrc_obstacle", input_source="simulated",
+                   seed=5))
+            c.post(Consent(agreed=True))
+            c.post(StartBlock())
             wait_until(lambda: c.engine is not None and c.engine.status == "running", 20, "block")
             time.sleep(1.0)
             loaded, bare, rates, robot_rates, ui_rates = [], [], [], [], []
@@ -113,11 +114,11 @@ def serve_loop(quick: bool) -> list[dict]:
                             "3D view: IK of both arms + URDF pose updates sent to the operator "
                             "page while the point moves (designed rate 30 Hz)"))
             # drag-to-force latency in a browser-input session
-            c.post("abort", reason="benchmark")
-            c.post("create", code="BENCH-2", protocol="hrc_obstacle", input_source="browser",
-                   seed=6)
-            c.post("consent", agreed=True)
-            c.post("start_block")
+            c.post(Abort(reason="benchmark"))
+            c.post(Create(code="BENCH-2", protocol="hrc_obstacle", input_source="browser",
+                   seed=6))
+            c.post(Consent(agreed=True))
+            c.post(StartBlock())
             wait_until(lambda: c.engine.status == "running" and c.drag is not None, 20, "block 2")
             participant.get_by_text("Reach the red target").wait_for(timeout=20000)
             drag = c.drag
@@ -156,15 +157,15 @@ def _lateness_rows(loaded, bare, segment_s):
     def agg(stats, key):
         return float(np.median([s[key] for s in stats]))
 
-    lo = pooled_lateness_ms([s["lateness_s"] for s in loaded])
-    ba = pooled_lateness_ms([s["lateness_s"] for s in bare])
+    lo = pooled_lateness_ms([s.lateness_s for s in loaded])
+    ba = pooled_lateness_ms([s.lateness_s for s in bare])
     out = [row("serve_loop_p50", lo["p50_ms"], "ms", "",
                f"bare loop: {ba['p50_ms']:.4f} ms; over all steps pooled"),
            row("serve_loop_p99", lo["p99_ms"], "ms", "",
                f"bare loop: {ba['p99_ms']:.4f} ms; over all steps pooled ({lo['steps']} and "
                f"{ba['steps']}); median of the segments' p99 {agg(loaded, 'p99_ms'):.4f} ms, "
                f"bare {agg(bare, 'p99_ms'):.4f} ms"),
-           row("serve_loop_max", max(s["max_ms"] for s in loaded), "ms", "",
+           row("serve_loop_max", max(s.max_ms for s in loaded), "ms", "",
                f"bare loop: {max(s['max_ms'] for s in bare):.3f} ms")]
     lp99, bp99 = lo["p99_ms"], ba["p99_ms"]
     lmiss, bmiss = agg(loaded, "miss_rate"), agg(bare, "miss_rate")
@@ -173,8 +174,8 @@ def _lateness_rows(loaded, bare, segment_s):
     out.append(row("serve_loop_p99_ratio", ratio(lp99, bp99), "x bare",
                    "<= 1.5", f"{len(loaded)} + {len(bare)} interleaved segments of {segment_s:.0f} s, "
                    "1 operator + 1 participant page"))
-    ml, nl = sum(s["missed"] for s in loaded), sum(s["steps"] + s["missed"] for s in loaded)
-    mb, nb = sum(s["missed"] for s in bare), sum(s["steps"] + s["missed"] for s in bare)
+    ml, nl = sum(s.missed for s in loaded), sum(s.steps + s.missed for s in loaded)
+    mb, nb = sum(s.missed for s in bare), sum(s.steps + s.missed for s in bare)
     out.append(row("serve_loop_miss_ratio", miss_rate_ratio(ml, nl, mb, nb), "x bare", "<= 1.5",
                    f"missed-deadline rate, loaded / bare, pooled counts +0.5 each: {ml} of "
                    f"{nl} vs {mb} of {nb}"))

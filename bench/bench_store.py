@@ -61,7 +61,7 @@ def bench_session_size(directory: Path, trials_per_block: int) -> tuple[float, P
         for t in range(trials_per_block):
             samples = make_samples(SAMPLES_PER_TRIAL, seed=ordinal * 1000 + t, partner=partner)
             store.write_trial(make_trial_row(block, t), samples)
-    store.connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    store.checkpoint()
     store.close()
     path = directory / "session.db"
     return path.stat().st_size / 1e6, path

@@ -29,6 +29,7 @@ from station.session.commands import Abort, Consent, Create, RetryStorage, Start
 from station.session.controller import StationController
 from station.session.view import StorageView
 from station.store.db import Store
+from station.store.testing import raw_connection
 from station.ui.console import status_markdown
 
 PROTOCOL = """
@@ -83,7 +84,7 @@ def station(live_station, monkeypatch):
 
 def _break_storage(store: Store, how: str) -> None:
     with store._lock:  # the worker uses the same connection; the store serializes on it
-        conn = store.connection
+        conn = raw_connection(store)
         if how == "full":
             pages = conn.execute("PRAGMA page_count").fetchone()[0]
             conn.execute(f"PRAGMA max_page_count = {pages}")
@@ -93,7 +94,7 @@ def _break_storage(store: Store, how: str) -> None:
 
 def _repair_storage(store: Store, how: str) -> None:
     with store._lock:
-        conn = store.connection
+        conn = raw_connection(store)
         if how == "full":
             conn.execute("PRAGMA max_page_count = 1073741823")
         else:

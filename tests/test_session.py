@@ -14,6 +14,7 @@ from station.protocol.load import load_protocol
 from station.session.engine import SessionEngine
 from station.session.simulate import run_session
 from station.store.db import Store
+from station.store.testing import raw_connection
 
 
 @pytest.fixture
@@ -29,7 +30,7 @@ def test_declining_consent_ends_the_session_without_task_data(store):
     run_session(e, traits)
     assert e.status == "declined"
     assert store.count("trials") == 0 and store.count("samples") == 0 and store.count("tlx") == 0
-    consent = store.connection.execute("SELECT agreed, consent_version FROM consents").fetchall()
+    consent = raw_connection(store).execute("SELECT agreed, consent_version FROM consents").fetchall()
     assert consent == [(0, load_protocol("demo").protocol.consent.version)]
     with pytest.raises(SessionError):
         e.start_block()

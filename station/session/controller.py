@@ -37,7 +37,8 @@ from collections.abc import Callable
 import numpy as np
 
 from station.errors import StationError, StoreError
-from station.loop.live import BrowserDragInput
+from station.loop.commands import LoopCommand
+from station.loop.drag import BrowserDragInput
 from station.loop.process import LoopProcess
 from station.model.oa import rollout
 from station.model.participant import draw_population
@@ -74,20 +75,6 @@ def _input_source(value: str) -> InputSource:
     if value not in INPUT_SOURCES:
         raise StationError(f"unknown input source {value!r}; valid: {', '.join(INPUT_SOURCES)}")
     return InputSource(value)
-
-
-# -- store reads the view needs (to move into station.store: see the issue's store room) --
-def finished_trials_per_block(store, session_id: int) -> tuple[int, ...]:
-    """STORE QUERY (for the lead to move into the store): finished trials of each block."""
-    return tuple(len(store.finished_trial_ordinals(b["id"])) for b in store.blocks_of(session_id))
-
-
-def outcome_counts(store, block_id: int) -> dict[str, int]:
-    """STORE QUERY (for the lead to move into the store): stored trials by outcome."""
-    out: dict[str, int] = {}
-    for t in store.trials_of(block_id):
-        out[t["outcome"]] = out.get(t["outcome"], 0) + 1
-    return out
 
 
 class StationController:
@@ -373,7 +360,7 @@ class StationController:
             raise StationError("the control loop is not running (it failed to start); abort "
                                "the session and create a new one")
         setup = e.trial_setup(self.pending[0])
-        self.loop.post("arm", setup)
+        self.loop.post(LoopCommand.ARM, setup)
         self.current_setup = setup
 
     def _trial_done(self, command: TrialDone) -> None:
@@ -399,7 +386,7 @@ class StationController:
         self.unsaved.keep(trial, err)
         self.paused = True
         if self.loop is not None:
-            self.loop.post("disarm")
+            self.loop.post(LoopCommand.DISARM)
         e = self.engine
         try:
             if e.status == SessionStatus.RUNNING:
@@ -453,7 +440,7 @@ class StationController:
         e.pause("operator")
         self.paused = True
         if self.loop is not None:
-            self.loop.post("abort")  # the running trial ends 'aborted' and is repeated later
+            self.loop.post(LoopCommand.ABORT)  # the running trial ends 'aborted' and is repeated later
 
     def _unpause(self, _command: Unpause) -> None:
         e = self._require_engine()
@@ -469,7 +456,7 @@ class StationController:
         self.paused = True
         self.pending = []
         if self.loop is not None:
-            self.loop.post("abort")
+            self.loop.post(LoopCommand.ABORT)
         e.abort(command.reason)
         self.break_ends_at = None
 
@@ -539,7 +526,7 @@ class StationController:
                   f"lost: {self.unsaved.error}", file=sys.stderr)
         if self.loop is not None:
             try:
-                self.loop.post("abort")
+                self.loop.post(LoopCommand.ABORT)
                 time.sleep(0.01)
                 self.loop.stop()
             except Exception:  # noqa: BLE001 - shutting down regardless
@@ -556,7 +543,7 @@ class StationController:
     def _refresh_interrupted(self) -> None:
         self.interrupted = tuple(
             InterruptedSessionView(r["id"], r["code"], r["protocol_name"], r["started_at"],
-                                   finished_trials_per_block(self.store, r["id"]))
+                                   self.store.finished_trials_per_block(r["id"]))
             for r in self.store.sessions_with_status(SessionStatus.INTERRUPTED))
 
     def _publish(self) -> None:
@@ -596,7 +583,7 @@ class StationController:
             block_order=list(row["block_order"]), consent_text=e.protocol.consent.text,
             blocks=e.blocks(), current_block=current,
             current_n_total=0 if current is None else len(e.trial_queue(current)),
-            current_outcomes={} if current is None else outcome_counts(self.store, current["id"]),
+            current_outcomes={} if current is None else self.store.outcome_counts(current["id"]),
             setup=setup, plan_path=self._planned_path(setup, current),
             tlx_due=e.tlx_missing() is not None, pair_order=self.pair_order,
             ratings_given=self.ratings is not None, break_ends_at=self.break_ends_at,

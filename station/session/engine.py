@@ -44,7 +44,7 @@ from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
 from station import tlx as tlx_scoring
 from station.store.clock import iso_utc
 from station.store.db import default_input_source
-from station.vocabulary import (  # ROBOT_KINDS: session/live.py imports it from here too
+from station.vocabulary import (
     ROBOT_KINDS,
     BlockKind,
     BlockStatus,

@@ -336,6 +336,19 @@ class Store:
         rows = self._rows("SELECT ordinal FROM trials WHERE block_id = ?", (block_id,))
         return {r["ordinal"] for r in rows}
 
+    def finished_trials_per_block(self, session_id: int) -> tuple[int, ...]:
+        """Number of stored trials of each block of a session, in block order."""
+        rows = self._rows(
+            "SELECT b.ordinal, count(t.id) AS n FROM blocks b LEFT JOIN trials t ON t.block_id = b.id "
+            "WHERE b.session_id = ? GROUP BY b.id ORDER BY b.ordinal", (session_id,))
+        return tuple(r["n"] for r in rows)
+
+    def outcome_counts(self, block_id: int) -> dict[str, int]:
+        """Stored trials of a block by outcome (only outcomes that occur)."""
+        rows = self._rows("SELECT outcome, count(*) AS n FROM trials WHERE block_id = ? "
+                          "GROUP BY outcome ORDER BY outcome", (block_id,))
+        return {r["outcome"]: r["n"] for r in rows}
+
     def samples_of(self, trial_id: int) -> list[tuple]:
         """The samples of a trial in time order, as tuples in ``SAMPLE_COLUMNS`` order."""
         with self._lock, translate_sqlite_errors("reading samples", self._where):
