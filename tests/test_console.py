@@ -4,18 +4,18 @@ import importlib.util
 import socket
 import sqlite3
 import time
-from pathlib import Path
 
 import pytest
+from conftest import ROOT, wait_until
 
-from station.cli import main
 from station.analysis import session_summary
+from station.cli import main
 from station.protocol.load import load_protocol
-from station.session.live import StationController
+from station.session.commands import Create, Log
+from station.session.controller import StationController
+from station.session.view import StationView, StorageView
 from station.store.db import Store
 from station.ui.console import results_markdown, status_markdown
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _client_module():
@@ -32,15 +32,7 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait(pred, timeout_s=5.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
-
-
+@pytest.mark.slow
 def test_results_view_matches_the_stored_trials(tmp_path):
     db = tmp_path / "r.db"
     assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "4",
@@ -61,44 +53,45 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
     c = StationController(store, demo, protocols={"demo": demo}, udp_port=port)
     c.start()
     try:
-        c.post("create", code="P-DEV", protocol="demo", input_source="device")
+        c.post(Create(code="P-DEV", protocol="demo", input_source="device"))
         c.wait_idle()
-        assert c.view["device"]["stale"] and "STALE" in status_markdown(c.view, None)
+        assert c.view.device.stale and "STALE" in status_markdown(c.view, None)
         client_mod = _client_module()
         with client_mod.DeviceClient("127.0.0.1", port) as dev:
             def live():
                 dev.send(1.0, 0.0)
-                c.post("log", kind="poll", detail={})  # republish the view
+                c.post(Log("poll", {}))  # republish the view
                 c.wait_idle()
-                return not c.view["device"]["stale"]
-            assert _wait(live), c.view["device"]
+                return not c.view.device.stale
+            wait_until(live, 5.0, "a live device stream")
             text = status_markdown(c.view, None)
             assert "live" in text and "STALE" not in text
-            assert _wait(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0)
+            wait_until(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0, "F_h = 1 N")
             dev.send_raw(b"garbage")
             time.sleep(0.1)  # > stale_after_s (50 ms): the stream has stalled
-            c.post("log", kind="poll", detail={})
+            c.post(Log("poll", {}))
             c.wait_idle()
-            assert c.view["device"]["stale"] and c.view["device"]["malformed"] >= 1
+            assert c.view.device.stale and c.view.device.malformed >= 1
             assert "STALE" in status_markdown(c.view, None)
-            assert _wait(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0)
+            wait_until(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0,
+                       "F_h = 0 on a stale stream")
     finally:
         c.stop()
         store.close()
 
 
 def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
-    from station.session import live
+    from station.session import recovery
     from station.ui.console import storage_failing
 
-    ok = {"storage": {"ok": True, "unsaved_trials": 0, "error": None}, "session": None}
-    assert not storage_failing(ok) and not storage_failing({})
+    ok = StationView(storage=StorageView(ok=True, unsaved_trials=0, error=None))
+    assert not storage_failing(ok) and not storage_failing(StationView())
     assert "RECORDING STOPPED" not in status_markdown(ok, None)
     assert "Retry storage" not in status_markdown(ok, None)
 
-    monkeypatch.setattr(live, "STORAGE_RETRY_S", 7.5)
-    failing = {"storage": {"ok": False, "unsaved_trials": 2,
-                           "error": "database or disk is full (`station.db`)"}, "session": None}
+    monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 7.5)
+    failing = StationView(storage=StorageView(ok=False, unsaved_trials=2,
+                                              error="database or disk is full (`station.db`)"))
     assert storage_failing(failing)
     text = status_markdown(failing, None)
     head = text.split("\n\n")[1]  # right under the title, before everything else
@@ -108,5 +101,62 @@ def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
     assert "block is paused" in text and "every 7.5 s" in text
     assert "free disk space" in text and "permissions" in text
     assert text.index("**Retry storage**") < text.index("**Continue**")
-    one = {"storage": {"ok": False, "unsaved_trials": 1, "error": "x"}, "session": None}
+    one = StationView(storage=StorageView(ok=False, unsaved_trials=1, error="x"))
     assert "1 finished trial is kept" in status_markdown(one, None)
+
+
+@pytest.mark.slow
+def test_the_console_shows_the_fit_figure_once_as_sent(live_station):
+    """The fit's figure comes to the console as RGB pixels (station.analysis.fit_figure) and
+    goes to the operator's browser as one PNG of exactly those pixels, with the fit's line;
+    a participant's connection gets neither. The view is the controller's dataclass, set
+    here directly (the controller replaces it only after a command)."""
+    import dataclasses
+    import io
+
+    import matplotlib.image as mpimg
+    import numpy as np
+    from test_security import RawClient, _log_in
+
+    from station.session.view import FitView, SessionView
+
+    st = live_station("demo", port=18_790)
+    c, store, app = st.controller, st.store, st.app
+    operator, participant = RawClient(app.url), RawClient(app.url)
+    try:
+        _log_in(operator, app.token)
+        operator.wait_for("Accept fit, allow robot blocks")
+        pixels = np.random.default_rng(1).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+        params = {"a_k": 30.0, "b_k": 5.0, "a_d": 8.0, "l1": 1e-4, "l2": 0.018, "c0": 4.0,
+                  "c1": 0.0, "c2": 0.0, "side": 1, "side_bias_m": 0.003}
+        fit = FitView(fit_id=5, rmse_m=0.0042, n_trials=8, params=params, fit_seconds=1.5,
+                      image=pixels)
+        session = SessionView(
+            id=1, code="P-FIT", protocol="demo", status="fitting", block_order=("individual",),
+            consent_text="", blocks=(), current_block=None, trial=None, setup=None,
+            plan_path=None, tlx_due=False, pairs=None, ratings_given=False, break_left_s=None,
+            fit=fit, last_trial=None, paused=False)
+        wait_until(lambda: "operator_login" in [e["kind"] for e in store.events_of(None)], 10,
+                   "the login's event")  # the last command the app posts on its own
+        c.wait_idle()
+        c.view = dataclasses.replace(c.view, session=session, version=c.view.version + 1)
+
+        def images(client):
+            return [m for m in list(client.messages) if m["type"] == "GuiImageMessage"]
+        def image_data(uuid):  # viser sends the encoded image in an update after the element
+            return next((m["updates"]["_data"] for m in list(operator.messages)
+                         if m["type"] == "GuiUpdateMessage" and m.get("uuid") == uuid
+                         and m["updates"].get("_data")), None)
+        (sent,) = wait_until(lambda: images(operator), 10, "the fit figure")
+        assert sent["props"]["label"] == "measured vs model" and sent["props"]["_format"] == "png"
+        data = wait_until(lambda: image_data(sent["uuid"]), 10, "the figure's pixels")
+        shown = mpimg.imread(io.BytesIO(data), format="png")
+        assert np.array_equal((np.asarray(shown)[..., :3] * 255).round().astype(np.uint8),
+                              pixels)
+        wait_until(lambda: "RMSE **4.2 mm** over 8 successful trials" in operator.everything(),
+                   10, "the fit's line")
+        time.sleep(0.5)  # a few refreshes later the figure is still the one sent once
+        assert len(images(operator)) == 1 and images(participant) == []
+    finally:
+        operator.close()
+        participant.close()
