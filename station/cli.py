@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
     v.add_argument("--udp-port", type=int, default=9870,
                    help="UDP port on 127.0.0.1 for the external device input (see README)")
+    v.add_argument("--lsl", action="store_true",
+                   help="publish the state and the session's markers as Lab Streaming Layer "
+                        "streams (needs pip install 'station[lsl]'; docs/lsl.md)")
 
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")

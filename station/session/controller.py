@@ -48,6 +48,7 @@ from station.session.commands import (
     TrialDone, Unpause)
 from station.session.engine import SessionEngine, observed_trials
 from station.session.recovery import UnsavedTrial, UnsavedTrials
+from station.session.timeline import SessionTimeline
 from station.session.view import (
     FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
     build_view)
@@ -82,8 +83,12 @@ class StationController:
 
     def __init__(self, store, default_protocol, *, protocols: dict | None = None,
                  clock: Callable[[], float] = time.monotonic, udp_host: str = "127.0.0.1",
-                 udp_port: int = 9870):
+                 udp_port: int = 9870, lsl=None):
         self.store = store
+        #: the LSL outlets (station.loop.lsl.LslOutlets) for the station's lifetime, or None
+        self.lsl = lsl
+        #: clock readings into the store, markers onto the LSL outlets (station.session.timeline)
+        self.timeline = SessionTimeline(store, lsl)
         self.default_protocol = default_protocol
         self.protocols = dict(protocols or {default_protocol.name: default_protocol})
         self.clock = clock
@@ -190,6 +195,7 @@ class StationController:
                 return
             try:
                 self._handlers[type(command)](command)
+                self.timeline.after_command(self.engine)  # break start, session end
                 if isinstance(command, (Create, Resume)):
                     self.message = ""  # a session that started starts with a clean note
             except StationError as err:
@@ -269,6 +275,7 @@ class StationController:
         self.engine = SessionEngine.create(self.store, loaded, code, seed,
                                            input_source=source,
                                            synthetic=source == InputSource.SIMULATED)
+        self.timeline.session_start(self.engine.session_id)
         self._adopt(source)
 
     def _resume(self, command: Resume) -> None:
@@ -277,6 +284,7 @@ class StationController:
         engine = SessionEngine.load(self.store, int(command.session_id))
         engine.resume()  # it logs the finished trials per block (session_resumed)
         self.engine = engine
+        self.timeline.session_start(engine.session_id)
         row = self.store.get_session(engine.session_id)
         self._adopt(_input_source(command.input_source or row["input_source"]))
         self._refresh_interrupted()
@@ -300,7 +308,8 @@ class StationController:
             self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m,
                                     spec, on_trial=lambda done: self.post(TrialDone(done)),
                                     record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
-                                    start_xy=start)
+                                    start_xy=start,
+                                    on_samples=None if self.lsl is None else self.lsl.push_samples)
         except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
             raise StationError(f"the control loop could not start ({err}); abort session "
                                f"{self.engine.session_id} and create a new one once the cause "
@@ -332,7 +341,7 @@ class StationController:
 
     def _start_block(self, _command: StartBlock) -> None:
         e = self._require_engine()
-        e.start_block()
+        self.timeline.block_start(e.session_id, e.start_block())
         self.break_ends_at = None
         self.paused = False
         self._continue_block()
@@ -361,6 +370,7 @@ class StationController:
                                "the session and create a new one")
         setup = e.trial_setup(self.pending[0])
         self.loop.post(LoopCommand.ARM, setup)
+        self.timeline.trial_armed(self.pending[0])
         self.current_setup = setup
 
     def _trial_done(self, command: TrialDone) -> None:
@@ -374,11 +384,17 @@ class StationController:
             self._store_unsaved()
             return
         try:
-            self.engine.record_trial(trial.planned, trial.done, trial.started_at)
+            self._record(trial.planned, trial.done, trial.started_at)
         except StoreError as err:
             self._storage_failed(trial, err)
             return
         self._continue_block()
+
+    def _record(self, planned, done, started_at: str) -> int:
+        """Store a finished trial, then send its markers (they carry its id)."""
+        trial_id = self.engine.record_trial(planned, done, started_at)
+        self.timeline.trial_stored(trial_id, planned, done)
+        return trial_id
 
     # -- storage failures -------------------------------------------------------------------
     def _storage_failed(self, trial: UnsavedTrial, err: StoreError) -> None:
@@ -402,7 +418,7 @@ class StationController:
         """Try to store the unsaved trials in order; True when none is left (then the block
         is ready to be continued)."""
         e = self.engine
-        if not self.unsaved.store_all(e.record_trial):
+        if not self.unsaved.store_all(self._record):
             return False
         try:
             if e.status == SessionStatus.RUNNING:  # the pause could not be recorded: now
@@ -483,6 +499,7 @@ class StationController:
             self.ratings = clean  # the pairwise comparisons come next
             return
         e.submit_tlx(clean)
+        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
         self._maybe_fit()
 
     def _tlx_pairs(self, command: TlxPairs) -> None:
@@ -495,6 +512,7 @@ class StationController:
             raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
                                "chosen)") from None
         e.submit_tlx(self.ratings, items)
+        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
         self.ratings = None
         self._maybe_fit()
 

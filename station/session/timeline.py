@@ -30,10 +30,12 @@ fields, numbers in SI units with a dot::
 from __future__ import annotations
 
 import bisect
+import sys
 from typing import TYPE_CHECKING
 
+from station.errors import StationError
 from station.loop.lsl import measure_clocks
-from station.vocabulary import ClockReadingReason
+from station.vocabulary import ENDED_SESSION_STATUSES, ClockReadingReason, SessionStatus
 
 if TYPE_CHECKING:
     from station.loop.core import FinishedTrial
@@ -68,23 +70,35 @@ def trial_markers(trial_id: int, done: FinishedTrial, distance_m: float, width_m
 
 
 class SessionTimeline:
-    """Clock readings into the store, markers onto ``outlets`` (None: no LSL)."""
+    """Clock readings into the store, markers onto ``outlets`` (None: no LSL).
+
+    Never raises: a failing store (the session's own storage-failure handling reports
+    it) or a failing outlet must not stop a session; what was lost goes to stderr.
+    """
 
     def __init__(self, store, outlets: LslOutlets | None = None):
         self.store = store
         self.outlets = outlets
+        self._seen: tuple[int, str] | None = None  # (session id, status) after a command
 
     # -- helpers --------------------------------------------------------------------------
     def _marker(self, text: str, stamp_s: float | None = None) -> None:
-        if self.outlets is not None:
+        if self.outlets is None:
+            return
+        try:
             self.outlets.push_marker(text, stamp_s)
+        except Exception as err:  # noqa: BLE001 - LSL must not stop the session
+            print(f"station: LSL marker {text!r} not sent: {err}", file=sys.stderr)
 
     def _read_clocks(self, session_id: int, reason: ClockReadingReason,
                      block_id: int | None = None) -> None:
         r = measure_clocks()
-        self.store.record_clock_reading(session_id, reason, station_clock_s=r.station_s,
-                                        lsl_clock_s=r.lsl_s, unix_s=r.unix_s,
-                                        uncertainty_s=r.uncertainty_s, block_id=block_id)
+        try:
+            self.store.record_clock_reading(session_id, reason, station_clock_s=r.station_s,
+                                            lsl_clock_s=r.lsl_s, unix_s=r.unix_s,
+                                            uncertainty_s=r.uncertainty_s, block_id=block_id)
+        except StationError as err:
+            print(f"station: clock reading ({reason}) not stored: {err}", file=sys.stderr)
 
     # -- the session's moments ------------------------------------------------------------
     def session_start(self, session_id: int) -> None:
@@ -118,3 +132,23 @@ class SessionTimeline:
 
     def session_end(self, status: str) -> None:
         self._marker(f"session_end {status}")
+
+    def after_command(self, engine) -> None:
+        """Markers of the status changes a command made (the break starting, the session
+        ending), for a driver that does not call :meth:`break_start`/:meth:`session_end`
+        itself (the live controller calls this after every command)."""
+        if engine is None:
+            return
+        try:
+            status = engine.status
+            seen = self._seen
+            self._seen = (engine.session_id, status)
+            if seen == self._seen or (seen is None and status in ENDED_SESSION_STATUSES):
+                return
+            if status == SessionStatus.BREAK and (seen is None or seen[1] != status):
+                block = engine.last_completed_block()
+                self.break_start(block["ordinal"] if block is not None else -1)
+            elif status in ENDED_SESSION_STATUSES:
+                self.session_end(status)
+        except StationError as err:
+            print(f"station: session status not read for LSL: {err}", file=sys.stderr)

@@ -294,6 +294,10 @@ def serve_command(args) -> int:
         raise StationError(f"--port and --udp-port must be valid port numbers "
                            f"(got {args.port}, {args.udp_port})")
     check_bindable(args.host)
+    if getattr(args, "lsl", False):
+        from station.loop.lsl import require_pylsl
+
+        require_pylsl()  # no pylsl: one error line, nothing started or opened
     default = load_protocol(args.protocol)
     if default.protocol.participants_per_session != 1:
         raise StationError(
@@ -309,7 +313,13 @@ def serve_command(args) -> int:
     except (TokenFileError, OSError) as err:
         store.close()
         raise StationError(f"operator token: {err}") from None
-    controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port)
+    lsl = None
+    if getattr(args, "lsl", False):
+        from station.loop.lsl import LslOutlets
+
+        lsl = LslOutlets(store.station_id, rate_hz=default.protocol.loop.recording_rate_hz)
+    controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port,
+                                   lsl=lsl)
     controller.start()
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
     app.start()
@@ -322,6 +332,8 @@ def serve_command(args) -> int:
     print(f"  URL:            {app.url}")
     print(f"  port:           {app.port}")
     print(f"  operator token: {app.token}   (also in {args.db}.token, owner-only)")
+    if lsl is not None:
+        print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
     sys.stdout.flush()
     try:
         while not app.shutdown_requested.wait(0.5):
@@ -330,5 +342,7 @@ def serve_command(args) -> int:
         print("station: interrupted, shutting down", file=sys.stderr)
     controller.stop()
     app.stop()
+    if lsl is not None:
+        lsl.close()
     store.close()
     return 0
