@@ -302,8 +302,72 @@ def test_without_pylsl_simulate_lsl_is_one_error_line_and_touches_nothing(tmp_pa
     assert lines[0].startswith("station: error: LSL needs pylsl")
     assert "pip install 'station[lsl]'" in lines[0]
     assert not db.exists()
+    r = _without_pylsl("serve", "--db", str(db), "--port", "18931", "--lsl", cwd=tmp_path)
+    assert r.returncode == 1 and r.stdout == "", r
+    assert len(r.stderr.splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("station: error: LSL needs pylsl")
+    assert not db.exists() and not (tmp_path / "none.db.token").exists()
     # without --lsl nothing changes: the same command runs
     r = _without_pylsl("simulate", "--protocol", str(protocol_file(tmp_path, TINY)), "--db",
                        str(db), "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "completed" in r.stdout
+
+
+@pytest.mark.slow
+def test_the_live_station_streams_its_samples_and_the_controllers_markers(tmp_path):
+    """A real StationController with LSL outlets: the loop process's parent pushes every
+    stored sample, the controller's moments become markers (also break and session end)."""
+    from conftest import wait_until
+
+    from station.session.commands import Consent, Create, StartBlock, TlxPairs, TlxRatings
+    from station.session.controller import StationController
+
+    loaded = load_protocol(str(protocol_file(tmp_path, TINY)))
+    store = Store.open(tmp_path / "live.db")
+    outlets = LslOutlets(store.station_id, rate_hz=loaded.protocol.loop.recording_rate_hz,
+                         name=_name())
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0,
+                          lsl=outlets)
+    c.start()
+    try:
+        rx = _Receiver(outlets)
+        c.post(Create(code="LSL-LIVE", protocol=loaded.name, input_source="simulated", seed=4))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
+        wait_until(lambda: c.engine is not None and c.engine.status == "break", 60,
+                   "the break after the block")
+        c.post(TlxRatings(ratings={s: 50 for s in ("mental", "physical", "temporal",
+                                                    "performance", "effort", "frustration")}))
+        wait_until(lambda: c.view.session is not None and c.view.session.pairs, 10, "pairs")
+        c.post(TlxPairs(choices=[(a, b, a) for a, b in c.view.session.pairs]))
+        wait_until(lambda: c.engine.status == "completed", 20, "the session's end")
+        c.wait_idle(10)
+        rx.stop()
+        sid = c.engine.session_id
+        trials, stored = _stored(store, sid)
+        readings = store.clock_readings_of(sid)
+    finally:
+        c.stop()
+        outlets.close()
+        store.close()
+    assert len(trials) == 2
+    assert len(rx.samples) == len(stored) > 1000
+    offset = readings[-1]["lsl_clock_s"] - readings[-1]["station_clock_s"]
+    err = np.abs(np.array(rx.stamps) - np.array([cs + offset for _, _, cs in stored]))
+    assert np.percentile(err, 99) < 1e-3
+    np.testing.assert_array_equal(np.array(rx.samples)[:, 1], [s[SampleColumn.X]
+                                                              for _, s, _ in stored])
+    texts = [m for _, m in rx.marker_list]
+    ids = [t["id"] for t in trials]
+    expected_start = [f"session_start session={sid}", "block_start individual block=0",
+                      "trial_armed block=0 trial=0"]
+    assert texts[:3] == expected_start, texts
+    assert [m.split()[1] for m in texts if m.startswith("target_onset")] == [str(i) for i in ids]
+    assert [m.split()[1:] for m in texts if m.startswith("trial_end")] == \
+        [[t["outcome"], str(t["id"])] for t in trials]
+    assert texts[-3:] == ["break_start block=0", "tlx_submitted block=0",
+                          "session_end completed"], texts
+    assert [r["reason"] for r in readings] == ["session_start", "block_start"]
+    stamps = [s for s, _ in rx.marker_list]
+    assert stamps == sorted(stamps)
