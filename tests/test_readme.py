@@ -35,7 +35,8 @@ def test_every_cli_command_is_documented():
 
 def test_the_readme_is_short_and_links_the_documents():
     assert len(README.encode("utf-8")) <= 10_500
-    for doc in ("operator", "protocols", "model", "udp", "data_dictionary", "development"):
+    for doc in ("operator", "protocols", "model", "udp", "lsl", "data_dictionary",
+                "development"):
         assert f"(docs/{doc}.md)" in README, doc
     assert "(bench/README.md)" in README
 
