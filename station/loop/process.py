@@ -11,8 +11,9 @@ only through
   members, with their arguments), drained at the start of a step with a non-blocking
   ``poll()``;
 * a result pipe (child -> parent: the samples of the running trial in chunks of
-  :data:`SAMPLE_CHUNK`, then the finished trial), read by a parent
-  thread that calls ``on_trial``;
+  :data:`SAMPLE_CHUNK`, each with its samples' step times when ``stamp_clock``, then the
+  finished trial), read by a parent thread that calls ``on_samples`` per chunk (the LSL
+  outlet pushes from there, never from the loop) and ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
   the loop's lateness window (written every step; the parent takes the percentiles) and
   counters (every 50 steps), the browser handle position (parent -> child), the
