@@ -23,7 +23,9 @@ deadlines (:class:`RealtimeTrialRunner`), each recorded sample is stamped with t
 clock of its step like in the live loop, and clock readings and ``onset_clock_s`` are
 stored; with ``--lsl`` the samples and the session's markers go to LSL outlets (a lab
 tests its LabRecorder setup without a participant). Breaks and the fit still take no
-time. The data is the same as without real time.
+time. The samples and trials are those of a run without real time apart from the clocks
+(``samples.clock_s``, ``trials.onset_clock_s``, the wall times) and the deadlines the
+pacing missed (``trials.missed_deadlines``).
 """
 
 from __future__ import annotations
