@@ -40,7 +40,9 @@ def lsl(quick: bool) -> list[dict]:
     from station.store.db import Store
     from station.vocabulary import ClockReadingReason, InputSource
 
-    segment_s, n_pairs = (4.0, 2) if quick else (20.0, 3)  # full: 2 min with LSL on
+    # short segments, many pairs: missed deadlines come in bursts (a stall of the machine),
+    # and interleaving finely spreads the load of the other processes over both modes
+    segment_s, n_pairs = (4.0, 2) if quick else (7.5, 8)  # full: 2 min with LSL on
     tmp = tempfile.TemporaryDirectory()
     store = Store.open(Path(tmp.name) / "bench.db")
     loaded = load_protocol("hrc_obstacle")
@@ -128,8 +130,8 @@ def lsl(quick: bool) -> list[dict]:
     n_stored, n_got = len(stored_clock), len(got)
     rows.append(row("lsl_samples_lost", n_stored - n_got, "samples", "<= 0",
                     f"stored {n_stored} samples of {len(on_trials)} trials with LSL on, the "
-                    f"inlet received {n_got} ({sum(len(s['lateness_s']) for s in segments['on'])}"
-                    " loop steps)"))
+                    f"inlet received {n_got} ({sum(s['steps'] for s in segments['on'])} loop "
+                    "steps)"))
     if n_got == n_stored and n_got:
         exact = np.abs(got - (np.array(stored_clock) + offset)) * 1e3
         jitter = np.abs(got - (np.array(nominal) + offset)) * 1e3
@@ -153,6 +155,7 @@ def _lateness_rows(segments: dict, segment_s: float) -> list[dict]:
     lf = pooled_lateness_ms([s["lateness_s"] for s in off])
     ml, nl = sum(s["missed"] for s in on), sum(s["steps"] + s["missed"] for s in on)
     mf, nf = sum(s["missed"] for s in off), sum(s["steps"] + s["missed"] for s in off)
+    el, ef = sum(s["missed_events"] for s in on), sum(s["missed_events"] for s in off)
     note = f"{len(on)} + {len(off)} interleaved segments of ~{segment_s:.0f} s"
     return [
         row("lsl_loop_p99_on", lo["p99_ms"], "ms", "", f"LSL off: {lf['p99_ms']:.4f} ms; "
@@ -162,6 +165,8 @@ def _lateness_rows(segments: dict, segment_s: float) -> list[dict]:
         row("lsl_loop_miss_ratio", miss_rate_ratio(ml, nl, mf, nf), "x off", "<= 1.1",
             f"missed-deadline rate on / off, pooled counts +0.5 each: {ml} of {nl} vs {mf} "
             f"of {nf}"),
+        row("lsl_loop_miss_event_ratio", miss_rate_ratio(el, nl, ef, nf), "x off", "",
+            f"stalls (one or more deadlines missed at once) on / off: {el} vs {ef}"),
     ]
 
 
