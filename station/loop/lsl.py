@@ -51,7 +51,7 @@ def require_pylsl():
 @dataclass(frozen=True)
 class StateChannel:
     """One channel of the state stream: its label, unit and the sample column it comes from
-    (None: the phase code)."""
+    (``SampleColumn.PHASE`` is sent as its integer code)."""
 
     label: str
     unit: str
