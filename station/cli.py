@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
     v.add_argument("--udp-port", type=int, default=9870,
                    help="UDP port on 127.0.0.1 for the external device input (see README)")
+    v.add_argument("--lsl", action="store_true",
+                   help="publish the state and the session's markers as Lab Streaming Layer "
+                        "streams (needs pip install 'station[lsl]'; docs/lsl.md)")
 
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
@@ -73,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="finish the interrupted simulated sessions in --db first; with "
                         "--participants and --seed also start those of that run not begun yet")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--realtime", action="store_true",
+                   help="run the trials at real time (the loop's rate), stamping every sample")
+    s.add_argument("--lsl", action="store_true",
+                   help="stream the samples and markers on the Lab Streaming Layer (implies "
+                        "--realtime; needs pip install 'station[lsl]')")
 
     e = sub.add_parser("export", help="export every table plus a data dictionary")
     e.add_argument("db", type=Path)

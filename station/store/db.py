@@ -44,6 +44,7 @@ from station.store.values import INT64_RANGE, plain, require_in, require_text, s
 from station.vocabulary import (
     BLOCK_KINDS,
     BLOCK_STATUSES,
+    CLOCK_READING_REASONS,
     INPUT_SOURCES,
     SAMPLE_COLUMNS,
     SAMPLE_PHASES,
@@ -60,6 +61,10 @@ _JSON_COLUMNS = ("block_order", "params", "detail")
 _INSERT_SAMPLES = (
     f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}) "
     f"VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 1))})"
+)
+_INSERT_STAMPED_SAMPLES = (
+    f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}, clock_s) "
+    f"VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 2))})"
 )
 _SELECT_SAMPLES = f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE trial_id = ? ORDER BY rowid"
 _PHASES = frozenset(SAMPLE_PHASES)
@@ -355,6 +360,15 @@ class Store:
             return self._require_open("reading samples").execute(
                 _SELECT_SAMPLES, (trial_id,)).fetchall()
 
+    def sample_clocks_of(self, trial_id: int) -> list[float | None]:
+        """The station clock at the step of each sample of a trial, in time order (None
+        for samples recorded without stamps)."""
+        with self._lock, translate_sqlite_errors("reading samples", self._where):
+            rows = self._require_open("reading samples").execute(
+                "SELECT clock_s FROM samples WHERE trial_id = ? ORDER BY rowid",
+                (trial_id,)).fetchall()
+        return [r[0] for r in rows]
+
     def sample_positions(
         self, trial_ids: Iterable[int], phases: Iterable[str]
     ) -> list[tuple[int, float, float, float]]:
@@ -453,6 +467,12 @@ class Store:
             return self._rows("SELECT * FROM events WHERE session_id IS NULL ORDER BY id")
         return self._rows("SELECT * FROM events WHERE session_id = ? ORDER BY id", (session_id,))
 
+    def clock_readings_of(self, session_id: int) -> list[dict[str, Any]]:
+        """The clock readings of a session (station / LSL / Unix clock side by side), oldest
+        first."""
+        return self._rows("SELECT * FROM clock_readings WHERE session_id = ? ORDER BY id",
+                          (session_id,))
+
     def count(self, table: str) -> int:
         """Number of rows of one of the schema's tables."""
         if table not in TABLES:
@@ -504,7 +524,9 @@ class Store:
                 yield conn
             finally:
                 if conn.in_transaction:
-                    conn.execute("COMMIT")
+                    # a damaged file can fail here too: a StoreError, never a raw sqlite3 one
+                    with translate_sqlite_errors(action, self._where):
+                        conn.execute("COMMIT")
 
     # -- writes: participants, sessions, consent -----------------------------------------
 
@@ -661,16 +683,19 @@ class Store:
 
     # -- trials ------------------------------------------------------------------------------
 
-    def write_trial(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]]) -> int:
+    def write_trial(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]],
+                    clock_s: Sequence[float] | None = None) -> int:
         """Store one finished trial and all its samples in one transaction; return its id.
 
         ``trial`` maps ``trials`` column names to values (``n_samples`` is set from
         ``samples``; ``ended_at`` defaults to now). Each sample is a tuple in
         :data:`~station.vocabulary.SAMPLE_COLUMNS` order. If the block already has a
         trial with this ordinal, :class:`DuplicateTrialError` is raised and nothing is
-        written.
+        written. ``clock_s``: the station clock at each sample's step (``samples.clock_s``).
         """
         row = self._trial_row(trial, samples)
+        if clock_s is not None and len(clock_s) != len(samples):
+            raise ConstraintError(f"{len(clock_s)} sample clock times for {len(samples)} samples")
         block_id, ordinal = row["block_id"], row["ordinal"]
         columns = sorted(row)
         sql = (f"INSERT INTO trials ({', '.join(columns)}) "
@@ -684,7 +709,11 @@ class Store:
                     "nothing was written"
                 )
             trial_id = conn.execute(sql, [row[c] for c in columns]).lastrowid
-            conn.executemany(_INSERT_SAMPLES, [(trial_id, *s) for s in samples])
+            if clock_s is None:
+                conn.executemany(_INSERT_SAMPLES, [(trial_id, *s) for s in samples])
+            else:
+                conn.executemany(_INSERT_STAMPED_SAMPLES,
+                                 [(trial_id, *s, c) for s, c in zip(samples, clock_s)])
         return int(trial_id)
 
     @functools.cached_property
@@ -801,6 +830,25 @@ class Store:
         value = None if accepted is None else int(bool(accepted))
         with self._tx(f"setting fit {fit_id} accepted"):
             self._update("fits", fit_id, "fit", "accepted = ?", (value,))
+
+    def record_clock_reading(
+        self, session_id: int, reason: str, *, station_clock_s: float,
+        lsl_clock_s: float | None, unix_s: float, uncertainty_s: float,
+        block_id: int | None = None,
+    ) -> int:
+        """Store one reading of the three clocks side by side (see ``clock_readings``);
+        ``reason`` is a :class:`~station.vocabulary.ClockReadingReason`."""
+        require_in(reason, CLOCK_READING_REASONS, "clock reading reason")
+        row = {"session_id": session_id, "block_id": block_id, "reason": str(reason),
+               "station_clock_s": float(station_clock_s),
+               "lsl_clock_s": None if lsl_clock_s is None else float(lsl_clock_s),
+               "unix_s": float(unix_s), "uncertainty_s": float(uncertainty_s),
+               "at": self.now()}
+        with self._tx(f"recording a clock reading ({reason})"):
+            self._require_row("sessions", session_id, "session")
+            if block_id is not None:
+                self._require_row("blocks", block_id, "block")
+            return self._insert("clock_readings", row)
 
     def log_event(
         self, session_id: int | None, kind: str, detail: Mapping[str, Any] | None = None
