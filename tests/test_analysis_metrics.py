@@ -13,9 +13,44 @@ from station.analysis import metrics as m
 from station.store.schema import TLX_SCALES
 
 
-def _trial(unit="P1", kind="individual", outcome="success", idb=3.0, mt=1.0, d=0.15):
+def _trial(unit="P1", kind="individual", outcome="success", idb=3.0, mt=1.0, d=0.15,
+           onset=None):
     return {"unit": unit, "kind": kind, "outcome": outcome, "index_of_difficulty": idb,
-            "movement_time_s": mt, "target_distance_m": d, "has_obstacle": True}
+            "movement_time_s": mt, "target_distance_m": d, "has_obstacle": True,
+            "onset_s": onset}
+
+
+def test_both_mt_definitions_on_the_same_trials():
+    t = _trial(idb=3.0, mt=1.5, onset=0.5)
+    assert m.reaction_time(t) == 0.5
+    assert m.movement_time_from_onset(t) == pytest.approx(1.0)
+    assert m.trial_ip(t) == pytest.approx(2.0)
+    assert m.trial_ip_movement_onset(t) == pytest.approx(3.0)
+    assert m.trial_ip_movement_onset(_trial(onset=None)) is None
+    assert m.trial_ip_movement_onset(_trial(mt=0.3, onset=0.4)) is None  # onset after MT
+    assert m.trial_ip_movement_onset(_trial(outcome="collision", onset=0.2)) is None
+    rows = m.ip_table([_trial("A", idb=2, mt=1, onset=0.5), _trial("A", idb=2, mt=2, onset=1.0),
+                       _trial("A", kind="robot_equal", idb=2, mt=1, onset=0.0001)])
+    a = {r["kind"]: r for r in rows}
+    assert a["individual"]["ip_bit_per_s"] == pytest.approx(1.5)
+    assert a["individual"]["ip_movement_onset_bit_per_s"] == pytest.approx(3.0)
+    assert a["individual"]["reaction_time_s"] == pytest.approx(0.75)
+    s = {r["kind"]: r for r in m.ip_summary(rows)}
+    assert s["individual"]["ip_movement_onset_bit_per_s"] == pytest.approx(3.0)
+    # a block that wins only through the reaction time: higher IP from target onset, lower
+    # from movement onset; the two checks disagree
+    trials = [_trial(u, idb=2, mt=1.0, onset=0.3) for u in "AB"] + \
+             [_trial(u, kind="robot_equal", idb=2, mt=0.9, onset=0.05) for u in "AB"]
+    ip_rows = m.ip_table(trials)
+    assert chk.check_ip(ip_rows, "target_onset").verdict == "holds"
+    mo = chk.check_ip(ip_rows, "movement_onset")
+    assert mo.verdict == "does not hold" and mo.key == "a_mo"
+    assert "movement onset" in mo.claim
+    reg = {r["kind"]: r for r in m.regressions_by_kind(
+        [_trial(idb=i, mt=0.3 + 0.2 * i, onset=0.3) for i in (1, 2, 3)])}
+    assert reg["individual"]["slope_s_per_bit"] == pytest.approx(0.2)
+    assert reg["individual"]["intercept_s"] == pytest.approx(0.3)
+    assert reg["individual"]["intercept_movement_onset_s"] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_trial_ip_only_for_successes_with_positive_mt():
@@ -137,27 +172,63 @@ def test_check_ip_holds_fails_and_cannot_be_checked():
     c = chk.check_ip(rows)
     assert c.verdict == "holds" and "1 of 2 participants higher" in c.detail
     assert "not in the data: robot_follower, robot_leader" in c.detail
-    c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0)])
+    c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0), _ip_row("B", "robot_leader", 2.0)])
     assert c.verdict == "does not hold"
+    c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0)])  # one participant only
+    assert c.verdict == "cannot be checked (n = 1 participant in a compared block type; " \
+                        "at least 2 needed)"
     c = chk.check_ip(rows[:2])
     assert c.verdict == "cannot be checked (missing: robot blocks with successful trials)"
 
 
 def test_check_collisions_uses_rates():
-    counts = {("A", "individual"): (0, 45), ("A", "robot_leader"): (2, 45)}
+    counts = {("A", "individual"): (0, 45), ("A", "robot_leader"): (5, 45)}
     assert chk.check_collisions(counts).verdict == "holds"
     counts[("A", "robot_follower")] = (0, 45)
     assert chk.check_collisions(counts).verdict == "does not hold"
+    # one collision is not enough to call it
+    one = {("A", "individual"): (0, 45), ("A", "robot_leader"): (1, 45)}
+    assert chk.check_collisions(one).verdict == "cannot be checked (n = 1 collision; at " \
+                                               "least 5 needed)"
     assert chk.check_collisions({("A", "robot_leader"): (2, 45)}).verdict.startswith(
         "cannot be checked (missing: individual block trials")
 
 
 def test_check_nearest_distance():
     rows = [{"kind": "robot_equal", "obstacle_distance_m": o, "collisions": k, "trials": 15}
-            for o, k in ((0.025, 3), (0.075, 1), (0.125, 0))]
+            for o, k in ((0.025, 4), (0.075, 1), (0.125, 0))]
     assert chk.check_nearest(rows).verdict == "holds"
-    rows[1]["collisions"] = 3
+    rows[1]["collisions"] = 4
     assert chk.check_nearest(rows).verdict == "does not hold"
+    rows[1]["collisions"], rows[0]["collisions"] = 0, 1
+    assert chk.check_nearest(rows).verdict.startswith("cannot be checked (n = 1 collision")
     for r in rows:
         r["collisions"] = 0
     assert "missing: collisions" in chk.check_nearest(rows).verdict
+
+
+def _form(rater, kind, weighted):
+    return {"rater": rater, "kind": kind, "weighted": weighted}
+
+
+def test_tlx_checks_count_risers_and_compare_their_individual_block():
+    forms = [_form("A", "individual", 60), _form("A", "robot_equal", 70),
+             _form("A", "robot_leader", 80), _form("B", "individual", 55),
+             _form("B", "robot_equal", 65), _form("C", "individual", 40),
+             _form("C", "robot_equal", 30), _form("D", "individual", 35),
+             _form("D", "robot_leader", 20)]
+    d = chk.check_tlx_split(forms)
+    assert d.verdict == "holds" and "rose for 2, fell for 2" in d.detail
+    e = chk.check_tlx_riser_baseline(forms)
+    assert e.verdict == "holds" and "rose group 57.5 (n=2), fell group 37.5 (n=2)" in e.detail
+    swapped = [dict(f, weighted=100 - f["weighted"]) for f in forms]  # risers now fell
+    assert chk.check_tlx_riser_baseline(swapped).verdict == "holds"  # mirrored: still holds
+    lower = forms[:5] + [_form("C", "individual", 90), forms[6], _form("D", "individual", 95),
+                         forms[8]]
+    assert chk.check_tlx_riser_baseline(lower).verdict == "does not hold"
+    all_rise = [f for f in forms if f["rater"] in "AB"]
+    assert chk.check_tlx_split(all_rise).verdict == "does not hold"
+    assert chk.check_tlx_riser_baseline(all_rise).verdict.startswith("cannot be checked (missing")
+    assert chk.check_tlx_riser_baseline(forms[:7]).verdict.startswith(
+        "cannot be checked (n = 1 participant in the smaller group")
+    assert chk.check_tlx_split(forms[:3]).verdict.startswith("cannot be checked (n = 1")

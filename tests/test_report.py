@@ -100,8 +100,19 @@ def test_ip_table_equals_id_over_mt_of_the_successes(hrc, hrc_report):
         expected = ips[(r["unit"], r["kind"])]
         assert float(r["ip_bit_per_s"]) == pytest.approx(np.mean(expected), rel=1e-12)
         assert int(r["n_trials"]) == len(expected)
+    ips_mo = defaultdict(list)
+    for code, kind, outcome, idb, mt, onset in _query(
+            hrc, _BY_CODE_KIND.replace("t.target_distance_m", "t.onset_s")):
+        if outcome == "success":
+            ips_mo[(code, kind)].append(idb / (mt - onset))
+    for r in rows:
+        assert float(r["ip_movement_onset_bit_per_s"]) == pytest.approx(
+            np.mean(ips_mo[(r["unit"], r["kind"])]), rel=1e-12)
     for s in _csv(out, "ip_summary"):
         per_unit = [np.mean(v) for (code, kind), v in ips.items() if kind == s["kind"]]
+        per_unit_mo = [np.mean(v) for (code, kind), v in ips_mo.items() if kind == s["kind"]]
+        assert float(s["ip_movement_onset_bit_per_s"]) == pytest.approx(np.mean(per_unit_mo),
+                                                                       rel=1e-12)
         assert float(s["ip_mean_bit_per_s"]) == pytest.approx(np.mean(per_unit), rel=1e-12)
         assert float(s["ip_sd_bit_per_s"]) == pytest.approx(np.std(per_unit, ddof=1), rel=1e-9)
         assert int(s["n_units"]) == len(per_unit) == 4
@@ -231,7 +242,8 @@ def _verdicts(out: Path) -> dict[str, str]:
 def test_ip_check_holds_and_fails_when_robot_movement_times_are_tripled(hrc, hrc_report, tmp_path):
     _, out = hrc_report
     assert _verdicts(out)["a"] == "holds"
-    assert ("IP is higher with a robot partner than alone, in every robot block type: "
+    assert ("IP (MT from target onset, reaction time included) is higher with a robot "
+            "partner than alone, in every robot block type: "
             '<span class="holds">holds') in _html(out)
     slow = _copy(hrc, tmp_path / "slow.db",
                  f"UPDATE trials SET movement_time_s = movement_time_s * 3 WHERE block_id IN {ROBOT}")
@@ -317,7 +329,7 @@ def test_empty_database_still_reports(tmp_path):
     results, out = _report([tmp_path / "empty.db"], tmp_path / "out")
     assert "the databases hold no session" in _html(out)
     verdicts = _verdicts(out)
-    assert len(verdicts) == 3 and all(v.startswith("cannot be checked (missing: ")
+    assert len(verdicts) == 6 and all(v.startswith("cannot be checked (missing: ")
                                       for v in verdicts.values())
     for name in FIGURES.values():
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE
@@ -386,13 +398,19 @@ def test_report_command_prints_the_html_path(demos, tmp_path, capsys):
 def test_session_summary_per_block(hrc):
     summary = session_summary(hrc, 1)
     assert summary["unit"] == "SIM-1-001" and summary["synthetic"] is True
-    rows = _query(hrc, "SELECT b.ordinal, t.outcome, t.index_of_difficulty, t.movement_time_s "
-                       "FROM trials t JOIN blocks b ON b.id = t.block_id WHERE b.session_id = 1")
+    rows = _query(hrc, "SELECT b.ordinal, t.outcome, t.index_of_difficulty, t.movement_time_s, "
+                       "t.onset_s FROM trials t JOIN blocks b ON b.id = t.block_id "
+                       "WHERE b.session_id = 1")
     for block in summary["blocks"]:
         o = block["ordinal"]
         mine = [r for r in rows if r[0] == o]
         ips = [r[2] / r[3] for r in mine if r[1] == "success"]
         assert summary["ip_by_block"][o]["ip_bit_per_s"] == pytest.approx(np.mean(ips), rel=1e-12)
+        ips_mo = [r[2] / (r[3] - r[4]) for r in mine if r[1] == "success"]
+        assert summary["ip_by_block"][o]["ip_movement_onset_bit_per_s"] == pytest.approx(
+            np.mean(ips_mo), rel=1e-12)
+        assert summary["ip_by_block"][o]["reaction_time_s"] == pytest.approx(
+            np.mean([r[4] for r in mine if r[1] == "success"]), rel=1e-12)
         k = sum(r[1] == "collision" for r in mine)
         assert summary["collisions_by_block"][o]["text"] == f"{k}/{len(mine)}"
         stored = _query(hrc, "SELECT weighted_score FROM tlx WHERE block_id = "

@@ -2,7 +2,10 @@
 
 (a) IP is higher with a robot partner than alone: for every robot block kind in the data,
     the mean over units of the per-unit mean IP exceeds that of the individual block
-    (also: how many participants with both blocks show it).
+    (also: how many participants with both blocks show it). Checked twice: ``a`` with MT
+    from target onset (the reaction time included, as the station's MT and most likely the
+    paper's figure) and ``a_mo`` with MT from movement onset (the reaction time removed;
+    the robot partner has none, so only this one compares the movements themselves).
 (b) Collisions are more frequent with a robot partner than alone: for every robot block
     kind, the collision rate k/n (pooled over units) exceeds the individual one (rates, not
     raw counts, so that blocks with fewer recorded trials compare fairly; with complete
@@ -11,8 +14,27 @@
 (c) Most collisions happen at the nearest obstacle distance: the nearest obstacle distance
     has more collisions than every other distance (all block kinds pooled).
 
+(d) The weighted NASA-TLX rose with the robot for some participants and fell for others
+    (the paper: 2 of 4 rose, 2 fell): per participant, the mean weighted TLX of their robot
+    blocks against their individual block's.
+(e) Those whose workload rose with the robot rated the individual block higher than those
+    whose workload fell (the paper's observation): mean individual weighted TLX of the two
+    groups.
+
 Each check has a status: ``holds``, ``does not hold`` or ``cannot be checked`` with what is
 missing; ``detail`` gives the numbers it was decided on.
+
+Enough data (a verdict is only given when it rests on enough observations):
+
+- (a): at least MIN_UNITS = 2 participants in the individual block and in every robot
+  block kind compared;
+- (b), (c): at least MIN_COLLISIONS = 5 collisions in the trials compared (the paper's
+  Table 1 has 36); one collision more or less must not be able to flip the verdict
+  between "holds" and "does not hold" by chance alone;
+- (d): at least MIN_UNITS participants with a weighted TLX in the individual block and a
+  robot block; (e): at least MIN_UNITS participants in each of the two groups.
+
+With fewer the verdict is ``cannot be checked (n = k)`` with what k counts.
 """
 
 from __future__ import annotations
@@ -25,6 +47,8 @@ from station.analysis.metrics import ROBOT_KINDS, spread
 HOLDS = "holds"
 FAILS = "does not hold"
 UNKNOWN = "cannot be checked"
+MIN_UNITS = 2
+MIN_COLLISIONS = 5
 
 
 @dataclass(frozen=True)
@@ -36,21 +60,39 @@ class Check:
     status: str
     detail: str
     missing: tuple[str, ...] = ()
+    #: set when the data are there but too few: e.g. "n = 1 collision; at least 5 needed"
+    too_few: str = ""
 
     @property
     def verdict(self) -> str:
-        """``holds`` / ``does not hold`` / ``cannot be checked (missing: ...)``."""
+        """``holds`` / ``does not hold`` / ``cannot be checked (missing: ...)`` /
+        ``cannot be checked (n = ...)``."""
         if self.status == UNKNOWN:
+            if self.too_few:
+                return f"{UNKNOWN} ({self.too_few})"
             return f"{UNKNOWN} (missing: {'; '.join(self.missing)})"
         return self.status
 
 
-def check_ip(ip_rows: Sequence[Mapping]) -> Check:
-    """(a) from the per-unit IP table (:func:`station.analysis.metrics.ip_table`)."""
-    claim = "IP is higher with a robot partner than alone, in every robot block type"
+IP_DEFINITIONS = {
+    "target_onset": ("a", "ip_bit_per_s",
+                     "IP (MT from target onset, reaction time included) is higher with a robot "
+                     "partner than alone, in every robot block type"),
+    "movement_onset": ("a_mo", "ip_movement_onset_bit_per_s",
+                       "IP (MT from movement onset, reaction time removed) is higher with a "
+                       "robot partner than alone, in every robot block type"),
+}
+
+
+def check_ip(ip_rows: Sequence[Mapping], definition: str = "target_onset") -> Check:
+    """(a) from the per-unit IP table (:func:`station.analysis.metrics.ip_table`) for one
+    MT definition (:data:`IP_DEFINITIONS`: ``target_onset`` or ``movement_onset``)."""
+    key, column, claim = IP_DEFINITIONS[definition]
     by_kind: dict[str, dict[str, float]] = {}
     for r in ip_rows:
-        by_kind.setdefault(r["kind"], {})[r["unit"]] = r["ip_bit_per_s"]
+        v = r.get(column)
+        if v is not None and v == v:  # NaN: no trial of this definition
+            by_kind.setdefault(r["kind"], {})[r["unit"]] = v
     robots = [k for k in ROBOT_KINDS if by_kind.get(k)]
     missing = []
     if not by_kind.get("individual"):
@@ -58,7 +100,12 @@ def check_ip(ip_rows: Sequence[Mapping]) -> Check:
     if not robots:
         missing.append("robot blocks with successful trials")
     if missing:
-        return Check("a", claim, UNKNOWN, "", tuple(missing))
+        return Check(key, claim, UNKNOWN, "", tuple(missing))
+    n_min = min(len(by_kind[k]) for k in ["individual", *robots])
+    if n_min < MIN_UNITS:
+        return Check(key, claim, UNKNOWN, "", too_few=(
+            f"n = {n_min} participant{'s' if n_min != 1 else ''} in a compared block type; "
+            f"at least {MIN_UNITS} needed"))
     alone = by_kind["individual"]
     base = spread(alone.values())
     parts, ok = [f"individual {base.mean:.2f} bit/s (n={base.n})"], True
@@ -73,7 +120,7 @@ def check_ip(ip_rows: Sequence[Mapping]) -> Check:
     absent = [k for k in ROBOT_KINDS if k not in robots]
     if absent:
         parts.append("not in the data: " + ", ".join(absent))
-    return Check("a", claim, HOLDS if ok else FAILS, "; ".join(parts))
+    return Check(key, claim, HOLDS if ok else FAILS, "; ".join(parts))
 
 
 def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check:
@@ -103,6 +150,11 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
     ok = all(rate(k) > rate("individual") for k in robots)
     parts = [text("individual")] + [text(k) for k in robots]
     k_all, n_all = (sum(pooled[k][i] for k in robots) for i in (0, 1))
+    n_coll = k_all + pooled["individual"][0]
+    if n_coll < MIN_COLLISIONS:
+        return Check("b", claim, UNKNOWN, "; ".join(parts), too_few=(
+            f"n = {n_coll} collision{'s' if n_coll != 1 else ''}; at least {MIN_COLLISIONS} "
+            "needed"))
     parts.append(f"robot blocks pooled {k_all}/{n_all} ({100 * k_all / n_all:.1f}%)")
     absent = [k for k in ROBOT_KINDS if k not in robots]
     if absent:
@@ -129,6 +181,66 @@ def check_nearest(by_distance: Sequence[Mapping]) -> Check:
     nearest = ds[0]
     ok = all(totals[nearest][0] > totals[d][0] for d in ds[1:])
     detail = "; ".join(f"o = {100 * d:.1f} cm: {totals[d][0]}/{totals[d][1]}" for d in ds)
+    if n_coll < MIN_COLLISIONS:
+        return Check("c", claim, UNKNOWN, detail, too_few=(
+            f"n = {n_coll} collision{'s' if n_coll != 1 else ''}; at least {MIN_COLLISIONS} "
+            "needed"))
     share = totals[nearest][0] / n_coll
     return Check("c", claim, HOLDS if ok else FAILS,
                  f"{detail} (nearest holds {100 * share:.0f}% of {n_coll} collisions)")
+
+
+def _tlx_change(tlx_rows: Sequence[Mapping]) -> dict[str, tuple[float, float]]:
+    """rater -> (individual weighted TLX, mean weighted TLX of their robot blocks), for the
+    raters with a weighted score in both."""
+    alone: dict[str, list[float]] = {}
+    robot: dict[str, list[float]] = {}
+    for r in tlx_rows:
+        w = r.get("weighted")
+        if w is None:
+            continue
+        if r["kind"] == "individual":
+            alone.setdefault(r["rater"], []).append(float(w))
+        elif r["kind"] in ROBOT_KINDS:
+            robot.setdefault(r["rater"], []).append(float(w))
+    return {u: (sum(alone[u]) / len(alone[u]), sum(robot[u]) / len(robot[u]))
+            for u in alone if u in robot}
+
+
+def check_tlx_split(tlx_rows: Sequence[Mapping]) -> Check:
+    """(d) from the TLX form rows (:func:`station.analysis.metrics.tlx_forms`)."""
+    claim = ("the weighted NASA-TLX rose with the robot for some participants and fell for "
+             "others (paper: 2 of 4 rose, 2 fell)")
+    change = _tlx_change(tlx_rows)
+    if not change:
+        return Check("d", claim, UNKNOWN, "",
+                     ("weighted NASA-TLX of an individual and a robot block of one participant",))
+    rose = sorted(u for u, (a, b) in change.items() if b > a)
+    fell = sorted(u for u, (a, b) in change.items() if b < a)
+    same = len(change) - len(rose) - len(fell)
+    detail = (f"rose for {len(rose)}, fell for {len(fell)}, unchanged for {same} of "
+              f"{len(change)} participants (robot blocks' mean vs individual block)")
+    if len(change) < MIN_UNITS:
+        return Check("d", claim, UNKNOWN, detail, too_few=(
+            f"n = {len(change)} participant; at least {MIN_UNITS} needed"))
+    return Check("d", claim, HOLDS if rose and fell else FAILS, detail)
+
+
+def check_tlx_riser_baseline(tlx_rows: Sequence[Mapping]) -> Check:
+    """(e) from the TLX form rows (:func:`station.analysis.metrics.tlx_forms`)."""
+    claim = ("participants whose weighted NASA-TLX rose with the robot rated the individual "
+             "block higher than those whose workload fell (paper's observation)")
+    change = _tlx_change(tlx_rows)
+    rose = [a for a, b in change.values() if b > a]
+    fell = [a for a, b in change.values() if b < a]
+    if not rose or not fell:
+        return Check("e", claim, UNKNOWN, f"rose for {len(rose)}, fell for {len(fell)}",
+                     ("participants in both groups (workload rose / fell with the robot)",))
+    m_rose, m_fell = sum(rose) / len(rose), sum(fell) / len(fell)
+    detail = (f"individual block weighted TLX: rose group {m_rose:.1f} (n={len(rose)}), "
+              f"fell group {m_fell:.1f} (n={len(fell)})")
+    n_min = min(len(rose), len(fell))
+    if n_min < MIN_UNITS:
+        return Check("e", claim, UNKNOWN, detail, too_few=(
+            f"n = {n_min} participant in the smaller group; at least {MIN_UNITS} needed"))
+    return Check("e", claim, HOLDS if m_rose > m_fell else FAILS, detail)

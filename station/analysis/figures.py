@@ -57,21 +57,29 @@ def _empty(ax, message: str) -> None:
 
 def ip_figure(rows: Sequence[Mapping], summary: Sequence[Mapping], path: Path, note: str,
               synthetic: str = "") -> Path:
-    """Bars: mean IP per block kind (SD error bars, n); lines: each unit's mean IP."""
-    fig = _new(9.5, 5.2)
-    ax = fig.add_axes((0.08, 0.2, 0.7, 0.63))
+    """Two panels, MT from target onset (left) and from movement onset (right): bars mean
+    IP per block kind (SD error bars, n); lines: each unit's mean IP."""
+    fig = _new(13.0, 5.2)
+    panels = (("ip_bit_per_s", "ip_mean_bit_per_s", "ip_sd_bit_per_s",
+               "MT from target onset (reaction time included)"),
+              ("ip_movement_onset_bit_per_s", "ip_movement_onset_bit_per_s",
+               "ip_movement_onset_sd_bit_per_s", "MT from movement onset (reaction time removed)"))
     kinds = [r["kind"] for r in summary]
-    if not kinds:
-        _empty(ax, "no successful trials: IP cannot be computed")
-    else:
+    axes = [fig.add_axes((0.06, 0.2, 0.34, 0.6)), fig.add_axes((0.46, 0.2, 0.34, 0.6))]
+    top = 0.0
+    for ax, (col, mean_col, sd_col, title) in zip(axes, panels):
+        ax.set_title(title, fontsize=9)
+        if not kinds:
+            _empty(ax, "no successful trials: IP cannot be computed")
+            continue
         x = np.arange(len(kinds))
-        means = [r["ip_mean_bit_per_s"] for r in summary]
-        sds = [0.0 if math.isnan(r["ip_sd_bit_per_s"]) else r["ip_sd_bit_per_s"] for r in summary]
+        means = [r[mean_col] for r in summary]
+        sds = [0.0 if math.isnan(r[sd_col]) else r[sd_col] for r in summary]
         ax.bar(x, means, yerr=sds, capsize=5, color=[KIND_COLOR[k] for k in kinds], alpha=0.45,
                edgecolor="black", label="mean over participants ± SD")
         units = list(dict.fromkeys(r["unit"] for r in rows))
         for j, u in enumerate(units):
-            pts = {r["kind"]: r["ip_bit_per_s"] for r in rows if r["unit"] == u}
+            pts = {r["kind"]: r[col] for r in rows if r["unit"] == u}
             xs = [i for i, k in enumerate(kinds) if k in pts]
             many = f"one line per participant ({len(units)})" if j == 0 else None
             ax.plot(xs, [pts[kinds[i]] for i in xs], "-o", lw=1, ms=4, alpha=0.8,
@@ -81,11 +89,15 @@ def ip_figure(rows: Sequence[Mapping], summary: Sequence[Mapping], path: Path, n
                     va="bottom", fontsize=8, transform=ax.get_xaxis_transform())
         ax.set_xticks(x, [KIND_LABEL[k] for k in kinds])
         ax.set_ylabel("index of performance IP = ID / MT [bit/s]")
-        ax.set_ylim(0, None)
-        ax.legend(**LEGEND_OUTSIDE)
         ax.grid(axis="y", alpha=0.3)
-    return _finish(fig, path, "Fitts' index of performance per block type (successful trials)",
-                   note, synthetic)
+        finite = [m + s for m, s in zip(means, sds) if m == m]
+        top = max([top, *finite, *[r[col] for r in rows if r[col] == r[col]]])
+    if kinds:
+        for ax in axes:
+            ax.set_ylim(0, top * 1.08 if top > 0 else 1.0)
+        axes[1].legend(**LEGEND_OUTSIDE)
+    return _finish(fig, path, "Fitts' index of performance per block type (successful trials), "
+                   "two MT definitions", note, synthetic)
 
 
 def collisions_figure(by_distance: Sequence[Mapping], path: Path, note: str,
@@ -183,35 +195,45 @@ def tlx_units_figure(forms: Sequence[Mapping], path: Path, note: str, synthetic:
 
 
 def fitts_figure(points: Mapping[str, tuple[np.ndarray, np.ndarray]], regressions: Sequence[Mapping],
-                 path: Path, note: str, synthetic: str = "") -> Path:
+                 path: Path, note: str, synthetic: str = "",
+                 points_movement_onset: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None
+                 ) -> Path:
     """MT [s] against ID [bit] per block kind (points, slightly jittered in ID) and the
-    least-squares lines."""
-    fig = _new(8.0, 5.4)
-    ax = fig.add_axes((0.1, 0.17, 0.86, 0.66))
-    if not regressions:
-        _empty(ax, "no successful trials: no regression")
-    else:
+    least-squares lines; left MT from target onset, right from movement onset."""
+    fig = _new(13.0, 5.4)
+    axes = [fig.add_axes((0.06, 0.17, 0.42, 0.63)), fig.add_axes((0.56, 0.17, 0.42, 0.63))]
+    panels = ((points, "", "MT from target onset → dwell start [s]"),
+              (points_movement_onset or {}, "_movement_onset",
+               "MT from movement onset → dwell start [s]"))
+    for ax, (pts_by_kind, sfx, ylabel) in zip(axes, panels):
+        if not regressions:
+            _empty(ax, "no successful trials: no regression")
+            continue
         kinds = [r["kind"] for r in regressions]
         rng = np.random.default_rng(0)
+        slope_col = "slope_s_per_bit" if not sfx else "slope_movement_onset_s_per_bit"
+        icpt_col, r2_col, n_col = (f"intercept{sfx}_s", f"r2{sfx}", f"n_trials{sfx}")
         for j, r in enumerate(regressions):
-            ids, mts = points[r["kind"]]
+            if r["kind"] not in pts_by_kind:
+                continue
+            ids, mts = pts_by_kind[r["kind"]]
             jitter = (j - (len(kinds) - 1) / 2) * 0.025 + rng.uniform(-0.01, 0.01, len(ids))
             c = KIND_COLOR[r["kind"]]
             ax.scatter(ids + jitter, mts, s=6, alpha=0.35, color=c)
             label = KIND_LABEL[r["kind"]].replace("\n", " ")
-            if not math.isnan(r["slope_s_per_bit"]):
+            if not math.isnan(r[slope_col]):
                 xs = np.array([ids.min(), ids.max()])
-                ax.plot(xs, r["intercept_s"] + r["slope_s_per_bit"] * xs, color=c, lw=2,
-                        label=f"{label}: MT = {r['intercept_s']:.3f} + {r['slope_s_per_bit']:.3f} ID, "
-                              f"r² = {r['r2']:.2f}, n = {r['n_trials']}")
+                ax.plot(xs, r[icpt_col] + r[slope_col] * xs, color=c, lw=2,
+                        label=f"{label}: MT = {r[icpt_col]:.3f} + {r[slope_col]:.3f} ID, "
+                              f"r² = {r[r2_col]:.2f}, n = {r[n_col]}")
             else:
-                ax.plot([], [], color=c, label=f"{label}: n = {r['n_trials']} (too few IDs)")
+                ax.plot([], [], color=c, label=f"{label}: n = {r[n_col]} (too few IDs)")
         ax.set_xlabel("index of difficulty ID = log2(D/W + 1) [bit]")
-        ax.set_ylabel("movement time MT (target onset → dwell start) [s]")
+        ax.set_ylabel(ylabel)
         ax.legend(fontsize=7, loc="upper left")
         ax.grid(alpha=0.3)
-    return _finish(fig, path, "Fitts' law: MT against ID per block type (successful trials)",
-                   note, synthetic)
+    return _finish(fig, path, "Fitts' law: MT against ID per block type (successful trials), "
+                   "two MT definitions", note, synthetic)
 
 
 def paths_figure(paths: Sequence[DistancePaths], path: Path, note: str, synthetic: str = "") -> Path:

@@ -15,7 +15,10 @@ from station.store.schema import TLX_SCALES
 
 DEFINITIONS = (
     "Definitions. ID = log2(D/W + 1) [bit] (Shannon); MT [s] = target onset to the start of "
-    "the successful dwell (station.model.fitts); IP = ID/MT [bit/s] per successful trial, "
+    "the successful dwell (station.model.fitts; the reaction time included); RT [s] = target "
+    "onset to movement onset; MT from movement onset = MT - RT (the robot partner has no "
+    "reaction time, so every IP result is shown for both definitions); IP = ID/MT [bit/s] "
+    "per successful trial, "
     "averaged per participant and block type; the spread is the SD over participants (n - 1). "
     "Collisions k/n: k collision trials of the n trials that ended in success, collision or "
     "timeout (aborted trials are repeated and not counted). NASA-TLX: weight w_i = times scale "
@@ -65,8 +68,14 @@ def _checks(r: Results) -> list[str]:
     return [h.heading("The paper's directional findings, checked on this data"),
             h.checks(r.checks),
             h.para("(a) compares the mean over participants per robot block type with the "
-                   "individual block; (b) compares pooled collision rates k/n; (c) compares the "
-                   "collision counts per obstacle distance, all block types pooled.")]
+                   "individual block, with MT from target onset (a) and from movement onset "
+                   "(a_mo); (b) compares pooled collision rates k/n; (c) compares the "
+                   "collision counts per obstacle distance, all block types pooled; (d) counts "
+                   "the participants whose weighted TLX (mean of their robot blocks) rose or "
+                   "fell against their individual block; (e) compares the individual block's "
+                   "weighted TLX of those two groups. Enough data: a verdict needs at least "
+                   "2 participants per compared block type (a, d; per group in e) and at least "
+                   "5 collisions (b, c); with fewer it is 'cannot be checked (n = ...)'.")]
 
 
 def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
@@ -79,16 +88,22 @@ def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
 
 
 def _ip(r, figs, notes, tables) -> list[str]:
-    summary = [{"block type": _label(x["kind"]), "mean IP [bit/s]": x["ip_mean_bit_per_s"],
-                "SD [bit/s]": x["ip_sd_bit_per_s"], "n participants": x["n_units"],
+    summary = [{"block type": _label(x["kind"]),
+                "mean IP, MT from target onset [bit/s]": x["ip_mean_bit_per_s"],
+                "SD [bit/s]": x["ip_sd_bit_per_s"],
+                "mean IP, MT from movement onset [bit/s]": x["ip_movement_onset_bit_per_s"],
+                "SD (movement onset) [bit/s]": x["ip_movement_onset_sd_bit_per_s"],
+                "mean RT [s]": x["reaction_time_s"], "n participants": x["n_units"],
                 "n trials": x["n_trials"]} for x in r.ip_summary]
     per = _pivot([dict(x, participant=x["unit"]) for x in r.ip_rows], "participant", "kind",
-                 lambda x: f"{x['ip_bit_per_s']:.3f} ({x['n_trials']})")
+                 lambda x: f"{x['ip_bit_per_s']:.3f} / {x['ip_movement_onset_bit_per_s']:.3f} "
+                           f"({x['n_trials']})")
     return [h.heading("1. Fitts' index of performance"),
             h.figure(figs["ip"], "IP per block type: bars mean ± SD over participants, lines "
                      f"one per participant. {notes['ip']}"),
             h.table(summary, "IP per block type", tables["ip_summary"]),
-            h.table(per, "IP per participant [bit/s] (n successful trials)", tables["ip"])]
+            h.table(per, "IP per participant [bit/s]: MT from target onset / from movement "
+                    "onset (n successful trials)", tables["ip"])]
 
 
 def _collisions(r, figs, notes, tables) -> list[str]:
@@ -138,7 +153,10 @@ def _msd(x: Mapping) -> str:
 
 def _regression(r, figs, notes, tables) -> list[str]:
     rows = [{"block type": _label(x["kind"]), "slope b [s/bit]": x["slope_s_per_bit"],
-             "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"]}
+             "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"],
+             "slope b, MT from movement onset [s/bit]": x["slope_movement_onset_s_per_bit"],
+             "intercept a, movement onset [s]": x["intercept_movement_onset_s"],
+             "r², movement onset": x["r2_movement_onset"]}
             for x in r.regressions]
     return [h.heading("4. Fitts regression MT = a + b ID"),
             h.table(rows, "Least-squares fit per block type (successful trials)",

@@ -8,17 +8,26 @@ Definitions (units SI unless said otherwise):
 - Index of difficulty (Shannon, MacKenzie 1992), stored per trial:
   :math:`ID = \log_2(D/W + 1)` [bit], D the start-target distance, W the target width.
 - Movement time MT [s]: target onset -> start of the successful dwell
-  (:mod:`station.model.fitts`; stored as ``trials.movement_time_s``).
-- Index of performance per successful trial :math:`IP = ID / MT` [bit/s]; per unit and
-  block kind the mean over its successful trials; per block kind the mean, SD (n - 1
-  denominator) and n over units. Collisions, timeouts and aborted trials have no MT.
+  (:mod:`station.model.fitts`; stored as ``trials.movement_time_s``). This is the
+  *target-onset* definition: it includes the reaction time.
+- Reaction time RT [s]: target onset -> movement onset (``trials.onset_s``, the first
+  step with speed >= the protocol's onset speed).
+- Movement time from movement onset MT_mo = MT - RT [s] (the *movement-onset* definition).
+  The robot partner has no reaction time (it pushes from target onset), so the two
+  definitions can rank the blocks differently; every IP result is given for both.
+- Index of performance per successful trial :math:`IP = ID / MT` [bit/s] and
+  :math:`IP_{mo} = ID / MT_{mo}` on the same trials (a trial without a movement onset
+  before its dwell has no IP_mo); per unit and block kind the mean over its successful
+  trials; per block kind the mean, SD (n - 1 denominator) and n over units. Collisions,
+  timeouts and aborted trials have no MT.
 - Collisions ``k/n``: k trials ending ``collision`` out of the n trials that ended
   ``success``, ``collision`` or ``timeout`` (``aborted`` trials are repeated at the end of
   their block and are not counted). The obstacle distance is o = D/2 (midway).
 - NASA-TLX (Hart & Staveland 1988): weight :math:`w_i` = number of the 15 pairwise
   comparisons in which scale i was chosen; weighted score :math:`\sum_i w_i r_i / 15`;
   raw score :math:`\frac{1}{6}\sum_i r_i`; both on 0..100.
-- Fitts regression: ordinary least squares :math:`MT = a + b\,ID`,
+- Fitts regression: ordinary least squares :math:`MT = a + b\,ID` (and the same for
+  MT_mo),
   :math:`r^2 = 1 - SS_{res}/SS_{tot}`.
 - Mean paths: see :func:`resample_lateral`.
 """
@@ -74,18 +83,55 @@ def trial_ip(trial: Mapping) -> float | None:
     return float(trial["index_of_difficulty"]) / float(mt)
 
 
+def reaction_time(trial: Mapping) -> float | None:
+    """RT = movement onset - target onset [s] (target onset is t = 0), else ``None``."""
+    onset = trial.get("onset_s")
+    return None if onset is None else float(onset)
+
+
+def movement_time_from_onset(trial: Mapping) -> float | None:
+    """MT_mo = MT - RT [s] of a successful trial (positive), else ``None``."""
+    if trial_ip(trial) is None:
+        return None
+    rt = reaction_time(trial)
+    if rt is None:
+        return None
+    mt = float(trial["movement_time_s"]) - rt
+    return mt if mt > 0 else None
+
+
+def trial_ip_movement_onset(trial: Mapping) -> float | None:
+    """IP_mo = ID / MT_mo [bit/s] (MT from movement onset), else ``None``."""
+    mt = movement_time_from_onset(trial)
+    return None if mt is None else float(trial["index_of_difficulty"]) / mt
+
+
+def block_ip(trials: Iterable[Mapping]) -> dict:
+    """IP under both MT definitions over the successful trials of one group.
+
+    Returns n_trials, ip_bit_per_s / ip_sd_bit_per_s (target onset), the same with
+    ``_movement_onset`` (MT from movement onset; n_trials_movement_onset trials) and the
+    mean reaction time reaction_time_s of those trials; NaN where there is no trial.
+    """
+    ok = [t for t in trials if trial_ip(t) is not None]
+    a = spread(trial_ip(t) for t in ok)
+    b = spread(trial_ip_movement_onset(t) for t in ok)
+    rt = spread(reaction_time(t) for t in ok)
+    return {"n_trials": a.n, "ip_bit_per_s": a.mean, "ip_sd_bit_per_s": a.sd,
+            "ip_movement_onset_bit_per_s": b.mean, "ip_movement_onset_sd_bit_per_s": b.sd,
+            "n_trials_movement_onset": b.n, "reaction_time_s": rt.mean}
+
+
 def ip_table(trials: Iterable[Mapping]) -> list[dict]:
-    """Per unit x block kind: n successful trials and the mean (and SD) of their IP."""
-    groups: dict[tuple[str, str], list[float]] = {}
+    """Per unit x block kind: n successful trials and the mean (and SD) of their IP under
+    both MT definitions (:func:`block_ip`)."""
+    groups: dict[tuple[str, str], list[Mapping]] = {}
     for t in trials:
-        ip = trial_ip(t)
-        if ip is not None:
-            groups.setdefault((t["unit"], t["kind"]), []).append(ip)
+        if trial_ip(t) is not None:
+            groups.setdefault((t["unit"], t["kind"]), []).append(t)
     rows = []
-    for (unit, kind), ips in groups.items():
-        s = spread(ips)
-        rows.append({"unit": unit, "kind": kind, "n_trials": s.n, "ip_bit_per_s": s.mean,
-                     "ip_sd_bit_per_s": s.sd})
+    for (unit, kind), mine in groups.items():
+        rows.append({"unit": unit, "kind": kind, **block_ip(mine)})
     order = {k: i for i, k in enumerate(BLOCK_KINDS)}
     return sorted(rows, key=lambda r: (order[r["kind"]], r["unit"]))
 
@@ -96,7 +142,11 @@ def ip_summary(table: Sequence[Mapping]) -> list[dict]:
     for kind in kind_order(r["kind"] for r in table):
         mine = [r for r in table if r["kind"] == kind]
         s = spread(r["ip_bit_per_s"] for r in mine)
+        mo = spread(r["ip_movement_onset_bit_per_s"] for r in mine)
+        rt = spread(r["reaction_time_s"] for r in mine)
         rows.append({"kind": kind, "ip_mean_bit_per_s": s.mean, "ip_sd_bit_per_s": s.sd,
+                     "ip_movement_onset_bit_per_s": mo.mean,
+                     "ip_movement_onset_sd_bit_per_s": mo.sd, "reaction_time_s": rt.mean,
                      "n_units": s.n, "n_trials": sum(r["n_trials"] for r in mine)})
     return rows
 
@@ -254,18 +304,34 @@ def fitts_regression(ids: Sequence[float], mts: Sequence[float]) -> Regression:
     return Regression(float(slope), float(intercept), r2, n)
 
 
-def regressions_by_kind(trials: Iterable[Mapping]) -> list[dict]:
-    """Fitts regression per block kind over the successful trials with an MT."""
+def fitts_points(trials: Iterable[Mapping], movement_onset: bool = False
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Block kind -> (ID, MT) arrays of the successful trials; MT from target onset, or
+    from movement onset (``movement_onset``) on the trials that have one."""
     pts: dict[str, list[tuple[float, float]]] = {}
     for t in trials:
-        if trial_ip(t) is not None:
-            pts.setdefault(t["kind"], []).append((t["index_of_difficulty"], t["movement_time_s"]))
+        mt = movement_time_from_onset(t) if movement_onset else (
+            t["movement_time_s"] if trial_ip(t) is not None else None)
+        if mt is not None:
+            pts.setdefault(t["kind"], []).append((t["index_of_difficulty"], mt))
+    return {k: (np.array([p[0] for p in v], float), np.array([p[1] for p in v], float))
+            for k, v in pts.items()}
+
+
+def regressions_by_kind(trials: Iterable[Mapping]) -> list[dict]:
+    """Fitts regression per block kind over the successful trials with an MT, for MT from
+    target onset (``slope_s_per_bit``, ...) and from movement onset (``*_movement_onset``)."""
+    trials = list(trials)
+    pts, mo = fitts_points(trials), fitts_points(trials, movement_onset=True)
     rows = []
     for kind in kind_order(pts):
-        ids, mts = zip(*pts[kind])
-        r = fitts_regression(ids, mts)
+        r = fitts_regression(*pts[kind])
+        q = fitts_regression(*mo[kind]) if kind in mo else fitts_regression([], [])
         rows.append({"kind": kind, "slope_s_per_bit": r.slope, "intercept_s": r.intercept,
-                     "r2": r.r2, "n_trials": r.n})
+                     "r2": r.r2, "n_trials": r.n,
+                     "slope_movement_onset_s_per_bit": q.slope,
+                     "intercept_movement_onset_s": q.intercept, "r2_movement_onset": q.r2,
+                     "n_trials_movement_onset": q.n})
     return rows
 
 

@@ -125,7 +125,8 @@ def figure_notes(r: Results) -> dict[str, str]:
     models = len({u for p in r.paths for u in p.model})
     forms = f"{n(c['raters'], 'rater')}, {n(c['forms'], 'TLX form')}"
     return {
-        "ip": ip + "; IP = ID/MT per trial, mean per participant; bars: mean ± SD over participants",
+        "ip": ip + "; IP = ID/MT per trial, mean per participant; bars: mean ± SD over "
+              "participants; left MT from target onset, right from movement onset (MT - RT)",
         "collisions": f"{base}; {c['counted']} trials counted (success, collision, timeout; "
                       "aborted trials are repeated and not counted)",
         "tlx": f"{forms}; {base}",
@@ -147,7 +148,7 @@ def draw_figures(r: Results, out: Path) -> dict[str, Path]:
         "tlx_units": fg.tlx_units_figure(r.tlx_rows, out / FIGURES["tlx_units"],
                                          notes["tlx_units"], syn),
         "fitts": fg.fitts_figure(r.fitts_points, r.regressions, out / FIGURES["fitts"],
-                                 notes["fitts"], syn),
+                                 notes["fitts"], syn, r.fitts_points_movement_onset),
         "paths": fg.paths_figure(r.paths, out / FIGURES["paths"], notes["paths"], syn),
     }
 

@@ -35,6 +35,7 @@ class Results:
     tlx_summary: list[dict]
     regressions: list[dict]
     fitts_points: dict[str, tuple[np.ndarray, np.ndarray]]
+    fitts_points_movement_onset: dict[str, tuple[np.ndarray, np.ndarray]]
     paths: list[DistancePaths]
     fits: list[dict]
     quality: list[dict]
@@ -62,12 +63,6 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) ->
                          + [k for s in pooled.sessions for k in (s["block_order"] or [])])
     by_distance = m.collisions_by_distance(trials)
     tlx_rows = m.tlx_forms(pooled.tlx, pooled.tlx_pairs)
-    points: dict[str, list] = {}
-    for t in trials:
-        if m.trial_ip(t) is not None:
-            points.setdefault(t["kind"], []).append((t["index_of_difficulty"], t["movement_time_s"]))
-    fitts_points = {k: (np.array([p[0] for p in v]), np.array([p[1] for p in v]))
-                    for k, v in points.items()}
     progress("reading the paths of the individual trials")
     notes: list[str] = []
     paths = _paths(pooled, _session_fits(pooled, notes))
@@ -82,10 +77,25 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) ->
         collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
-        fitts_points=fitts_points, paths=paths, fits=fit_rows(pooled), quality=quality,
-        checks=[chk.check_ip(ip_rows), chk.check_collisions(counts),
-                chk.check_nearest(by_distance)],
+        fitts_points=m.fitts_points(trials),
+        fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
+        checks=[chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
+                chk.check_collisions(counts), chk.check_nearest(by_distance),
+                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows)],
         notes=notes)
+
+
+def ip_both_definitions(trials: list[dict]) -> list[dict]:
+    """Per block kind, IP under both MT definitions for the console's results table.
+
+    ``trials``: trial rows as loaded (:mod:`station.analysis.load`; one session's or
+    pooled). Each row: kind, n_trials, ip_bit_per_s (MT from target onset),
+    ip_movement_onset_bit_per_s (MT from movement onset), their SDs over trials,
+    n_trials_movement_onset and the mean reaction_time_s (see
+    :func:`station.analysis.metrics.block_ip`).
+    """
+    kinds = m.kind_order(t["kind"] for t in trials)
+    return [{"kind": k, **m.block_ip(t for t in trials if t["kind"] == k)} for k in kinds]
 
 
 def _session_fits(pooled: Pooled, notes: list[str]) -> dict[tuple, dict]:

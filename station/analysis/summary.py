@@ -2,7 +2,9 @@
 
 :func:`session_summary` reads one session of one database read-only and returns plain,
 JSON-serialisable values (block ordinals as keys), using the report's definitions
-(:mod:`station.analysis.metrics`): IP = ID/MT over successful trials, collisions k/n over
+(:mod:`station.analysis.metrics`): IP = ID/MT over successful trials, with MT from target
+onset (``ip_bit_per_s``) and from movement onset (``ip_movement_onset_bit_per_s``) plus the
+mean reaction time, collisions k/n over
 trials ending success/collision/timeout, TLX raw and weighted recomputed from the stored
 ratings and pair choices.
 """
@@ -32,9 +34,16 @@ def session_summary(db_path: Path, session_id: int) -> dict:
         trials = [t for t in pooled.trials if t["block_key"] == b["key"]]
         blocks.append({"ordinal": o, "kind": b["kind"], "status": b["status"],
                        "trials": len(trials), "trials_planned": b["n_trials_planned"]})
-        sp = m.spread(x for x in (m.trial_ip(t) for t in trials) if x is not None)
-        ip[o] = {"kind": b["kind"], "ip_bit_per_s": None if sp.n == 0 else sp.mean,
-                 "ip_sd_bit_per_s": None if sp.n < 2 else sp.sd, "n_trials": sp.n}
+        both = m.block_ip(trials)
+        n, n_mo = both["n_trials"], both["n_trials_movement_onset"]
+        ip[o] = {"kind": b["kind"], "ip_bit_per_s": None if n == 0 else both["ip_bit_per_s"],
+                 "ip_sd_bit_per_s": None if n < 2 else both["ip_sd_bit_per_s"], "n_trials": n,
+                 "ip_movement_onset_bit_per_s":
+                     None if n_mo == 0 else both["ip_movement_onset_bit_per_s"],
+                 "ip_movement_onset_sd_bit_per_s":
+                     None if n_mo < 2 else both["ip_movement_onset_sd_bit_per_s"],
+                 "n_trials_movement_onset": n_mo,
+                 "reaction_time_s": None if n == 0 else both["reaction_time_s"]}
         counted = [t for t in trials if t["outcome"] in m.COUNTED_OUTCOMES]
         k = sum(t["outcome"] == "collision" for t in counted)
         coll[o] = {"kind": b["kind"], "collisions": k, "trials": len(counted),
