@@ -17,6 +17,7 @@ from station.store import export as export_module
 from station.store.dictionary import COLUMNS, columns_of
 from station.store.export import export_command
 from station.store.formats import read_csv
+from station.store.anonymize import DROPPED_TABLES
 from station.store.schema import TABLES
 from station.store.testing import make_samples, make_trial_row, populate
 
@@ -124,7 +125,8 @@ def test_data_dictionary_files(db, tmp_path):
 def test_anonymize_leaves_no_code_and_no_consent_text(db, tmp_path, fmt):
     out = tmp_path / "anon"
     counts = export_database(db, out, fmt, anonymize=True)
-    assert counts == _db_counts(db)
+    assert counts == {t: n for t, n in _db_counts(db).items() if t not in DROPPED_TABLES}
+    assert not list(out.glob("synthetic_truth.*"))
     secrets = CODES + [f"synthetic-0-{i:03d}" for i in range(2)] + [CONSENT, "XYZZY"]
     for path in out.iterdir():
         data = path.read_bytes()
@@ -143,7 +145,7 @@ def test_anonymize_leaves_no_code_and_no_consent_text(db, tmp_path, fmt):
 def test_anonymized_pseudonyms_are_stable(db, tmp_path):
     export_database(db, tmp_path / "a", "csv", anonymize=True)
     export_database(db, tmp_path / "b", "csv", anonymize=True)
-    for table in TABLES:
+    for table in (t for t in TABLES if t not in DROPPED_TABLES):
         assert (tmp_path / "a" / f"{table}.csv").read_bytes() == (tmp_path / "b" / f"{table}.csv").read_bytes()
     with (tmp_path / "a" / "data_dictionary.csv").open(newline="") as fh:
         documented = {(r["table"], r["column"]) for r in csv.DictReader(fh)}

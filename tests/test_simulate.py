@@ -129,3 +129,25 @@ def test_same_seed_same_content(tmp_path):
     c = tmp_path / "c.db"
     simulate(c, "demo", 1, 78)
     assert _content(c)["samples"] != ca["samples"]
+
+
+def test_simulated_participants_store_their_true_parameters_left_out_of_anonymized_export(
+        tmp_path):
+    from station.model.participant import draw_population
+    from station.store.db import Store
+    from station.store.export import export_database
+
+    db = tmp_path / "sim.db"
+    assert simulate(db, "demo", 2, 4) == 0
+    people = draw_population(2, 4)
+    with Store.open(db, readonly=True) as store:
+        for k, person in enumerate(people, 1):
+            pid = store.participant_by_code(f"SIM-4-{k:03d}")["id"]
+            truth = store.synthetic_truth(pid)
+            assert truth["params"] == pytest.approx(person.truth())
+            assert truth["generator"].startswith("station.model.participant")
+    export_database(db, tmp_path / "plain", "csv")
+    assert (tmp_path / "plain" / "synthetic_truth.csv").read_text().count("\n") == 3
+    export_database(db, tmp_path / "anon", "csv", anonymize=True)
+    assert not (tmp_path / "anon" / "synthetic_truth.csv").exists()
+    assert "synthetic_truth" not in (tmp_path / "anon" / "data_dictionary.md").read_text()

@@ -15,7 +15,7 @@ from station.store import (
     StoreFullError,
     StoreReadOnlyError,
 )
-from station.store.schema import SCHEMA_VERSION
+from station.store.schema import MIGRATIONS, SCHEMA_VERSION
 from station.store.testing import make_samples, make_trial_row, populate
 
 
@@ -139,7 +139,7 @@ def test_reopen_keeps_data_and_does_not_migrate_again(tmp_path):
         populate(store)
     with Store.open(path) as store:
         assert store.count("trials") == 12
-        assert store.count("migrations") == SCHEMA_VERSION
+        assert store.count("migrations") == len(MIGRATIONS)
 
 
 def test_two_stores_on_one_file(tmp_path):
@@ -186,7 +186,7 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
                                                                          monkeypatch):
     from station.store.export import export_database
 
-    assert SCHEMA_VERSION == 2
+    assert SCHEMA_VERSION == MIGRATIONS[-1].version
     path = tmp_path / "v1.db"
     _schema_1_file(path, monkeypatch)
     # read-only (report, export): read as it is, never changed
@@ -201,8 +201,8 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
     assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 1
     # opened for writing: migrated to the current schema, data kept
     with Store.open(path) as store:
-        assert store.count("migrations") == 2
+        assert store.count("migrations") == len(MIGRATIONS)
         block = store.blocks_of(1)[0]
         assert block["kind"] == "individual" and block["participant_id"] is None
         assert store.get_participant(1)["code"] == "old"
-    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION

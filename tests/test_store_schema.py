@@ -9,7 +9,7 @@ import pytest
 
 from station.store import Store
 from station.store.dictionary import COLUMNS, TABLE_MEANINGS, columns_of, render_markdown
-from station.store.schema import APPLICATION_ID, SCHEMA_VERSION, TABLES
+from station.store.schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, TABLES
 
 CONTRACT = {
     "participants": "id code created_at synthetic",
@@ -32,6 +32,7 @@ CONTRACT = {
     "events": "id session_id at kind detail",
     "meta": "key value",
     "migrations": "version name applied_at",
+    "synthetic_truth": "participant_id generator params created_at",
 }
 
 
@@ -99,7 +100,8 @@ def test_pragmas(store):
 
 def test_migrations_recorded_in_order(store):
     rows = store.connection.execute("SELECT version, name FROM migrations ORDER BY rowid").fetchall()
-    assert [r[0] for r in rows] == list(range(1, SCHEMA_VERSION + 1))
+    assert [r[0] for r in rows] == [m.version for m in MIGRATIONS]
+    assert rows[-1][0] == SCHEMA_VERSION
     assert rows[0][1] == "initial_schema"
 
 

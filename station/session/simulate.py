@@ -34,6 +34,10 @@ from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
 
 
+#: names the simulated person's model in synthetic_truth.generator
+GENERATOR = "station.model.participant/2 (impedance around the plan, side choice, delayed correction)"
+
+
 def participant_code(seed: int, k: int) -> str:
     return f"SIM-{seed}-{k:03d}"
 
@@ -97,14 +101,18 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         drivers = engine.drivers(block)
         share = 1.0 / len(drivers)
         setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
+        shown = bool(block.get("show_partner_plan"))
         with _TrialWriter(engine) as writer:
             for planned, setup in setups:
                 trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
                 # the first driver keeps the one-participant seed (same data as before)
+                # show_partner_plan: the robot's side is on screen (its plan's side)
+                side = (setup.partner_params.side if shown and setup.partner_params is not None
+                        and setup.leader_coefficient > 0 else None)
                 inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
                                                mass_kg=p.plant.mass_kg,
                                                damping_n_s_per_m=p.plant.damping_n_s_per_m,
-                                               effort_share=share)
+                                               effort_share=share, shown_partner_side=side)
                           for j, pid in enumerate(drivers)]
                 plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
                 plant.place(setup.geom.start_x, setup.geom.start_y)
@@ -214,6 +222,8 @@ def simulate_command(args) -> int:
                                          input_source="simulated", synthetic=True,
                                          second_participant_code=codes[1] if len(codes) > 1
                                          else None)
+                for j, pid in enumerate(e.participant_ids):
+                    store.record_synthetic_truth(pid, GENERATOR, people[k - 1 + j].truth())
                 run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),
                             second_traits=people[k] if len(codes) > 1 else None)
         bar.close()

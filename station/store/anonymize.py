@@ -16,6 +16,9 @@ from typing import Any
 
 #: ``(table, column)`` left out of anonymized exports.
 DROPPED_COLUMNS = frozenset({("consents", "consent_text"), ("sessions", "protocol_text")})
+#: Tables left out of anonymized exports entirely: a simulated person's generator
+#: parameters would tell synthetic from real participants and are not study data.
+DROPPED_TABLES = frozenset({"synthetic_truth"})
 REMOVED_CONSENT = "[consent text removed]"
 
 

@@ -40,6 +40,8 @@ TABLE_MEANINGS: dict[str, str] = {
     "tlx": "NASA-TLX ratings given after a block.",
     "tlx_pairs": "Every NASA-TLX pairwise comparison choice (15 per form).",
     "events": "Audit trail: every operator action and session state change.",
+    "synthetic_truth": "True generator parameters of each simulated participant (none for "
+                       "real participants; left out of anonymized exports).",
 }
 
 
@@ -212,6 +214,14 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("at", _T, TIME, "when it happened"),
         ("kind", _T, "", "what happened (e.g. session_started, paused, resumed, interrupted)"),
         ("detail", _T, "JSON", "JSON object with the event's details"),
+    ])
+    + _table("synthetic_truth", [
+        ("participant_id", _I, "-", "participants.id of a simulated participant"),
+        ("generator", _T, "", "the generator that drew the parameters (module and version)"),
+        ("params", _T, "JSON", "JSON object of the true parameters: oa.* the OA model (SI "
+         "units, as in fits.params), the rest the interaction mechanisms "
+         "(station.model.participant.ParticipantTraits)"),
+        ("created_at", _T, TIME, "when the row was stored"),
     ])
 )
 

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from station.errors import StoreError
-from station.store.anonymize import DROPPED_COLUMNS, Anonymizer
+from station.store.anonymize import DROPPED_COLUMNS, DROPPED_TABLES, Anonymizer
 from station.store.db import Store
 from station.store.dictionary import Column, columns_of, render_markdown
 from station.store.errors import translate_sqlite_errors
@@ -56,8 +56,14 @@ def export_database(
             with translate_sqlite_errors("exporting", str(db_path)), _read_snapshot(conn):
                 anonymizer = Anonymizer.from_connection(conn) if anonymize else None
                 for table in TABLES:
+                    if anonymize and table in DROPPED_TABLES:
+                        excluded = excluded | {(table, c.name) for c in columns_of(table)}
+                        continue
                     # the columns this file has (a file of an older schema lacks later ones)
                     present = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
+                    if not present:  # a table added by a later schema than the file's
+                        excluded = excluded | {(table, c.name) for c in columns_of(table)}
+                        continue
                     missing = {(table, c.name) for c in columns_of(table)
                                if c.name not in present}
                     excluded = excluded | missing
@@ -126,14 +132,16 @@ def _export_table(
 
 
 def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
-    rows = [c for t in TABLES for c in columns_of(t) if (c.table, c.name) not in excluded]
+    # a table none of whose columns is exported is not documented either
+    tables = [t for t in TABLES if any((t, c.name) not in excluded for c in columns_of(t))]
+    rows = [c for t in tables for c in columns_of(t) if (c.table, c.name) not in excluded]
     partial = out / "data_dictionary.csv.partial"
     with partial.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["table", "column", "type", "unit", "meaning"])
         writer.writerows([c.table, c.name, c.type, c.unit, c.meaning] for c in rows)
     os.replace(partial, out / "data_dictionary.csv")
-    text = "# Data dictionary\n\n" + render_markdown(TABLES, exclude=excluded)
+    text = "# Data dictionary\n\n" + render_markdown(tables, exclude=excluded)
     partial_md = out / "data_dictionary.md.partial"
     partial_md.write_text(text, encoding="utf-8")
     os.replace(partial_md, out / "data_dictionary.md")

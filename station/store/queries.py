@@ -73,6 +73,17 @@ class StoreQueries(StoreCore):
         """The fit row (``params`` and ``detail`` decoded); UnknownRowError if absent."""
         return self._one("fits", fit_id, "fit")
 
+    def synthetic_truth(self, participant_id: int) -> dict[str, Any] | None:
+        """The simulated participant's true generator parameters (``params`` decoded), or
+        None (a real participant, or a file older than schema 4)."""
+        if not self.connection.execute(
+                "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'synthetic_truth'"
+        ).fetchone():
+            return None
+        rows = self._rows("SELECT * FROM synthetic_truth WHERE participant_id = ?",
+                          (participant_id,))
+        return rows[0] if rows else None
+
     def blocks_of(self, session_id: int) -> list[dict[str, Any]]:
         """Blocks of a session in ordinal order."""
         return self._rows("SELECT * FROM blocks WHERE session_id = ? ORDER BY ordinal", (session_id,))

@@ -240,10 +240,23 @@ SCHEMA_V2 = """
 ALTER TABLE blocks ADD COLUMN participant_id INTEGER REFERENCES participants(id);
 """
 
+#: Version 4: the true generator parameters of each simulated participant (station
+#: simulate), so that a recovery study can be run from the database alone; no row for a
+#: real participant; left out of anonymized exports (station.store.anonymize).
+SCHEMA_V4 = f"""
+CREATE TABLE synthetic_truth (
+    participant_id INTEGER PRIMARY KEY REFERENCES participants(id),
+    generator TEXT NOT NULL CHECK (generator <> ''),
+    params TEXT NOT NULL CHECK ({_JSON_OBJECT.format(c="params")}),
+    created_at TEXT NOT NULL CHECK (created_at <> '')
+);
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
     Migration(2, "block_participant", SCHEMA_V2),
+    Migration(4, "synthetic_truth", SCHEMA_V4),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
@@ -252,5 +265,5 @@ SCHEMA_VERSION = MIGRATIONS[-1].version
 #: Tables in export order (parents before children).
 TABLES = (
     "meta", "migrations", "participants", "sessions", "consents", "blocks", "fits",
-    "trials", "samples", "tlx", "tlx_pairs", "events",
+    "trials", "samples", "tlx", "tlx_pairs", "events", "synthetic_truth",
 )

@@ -264,6 +264,16 @@ class StoreWrites(StoreQueries):
         with self._tx(f"setting fit {fit_id} accepted"):
             self._update("fits", fit_id, "fit", "accepted = ?", (value,))
 
+    def record_synthetic_truth(self, participant_id: int, generator: str,
+                               params: Mapping[str, Any]) -> None:
+        """Store a simulated participant's true generator parameters (once per participant)."""
+        require_text(generator, "generator")
+        row = {"participant_id": participant_id, "generator": generator,
+               "params": to_json(dict(params), "synthetic truth params"), "created_at": self.now()}
+        with self._tx(f"recording the synthetic truth of participant {participant_id}"):
+            self._require_row("participants", participant_id, "participant")
+            self._insert("synthetic_truth", row)
+
     def log_event(
         self, session_id: int | None, kind: str, detail: Mapping[str, Any] | None = None
     ) -> int:
