@@ -36,6 +36,7 @@ class TrialSetup:
     kp_n_per_m: float = 150.0
     kd_n_s_per_m: float = 12.0
     partner_start_delay_s: float = 0.0
+    partner_phase_stop_gain_per_m2: float = 0.0
     hold_at_start_s: float = 0.5
     tag: object = None  # the caller's handle (e.g. the planned trial), returned as is
 
@@ -189,7 +190,8 @@ class StationCore:
         if s.partner_params is not None and s.leader_coefficient > 0:
             self.partner = RobotPartner(s.partner_params, s.geom, s.leader_coefficient,
                                         s.kp_n_per_m, s.kd_n_s_per_m, s.rules.point_radius_m,
-                                        s.partner_start_delay_s)
+                                        s.partner_start_delay_s,
+                                        s.partner_phase_stop_gain_per_m2)
         for src in self.inputs:
             src.begin_trial(s.geom, s.obstacle, s.rules.point_radius_m)
         self.missed = 0

@@ -247,6 +247,12 @@ class Partner(_Table):
         0.0, ge=0, le=2.0,
         description="Delay from target onset to the start of the robot's plan [s] (0: the robot has no reaction time).",
     )
+    phase_stop_gain_per_m2: float = Field(
+        0.0, ge=0, le=1e7,
+        description="Phase stopping of the robot's plan (Ijspeert et al. 2013): the plan's "
+                    "time runs at 1 / (1 + a_e |p - p_t|^2) of the clock, so the plan waits "
+                    "for a point that lags [1/m^2]; 0: the paper's plan, driven by time alone.",
+    )
 
 
 class Loop(_Table):

@@ -281,7 +281,9 @@ class SessionEngine:
             leader_coefficient=float(block["leader_coefficient"] or 0.0),
             partner_params=partner, kp_n_per_m=p.partner.kp_n_per_m,
             kd_n_s_per_m=p.partner.kd_n_s_per_m,
-            partner_start_delay_s=p.partner.start_delay_s, hold_at_start_s=p.timing.hold_at_start_s,
+            partner_start_delay_s=p.partner.start_delay_s,
+            partner_phase_stop_gain_per_m2=p.partner.phase_stop_gain_per_m2,
+            hold_at_start_s=p.timing.hold_at_start_s,
             tag=planned)
 
     def record_trial(self, planned: PlannedTrial, done: FinishedTrial, started_at: str) -> int:
