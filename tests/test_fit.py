@@ -19,14 +19,17 @@ def synthetic_trials(params, seed, noise_m=0.01, onset=0.25, duration=2.0):
     trials = []
     for _ in range(5):
         for g in default_conditions():
-            ts, xs, ys, _, _ = rollout(params, g, duration)
+            ts, xs, ys, vxs, vys = rollout(params, g, duration)
+            # movement onset as the trial rules measure it: speed reaches 0.05 m/s
+            moving = np.hypot(vxs, vys) >= 0.05
+            t_on = onset + ts[int(np.argmax(moving))]
             n = len(xs)
             nx = np.convolve(rng.normal(0, noise_m, n + 100), kernel, "same")[50:50 + n]
             ny = np.convolve(rng.normal(0, noise_m, n + 100), kernel, "same")[50:50 + n]
             t = np.concatenate([[0.0], np.array(ts) + onset])
             x = np.concatenate([[xs[0]], np.array(xs) + nx])
             y = np.concatenate([[ys[0]], np.array(ys) + ny])
-            trials.append(ObservedTrial(g, True, t, x, y, onset_s=onset, end_s=onset + duration,
+            trials.append(ObservedTrial(g, True, t, x, y, onset_s=t_on, end_s=onset + duration,
                                         side=side_passed(x, y, g)))
     return trials
 
@@ -38,15 +41,49 @@ def test_fit_recovers_true_parameters(seed):
     res = fit_oa_params(trials)
     assert res.rmse_m <= 1.2 * rmse_true
     p = res.params
-    assert p.side == TRUE.side and p.onset_delay_s == pytest.approx(0.25)
-    # identifiable: the DMP gains and the field strength at the task's obstacle distances
+    assert p.side == TRUE.side and 0.25 < p.onset_delay_s < 0.35
+    # K at every ID level, lambda and beta at every obstacle distance of the protocol
     assert p.a_k == pytest.approx(TRUE.a_k, rel=0.15)
     assert p.a_d == pytest.approx(TRUE.a_d, rel=0.15)
-    for g in default_conditions()[::3]:
+    for g in default_conditions():
         ID, o = g.index_of_difficulty, g.obstacle_distance_m
         assert p.stiffness(ID) == pytest.approx(TRUE.stiffness(ID), rel=0.15)
+        assert p.damping(ID) == pytest.approx(TRUE.damping(ID), rel=0.15)
         assert p.lam(o) == pytest.approx(TRUE.lam(o), rel=0.15)
-        assert p.beta(o) > 1.0  # beta: weakly identifiable, but always > 1
+        assert p.beta(o) == pytest.approx(TRUE.beta(o), rel=0.15)
+    # every reported quantity has a standard error; K(ID) and lambda(o) are pinned down
+    est = res.estimates
+    assert all(np.isfinite(e.se) and e.se > 0 for e in est.values())
+    assert all(est[k].pinned_down for k in est if k.startswith(("K@", "lambda@", "beta@")))
+    assert res.fit_seconds < 10.0
+
+
+def test_standard_errors_cover_the_truth_and_flag_what_is_not_pinned_down():
+    from station.model.fit import Estimate, quantities
+
+    trials = synthetic_trials(TRUE, 5)
+    res = fit_oa_params(trials)
+    ids = sorted({round(g.index_of_difficulty, 6) for g in default_conditions()})
+    dists = sorted({round(g.obstacle_distance_m, 6) for g in default_conditions()})
+    truth = quantities(TRUE, ids, dists)
+    inside = [abs(res.estimates[k].value - v) <= 3 * res.estimates[k].se + 1e-12
+              for k, v in truth.items() if k.startswith(("K@", "D@", "lambda@", "beta@"))]
+    assert sum(inside) >= 0.8 * len(inside), inside
+    # c2 is 0 in the truth: a curvature term the data cannot tell from 0
+    assert not Estimate(0.001, 0.01).pinned_down and "not pinned down" in Estimate(0.001, 0.01).text()
+    assert Estimate(2.0, 0.1).pinned_down
+
+
+def test_trials_on_the_other_side_are_mirrored_not_misfitted():
+    from station.model.fit import mirrored
+
+    trials = synthetic_trials(TRUE, 6)
+    mixed = [mirrored(t) if i % 4 == 0 else t for i, t in enumerate(trials)]
+    assert sum(t.side == -TRUE.side for t in mixed) >= 8
+    res = fit_oa_params(mixed)
+    assert res.detail["mirrored_trials"] >= 8 and res.params.side == TRUE.side
+    for o in (0.025, 0.075, 0.125):
+        assert res.params.lam(o) == pytest.approx(TRUE.lam(o), rel=0.15)
 
 
 def test_fit_from_a_poor_start_still_matches_truth():

@@ -1,10 +1,18 @@
 r"""Identify a participant's OA parameters from their individual block (scipy, bounded).
 
 Data: the successful trials' paths (reach and dwell phases). The model is the noise-free
-OA plan (:mod:`station.model.oa`) started at rest at the start at the trial's measured
-movement onset; the residuals are model minus measured positions every ``stride_s`` from
-onset to the end of the dwell. The trajectory RMSE is ``sqrt(mean(residual^2))`` over both
-coordinates and all compared samples [m].
+OA plan (:mod:`station.model.oa`) started at rest at the start. Model and data are aligned
+at their movement onsets, both defined as in the trial rules (the first moment the speed
+reaches ``onset_speed_m_per_s``): the data's measured onset and the model path's own
+(so the time the plan needs to reach that speed is not mistaken for a faster start). The
+residuals are model minus measured positions every ``stride_s`` from onset to the end of
+the dwell. The trajectory RMSE is ``sqrt(mean(residual^2))`` over both coordinates and
+all compared samples [m].
+
+Sides. The task is symmetric about the start-target line (the obstacle is centred on it),
+so a trial passed on the other side than most is mirrored about that line before fitting:
+it tells as much about K, D, lambda and beta as one on the usual side. The side is the
+side passed most often (ties: +1).
 
 Parametrisation (all box-bounded, on interpretable quantities so that the protocol's
 ``[fit]`` ranges apply directly and beta > 1 holds by construction):
@@ -15,13 +23,21 @@ Parametrisation (all box-bounded, on interpretable quantities so that the protoc
   quadratic through three points; with fewer distinct distances beta is constant or linear),
 * side_bias_m.
 
-The side preference is not optimised: it is the side on which the participant passed most
-often (ties: +1). The movement onset latency is the median measured onset.
+The movement onset latency is the median measured onset.
 
-Identifiability (checked by the recovery test, tests/test_fit.py): the DMP gains
-(a_K, b_K, a_D) and lambda are identifiable from 45 trials; beta and side_bias_m shape the
-path only near the obstacle and are weakly identifiable (they trade off against lambda);
-l1 and l2 separately are poorly identified when lambda hardly varies with o.
+Start: the best of the given start and four seeded random points of the box by initial
+RMSE (one batched simulation), then trust-region least squares from there.
+
+Uncertainty (docs/fit.md): standard errors from the Jacobian at the optimum with a
+cluster-robust ("sandwich") covariance, clustered by trial, because the residuals of one
+trial are strongly correlated (a smooth path sampled every 10 ms):
+:math:`\mathrm{cov} = (J^T J)^{-1} \big(\sum_c J_c^T r_c r_c^T J_c\big) (J^T J)^{-1}
+\cdot G/(G-1)`, G the number of trials. Every reported quantity (K and D at each ID
+level, lambda and beta at each obstacle distance, a_K ... c_2, side_bias_m) gets its
+standard error by the delta method (numerical Jacobian of the map from theta). A quantity
+is *not pinned down* by the data when its 95 % interval (value +- 1.96 SE) is wider than
+its absolute value (3.92 SE > |value|); the fits table and ``station fit``-style output
+mark it instead of printing it as known.
 
 The simulation is vectorised over trials *and* parameter sets (numpy), so one batch gives
 the residuals and the finite-difference Jacobian for ``scipy.optimize.least_squares``.
@@ -74,6 +90,27 @@ class FitBounds:
             raise FitError(f"beta_range lower bound must be > 1 (got {self.beta_range[0]})")
 
 
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One fitted quantity with its standard error (delta method, see the module doc)."""
+
+    value: float
+    se: float
+
+    @property
+    def pinned_down(self) -> bool:
+        """False when the 95 % interval is wider than |value| (or the SE is unknown)."""
+        return bool(np.isfinite(self.se)) and 2 * Z95 * self.se <= abs(self.value)
+
+    def text(self, digits: int = 4) -> str:
+        """``value ± 1.96 SE`` or ``not pinned down (value ± ...)``."""
+        core = f"{self.value:.{digits}g} ± {Z95 * self.se:.{digits}g}"
+        return core if self.pinned_down else f"not pinned down ({core})"
+
+
 @dataclass
 class FitResult:
     """Fitted parameters plus fit quality."""
@@ -85,14 +122,19 @@ class FitResult:
     n_evaluations: int
     fit_seconds: float
     detail: dict = field(default_factory=dict)
+    #: every reported quantity (see :func:`quantities`) with its standard error
+    estimates: dict[str, Estimate] = field(default_factory=dict)
 
 
 class _Batch:
     """The trial set laid out for the vectorised simulation."""
 
     def __init__(self, trials: list[ObservedTrial], dt: float, stride_s: float,
-                 point_radius_m: float):
+                 point_radius_m: float, onset_speed_m_per_s: float = 0.05,
+                 onset_margin_s: float = 0.3):
         self.dt = dt
+        self.v_on = onset_speed_m_per_s
+        self.margin = int(round(onset_margin_s / dt))  # room for the model's own onset
         self.stride = max(1, int(round(stride_s / dt)))
         self.radius = point_radius_m
         # The noise-free model's path depends only on the geometry (and the obstacle flag):
@@ -130,14 +172,16 @@ class _Batch:
             self.ox[: n_obs_t[j], j] = np.interp(tq, tr.t, tr.x)
             self.oy[: n_obs_t[j], j] = np.interp(tq, tr.t, tr.y)
             self.mask[: n_obs_t[j], j] = True
-        self.n_steps = (self.n_obs_max - 1) * self.stride
+        self.n_steps = (self.n_obs_max - 1) * self.stride + self.margin
         # active[step]: how many unique paths (longest first) still need this step
-        need = np.array([groups[k] for k in keys]) - 1
-        self.active = np.array([int(np.sum(need * self.stride >= k))
-                                for k in range(self.n_steps + 1)])
+        need = (np.array([groups[k] for k in keys]) - 1) * self.stride + self.margin
+        self.active = np.array([int(np.sum(need >= k)) for k in range(self.n_steps + 1)])
+        # residual -> trial (cluster) index, in the order of _per_set
+        self.cluster = np.nonzero(self.mask)[1]
 
     def simulate(self, K, D, lam, beta, shift):
-        """Positions on the observation grid for P parameter sets: (n_obs, P, N) x2.
+        """Positions on the observation grid for P parameter sets: (n_obs, P, N) x2,
+        sampled from the model's own movement onset on (module doc).
 
         K, D, lam, beta, shift: arrays (P, N). Same update as OAPlanner.step. Trials are
         ordered by window length (longest first), so a trial whose window has ended is
@@ -148,9 +192,9 @@ class _Batch:
         y = np.broadcast_to(self.sy, (P, N)).copy()
         vx = np.zeros((P, N))
         vy = np.zeros((P, N))
-        out_x = np.zeros((self.n_obs_max, P, N))
-        out_y = np.zeros((self.n_obs_max, P, N))
-        out_x[0], out_y[0] = x, y
+        all_x = np.zeros((self.n_steps + 1, P, N))
+        all_y = np.zeros((self.n_steps + 1, P, N))
+        all_x[0], all_y[0] = x, y
         ax, ay, gx, gy = self.ax, self.ay, self.gx, self.gy
         dx, dy = self.bx - ax, self.by - ay
         inv_den = 1.0 / (dx * dx + dy * dy)
@@ -158,7 +202,6 @@ class _Batch:
         lam = np.where(self.obst, lam, 0.0)
         dt, radius, bm1 = self.dt, self.radius, beta - 1.0
         na = N
-        k_obs = 1
         for step in range(1, self.n_steps + 1):
             n_now = self.active[step]
             if n_now < na:  # trials whose window ended drop out
@@ -193,11 +236,18 @@ class _Batch:
             vy = vy + dt * accy
             x = x + dt * vx
             y = y + dt * vy
-            if step % self.stride == 0:
-                out_x[k_obs, :, :na] = x
-                out_y[k_obs, :, :na] = y
-                k_obs += 1
-        return out_x, out_y
+            all_x[step, :, :na] = x
+            all_y[step, :, :na] = y
+        # the model's onset: the first step whose velocity (x_k - x_{k-1}) / dt, exact for
+        # semi-implicit Euler) reaches the onset speed; searched within the margin only
+        m = self.margin + 1
+        sx, sy = np.diff(all_x[:m], axis=0), np.diff(all_y[:m], axis=0)
+        moving = sx * sx + sy * sy >= (self.v_on * dt) ** 2
+        onset = np.where(moving.any(axis=0), moving.argmax(axis=0) + 1, 0)
+        idx = onset[None] + self.stride * np.arange(self.n_obs_max)[:, None, None]
+        idx = np.minimum(idx, self.n_steps)
+        return (np.take_along_axis(all_x, idx, axis=0),
+                np.take_along_axis(all_y, idx, axis=0))
 
     def residuals(self, out_x, out_y):
         """Residuals model - data per parameter set, x then y: (P, 2 n_valid)."""
@@ -271,19 +321,80 @@ def _arrays(params_list: list[OAParams], batch: _Batch):
     return K, D, lam, beta, shift
 
 
+def mirrored(trial: ObservedTrial) -> ObservedTrial:
+    """The trial reflected about its start-target line (the side passed flips)."""
+    g = trial.geom
+    ux, uy = g.target_x - g.start_x, g.target_y - g.start_y
+    L = float(np.hypot(ux, uy))
+    nx, ny = -uy / L, ux / L
+    d = (trial.x - g.start_x) * nx + (trial.y - g.start_y) * ny
+    side = None if trial.side is None else -trial.side
+    return ObservedTrial(g, trial.obstacle, trial.t, trial.x - 2 * d * nx, trial.y - 2 * d * ny,
+                         trial.onset_s, trial.end_s, side)
+
+
+def _symmetric(g: TrialGeometry, tol_m: float = 1e-6) -> bool:
+    """True if the obstacle is centred on the start-target line (mirroring is exact)."""
+    mx, my = 0.5 * (g.obstacle_ax + g.obstacle_bx), 0.5 * (g.obstacle_ay + g.obstacle_by)
+    ux, uy = g.target_x - g.start_x, g.target_y - g.start_y
+    L = float(np.hypot(ux, uy))
+    return abs(ux * (my - g.start_y) - uy * (mx - g.start_x)) / L <= tol_m
+
+
+def to_one_side(trials: list[ObservedTrial], side: int) -> list[ObservedTrial]:
+    """Trials passed on the other side than ``side`` mirrored onto it (module doc)."""
+    return [mirrored(tr) if tr.side == -side and tr.obstacle and _symmetric(tr.geom) else tr
+            for tr in trials]
+
+
+def majority_side(trials: list[ObservedTrial]) -> int:
+    sides = [tr.side for tr in trials if tr.side in (1, -1)]
+    return 1 if sum(sides) >= 0 else -1
+
+
+def quantities(params: OAParams, ids: list[float], distances: list[float]) -> dict[str, float]:
+    """The reported quantities: K and D at each ID level [s^-2, s^-1], lambda and beta at
+    each obstacle distance, the paper's coefficients and side_bias_m (SI units)."""
+    q = {f"K@ID={i:.3f}": params.stiffness(i) for i in ids}
+    q.update({f"D@ID={i:.3f}": params.damping(i) for i in ids})
+    q.update({f"lambda@o={o:.3f}": params.lam(o) for o in distances})
+    q.update({f"beta@o={o:.3f}": params.beta(o) for o in distances})
+    for k in ("a_k", "b_k", "a_d", "l1", "l2", "c0", "c1", "c2", "side_bias_m"):
+        q[k] = float(getattr(params, k))
+    return q
+
+
 def trajectory_rmse(params: OAParams, trials: list[ObservedTrial], *, dt: float = 1e-3,
-                    stride_s: float = 0.01, point_radius_m: float = 0.004) -> float:
-    """RMSE [m] between the model with ``params`` and the measured paths (see module doc)."""
-    batch = _Batch(trials, dt, stride_s, point_radius_m)
+                    stride_s: float = 0.01, point_radius_m: float = 0.004,
+                    onset_speed_m_per_s: float = 0.05) -> float:
+    """RMSE [m] between the model with ``params`` and the measured paths (see module doc;
+    trials on the other side than ``params.side`` are mirrored first)."""
+    trials = to_one_side(list(trials), params.side)
+    batch = _Batch(trials, dt, stride_s, point_radius_m, onset_speed_m_per_s)
     ox, oy = batch.simulate(*_arrays([params], batch))
     r, _ = batch.residuals(ox, oy)
     return float(np.sqrt(np.mean(r[0] ** 2)))
 
 
+def _robust_cov(J: np.ndarray, r: np.ndarray, cluster: np.ndarray) -> np.ndarray:
+    """Cluster-robust covariance of theta (module doc)."""
+    JtJ = J.T @ J
+    inv = np.linalg.pinv(JtJ)
+    n_c = int(cluster.max()) + 1
+    g = np.zeros((n_c, J.shape[1]))
+    np.add.at(g, cluster, J * r[:, None])
+    meat = g.T @ g
+    scale = n_c / (n_c - 1) if n_c > 1 else 1.0
+    return scale * inv @ meat @ inv
+
+
 def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = None,
                   initial: OAParams | None = None, dt: float = 1e-3, stride_s: float = 0.01,
-                  point_radius_m: float = 0.004, max_evaluations: int = 400) -> FitResult:
-    """Fit OA parameters to successful trials (scipy least_squares, trust-region, bounded).
+                  point_radius_m: float = 0.004, max_evaluations: int = 400,
+                  onset_speed_m_per_s: float = 0.05, n_random_starts: int = 4,
+                  seed: int = 0) -> FitResult:
+    """Fit OA parameters to successful trials (scipy least_squares, trust-region, bounded),
+    with standard errors of every reported quantity (module doc).
 
     Raises FitError when there are too few usable trials.
     """
@@ -293,16 +404,26 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
         raise FitError(f"need at least 3 successful trials to fit the OA model (got {len(trials)})")
     bounds = bounds or FitBounds()
     sides = [tr.side for tr in trials if tr.side in (1, -1)]
-    side = 1 if sum(sides) >= 0 else -1
+    side = majority_side(trials)
+    n_mirrored = sum(1 for tr in trials if tr.side == -side and tr.obstacle)
+    trials = to_one_side(trials, side)
     onset = float(np.median([tr.onset_s for tr in trials]))
     pm = _Param(trials, bounds, side, onset)
     init = initial or OAParams()
-    th0 = pm.theta0(init)
-    batch = _Batch(trials, dt, stride_s, point_radius_m)
+    batch = _Batch(trials, dt, stride_s, point_radius_m, onset_speed_m_per_s)
     span = pm.hi - pm.lo
     h = 1e-3 * span
     n_eval = [0]
     cache: dict = {}
+    # multi-start: the given start and random points of the box, by initial RMSE
+    rng = np.random.default_rng(seed)
+    starts = [pm.theta0(init)] + [pm.lo + rng.uniform(0.05, 0.6, len(span)) * span
+                                  for _ in range(n_random_starts)]
+    ox, oy = batch.simulate(*_arrays([pm.to_params(t) for t in starts], batch))
+    r_starts, _ = batch.residuals(ox, oy)
+    n_eval[0] += len(starts)
+    rms = np.sqrt(np.mean(r_starts ** 2, axis=1))
+    th0 = starts[int(np.argmin(rms))]
 
     def evaluate(th):
         key = th.tobytes()
@@ -326,18 +447,44 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
         cache[key] = (r[0], J)
         return cache[key]
 
-    r0, _ = evaluate(th0)
-    rmse0 = float(np.sqrt(np.mean(r0 ** 2)))
+    rmse0 = float(rms[0])
     max_nfev = max(3, max_evaluations // (len(th0) + 1))
     sol = least_squares(lambda t: evaluate(t)[0], th0, jac=lambda t: evaluate(t)[1],
                         bounds=(pm.lo, pm.hi), method="trf", x_scale=span,
                         max_nfev=max_nfev, xtol=1e-4, ftol=1e-5)
     params = pm.to_params(sol.x)
     rmse = float(np.sqrt(np.mean(sol.fun ** 2)))
+    r_opt, J_opt = evaluate(sol.x)
+    cluster = np.concatenate([batch.cluster, batch.cluster])
+    cov = _robust_cov(J_opt, r_opt, cluster)
+    estimates = _estimates(pm, sol.x, cov, trials)
     return FitResult(
         params=params, rmse_m=rmse, rmse_initial_m=rmse0, n_trials=len(trials),
         n_evaluations=n_eval[0], fit_seconds=time.perf_counter() - t_start,
         detail={"status": int(sol.status), "message": str(sol.message), "side_votes":
                 {"left": sides.count(1), "right": sides.count(-1)},
-                "theta": [float(v) for v in sol.x]},
+                "mirrored_trials": n_mirrored,
+                "theta": [float(v) for v in sol.x],
+                "at_bound": [bool(v) for v in (np.isclose(sol.x, pm.lo) | np.isclose(sol.x, pm.hi))],
+                "estimates": {k: {"value": e.value, "se": e.se, "pinned_down": e.pinned_down}
+                              for k, e in estimates.items()}},
+        estimates=estimates,
     )
+
+
+def _estimates(pm: "_Param", theta: np.ndarray, cov: np.ndarray,
+               trials: list[ObservedTrial]) -> dict[str, Estimate]:
+    """Delta-method standard errors of :func:`quantities` from the covariance of theta."""
+    ids = sorted({round(tr.geom.index_of_difficulty, 6) for tr in trials})
+    dists = sorted({round(tr.geom.obstacle_distance_m, 6) for tr in trials if tr.obstacle})
+    base = quantities(pm.to_params(theta), ids, dists)
+    names = list(base)
+    A = np.zeros((len(names), len(theta)))
+    for i in range(len(theta)):
+        step = 1e-6 * max(1.0, abs(theta[i]), pm.hi[i] - pm.lo[i])
+        tj = theta.copy()
+        tj[i] += step
+        qj = quantities(pm.to_params(tj), ids, dists)
+        A[:, i] = [(qj[n] - base[n]) / step for n in names]
+    var = np.einsum("ij,jk,ik->i", A, cov, A)
+    return {n: Estimate(float(base[n]), float(np.sqrt(max(v, 0.0)))) for n, v in zip(names, var)}

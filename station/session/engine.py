@@ -387,7 +387,8 @@ class SessionEngine:
                            damping_range_s=tuple(f.damping_range_s),
                            lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
         res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,
-                            point_radius_m=self.protocol.task.point_radius_m)
+                            point_radius_m=self.protocol.task.point_radius_m,
+                            onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s)
         with self.store.atomic():
             fit_id = self.store.record_fit(self.session_id, block["id"], res.params.to_dict(),
                                            res.rmse_m, n_trials=res.n_trials,
