@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from station.errors import StationError
+from station.protocol.consent_check import consent_warnings
 from station.protocol.load import LoadedProtocol, builtin_dir, list_builtin, load_protocol
 from station.protocol.plan import session_trial_count
 
@@ -30,6 +31,8 @@ def protocol_command(args: argparse.Namespace) -> int:
     if args.protocol_command == "check":
         loaded = load_protocol(args.file)
         print(f"OK {summary(loaded)}")
+        for warning in consent_warnings(loaded.protocol):
+            print(f"warning: {warning}")
         return 0
     if args.protocol_command == "list":
         names = list_builtin()
