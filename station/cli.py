@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("dbs", nargs="+", type=Path, metavar="DB", help="station database(s), pooled")
     r.add_argument("--out", type=Path, required=True, help="output directory")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.add_argument("--recovery-folds", type=int, default=5,
+                   help="folds of the held-out recovery study on synthetic sessions "
+                        "(0: leave it out; it refits each simulated person k times)")
 
     pr = sub.add_parser("protocol", help="protocol files")
     prs = pr.add_subparsers(dest="protocol_command", required=True, parser_class=_Parser)
@@ -114,7 +117,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "report":
         from station.analysis.report import report_command
 
-        return report_command(args.dbs, args.out, quiet=args.quiet)
+        return report_command(args.dbs, args.out, quiet=args.quiet,
+                              recovery_folds=args.recovery_folds)
     if args.command == "protocol":
         from station.protocol.cli import protocol_command
 

@@ -45,8 +45,10 @@ def _copy(src: Path, dst: Path, *sql: str) -> Path:
     return dst
 
 
-def _report(dbs, out: Path):
-    return build_report([Path(d) for d in dbs], out, progress=lambda _: None), out
+def _report(dbs, out: Path, recovery_folds: int = 0):
+    # the held-out recovery study refits every simulated person k times: only where tested
+    return build_report([Path(d) for d in dbs], out, progress=lambda _: None,
+                        recovery_folds=recovery_folds), out
 
 
 def _csv(out: Path, name: str) -> list[dict]:
@@ -418,3 +420,25 @@ def test_session_summary_per_block(hrc):
         assert summary["tlx_by_block"][o]["weighted"] == pytest.approx(stored[0][0], abs=1e-9)
     with pytest.raises(ReportError, match="no session with id 99"):
         session_summary(hrc, 99)
+
+
+def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
+    results, out = _report([hrc], tmp_path / "out", recovery_folds=2)
+    rows = _csv(out, "recovery")
+    units = {r["unit"] for r in rows}
+    assert len(units) == 4
+    k_rows = [r for r in rows if r["quantity"].startswith("K@")]
+    # measured on this cohort: K within 5 % (docs/fit.md states the thresholds)
+    assert all(abs(float(r["relative_error_pct"])) < 5.0 for r in k_rows)
+    lam = [r for r in rows if r["quantity"].startswith("lambda@")]
+    assert all(abs(float(r["relative_error_pct"])) < 25.0 for r in lam)
+    held = _csv(out, "held_out")
+    assert len(held) == 4
+    for r in held:  # the refitted model predicts held-out trials about as well as the truth
+        assert 0.5 < float(r["rmse_fitted_mm"]) / float(r["rmse_true_mm"]) < 1.5
+    assert "7. Parameter recovery (synthetic data)" in _html(out)
+    fits = _csv(out, "fits")
+    assert all(r["not_pinned_down"] not in ("", "-") for r in fits)
+    real = _copy(hrc, tmp_path / "real.db", "DELETE FROM synthetic_truth")
+    results2, out2 = _report([real], tmp_path / "out2", recovery_folds=2)
+    assert results2.recovery == [] and "Parameter recovery" not in _html(out2)

@@ -36,7 +36,7 @@ def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
     return [*_intro(r, dbs), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
             *_collisions(r, figs, notes, tables), *_tlx(r, figs, notes, tables),
             *_regression(r, figs, notes, tables), *_paths(r, figs, notes),
-            *_fits_quality(r, tables)]
+            *_fits_quality(r, tables), *_recovery(r, tables)]
 
 
 def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
@@ -178,6 +178,33 @@ def _paths(r, figs, notes) -> list[str]:
                      f"({mirrored} of {total} human trials mirrored; model paths mirrored when "
                      "the fitted side is right), so the lateral axis reads 'towards the side "
                      f"passed'. Equal axis scaling; circles: the target widths. {notes['paths']}")]
+
+
+def _recovery(r, tables) -> list[str]:
+    if not r.recovery:
+        return []
+    worst: dict[str, float] = {}
+    for x in r.recovery:
+        e = x["relative_error_pct"]
+        if x["quantity"].startswith(("K@", "lambda@", "beta@")) and e == e:
+            worst[x["quantity"]] = max(worst.get(x["quantity"], 0.0), abs(e))
+    summary = [{"quantity": q, "largest |fitted - true| / true over participants [%]": v}
+               for q, v in worst.items()]
+    parts = [h.heading("7. Parameter recovery (synthetic data)"),
+             h.para("Each simulated participant's stored fit against the generator's true "
+                    "parameters (table synthetic_truth). The generator is the simulated "
+                    "person (an impedance around an OA plan with noise and corrections), not "
+                    "the OA model itself. 'pinned down': the fit's 95 % interval (± 1.96 SE, "
+                    "cluster-robust Jacobian) is narrower than the value."),
+             h.table(summary, "Largest relative error per quantity", digits=2),
+             h.table(r.recovery, "Fitted vs true per participant and quantity (SI units)",
+                     tables["recovery"], digits=4)]
+    if r.held_out:
+        parts.append(h.table(r.held_out, "Held-out prediction: trajectory RMSE [mm] of the "
+                             "model refitted without the held-out fold vs the true parameters "
+                             "on the same trials (folds over the individual block's successful "
+                             "trials; pooled by trial)", tables["held_out"], digits=3))
+    return parts
 
 
 def _fits_quality(r, tables) -> list[str]:

@@ -8,6 +8,8 @@ fit. :func:`missing_notes` turns the gaps into sentences for the top of the repo
 
 from __future__ import annotations
 
+import json
+
 from collections.abc import Sequence
 
 from station.analysis.load import Pooled
@@ -88,6 +90,20 @@ def missing_notes(pooled: Pooled, quality: Sequence[dict]) -> list[str]:
     return notes
 
 
+def _not_pinned(detail) -> str:
+    """The fitted quantities whose 95 % interval is wider than their value (the fit's
+    ``detail.estimates``; station.model.fit), or '-' if the fit has no uncertainty."""
+    if isinstance(detail, str):
+        try:
+            detail = json.loads(detail)
+        except ValueError:
+            detail = None
+    est = (detail or {}).get("estimates") if isinstance(detail, dict) else None
+    if not est:
+        return "-"
+    return " ".join(k for k, e in est.items() if not e.get("pinned_down")) or "none"
+
+
 def fit_rows(pooled: Pooled) -> list[dict]:
     """Every stored fit: unit, session, parameters (SI, as stored), RMSE, trials, decision."""
     rows = []
@@ -96,5 +112,7 @@ def fit_rows(pooled: Pooled) -> list[dict]:
                      "session_id": f["session_key"][1], "fit_id": f["id"],
                      "rmse_mm": None if f["rmse_m"] is None else 1000 * f["rmse_m"],
                      "n_trials": f["n_trials"], "fit_seconds": f["fit_seconds"],
-                     "accepted": f["accepted"], **{k: v for k, v in sorted(f["params"].items())}})
+                     "accepted": f["accepted"],
+                     "not_pinned_down": _not_pinned(f.get("detail")),
+                     **{k: v for k, v in sorted(f["params"].items())}})
     return rows

@@ -34,22 +34,25 @@ TABLES = {"ip": "ip_per_participant.csv", "ip_summary": "ip_summary.csv",
           "collisions": "collisions_table.csv", "collisions_by_distance": "collisions_by_distance.csv",
           "tlx": "tlx_forms.csv", "tlx_summary": "tlx_summary.csv",
           "regression": "fitts_regression.csv", "fits": "fits.csv", "quality": "data_quality.csv",
-          "checks": "checks.csv"}
+          "checks": "checks.csv", "recovery": "recovery.csv",
+          "held_out": "recovery_held_out.csv"}
 
 
 def _stderr(message: str) -> None:
     print(f"report: {message}", file=sys.stderr, flush=True)
 
 
-def report_command(dbs: list[Path], out: Path, *, quiet: bool = False) -> int:
+def report_command(dbs: list[Path], out: Path, *, quiet: bool = False,
+                   recovery_folds: int = 5) -> int:
     """Entry point of ``station report``: write the report of ``dbs`` into ``out``."""
-    build_report(dbs, out, progress=(lambda _: None) if quiet else _stderr)
+    build_report(dbs, out, progress=(lambda _: None) if quiet else _stderr,
+                 recovery_folds=recovery_folds)
     print(Path(out) / "report.html")
     return 0
 
 
 def build_report(dbs: Sequence[Path], out: Path,
-                 progress: Callable[[str], None] = _stderr) -> Results:
+                 progress: Callable[[str], None] = _stderr, recovery_folds: int = 5) -> Results:
     """Load, analyse and write the report; return the computed :class:`Results`."""
     out = Path(out)
     _prepare(out)
@@ -57,7 +60,7 @@ def build_report(dbs: Sequence[Path], out: Path,
     progress(f"loading {len(dbs)} database(s)")
     pooled = load_pooled([Path(d) for d in dbs])
     progress(f"{len(pooled.sessions)} sessions, {len(pooled.trials)} trials; computing")
-    results = analyse(pooled, progress)
+    results = analyse(pooled, progress, recovery_folds)
     progress("writing tables")
     write_tables(results, out)
     progress("drawing figures")
@@ -96,7 +99,7 @@ def write_tables(r: Results, out: Path) -> None:
         "ip": r.ip_rows, "ip_summary": r.ip_summary, "collisions": r.collision_layout,
         "collisions_by_distance": r.collisions_by_distance, "tlx": r.tlx_rows,
         "tlx_summary": r.tlx_summary, "regression": r.regressions, "fits": r.fits,
-        "quality": r.quality,
+        "quality": r.quality, "recovery": r.recovery, "held_out": r.held_out,
         "checks": [{"key": c.key, "claim": c.claim, "verdict": c.verdict, "detail": c.detail}
                    for c in r.checks],
     }

@@ -15,6 +15,7 @@ import numpy as np
 
 from station.analysis import checks as chk
 from station.analysis import metrics as m
+from station.analysis import recovery as rec
 from station.analysis.load import Pooled, read_paths
 from station.analysis.paths import DistancePaths, mean_paths
 from station.analysis.quality import fit_rows, missing_notes, session_quality
@@ -41,6 +42,9 @@ class Results:
     quality: list[dict]
     checks: list[chk.Check]
     notes: list[str] = field(default_factory=list)
+    #: synthetic data only (station.analysis.recovery): fitted vs true, held-out errors
+    recovery: list[dict] = field(default_factory=list)
+    held_out: list[dict] = field(default_factory=list)
 
     @property
     def synthetic_label(self) -> str:
@@ -53,8 +57,10 @@ class Results:
         return f"CONTAINS SYNTHETIC DATA ({k} of {n} sessions simulated)"
 
 
-def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) -> Results:
-    """Compute every table, check and figure input of the report."""
+def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
+            recovery_folds: int = 5) -> Results:
+    """Compute every table, check and figure input of the report (``recovery_folds``: folds
+    of the held-out recovery study on synthetic sessions; < 2 leaves it out)."""
     trials = pooled.trials
     units = pooled.units
     ip_rows = m.ip_table(trials)
@@ -72,7 +78,11 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) ->
     if mismatches:
         notes.append(f"{len(mismatches)} TLX forms whose stored scores differ from the scores "
                      "recomputed from the ratings and pair choices (marked in the TLX table)")
+    cases = rec.synthetic_cases(pooled) if pooled.n_synthetic_sessions else []
+    recovery = rec.recovery_rows(cases)
+    held_out = rec.held_out_rows(cases, recovery_folds, progress=progress)
     return Results(
+        recovery=recovery, held_out=held_out,
         pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
         collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
