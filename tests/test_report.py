@@ -428,10 +428,10 @@ def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
     units = {r["unit"] for r in rows}
     assert len(units) == 4
     k_rows = [r for r in rows if r["quantity"].startswith("K@")]
-    # measured on this cohort: K within 5 % (docs/fit.md states the thresholds)
+    # measured on these 4 people (docs/fit.md): K within 1.4 %, lambda within 9.1 %
     assert all(abs(float(r["relative_error_pct"])) < 5.0 for r in k_rows)
     lam = [r for r in rows if r["quantity"].startswith("lambda@")]
-    assert all(abs(float(r["relative_error_pct"])) < 25.0 for r in lam)
+    assert all(abs(float(r["relative_error_pct"])) < 15.0 for r in lam)
     held = _csv(out, "held_out")
     assert len(held) == 4
     for r in held:  # the refitted model predicts held-out trials about as well as the truth
