@@ -1,7 +1,7 @@
 """Helpers shared by the browser benchmarks (``bench_serve``, ``bench_load``, ``bench_e2e``).
 
-Not a benchmark itself (the registry loads only ``bench_*.py``); ``station bench`` puts
-this directory on ``sys.path`` while it loads them.
+Not a benchmark itself (the registry loads only ``bench_*.py``); the runner
+(``bench/run.py``) puts this directory on ``sys.path`` while it loads them.
 """
 
 from __future__ import annotations
@@ -11,6 +11,9 @@ import shutil
 import time
 
 import numpy as np
+
+from station.session.commands import (AcceptFit, Consent, Create, SkipBreak, StartBlock,
+                                      TlxPairs, TlxRatings, Unpause)
 
 #: Debian's Chromium in a container: no sandbox (root), software WebGL, nothing that
 #: would talk to another host.
@@ -23,7 +26,7 @@ RATINGS = {"mental": 40, "physical": 30, "temporal": 35, "performance": 25, "eff
 
 
 def row(benchmark, value, unit, target="", note=""):
-    """One result row of the table (see ``station/bench.py``)."""
+    """One result row of the table (see ``bench/run.py``)."""
     return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
 
 
@@ -98,35 +101,35 @@ def advance_session(c, *, code: str, protocol: str, seed: int, skip_breaks: bool
     Returns what was done (``"running"`` when a block runs and nothing was needed). The
     NASA-TLX is posted as the participant's form posts it; breaks are skipped.
     """
-    s = c.view.get("session")
-    status = None if s is None else s["status"]
-    if status == "running" and not s["paused"]:
+    s = c.view.session
+    status = None if s is None else s.status
+    if status == "running" and not s.paused:
         return "running"
     if status in (None, "completed", "aborted", "declined"):
-        c.post("create", code=code, protocol=protocol, input_source="simulated", seed=seed)
-        c.post("consent", agreed=True)
-        c.post("start_block")
+        c.post(Create(code=code, protocol=protocol, input_source="simulated", seed=seed))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())
         return "created"
     if status in ("break", "fitting"):
-        if s["tlx_due"]:
-            if s["ratings_given"]:
-                c.post("tlx_pairs", choices=[(a, b, a) for a, b in s["pairs"]])
+        if s.tlx_due:
+            if s.ratings_given:
+                c.post(TlxPairs(choices=[(a, b, a) for a, b in s.pairs]))
                 return "tlx_pairs"
-            c.post("tlx_ratings", ratings=dict(RATINGS))
+            c.post(TlxRatings(ratings=dict(RATINGS)))
             return "tlx_ratings"
-        if s["fit"] is not None and status == "fitting":
-            c.post("accept_fit", accepted=True)
+        if s.fit is not None and status == "fitting":
+            c.post(AcceptFit(accepted=True))
             return "accept_fit"
-        if s["break_left_s"] is not None and skip_breaks:
-            c.post("skip_break")
+        if s.break_left_s is not None and skip_breaks:
+            c.post(SkipBreak())
             return "skip_break"
-        c.post("start_block")
+        c.post(StartBlock())
         return "start_block"
     if status == "consented":
-        c.post("start_block")
+        c.post(StartBlock())
         return "start_block"
-    if s.get("paused"):
-        c.post("unpause")
+    if s.paused:
+        c.post(Unpause())
         return "unpause"
     return "waiting"
 

@@ -33,12 +33,14 @@ import pytest
 import viser
 import zstandard
 from websockets.sync.client import connect
+from conftest import wait_until
 
 from station.cli import build_parser, main
 from station.loop.udp_input import UdpForceInput
 from station.protocol.load import load_protocol
+from station.session.commands import Abort, Consent, Create
+from station.session.controller import StationController
 from station.session.engine import SessionEngine
-from station.session.live import StationController
 from station.store.db import Store
 from station.store.testing import CONSENT_TEXT, populate
 from station.ui import app as app_module
@@ -99,13 +101,7 @@ class RawClient:
         return repr(self.messages)
 
     def wait_for(self, label: str, timeout_s: float = 10.0) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            uuid = self.elements().get(label)
-            if uuid is not None:
-                return uuid
-            time.sleep(0.05)
-        raise AssertionError(f"{label!r} never arrived")
+        return wait_until(lambda: self.elements().get(label), timeout_s, f"{label!r} to arrive")
 
     def close(self) -> None:
         self.ws.close()
@@ -128,29 +124,18 @@ def _kinds(db: Path) -> list[str]:
 
 
 @pytest.fixture
-def station(tmp_path):
-    db = tmp_path / "station.db"
-    store = Store.open(db)
-    demo = load_protocol("demo")
-    controller = StationController(store, demo, protocols={"demo": demo}, udp_port=0)
-    controller.start()
-    app = StationApp(controller, db, host="127.0.0.1", port=18_720)
-    app.start()
+def station(live_station):
+    st = live_station("demo", port=18_720)
     clients: list[RawClient] = []
 
     def new_client() -> RawClient:
-        client = RawClient(app.url)
+        client = RawClient(st.app.url)
         clients.append(client)
         return client
 
-    yield app, controller, db, new_client
+    yield st.app, st.controller, st.db, new_client
     for client in clients:
         client.close()
-    controller.stop()
-    if controller.loop is not None:
-        controller.loop.stop()
-    app.stop()
-    store.close()
 
 
 def test_no_operator_action_is_reachable_without_the_token(station):
@@ -169,19 +154,17 @@ def test_no_operator_action_is_reachable_without_the_token(station):
         participant.click(ids[label])
     time.sleep(1.0)
     controller.wait_idle()
-    assert controller.view["session"] is None
+    assert controller.view.session is None
     assert not app.shutdown_requested.is_set()
     assert not any(m["type"].startswith("FileTransfer") for m in participant.messages)
     assert "session_registered" not in _kinds(db)
     assert sum(st.role == "operator" for st in app.clients.values()) == 1
     # the same click from the operator's connection works (the ids were right)
     operator.click(ids["Create session"])
-    end = time.monotonic() + 10
-    while controller.view.get("session") is None and time.monotonic() < end:
-        time.sleep(0.05)
-    assert controller.view["session"] is not None
+    wait_until(lambda: controller.view.session is not None, 10, "the operator's session")
 
 
+@pytest.mark.slow
 def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
     app, controller, db, new_client = station
     client = new_client()
@@ -189,9 +172,8 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
         _log_in(client, f"wrong-{attempt}")
         time.sleep(0.3)
     assert "Wrong token" in client.everything()
-    end = time.monotonic() + 10  # the fifth refusal says the client is locked now
-    while "Locked for" not in client.everything() and time.monotonic() < end:
-        time.sleep(0.05)
+    # the fifth refusal says the client is locked now
+    wait_until(lambda: "Locked for" in client.everything(), 10, "the lock-out")
     _log_in(client, app.token)  # the right token, but locked out now
     time.sleep(1.0)
     assert "Too many wrong tokens" in client.everything()
@@ -202,10 +184,8 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
     other = new_client()
     _log_in(other, app.token)
     other.wait_for("Create session")
-    end = time.monotonic() + 20  # the login is logged once the console (and 3D view) is built
-    while "operator_login" not in _kinds(db) and time.monotonic() < end:
-        time.sleep(0.1)
-    assert "operator_login" in _kinds(db)
+    # the login is logged once the console (and 3D view) is built
+    wait_until(lambda: "operator_login" in _kinds(db), 20, "the operator_login event")
 
 
 def test_a_participant_client_never_receives_session_data(station):
@@ -214,11 +194,11 @@ def test_a_participant_client_never_receives_session_data(station):
     _log_in(operator, app.token)
     operator.wait_for("Create session")
     for code in ("SECRET-AAA1", "SECRET-BBB2"):
-        controller.post("create", code=code, input_source="browser", seed=1)
-        controller.post("consent", agreed=True)
+        controller.post(Create(code=code, input_source="browser", seed=1))
+        controller.post(Consent(agreed=True))
         controller.wait_idle()
         time.sleep(0.7)  # the UI thread refreshes every client
-        controller.post("abort", reason="test")
+        controller.post(Abort(reason="test"))
         controller.wait_idle()
         time.sleep(0.5)
     late = new_client()  # connects after both sessions
@@ -261,7 +241,7 @@ def test_token_file_is_owner_only_and_a_readable_one_is_refused(tmp_path, monkey
         load_or_create_token(db)
     # `station serve` refuses it with one line, before anything starts
     started = []
-    monkeypatch.setattr("station.session.live.StationController",
+    monkeypatch.setattr("station.session.controller.StationController",
                         lambda *a, **k: started.append(1))
     assert main(["serve", "--db", str(db), "--protocol", "demo"]) == 1
     err = capsys.readouterr().err

@@ -42,7 +42,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from station.analysis.metrics import ROBOT_KINDS, spread
+from station.analysis.metrics import spread
+from station.vocabulary import ROBOT_KINDS, BlockKind
 
 HOLDS = "holds"
 FAILS = "does not hold"
@@ -95,18 +96,18 @@ def check_ip(ip_rows: Sequence[Mapping], definition: str = "target_onset") -> Ch
             by_kind.setdefault(r["kind"], {})[r["unit"]] = v
     robots = [k for k in ROBOT_KINDS if by_kind.get(k)]
     missing = []
-    if not by_kind.get("individual"):
+    if not by_kind.get(BlockKind.INDIVIDUAL):
         missing.append("individual block with successful trials")
     if not robots:
         missing.append("robot blocks with successful trials")
     if missing:
         return Check(key, claim, UNKNOWN, "", tuple(missing))
-    n_min = min(len(by_kind[k]) for k in ["individual", *robots])
+    n_min = min(len(by_kind[k]) for k in [BlockKind.INDIVIDUAL, *robots])
     if n_min < MIN_UNITS:
         return Check(key, claim, UNKNOWN, "", too_few=(
             f"n = {n_min} participant{'s' if n_min != 1 else ''} in a compared block type; "
             f"at least {MIN_UNITS} needed"))
-    alone = by_kind["individual"]
+    alone = by_kind[BlockKind.INDIVIDUAL]
     base = spread(alone.values())
     parts, ok = [f"individual {base.mean:.2f} bit/s (n={base.n})"], True
     for kind in robots:
@@ -134,7 +135,7 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
         p[1] += n
     robots = [k for k in ROBOT_KINDS if pooled.get(k, [0, 0])[1] > 0]
     missing = []
-    if pooled.get("individual", [0, 0])[1] == 0:
+    if pooled.get(BlockKind.INDIVIDUAL, [0, 0])[1] == 0:
         missing.append("individual block trials")
     if not robots:
         missing.append("robot block trials")
@@ -147,10 +148,10 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
     def text(kind: str) -> str:
         return f"{kind} {pooled[kind][0]}/{pooled[kind][1]} ({100 * rate(kind):.1f}%)"
 
-    ok = all(rate(k) > rate("individual") for k in robots)
-    parts = [text("individual")] + [text(k) for k in robots]
+    ok = all(rate(k) > rate(BlockKind.INDIVIDUAL) for k in robots)
+    parts = [text(BlockKind.INDIVIDUAL)] + [text(k) for k in robots]
     k_all, n_all = (sum(pooled[k][i] for k in robots) for i in (0, 1))
-    n_coll = k_all + pooled["individual"][0]
+    n_coll = k_all + pooled[BlockKind.INDIVIDUAL][0]
     if n_coll < MIN_COLLISIONS:
         return Check("b", claim, UNKNOWN, "; ".join(parts), too_few=(
             f"n = {n_coll} collision{'s' if n_coll != 1 else ''}; at least {MIN_COLLISIONS} "
@@ -199,7 +200,7 @@ def _tlx_change(tlx_rows: Sequence[Mapping]) -> dict[str, tuple[float, float]]:
         w = r.get("weighted")
         if w is None:
             continue
-        if r["kind"] == "individual":
+        if r["kind"] == BlockKind.INDIVIDUAL:
             alone.setdefault(r["rater"], []).append(float(w))
         elif r["kind"] in ROBOT_KINDS:
             robot.setdefault(r["rater"], []).append(float(w))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from station.analysis import metrics as m
 from station.analysis.load import load_session
+from station.vocabulary import COUNTED_OUTCOMES, TLX_SCALES, TrialOutcome
 
 
 def session_summary(db_path: Path, session_id: int) -> dict:
@@ -44,13 +45,13 @@ def session_summary(db_path: Path, session_id: int) -> dict:
                      None if n_mo < 2 else both["ip_movement_onset_sd_bit_per_s"],
                  "n_trials_movement_onset": n_mo,
                  "reaction_time_s": None if n == 0 else both["reaction_time_s"]}
-        counted = [t for t in trials if t["outcome"] in m.COUNTED_OUTCOMES]
-        k = sum(t["outcome"] == "collision" for t in counted)
+        counted = [t for t in trials if t["outcome"] in COUNTED_OUTCOMES]
+        k = sum(t["outcome"] == TrialOutcome.COLLISION for t in counted)
         coll[o] = {"kind": b["kind"], "collisions": k, "trials": len(counted),
                    "text": f"{k}/{len(counted)}"}
         f = tlx.get(o)
         forms[o] = None if f is None else {
-            "kind": b["kind"], "ratings": {sc: f[sc] for sc in m.TLX_SCALES},
+            "kind": b["kind"], "ratings": {sc: f[sc] for sc in TLX_SCALES},
             "raw": f["raw"], "weighted": f["weighted"], "mismatch": f["mismatch"]}
     return {"session_id": s["id"], "unit": s["unit"], "status": s["status"],
             "synthetic": bool(s["synthetic"]), "blocks": blocks, "ip_by_block": ip,

@@ -1,7 +1,7 @@
 """The data dictionary: type, unit and meaning of every column of every table.
 
-The exporters write it next to the data (``data_dictionary.csv`` and ``.md``) and the README
-embeds :func:`render_markdown`. A test checks that it matches the schema column for column.
+The exporters write it next to the data (``data_dictionary.csv`` and ``.md``) and
+``docs/data_dictionary.md`` is generated from :func:`render_markdown` (``python -m station.docs``). A test checks that it matches the schema column for column.
 Units: SI; ``-`` dimensionless; ``bit`` for Fitts' index of difficulty; time stamps are
 ISO-8601 UTC text with milliseconds; "s from target onset" is relative time within a trial.
 """
@@ -11,7 +11,13 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import NamedTuple
 
-from station.store.schema import BLOCK_KINDS, SESSION_STATUSES, TLX_SCALES, TRIAL_OUTCOMES
+from station.vocabulary import (
+    BLOCK_KINDS,
+    SESSION_STATUSES,
+    TLX_SCALES,
+    TRIAL_OUTCOMES,
+    InputSource,
+)
 
 
 class Column(NamedTuple):
@@ -85,8 +91,8 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("block_order", _T, "JSON", "JSON list of the block kinds in presentation order"),
         ("seed", _I, "-", "random seed of the session (trial shuffling, simulation)"),
         ("status", _T, "", "session state: " + ", ".join(SESSION_STATUSES)),
-        ("input_source", _T, "", "where the participant's input came from (e.g. mouse, "
-         "tablet, simulated)"),
+        ("input_source", _T, "", "who moved the participant's handle: "
+         + "; ".join(f"{s.value} ({s.description})" for s in InputSource)),
         ("synthetic", _I, "0/1", "1 if the session was run by a simulated participant"),
         ("started_at", _T, TIME, "when the session was registered"),
         ("ended_at", _T, TIME, "when the session ended (completed, declined or aborted); null while open"),
