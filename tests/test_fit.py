@@ -34,6 +34,7 @@ def synthetic_trials(params, seed, noise_m=0.01, onset=0.25, duration=2.0):
     return trials
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_fit_recovers_true_parameters(seed):
     trials = synthetic_trials(TRUE, seed)
@@ -58,6 +59,7 @@ def test_fit_recovers_true_parameters(seed):
     assert res.fit_seconds < 10.0
 
 
+@pytest.mark.slow
 def test_standard_errors_cover_the_truth_and_flag_what_is_not_pinned_down():
     from station.model.fit import Estimate, quantities
 
@@ -74,6 +76,7 @@ def test_standard_errors_cover_the_truth_and_flag_what_is_not_pinned_down():
     assert Estimate(2.0, 0.1).pinned_down
 
 
+@pytest.mark.slow
 def test_trials_on_the_other_side_are_mirrored_not_misfitted():
     from station.model.fit import mirrored
 
@@ -86,6 +89,7 @@ def test_trials_on_the_other_side_are_mirrored_not_misfitted():
         assert res.params.lam(o) == pytest.approx(TRUE.lam(o), rel=0.15)
 
 
+@pytest.mark.slow
 def test_fit_from_a_poor_start_still_matches_truth():
     trials = synthetic_trials(TRUE, 3)
     start = OAParams(a_k=15, b_k=30, a_d=4, l2=0.01, c0=2.5, side_bias_m=0.005)

@@ -1,6 +1,7 @@
 """The simulated participant: Fitts behaviour alone, faster with a stronger robot partner."""
 
 import numpy as np
+import pytest
 
 from station.loop.core import StationCore, TrialSetup
 from station.model.geometry import default_conditions
@@ -34,6 +35,7 @@ def test_population_members_differ_and_are_seeded():
     assert draw_population(3, seed=2) != a
 
 
+@pytest.mark.slow
 def test_movement_time_decreases_with_leader_coefficient():
     people = draw_population(3, seed=11)
     means = []
@@ -44,6 +46,7 @@ def test_movement_time_decreases_with_leader_coefficient():
     assert means[0] > means[1] > means[2] > means[3], means
 
 
+@pytest.mark.slow
 def test_alone_shows_fitts_behaviour():
     people = draw_population(2, seed=5)
     per_cond = {}
@@ -125,6 +128,7 @@ def _near_trials(traits, partner_side, k_l, n=15, seed=0, far=False):
     return out
 
 
+@pytest.mark.slow
 def test_a_robot_pushing_to_the_other_side_causes_near_obstacle_collisions():
     """Outcomes from the dynamics only: the same person, the same trials; only the robot's
     side differs. Never alone, often when the robot pushes the other way."""
@@ -141,6 +145,7 @@ def test_a_robot_pushing_to_the_other_side_causes_near_obstacle_collisions():
     assert n_coll(other) >= 5 and n_coll(other) > n_coll(same), (n_coll(same), n_coll(other))
 
 
+@pytest.mark.slow
 def test_plan_is_corrected_only_after_the_delay():
     p = dataclasses.replace(draw_population(1, seed=3)[0], other_side_probability=0.0,
                             arm_stiffness_n_per_m=300.0, correction_delay_s=0.25)

@@ -422,6 +422,7 @@ def test_session_summary_per_block(hrc):
         session_summary(hrc, 99)
 
 
+@pytest.mark.slow
 def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
     results, out = _report([hrc], tmp_path / "out", recovery_folds=2)
     rows = _csv(out, "recovery")

@@ -131,6 +131,7 @@ def test_same_seed_same_content(tmp_path):
     assert _content(c)["samples"] != ca["samples"]
 
 
+@pytest.mark.slow
 def test_simulated_participants_store_their_true_parameters_left_out_of_anonymized_export(
         tmp_path):
     from station.model.participant import draw_population
