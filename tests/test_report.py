@@ -45,8 +45,10 @@ def _copy(src: Path, dst: Path, *sql: str) -> Path:
     return dst
 
 
-def _report(dbs, out: Path):
-    return build_report([Path(d) for d in dbs], out, progress=lambda _: None), out
+def _report(dbs, out: Path, recovery_folds: int = 0):
+    # the held-out recovery study refits every simulated person k times: only where tested
+    return build_report([Path(d) for d in dbs], out, progress=lambda _: None,
+                        recovery_folds=recovery_folds), out
 
 
 def _csv(out: Path, name: str) -> list[dict]:
@@ -100,8 +102,19 @@ def test_ip_table_equals_id_over_mt_of_the_successes(hrc, hrc_report):
         expected = ips[(r["unit"], r["kind"])]
         assert float(r["ip_bit_per_s"]) == pytest.approx(np.mean(expected), rel=1e-12)
         assert int(r["n_trials"]) == len(expected)
+    ips_mo = defaultdict(list)
+    for code, kind, outcome, idb, mt, onset in _query(
+            hrc, _BY_CODE_KIND.replace("t.target_distance_m", "t.onset_s")):
+        if outcome == "success":
+            ips_mo[(code, kind)].append(idb / (mt - onset))
+    for r in rows:
+        assert float(r["ip_movement_onset_bit_per_s"]) == pytest.approx(
+            np.mean(ips_mo[(r["unit"], r["kind"])]), rel=1e-12)
     for s in _csv(out, "ip_summary"):
         per_unit = [np.mean(v) for (code, kind), v in ips.items() if kind == s["kind"]]
+        per_unit_mo = [np.mean(v) for (code, kind), v in ips_mo.items() if kind == s["kind"]]
+        assert float(s["ip_movement_onset_bit_per_s"]) == pytest.approx(np.mean(per_unit_mo),
+                                                                       rel=1e-12)
         assert float(s["ip_mean_bit_per_s"]) == pytest.approx(np.mean(per_unit), rel=1e-12)
         assert float(s["ip_sd_bit_per_s"]) == pytest.approx(np.std(per_unit, ddof=1), rel=1e-9)
         assert int(s["n_units"]) == len(per_unit) == 4
@@ -231,7 +244,8 @@ def _verdicts(out: Path) -> dict[str, str]:
 def test_ip_check_holds_and_fails_when_robot_movement_times_are_tripled(hrc, hrc_report, tmp_path):
     _, out = hrc_report
     assert _verdicts(out)["a"] == "holds"
-    assert ("IP is higher with a robot partner than alone, in every robot block type: "
+    assert ("IP (MT from target onset, reaction time included) is higher with a robot "
+            "partner than alone, in every robot block type: "
             '<span class="holds">holds') in _html(out)
     slow = _copy(hrc, tmp_path / "slow.db",
                  f"UPDATE trials SET movement_time_s = movement_time_s * 3 WHERE block_id IN {ROBOT}")
@@ -317,7 +331,7 @@ def test_empty_database_still_reports(tmp_path):
     results, out = _report([tmp_path / "empty.db"], tmp_path / "out")
     assert "the databases hold no session" in _html(out)
     verdicts = _verdicts(out)
-    assert len(verdicts) == 3 and all(v.startswith("cannot be checked (missing: ")
+    assert len(verdicts) == 6 and all(v.startswith("cannot be checked (missing: ")
                                       for v in verdicts.values())
     for name in FIGURES.values():
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE
@@ -386,13 +400,19 @@ def test_report_command_prints_the_html_path(demos, tmp_path, capsys):
 def test_session_summary_per_block(hrc):
     summary = session_summary(hrc, 1)
     assert summary["unit"] == "SIM-1-001" and summary["synthetic"] is True
-    rows = _query(hrc, "SELECT b.ordinal, t.outcome, t.index_of_difficulty, t.movement_time_s "
-                       "FROM trials t JOIN blocks b ON b.id = t.block_id WHERE b.session_id = 1")
+    rows = _query(hrc, "SELECT b.ordinal, t.outcome, t.index_of_difficulty, t.movement_time_s, "
+                       "t.onset_s FROM trials t JOIN blocks b ON b.id = t.block_id "
+                       "WHERE b.session_id = 1")
     for block in summary["blocks"]:
         o = block["ordinal"]
         mine = [r for r in rows if r[0] == o]
         ips = [r[2] / r[3] for r in mine if r[1] == "success"]
         assert summary["ip_by_block"][o]["ip_bit_per_s"] == pytest.approx(np.mean(ips), rel=1e-12)
+        ips_mo = [r[2] / (r[3] - r[4]) for r in mine if r[1] == "success"]
+        assert summary["ip_by_block"][o]["ip_movement_onset_bit_per_s"] == pytest.approx(
+            np.mean(ips_mo), rel=1e-12)
+        assert summary["ip_by_block"][o]["reaction_time_s"] == pytest.approx(
+            np.mean([r[4] for r in mine if r[1] == "success"]), rel=1e-12)
         k = sum(r[1] == "collision" for r in mine)
         assert summary["collisions_by_block"][o]["text"] == f"{k}/{len(mine)}"
         stored = _query(hrc, "SELECT weighted_score FROM tlx WHERE block_id = "
@@ -400,3 +420,26 @@ def test_session_summary_per_block(hrc):
         assert summary["tlx_by_block"][o]["weighted"] == pytest.approx(stored[0][0], abs=1e-9)
     with pytest.raises(ReportError, match="no session with id 99"):
         session_summary(hrc, 99)
+
+
+@pytest.mark.slow
+def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
+    results, out = _report([hrc], tmp_path / "out", recovery_folds=2)
+    rows = _csv(out, "recovery")
+    units = {r["unit"] for r in rows}
+    assert len(units) == 4
+    k_rows = [r for r in rows if r["quantity"].startswith("K@")]
+    # measured on these 4 people (docs/fit.md): K within 1.4 %, lambda within 9.1 %
+    assert all(abs(float(r["relative_error_pct"])) < 5.0 for r in k_rows)
+    lam = [r for r in rows if r["quantity"].startswith("lambda@")]
+    assert all(abs(float(r["relative_error_pct"])) < 15.0 for r in lam)
+    held = _csv(out, "held_out")
+    assert len(held) == 4
+    for r in held:  # the refitted model predicts held-out trials about as well as the truth
+        assert 0.5 < float(r["rmse_fitted_mm"]) / float(r["rmse_true_mm"]) < 1.5
+    assert "7. Parameter recovery (synthetic data)" in _html(out)
+    fits = _csv(out, "fits")
+    assert all(r["not_pinned_down"] not in ("", "-") for r in fits)
+    real = _copy(hrc, tmp_path / "real.db", "DELETE FROM synthetic_truth")
+    results2, out2 = _report([real], tmp_path / "out2", recovery_folds=2)
+    assert results2.recovery == [] and "Parameter recovery" not in _html(out2)

@@ -16,7 +16,7 @@ from station.store import (
     StoreFullError,
     StoreReadOnlyError,
 )
-from station.store.schema import SCHEMA_VERSION
+from station.store.schema import MIGRATIONS, SCHEMA_VERSION
 from station.store.testing import make_samples, make_trial_row, populate, raw_connection
 
 
@@ -140,7 +140,7 @@ def test_reopen_keeps_data_and_does_not_migrate_again(tmp_path):
         populate(store)
     with Store.open(path) as store:
         assert store.count("trials") == 12
-        assert store.count("migrations") == SCHEMA_VERSION
+        assert store.count("migrations") == len(MIGRATIONS)
 
 
 def test_two_stores_on_one_file(tmp_path):

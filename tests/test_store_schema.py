@@ -36,6 +36,7 @@ CONTRACT = {
     "migrations": "version name applied_at",
     "clock_readings": "id session_id block_id reason station_clock_s lsl_clock_s unix_s "
                       "uncertainty_s at",
+    "synthetic_truth": "participant_id generator params created_at",
 }
 
 

@@ -15,7 +15,10 @@ from station.vocabulary import TLX_ABBREVIATIONS, TLX_SCALES
 
 DEFINITIONS = (
     "Definitions. ID = log2(D/W + 1) [bit] (Shannon); MT [s] = target onset to the start of "
-    "the successful dwell (station.model.fitts); IP = ID/MT [bit/s] per successful trial, "
+    "the successful dwell (station.model.fitts; the reaction time included); RT [s] = target "
+    "onset to movement onset; MT from movement onset = MT - RT (the robot partner has no "
+    "reaction time, so every IP result is shown for both definitions); IP = ID/MT [bit/s] "
+    "per successful trial, "
     "averaged per participant and block type; the spread is the SD over participants (n - 1). "
     "Collisions k/n: k collision trials of the n trials that ended in success, collision or "
     "timeout (aborted trials are repeated and not counted). NASA-TLX: weight w_i = times scale "
@@ -33,7 +36,7 @@ def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
     return [*_intro(r, dbs), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
             *_collisions(r, figs, notes, tables), *_tlx(r, figs, notes, tables),
             *_regression(r, figs, notes, tables), *_paths(r, figs, notes),
-            *_fits_quality(r, tables)]
+            *_fits_quality(r, tables), *_recovery(r, tables)]
 
 
 def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
@@ -65,8 +68,14 @@ def _checks(r: Results) -> list[str]:
     return [h.heading("The paper's directional findings, checked on this data"),
             h.checks(r.checks),
             h.para("(a) compares the mean over participants per robot block type with the "
-                   "individual block; (b) compares pooled collision rates k/n; (c) compares the "
-                   "collision counts per obstacle distance, all block types pooled.")]
+                   "individual block, with MT from target onset (a) and from movement onset "
+                   "(a_mo); (b) compares pooled collision rates k/n; (c) compares the "
+                   "collision counts per obstacle distance, all block types pooled; (d) counts "
+                   "the participants whose weighted TLX (mean of their robot blocks) rose or "
+                   "fell against their individual block; (e) compares the individual block's "
+                   "weighted TLX of those two groups. Enough data: a verdict needs at least "
+                   "2 participants per compared block type (a, d; per group in e) and at least "
+                   "5 collisions (b, c); with fewer it is 'cannot be checked (n = ...)'.")]
 
 
 def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
@@ -79,16 +88,22 @@ def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
 
 
 def _ip(r, figs, notes, tables) -> list[str]:
-    summary = [{"block type": _label(x["kind"]), "mean IP [bit/s]": x["ip_mean_bit_per_s"],
-                "SD [bit/s]": x["ip_sd_bit_per_s"], "n participants": x["n_units"],
+    summary = [{"block type": _label(x["kind"]),
+                "mean IP, MT from target onset [bit/s]": x["ip_mean_bit_per_s"],
+                "SD [bit/s]": x["ip_sd_bit_per_s"],
+                "mean IP, MT from movement onset [bit/s]": x["ip_movement_onset_bit_per_s"],
+                "SD (movement onset) [bit/s]": x["ip_movement_onset_sd_bit_per_s"],
+                "mean RT [s]": x["reaction_time_s"], "n participants": x["n_units"],
                 "n trials": x["n_trials"]} for x in r.ip_summary]
     per = _pivot([dict(x, participant=x["unit"]) for x in r.ip_rows], "participant", "kind",
-                 lambda x: f"{x['ip_bit_per_s']:.3f} ({x['n_trials']})")
+                 lambda x: f"{x['ip_bit_per_s']:.3f} / {x['ip_movement_onset_bit_per_s']:.3f} "
+                           f"({x['n_trials']})")
     return [h.heading("1. Fitts' index of performance"),
             h.figure(figs["ip"], "IP per block type: bars mean ± SD over participants, lines "
                      f"one per participant. {notes['ip']}"),
             h.table(summary, "IP per block type", tables["ip_summary"]),
-            h.table(per, "IP per participant [bit/s] (n successful trials)", tables["ip"])]
+            h.table(per, "IP per participant [bit/s]: MT from target onset / from movement "
+                    "onset (n successful trials)", tables["ip"])]
 
 
 def _collisions(r, figs, notes, tables) -> list[str]:
@@ -138,7 +153,10 @@ def _msd(x: Mapping) -> str:
 
 def _regression(r, figs, notes, tables) -> list[str]:
     rows = [{"block type": _label(x["kind"]), "slope b [s/bit]": x["slope_s_per_bit"],
-             "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"]}
+             "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"],
+             "slope b, MT from movement onset [s/bit]": x["slope_movement_onset_s_per_bit"],
+             "intercept a, movement onset [s]": x["intercept_movement_onset_s"],
+             "r², movement onset": x["r2_movement_onset"]}
             for x in r.regressions]
     return [h.heading("4. Fitts regression MT = a + b ID"),
             h.table(rows, "Least-squares fit per block type (successful trials)",
@@ -160,6 +178,33 @@ def _paths(r, figs, notes) -> list[str]:
                      f"({mirrored} of {total} human trials mirrored; model paths mirrored when "
                      "the fitted side is right), so the lateral axis reads 'towards the side "
                      f"passed'. Equal axis scaling; circles: the target widths. {notes['paths']}")]
+
+
+def _recovery(r, tables) -> list[str]:
+    if not r.recovery:
+        return []
+    worst: dict[str, float] = {}
+    for x in r.recovery:
+        e = x["relative_error_pct"]
+        if x["quantity"].startswith(("K@", "lambda@", "beta@")) and e == e:
+            worst[x["quantity"]] = max(worst.get(x["quantity"], 0.0), abs(e))
+    summary = [{"quantity": q, "largest |fitted - true| / true over participants [%]": v}
+               for q, v in worst.items()]
+    parts = [h.heading("7. Parameter recovery (synthetic data)"),
+             h.para("Each simulated participant's stored fit against the generator's true "
+                    "parameters (table synthetic_truth). The generator is the simulated "
+                    "person (an impedance around an OA plan with noise and corrections), not "
+                    "the OA model itself. 'pinned down': the fit's 95 % interval (± 1.96 SE, "
+                    "cluster-robust Jacobian) is narrower than the value."),
+             h.table(summary, "Largest relative error per quantity", digits=2),
+             h.table(r.recovery, "Fitted vs true per participant and quantity (SI units)",
+                     tables["recovery"], digits=4)]
+    if r.held_out:
+        parts.append(h.table(r.held_out, "Held-out prediction: trajectory RMSE [mm] of the "
+                             "model refitted without the held-out fold vs the true parameters "
+                             "on the same trials (folds over the individual block's successful "
+                             "trials; pooled by trial)", tables["held_out"], digits=3))
+    return parts
 
 
 def _fits_quality(r, tables) -> list[str]:

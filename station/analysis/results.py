@@ -15,6 +15,7 @@ import numpy as np
 
 from station.analysis import checks as chk
 from station.analysis import metrics as m
+from station.analysis import recovery as rec
 from station.analysis.load import Pooled, read_paths
 from station.analysis.paths import DistancePaths, mean_paths
 from station.analysis.quality import fit_rows, missing_notes, session_quality
@@ -36,11 +37,15 @@ class Results:
     tlx_summary: list[dict]
     regressions: list[dict]
     fitts_points: dict[str, tuple[np.ndarray, np.ndarray]]
+    fitts_points_movement_onset: dict[str, tuple[np.ndarray, np.ndarray]]
     paths: list[DistancePaths]
     fits: list[dict]
     quality: list[dict]
     checks: list[chk.Check]
     notes: list[str] = field(default_factory=list)
+    #: synthetic data only (station.analysis.recovery): fitted vs true, held-out errors
+    recovery: list[dict] = field(default_factory=list)
+    held_out: list[dict] = field(default_factory=list)
 
     @property
     def synthetic_label(self) -> str:
@@ -53,8 +58,10 @@ class Results:
         return f"CONTAINS SYNTHETIC DATA ({k} of {n} sessions simulated)"
 
 
-def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) -> Results:
-    """Compute every table, check and figure input of the report."""
+def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
+            recovery_folds: int = 5) -> Results:
+    """Compute every table, check and figure input of the report (``recovery_folds``: folds
+    of the held-out recovery study on synthetic sessions; < 2 leaves it out)."""
     trials = pooled.trials
     units = pooled.units
     ip_rows = m.ip_table(trials)
@@ -63,12 +70,6 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) ->
                          + [k for s in pooled.sessions for k in (s["block_order"] or [])])
     by_distance = m.collisions_by_distance(trials)
     tlx_rows = m.tlx_forms(pooled.tlx, pooled.tlx_pairs)
-    points: dict[str, list] = {}
-    for t in trials:
-        if m.trial_ip(t) is not None:
-            points.setdefault(t["kind"], []).append((t["index_of_difficulty"], t["movement_time_s"]))
-    fitts_points = {k: (np.array([p[0] for p in v]), np.array([p[1] for p in v]))
-                    for k, v in points.items()}
     progress("reading the paths of the individual trials")
     notes: list[str] = []
     paths = _paths(pooled, _session_fits(pooled, notes))
@@ -78,15 +79,34 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None) ->
     if mismatches:
         notes.append(f"{len(mismatches)} TLX forms whose stored scores differ from the scores "
                      "recomputed from the ratings and pair choices (marked in the TLX table)")
+    cases = rec.synthetic_cases(pooled) if pooled.n_synthetic_sessions else []
+    recovery = rec.recovery_rows(cases)
+    held_out = rec.held_out_rows(cases, recovery_folds, progress=progress)
     return Results(
+        recovery=recovery, held_out=held_out,
         pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
         collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
-        fitts_points=fitts_points, paths=paths, fits=fit_rows(pooled), quality=quality,
-        checks=[chk.check_ip(ip_rows), chk.check_collisions(counts),
-                chk.check_nearest(by_distance)],
+        fitts_points=m.fitts_points(trials),
+        fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
+        checks=[chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
+                chk.check_collisions(counts), chk.check_nearest(by_distance),
+                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows)],
         notes=notes)
+
+
+def ip_both_definitions(trials: list[dict]) -> list[dict]:
+    """Per block kind, IP under both MT definitions for the console's results table.
+
+    ``trials``: trial rows as loaded (:mod:`station.analysis.load`; one session's or
+    pooled). Each row: kind, n_trials, ip_bit_per_s (MT from target onset),
+    ip_movement_onset_bit_per_s (MT from movement onset), their SDs over trials,
+    n_trials_movement_onset and the mean reaction_time_s (see
+    :func:`station.analysis.metrics.block_ip`).
+    """
+    kinds = m.kind_order(t["kind"] for t in trials)
+    return [{"kind": k, **m.block_ip(t for t in trials if t["kind"] == k)} for k in kinds]
 
 
 def _session_fits(pooled: Pooled, notes: list[str]) -> dict[tuple, dict]:

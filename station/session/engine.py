@@ -291,7 +291,9 @@ class SessionEngine:
             leader_coefficient=float(block["leader_coefficient"] or 0.0),
             partner_params=partner, kp_n_per_m=p.partner.kp_n_per_m,
             kd_n_s_per_m=p.partner.kd_n_s_per_m,
-            partner_start_delay_s=p.partner.start_delay_s, hold_at_start_s=p.timing.hold_at_start_s,
+            partner_start_delay_s=p.partner.start_delay_s,
+            partner_phase_stop_gain_per_m2=p.partner.phase_stop_gain_per_m2,
+            hold_at_start_s=p.timing.hold_at_start_s,
             tag=planned)
 
     def record_trial(self, planned: PlannedTrial, done: FinishedTrial, started_at: str) -> int:
@@ -396,7 +398,8 @@ class SessionEngine:
                            damping_range_s=tuple(f.damping_range_s),
                            lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
         res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,
-                            point_radius_m=self.protocol.task.point_radius_m)
+                            point_radius_m=self.protocol.task.point_radius_m,
+                            onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s)
         with self.store.atomic():
             fit_id = self.store.record_fit(self.session_id, block["id"], res.params.to_dict(),
                                            res.rmse_m, n_trials=res.n_trials,

@@ -442,6 +442,16 @@ class Store:
             params += (int(synthetic),)
         return [tuple(r["block_order"]) for r in self._rows(sql + " ORDER BY id", params)]
 
+    def synthetic_truth(self, participant_id: int) -> dict[str, Any] | None:
+        """The simulated participant's true generator parameters (``params`` decoded), or
+        None (a real participant, or a file older than schema 4)."""
+        if not self._rows("SELECT 1 AS present FROM sqlite_master WHERE type = 'table' "
+                          "AND name = 'synthetic_truth'"):
+            return None
+        rows = self._rows("SELECT * FROM synthetic_truth WHERE participant_id = ?",
+                          (participant_id,))
+        return rows[0] if rows else None
+
     def latest_fit(self, session_id: int, *, accepted_only: bool = False) -> dict[str, Any] | None:
         """The most recent fit of a session (optionally only an accepted one), or ``None``."""
         sql = "SELECT * FROM fits WHERE session_id = ?"
@@ -849,6 +859,15 @@ class Store:
             if block_id is not None:
                 self._require_row("blocks", block_id, "block")
             return self._insert("clock_readings", row)
+    def record_synthetic_truth(self, participant_id: int, generator: str,
+                               params: Mapping[str, Any]) -> None:
+        """Store a simulated participant's true generator parameters (once per participant)."""
+        require_text(generator, "generator")
+        row = {"participant_id": participant_id, "generator": generator,
+               "params": to_json(dict(params), "synthetic truth params"), "created_at": self.now()}
+        with self._tx(f"recording the synthetic truth of participant {participant_id}"):
+            self._require_row("participants", participant_id, "participant")
+            self._insert("synthetic_truth", row)
 
     def log_event(
         self, session_id: int | None, kind: str, detail: Mapping[str, Any] | None = None

@@ -50,6 +50,8 @@ TABLE_MEANINGS: dict[str, str] = {
     "clock_readings": "The station clock, the Lab Streaming Layer clock and the Unix clock "
                       "read side by side at session start and at every block start (to align "
                       "samples with an XDF recording; docs/lsl.md).",
+    "synthetic_truth": "True generator parameters of each simulated participant (none for "
+                       "real participants; left out of anonymized exports).",
 }
 
 
@@ -240,6 +242,14 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("unix_s", _R, "s", "Unix wall clock (time.time()) at the same moment"),
         ("uncertainty_s", _R, "s", "span of the two station-clock reads bracketing the others"),
         ("at", _T, TIME, "when it was read"),
+    ])
+    + _table("synthetic_truth", [
+        ("participant_id", _I, "-", "participants.id of a simulated participant"),
+        ("generator", _T, "", "the generator that drew the parameters (module and version)"),
+        ("params", _T, "JSON", "JSON object of the true parameters: oa.* the OA model (SI "
+         "units, as in fits.params), the rest the interaction mechanisms "
+         "(station.model.participant.ParticipantTraits)"),
+        ("created_at", _T, TIME, "when the row was stored"),
     ])
 )
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from station.errors import StoreError
-from station.store.anonymize import DROPPED_COLUMNS, Anonymizer
+from station.store.anonymize import DROPPED_COLUMNS, DROPPED_TABLES, Anonymizer
 from station.store.db import Store
 from station.store.dictionary import Column, columns_of, render_markdown
 from station.store.errors import translate_sqlite_errors
@@ -48,7 +48,6 @@ def export_database(
     make_writer = writer_factory(fmt)
     excluded = DROPPED_COLUMNS if anonymize else frozenset()
     counts: dict[str, int] = {}
-    tables: list[str] = []  # the tables this file has (a file of an older schema lacks later ones)
     with Store.open(db_path, create=False, readonly=True) as store:
         out = _prepare_out_dir(Path(out_dir))
         try:
@@ -56,11 +55,14 @@ def export_database(
                     store._read_snapshot("exporting") as conn:  # noqa: SLF001 (same room)
                 anonymizer = Anonymizer.from_connection(conn) if anonymize else None
                 for table in TABLES:
+                    if anonymize and table in DROPPED_TABLES:
+                        excluded = excluded | {(table, c.name) for c in columns_of(table)}
+                        continue
                     # the columns this file has (a file of an older schema lacks later ones)
                     present = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
-                    if not present:
+                    if not present:  # a table added by a later schema than the file's
+                        excluded = excluded | {(table, c.name) for c in columns_of(table)}
                         continue
-                    tables.append(table)
                     missing = {(table, c.name) for c in columns_of(table)
                                if c.name not in present}
                     excluded = excluded | missing
@@ -68,7 +70,7 @@ def export_database(
                     target = out / f"{table}.{EXTENSIONS[fmt]}"
                     counts[table] = _export_table(conn, table, columns, target, make_writer,
                                                   anonymizer, progress)
-            _write_dictionary(out, tables, excluded)
+            _write_dictionary(out, excluded)
         except OSError as err:
             raise StoreError(f"cannot write the export into {out}: {err.strerror or err}") from err
     return counts
@@ -117,7 +119,9 @@ def _export_table(
     return done
 
 
-def _write_dictionary(out: Path, tables: list[str], excluded: frozenset[tuple[str, str]]) -> None:
+def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
+    # a table none of whose columns is exported is not documented either
+    tables = [t for t in TABLES if any((t, c.name) not in excluded for c in columns_of(t))]
     rows = [c for t in tables for c in columns_of(t) if (c.table, c.name) not in excluded]
     partial = out / "data_dictionary.csv.partial"
     with partial.open("w", newline="", encoding="utf-8") as fh:

@@ -295,6 +295,18 @@ ALTER TABLE samples ADD COLUMN clock_s REAL;
 #: that stored samples can be placed on an XDF recording's time axis to the sample.
 SCHEMA_CLOCK_READINGS = _clock_readings_sql()
 
+#: Version 5: the true generator parameters of each simulated participant (station
+#: simulate), so that a recovery study can be run from the database alone; no row for a
+#: real participant; left out of anonymized exports (station.store.anonymize).
+SCHEMA_SYNTHETIC_TRUTH = f"""
+CREATE TABLE synthetic_truth (
+    participant_id INTEGER PRIMARY KEY REFERENCES participants(id),
+    generator TEXT NOT NULL CHECK (generator <> ''),
+    params TEXT NOT NULL CHECK ({_JSON_OBJECT.format(c="params")}),
+    created_at TEXT NOT NULL CHECK (created_at <> '')
+);
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
@@ -302,6 +314,7 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(3, "input_source_vocabulary", SCHEMA_V3),
     # the number is the only thing tied to the order: renumber freely before it ships
     Migration(4, "clock_readings", SCHEMA_CLOCK_READINGS),
+    Migration(5, "synthetic_truth", SCHEMA_SYNTHETIC_TRUTH),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
@@ -310,5 +323,5 @@ SCHEMA_VERSION = MIGRATIONS[-1].version
 #: Tables in export order (parents before children).
 TABLES = (
     "meta", "migrations", "participants", "sessions", "consents", "blocks", "fits",
-    "trials", "samples", "tlx", "tlx_pairs", "events", "clock_readings",
+    "trials", "samples", "tlx", "tlx_pairs", "events", "clock_readings", "synthetic_truth",
 )
