@@ -62,6 +62,21 @@ ENDED_SESSION_STATUSES: tuple[str, ...] = (
     SessionStatus.COMPLETED, SessionStatus.DECLINED, SessionStatus.ABORTED)
 
 
+class PauseReason(StrEnum):
+    """Why a block was paused (``session_paused`` events' ``reason``), as it happened."""
+
+    OPERATOR = "operator"
+    PARTICIPANT_DISCONNECTED = "participant_disconnected"
+    STORAGE_FAILED = "storage_failed"
+
+    @property
+    def description(self) -> str:
+        """The reason in words, as the console shows it."""
+        return {PauseReason.OPERATOR: "the operator paused the block",
+                PauseReason.PARTICIPANT_DISCONNECTED: "the participant's page disconnected",
+                PauseReason.STORAGE_FAILED: "storing the trials failed"}[self]
+
+
 class BlockStatus(StrEnum):
     """The ``blocks.status`` column."""
 

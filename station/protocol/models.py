@@ -61,6 +61,8 @@ DEFAULT_LEADER_COEFFICIENTS: dict[str, float] = {
 
 MAX_COUNTERBALANCED_BLOCKS = 6
 """Largest counterbalanced group for ``balanced_complete`` (6! = 720 orders to balance)."""
+MIN_FIT_TRIALS = 3
+"""The fewest successful trials the OA fit runs on (station.model.fit.fit_oa_params)."""
 
 _SFloat = Annotated[float, Strict()]
 _PositiveFloat = Annotated[float, Strict(), Field(gt=0)]
@@ -213,6 +215,10 @@ class Timing(_Table):
     )
     onset_speed_m_per_s: float = Field(
         0.05, gt=0, description="Speed threshold that marks movement onset (stored as trials.onset_s) [m/s]."
+    )
+    get_ready_s: float = Field(
+        3.0, ge=0, le=60,
+        description="'Get ready' before each block's first trial, from when the participant's page shows the task [s].",
     )
 
     @model_validator(mode="after")
@@ -458,8 +464,8 @@ class Protocol(_Table):
 
     * at least one block; if any block has a robot partner, ``blocks[0]`` is an
       ``individual`` block with obstacles that is not counterbalanced (the partner is fitted
-      from it), it has at least ``fit.min_successful_trials`` trials, and the session has one
-      participant;
+      from it), it has at least ``fit.min_successful_trials`` trials (at least 3: the OA fit
+      runs on no fewer), and the session has one participant;
     * a ``dyad`` block needs ``participants_per_session = 2``;
     * the counterbalanced group holds each kind at most once (orders are recorded by kind)
       and, for ``balanced_complete``, at most 6 blocks;
@@ -511,6 +517,10 @@ class Protocol(_Table):
                                         "must be true: the partner's obstacle-avoidance parameters are "
                                         "fitted from this block"))
                 n_first = self.task.n_conditions * first.repeats
+                if self.fit.min_successful_trials < MIN_FIT_TRIALS:
+                    issues.append(Issue(("fit", "min_successful_trials"),
+                                        f"must be >= {MIN_FIT_TRIALS}: the OA fit cannot run on fewer "
+                                        f"successful trials (got {self.fit.min_successful_trials})"))
                 if self.fit.min_successful_trials > n_first:
                     issues.append(Issue(("fit", "min_successful_trials"),
                                         f"must be <= the {n_first} trials of blocks[0], the block the partner "

@@ -104,6 +104,14 @@ class AcceptFit:
 
 
 @dataclass(frozen=True)
+class RepeatIndividualBlock:
+    """Add a new individual block (new trials, the earlier block stays stored) when the
+    fit lacks successful trials or was rejected; it runs next."""
+
+    name: ClassVar[str] = "repeat_individual_block"
+
+
+@dataclass(frozen=True)
 class RetryStorage:
     """Try to store the trials kept in memory after a storage failure now."""
 
@@ -150,6 +158,7 @@ class Shutdown:
 
 
 Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
-           | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RetryStorage | TrialDone
+           | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RepeatIndividualBlock
+           | RetryStorage | TrialDone
            | ClientDisconnected | Log | Mark | Shutdown)
 """Any command :meth:`~station.session.controller.StationController.post` accepts."""

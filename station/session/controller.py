@@ -44,22 +44,31 @@ from station.model.oa import rollout
 from station.model.participant import draw_population
 from station.session.commands import (
     Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
-    Pause, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock, TlxPairs, TlxRatings,
-    TrialDone, Unpause)
-from station.session.engine import SessionEngine, observed_trials
+    Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
+    TlxPairs, TlxRatings, TrialDone, Unpause)
+from station.session.engine import SessionEngine, fit_usable, observed_trials
 from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.view import (
-    FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
+    FitProgress, FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
     build_view)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
-    ENDED_SESSION_STATUSES, INPUT_SOURCES, BlockKind, InputSource, SessionStatus)
+    ENDED_SESSION_STATUSES, INPUT_SOURCES, BlockKind, BlockStatus, InputSource, PauseReason,
+    SessionStatus)
 
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
 """How long the robot's planned path is simulated for the participant's screen [s]."""
 PLAN_PATH_EVERY = 20
 """Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
+#: Commands that are not the operator's (or the participant's) steps: they leave the note.
+_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark)
+#: Which console step a command belongs to (the note goes next to it).
+NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", StartBlock: "block",
+             Pause: "block", Unpause: "block", Abort: "block", ExtendBreak: "break",
+             SkipBreak: "break", AcceptFit: "fit", RepeatIndividualBlock: "fit",
+             RetryStorage: "block", ClientDisconnected: "block", TlxRatings: "break",
+             TlxPairs: "break"}
 #: Session statuses the station marks interrupted when it shuts down with them open.
 _OPEN_STATUSES = (SessionStatus.RUNNING, SessionStatus.PAUSED, SessionStatus.BREAK,
                   SessionStatus.FITTING, SessionStatus.CONSENTED)
@@ -101,6 +110,8 @@ class StationController:
         self.pair_order: list | None = None
         self.fit_view: FitView | None = None
         self.message = ""
+        self.note_step = ""  # the console step the message concerns (NOTE_STEP)
+        self.pause_reason: PauseReason | None = None
         self.last_trial: LastTrialView | None = None
         self.current_setup = None
         self.interrupted: tuple[InterruptedSessionView, ...] = ()
@@ -115,7 +126,8 @@ class StationController:
             StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
             Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
             TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
-            AcceptFit: self._accept_fit, RetryStorage: self._retry_storage,
+            AcceptFit: self._accept_fit, RepeatIndividualBlock: self._repeat_individual_block,
+            RetryStorage: self._retry_storage,
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
             Log: self._log, Mark: self._mark,
         }
@@ -188,15 +200,17 @@ class StationController:
             if isinstance(command, Shutdown):
                 self._shutdown()
                 return
+            if not isinstance(command, _BACKGROUND_COMMANDS):
+                # a note is true until the next step: an operator command clears it
+                self.message, self.note_step = "", ""
             try:
                 self._handlers[type(command)](command)
-                if isinstance(command, (Create, Resume)):
-                    self.message = ""  # a session that started starts with a clean note
             except StationError as err:
-                self.message = str(err)
+                self.message, self.note_step = str(err), NOTE_STEP.get(type(command), "")
                 self._event("operator_error", {"command": command.name, "message": str(err)})
             except Exception as err:  # keep the station alive; the audit trail says what broke
                 self.message = f"internal error in {command.name}: {err}"
+                self.note_step = ""
                 self._event("internal_error", {"command": command.name,
                                                "traceback": traceback.format_exc(limit=5)})
             self._tick()
@@ -247,9 +261,10 @@ class StationController:
         e = self.engine
         if command.role == "participant" and self.input_source == InputSource.BROWSER and \
                 e is not None and e.status == SessionStatus.RUNNING:
-            self._pause(Pause())
+            self._pause_block(PauseReason.PARTICIPANT_DISCONNECTED)
             self.message = ("the participant's browser disconnected: the block is paused and "
                             "the running trial will be repeated; press Continue when ready")
+            self.note_step = "block"
 
     def _require_no_open_session(self, hint: str) -> None:
         if self.engine is not None and self.engine.status not in ENDED_SESSION_STATUSES:
@@ -313,7 +328,8 @@ class StationController:
             self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
         self.pending, self.paused, self.break_ends_at = [], False, None
         self.ratings = self.pair_order = self.fit_view = None
-        self.last_trial = None
+        self.last_trial, self.pause_reason = None, None
+        self.fit_view = self._stored_fit_view()
         if self.engine.status == SessionStatus.BREAK:
             self._after_block()
 
@@ -332,6 +348,10 @@ class StationController:
 
     def _start_block(self, _command: StartBlock) -> None:
         e = self._require_engine()
+        if e.status == SessionStatus.PAUSED:  # Start is never a hidden Continue
+            raise StationError("the block is paused: press Continue to go on with it")
+        if e.status == SessionStatus.RUNNING:
+            raise StationError("a block is running already")
         e.start_block()
         self.break_ends_at = None
         self.paused = False
@@ -390,7 +410,8 @@ class StationController:
         e = self.engine
         try:
             if e.status == SessionStatus.RUNNING:
-                e.pause("storage")
+                e.pause(PauseReason.STORAGE_FAILED)
+                self.pause_reason = PauseReason.STORAGE_FAILED
         except StationError:
             pass  # the store cannot record the pause either; the message says it all
         self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
@@ -406,7 +427,8 @@ class StationController:
             return False
         try:
             if e.status == SessionStatus.RUNNING:  # the pause could not be recorded: now
-                e.pause("storage")
+                e.pause(PauseReason.STORAGE_FAILED)
+                self.pause_reason = PauseReason.STORAGE_FAILED
         except StationError:
             pass
         self._event("storage_recovered", {})
@@ -414,6 +436,7 @@ class StationController:
         self.pending = e.pending_trials(block) if block is not None else []
         self.message = ("storage works again: every finished trial is stored; press Continue "
                         "to go on with the block")
+        self.note_step = "block"
         return True
 
     def _retry_storage(self, _command: RetryStorage) -> None:
@@ -436,9 +459,14 @@ class StationController:
         self._maybe_fit()
 
     def _pause(self, _command: Pause) -> None:
-        e = self._require_engine()
-        e.pause("operator")
+        self._require_engine()
+        self._pause_block(PauseReason.OPERATOR)
+
+    def _pause_block(self, reason: PauseReason) -> None:
+        """Pause the running block for ``reason`` (stored in the session_paused event)."""
+        self.engine.pause(reason)
         self.paused = True
+        self.pause_reason = reason
         if self.loop is not None:
             self.loop.post(LoopCommand.ABORT)  # the running trial ends 'aborted' and is repeated later
 
@@ -449,6 +477,7 @@ class StationController:
                                f"are not stored yet ({self.unsaved.error})")
         e.unpause()
         self.paused = False
+        self.pause_reason = None
         self._continue_block()
 
     def _abort(self, command: Abort) -> None:
@@ -499,26 +528,72 @@ class StationController:
         self._maybe_fit()
 
     def _maybe_fit(self) -> None:
+        """Fit when the robot blocks are next and every answer is in; with too few
+        successful trials the session stays in the break (the view's ``fit_shortfall``:
+        the console offers to repeat the individual block)."""
         e = self.engine
-        if e.status == SessionStatus.BREAK and e.tlx_missing() is None and e.needs_fit() and \
-                self.fit_view is None:
+        if e.status in (SessionStatus.BREAK, SessionStatus.FITTING) and \
+                e.tlx_missing() is None and e.needs_fit() and e.fit_shortfall() is None and \
+                (self.fit_view is None or self.fit_view.accepted is not None):
             fit_id, res = e.fit()
-            from station.analysis.fit_figure import fit_overlay_image  # loads matplotlib
+            self.fit_view = self._fit_view(self.store.get_fit(fit_id))
 
-            block = next(b for b in e.blocks() if b["kind"] == BlockKind.INDIVIDUAL)
-            image = fit_overlay_image(observed_trials(self.store, block["id"]), res.params)
-            self.fit_view = FitView(fit_id=fit_id, rmse_m=res.rmse_m, n_trials=res.n_trials,
-                                    params=res.params.to_dict(), fit_seconds=res.fit_seconds,
-                                    image=image)
+    def _fit_view(self, row: dict) -> FitView:
+        """The view of a stored fit, with its overlay figure over the trials it pooled."""
+        from station.analysis.fit_figure import fit_overlay_image  # loads matplotlib
+        from station.model.oa import OAParams
+
+        e = self.engine
+        trials = [t for b in e.fit_source_blocks() for t in observed_trials(self.store, b["id"])]
+        params = OAParams.from_dict(row["params"])
+        accepted = row.get("accepted")
+        return FitView(fit_id=int(row["id"]), rmse_m=float(row["rmse_m"]),
+                       n_trials=int(row["n_trials"]), params=params.to_dict(),
+                       fit_seconds=float(row.get("fit_seconds") or 0.0),
+                       image=fit_overlay_image(trials, params),
+                       accepted=None if accepted is None else bool(accepted))
+
+    def _stored_fit_view(self) -> FitView | None:
+        """The session's accepted fit, else its undecided one (after resume), else None."""
+        row = self.store.latest_fit(self.engine.session_id, accepted_only=True) or \
+            self.store.latest_fit(self.engine.session_id)
+        if row is None or (row.get("accepted") is not None and not row["accepted"]):
+            return None  # only a rejected fit: a new one follows
+        return self._fit_view(row)
 
     def _accept_fit(self, command: AcceptFit) -> None:
         e = self._require_engine()
-        if self.fit_view is None:
-            raise StationError("there is no fit to decide on")
+        if self.fit_view is None or self.fit_view.accepted is not None:
+            shortfall = e.fit_shortfall()
+            if shortfall is not None:
+                raise StationError(f"there is no fit to decide on: it needs {shortfall[1]} "
+                                   f"successful individual trials and has {shortfall[0]}; "
+                                   "repeat the individual block or abort")
+            raise StationError("there is no fit to decide on" if self.fit_view is None else
+                               f"fit {self.fit_view.fit_id} is decided already (accepted)")
         e.accept_fit(self.fit_view.fit_id, bool(command.accepted))
-        if not command.accepted:
+        if command.accepted:
+            self.fit_view = dataclasses.replace(self.fit_view, accepted=True)
+            self.message = (f"fit {self.fit_view.fit_id} accepted: the robot blocks use it; "
+                            "start the next block when the participant is ready")
+        else:
             self.fit_view = None
-            self._maybe_fit()  # refit (the operator may also abort the session)
+            self._maybe_fit()  # refit (or repeat the individual block, or abort)
+            self.message = ("fit rejected; " + (f"fit {self.fit_view.fit_id} is the refit"
+                            if self.fit_view is not None else "no refit is possible"))
+        self.note_step = "fit"
+
+    def _repeat_individual_block(self, _command: RepeatIndividualBlock) -> None:
+        e = self._require_engine()
+        if self.fit_view is not None and self.fit_view.accepted:
+            raise StationError(f"fit {self.fit_view.fit_id} is accepted: the robot blocks "
+                               "need no repeat of the individual block")
+        block = e.repeat_individual_block()
+        self.fit_view = None  # an undecided fit is replaced by one over more trials
+        self.message = (f"block {block['ordinal'] + 1} repeats the individual block "
+                        f"({block['n_trials_planned']} new trials); start it when the "
+                        "participant is ready")
+        self.note_step = "block"
 
     def _shutdown(self) -> None:
         if self.unsaved and not self._store_unsaved():
@@ -552,6 +627,7 @@ class StationController:
         try:
             view = build_view(
                 version=self.version + 1, message=self.message, now=self.clock(),
+                note_step=self.note_step,
                 input_source=self.input_source,
                 loop_scheduling=getattr(self.loop, "scheduling", None),
                 storage=StorageView(ok=not self.unsaved, unsaved_trials=len(self.unsaved),
@@ -587,7 +663,21 @@ class StationController:
             setup=setup, plan_path=self._planned_path(setup, current),
             tlx_due=e.tlx_missing() is not None, pair_order=self.pair_order,
             ratings_given=self.ratings is not None, break_ends_at=self.break_ends_at,
-            fit=self.fit_view, last_trial=self.last_trial, paused=self.paused)
+            fit=self.fit_view, last_trial=self.last_trial, paused=self.paused,
+            pause_reason=self.pause_reason, fit_progress=self._fit_progress())
+
+    def _fit_progress(self) -> FitProgress | None:
+        """Successes the fit needs and has, while the robot blocks wait for a fit."""
+        e = self.engine
+        if not e.protocol.has_robot_blocks or \
+                self.store.latest_fit(e.session_id, accepted_only=True) is not None:
+            return None
+        need = e.protocol.fit.min_successful_trials
+        # the individual blocks so far, the running one included (its successes count too)
+        have = sum(1 for b in e.blocks() if b["kind"] == BlockKind.INDIVIDUAL
+                   and b["status"] != BlockStatus.ABORTED
+                   for t in self.store.trials_of(b["id"]) if fit_usable(t))
+        return FitProgress(have=have, need=need, short=e.fit_shortfall() is not None)
 
     def _planned_path(self, setup, current) -> list | None:
         """The robot's planned path for the trial (block option show_partner_plan), computed

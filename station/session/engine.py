@@ -9,7 +9,8 @@ States (``sessions.status``)::
 
     registered --consent--> consented --start_block--> running --finish_block--> break
     break --end_break--> running (next block) | fitting (after the individual block) | completed
-    fitting --accept_fit--> running (first robot block)
+    fitting --accept_fit--> break (then the first robot block) | --reject--> fitting (refit)
+    break/fitting --repeat_individual_block--> break (a new individual block is next)
     registered --decline--> declined        any --abort--> aborted
     running/break/fitting --crash or operator--> interrupted --resume--> where it stopped
 
@@ -22,6 +23,14 @@ Trial queue of a block: the protocol's shuffled plan (``plan_block_trials`` with
 seed), then one repeat for every trial that ended ``aborted``, appended in the order they
 happened (ordinal = plan length + index of the aborted trial). The next trial is the first
 queued ordinal without a stored row, so a resumed session continues exactly there.
+
+The fit needs ``fit.min_successful_trials`` usable successes (:func:`fit_usable`) of the
+individual block. When the block gave fewer, the session stays in the break and the operator
+repeats the individual block (:meth:`SessionEngine.repeat_individual_block`): a new block
+row of the same kind right after the last one (later blocks move one ordinal back), with a
+shuffle of its own; the fit then pools the successes of the individual block and its
+repeats. Which rows are repeats is in the ``individual_block_repeated`` events, so a
+resumed engine maps every row to its protocol block.
 """
 
 from __future__ import annotations
@@ -53,6 +62,12 @@ from station.vocabulary import (
 )
 
 
+REPEAT_EVENT = "individual_block_repeated"
+"""The event that records a repeated individual block (which row repeats which block)."""
+REPEAT_SEED_STRIDE = 1_000_003
+"""Seed offset of the k-th repeat's shuffle (session seed + k x stride)."""
+
+
 @dataclass(frozen=True)
 class PlannedTrial:
     """One entry of a block's trial queue."""
@@ -80,6 +95,10 @@ class SessionEngine:
         self.second_participant_id: int | None = None if second is None else int(second)
         self.order = tuple(row["block_order"])
         self.schedule: list[ScheduledBlock] = session_blocks(protocol, self.order)
+        # block id of each repeated individual block -> the schedule ordinal it repeats
+        self._repeat_of: dict[int, int] = {
+            int(ev["detail"]["block_id"]): int(ev["detail"]["schedule_ordinal"])
+            for ev in store.events_of(session_id) if ev["kind"] == REPEAT_EVENT}
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -173,8 +192,11 @@ class SessionEngine:
 
     def trial_queue(self, block: dict) -> list[PlannedTrial]:
         """The block's plan followed by one repeat per aborted trial (module docstring)."""
-        sb = self.schedule[block["ordinal"]]
-        plan = plan_block_trials(self.protocol, sb.protocol_index, self.seed, slot=sb.slot)
+        sb = self.scheduled(block)
+        repeat = self.repeat_number(block)
+        # a repeat gets a shuffle of its own (new trials, not the same order again)
+        seed = self.seed + REPEAT_SEED_STRIDE * repeat
+        plan = plan_block_trials(self.protocol, sb.protocol_index, seed, slot=sb.slot)
         queue = [PlannedTrial(block["id"], block["ordinal"], spec.ordinal, spec.condition,
                               spec.obstacles) for spec in plan]
         stored = {t["ordinal"]: t for t in self.store.trials_of(block["id"])}
@@ -187,6 +209,41 @@ class SessionEngine:
                                           q.obstacles, repeat_of_ordinal=q.ordinal))
             k += 1
         return queue
+
+    def scheduled(self, block: dict) -> ScheduledBlock:
+        """The protocol block a stored block row runs (a repeat runs the one it repeats)."""
+        source = self._repeat_of.get(int(block["id"]))
+        if source is not None:
+            return self.schedule[source]
+        repeats_before = sum(1 for b in self.blocks() if int(b["id"]) in self._repeat_of
+                             and b["ordinal"] < block["ordinal"])
+        return self.schedule[block["ordinal"] - repeats_before]
+
+    def repeat_number(self, block: dict) -> int:
+        """0 for a block of the plan, k for the k-th repeat of the individual block."""
+        if int(block["id"]) not in self._repeat_of:
+            return 0
+        return sum(1 for b in self.blocks() if int(b["id"]) in self._repeat_of
+                   and b["ordinal"] <= block["ordinal"])
+
+    def fit_source_blocks(self) -> list[dict]:
+        """The completed individual blocks the fit pools (the block and its repeats)."""
+        return [b for b in self.blocks() if b["kind"] == BlockKind.INDIVIDUAL
+                and b["status"] == BlockStatus.COMPLETED]
+
+    def fit_successes(self) -> int:
+        """Successful trials the fit can use, over :meth:`fit_source_blocks`."""
+        return sum(1 for b in self.fit_source_blocks() for t in self.store.trials_of(b["id"])
+                   if fit_usable(t))
+
+    def fit_shortfall(self) -> tuple[int, int] | None:
+        """``(have, need)`` when the robot blocks wait for a fit that lacks successful
+        trials (the way on: :meth:`repeat_individual_block` or abort), else None."""
+        if not self.needs_fit() or self.status not in (SessionStatus.BREAK,
+                                                       SessionStatus.FITTING):
+            return None
+        have, need = self.fit_successes(), self.protocol.fit.min_successful_trials
+        return (have, need) if have < need else None
 
     def pending_trials(self, block: dict) -> list[PlannedTrial]:
         done = self.store.finished_trial_ordinals(block["id"])
@@ -379,18 +436,52 @@ class SessionEngine:
                 self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
 
-    def fit(self) -> tuple[int, FitResult]:
-        """Fit the OA model to the individual block's successful trials; store it (undecided)."""
-        block = next((b for b in self.blocks() if b["kind"] == BlockKind.INDIVIDUAL
-                      and b["status"] == BlockStatus.COMPLETED), None)
-        if block is None:
+    def repeat_individual_block(self) -> dict:
+        """Add a new individual block right after the last one (same kind, new trials; the
+        earlier block stays stored) and make it the next block. For an individual block
+        that gave the fit too few successful trials (or a fit the operator rejected)."""
+        self._require(SessionStatus.BREAK, SessionStatus.FITTING)
+        if not self.needs_fit():
+            raise SessionError("no fit is due: the individual block needs no repeat now")
+        if self.tlx_missing() is not None:
+            raise SessionError("the NASA-TLX of the last block is not submitted yet")
+        sources = self.fit_source_blocks()
+        if not sources:
             raise SessionError("the individual block is not completed")
-        self._set_status(SessionStatus.FITTING, source_block_ordinal=block["ordinal"])
-        trials = observed_trials(self.store, block["id"])
+        last = sources[-1]
+        sb = self.scheduled(last)
+        ordinal = last["ordinal"] + 1
+        with self.store.atomic():
+            self.store.make_room_for_block(self.session_id, ordinal)
+            block_id = self.store.create_block(
+                self.session_id, ordinal, BlockKind.INDIVIDUAL,
+                self.protocol.block_trial_count(sb.protocol_index),
+                obstacles=sb.block.obstacles, participant_id=last.get("participant_id"))
+            self._repeat_of[block_id] = sb.ordinal
+            self.store.log_event(self.session_id, REPEAT_EVENT, {
+                "block_id": block_id, "block_ordinal": ordinal,
+                "schedule_ordinal": sb.ordinal, "repeat_of_block_ordinal": last["ordinal"],
+                "fit_successes": self.fit_successes(),
+                "fit_needs": self.protocol.fit.min_successful_trials})
+            if self.status == SessionStatus.FITTING:  # a rejected fit: back to the break
+                self._set_status(SessionStatus.BREAK, repeat_block_ordinal=ordinal)
+        return self.store.get_block(block_id)
+
+    def fit(self) -> tuple[int, FitResult]:
+        """Fit the OA model to the successful trials of the individual block (and its
+        repeats); store it (undecided). Too few successes: SessionError, status unchanged
+        (the operator repeats the individual block or aborts)."""
+        sources = self.fit_source_blocks()
+        if not sources:
+            raise SessionError("the individual block is not completed")
+        block = sources[-1]
         f = self.protocol.fit
+        trials = [t for b in sources for t in observed_trials(self.store, b["id"])]
         if len(trials) < f.min_successful_trials:
-            raise SessionError(f"only {len(trials)} successful trials in the individual block; "
-                               f"the fit needs {f.min_successful_trials}")
+            raise SessionError(f"the fit needs {f.min_successful_trials} successful trials of "
+                               f"the individual block and has {len(trials)}: repeat the "
+                               "individual block or abort the session")
+        self._set_status(SessionStatus.FITTING, source_block_ordinal=block["ordinal"])
         bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
                            damping_range_s=tuple(f.damping_range_s),
                            lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
@@ -464,11 +555,22 @@ def rules_of(protocol) -> TrialRules:
                       point_radius_m=k.point_radius_m, start_radius_m=k.start_radius_m)
 
 
+def fit_usable(trial: dict) -> bool:
+    """True for a stored trial the fit can use: a success with a movement onset and an
+    obstacle of non-zero length (the fit needs the obstacle geometry)."""
+    if trial["outcome"] != TrialOutcome.SUCCESS or trial["onset_s"] is None:
+        return False
+    if trial["obstacle_ax"] is None:
+        return False
+    return (trial["obstacle_ax"], trial["obstacle_ay"]) != (trial["obstacle_bx"],
+                                                            trial["obstacle_by"])
+
+
 def observed_trials(store, block_id: int) -> list[ObservedTrial]:
     """The block's successful trials as fit input (reach and dwell samples)."""
     out = []
     for t in store.trials_of(block_id):
-        if t["outcome"] != TrialOutcome.SUCCESS or t["onset_s"] is None:
+        if not fit_usable(t):
             continue
         rows = [s for s in store.samples_of(t["id"]) if s[1] != "return"]
         arr = np.array([(s[0], s[2], s[3]) for s in rows])

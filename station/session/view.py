@@ -120,6 +120,18 @@ class FitView:
     fit_seconds: float
     image: np.ndarray = field(compare=False, repr=False)
     """Measured vs fitted paths (``station.analysis.fit_figure``), RGB uint8 (H, W, 3)."""
+    accepted: bool | None = None
+    """None while the operator has not decided; True once accepted."""
+
+
+@dataclass(frozen=True)
+class FitProgress:
+    """What the fit needs and has: successful usable trials of the individual block(s)."""
+
+    have: int
+    need: int
+    short: bool
+    """True when the individual block is done and gave too few: repeat it or abort."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +154,8 @@ class SessionView:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    pause_reason: str | None = None
+    fit_progress: FitProgress | None = None
 
 
 @dataclass(frozen=True)
@@ -150,6 +164,8 @@ class StationView:
 
     version: int = 0
     message: str = ""
+    note_step: str = ""
+    """The console step the message concerns (session, block, break, fit; "" for the top)."""
     storage: StorageView = StorageView()
     device: DeviceView | None = None
     interrupted: tuple[InterruptedSessionView, ...] = ()
@@ -182,6 +198,8 @@ class SessionFacts:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    pause_reason: str | None = None
+    fit_progress: FitProgress | None = None
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -202,7 +220,7 @@ def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool
     return Screen.WAITING
 
 
-def build_view(*, version: int, message: str, now: float, input_source: str,
+def build_view(*, version: int, message: str, now: float, note_step: str = "", input_source: str,
                loop_scheduling: str | None, storage: StorageView, storage_message: str,
                device_status: Mapping[str, Any] | None,
                interrupted: Sequence[InterruptedSessionView],
@@ -218,7 +236,8 @@ def build_view(*, version: int, message: str, now: float, input_source: str,
     if session is None:
         return StationView(version=version, message=message, storage=storage, device=device,
                            interrupted=tuple(interrupted), input_source=input_source,
-                           loop_scheduling=loop_scheduling, screen=Screen.WAITING)
+                           loop_scheduling=loop_scheduling, screen=Screen.WAITING,
+                           note_step=note_step)
     s = session
     cur = s.current_block
     current = None if cur is None else CurrentBlockView(
@@ -241,9 +260,11 @@ def build_view(*, version: int, message: str, now: float, input_source: str,
         pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
         ratings_given=s.ratings_given,
         break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
-        fit=s.fit, last_trial=s.last_trial, paused=s.paused)
+        fit=s.fit, last_trial=s.last_trial, paused=s.paused, pause_reason=s.pause_reason,
+        fit_progress=s.fit_progress)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,
                        interrupted=tuple(interrupted), input_source=input_source,
-                       loop_scheduling=loop_scheduling, screen=screen, session=view)
+                       loop_scheduling=loop_scheduling, screen=screen, session=view,
+                       note_step=note_step)

@@ -639,6 +639,17 @@ class Store:
                 self._require_row("participants", participant_id, "participant")
             return self._insert("blocks", row)
 
+    def make_room_for_block(self, session_id: int, ordinal: int) -> None:
+        """Move the session's blocks at ``ordinal`` and later one place back, so a block can
+        be created at ``ordinal`` (a repeated individual block runs right after the one it
+        repeats; ordinals stay the run order)."""
+        with self._tx(f"making room for block {ordinal} of session {session_id}"):
+            # two steps: UNIQUE (session_id, ordinal) is checked row by row
+            self._conn.execute("UPDATE blocks SET ordinal = ordinal + 1000000 "
+                               "WHERE session_id = ? AND ordinal >= ?", (session_id, ordinal))
+            self._conn.execute("UPDATE blocks SET ordinal = ordinal - 999999 "
+                               "WHERE session_id = ? AND ordinal >= 1000000", (session_id,))
+
     def set_block_status(self, block_id: int, status: str) -> None:
         """Set a block's status; ``running`` stamps ``started_at`` once, an end state ``ended_at``."""
         require_in(status, BLOCK_STATUSES, "block status")

@@ -14,18 +14,20 @@ from __future__ import annotations
 import io
 import tempfile
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import viser
 
 from station.session import recovery
 from station.session.commands import (
-    Abort, AcceptFit, Create, ExtendBreak, Log, Pause, Resume, RetryStorage, SkipBreak,
-    StartBlock, Unpause)
+    Abort, AcceptFit, Create, ExtendBreak, Log, Pause, RepeatIndividualBlock, Resume,
+    RetryStorage, SkipBreak, StartBlock, Unpause)
 from station.session.controller import new_pseudonym
 from station.session.view import SessionView, StationView
 from station.vocabulary import (
-    INPUT_SOURCE_DESCRIPTIONS, BlockStatus, InputSource, SessionStatus, TrialOutcome)
+    ENDED_SESSION_STATUSES, INPUT_SOURCE_DESCRIPTIONS, BlockStatus, InputSource, PauseReason,
+    SessionStatus, TrialOutcome)
 from station.vocabulary import INPUT_SOURCES as SOURCES
 
 #: The input dropdown's labels and the source each one names.
@@ -46,7 +48,9 @@ class OperatorPanel:
                             control_width="large")
         gui.main_panel.set_width(460)
         self.status = gui.add_markdown("**Station**: starting")
-        self.message = gui.add_markdown("")
+        self.message = gui.add_markdown("")  # a note that concerns no one step
+        self._pseudonym_session = None  # the session the code field was last reset for
+        self._resume_hint = ""
         # shown only while finished trials cannot be stored (view.storage.ok false)
         self.retry_storage = gui.add_button("Retry storage", color="orange", visible=False)
         with gui.add_folder("Session"):
@@ -60,19 +64,33 @@ class OperatorPanel:
                                                   initial_value="(none)")
             self.resume_info = gui.add_markdown("")
             self.resume = gui.add_button("Resume selected session")
+            self.session_hint = gui.add_markdown("")
         with gui.add_folder("Block"):
             self.start_block = gui.add_button("Start next block", color="green")
             self.pause = gui.add_button("Pause (aborts the running trial)")
             self.unpause = gui.add_button("Continue")
             self.abort = gui.add_button("Abort session", color="red")
+            self.block_hint = gui.add_markdown("")
         with gui.add_folder("Break"):
             self.extend = gui.add_button("Extend break by 1 min")
             self.skip = gui.add_button("End break now")
+            self.break_hint = gui.add_markdown("")
         with gui.add_folder("Fit"):
-            self.fit_md = gui.add_markdown("No fit yet (it follows the individual block).")
+            self.fit_md = gui.add_markdown(NO_FIT_TEXT)
             self.fit_img = None
             self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
             self.refit = gui.add_button("Reject and refit")
+            self.repeat_block = gui.add_button("Repeat the individual block", color="orange")
+            self.fit_hint = gui.add_markdown("")
+        #: each action's button and the folder hint its reason goes to
+        self._buttons = {"create": self.create, "resume": self.resume,
+                         "start_block": self.start_block, "pause": self.pause,
+                         "unpause": self.unpause, "abort": self.abort,
+                         "extend_break": self.extend, "skip_break": self.skip,
+                         "accept_fit": self.accept, "reject_fit": self.refit,
+                         "repeat_block": self.repeat_block}
+        self._hints = {"session": self.session_hint, "block": self.block_hint,
+                       "break": self.break_hint, "fit": self.fit_hint}
         with gui.add_folder("Results"):
             self.results_md = gui.add_markdown("The session's results appear here when it ends.")
             self.dl_report = gui.add_button("Download the report (HTML, zip)")
@@ -102,6 +120,7 @@ class OperatorPanel:
         self.skip.on_click(lambda _e: c.post(SkipBreak()))
         self.accept.on_click(lambda _e: c.post(AcceptFit(accepted=True)))
         self.refit.on_click(lambda _e: c.post(AcceptFit(accepted=False)))
+        self.repeat_block.on_click(lambda _e: c.post(RepeatIndividualBlock()))
         self.dl_db.on_click(lambda _e: self._download_db())
         self.dl_export.on_click(lambda _e: self._download_export())
         self.dl_report.on_click(lambda _e: self._download_report())
@@ -131,7 +150,11 @@ class OperatorPanel:
     def _on_resume(self, _e) -> None:
         choice = self.resume_choice.value
         if choice.startswith("session "):
+            self._resume_hint = ""
             self.c.post(Resume(session_id=int(choice.split()[1])))
+        else:  # never a silent no-op
+            self._resume_hint = "Choose a session under **Interrupted** first."
+            self.session_hint.content = self._resume_hint
 
     def _download_db(self) -> None:
         """A consistent copy of the whole database (SQLite backup API)."""
@@ -189,14 +212,25 @@ class OperatorPanel:
         if text != self._shown_status:
             self._shown_status = text
             self.status.content = text
-        msg = view.message
-        if self.message.content != (f"**Note:** {msg}" if msg else ""):
-            self.message.content = f"**Note:** {msg}" if msg else ""
+        step = view.note_step if view.note_step in self._hints else ""
+        top = f"**Note:** {view.message}" if view.message and not step else ""
+        if self.message.content != top:
+            self.message.content = top
         failing = storage_failing(view)
         if self.retry_storage.visible != failing:
             self.retry_storage.visible = failing
-            # Continue would only be refused while trials cannot be stored
-            self.unpause.disabled = failing
+        actions = console_actions(view)
+        for name, state in actions.items():
+            button = self._buttons[name]
+            if button.disabled != (not state.enabled):
+                button.disabled = not state.enabled
+        for folder, hint in self._hints.items():
+            text = hint_markdown(actions, folder, view.message if step == folder else "")
+            if folder == "session" and self._resume_hint and not text:
+                text = self._resume_hint
+            if hint.content != text:
+                hint.content = text
+        self._show_code(view)
         options = ["(none)"] + [f"session {r.session_id} ({r.code}, {r.protocol})"
                                 for r in view.interrupted]
         if tuple(self.resume_choice.options) != tuple(options):
@@ -206,20 +240,164 @@ class OperatorPanel:
                 for r in view.interrupted) or "No interrupted sessions."
         self._show_results(view.session)
         fit = view.session.fit if view.session is not None else None
-        fit_key = None if fit is None else fit.fit_id
+        progress = view.session.fit_progress if view.session is not None else None
+        fit_key = (None if fit is None else (fit.fit_id, fit.accepted), progress)
         if fit_key != self._fit_shown:
+            image_changed = (None if fit is None else fit.fit_id) != (
+                None if not self._fit_shown or self._fit_shown[0] is None
+                else self._fit_shown[0][0])
             self._fit_shown = fit_key
+            self.fit_md.content = fit_status_markdown(fit, progress)
+            if not image_changed:
+                return
             if self.fit_img is not None:
                 self.fit_img.remove()
                 self.fit_img = None
-            if fit is None:
-                self.fit_md.content = "No fit yet (it follows the individual block)."
-            else:
-                self.fit_md.content = fit_markdown(fit)
+            if fit is not None:
                 # the figure comes as RGB pixels (station.analysis.fit_figure): viser
                 # encodes it once, as PNG, for the browser
                 self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
                                                          format="png", order=self.accept.order - 0.5)
+
+    def _show_code(self, view: StationView) -> None:
+        """While a session is open the code field shows its participant (read-only); a
+        fresh pseudonym appears only when a new session can be created."""
+        s = view.session
+        open_session = s is not None and s.status not in ENDED_SESSION_STATUSES
+        if open_session:
+            if self._pseudonym_session != s.id:
+                self._pseudonym_session = s.id
+                self.code.value = s.code
+                self.code.disabled = True
+        elif self._pseudonym_session is not None:
+            self._pseudonym_session = None
+            self.code.value = new_pseudonym()
+            self.code.disabled = False
+
+
+NO_FIT_TEXT = "No fit yet (it follows the individual block)."
+
+
+@dataclass(frozen=True)
+class ActionState:
+    """Whether a console action is valid now; ``reason`` says why not (or what it does)."""
+
+    enabled: bool
+    reason: str = ""
+
+
+#: Which folder each action's reason is shown in, and the button's label there.
+ACTION_FOLDERS = {"create": ("session", "Create session"),
+                  "resume": ("session", "Resume selected session"),
+                  "start_block": ("block", "Start next block"), "pause": ("block", "Pause"),
+                  "unpause": ("block", "Continue"), "abort": ("block", "Abort session"),
+                  "extend_break": ("break", "Extend break"),
+                  "skip_break": ("break", "End break now"),
+                  "accept_fit": ("fit", "Accept fit"), "reject_fit": ("fit", "Reject and refit"),
+                  "repeat_block": ("fit", "Repeat the individual block")}
+
+
+def console_actions(view: StationView) -> dict[str, ActionState]:
+    """Every console action with whether it is valid in ``view`` and, if not, why.
+
+    Pure: the same rules the controller enforces, so a disabled button never hides a step
+    the station would take and an enabled one is never refused for its state."""
+    no = ActionState
+    s = view.session
+    status = None if s is None else s.status
+    ended = s is None or status in ENDED_SESSION_STATUSES
+    failing = storage_failing(view)
+    out: dict[str, ActionState] = {}
+    if ended and not failing:
+        out["create"] = no(True)
+        out["resume"] = no(True) if view.interrupted else no(False, "no interrupted session")
+    else:
+        why = ("finished trials are not stored yet: fix the storage first" if failing else
+               f"session {s.id} is open; finish or abort it first")
+        out["create"] = out["resume"] = no(False, why)
+    none = "no session: create or resume one"
+    if ended:
+        why = none if s is None else f"session {s.id} has ended ({status})"
+        for name in ("start_block", "pause", "unpause", "abort", "extend_break", "skip_break",
+                     "accept_fit", "reject_fit", "repeat_block"):
+            out[name] = no(False, why)
+        return out
+    out["abort"] = no(True)
+    fit, progress = s.fit, s.fit_progress
+    # start
+    if status == SessionStatus.REGISTERED:
+        out["start_block"] = no(False, "waiting for the participant's consent")
+    elif status == SessionStatus.RUNNING:
+        out["start_block"] = no(False, "a block is running")
+    elif status == SessionStatus.PAUSED:
+        out["start_block"] = no(False, "the block is paused: press Continue")
+    elif status == SessionStatus.INTERRUPTED:
+        out["start_block"] = no(False, "the session is interrupted: resume it")
+    elif s.tlx_due:
+        out["start_block"] = no(False, "waiting for the participant's NASA-TLX")
+    elif progress is not None and progress.short:
+        out["start_block"] = no(False, f"the fit needs {progress.need} successful trials and "
+                                       f"has {progress.have}: repeat the individual block")
+    elif fit is not None and fit.accepted is None:
+        out["start_block"] = no(False, f"decide on fit {fit.fit_id} first")
+    elif status == SessionStatus.FITTING or (s.current_block is not None and progress is not None
+                                            and s.current_block.kind != "individual"):
+        out["start_block"] = no(False, "the robot blocks need an accepted fit")
+    else:
+        out["start_block"] = no(True)
+    out["pause"] = no(True) if status == SessionStatus.RUNNING and not s.paused else \
+        no(False, "no block is running")
+    if status == SessionStatus.PAUSED:
+        out["unpause"] = no(False, "recording is stopped: retry storage first") if failing \
+            else no(True)
+    else:
+        out["unpause"] = no(False, "the block is not paused")
+    breaking = s.break_left_s is not None
+    out["extend_break"] = out["skip_break"] = no(True) if breaking else \
+        no(False, "no break is running")
+    undecided = fit is not None and fit.accepted is None
+    out["accept_fit"] = out["reject_fit"] = no(True) if undecided else no(
+        False, f"fit {fit.fit_id} is accepted" if fit is not None else "no fit to decide on yet")
+    # the individual block is done and the robot blocks wait for a fit (too few successes,
+    # an undecided or a failed fit): the engine's repeat_individual_block accepts this
+    fit_due = progress is not None and s.current_block is not None and \
+        s.current_block.kind != "individual"
+    if status not in (SessionStatus.BREAK, SessionStatus.FITTING) or not fit_due:
+        out["repeat_block"] = no(False, "only after the individual block, before the fit "
+                                        "is accepted")
+    elif s.tlx_due:
+        out["repeat_block"] = no(False, "waiting for the participant's NASA-TLX")
+    else:
+        out["repeat_block"] = no(True)
+    return out
+
+
+def hint_markdown(actions: dict[str, ActionState], folder: str, note: str = "") -> str:
+    """The folder's note (what the last step in it answered) and, for each action of the
+    folder that is not valid now, why."""
+    lines = [f"**Note:** {note}"] if note else []
+    lines += [f"*{label}*: {actions[name].reason}" for name, (where, label) in
+              ACTION_FOLDERS.items() if where == folder and name in actions
+              and not actions[name].enabled and actions[name].reason]
+    return "\n\n".join(lines)
+
+
+def fit_status_markdown(fit, progress) -> str:
+    """The Fit folder's text: what the fit needs and has, the fit and its decision."""
+    lines = []
+    if progress is not None:
+        lines.append(f"The fit needs **{progress.need}** successful trials of the individual "
+                     f"block; it has **{progress.have}**.")
+        if progress.short:
+            lines.append("Too few: **repeat the individual block** (new trials; the first "
+                         "block stays stored and both are fitted) or abort the session.")
+    if fit is None:
+        lines.append(NO_FIT_TEXT if progress is None or not progress.short else "No fit yet.")
+    else:
+        lines.append(fit_markdown(fit))
+        lines.append(f"**Fit {fit.fit_id} accepted**: the robot blocks use it."
+                     if fit.accepted else "Accept it, or reject it to refit.")
+    return "\n\n".join(lines)
 
 
 def fit_markdown(fit) -> str:
@@ -274,6 +452,29 @@ def storage_markdown(view: StationView) -> list[str]:
             "shut the station down: trials still unsaved then are lost."]
 
 
+def status_words(s: SessionView) -> str:
+    """The session's status in words (what is happening and, when stopped, why)."""
+    status = s.status
+    cb = s.current_block
+    block = "" if cb is None else f" {cb.ordinal + 1} ({cb.kind.replace('_', ' ')})"
+    if status == SessionStatus.PAUSED:
+        reason = s.pause_reason
+        text = PauseReason(reason).description if reason in PauseReason._value2member_map_ \
+            else "paused"
+        return f"paused: {text}"
+    return {
+        SessionStatus.REGISTERED: "waiting for the participant's consent",
+        SessionStatus.CONSENTED: "consent given; ready for the first block",
+        SessionStatus.RUNNING: f"running block{block}",
+        SessionStatus.BREAK: "break" + (f"; next: block{block}" if cb is not None else ""),
+        SessionStatus.FITTING: "fitting the robot partner",
+        SessionStatus.COMPLETED: "completed",
+        SessionStatus.DECLINED: "ended: the participant declined consent",
+        SessionStatus.ABORTED: "ended: aborted",
+        SessionStatus.INTERRUPTED: "interrupted: resume it to continue",
+    }.get(status, status)
+
+
 def status_markdown(view: StationView, loop_stats: dict | None,
                     robot_saturated: bool = False) -> str:
     """The live status panel as Markdown."""
@@ -283,8 +484,7 @@ def status_markdown(view: StationView, loop_stats: dict | None,
         lines.append("No session. Create one in **Session** (or resume an interrupted one).")
     else:
         lines.append(f"Session **{s.id}**, participant **{s.code}**, protocol "
-                     f"`{s.protocol}`, status **{s.status}**"
-                     + (" (paused)" if s.paused else ""))
+                     f"`{s.protocol}`: **{status_words(s)}**")
         lines.append("Block order: " + " → ".join(
             f"{'**' if b.status == BlockStatus.RUNNING else ''}{b.kind}"
             f"{'**' if b.status == BlockStatus.RUNNING else ''} ({b.status})" for b in s.blocks))

@@ -48,7 +48,7 @@ return_timeout_s = 0.3
 duration_s = 1.0
 
 [fit]
-min_successful_trials = 1
+min_successful_trials = 3
 
 [[blocks]]
 kind = "individual"

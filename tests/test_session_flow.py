@@ -1,0 +1,204 @@
+"""No dead ends: every state of a session has a console action that leads on.
+
+The engine and the controller's handlers run for real on a real database (the trials come
+from the simulated participant through the loop core, as in ``station simulate``); the
+controller is not started and has no loop process, so arming a trial is refused after the
+state change the test checks. :func:`station.ui.console.console_actions` is the console's
+rule for which buttons are enabled.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from station.errors import SessionError, StationError
+from station.loop.core import StationCore
+from station.model.participant import SimulatedParticipant, draw_population
+from station.model.plant import PointMass
+from station.protocol.load import load_protocol
+from station.session.commands import (
+    Abort, AcceptFit, Pause, RepeatIndividualBlock, SkipBreak, StartBlock, TlxPairs,
+    TlxRatings, Unpause)
+from station.session.controller import StationController
+from station.session.engine import SessionEngine
+from station.session.view import Screen
+from station.store.db import Store
+from station.tlx import SCALES
+from station.ui.console import console_actions, hint_markdown, status_words
+from station.vocabulary import SessionStatus, TrialOutcome
+
+
+@pytest.fixture
+def store(tmp_path):
+    s = Store.open(tmp_path / "flow.db")
+    yield s
+    s.close()
+
+
+def _run(c: StationController, command) -> None:
+    """Run ``command`` as the worker does; the missing loop may refuse only the arming."""
+    try:
+        c._handlers[type(command)](command)
+    except StationError as err:
+        if "control loop is not running" not in str(err):
+            raise
+    c._publish()
+
+
+def _refused(c: StationController, command) -> str:
+    """Run ``command``, which the station must refuse; return the refusal."""
+    with pytest.raises(StationError) as err:
+        c._handlers[type(command)](command)
+    c._publish()
+    return str(err.value)
+
+
+def _enabled(c: StationController) -> set[str]:
+    return {name for name, state in console_actions(c.view).items() if state.enabled}
+
+
+def _play_block(c: StationController, *, fail_first: bool) -> None:
+    """The current block's pending trials by a simulated participant, stored; with
+    ``fail_first`` the first one is stored as a timeout (what a slow participant gives)."""
+    e = c.engine
+    p = e.protocol
+    traits = draw_population(1, 3)[0]
+    block = e.current_block()
+    for k, planned in enumerate(e.pending_trials(block)):
+        setup = e.trial_setup(planned)
+        plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
+        plant.place(setup.geom.start_x, setup.geom.start_y)
+        person = SimulatedParticipant(traits, seed=1000 * block["ordinal"] + planned.ordinal,
+                                      mass_kg=p.plant.mass_kg,
+                                      damping_n_s_per_m=p.plant.damping_n_s_per_m)
+        core = StationCore(plant, 1.0 / p.loop.rate_hz, [person],
+                           record_every=p.loop.rate_hz // p.loop.recording_rate_hz)
+        core.arm(setup)
+        while (done := core.step()) is None:
+            pass
+        if fail_first and k == 0:
+            done.outcome = TrialOutcome.TIMEOUT
+        e.record_trial(planned, done, e.store.now())
+    c.paused = False
+    c._continue_block()  # no trial left: the block ends, the break starts
+    c._publish()
+
+
+def _rate(c: StationController) -> None:
+    """The participant's NASA-TLX (and, once, the 15 pairs), as the browser posts them."""
+    assert c.view.screen is Screen.TLX
+    _run(c, TlxRatings(ratings={s: 50 for s in SCALES}))
+    if c.view.screen is Screen.PAIRS:
+        _run(c, TlxPairs(choices=[(a, b, a) for a, b in c.view.session.pairs]))
+
+
+@pytest.mark.slow
+def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store):
+    demo = load_protocol("demo")
+    c = StationController(store, demo, protocols={"demo": demo})
+    c._publish()
+    assert _enabled(c) == {"create"}  # no session: create one (resume: none interrupted)
+
+    c.engine = SessionEngine.create(store, demo, "P-FLOW", 11)
+    c._publish()
+    assert c.view.session.status == SessionStatus.REGISTERED
+    assert c.view.screen is Screen.CONSENT and "abort" in _enabled(c)  # the participant answers
+    c.engine.consent(True)
+    c._publish()
+
+    assert "start_block" in _enabled(c)  # consented
+    _run(c, StartBlock())
+    assert c.engine.status == SessionStatus.RUNNING
+    assert _enabled(c) == {"pause", "abort"}
+
+    _run(c, Pause())
+    assert c.engine.status == SessionStatus.PAUSED
+    assert status_words(c.view.session) == "paused: the operator paused the block"
+    actions = console_actions(c.view)
+    assert actions["unpause"].enabled and not actions["start_block"].enabled
+    assert "Continue" in hint_markdown(actions, "block")  # why Start is off, beside it
+    assert "Continue" in _refused(c, StartBlock())  # Start is no hidden Continue
+    assert c.engine.status == SessionStatus.PAUSED
+    _run(c, Unpause())
+    assert c.engine.status == SessionStatus.RUNNING
+
+    _play_block(c, fail_first=True)  # 8 of the 9 successes the fit needs
+    assert c.engine.status == SessionStatus.BREAK
+    assert {"extend_break", "skip_break"} <= _enabled(c)
+    assert not console_actions(c.view)["start_block"].enabled  # the TLX comes first
+    _run(c, SkipBreak())
+    _rate(c)
+
+    # the old dead end: no fit possible; the way on is to repeat the individual block
+    s = c.view.session
+    assert s.status == SessionStatus.BREAK and s.fit is None
+    assert (s.fit_progress.have, s.fit_progress.need, s.fit_progress.short) == (8, 9, True)
+    actions = console_actions(c.view)
+    assert actions["repeat_block"].enabled and not actions["accept_fit"].enabled
+    assert "needs 9" in actions["start_block"].reason and "has 8" in actions["start_block"].reason
+    with pytest.raises(SessionError, match="needs 9 .* has 8"):
+        c.engine.fit()
+    assert c.engine.status == SessionStatus.BREAK  # a refused fit changes nothing
+    assert "accepted fit" in _refused(c, StartBlock())
+    assert c.engine.status == SessionStatus.BREAK
+
+    _run(c, RepeatIndividualBlock())
+    blocks = c.engine.blocks()
+    assert [b["kind"] for b in blocks[:2]] == ["individual", "individual"]
+    assert [b["ordinal"] for b in blocks] == list(range(len(demo.protocol.blocks) + 1))
+    assert blocks[0]["status"] == "completed" and blocks[1]["status"] == "pending"
+    assert "start_block" in _enabled(c)
+    # resume-safe: a rebuilt engine plans the same new trials and maps every row
+    again = SessionEngine.load(store, c.engine.session_id)
+    assert again.trial_queue(blocks[1]) == c.engine.trial_queue(blocks[1])
+    first = [p.condition.index for p in c.engine.trial_queue(blocks[0])]
+    assert [p.condition.index for p in c.engine.trial_queue(blocks[1])] != first  # new shuffle
+    assert [again.scheduled(b).block.kind for b in blocks] == [b["kind"] for b in blocks]
+
+    _run(c, StartBlock())
+    _play_block(c, fail_first=False)
+    _rate(c)  # the fit follows the TLX: over both individual blocks
+    s = c.view.session
+    assert s.status == SessionStatus.FITTING and s.fit is not None and s.fit.accepted is None
+    assert s.fit.n_trials >= 9
+    assert {"accept_fit", "reject_fit", "repeat_block", "abort"} <= _enabled(c)
+    _run(c, AcceptFit(accepted=True))
+    assert c.view.session.fit.accepted and "accepted" in c.message
+    assert "start_block" in _enabled(c) and not console_actions(c.view)["accept_fit"].enabled
+
+    _run(c, StartBlock())
+    assert c.engine.current_block()["kind"] in ("robot_follower", "robot_equal", "robot_leader")
+    assert c.engine.status == SessionStatus.RUNNING
+    _run(c, Abort())
+    assert c.engine.status == SessionStatus.ABORTED and _enabled(c) == {"create"}
+
+    # interrupted (and any ended session): resume or create
+    other = SessionEngine.create(store, demo, "P-INT", 12)
+    other.consent(True)
+    other.mark_interrupted("test")
+    c._refresh_interrupted()
+    c._publish()
+    assert _enabled(c) == {"create", "resume"}
+    pauses = [e["detail"]["reason"] for e in store.events_of(c.engine.session_id)
+              if e["kind"] == "session_paused"]
+    assert pauses == ["operator"]
+
+
+def test_a_declined_session_leaves_create(store):
+    demo = load_protocol("demo")
+    c = StationController(store, demo, protocols={"demo": demo})
+    c.engine = SessionEngine.create(store, demo, "P-NO", 3)
+    c.engine.consent(False)
+    c._publish()
+    assert c.view.session.status == SessionStatus.DECLINED and _enabled(c) == {"create"}
+
+
+def test_the_fit_needs_three_trials_named_by_key(tmp_path):
+    from conftest import protocol_file
+
+    from station.cli import main
+
+    text = (load_protocol("demo").text
+            + "\n[fit]\nmin_successful_trials = 2\n")
+    path = protocol_file(tmp_path, text, "few.toml")
+    assert main(["protocol", "check", str(path)]) != 0
