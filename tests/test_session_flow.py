@@ -202,3 +202,72 @@ def test_the_fit_needs_three_trials_named_by_key(tmp_path):
             + "\n[fit]\nmin_successful_trials = 2\n")
     path = protocol_file(tmp_path, text, "few.toml")
     assert main(["protocol", "check", str(path)]) != 0
+
+
+SHORT = """
+name = "short"
+title = "Short trials"
+description = "Without a drag every trial times out fast."
+participants_per_session = 1
+
+[consent]
+version = "s-1"
+text = "Synthetic consent."
+
+[task]
+distances_m = [0.1]
+widths_m = [0.02, 0.03]
+
+[timing]
+hold_at_start_s = 0.1
+dwell_s = 0.05
+reach_timeout_s = 0.3
+return_timeout_s = 0.1
+get_ready_s = 1.5
+
+[break]
+duration_s = 3.0
+tlx = false
+
+[tlx]
+enabled = false
+
+[[blocks]]
+kind = "individual"
+repeats = 1
+
+[[blocks]]
+kind = "individual"
+repeats = 1
+"""
+
+
+@pytest.mark.slow
+def test_get_ready_waits_for_the_page_and_the_break_counts_down_on_its_own(live_station):
+    from conftest import wait_until
+
+    from station.session.commands import Consent, Create, TaskShown
+
+    st = live_station("short.toml", protocol_text=SHORT, port=None)
+    c = st.controller
+    c.post(Create(code="P-READY"))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    c.wait_idle()
+    gr = c.view.session.get_ready
+    assert gr is not None and gr.seconds == 1.5 and gr.left_s is None  # no page drew it yet
+    assert c.view.screen is Screen.TASK and c.view.session.setup is not None
+    assert st.store.count("trials") == 0
+    c.post(TaskShown(client_id=7, rendered=True))
+    c.wait_idle()
+    assert 0 < c.view.session.get_ready.left_s <= 1.5
+    started = [e for e in st.store.events_of(c.engine.session_id)
+               if e["kind"] == "get_ready_started"]
+    assert started[0]["detail"] == {"seconds": 1.5, "client_id": 7, "page_rendered": True}
+    # the first trial arms only when the get-ready is over
+    wait_until(lambda: c.view.session.get_ready is None, 10, "the end of the get-ready")
+    wait_until(lambda: c.view.session.status == SessionStatus.BREAK, 30, "the break")
+    # nothing is posted now: the view still counts the break down, once a second or more
+    seen = set()
+    wait_until(lambda: seen.add(round(c.view.session.break_left_s or 0)) or len(seen) >= 3,
+               6, "three different seconds of the break on the view")

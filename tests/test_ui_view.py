@@ -31,8 +31,8 @@ from station.vocabulary import SessionStatus
     (SessionStatus.FITTING, False, False, True, Screen.BREAK),
     (SessionStatus.BREAK, False, False, False, Screen.WAITING),
     (SessionStatus.COMPLETED, False, False, False, Screen.THANKS),
-    (SessionStatus.DECLINED, False, False, False, Screen.THANKS),
-    (SessionStatus.ABORTED, False, False, False, Screen.THANKS),
+    (SessionStatus.DECLINED, False, False, False, Screen.ENDED),
+    (SessionStatus.ABORTED, False, False, False, Screen.ENDED),
     (SessionStatus.INTERRUPTED, False, False, False, Screen.WAITING),
 ])
 def test_participant_screen(status, tlx_due, ratings_given, break_running, screen):

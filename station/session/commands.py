@@ -127,6 +127,16 @@ class TrialDone:
 
 
 @dataclass(frozen=True)
+class TaskShown:
+    """A participant page has drawn the task of a block's get-ready (``rendered``: the
+    page answered a render request after the task; False: it was only sent)."""
+
+    name: ClassVar[str] = "task_shown"
+    client_id: int
+    rendered: bool = True
+
+
+@dataclass(frozen=True)
 class ClientDisconnected:
     name: ClassVar[str] = "client_disconnected"
     client_id: int
@@ -159,6 +169,6 @@ class Shutdown:
 
 Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
            | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RepeatIndividualBlock
-           | RetryStorage | TrialDone
+           | RetryStorage | TrialDone | TaskShown
            | ClientDisconnected | Log | Mark | Shutdown)
 """Any command :meth:`~station.session.controller.StationController.post` accepts."""

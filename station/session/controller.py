@@ -45,7 +45,7 @@ from station.model.participant import draw_population
 from station.session.commands import (
     Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
-    TlxPairs, TlxRatings, TrialDone, Unpause)
+    TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
 from station.session.engine import SessionEngine, fit_usable, observed_trials
 from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.view import (
@@ -62,7 +62,7 @@ PLAN_PATH_ROLLOUT_S = 2.5
 PLAN_PATH_EVERY = 20
 """Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
-_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark)
+_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown)
 #: Which console step a command belongs to (the note goes next to it).
 NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", StartBlock: "block",
              Pause: "block", Unpause: "block", Abort: "block", ExtendBreak: "break",
@@ -112,6 +112,11 @@ class StationController:
         self.message = ""
         self.note_step = ""  # the console step the message concerns (NOTE_STEP)
         self.pause_reason: PauseReason | None = None
+        # the get-ready before a block's first trial: due (ends_at None: waiting for the
+        # participant's page to draw the task), counting, or None
+        self.get_ready_due = False
+        self.get_ready_ends_at: float | None = None
+        self._shown_second: int | None = None  # the countdown second last published
         self.last_trial: LastTrialView | None = None
         self.current_setup = None
         self.interrupted: tuple[InterruptedSessionView, ...] = ()
@@ -129,6 +134,7 @@ class StationController:
             AcceptFit: self._accept_fit, RepeatIndividualBlock: self._repeat_individual_block,
             RetryStorage: self._retry_storage,
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
+            TaskShown: self._task_shown,
             Log: self._log, Mark: self._mark,
         }
         """The one dispatch table: command type -> the method the worker runs for it."""
@@ -226,8 +232,18 @@ class StationController:
                 self.break_ends_at = None
                 self._event("break_ended", {})
                 self._publish()
+            if self.get_ready_ends_at is not None and self.clock() >= self.get_ready_ends_at:
+                self._end_get_ready()
+                self._publish()
             if self.unsaved.retry_due():
                 self._store_unsaved()
+                self._publish()
+            # the countdowns on both screens change at least once a second
+            left = self.get_ready_ends_at if self.get_ready_ends_at is not None \
+                else self.break_ends_at
+            second = None if left is None else int(left - self.clock())
+            if second != self._shown_second:
+                self._shown_second = second
                 self._publish()
         except Exception as err:  # noqa: BLE001 - the worker must survive
             self._internal_error("timer", err)
@@ -327,6 +343,7 @@ class StationController:
         if self.device is not None:
             self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
         self.pending, self.paused, self.break_ends_at = [], False, None
+        self._cancel_get_ready()
         self.ratings = self.pair_order = self.fit_view = None
         self.last_trial, self.pause_reason = None, None
         self.fit_view = self._stored_fit_view()
@@ -355,7 +372,38 @@ class StationController:
         e.start_block()
         self.break_ends_at = None
         self.paused = False
-        self._continue_block()
+        block = e.current_block()
+        self.pending = e.pending_trials(block)
+        if not self.pending or e.protocol.timing.get_ready_s <= 0:
+            self._continue_block()
+            return
+        # get ready: the participant's page shows the first trial's task, no target; the
+        # count starts once the page has drawn it (or now, without a browser to wait for)
+        self.current_setup = e.trial_setup(self.pending[0])
+        self.get_ready_due, self.get_ready_ends_at = True, None
+        if self.input_source != InputSource.BROWSER:
+            self._start_get_ready(rendered=False, client_id=None)
+
+    def _task_shown(self, command: TaskShown) -> None:
+        """A participant page drew the task: the get-ready's count starts (once)."""
+        if self.get_ready_due and self.get_ready_ends_at is None:
+            self._start_get_ready(rendered=command.rendered, client_id=command.client_id)
+
+    def _start_get_ready(self, *, rendered: bool, client_id: int | None) -> None:
+        seconds = self.engine.protocol.timing.get_ready_s
+        self.get_ready_ends_at = self.clock() + seconds
+        self._event("get_ready_started", {"seconds": seconds, "client_id": client_id,
+                                          "page_rendered": rendered})
+
+    def _end_get_ready(self) -> None:
+        """The get-ready is over: arm the block's first trial."""
+        self.get_ready_due, self.get_ready_ends_at = False, None
+        e = self.engine
+        if e is not None and e.status == SessionStatus.RUNNING and not self.paused:
+            self._continue_block()
+
+    def _cancel_get_ready(self) -> None:
+        self.get_ready_due, self.get_ready_ends_at = False, None
 
     def _continue_block(self) -> None:
         """Arm the next pending trial of the current block, or end the block when it has
@@ -465,6 +513,7 @@ class StationController:
     def _pause_block(self, reason: PauseReason) -> None:
         """Pause the running block for ``reason`` (stored in the session_paused event)."""
         self.engine.pause(reason)
+        self._cancel_get_ready()  # Continue arms the next trial at once
         self.paused = True
         self.pause_reason = reason
         if self.loop is not None:
@@ -488,6 +537,7 @@ class StationController:
             self.loop.post(LoopCommand.ABORT)
         e.abort(command.reason)
         self.break_ends_at = None
+        self._cancel_get_ready()
 
     def _extend_break(self, command: ExtendBreak) -> None:
         if self.break_ends_at is None:
@@ -664,7 +714,9 @@ class StationController:
             tlx_due=e.tlx_missing() is not None, pair_order=self.pair_order,
             ratings_given=self.ratings is not None, break_ends_at=self.break_ends_at,
             fit=self.fit_view, last_trial=self.last_trial, paused=self.paused,
-            pause_reason=self.pause_reason, fit_progress=self._fit_progress())
+            pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
+            get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
+            get_ready_ends_at=self.get_ready_ends_at)
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

@@ -29,6 +29,8 @@ class Screen(StrEnum):
     TLX = "tlx"
     PAIRS = "pairs"
     THANKS = "thanks"
+    ENDED = "ended"
+    """A session that ended early (declined, aborted): no "the session is complete"."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,17 @@ class FitProgress:
 
 
 @dataclass(frozen=True)
+class GetReadyView:
+    """The get-ready before a block's first trial: the task is shown, no target yet."""
+
+    seconds: float
+    """The protocol's ``timing.get_ready_s``."""
+    left_s: float | None
+    """Seconds until the first trial arms; None while the participant's page has not
+    drawn the task yet (the count starts then)."""
+
+
+@dataclass(frozen=True)
 class SessionView:
     id: int
     code: str
@@ -156,6 +169,7 @@ class SessionView:
     paused: bool
     pause_reason: str | None = None
     fit_progress: FitProgress | None = None
+    get_ready: GetReadyView | None = None
 
 
 @dataclass(frozen=True)
@@ -200,6 +214,8 @@ class SessionFacts:
     paused: bool
     pause_reason: str | None = None
     fit_progress: FitProgress | None = None
+    get_ready_s: float | None = None  # the get-ready's length while one is due
+    get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -209,8 +225,10 @@ def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool
         return Screen.WAITING
     if status == SessionStatus.REGISTERED:
         return Screen.CONSENT
-    if status in ENDED_SESSION_STATUSES:
+    if status == SessionStatus.COMPLETED:
         return Screen.THANKS
+    if status in ENDED_SESSION_STATUSES:
+        return Screen.ENDED
     if status == SessionStatus.RUNNING:
         return Screen.TASK
     if status in (SessionStatus.BREAK, SessionStatus.FITTING):
@@ -261,7 +279,10 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         ratings_given=s.ratings_given,
         break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
         fit=s.fit, last_trial=s.last_trial, paused=s.paused, pause_reason=s.pause_reason,
-        fit_progress=s.fit_progress)
+        fit_progress=s.fit_progress,
+        get_ready=None if s.get_ready_s is None else GetReadyView(
+            seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
+            else max(0.0, s.get_ready_ends_at - now)))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

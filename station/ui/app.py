@@ -10,6 +10,7 @@ thread.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -18,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from station.session.commands import ClientDisconnected, Consent, Log, TlxPairs, TlxRatings
+from station.session.commands import (
+    ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, StationView
 from station.ui.auth import LoginThrottle, load_or_create_token
 from station.ui.console import OperatorPanel
@@ -28,6 +30,8 @@ from station.ui.participant import ParticipantScreen
 from station.ui.robot_view import RobotView
 from station.vocabulary import Phase
 
+GET_READY_RENDER_TIMEOUT_S = 10.0
+"""How long a participant page may take to answer that it drew the task [s]."""
 UI_RATE_HZ = 64.0  # a little above 60 Hz, so that jitter still leaves >= 60 updates/s
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
 
@@ -45,6 +49,15 @@ class _Client:
     last_handle_t: float = 0.0
     extra: dict = field(default_factory=dict)
     gone: bool = False  # disconnected: the UI loop stops updating it
+
+
+def get_ready_markdown(get_ready) -> str | None:
+    """The participant's get-ready line (a :class:`~station.session.view.GetReadyView`)."""
+    if get_ready is None:
+        return None
+    if get_ready.left_s is None:
+        return "## Get ready"
+    return f"## Get ready\nThe first target appears in **{max(1, math.ceil(get_ready.left_s))} s**."
 
 
 def viewport_for(protocol) -> TaskViewport:
@@ -95,6 +108,24 @@ class StationApp:
         self._stop.set()
         self._thread.join(5)
         self.server.stop()
+
+    def show_stopped(self) -> None:
+        """Tell every page the station has stopped (before the server goes away), so no
+        page waits for a station that will not come back."""
+        self._stop.set()
+        self._thread.join(5)  # the UI loop would draw over it
+        with self._lock:
+            clients = list(self.clients.values())
+        for st in clients:
+            try:
+                if st.panel is not None:
+                    st.panel.show_stopped()
+                else:
+                    st.screen.show_stopped()
+                st.handle.flush()
+            except Exception:  # noqa: BLE001 - a page that went away needs no word
+                continue
+        self.server.flush()
 
     # -- clients ----------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -204,6 +235,9 @@ class StationApp:
         elif screen is Screen.THANKS and st.shown[:1] != (Screen.THANKS,):
             st.shown = (Screen.THANKS,)
             st.screen.show_thanks()
+        elif screen is Screen.ENDED and st.shown[:1] != (Screen.ENDED,):
+            st.shown = (Screen.ENDED,)
+            st.screen.show_ended()
         elif screen is Screen.WAITING and st.shown[:1] != (Screen.WAITING,):
             st.shown = (Screen.WAITING,)
             st.screen.show_waiting(WAITING_TEXT)
@@ -228,6 +262,9 @@ class StationApp:
             first = st.screen.screen != Screen.TASK  # a new block: the handle starts on the start dot
             st.screen.show_task(geometry, reset_handle=first)
             self._draw_plan_path(st, s.plan_path)
+            if s.get_ready is not None:
+                self._confirm_drawn(st)
+        st.screen.set_get_ready(get_ready_markdown(s.get_ready))
         live = snap.tag is setup.tag and snap.phase in (Phase.REACH, Phase.DWELL)
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
                                               s.plan_path is not None) else None
@@ -235,6 +272,23 @@ class StationApp:
         if st.plan_node is not None:
             st.plan_node.visible = live
         return st.screen.handle_position()
+
+    def _confirm_drawn(self, st: _Client) -> None:
+        """Tell the controller once the page has drawn the task (the get-ready counts from
+        then): a render request queued after the task's messages is answered only after the
+        page has applied and rendered them. Off the UI thread: it takes a round trip."""
+        client_id, handle, c = st.handle.client_id, st.handle, self.c
+
+        def confirm() -> None:
+            try:
+                handle.flush()
+                handle.get_render(height=32, width=32, timeout=GET_READY_RENDER_TIMEOUT_S)
+                rendered = True
+            except Exception:  # noqa: BLE001 - no answer: count from the sending instead
+                rendered = False
+            c.post(TaskShown(client_id=client_id, rendered=rendered))
+
+        threading.Thread(target=confirm, name="station-task-shown", daemon=True).start()
 
     def _draw_plan_path(self, st: _Client, path) -> None:
         if st.plan_node is not None:
@@ -311,6 +365,10 @@ def serve_command(args) -> int:
         raise StationError(f"operator token: {err}") from None
     controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port)
     controller.start()
+    for r in controller.interrupted:
+        print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
+              f"{r.started_at or 'never'}): finished trials per block "
+              f"{list(r.finished_trials)}; resume it in the console (Session)")
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
     app.start()
     if args.host not in ("127.0.0.1", "localhost", "::1"):
@@ -328,7 +386,9 @@ def serve_command(args) -> int:
             pass
     except KeyboardInterrupt:
         print("station: interrupted, shutting down", file=sys.stderr)
+    app.show_stopped()
     controller.stop()
+    time.sleep(0.5)  # let the pages receive the last words before the server closes
     app.stop()
     store.close()
     return 0

@@ -259,6 +259,15 @@ class OperatorPanel:
                 self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
                                                          format="png", order=self.accept.order - 0.5)
 
+    def show_stopped(self) -> None:
+        """The station was shut down: the console says so and offers nothing more."""
+        self.status.content = ("### Station stopped\n\nThe station was shut down; start "
+                               "`station serve` again to go on (an open session is marked "
+                               "interrupted and can be resumed).")
+        self.message.content = ""
+        for button in self._buttons.values():
+            button.disabled = True
+
     def _show_code(self, view: StationView) -> None:
         """While a session is open the code field shows its participant (read-only); a
         fresh pseudonym appears only when a new session can be created."""
@@ -504,6 +513,12 @@ def status_markdown(view: StationView, loop_stats: dict | None,
             mt = "–" if lt.movement_time_s is None else f"{lt.movement_time_s:.3f} s"
             lines.append(f"Last trial {lt.ordinal + 1}: {lt.outcome}, MT {mt}, "
                          f"missed deadlines {lt.missed_deadlines}")
+        gr = s.get_ready
+        if gr is not None:
+            lines.append("Get ready: **waiting for the participant's page to draw the task**"
+                         if gr.left_s is None else
+                         f"Get ready: **{max(1, int(-(-gr.left_s // 1)))} s** until the first "
+                         "trial")
         if s.break_left_s is not None:
             left = int(round(s.break_left_s))
             lines.append(f"Break: **{left // 60}:{left % 60:02d}** left")

@@ -57,6 +57,7 @@ class ParticipantScreen:
         self._generation = 0
         self._break_text: viser.GuiMarkdownHandle | None = None
         self._instructions = ""
+        self._get_ready: viser.GuiMarkdownHandle | None = None
         gui = client.gui
         gui.configure_theme(
             dark_mode=True, show_logo=False, show_share_button=False, control_width="large"
@@ -80,6 +81,7 @@ class ParticipantScreen:
             self._form.remove()
             self._form = None
         self._break_text = None
+        self._get_ready = None
         self._screen = name
         self._generation += 1
         self.task.set_visible(name == "task")
@@ -149,6 +151,24 @@ class ParticipantScreen:
                 self._instructions = instructions
             self.task.show(geometry, reset_handle=reset_handle)
 
+    def set_get_ready(self, text: str | None) -> None:
+        """The get-ready line above the task's instructions (None: none)."""
+        with self._lock:
+            if self._screen != "task":
+                return
+            if text is None:
+                if self._get_ready is not None:
+                    self._get_ready.remove()
+                    self._handles.remove(self._get_ready)
+                    self._get_ready = None
+                return
+            if self._get_ready is None:
+                # order -1: above the instructions (viser orders by creation otherwise)
+                self._get_ready = self.client.gui.add_markdown(text, order=-1.0)
+                self._handles.append(self._get_ready)
+            elif self._get_ready.content != text:
+                self._get_ready.content = text
+
     def update_task(
         self,
         point_xy: XY,
@@ -194,10 +214,24 @@ class ParticipantScreen:
             )
 
     def show_thanks(self) -> None:
-        """Closing screen."""
+        """Closing screen of a completed session."""
         with self._lock, self.client.atomic():
             self._replace("thanks")
             self._markdown("## Thank you!\nThe session is complete. Please tell the experimenter.")
+
+    def show_ended(self) -> None:
+        """Closing screen of a session that ended early (declined or aborted)."""
+        with self._lock, self.client.atomic():
+            self._replace("ended")
+            self._markdown("## The session has ended\nThank you for your time. Please tell "
+                           "the experimenter.")
+
+    def show_stopped(self) -> None:
+        """The station was shut down: nothing more will appear on this page."""
+        with self._lock, self.client.atomic():
+            self._replace("stopped")
+            self._markdown("## The station has stopped\nThe operator shut the station down. "
+                           "You can close this page.")
 
     def show_waiting(self, message: str) -> None:
         """A neutral screen with ``message`` (markdown), e.g. while the operator prepares."""
