@@ -716,7 +716,7 @@ class StationController:
             fit=self.fit_view, last_trial=self.last_trial, paused=self.paused,
             pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
-            get_ready_ends_at=self.get_ready_ends_at)
+            get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled)
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

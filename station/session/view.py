@@ -170,6 +170,7 @@ class SessionView:
     pause_reason: str | None = None
     fit_progress: FitProgress | None = None
     get_ready: GetReadyView | None = None
+    tlx_enabled: bool = True
 
 
 @dataclass(frozen=True)
@@ -216,6 +217,7 @@ class SessionFacts:
     fit_progress: FitProgress | None = None
     get_ready_s: float | None = None  # the get-ready's length while one is due
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
+    tlx_enabled: bool = True
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -279,7 +281,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         ratings_given=s.ratings_given,
         break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
         fit=s.fit, last_trial=s.last_trial, paused=s.paused, pause_reason=s.pause_reason,
-        fit_progress=s.fit_progress,
+        fit_progress=s.fit_progress, tlx_enabled=s.tlx_enabled,
         get_ready=None if s.get_ready_s is None else GetReadyView(
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
             else max(0.0, s.get_ready_ends_at - now)))

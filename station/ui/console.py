@@ -265,6 +265,8 @@ class OperatorPanel:
                                "`station serve` again to go on (an open session is marked "
                                "interrupted and can be resumed).")
         self.message.content = ""
+        for hint in self._hints.values():
+            hint.content = ""
         for button in self._buttons.values():
             button.disabled = True
 
@@ -522,7 +524,7 @@ def status_markdown(view: StationView, loop_stats: dict | None,
         if s.break_left_s is not None:
             left = int(round(s.break_left_s))
             lines.append(f"Break: **{left // 60}:{left % 60:02d}** left")
-        if s.status in (SessionStatus.BREAK, SessionStatus.FITTING):
+        if s.status in (SessionStatus.BREAK, SessionStatus.FITTING) and s.tlx_enabled:
             tlx = "waiting for the participant" if s.tlx_due else "submitted"
             lines.append(f"NASA-TLX: **{tlx}**")
     source = view.input_source
