@@ -165,6 +165,11 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
     _run(c, AcceptFit(accepted=True))
     assert c.view.session.fit.accepted and "accepted" in c.message
     assert "start_block" in _enabled(c) and not console_actions(c.view)["accept_fit"].enabled
+    # after a resume (a new station on the same database) the Fit folder shows the fit
+    resumed = StationController(store, demo, protocols={"demo": demo})
+    resumed.engine = SessionEngine.load(store, c.engine.session_id)
+    shown = resumed._stored_fit_view()
+    assert shown is not None and shown.accepted and shown.fit_id == c.view.session.fit.fit_id
 
     _run(c, StartBlock())
     assert c.engine.current_block()["kind"] in ("robot_follower", "robot_equal", "robot_leader")

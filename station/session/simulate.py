@@ -92,6 +92,14 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             engine.submit_tlx(ratings, pairs)
             continue
         if engine.needs_fit():
+            if engine.fit_shortfall() is not None:
+                # too few successes for the fit: repeat the individual block, as an
+                # operator would (a participant who never succeeds is stopped after 3)
+                if sum(b["kind"] == "individual" for b in engine.blocks()) > 3:
+                    raise SessionError(f"session {engine.session_id}: the individual block "
+                                       "gave the fit too few successful trials 4 times")
+                engine.repeat_individual_block()
+                continue
             fit_id, _ = engine.fit()
             engine.accept_fit(fit_id, True)
             continue
