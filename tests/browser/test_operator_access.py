@@ -56,7 +56,7 @@ def test_wrong_token_refused_and_console_only_on_operator(station_factory) -> No
     participant.page.get_by_role("button", name="I agree", exact=True).click()
     wait_until(lambda: controller.view.session.status == SessionStatus.CONSENTED, 10,
                "the consent")
-    wait_for_text(operator.page, "status consented")
+    wait_for_text(operator.page, "consent given; ready for the first block")
     assert_no_console(participant.page)
 
     # Neither page talked to any host but the station.
