@@ -176,6 +176,14 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
     assert c.engine.status == SessionStatus.RUNNING
     _run(c, Abort())
     assert c.engine.status == SessionStatus.ABORTED and _enabled(c) == {"create"}
+    from station.analysis import session_summary  # the results view takes both blocks
+
+    summary = session_summary(store.path, c.engine.session_id)
+    assert [b["kind"] for b in summary["blocks"]][:2] == ["individual", "individual"]
+    from station.analysis.report import build_report  # and so does the report
+
+    build_report([store.path], store.path.parent / "report", progress=lambda _m: None)
+    assert (store.path.parent / "report" / "report.html").exists()
 
     # interrupted (and any ended session): resume or create
     other = SessionEngine.create(store, demo, "P-INT", 12)
