@@ -2,8 +2,8 @@
 
 The engine and the controller's handlers run for real on a real database (the trials come
 from the simulated participant through the loop core, as in ``station simulate``); the
-controller is not started and has no loop process, so arming a trial is refused after the
-state change the test checks. :func:`station.ui.console.console_actions` is the console's
+controller's worker is not started (the test runs each command's handler itself), and its
+loop process (browser input, no drag) never gets a finished trial read back. :func:`station.ui.console.console_actions` is the console's
 rule for which buttons are enabled.
 """
 
@@ -25,7 +25,7 @@ from station.session.view import Screen
 from station.store.db import Store
 from station.tlx import SCALES
 from station.ui.console import console_actions, hint_markdown, status_words
-from station.vocabulary import SessionStatus, TrialOutcome
+from station.vocabulary import InputSource, SessionStatus, TrialOutcome
 
 
 @pytest.fixture
@@ -36,12 +36,8 @@ def store(tmp_path):
 
 
 def _run(c: StationController, command) -> None:
-    """Run ``command`` as the worker does; the missing loop may refuse only the arming."""
-    try:
-        c._handlers[type(command)](command)
-    except StationError as err:
-        if "control loop is not running" not in str(err):
-            raise
+    """Run ``command`` as the worker does."""
+    c._handlers[type(command)](command)
     c._publish()
 
 
@@ -93,13 +89,15 @@ def _rate(c: StationController) -> None:
 
 
 @pytest.mark.slow
-def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store):
+def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store, request):
     demo = load_protocol("demo")
     c = StationController(store, demo, protocols={"demo": demo})
     c._publish()
     assert _enabled(c) == {"create"}  # no session: create one (resume: none interrupted)
 
     c.engine = SessionEngine.create(store, demo, "P-FLOW", 11)
+    c._adopt(InputSource.BROWSER)  # the loop process, as Create starts it
+    request.addfinalizer(c.loop.stop)
     c._publish()
     assert c.view.session.status == SessionStatus.REGISTERED
     assert c.view.screen is Screen.CONSENT and "abort" in _enabled(c)  # the participant answers

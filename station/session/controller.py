@@ -369,6 +369,9 @@ class StationController:
             raise StationError("the block is paused: press Continue to go on with it")
         if e.status == SessionStatus.RUNNING:
             raise StationError("a block is running already")
+        if self.loop is None:  # refused before anything changes
+            raise StationError("the control loop is not running (it failed to start); abort "
+                               "the session and create a new one")
         e.start_block()
         self.break_ends_at = None
         self.paused = False
@@ -400,7 +403,10 @@ class StationController:
         self.get_ready_due, self.get_ready_ends_at = False, None
         e = self.engine
         if e is not None and e.status == SessionStatus.RUNNING and not self.paused:
-            self._continue_block()
+            try:
+                self._continue_block()
+            except StationError as err:  # e.g. the loop went away: the operator is told
+                self.message, self.note_step = str(err), "block"
 
     def _cancel_get_ready(self) -> None:
         self.get_ready_due, self.get_ready_ends_at = False, None
@@ -496,6 +502,7 @@ class StationController:
 
     def _after_block(self) -> None:
         e = self.engine
+        self._cancel_get_ready()
         if e.status == SessionStatus.BREAK:
             self.break_ends_at = self.clock() + e.protocol.break_.duration_s
             self.ratings = None
