@@ -282,3 +282,34 @@ def test_get_ready_waits_for_the_page_and_the_break_counts_down_on_its_own(live_
     seen = set()
     wait_until(lambda: seen.add(round(c.view.session.break_left_s or 0)) or len(seen) >= 3,
                6, "three different seconds of the break on the view")
+
+
+@pytest.mark.slow
+def test_serve_prints_the_interrupted_sessions_it_found(tmp_path):
+    """`station serve` says at start-up which sessions it found unfinished (and marked
+    interrupted), with their finished trials per block."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import ROOT, wait_until
+
+    db = tmp_path / "found.db"
+    s = Store.open(db)
+    engine = SessionEngine.create(s, load_protocol("demo"), "P-LEFT", 4)
+    engine.consent(True)  # open: a station that stopped now leaves it unfinished
+    s.close()
+    proc = subprocess.Popen([sys.executable, "-m", "station", "serve", "--db", str(db),
+                             "--port", "18770", "--udp-port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    lines: list[str] = []
+    try:
+        wait_until(lambda: lines.append(proc.stdout.readline()) or "URL:" in lines[-1], 60,
+                   "the serve banner")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    found = [line for line in lines if line.startswith("interrupted session 1 ")]
+    assert found and "P-LEFT" in found[0] and "[0, 0, 0, 0]" in found[0], lines
