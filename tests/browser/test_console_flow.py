@@ -98,9 +98,9 @@ def test_console_flow_get_ready_countdown_repeat_and_stop(station_factory):
     wait_for_text(participant, "Get ready")
     first = wait_for_text(participant, "The first target appears in").inner_text()
     _shot(participant, "flow_participant_get_ready")
-    wait_until(lambda: participant.get_by_text("The first target appears in").count() == 0
-               or participant.get_by_text("The first target appears in").first.inner_text()
-               != first, 10, "the get-ready count to change on screen")
+    # all_inner_texts does not wait: the line may go away between two looks
+    wait_until(lambda: participant.get_by_text("The first target appears in")
+               .all_inner_texts() != [first], 10, "the get-ready count to change on screen")
     wait_until(lambda: c.view.session.get_ready is None, 15, "the end of the get-ready")
     started = [e for e in st.store.events_of(c.engine.session_id)
                if e["kind"] == "get_ready_started"]
@@ -130,6 +130,14 @@ def test_console_flow_get_ready_countdown_repeat_and_stop(station_factory):
     expect(start).to_be_enabled()
     wait_for_text(operator, "repeats the individual block")
     _shot(operator, "flow_operator_repeat")
+
+    abort = operator.get_by_role("button", name="Abort session")
+    abort.click()
+    operator.get_by_role("button", name="Press again to confirm: Abort session").click()
+    wait_for_text(participant, "The session has ended")  # not "the session is complete"
+    assert participant.get_by_text("The session is complete").count() == 0
+    wait_for_text(operator, "ended: aborted")
+    _shot(participant, "flow_participant_ended")
 
     st.app.show_stopped()
     wait_for_text(participant, "The station has stopped")
