@@ -104,6 +104,14 @@ class AcceptFit:
 
 
 @dataclass(frozen=True)
+class RepeatIndividualBlock:
+    """Add a new individual block (new trials, the earlier block stays stored) when the
+    fit lacks successful trials or was rejected; it runs next."""
+
+    name: ClassVar[str] = "repeat_individual_block"
+
+
+@dataclass(frozen=True)
 class RetryStorage:
     """Try to store the trials kept in memory after a storage failure now."""
 
@@ -116,6 +124,16 @@ class TrialDone:
 
     name: ClassVar[str] = "trial_done"
     done: Any
+
+
+@dataclass(frozen=True)
+class TaskShown:
+    """A participant page has drawn the task of a block's get-ready (``rendered``: the
+    page answered a render request after the task; False: it was only sent)."""
+
+    name: ClassVar[str] = "task_shown"
+    client_id: int
+    rendered: bool = True
 
 
 @dataclass(frozen=True)
@@ -150,6 +168,7 @@ class Shutdown:
 
 
 Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
-           | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RetryStorage | TrialDone
+           | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RepeatIndividualBlock
+           | RetryStorage | TrialDone | TaskShown
            | ClientDisconnected | Log | Mark | Shutdown)
 """Any command :meth:`~station.session.controller.StationController.post` accepts."""

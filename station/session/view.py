@@ -29,6 +29,8 @@ class Screen(StrEnum):
     TLX = "tlx"
     PAIRS = "pairs"
     THANKS = "thanks"
+    ENDED = "ended"
+    """A session that ended early (declined, aborted): no "the session is complete"."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,29 @@ class FitView:
     fit_seconds: float
     image: np.ndarray = field(compare=False, repr=False)
     """Measured vs fitted paths (``station.analysis.fit_figure``), RGB uint8 (H, W, 3)."""
+    accepted: bool | None = None
+    """None while the operator has not decided; True once accepted."""
+
+
+@dataclass(frozen=True)
+class FitProgress:
+    """What the fit needs and has: successful usable trials of the individual block(s)."""
+
+    have: int
+    need: int
+    short: bool
+    """True when the individual block is done and gave too few: repeat it or abort."""
+
+
+@dataclass(frozen=True)
+class GetReadyView:
+    """The get-ready before a block's first trial: the task is shown, no target yet."""
+
+    seconds: float
+    """The protocol's ``timing.get_ready_s``."""
+    left_s: float | None
+    """Seconds until the first trial arms; None while the participant's page has not
+    drawn the task yet (the count starts then)."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +167,10 @@ class SessionView:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    pause_reason: str | None = None
+    fit_progress: FitProgress | None = None
+    get_ready: GetReadyView | None = None
+    tlx_enabled: bool = True
 
 
 @dataclass(frozen=True)
@@ -150,6 +179,8 @@ class StationView:
 
     version: int = 0
     message: str = ""
+    note_step: str = ""
+    """The console step the message concerns (session, block, break, fit; "" for the top)."""
     storage: StorageView = StorageView()
     device: DeviceView | None = None
     interrupted: tuple[InterruptedSessionView, ...] = ()
@@ -182,6 +213,11 @@ class SessionFacts:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    pause_reason: str | None = None
+    fit_progress: FitProgress | None = None
+    get_ready_s: float | None = None  # the get-ready's length while one is due
+    get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
+    tlx_enabled: bool = True
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -191,8 +227,10 @@ def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool
         return Screen.WAITING
     if status == SessionStatus.REGISTERED:
         return Screen.CONSENT
-    if status in ENDED_SESSION_STATUSES:
+    if status == SessionStatus.COMPLETED:
         return Screen.THANKS
+    if status in ENDED_SESSION_STATUSES:
+        return Screen.ENDED
     if status == SessionStatus.RUNNING:
         return Screen.TASK
     if status in (SessionStatus.BREAK, SessionStatus.FITTING):
@@ -202,7 +240,7 @@ def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool
     return Screen.WAITING
 
 
-def build_view(*, version: int, message: str, now: float, input_source: str,
+def build_view(*, version: int, message: str, now: float, note_step: str = "", input_source: str,
                loop_scheduling: str | None, storage: StorageView, storage_message: str,
                device_status: Mapping[str, Any] | None,
                interrupted: Sequence[InterruptedSessionView],
@@ -218,7 +256,8 @@ def build_view(*, version: int, message: str, now: float, input_source: str,
     if session is None:
         return StationView(version=version, message=message, storage=storage, device=device,
                            interrupted=tuple(interrupted), input_source=input_source,
-                           loop_scheduling=loop_scheduling, screen=Screen.WAITING)
+                           loop_scheduling=loop_scheduling, screen=Screen.WAITING,
+                           note_step=note_step)
     s = session
     cur = s.current_block
     current = None if cur is None else CurrentBlockView(
@@ -241,9 +280,14 @@ def build_view(*, version: int, message: str, now: float, input_source: str,
         pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
         ratings_given=s.ratings_given,
         break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
-        fit=s.fit, last_trial=s.last_trial, paused=s.paused)
+        fit=s.fit, last_trial=s.last_trial, paused=s.paused, pause_reason=s.pause_reason,
+        fit_progress=s.fit_progress, tlx_enabled=s.tlx_enabled,
+        get_ready=None if s.get_ready_s is None else GetReadyView(
+            seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
+            else max(0.0, s.get_ready_ends_at - now)))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,
                        interrupted=tuple(interrupted), input_source=input_source,
-                       loop_scheduling=loop_scheduling, screen=screen, session=view)
+                       loop_scheduling=loop_scheduling, screen=screen, session=view,
+                       note_step=note_step)
