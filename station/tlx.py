@@ -5,8 +5,9 @@ The full TLX has two parts:
 Ratings
     six scales rated 0..100 in steps of 5 (21 marks). Every scale runs from low workload
     (0) to high workload (100); that includes *performance*, anchored Perfect/Good at 0 and
-    Failure/Poor at 100, so it is **not** reversed when scores are computed. A slider counts
-    as answered only once the participant has moved it: an unanswered scale is ``None``
+    Failure/Poor at 100, so it is **not** reversed when scores are computed. A scale counts
+    as answered only once the participant has chosen a value (no value is preset, so the
+    midpoint is a choice like any other): an unanswered scale is ``None``
     and a form with any ``None`` is rejected, naming the scales still to answer.
 Pairwise comparisons
     the 15 unordered pairs of scales, each presented once (random order, random left/right);
@@ -262,9 +263,8 @@ class TlxRatingsForm(_Form):
     """The six ratings as submitted by the participant's screen.
 
     Each scale is an integer 0..100 that is a multiple of the step (5, or
-    ``context={"step": n}`` at validation) or ``None`` while its slider has not been moved.
-    A form with any ``None`` is rejected with the names of the unanswered scales, so a
-    slider never counts as answered by its starting position.
+    ``context={"step": n}`` at validation) or ``None`` while no value was chosen on it.
+    A form with any ``None`` is rejected with the names of the unanswered scales.
     """
 
     mental: int | None = Field(None, ge=RATING_MIN, le=RATING_MAX, description="Mental Demand rating, 0..100.")
@@ -288,7 +288,7 @@ class TlxRatingsForm(_Form):
     def _all_answered(self) -> TlxRatingsForm:
         unanswered = [s for s in SCALES if getattr(self, s) is None]
         if unanswered:
-            raise ValueError(f"not answered yet: {', '.join(unanswered)} (move each slider at least once)")
+            raise ValueError(f"not answered yet: {', '.join(unanswered)} (choose a value on each scale)")
         return self
 
     def ratings(self) -> dict[str, int]:

@@ -587,7 +587,8 @@ class StationController:
             setup=setup, plan_path=self._planned_path(setup, current),
             tlx_due=e.tlx_missing() is not None, pair_order=self.pair_order,
             ratings_given=self.ratings is not None, break_ends_at=self.break_ends_at,
-            fit=self.fit_view, last_trial=self.last_trial, paused=self.paused)
+            fit=self.fit_view, last_trial=self.last_trial, paused=self.paused,
+            ratings=None if self.ratings is None else dict(self.ratings))
 
     def _planned_path(self, setup, current) -> list | None:
         """The robot's planned path for the trial (block option show_partner_plan), computed

@@ -142,6 +142,8 @@ class SessionView:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    ratings: tuple[tuple[str, int], ...] | None = None
+    """The TLX ratings the station holds while the pairwise comparisons are due (shown back)."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +184,7 @@ class SessionFacts:
     fit: FitView | None
     last_trial: LastTrialView | None
     paused: bool
+    ratings: Mapping[str, int] | None = None
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -241,7 +244,8 @@ def build_view(*, version: int, message: str, now: float, input_source: str,
         pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
         ratings_given=s.ratings_given,
         break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
-        fit=s.fit, last_trial=s.last_trial, paused=s.paused)
+        fit=s.fit, last_trial=s.last_trial, paused=s.paused,
+        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

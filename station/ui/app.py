@@ -197,7 +197,8 @@ class StationApp:
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
-                TlxPairs(choices=[tuple(ch) for ch in choices])))
+                TlxPairs(choices=[tuple(ch) for ch in choices])),
+                stored_ratings=dict(s.ratings) if s.ratings else None)
         elif screen is Screen.BREAK:
             st.shown = (Screen.BREAK,)
             st.screen.show_break(s.break_left_s or 0.0)

@@ -16,7 +16,7 @@ beside it; on the form screens (consent, TLX, pairs, ...) it widens to
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import viser
 
@@ -27,6 +27,8 @@ from station.ui.tlx_form import PairwiseForm, TlxRatingForm
 
 TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
+TLX_PANEL_WIDTH_PX = 1100
+"""The TLX form: 21 rating buttons per scale fit in one row on a 1280 px wide tablet."""
 TASK_INSTRUCTIONS = (
     "### Reach the red target\n"
     "Drag anywhere on the dark screen to move the **white point**: the light circle "
@@ -83,7 +85,8 @@ class ParticipantScreen:
         self._screen = name
         self._generation += 1
         self.task.set_visible(name == "task")
-        width = TASK_PANEL_WIDTH_PX if name in ("task", "closed") else FORM_PANEL_WIDTH_PX
+        width = TASK_PANEL_WIDTH_PX if name in ("task", "closed") else \
+            TLX_PANEL_WIDTH_PX if name == "tlx" else FORM_PANEL_WIDTH_PX
         if width != self._panel_width:
             self._panel_width = width
             self.client.gui.main_panel.set_width(width)
@@ -176,7 +179,7 @@ class ParticipantScreen:
                 self._break_text = self._markdown(text)
 
     def show_tlx(self, on_submit: Callable[[dict[str, int]], None]) -> None:
-        """The six NASA-TLX sliders; ``on_submit(ratings)`` once all six were moved."""
+        """The six NASA-TLX scales; ``on_submit(ratings)`` once the station received all six."""
         with self._lock, self.client.atomic():
             generation = self._replace("tlx")
             self._form = TlxRatingForm(self.client.gui, self._once(generation, on_submit))
@@ -185,12 +188,16 @@ class ParticipantScreen:
         self,
         pairs_in_order: Sequence[tuple[str, str]],
         on_submit: Callable[[list[PairChoice]], None],
+        stored_ratings: Mapping[str, int] | None = None,
     ) -> None:
-        """The pairwise comparisons in the given order; ``on_submit([PairChoice(a, b, chosen), ...])``."""
+        """The pairwise comparisons in the given order; ``on_submit([PairChoice(a, b, chosen), ...])``.
+
+        ``stored_ratings`` (the ratings the station holds) are shown back first, once."""
         with self._lock, self.client.atomic():
             generation = self._replace("pairs")
             self._form = PairwiseForm(
-                self.client.gui, pairs_in_order, self._once(generation, on_submit)
+                self.client.gui, pairs_in_order, self._once(generation, on_submit),
+                stored_ratings=stored_ratings,
             )
 
     def show_thanks(self) -> None:

@@ -1,18 +1,23 @@
-"""NASA-TLX on a participant client: the six rating sliders, then pairwise comparisons.
+"""NASA-TLX on a participant client: six rows of 21 rating buttons, then pairwise comparisons.
 
-Rules the form enforces (DESIGN.md section 4): sliders run 0..100 in steps of 5;
-performance is anchored Good (0) .. Poor (100) and not reversed; a slider only
-counts as answered once the participant has moved it, the unanswered ones are
-listed and the submit button stays disabled until all six were moved. The
-pairwise screen shows one pair at a time in the order the caller gives and
-keeps every choice. Texts, scale names and the pair record come from
+Rules the form enforces: each scale is a row of buttons 0, 5, .., 100 (the 21 marks of the
+paper form); performance is anchored Good (0) .. Poor (100) and not reversed. Any click is
+a deliberate answer, the midpoint included: no scale has a preset value. A value counts
+only once the station has received it, and the station shows the value it received in the
+scale's heading and on the chosen button; the page shows no value of its own, so what the
+participant sees is what the station holds. The browser sends GUI messages through one
+50 ms throttle that keeps only the newest message, so two quick clicks can lose the first:
+the participant then sees no answer (or the older one) and can click again. *Submit
+ratings* is refused, naming the scales, until all six values are received. The pairwise
+screen first shows the stored ratings once, then one pair at a time in the order the
+caller gives, and keeps every choice. Texts, scale names and the pair record come from
 :mod:`station.tlx`; scoring stays there.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import viser
 
@@ -29,104 +34,114 @@ from station.tlx import (
 
 TITLES = {key: SCALE_INFO[key].title for key in SCALES}
 PAIR_QUESTION = "Which contributed more to your workload?"
-_INITIAL = (RATING_MIN + RATING_MAX) // 2
+SUBMIT_LABEL = "Submit ratings"
+CHOSEN_MARK = "\u2713"
+"""Prefix of the chosen button's label: the value the station received for that scale."""
+NOT_ANSWERED = "*not answered yet*"
 
 
-SETTLE_S = 0.5
-"""Delay between the submit click and reading the sliders (longer than viser's throttle)."""
+def rating_options(step: int = DEFAULT_STEP) -> tuple[str, ...]:
+    """Labels of one scale's buttons: ``"0", "5", .., "100"`` for a step of 5."""
+    return tuple(str(v) for v in range(RATING_MIN, RATING_MAX + 1, step))
 
 
-def _heading(scale: Scale, rated: bool, value: int | None = None) -> str:
-    """Title line of a scale: whether it is rated yet and, once it is, the value the station
-    received (viser throttles slider updates, so the participant can see that the station
-    has the value the slider shows)."""
-    state = f"rated: {value}" if rated and value is not None else ("rated" if rated else
-                                                                    "*not rated yet*")
-    return f"**{scale.title}** ({state})  \n{scale.definition}"
+def _heading(scale: Scale, value: int | None) -> str:
+    """Title line of a scale: its question, its anchors and the value the station received."""
+    low, high = scale.endpoints
+    answer = NOT_ANSWERED if value is None else f"**your answer: {value}**"
+    return (f"**{scale.title}**: {scale.question}  \n"
+            f"0 = {low}, {RATING_MAX} = {high} \u00b7 {answer}")
+
+
+def ratings_summary(ratings: Mapping[str, int]) -> str:
+    """The six ratings as a markdown list in form order (the stored form, shown back)."""
+    return "\n".join(f"- {TITLES[k]}: **{int(ratings[k])}**" for k in SCALES if k in ratings)
 
 
 class TlxRatingForm:
-    """Six TLX sliders with an answered-state check, built into ``gui``.
+    """Six TLX scales of rating buttons with a received-value check, built into ``gui``.
 
-    ``on_submit`` receives ``{scale_key: int rating}`` once, when the
-    participant presses Submit after moving all six sliders.
+    ``on_submit`` receives ``{scale_key: int rating}`` once, when the participant presses
+    *Submit ratings* after the station has received a value for all six scales; it is
+    exactly the set of values the headings show.
     """
 
-    def __init__(self, gui: viser.GuiApi, on_submit: Callable[[dict[str, int]], None]) -> None:
+    def __init__(self, gui: viser.GuiApi, on_submit: Callable[[dict[str, int]], None],
+                 step: int = DEFAULT_STEP) -> None:
         self._on_submit = on_submit
         self._lock = threading.Lock()
-        self._moved: set[str] = set()
+        self._options = rating_options(step)
+        self._received: dict[str, int] = {}
         self._submitted = False
         self._handles: list = [
             gui.add_markdown(
-                "### Workload\nRate the block you just finished on each scale. "
-                "Move every slider, then press **Submit ratings**."
+                "### Workload\nRate the block you just finished: click one number on each "
+                f"scale (any number counts, also 50). Your answer appears after *your answer*; "
+                f"if it does not, click again. Then press **{SUBMIT_LABEL}**."
             )
         ]
-        self._sliders: dict[str, viser.GuiSliderHandle] = {}
+        self._groups: dict[str, viser.GuiButtonGroupHandle] = {}
         self._headings: dict[str, viser.GuiMarkdownHandle] = {}
         for key in SCALES:
-            scale = SCALE_INFO[key]
-            heading = gui.add_markdown(_heading(scale, rated=False))
+            heading = gui.add_markdown(_heading(SCALE_INFO[key], None))
+            low, high = SCALE_INFO[key].endpoints
+            group = gui.add_button_group(f"{low} \u2192 {high}", options=self._options)
+            group.on_click(self._choice_callback(key))
             self._headings[key] = heading
-            self._handles.append(heading)
-            low, high = scale.endpoints
-            slider = gui.add_slider(
-                scale.title, min=RATING_MIN, max=RATING_MAX, step=DEFAULT_STEP,
-                initial_value=_INITIAL, marks=((RATING_MIN, low), (RATING_MAX, high)),
-            )
-            slider.on_update(self._moved_callback(key))
-            self._sliders[key] = slider
-            self._handles.append(slider)
+            self._groups[key] = group
+            self._handles += [heading, group]
         self._status = gui.add_markdown(self._status_text())
-        self._submit = gui.add_button("Submit ratings", disabled=True)
+        self._submit = gui.add_button(SUBMIT_LABEL, disabled=True)
         self._submit.on_click(self._on_click)
         self._handles += [self._status, self._submit]
 
     @property
     def unanswered(self) -> tuple[str, ...]:
-        """Keys of the scales whose slider has not been moved yet, in form order."""
-        return tuple(k for k in SCALES if k not in self._moved)
+        """Keys of the scales the station has no value for yet, in form order."""
+        return tuple(k for k in SCALES if k not in self._received)
+
+    @property
+    def received(self) -> dict[str, int]:
+        """The values the station received so far (what the headings show)."""
+        with self._lock:
+            return dict(self._received)
 
     def _status_text(self) -> str:
         missing = self.unanswered
         if not missing:
-            return "All six scales rated."
-        return "Not yet rated: " + ", ".join(TITLES[k] for k in missing)
+            return "All six scales answered."
+        return "Not answered yet: " + ", ".join(TITLES[k] for k in missing)
 
-    def _moved_callback(self, key: str) -> Callable[[viser.GuiEvent], None]:
-        def on_move(_event: viser.GuiEvent) -> None:
+    def _choice_callback(self, key: str) -> Callable[[viser.GuiEvent], None]:
+        def on_choice(event: viser.GuiEvent) -> None:
+            label = str(event.target.value).lstrip(CHOSEN_MARK).strip()
             with self._lock:
-                if self._submitted:
+                if self._submitted or label not in self._options:
                     return
-                value = int(round(self._sliders[key].value))
-                self._headings[key].content = _heading(SCALE_INFO[key], rated=True, value=value)
-                if key in self._moved:
-                    return
-                self._moved.add(key)
+                value = int(label)
+                self._received[key] = value
+                self._headings[key].content = _heading(SCALE_INFO[key], value)
+                # the chosen button carries the mark: the page shows only what was received
+                self._groups[key].options = tuple(
+                    f"{CHOSEN_MARK}{o}" if o == label else o for o in self._options)
                 self._status.content = self._status_text()
                 self._submit.disabled = bool(self.unanswered)
 
-        return on_move
+        return on_choice
 
     def _on_click(self, _event: viser.GuiEvent) -> None:
-        """Submit: the values are read ``SETTLE_S`` after the click.
-
-        The browser throttles slider updates (~20 Hz) but sends a click at once, so the last
-        movement of a slider can arrive just after the click; reading the values a moment
-        later stores what the participant saw, not the previous step.
-        """
+        """Submit: refused (the missing scales named) until all six values are received."""
         with self._lock:
-            if self._submitted or self.unanswered:
+            if self._submitted:
+                return
+            if self.unanswered:
+                self._status.content = ("Not submitted. " + self._status_text())
+                self._submit.disabled = True
                 return
             self._submitted = True
             self._submit.disabled = True
-        timer = threading.Timer(SETTLE_S, self._deliver)
-        timer.daemon = True
-        timer.start()
-
-    def _deliver(self) -> None:
-        ratings = {k: int(round(self._sliders[k].value)) for k in SCALES}
+            ratings = dict(self._received)
+            self._status.content = "Ratings submitted."
         self._on_submit(ratings)
 
     def remove(self) -> None:
@@ -143,7 +158,8 @@ class PairwiseForm:
     caller randomises both the order and the sides, e.g. with
     :func:`station.tlx.presentation_order`). ``on_submit`` receives a list of
     :class:`station.tlx.PairChoice` ``(scale_a, scale_b, chosen)`` in the same
-    order, once.
+    order, once. With ``stored_ratings`` (the ratings the station holds for this form), the
+    screen first shows them back, and the first pair follows a click on *Continue*.
     """
 
     def __init__(
@@ -151,6 +167,7 @@ class PairwiseForm:
         gui: viser.GuiApi,
         pairs: Sequence[tuple[str, str]],
         on_submit: Callable[[list[PairChoice]], None],
+        stored_ratings: Mapping[str, int] | None = None,
     ) -> None:
         for a, b in pairs:
             if a not in TITLES or b not in TITLES or a == b:
@@ -164,7 +181,28 @@ class PairwiseForm:
         self._choices: list[PairChoice] = []
         self._title = gui.add_markdown("")
         self._buttons: list[viser.GuiButtonHandle] = []
-        self._show_pair(0)
+        if stored_ratings:
+            self._show_ratings(stored_ratings)
+        else:
+            self._show_pair(0)
+
+    def _show_ratings(self, ratings: Mapping[str, int]) -> None:
+        """The stored ratings, once, before the first pair."""
+        self._title.content = ("### Your ratings\nThe station recorded these ratings for the "
+                               "block you just finished:\n\n" + ratings_summary(ratings) +
+                               "\n\nNext: 15 short comparisons.")
+        button = self._gui.add_button("Continue")
+        shown = []
+
+        def on_continue(_event: viser.GuiEvent) -> None:
+            with self._lock:
+                if shown:
+                    return
+                shown.append(True)
+                self._show_pair(0)
+
+        button.on_click(on_continue)
+        self._buttons.append(button)
 
     def _show_pair(self, index: int) -> None:
         for button in self._buttons:

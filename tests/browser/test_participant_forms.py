@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import queue
+import re
 from itertools import combinations
 
 import numpy as np
@@ -10,7 +11,9 @@ import pytest
 from playwright.sync_api import expect
 
 from station.tlx import SCALES, presentation_order, weights
-from station.ui.tlx_form import PAIR_QUESTION, TITLES
+from conftest import wait_until
+
+from station.ui.tlx_form import CHOSEN_MARK, PAIR_QUESTION, SUBMIT_LABEL, TITLES
 
 from .conftest import TIMEOUT_MS, save_screenshot, wait_for_text
 
@@ -37,46 +40,103 @@ def test_consent_buttons_call_their_callback_once(page_factory, button: str, exp
     assert calls.empty()
 
 
-def test_tlx_submits_only_after_all_six_sliders_moved(page_factory) -> None:
+def _scale_button(page, index: int, value: int):
+    """The button ``value`` of the ``index``-th scale (each scale's row has one, marked
+    once it is that scale's received answer)."""
+    return page.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(index)
+
+
+def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     participant = page_factory("participant")
     page, screen = participant.page, participant.screen
     submitted: queue.Queue[dict] = queue.Queue()
     screen.show_tlx(submitted.put)
-    submit = page.get_by_role("button", name="Submit ratings")
+    submit = page.get_by_role("button", name=SUBMIT_LABEL)
     submit.wait_for(state="visible")
-    sliders = page.get_by_role("slider")
-    assert sliders.count() == 6
+    # 21 buttons per scale, nothing preset: no scale shows an answer
+    assert page.get_by_role("button", name="50", exact=True).count() == 6
+    assert page.get_by_role("button", name="100", exact=True).count() == 6
+    assert page.get_by_text("not answered yet", exact=True).count() == 6
     assert submit.is_disabled()
-    wait_for_text(page, "Not yet rated: Mental Demand, Physical Demand")
+    wait_for_text(page, "Not answered yet: Mental Demand, Physical Demand")
     # Anchors: performance runs Good .. Poor, the others Low .. High.
-    assert page.get_by_text("Good", exact=True).count() == 1
-    assert page.get_by_text("Poor", exact=True).count() == 1
-    assert page.get_by_text("High", exact=True).count() == 5
+    assert page.get_by_text("100 = Poor").count() == 1
+    assert page.get_by_text("100 = High").count() == 5
 
-    # Move five sliders with the keyboard (each arrow press is one step of 5).
-    moves = {"mental": ("ArrowRight", 1), "physical": ("ArrowRight", 2), "temporal": ("ArrowLeft", 1),
-             "performance": ("ArrowLeft", 2), "effort": ("ArrowRight", 1)}
-    expected = {}
-    for index, key in enumerate(SCALES[:5]):
-        slider = sliders.nth(index)
-        key_name, steps = moves[key]
-        for _ in range(steps):
-            slider.press(key_name)
-        expected[key] = 50 + (5 if key_name == "ArrowRight" else -5) * steps
-    wait_for_text(page, "Not yet rated: Frustration")
-    assert submit.is_disabled()
+    # The midpoint is an answer like any other: a real mouse click on 50.
+    _scale_button(page, 0, 50).click()
+    wait_for_text(page, "your answer: 50")
+    expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(1)
+    expected = {"mental": 50}
+    for index, (key, value) in enumerate(zip(SCALES[1:5], (0, 35, 100, 75)), start=1):
+        _scale_button(page, index, value).click()
+        wait_for_text(page, f"your answer: {value}")
+        expected[key] = value
+    wait_for_text(page, "Not answered yet: Frustration")
+    assert submit.is_disabled()  # refused: one scale has no received value
     assert screen.screen == "tlx"
+    assert submitted.empty()
+    # a changed mind: the newest received value is the answer, and only it is marked
+    _scale_button(page, 0, 55).click()
+    wait_for_text(page, "your answer: 55")
+    expected["mental"] = 55
+    expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(0)
     save_screenshot(page, "participant_tlx")
 
-    sliders.nth(5).press("End")
-    expected["frustration"] = 100
-    wait_for_text(page, "All six scales rated.")
+    _scale_button(page, 5, 20).click()
+    expected["frustration"] = 20
+    wait_for_text(page, "All six scales answered.")
     expect(submit).to_be_enabled()
     submit.click()
     ratings = submitted.get(timeout=WAIT_S)
     assert ratings == expected
-    assert set(ratings) == set(SCALES)
     assert submitted.empty()
+
+
+def test_tlx_a_click_the_station_never_received_shows_no_answer(page_factory) -> None:
+    """Three clicks within the browser's 50 ms message throttle (which sends the first at
+    once and only the newest after 50 ms): the middle one, on Effort, never reaches the
+    station. Effort shows no answer and submit stays refused until it is given again."""
+    participant = page_factory("participant")
+    page, screen = participant.page, participant.screen
+    submitted: queue.Queue[dict] = queue.Queue()
+    screen.show_tlx(submitted.put)
+    submit = page.get_by_role("button", name=SUBMIT_LABEL)
+    submit.wait_for(state="visible")
+    for index in range(4):
+        _scale_button(page, index, 30).click()
+        wait_for_text(page, "Not answered yet: " + TITLES[SCALES[index + 1]])
+    # clicked in one task: Frustration 10, Effort 60, Frustration 60
+    page.evaluate("""() => {
+        const row = (v) => [...document.querySelectorAll('button')].filter(e => e.textContent === v);
+        row('10')[5].click(); row('60')[4].click(); row('60')[5].click();
+    }""")
+    wait_until(lambda: screen._form.received.get("frustration") == 60, WAIT_S, "the last click")
+    wait_for_text(page, "Not answered yet: Effort")
+    assert "effort" not in screen._form.received
+    assert page.get_by_text("not answered yet", exact=True).count() == 1
+    assert submit.is_disabled()
+    _scale_button(page, 4, 60).click()
+    wait_for_text(page, "All six scales answered.")
+    submit.click()
+    assert submitted.get(timeout=WAIT_S) == {k: (30 if i < 4 else 60) for i, k in enumerate(SCALES)}
+
+
+def test_pairs_screen_shows_the_stored_ratings_once_first(page_factory) -> None:
+    participant = page_factory("participant")
+    page, screen = participant.page, participant.screen
+    pairs = presentation_order(np.random.default_rng(3))
+    stored = dict(zip(SCALES, (50, 0, 35, 100, 75, 20)))
+    done: queue.Queue[list] = queue.Queue()
+    screen.show_pairs(pairs, done.put, stored_ratings=stored)
+    wait_for_text(page, "Your ratings")
+    for key, value in stored.items():
+        wait_for_text(page, f"{TITLES[key]}: {value}")
+    save_screenshot(page, "participant_tlx_stored")
+    assert page.get_by_text(PAIR_QUESTION).count() == 0
+    page.get_by_role("button", name="Continue", exact=True).click()
+    wait_for_text(page, "Pair 1 of 15")
+    assert page.get_by_text("Your ratings").count() == 0
 
 
 def test_pairwise_screen_delivers_fifteen_choices_in_order(page_factory) -> None:

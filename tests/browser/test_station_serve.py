@@ -8,6 +8,7 @@ the database then holds all of it with correct scores.
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import time
 from urllib.parse import urlsplit
@@ -18,6 +19,7 @@ from playwright.sync_api import expect
 
 from station.session.view import Screen
 from station.tlx import SCALE_INFO, SCALES
+from station.ui.tlx_form import CHOSEN_MARK
 
 from .conftest import log_in, save_screenshot, wait_for_text
 
@@ -65,48 +67,22 @@ def test_operator_and_participant_run_a_demo_block(station_factory):
 
     # the block runs to its end at real time (9 trials)
     wait_until(lambda: controller.engine.status == "break", 120, "the end of the block")
-    sliders = participant.get_by_role("slider")
-    sliders.first.wait_for(state="visible")
-    presses = {scale: 0 for scale in SCALES}
-    for i, scale in enumerate(SCALES):
-        for _ in range(i + 1):
-            sliders.nth(i).press("ArrowRight")
-            presses[scale] += 1
+    # one real click per scale (the first is the midpoint), each waited for: the heading
+    # shows the value the station received
     submit = participant.get_by_role("button", name="Submit ratings")
-    # under load a key press can be lost: press again on any scale still listed as unrated
-    for _ in range(10):
-        try:
-            expect(submit).to_be_enabled(timeout=3000)
-            break
-        except AssertionError:
-            note = participant.get_by_text("Not yet rated:").first.inner_text()
-            for i, scale in enumerate(SCALES):
-                if SCALE_INFO[scale].title in note:
-                    sliders.nth(i).press("ArrowRight")
-                    presses[scale] += 1
+    submit.wait_for(state="visible")
+    shown_values = {}
+    for i, scale in enumerate(SCALES):
+        value = 50 + 5 * i
+        participant.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(i).click()
+        wait_until(lambda: participant.get_by_text(f"your answer: {value}").count() > 0, 20,
+                   f"the answer on {scale}")
+        shown_values[scale] = value
     expect(submit).to_be_enabled()
-    # the value each slider shows must be the one the station received (its heading says
-    # "rated: v"); viser throttles slider updates, so a quick last press can be dropped:
-    # then the participant (here: the test) nudges the slider again
-    def shown():
-        return {scale: int(float(sliders.nth(i).get_attribute("aria-valuenow")))
-                for i, scale in enumerate(SCALES)}
-    for _ in range(20):
-        shown_values = shown()
-        missing = [s for s in SCALES if participant.get_by_text(
-            f"{SCALE_INFO[s].title} (rated: {shown_values[s]})").count() == 0]
-        if not missing:
-            break
-        time.sleep(0.5)
-        for scale in missing:
-            i = SCALES.index(scale)
-            sliders.nth(i).press("ArrowLeft")
-            time.sleep(0.15)
-            sliders.nth(i).press("ArrowRight")
-            time.sleep(0.15)
-    assert not missing, missing
-    assert all(v > 50 for v in shown_values.values()), shown_values
     submit.click()
+    # the stored ratings are shown back once, then the pairs
+    wait_for_text(participant, "Your ratings")
+    participant.get_by_role("button", name="Continue", exact=True).click()
     chosen = []
     for index in range(15):
         wait_for_text(participant, f"Pair {index + 1} of 15")
