@@ -91,14 +91,32 @@ class _Table(BaseModel):
 
 
 class Consent(_Table):
-    """``[consent]``: the informed-consent text shown before the session starts.
+    """``[consent]``: the informed-consent text shown before the session starts, per input.
 
-    The session records ``version`` and the SHA-256 of ``text`` with the participant's answer,
-    so a changed text must get a new version.
+    How the participant moves the point (and so what they consent to) depends on the
+    session's input source: a drag in the browser page, or the handle of the external
+    device. ``by_input`` holds a full text per input source; an input source without one
+    gets ``text``. The session records ``version``, the text shown (the one for its input
+    source, :meth:`text_for`) and that text's SHA-256 with the participant's answer, so a
+    changed text, in any variant, must get a new version.
     """
 
-    version: str = Field(min_length=1, description="Version label of the consent text, e.g. '2024-05-v1'.")
-    text: str = Field(min_length=1, description="Full consent text (multi-line) shown to the participant.")
+    version: str = Field(min_length=1, description="Version label of the consent texts, e.g. "
+                         "'2024-05-v1' (one label for all variants; change it when any text changes).")
+    text: str = Field(min_length=1, description="Full consent text (multi-line) shown to the "
+                      "participant when `consent.by_input` has no text for the session's input "
+                      "source.")
+    by_input: dict[str, str] = Field(
+        default_factory=dict,
+        description="Consent text per input source, replacing `text` for sessions with that "
+                    "input: `browser` (the participant drags the point with the mouse or a "
+                    "finger in the browser page; no robot moves), `device` (the participant "
+                    "holds the handle of the external device, e.g. the robot arm, which "
+                    "exerts forces), `simulated` (a simulated participant; only for demos "
+                    "and tests). Write each text for what that input really involves "
+                    "(handle, forces, emergency stop only where there are any). The text "
+                    "shown is the text stored and hashed.",
+    )
 
     @field_validator("version", "text")
     @classmethod
@@ -107,10 +125,25 @@ class Consent(_Table):
             raise ValueError("must not be blank")
         return value
 
-    @property
-    def text_sha256(self) -> str:
-        """SHA-256 (hex) of the UTF-8 consent text, stored with each consent answer."""
-        return hashlib.sha256(self.text.encode("utf-8")).hexdigest()
+    @field_validator("by_input")
+    @classmethod
+    def _known_inputs(cls, value: dict[str, str]) -> dict[str, str]:
+        from station.vocabulary import INPUT_SOURCES
+
+        for key, text in value.items():
+            if key not in INPUT_SOURCES:
+                raise ValueError(f"{key!r} is not an input source (one of {', '.join(INPUT_SOURCES)})")
+            if not text.strip():
+                raise ValueError(f"the text for {key!r} must not be blank")
+        return value
+
+    def text_for(self, input_source: str) -> str:
+        """The consent text shown (and stored) for a session whose input is ``input_source``."""
+        return self.by_input.get(str(input_source), self.text)
+
+    def text_sha256(self, input_source: str) -> str:
+        """SHA-256 (hex) of the UTF-8 consent text for ``input_source``, as stored with the answer."""
+        return hashlib.sha256(self.text_for(input_source).encode("utf-8")).hexdigest()
 
 
 class Task(_Table):

@@ -580,7 +580,7 @@ class StationController:
         return SessionFacts(
             session_id=e.session_id, code=self.store.get_participant(e.participant_id)["code"],
             protocol_name=e.protocol_name, status=row["status"],
-            block_order=list(row["block_order"]), consent_text=e.protocol.consent.text,
+            block_order=list(row["block_order"]), consent_text=e.consent_text(),
             blocks=e.blocks(), current_block=current,
             current_n_total=0 if current is None else len(e.trial_queue(current)),
             current_outcomes={} if current is None else self.store.outcome_counts(current["id"]),

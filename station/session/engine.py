@@ -224,6 +224,10 @@ class SessionEngine:
             raise SessionError(f"session {self.session_id} is {s!r}; this needs {' or '.join(statuses)}")
         return s
 
+    def consent_text(self) -> str:
+        """The consent text for this session's input source: the one shown and stored."""
+        return self.protocol.consent.text_for(self.store.get_session(self.session_id)["input_source"])
+
     def consent(self, agreed: bool, second_agreed: bool | None = None) -> None:
         """Record the answer(s) to the consent form: the participant's, and in a dyad session
         the second participant's (``second_agreed``, required there). Anyone declining ends
@@ -234,13 +238,14 @@ class SessionEngine:
                                if second_agreed is None else
                                "this session has one participant: one answer is needed")
         c = self.protocol.consent
+        text = self.consent_text()
         answers = [(self.participant_id, agreed)]
         if second_agreed is not None:
             answers.append((self.second_participant_id, second_agreed))
             agreed = agreed and second_agreed
         with self.store.atomic():
             for pid, answer in answers:
-                self.store.record_consent(self.session_id, pid, c.version, c.text, answer)
+                self.store.record_consent(self.session_id, pid, c.version, text, answer)
             if agreed:
                 self._set_status(SessionStatus.CONSENTED, consent_version=c.version)
             else:
