@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import tempfile
 import zipfile
+from datetime import datetime
 from pathlib import Path
 
 import viser
@@ -133,12 +134,17 @@ class OperatorPanel:
         if choice.startswith("session "):
             self.c.post(Resume(session_id=int(choice.split()[1])))
 
+    def _send(self, filename: str, content: bytes) -> None:
+        """Hand ``content`` to the operator's browser as a file it saves at once (its
+        download folder), not as a link in a notification."""
+        self.client.send_file_download(filename, content, save_immediately=True)
+
     def _download_db(self) -> None:
         """A consistent copy of the whole database (SQLite backup API)."""
         with tempfile.TemporaryDirectory() as tmp:
             copy = Path(tmp) / "station.db"
             self.c.store.backup_to(copy)  # its own read-only connection: safe on this thread
-            self.client.send_file_download(self.db_path.name, copy.read_bytes())
+            self._send(download_name("database", "db"), copy.read_bytes())
         self.c.post(Log("download_database", {}))
 
     def _download_export(self) -> None:
@@ -150,7 +156,7 @@ class OperatorPanel:
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
                 for f in sorted((Path(tmp) / "export").iterdir()):
                     z.write(f, f.name)
-            self.client.send_file_download(f"{self.db_path.stem}_export.zip", buf.getvalue())
+            self._send(download_name("export", "zip"), buf.getvalue())
         self.c.post(Log("download_export", {"rows": counts}))
 
     def _download_report(self) -> None:
@@ -165,7 +171,7 @@ class OperatorPanel:
                 for f in sorted(out.rglob("*")):
                     if f.is_file():
                         z.write(f, f.relative_to(out))
-            self.client.send_file_download(f"{self.db_path.stem}_report.zip", buf.getvalue())
+            self._send(download_name("report", "zip"), buf.getvalue())
         self.c.post(Log("download_report", {}))
 
     def _show_results(self, session: SessionView | None) -> None:
@@ -220,6 +226,13 @@ class OperatorPanel:
                 # encodes it once, as PNG, for the browser
                 self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
                                                          format="png", order=self.accept.order - 0.5)
+
+
+def download_name(what: str, extension: str, at: datetime | None = None) -> str:
+    """File name of a console download: what it is and when (local time, to the minute),
+    e.g. ``station-export-2026-12-15T0431.zip``."""
+    at = at or datetime.now()
+    return f"station-{what}-{at:%Y-%m-%dT%H%M}.{extension}"
 
 
 def fit_markdown(fit) -> str:
