@@ -148,7 +148,7 @@ def test_the_console_shows_the_fit_figure_once_as_sent(live_station):
                          if m["type"] == "GuiUpdateMessage" and m.get("uuid") == uuid
                          and m["updates"].get("_data")), None)
         (sent,) = wait_until(lambda: images(operator), 10, "the fit figure")
-        assert sent["props"]["label"] == "measured vs model" and sent["props"]["_format"] == "png"
+        assert sent["props"]["label"] is None and sent["props"]["_format"] == "png"
         data = wait_until(lambda: image_data(sent["uuid"]), 10, "the figure's pixels")
         shown = mpimg.imread(io.BytesIO(data), format="png")
         assert np.array_equal((np.asarray(shown)[..., :3] * 255).round().astype(np.uint8),

@@ -503,13 +503,15 @@ class StationController:
         if e.status == SessionStatus.BREAK and e.tlx_missing() is None and e.needs_fit() and \
                 self.fit_view is None:
             fit_id, res = e.fit()
-            from station.analysis.fit_figure import fit_overlay_image  # loads matplotlib
+            from station.analysis.fit_figure import fit_overlay_image, rmse_guide  # loads matplotlib
 
             block = next(b for b in e.blocks() if b["kind"] == BlockKind.INDIVIDUAL)
-            image = fit_overlay_image(observed_trials(self.store, block["id"]), res.params)
+            trials = observed_trials(self.store, block["id"])
+            image = fit_overlay_image(trials, res.params)
             self.fit_view = FitView(fit_id=fit_id, rmse_m=res.rmse_m, n_trials=res.n_trials,
                                     params=res.params.to_dict(), fit_seconds=res.fit_seconds,
-                                    image=image)
+                                    image=image, rmse_guide=rmse_guide(
+                                        res.rmse_m, {t.geom.target_width_m for t in trials}))
 
     def _accept_fit(self, command: AcceptFit) -> None:
         e = self._require_engine()

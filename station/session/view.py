@@ -120,6 +120,8 @@ class FitView:
     fit_seconds: float
     image: np.ndarray = field(compare=False, repr=False)
     """Measured vs fitted paths (``station.analysis.fit_figure``), RGB uint8 (H, W, 3)."""
+    rmse_guide: str = ""
+    """Plain words on the RMSE (``station.analysis.fit_figure.rmse_guide``)."""
 
 
 @dataclass(frozen=True)

@@ -224,7 +224,8 @@ class OperatorPanel:
                 self.fit_md.content = fit_markdown(fit)
                 # the figure comes as RGB pixels (station.analysis.fit_figure): viser
                 # encodes it once, as PNG, for the browser
-                self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
+                # no label: the image takes the panel's full width, above Accept / Reject
+                self.fit_img = self.client.gui.add_image(fit.image, label=None,
                                                          format="png", order=self.accept.order - 0.5)
 
 
@@ -238,8 +239,9 @@ def download_name(what: str, extension: str, at: datetime | None = None) -> str:
 def fit_markdown(fit) -> str:
     """The fit's summary line (a :class:`~station.session.view.FitView`)."""
     p = fit.params
+    guide = f"RMSE {fit.rmse_guide}\n\n" if getattr(fit, "rmse_guide", "") else ""
     return (f"**Fit {fit.fit_id}**: RMSE **{1000 * fit.rmse_m:.1f} mm** over "
-            f"{fit.n_trials} successful trials ({fit.fit_seconds:.1f} s)\n\n"
+            f"{fit.n_trials} successful trials ({fit.fit_seconds:.1f} s)\n\n{guide}"
             f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
             f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
             f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
