@@ -179,13 +179,15 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
     assert "Too many wrong tokens" in client.everything()
     assert not set(CONSOLE_LABELS) & set(client.elements())
     assert all(st.role == "participant" for st in app.clients.values())
-    # a garbled message does not bring the server down for the others
+    # a garbled message does not bring the server down for the others; a new client from
+    # the same address (a reload) is locked out too: the lockout is per address
     client.ws.send(b"\x00not msgpack\xff")
     other = new_client()
     _log_in(other, app.token)
-    other.wait_for("Create session")
-    # the login is logged once the console (and 3D view) is built
-    wait_until(lambda: "operator_login" in _kinds(db), 20, "the operator_login event")
+    wait_until(lambda: "Too many wrong tokens" in other.everything(), 10, "the answer")
+    assert not set(CONSOLE_LABELS) & set(other.elements())
+    # every attempt is an event, without the token text
+    wait_until(lambda: _kinds(db).count("operator_login_failed") == 7, 20, "the failed logins")
 
 
 def test_a_participant_client_never_receives_session_data(station):

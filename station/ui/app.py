@@ -20,7 +20,7 @@ import viser
 
 from station.session.commands import ClientDisconnected, Consent, Log, TlxPairs, TlxRatings
 from station.session.view import Screen, SessionView, StationView
-from station.ui.auth import LoginThrottle, load_or_create_token
+from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
@@ -102,7 +102,9 @@ class StationApp:
         state = _Client(client, screen)
         with self._lock:
             self.clients[client.client_id] = state
-        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle)
+        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle,
+                      client_key=client_address(self.server, client.client_id),
+                      on_attempt=self._on_login_attempt)
         self.c.post(Log("client_connected", {"client_id": client.client_id}))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -111,6 +113,12 @@ class StationApp:
         if state is not None:
             state.gone = True
             self.c.post(ClientDisconnected(client_id=client.client_id, role=state.role))
+
+    def _on_login_attempt(self, ok: bool, detail: dict) -> None:
+        """Every login attempt goes to ``events`` (the address and client, never the token);
+        a successful one is the ``operator_login`` event logged when the console is built."""
+        if not ok:
+            self.c.post(Log("operator_login_failed", detail))
 
     def _on_login(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -122,7 +130,8 @@ class StationApp:
         state.role = "operator"
         state.panel = OperatorPanel(client, self.c, self.db_path, self.request_shutdown)
         state.robot = RobotView(client, self.viewport)
-        self.c.post(Log("operator_login", {"client_id": client.client_id}))
+        self.c.post(Log("operator_login", {"client_id": client.client_id,
+                                           "address": client_address(self.server, client.client_id)}))
 
     def request_shutdown(self) -> None:
         self.c.post(Log("shutdown_requested", {}))

@@ -66,6 +66,22 @@ def _read_token(path: Path) -> str:
     return token
 
 
+def client_address(server: object, client_id: int) -> str:
+    """The network address (host, without the port) a viser client connected from.
+
+    The login throttle counts wrong tokens per address, so a reload (a new client of the
+    same browser) does not bring new tries. viser keeps each client's websocket connection
+    in its server; ``"unknown"`` when it is gone (the client already left). Behind a reverse
+    proxy every client has the proxy's address: the lockout then applies to all of them.
+    """
+    try:
+        connection = server._websock_server._live_connections[client_id]  # noqa: SLF001
+        host = connection.remote_address[0]
+    except (AttributeError, KeyError, IndexError, TypeError):
+        return "unknown"
+    return str(host)
+
+
 def check_token(given: str, expected: str) -> bool:
     """True when ``given`` equals ``expected``, compared in constant time."""
     return hmac.compare_digest(given.strip().encode("utf-8"), expected.encode("utf-8"))

@@ -175,7 +175,7 @@ def log_in(page, token: str) -> None:
     if not button.is_visible():
         page.get_by_text("Operator", exact=True).click()
     button.wait_for(state="visible")
-    field = page.get_by_role("textbox").last  # the token field is the panel's last text input
+    field = page.locator("input[type=password]")  # the token field is masked
     field.fill(token)
     field.press("Tab")  # commit the value before the click is sent
     button.click()
