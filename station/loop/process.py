@@ -389,6 +389,7 @@ class _LoopChild:
         self.n = 0  # steps run
         self.running = True  # stepping (False: paused)
         self.stopping = False
+        self.idle_slice = True  # the runner's slice runs without a trial armed (no spin)
         # samples go to the parent in chunks while the trial runs: a whole trial's
         # samples in one message (~400 kB) would block in send() until the parent, busy
         # with the UI, read the pipe (measured: 3-20 ms stalls of the loop at every
@@ -421,8 +422,15 @@ class _LoopChild:
         self.writer = _ResultWriter(self.res)
         self.gc_pacer = _GcPacer(GC_EVERY)
         runner = self.runner
+        armed_spin_s = runner.spin_s
         while not self.stopping:
             if self.running:
+                # No trial armed: the runner only sleeps to each deadline (no busy-wait
+                # before it); the point still moves with the input. A slice ends as soon as
+                # a trial is armed or ends (step), so an armed or running trial always has
+                # the runner's full timing.
+                self.idle_slice = self.core.mode == "idle"
+                runner.spin_s = 0.0 if self.idle_slice else armed_spin_s
                 runner.run_for(0.5)  # a pause or a stop ends the slice early (request_stop)
             else:
                 self._rest()
@@ -479,6 +487,8 @@ class _LoopChild:
             self._send_trial(done)
         self.writer.pump()
         self.gc_pacer.after_step(n)
+        if (core.mode == "idle") is not self.idle_slice:
+            self.runner.request_stop()  # armed or ended: the next slice has the right timing
         return None
 
     # -- results ----------------------------------------------------------------------------
