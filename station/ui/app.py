@@ -202,7 +202,9 @@ class StationApp:
                                    on_decline=lambda: c.post(Consent(agreed=False)))
         elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
             st.shown = (Screen.TLX, session_id)
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)))
+            engine = c.engine  # its protocol is immutable: safe to read here
+            step = engine.protocol.tlx.step if engine is not None else 5
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step)
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(

@@ -178,11 +178,13 @@ class ParticipantScreen:
                 self._replace("break")
                 self._break_text = self._markdown(text)
 
-    def show_tlx(self, on_submit: Callable[[dict[str, int]], None]) -> None:
-        """The six NASA-TLX scales; ``on_submit(ratings)`` once the station received all six."""
+    def show_tlx(self, on_submit: Callable[[dict[str, int]], None], step: int = 5) -> None:
+        """The six NASA-TLX scales in ``step`` (the protocol's ``tlx.step``);
+        ``on_submit(ratings)`` once the station received all six."""
         with self._lock, self.client.atomic():
             generation = self._replace("tlx")
-            self._form = TlxRatingForm(self.client.gui, self._once(generation, on_submit))
+            self._form = TlxRatingForm(self.client.gui, self._once(generation, on_submit),
+                                       step=step)
 
     def show_pairs(
         self,
