@@ -69,7 +69,8 @@ class OperatorPanel:
         with gui.add_folder("Break"):
             self.extend = gui.add_button("Extend break by 1 min")
             self.skip = gui.add_button("End break now")
-        with gui.add_folder("Fit"):
+        self.fit_folder = gui.add_folder("Fit")
+        with self.fit_folder:
             self.fit_md = gui.add_markdown("No fit yet (it follows the individual block).")
             self.fit_img = None
             self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
@@ -224,9 +225,11 @@ class OperatorPanel:
                 self.fit_md.content = fit_markdown(fit)
                 # the figure comes as RGB pixels (station.analysis.fit_figure): viser
                 # encodes it once, as PNG, for the browser
-                # no label: the image takes the panel's full width, above Accept / Reject
-                self.fit_img = self.client.gui.add_image(fit.image, label=None,
-                                                         format="png", order=self.accept.order - 0.5)
+                # in the Fit folder, without a label: the image takes the panel's full
+                # width, between the summary and Accept / Reject
+                with self.fit_folder:
+                    self.fit_img = self.client.gui.add_image(
+                        fit.image, label=None, format="png", order=self.accept.order - 0.5)
 
 
 def download_name(what: str, extension: str, at: datetime | None = None) -> str:
