@@ -45,6 +45,10 @@ def test_console_downloads_are_files_named_for_what_and_when(station_factory, tm
         names = z.namelist()
         assert "events.csv" in names, names
         assert "operator_login" in z.read("events.csv").decode()
+    name, path = _download(page, "Download the report (HTML, zip)", tmp_path)
+    assert re.fullmatch(rf"station-report-{STAMP}\.zip", name), name
+    with zipfile.ZipFile(path) as z:
+        assert "<html" in z.read("report.html").decode().lower()
     # no link in a notification is left for the operator to click
     assert page.get_by_role("link", name=re.compile(r"station-")).count() == 0
     save_screenshot(page, "console_downloads")
