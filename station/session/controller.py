@@ -615,7 +615,7 @@ class StationController:
 
     def _fit_view(self, row: dict) -> FitView:
         """The view of a stored fit, with its overlay figure over the trials it pooled."""
-        from station.analysis.fit_figure import fit_overlay_image  # loads matplotlib
+        from station.analysis.fit_figure import fit_overlay_image, rmse_guide  # loads matplotlib
         from station.model.oa import OAParams
 
         e = self.engine
@@ -626,6 +626,8 @@ class StationController:
                        n_trials=int(row["n_trials"]), params=params.to_dict(),
                        fit_seconds=float(row.get("fit_seconds") or 0.0),
                        image=fit_overlay_image(trials, params),
+                       rmse_guide=rmse_guide(float(row["rmse_m"]),
+                                             {t.geom.target_width_m for t in trials}),
                        accepted=None if accepted is None else bool(accepted))
 
     def _stored_fit_view(self) -> FitView | None:
@@ -731,7 +733,7 @@ class StationController:
         return SessionFacts(
             session_id=e.session_id, code=self.store.get_participant(e.participant_id)["code"],
             protocol_name=e.protocol_name, status=row["status"],
-            block_order=list(row["block_order"]), consent_text=e.protocol.consent.text,
+            block_order=list(row["block_order"]), consent_text=e.consent_text(),
             blocks=e.blocks(), current_block=current,
             current_n_total=0 if current is None else len(e.trial_queue(current)),
             current_outcomes={} if current is None else self.store.outcome_counts(current["id"]),
@@ -741,7 +743,8 @@ class StationController:
             fit=self.fit_view, last_trial=self.last_trial, paused=self.paused,
             pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
-            get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled)
+            get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
+            ratings=None if self.ratings is None else dict(self.ratings))
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

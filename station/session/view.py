@@ -124,6 +124,8 @@ class FitView:
     """Measured vs fitted paths (``station.analysis.fit_figure``), RGB uint8 (H, W, 3)."""
     accepted: bool | None = None
     """None while the operator has not decided; True once accepted."""
+    rmse_guide: str = ""
+    """Plain words on the RMSE (``station.analysis.fit_figure.rmse_guide``)."""
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,8 @@ class SessionView:
     fit_progress: FitProgress | None = None
     get_ready: GetReadyView | None = None
     tlx_enabled: bool = True
+    ratings: tuple[tuple[str, int], ...] | None = None
+    """The TLX ratings the station holds while the pairwise comparisons are due (shown back)."""
 
 
 @dataclass(frozen=True)
@@ -218,6 +222,7 @@ class SessionFacts:
     get_ready_s: float | None = None  # the get-ready's length while one is due
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
     tlx_enabled: bool = True
+    ratings: Mapping[str, int] | None = None
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -284,7 +289,8 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         fit_progress=s.fit_progress, tlx_enabled=s.tlx_enabled,
         get_ready=None if s.get_ready_s is None else GetReadyView(
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
-            else max(0.0, s.get_ready_ends_at - now)))
+            else max(0.0, s.get_ready_ends_at - now)),
+        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

@@ -22,7 +22,7 @@ import viser
 from station.session.commands import (
     ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, StationView
-from station.ui.auth import LoginThrottle, load_or_create_token
+from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
@@ -133,7 +133,9 @@ class StationApp:
         state = _Client(client, screen)
         with self._lock:
             self.clients[client.client_id] = state
-        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle)
+        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle,
+                      client_key=client_address(self.server, client.client_id),
+                      on_attempt=self._on_login_attempt)
         self.c.post(Log("client_connected", {"client_id": client.client_id}))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -142,6 +144,12 @@ class StationApp:
         if state is not None:
             state.gone = True
             self.c.post(ClientDisconnected(client_id=client.client_id, role=state.role))
+
+    def _on_login_attempt(self, ok: bool, detail: dict) -> None:
+        """Every login attempt goes to ``events`` (the address and client, never the token);
+        a successful one is the ``operator_login`` event logged when the console is built."""
+        if not ok:
+            self.c.post(Log("operator_login_failed", detail))
 
     def _on_login(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -153,7 +161,8 @@ class StationApp:
         state.role = "operator"
         state.panel = OperatorPanel(client, self.c, self.db_path, self.request_shutdown)
         state.robot = RobotView(client, self.viewport)
-        self.c.post(Log("operator_login", {"client_id": client.client_id}))
+        self.c.post(Log("operator_login", {"client_id": client.client_id,
+                                           "address": client_address(self.server, client.client_id)}))
 
     def request_shutdown(self) -> None:
         self.c.post(Log("shutdown_requested", {}))
@@ -224,11 +233,14 @@ class StationApp:
                                    on_decline=lambda: c.post(Consent(agreed=False)))
         elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
             st.shown = (Screen.TLX, session_id)
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)))
+            engine = c.engine  # its protocol is immutable: safe to read here
+            step = engine.protocol.tlx.step if engine is not None else 5
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step)
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
-                TlxPairs(choices=[tuple(ch) for ch in choices])))
+                TlxPairs(choices=[tuple(ch) for ch in choices])),
+                stored_ratings=dict(s.ratings) if s.ratings else None)
         elif screen is Screen.BREAK:
             st.shown = (Screen.BREAK,)
             st.screen.show_break(s.break_left_s or 0.0)

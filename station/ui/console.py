@@ -15,6 +15,7 @@ import io
 import tempfile
 import zipfile
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 import viser
@@ -75,7 +76,8 @@ class OperatorPanel:
             self.extend = gui.add_button("Extend break by 1 min")
             self.skip = gui.add_button("End break now")
             self.break_hint = gui.add_markdown("")
-        with gui.add_folder("Fit"):
+        self.fit_folder = gui.add_folder("Fit")
+        with self.fit_folder:
             self.fit_md = gui.add_markdown(NO_FIT_TEXT)
             self.fit_img = None
             self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
@@ -156,12 +158,17 @@ class OperatorPanel:
             self._resume_hint = "Choose a session under **Interrupted** first."
             self.session_hint.content = self._resume_hint
 
+    def _send(self, filename: str, content: bytes) -> None:
+        """Hand ``content`` to the operator's browser as a file it saves at once (its
+        download folder), not as a link in a notification."""
+        self.client.send_file_download(filename, content, save_immediately=True)
+
     def _download_db(self) -> None:
         """A consistent copy of the whole database (SQLite backup API)."""
         with tempfile.TemporaryDirectory() as tmp:
             copy = Path(tmp) / "station.db"
             self.c.store.backup_to(copy)  # its own read-only connection: safe on this thread
-            self.client.send_file_download(self.db_path.name, copy.read_bytes())
+            self._send(download_name("database", "db"), copy.read_bytes())
         self.c.post(Log("download_database", {}))
 
     def _download_export(self) -> None:
@@ -173,7 +180,7 @@ class OperatorPanel:
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
                 for f in sorted((Path(tmp) / "export").iterdir()):
                     z.write(f, f.name)
-            self.client.send_file_download(f"{self.db_path.stem}_export.zip", buf.getvalue())
+            self._send(download_name("export", "zip"), buf.getvalue())
         self.c.post(Log("download_export", {"rows": counts}))
 
     def _download_report(self) -> None:
@@ -188,7 +195,7 @@ class OperatorPanel:
                 for f in sorted(out.rglob("*")):
                     if f.is_file():
                         z.write(f, f.relative_to(out))
-            self.client.send_file_download(f"{self.db_path.stem}_report.zip", buf.getvalue())
+            self._send(download_name("report", "zip"), buf.getvalue())
         self.c.post(Log("download_report", {}))
 
     def _show_results(self, session: SessionView | None) -> None:
@@ -256,8 +263,18 @@ class OperatorPanel:
             if fit is not None:
                 # the figure comes as RGB pixels (station.analysis.fit_figure): viser
                 # encodes it once, as PNG, for the browser
-                self.fit_img = self.client.gui.add_image(fit.image, label="measured vs model",
-                                                         format="png", order=self.accept.order - 0.5)
+                # in the Fit folder, without a label: the image takes the panel's full
+                # width, between the summary and Accept / Reject
+                with self.fit_folder:
+                    self.fit_img = self.client.gui.add_image(
+                        fit.image, label=None, format="png", order=self.accept.order - 0.5)
+
+
+def download_name(what: str, extension: str, at: datetime | None = None) -> str:
+    """File name of a console download: what it is and when (local time, to the minute),
+    e.g. ``station-export-2026-12-15T0431.zip``."""
+    at = at or datetime.now()
+    return f"station-{what}-{at:%Y-%m-%dT%H%M}.{extension}"
 
     def show_stopped(self) -> None:
         """The station was shut down: the console says so and offers nothing more."""
@@ -414,8 +431,9 @@ def fit_status_markdown(fit, progress) -> str:
 def fit_markdown(fit) -> str:
     """The fit's summary line (a :class:`~station.session.view.FitView`)."""
     p = fit.params
+    guide = f"RMSE {fit.rmse_guide}\n\n" if getattr(fit, "rmse_guide", "") else ""
     return (f"**Fit {fit.fit_id}**: RMSE **{1000 * fit.rmse_m:.1f} mm** over "
-            f"{fit.n_trials} successful trials ({fit.fit_seconds:.1f} s)\n\n"
+            f"{fit.n_trials} successful trials ({fit.fit_seconds:.1f} s)\n\n{guide}"
             f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
             f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
             f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
