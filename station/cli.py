@@ -1,4 +1,4 @@
-"""Command line: ``station serve|simulate|export|report|protocol|bench``.
+"""Command line: ``station serve|simulate|export|report|exclude|delete-participant|protocol|bench``.
 
 Every command turns a :class:`station.errors.StationError` (and argparse errors) into a
 one-line message on stderr and a non-zero exit code; no traceback reaches the user.
@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 
 from station.errors import StationError
+from station.analysis.selection import LEFT_OUT_REASONS
+from station.vocabulary import SESSION_PURPOSES, SessionPurpose
 
 
 MAX_PARTICIPANTS = 10_000
@@ -37,6 +39,16 @@ def _participants(text: str) -> int:
     if value > MAX_PARTICIPANTS:
         raise argparse.ArgumentTypeError(f"must be at most {MAX_PARTICIPANTS} (got {value})")
     return value
+
+
+def _include(text: str) -> frozenset[str]:
+    """``report --include``: a comma-separated list of the reasons sessions are left out."""
+    wanted = frozenset(w.strip() for w in text.split(",") if w.strip())
+    unknown = sorted(wanted - set(LEFT_OUT_REASONS))
+    if unknown or not wanted:
+        raise argparse.ArgumentTypeError(
+            f"unknown: {', '.join(unknown) or '(empty)'}; valid: {', '.join(LEFT_OUT_REASONS)}")
+    return wanted
 
 
 def one_line(text: str) -> str:
@@ -73,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="finish the interrupted simulated sessions in --db first; with "
                         "--participants and --seed also start those of that run not begun yet")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--purpose", choices=SESSION_PURPOSES, default=SessionPurpose.STUDY.value,
+                   help="purpose stored with the new sessions (default study: a simulated "
+                        "cohort reports like a study; its sessions are marked synthetic)")
 
     e = sub.add_parser("export", help="export every table plus a data dictionary")
     e.add_argument("db", type=Path)
@@ -85,6 +100,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("dbs", nargs="+", type=Path, metavar="DB", help="station database(s), pooled")
     r.add_argument("--out", type=Path, required=True, help="output directory")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.add_argument("--include", type=_include, default=frozenset(), metavar="WHAT[,WHAT...]",
+                   help="also use sessions left out by default: "
+                        f"{', '.join(LEFT_OUT_REASONS)} (default: completed study sessions only)")
+
+    x = sub.add_parser("exclude", help="exclude a session from the results, with a reason")
+    x.add_argument("db", type=Path, metavar="DB")
+    x.add_argument("session_id", type=int, metavar="SESSION_ID")
+    x.add_argument("--reason", required=True, help="why (stored in the audit trail)")
+    x.add_argument("--revoke", action="store_true",
+                   help="take the session's exclusion back (the reason says why)")
+
+    d = sub.add_parser("delete-participant",
+                       help="delete a participant's data on their request (asks twice)")
+    d.add_argument("db", type=Path, metavar="DB")
+    d.add_argument("code", metavar="CODE", help="the participant's code")
+    d.add_argument("--yes", action="store_true",
+                   help="do not ask (needed when stdin is not a terminal)")
 
     pr = sub.add_parser("protocol", help="protocol files")
     prs = pr.add_subparsers(dest="protocol_command", required=True, parser_class=_Parser)
@@ -114,7 +146,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "report":
         from station.analysis.report import report_command
 
-        return report_command(args.dbs, args.out, quiet=args.quiet)
+        return report_command(args.dbs, args.out, quiet=args.quiet, include=args.include)
+    if args.command == "exclude":
+        from station.store.hygiene import exclude_command
+
+        return exclude_command(args.db, args.session_id, args.reason, revoke=args.revoke)
+    if args.command == "delete-participant":
+        from station.store.hygiene import delete_participant_command
+
+        return delete_participant_command(args.db, args.code, yes=args.yes)
     if args.command == "protocol":
         from station.protocol.cli import protocol_command
 

@@ -162,3 +162,16 @@ class SampleColumn(IntEnum):
 
 #: Column names of a sample tuple, in order (``trial_id`` is added by the store).
 SAMPLE_COLUMNS: tuple[str, ...] = tuple(c.name.lower() for c in SampleColumn)
+
+
+class SessionPurpose(StrEnum):
+    """Why a session was run (the ``sessions.purpose`` column): only ``study`` sessions are
+    the study's data; pilots, tests and demos are kept but left out of results by default."""
+
+    STUDY = "study"
+    PILOT = "pilot"
+    TEST = "test"
+    DEMO = "demo"
+
+
+SESSION_PURPOSES: tuple[str, ...] = tuple(p.value for p in SessionPurpose)

@@ -45,8 +45,9 @@ def _copy(src: Path, dst: Path, *sql: str) -> Path:
     return dst
 
 
-def _report(dbs, out: Path):
-    return build_report([Path(d) for d in dbs], out, progress=lambda _: None), out
+def _report(dbs, out: Path, include=()):
+    return build_report([Path(d) for d in dbs], out, progress=lambda _: None,
+                        include=include), out
 
 
 def _csv(out: Path, name: str) -> list[dict]:
@@ -273,7 +274,12 @@ def test_unfinished_session_and_missing_tlx_are_reported(hrc, tmp_path):
     kind_second = _query(db, f"SELECT kind FROM blocks WHERE id = {second}")[0][0]
     n_left = _query(db, "SELECT count(*) FROM trials t JOIN blocks b ON b.id = t.block_id "
                         "WHERE b.session_id = 2")[0][0]
-    results, out = _report([db], tmp_path / "out")
+    # by default the unfinished session is left out, and the report says so
+    _, left = _report([db], tmp_path / "default")
+    with (left / "sessions_left_out.csv").open(newline="", encoding="utf-8") as fh:
+        assert [(r["unit"], r["why"]) for r in csv.DictReader(fh)] == [("SIM-1-002", "unfinished")]
+    assert "Sessions left out" in _html(left)
+    results, out = _report([db], tmp_path / "out", include=("unfinished",))
     html = _html(out)
     assert "SIM-1-002 (session 2" in html and "session is &#x27;running&#x27;, not completed" in html
     assert f"blocks not completed: {kind_last} (running)" in html

@@ -200,7 +200,9 @@ def test_every_text_column_has_a_check(store, column):
     # the CSV convention (empty field = NULL) relies on TEXT never holding ''
     sql = raw_connection(store).execute(
         "SELECT sql FROM sqlite_master WHERE name = ?", (column.table,)).fetchone()[0]
-    line = next(l for l in sql.splitlines() if l.strip().startswith(column.name + " "))
+    # one definition per line, or appended to the last line by ALTER TABLE ADD COLUMN
+    defs = re.split(r"\n|,\s(?=\w+ (?:TEXT|INTEGER|REAL)\b)", sql)
+    line = next(l for l in defs if l.strip().startswith(column.name + " "))
     assert "CHECK" in line, line
 
 

@@ -30,7 +30,7 @@ def _label(kind: str) -> str:
 
 def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
              notes: Mapping[str, str], tables: Mapping[str, str]) -> list[str]:
-    return [*_intro(r, dbs), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
+    return [*_intro(r, dbs), *_left_out(r), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
             *_collisions(r, figs, notes, tables), *_tlx(r, figs, notes, tables),
             *_regression(r, figs, notes, tables), *_paths(r, figs, notes),
             *_fits_quality(r, tables)]
@@ -52,6 +52,20 @@ def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
                             "participants, not from people; they test the pipeline, they are "
                             "not evidence about human-robot collaboration."))
     return parts + [h.para(DEFINITIONS)]
+
+
+def _left_out(r: Results) -> list[str]:
+    """The sessions the selection left out and why (station.analysis.selection)."""
+    p = r.pooled
+    back = (f" Included on request (--include): {', '.join(p.included)}." if p.included else "")
+    if not p.left_out:
+        return [h.heading("Sessions left out"),
+                h.para("None: every session in the databases is used." + back)]
+    return [h.heading("Sessions left out"),
+            h.para(f"{h.count(len(p.left_out), 'session')} left out: the results use completed "
+                   "study sessions that are not excluded; station report --include "
+                   "(e.g. --include aborted,pilot) brings the others back." + back),
+            h.table(p.left_out, "Sessions left out (sessions_left_out.csv)")]
 
 
 def _missing(r: Results) -> list[str]:

@@ -33,7 +33,7 @@ import numpy as np
 from station.analysis.errors import ParticipantCodeCollision, ReportError
 from station.errors import StationError
 from station.store.db import Store
-from station.vocabulary import Phase
+from station.vocabulary import Phase, SessionPurpose
 
 Key = tuple[str, int]
 #: The phases a path figure draws (the return, without obstacle, is left out).
@@ -66,6 +66,11 @@ class Pooled:
     tlx: list[dict] = field(default_factory=list)
     tlx_pairs: list[dict] = field(default_factory=list)
     fits: list[dict] = field(default_factory=list)
+    #: sessions the results leave out, one row each with ``why``
+    #: (:func:`station.analysis.selection.select_sessions`; empty before a selection)
+    left_out: list[dict] = field(default_factory=list)
+    #: the reasons to leave a session out that were included anyway (``report --include``)
+    included: tuple[str, ...] = ()
 
     @property
     def units(self) -> list[str]:
@@ -151,6 +156,9 @@ def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
     synthetic = {p["code"] for p in rows.participants if p["synthetic"]}
     for s in rows.sessions:
         s["interruptions"] = int(rows.interruptions.get(s["id"], 0))
+        # a file from before sessions had a purpose holds study sessions only
+        s.setdefault("purpose", SessionPurpose.STUDY.value)
+        s["excluded"] = rows.exclusions.get(s["id"])  # the reason, or None
     return _DbRows(Source(path, station_id), codes, synthetic, rows.sessions, rows.blocks,
                    rows.trials, rows.tlx, rows.tlx_pairs, rows.fits)
 

@@ -17,7 +17,7 @@ import csv
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 
 from station.analysis import figures as fg
@@ -26,6 +26,7 @@ from station.analysis.errors import ReportError
 from station.analysis.html_sections import sections
 from station.analysis.load import load_pooled
 from station.analysis.results import Results, analyse
+from station.analysis.selection import select_sessions
 
 FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
            "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
@@ -35,27 +36,38 @@ TABLES = {"ip": "ip_per_participant.csv", "ip_summary": "ip_summary.csv",
           "tlx": "tlx_forms.csv", "tlx_summary": "tlx_summary.csv",
           "regression": "fitts_regression.csv", "fits": "fits.csv", "quality": "data_quality.csv",
           "checks": "checks.csv"}
+#: The sessions the report left out and why (written next to :data:`TABLES`).
+LEFT_OUT_TABLE = "sessions_left_out.csv"
+LEFT_OUT_COLUMNS = ("unit", "station", "session_id", "status", "purpose", "synthetic", "why")
 
 
 def _stderr(message: str) -> None:
     print(f"report: {message}", file=sys.stderr, flush=True)
 
 
-def report_command(dbs: list[Path], out: Path, *, quiet: bool = False) -> int:
-    """Entry point of ``station report``: write the report of ``dbs`` into ``out``."""
-    build_report(dbs, out, progress=(lambda _: None) if quiet else _stderr)
+def report_command(dbs: list[Path], out: Path, *, quiet: bool = False,
+                   include: Collection[str] = ()) -> int:
+    """Entry point of ``station report``: write the report of ``dbs`` into ``out``
+    (``include``: reasons to leave a session out that are taken back, see
+    :mod:`station.analysis.selection`)."""
+    build_report(dbs, out, progress=(lambda _: None) if quiet else _stderr, include=include)
     print(Path(out) / "report.html")
     return 0
 
 
 def build_report(dbs: Sequence[Path], out: Path,
-                 progress: Callable[[str], None] = _stderr) -> Results:
-    """Load, analyse and write the report; return the computed :class:`Results`."""
+                 progress: Callable[[str], None] = _stderr,
+                 include: Collection[str] = ()) -> Results:
+    """Load, select (completed study sessions not excluded, plus what ``include`` takes
+    back), analyse and write the report; return the computed :class:`Results`."""
     out = Path(out)
     _prepare(out)
     t0 = time.perf_counter()
     progress(f"loading {len(dbs)} database(s)")
-    pooled = load_pooled([Path(d) for d in dbs])
+    pooled = select_sessions(load_pooled([Path(d) for d in dbs]), include)
+    if pooled.left_out:
+        progress(f"{len(pooled.left_out)} session(s) left out (see sessions_left_out.csv)")
+    write_left_out(out / LEFT_OUT_TABLE, pooled.left_out)
     progress(f"{len(pooled.sessions)} sessions, {len(pooled.trials)} trials; computing")
     results = analyse(pooled, progress)
     progress("writing tables")
@@ -85,6 +97,15 @@ def write_csv(path: Path, rows: Sequence[Mapping]) -> Path:
     cols = list(dict.fromkeys(k for r in rows for k in r))
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def write_left_out(path: Path, rows: Sequence[Mapping]) -> Path:
+    """The sessions left out, as CSV (the header even when none was left out)."""
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=LEFT_OUT_COLUMNS)
         w.writeheader()
         w.writerows(rows)
     return path

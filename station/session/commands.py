@@ -13,7 +13,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from station.vocabulary import InputSource
+from station.vocabulary import InputSource, SessionPurpose
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,7 @@ class Create:
     protocol: str | None = None
     input_source: str = InputSource.BROWSER
     seed: int | None = None
+    purpose: str = SessionPurpose.STUDY
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,8 @@ from station.session.view import (
     build_view)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
-    ENDED_SESSION_STATUSES, INPUT_SOURCES, BlockKind, InputSource, SessionStatus)
+    ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, InputSource,
+    SessionPurpose, SessionStatus)
 
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
@@ -75,6 +76,14 @@ def _input_source(value: str) -> InputSource:
     if value not in INPUT_SOURCES:
         raise StationError(f"unknown input source {value!r}; valid: {', '.join(INPUT_SOURCES)}")
     return InputSource(value)
+
+
+def _purpose(value: str) -> SessionPurpose:
+    """``value`` as a SessionPurpose; StationError (a message for the operator) otherwise."""
+    if value not in SESSION_PURPOSES:
+        raise StationError(f"unknown session purpose {value!r}; valid: "
+                           f"{', '.join(SESSION_PURPOSES)}")
+    return SessionPurpose(value)
 
 
 class StationController:
@@ -268,7 +277,8 @@ class StationController:
         seed = secrets.randbits(31) if command.seed is None else command.seed
         self.engine = SessionEngine.create(self.store, loaded, code, seed,
                                            input_source=source,
-                                           synthetic=source == InputSource.SIMULATED)
+                                           synthetic=source == InputSource.SIMULATED,
+                                           purpose=_purpose(command.purpose))
         self._adopt(source)
 
     def _resume(self, command: Resume) -> None:

@@ -48,6 +48,7 @@ from station.vocabulary import (
     ROBOT_KINDS,
     BlockKind,
     BlockStatus,
+    SessionPurpose,
     SessionStatus,
     TrialOutcome,
 )
@@ -85,9 +86,11 @@ class SessionEngine:
     @classmethod
     def create(cls, store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
                input_source: str | None = None, synthetic: bool = False,
-               second_participant_code: str | None = None) -> "SessionEngine":
+               second_participant_code: str | None = None,
+               purpose: str = SessionPurpose.STUDY) -> "SessionEngine":
         """Register the participant(s) and a session with a counterbalanced block order.
 
+        ``purpose``: why the session is run (study, pilot, test, demo; stored with it).
         A two-participant protocol needs ``second_participant_code`` (and no NASA-TLX: one
         form per block and rater is not wired); a one-participant protocol refuses it.
         """
@@ -114,7 +117,8 @@ class SessionEngine:
                 second_participant_code, synthetic=synthetic)
             sid = store.create_session(pid, loaded.name, loaded.text, list(order), seed,
                                        protocol_sha256=loaded.sha256, input_source=input_source,
-                                       synthetic=synthetic, second_participant_id=pid2)
+                                       synthetic=synthetic, second_participant_id=pid2,
+                                       purpose=purpose)
             engine = cls(store, protocol, loaded.name, sid)
             for sb in engine.schedule:
                 store.create_block(sid, sb.ordinal, sb.block.kind,
@@ -126,7 +130,8 @@ class SessionEngine:
                                    if sb.slot is not None else None)
             detail = {"participant_code": participant_code, "block_order": list(order),
                       "seed": seed, "protocol_sha256": loaded.sha256,
-                      "input_source": input_source, "synthetic": synthetic}
+                      "input_source": input_source, "synthetic": synthetic,
+                      "purpose": str(purpose)}
             if second_participant_code is not None:
                 detail["second_participant_code"] = second_participant_code
             store.log_event(sid, "session_registered", detail)

@@ -33,7 +33,8 @@ from station.model.participant import SimulatedParticipant, draw_population
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
-from station.vocabulary import ENDED_SESSION_STATUSES, BlockStatus, InputSource, SessionStatus
+from station.vocabulary import (ENDED_SESSION_STATUSES, BlockStatus, InputSource, SessionPurpose,
+                                SessionStatus)
 
 
 def participant_code(seed: int, k: int) -> str:
@@ -214,6 +215,7 @@ def simulate_command(args) -> int:
             for k, codes in todo:
                 e = SessionEngine.create(store, loaded, codes[0], session_seed(seed, k),
                                          input_source=InputSource.SIMULATED, synthetic=True,
+                                         purpose=getattr(args, "purpose", SessionPurpose.STUDY),
                                          second_participant_code=codes[1] if len(codes) > 1
                                          else None)
                 run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),

@@ -38,6 +38,7 @@ from station.store.errors import (
     UnknownRowError,
     translate_sqlite_errors,
 )
+from station.store import erasure
 from station.store.opening import connect
 from station.store.schema import TABLES
 from station.store.values import INT64_RANGE, plain, require_in, require_text, sha256_hex, to_json
@@ -47,12 +48,14 @@ from station.vocabulary import (
     INPUT_SOURCES,
     SAMPLE_COLUMNS,
     SAMPLE_PHASES,
+    SESSION_PURPOSES,
     SESSION_STATUSES,
     TLX_SCALES,
     TRIAL_OUTCOMES,
     UNFINISHED_SESSION_STATUSES,
     BlockStatus,
     InputSource,
+    SessionPurpose,
     SessionStatus,
 )
 
@@ -63,6 +66,12 @@ _INSERT_SAMPLES = (
 )
 _SELECT_SAMPLES = f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE trial_id = ? ORDER BY rowid"
 _PHASES = frozenset(SAMPLE_PHASES)
+#: The events that exclude a session from results and take an exclusion back.
+EXCLUDED_EVENT = "session_excluded"
+EXCLUSION_REVOKED_EVENT = "session_exclusion_revoked"
+#: Statuses in which a session is still going on (its data may not be deleted).
+_OPEN_STATUSES = (SessionStatus.CONSENTED, SessionStatus.RUNNING, SessionStatus.PAUSED,
+                  SessionStatus.BREAK, SessionStatus.FITTING)
 _CHUNK = 500  # ids per ``IN (...)`` query, well below SQLite's bound-variable limit
 
 
@@ -85,6 +94,7 @@ class AnalysisRows(NamedTuple):
     tlx_pairs: list[dict[str, Any]]
     fits: list[dict[str, Any]]
     interruptions: dict[int, int]  #: session id -> number of ``session_interrupted`` events
+    exclusions: dict[int, str]  #: session id -> reason, of the sessions excluded now
 
 
 class Store:
@@ -486,6 +496,7 @@ class Store:
                     "SELECT session_id, count(*) AS n FROM events "
                     "WHERE kind = 'session_interrupted' AND session_id IS NOT NULL "
                     "GROUP BY session_id")},
+                exclusions=self.exclusions(),
             )
 
     @contextlib.contextmanager
@@ -533,15 +544,18 @@ class Store:
         synthetic: bool = False,
         second_participant_id: int | None = None,
         status: str = SessionStatus.REGISTERED,
+        purpose: str = SessionPurpose.STUDY,
     ) -> int:
         """Register a session; return its id. ``started_at`` is now (registration time).
 
         ``protocol_sha256`` defaults to the SHA-256 of ``protocol_text`` (UTF-8);
         ``block_order`` is the list of block kinds in presentation order; ``input_source``
         is one of :data:`~station.vocabulary.INPUT_SOURCES` (default:
-        :func:`default_input_source` of ``synthetic``).
+        :func:`default_input_source` of ``synthetic``); ``purpose`` is one of
+        :data:`~station.vocabulary.SESSION_PURPOSES` (study, pilot, test, demo).
         """
         require_in(status, SESSION_STATUSES, "session status")
+        require_in(purpose, SESSION_PURPOSES, "session purpose")
         if input_source is None:
             input_source = default_input_source(synthetic)
         require_in(input_source, INPUT_SOURCES, "session input source")
@@ -564,6 +578,8 @@ class Store:
             "synthetic": int(synthetic),
             "started_at": self.now(),
         }
+        if purpose != SessionPurpose.STUDY:  # study is the column's default
+            row["purpose"] = str(purpose)
         with self._tx(f"registering a session of protocol {protocol_name!r}"):
             self._require_row("participants", participant_id, "participant")
             if second_participant_id is not None:
@@ -813,6 +829,102 @@ class Store:
             if session_id is not None:
                 self._require_row("sessions", session_id, "session")
             return self._insert("events", row)
+
+
+    # -- study hygiene: exclusion from results, deletion on request --------------------------
+
+    def exclude_session(self, session_id: int, reason: str) -> int:
+        """Exclude a session from the study's results with ``reason`` (an event; nothing is
+        deleted or changed); return the event id. Refused if it is already excluded."""
+        reason = _reason(reason, "an exclusion")
+        with self._tx(f"excluding session {session_id}"):
+            self._require_row("sessions", session_id, "session")
+            current = self.exclusions().get(session_id)
+            if current is not None:
+                raise ConstraintError(f"session {session_id} is already excluded "
+                                      f"(reason: {current}); revoke that first to change it")
+            return self.log_event(session_id, EXCLUDED_EVENT, {"reason": reason})
+
+    def revoke_exclusion(self, session_id: int, reason: str) -> int:
+        """Take a session's exclusion back (a later event; the exclusion stays in the audit
+        trail); return the event id. Refused if the session is not excluded."""
+        reason = _reason(reason, "revoking an exclusion")
+        with self._tx(f"revoking the exclusion of session {session_id}"):
+            self._require_row("sessions", session_id, "session")
+            if session_id not in self.exclusions():
+                raise ConstraintError(f"session {session_id} is not excluded")
+            return self.log_event(session_id, EXCLUSION_REVOKED_EVENT, {"reason": reason})
+
+    def exclusions(self) -> dict[int, str]:
+        """Session id -> reason of every session excluded now (its latest exclusion event is
+        an exclusion, not a revocation)."""
+        rows = self._rows(
+            "SELECT session_id, kind, detail FROM events WHERE kind IN (?, ?) "
+            "AND session_id IS NOT NULL ORDER BY id", (EXCLUDED_EVENT, EXCLUSION_REVOKED_EVENT))
+        state: dict[int, str | None] = {}
+        for r in rows:
+            state[r["session_id"]] = (r["detail"].get("reason") or "no reason given"
+                                      if r["kind"] == EXCLUDED_EVENT else None)
+        return {sid: reason for sid, reason in state.items() if reason is not None}
+
+    def participant_deletion_plan(self, code: str) -> erasure.ParticipantDeletion:
+        """What :meth:`delete_participant` would remove for this code (rows per table and
+        the sessions); :class:`UnknownRowError` for an unknown code."""
+        with self._lock, self._read_snapshot("planning a deletion") as conn:
+            return erasure.plan(conn, self._participant_id(code))
+
+    def delete_participant(self, code: str) -> erasure.ParticipantDeletion:
+        """Delete every row of the participant with this code and their bytes from the file
+        and its log (:mod:`station.store.erasure`); leave one ``participant_deleted`` event
+        with the time and the rows removed per table. Refused (nothing changes) while one
+        of their sessions is open (consented, running, paused, break, fitting).
+        """
+        with self._lock:
+            conn = self._require_open("deleting a participant")
+            self._require_writable("deleting a participant")
+            if self._depth:
+                raise StoreError("deleting a participant cannot run inside a transaction "
+                                 "(the file is rebuilt afterwards)")
+            pid = self._participant_id(code)
+            previous = conn.execute("PRAGMA secure_delete").fetchone()[0]
+            conn.execute("PRAGMA secure_delete = ON")
+            try:
+                with self._tx("deleting a participant"):
+                    open_ = self._rows(
+                        "SELECT id, status FROM sessions WHERE (participant_id = ? OR "
+                        f"second_participant_id = ?) AND status IN ({', '.join('?' * 5)})",
+                        (pid, pid, *map(str, _OPEN_STATUSES)))
+                    if open_:
+                        s = open_[0]
+                        raise ConstraintError(
+                            f"session {s['id']} of this participant is {s['status']}: abort it "
+                            "first (or, if no station runs it, start `station serve` once: it "
+                            "marks it interrupted); nothing was deleted")
+                    removed = erasure.delete_rows(conn, pid)
+                    sessions = removed.get("sessions", 0)
+                    redacted = erasure.redact_events(conn, code)
+                    self.log_event(None, erasure.DELETED_EVENT, {
+                        "reason": "deleted on the participant's request",
+                        "sessions": sessions, "rows_removed": removed,
+                        "other_events_redacted": redacted})
+                with translate_sqlite_errors("cleaning the file after a deletion", self._where):
+                    clean = erasure.scrub_file(conn)
+            finally:
+                conn.execute(f"PRAGMA secure_delete = {int(previous)}")
+        return erasure.ParticipantDeletion((), removed, redacted, clean)
+
+    def _participant_id(self, code: str) -> int:
+        row = self.participant_by_code(code)
+        if row is None:
+            raise UnknownRowError(f"there is no participant with code {code!r} in {self._where}")
+        return int(row["id"])
+
+
+def _reason(reason: str, what: str) -> str:
+    text = reason.strip() if isinstance(reason, str) else ""
+    if not text:
+        raise ConstraintError(f"{what} needs a reason (a short text saying why)")
+    return text
 
 
 def _check_samples(samples: Sequence[Sequence[Any]]) -> None:

@@ -16,6 +16,7 @@ from station.vocabulary import (
     SESSION_STATUSES,
     TLX_SCALES,
     TRIAL_OUTCOMES,
+    SESSION_PURPOSES,
     InputSource,
 )
 
@@ -94,6 +95,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("synthetic", _I, "0/1", "1 if the session was run by a simulated participant"),
         ("started_at", _T, TIME, "when the session was registered"),
         ("ended_at", _T, TIME, "when the session ended (completed, declined or aborted); null while open"),
+        ("purpose", _T, "", "why the session was run, chosen at registration: "
+         + ", ".join(SESSION_PURPOSES) + " (only study sessions count in the study's results "
+         "by default; sessions stored before this column existed are study)"),
     ])
     + _table("consents", [
         ("id", _I, "-", "consent record id"),

@@ -268,11 +268,20 @@ BEGIN
 END;
 """
 
+#: Version 4: why a session was run (study, pilot, test, demo); a session stored before
+#: is a study session. A CHECK on the added column, which SQLite accepts for ADD COLUMN
+#: (and checks on every later insert and update); the values are spelt out (a migration is
+#: history; a test keeps them equal to ``SESSION_PURPOSES``).
+SCHEMA_V4 = """
+ALTER TABLE sessions ADD COLUMN purpose TEXT NOT NULL DEFAULT 'study' CHECK (purpose = 'study' OR purpose = 'pilot' OR purpose = 'test' OR purpose = 'demo');
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
     Migration(2, "block_participant", SCHEMA_V2),
     Migration(3, "input_source_vocabulary", SCHEMA_V3),
+    Migration(4, "session_purpose", SCHEMA_V4),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
