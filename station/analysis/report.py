@@ -27,6 +27,7 @@ from station.analysis.html_sections import sections
 from station.analysis.load import load_pooled
 from station.analysis.results import Results, analyse
 from station.analysis.selection import select_sessions
+from station.store.private import make_private_dir
 
 FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
            "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
@@ -85,7 +86,7 @@ def _prepare(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ReportError(f"--out {out} exists and is not a directory")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        make_private_dir(out)  # the report names participants: owner-only when created
     except OSError as err:
         raise ReportError(f"cannot create {out}: {err.strerror}") from err
     if not os.access(out, os.W_OK):

@@ -40,6 +40,7 @@ from station.store.errors import (
 )
 from station.store import erasure
 from station.store.opening import connect
+from station.store.private import create_private_file
 from station.store.schema import TABLES
 from station.store.values import INT64_RANGE, plain, require_in, require_text, sha256_hex, to_json
 from station.vocabulary import (
@@ -187,6 +188,10 @@ class Store:
         backup API, through a read-only connection of its own, so any thread may call it
         while the station records). Returns the destination path."""
         destination = Path(destination)
+        try:
+            create_private_file(destination)  # the copy holds the same private data
+        except OSError as err:
+            raise StoreError(f"cannot create {destination}: {err.strerror}") from err
         with translate_sqlite_errors("copying the database", str(self.path)):
             src = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
             try:

@@ -1,5 +1,8 @@
 """``station export``: every table to CSV, JSON Lines or Parquet, plus a data dictionary.
 
+The export holds participant data: the folder it creates is owner-only (0700) and every
+file it writes is owner-only (0600), whatever the umask (:mod:`station.store.private`).
+
 The export reads one consistent snapshot: all tables are read inside a single read
 transaction of a read-only connection. In WAL mode that neither blocks nor is blocked by a
 process that is recording at the same time, and rows committed after the export started
@@ -22,6 +25,7 @@ from station.store.db import Store
 from station.store.dictionary import Column, columns_of, render_markdown
 from station.store.errors import translate_sqlite_errors
 from station.store.formats import EXTENSIONS, WriterFactory, writer_factory
+from station.store.private import create_private_file, make_private_dir
 from station.store.progress import ProgressBar
 from station.store.schema import TABLES
 
@@ -74,7 +78,7 @@ def _prepare_out_dir(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise StoreError(f"export target {out} exists and is not a directory")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        make_private_dir(out)  # owner-only when the export creates it
     except OSError as err:
         raise StoreError(f"cannot create the export directory {out}: {err.strerror}") from err
     if not os.access(out, os.W_OK):
@@ -92,6 +96,7 @@ def _export_table(
     json_names = {c.name for c in columns if c.unit == "JSON"}
     transform = anonymizer.row_transform(table, names, json_names) if anonymizer else None
     partial = target.with_name(target.name + ".partial")
+    create_private_file(partial)  # owner-only before any row is written
     writer = make_writer(partial, columns)
     done = 0
     try:
@@ -116,6 +121,7 @@ def _export_table(
 def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
     rows = [c for t in TABLES for c in columns_of(t) if (c.table, c.name) not in excluded]
     partial = out / "data_dictionary.csv.partial"
+    create_private_file(partial)
     with partial.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["table", "column", "type", "unit", "meaning"])
@@ -123,6 +129,7 @@ def _write_dictionary(out: Path, excluded: frozenset[tuple[str, str]]) -> None:
     os.replace(partial, out / "data_dictionary.csv")
     text = "# Data dictionary\n\n" + render_markdown(TABLES, exclude=excluded)
     partial_md = out / "data_dictionary.md.partial"
+    create_private_file(partial_md)
     partial_md.write_text(text, encoding="utf-8")
     os.replace(partial_md, out / "data_dictionary.md")
 

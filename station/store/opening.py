@@ -20,6 +20,7 @@ from station.store.errors import (
     StoreReadOnlyError,
     translate_sqlite_errors,
 )
+from station.store.private import create_private_file
 from station.store.schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION
 
 _SQLITE_HEADER = b"SQLite format 3\x00"
@@ -35,6 +36,13 @@ def connect(
     that names the file and the rule for every way the path can be unusable.
     """
     exists = _check_path(path, create=create, readonly=readonly)
+    if not exists:
+        # owner-only before SQLite writes a byte (its -wal and -shm files take this mode)
+        with translate_sqlite_errors("creating the database", str(path)):
+            try:
+                create_private_file(path)
+            except OSError as err:
+                raise StoreReadOnlyError(f"cannot create {path}: {err.strerror}") from err
     with translate_sqlite_errors("opening the database", str(path)):
         conn = _raw_connect(path, readonly=readonly, busy_timeout_s=busy_timeout_s)
     try:
