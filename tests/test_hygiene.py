@@ -233,3 +233,39 @@ def test_database_log_copies_and_exports_are_owner_only(tmp_path, umask):
         assert files and all(_mode(f) == 0o600 for f in files)
     finally:
         os.umask(old)
+
+
+# -- the live station's commands ------------------------------------------------------------------
+
+def test_station_commands_purpose_exclusion_and_deletion(live_station):
+    from station.session.commands import Abort, Create, DeleteParticipant, ExcludeSession
+
+    st = live_station("demo", port=None)
+    c = st.controller
+    c.post(Create(code="QZXW7K-LIVE", protocol="demo", purpose="pilot",
+                  input_source="simulated"))
+    c.wait_idle(30)
+    sid = c.engine.session_id
+    assert st.store.get_session(sid)["purpose"] == "pilot"
+    # refused while the session is open here; nothing deleted
+    c.post(DeleteParticipant(code="QZXW7K-LIVE"))
+    c.wait_idle(30)
+    assert f"session {sid} of this participant is registered in this station" in c.view.message
+    assert st.store.participant_by_code("QZXW7K-LIVE") is not None
+    c.post(ExcludeSession(session_id=sid, reason="operator test"))
+    c.wait_idle(30)
+    assert c.view.message == (f"session {sid} is excluded from the results (operator test); "
+                              "nothing was deleted")
+    c.post(Abort())
+    c.post(DeleteParticipant(code="QZXW7K-LIVE"))
+    c.wait_idle(30)
+    assert c.view.message.startswith("the participant's data is deleted: 1 session,")
+    assert c.engine is None and c.view.session is None
+    assert st.store.participant_by_code("QZXW7K-LIVE") is None
+    c.post(DeleteParticipant(code="QZXW7K-LIVE"))
+    c.wait_idle(30)
+    assert c.view.message == "there is no participant with code 'QZXW7K-LIVE'"
+    c.post(Create(code="P-BAD", purpose="debug"))
+    c.wait_idle(30)
+    assert c.view.message.startswith("unknown session purpose 'debug'; valid: study, pilot")
+    assert st.store.participant_by_code("P-BAD") is None

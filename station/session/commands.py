@@ -150,7 +150,27 @@ class Shutdown:
     name: ClassVar[str] = "shutdown"
 
 
+@dataclass(frozen=True)
+class ExcludeSession:
+    """Exclude a session from the study's results with a reason (an event; nothing is
+    deleted), or with ``revoke`` take its exclusion back."""
+
+    name: ClassVar[str] = "exclude_session"
+    session_id: int
+    reason: str
+    revoke: bool = False
+
+
+@dataclass(frozen=True)
+class DeleteParticipant:
+    """Delete every row and byte of a participant's data on their request (refused while
+    their session runs in this station)."""
+
+    name: ClassVar[str] = "delete_participant"
+    code: str
+
+
 Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
            | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RetryStorage | TrialDone
-           | ClientDisconnected | Log | Mark | Shutdown)
+           | ClientDisconnected | Log | Mark | Shutdown | ExcludeSession | DeleteParticipant)
 """Any command :meth:`~station.session.controller.StationController.post` accepts."""

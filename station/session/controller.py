@@ -46,6 +46,7 @@ from station.session.commands import (
     Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
     Pause, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock, TlxPairs, TlxRatings,
     TrialDone, Unpause)
+from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine, observed_trials
 from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.view import (
@@ -127,6 +128,7 @@ class StationController:
             AcceptFit: self._accept_fit, RetryStorage: self._retry_storage,
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
             Log: self._log, Mark: self._mark,
+            ExcludeSession: self._exclude_session, DeleteParticipant: self._delete_participant,
         }
         """The one dispatch table: command type -> the method the worker runs for it."""
         self._worker = threading.Thread(target=self._work, name="station-worker", daemon=True)
@@ -529,6 +531,42 @@ class StationController:
         if not command.accepted:
             self.fit_view = None
             self._maybe_fit()  # refit (the operator may also abort the session)
+
+    # -- study hygiene (the Data folder) -------------------------------------------------------
+    def _exclude_session(self, command: ExcludeSession) -> None:
+        """Exclude a session from the results (or revoke that); the note says what happened."""
+        sid = int(command.session_id)
+        if command.revoke:
+            self.store.revoke_exclusion(sid, command.reason)
+            self.message = f"session {sid}: exclusion revoked; it counts in the results again"
+        else:
+            self.store.exclude_session(sid, command.reason)
+            self.message = (f"session {sid} is excluded from the results "
+                            f"({command.reason.strip()}); nothing was deleted")
+
+    def _delete_participant(self, command: DeleteParticipant) -> None:
+        """Delete a participant's data (refused while their session is open here)."""
+        code = (command.code or "").strip()
+        if not code:
+            raise StationError("give the code of the participant whose data is to be deleted")
+        row = self.store.participant_by_code(code)
+        if row is None:
+            raise StationError(f"there is no participant with code {code!r}")
+        e = self.engine
+        mine = e is not None and row["id"] in (e.participant_id, e.second_participant_id)
+        if mine and e.status not in ENDED_SESSION_STATUSES:
+            raise StationError(f"session {e.session_id} of this participant is {e.status} in "
+                               "this station: abort it first; nothing was deleted")
+        done = self.store.delete_participant(code)
+        if mine:
+            self.engine = None  # its session is gone from the database
+            self.fit_view = self.last_trial = self.current_setup = None
+        self._refresh_interrupted()
+        n = done.rows.get("sessions", 0)
+        self.message = (f"the participant's data is deleted: {n} session{'s' if n != 1 else ''}"
+                        f", {done.total_rows} rows, also from the file's free pages and log"
+                        + ("" if done.file_clean else " (another program has the file open: "
+                           "old pages stay until it closes it)"))
 
     def _shutdown(self) -> None:
         if self.unsaved and not self._store_unsaved():

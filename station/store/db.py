@@ -872,6 +872,12 @@ class Store:
                                       if r["kind"] == EXCLUDED_EVENT else None)
         return {sid: reason for sid, reason in state.items() if reason is not None}
 
+    def session_purposes(self) -> list[dict[str, Any]]:
+        """Every session, oldest first: ``id``, ``code`` (the first participant's),
+        ``purpose``, ``status`` (what the console's Data folder lists)."""
+        return self._rows("SELECT s.id, p.code, s.purpose, s.status FROM sessions s "
+                          "JOIN participants p ON p.id = s.participant_id ORDER BY s.id")
+
     def participant_deletion_plan(self, code: str) -> erasure.ParticipantDeletion:
         """What :meth:`delete_participant` would remove for this code (rows per table and
         the sessions); :class:`UnknownRowError` for an unknown code."""

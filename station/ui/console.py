@@ -24,9 +24,11 @@ from station.session.commands import (
     StartBlock, Unpause)
 from station.session.controller import new_pseudonym
 from station.session.view import SessionView, StationView
+from station.ui.data_panel import DataPanel
 from station.vocabulary import (
     INPUT_SOURCE_DESCRIPTIONS, BlockStatus, InputSource, SessionStatus, TrialOutcome)
 from station.vocabulary import INPUT_SOURCES as SOURCES
+from station.vocabulary import SESSION_PURPOSES, SessionPurpose
 
 #: The input dropdown's labels and the source each one names.
 SOURCE_BY_LABEL = {label: source for source, label in INPUT_SOURCE_DESCRIPTIONS.items()}
@@ -55,6 +57,8 @@ class OperatorPanel:
                                              initial_value=controller.default_protocol.name)
             self.source = gui.add_dropdown("Input", options=list(SOURCE_BY_LABEL),
                                            initial_value=InputSource.BROWSER.description)
+            self.purpose = gui.add_dropdown("Purpose", options=list(SESSION_PURPOSES),
+                                            initial_value=SessionPurpose.STUDY.value)
             self.create = gui.add_button("Create session", color="green")
             self.resume_choice = gui.add_dropdown("Interrupted", options=["(none)"],
                                                   initial_value="(none)")
@@ -80,6 +84,7 @@ class OperatorPanel:
         with gui.add_folder("Data"):
             self.dl_db = gui.add_button("Download database")
             self.dl_export = gui.add_button("Download export (CSV, zip)")
+            self.data = DataPanel(gui, controller, self.db_path)
         with gui.add_folder("Station", expand_by_default=False):
             self.shutdown = gui.add_button("Shut down the station", color="red")
         self._armed: dict[str, bool] = {}
@@ -90,7 +95,7 @@ class OperatorPanel:
         c = self.c
         self.create.on_click(lambda _e: c.post(Create(
             code=self.code.value, protocol=self.protocol.value,
-            input_source=SOURCE_BY_LABEL[self.source.value])))
+            input_source=SOURCE_BY_LABEL[self.source.value], purpose=self.purpose.value)))
         self.resume.on_click(self._on_resume)
         self.retry_storage.on_click(lambda _e: c.post(RetryStorage()))
         self.start_block.on_click(lambda _e: c.post(StartBlock()))
@@ -205,6 +210,7 @@ class OperatorPanel:
                 f"- session {r.session_id}: finished trials per block {list(r.finished_trials)}"
                 for r in view.interrupted) or "No interrupted sessions."
         self._show_results(view.session)
+        self.data.refresh(view.version)
         fit = view.session.fit if view.session is not None else None
         fit_key = None if fit is None else fit.fit_id
         if fit_key != self._fit_shown:
