@@ -269,3 +269,17 @@ def test_station_commands_purpose_exclusion_and_deletion(live_station):
     c.wait_idle(30)
     assert c.view.message.startswith("unknown session purpose 'debug'; valid: study, pilot")
     assert st.store.participant_by_code("P-BAD") is None
+
+
+def test_the_console_results_say_whether_the_report_uses_the_session(db):
+    from station.analysis import session_summary
+    from station.ui.console import results_markdown
+
+    assert "The study's results (report) use this session." in results_markdown(
+        session_summary(db, 1))
+    with Store.open(db) as store:
+        store.set_session_status(2, "aborted", ended=True)
+        raw_connection(store).execute("UPDATE sessions SET purpose = 'test' WHERE id = 2")
+        store.exclude_session(2, "debug run")
+    text = results_markdown(session_summary(db, 2))
+    assert "leave this session out: aborted, purpose test, excluded" in text

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from station.analysis import metrics as m
 from station.analysis.load import load_session
+from station.analysis.selection import left_out_reasons
 from station.vocabulary import COUNTED_OUTCOMES, TLX_SCALES, TrialOutcome
 
 
@@ -20,7 +21,8 @@ def session_summary(db_path: Path, session_id: int) -> dict:
     """IP, collisions and NASA-TLX per block of one session.
 
     Returns ``{"session_id", "unit", "status", "synthetic", "blocks": [...],
-    "ip_by_block", "collisions_by_block", "tlx_by_block"}``; the three ``*_by_block`` maps
+    "ip_by_block", "collisions_by_block", "tlx_by_block", "purpose", "left_out"}``
+    (``left_out``: why the study's results leave the session out, empty if they use it); the three ``*_by_block`` maps
     are keyed by block ordinal. Raises ``ReportError`` for an unknown session and the
     store's ``StoreError`` for an unusable file.
     """
@@ -46,4 +48,5 @@ def session_summary(db_path: Path, session_id: int) -> dict:
             "raw": f["raw"], "weighted": f["weighted"], "mismatch": f["mismatch"]}
     return {"session_id": s["id"], "unit": s["unit"], "status": s["status"],
             "synthetic": bool(s["synthetic"]), "blocks": blocks, "ip_by_block": ip,
-            "collisions_by_block": coll, "tlx_by_block": forms}
+            "collisions_by_block": coll, "tlx_by_block": forms,
+            "purpose": s["purpose"], "left_out": left_out_reasons(s)}

@@ -257,7 +257,20 @@ def results_markdown(summary: dict) -> str:
     head = f"**Results of session {summary.get('session_id')}** ({summary.get('status')})"
     if summary.get("synthetic"):
         head += " — synthetic data"
-    return head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
+    return (head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
+            + results_use_note(summary))
+
+
+def results_use_note(summary: dict) -> str:
+    """Whether the study's results (the report) use this session, and if not, why."""
+    why = summary.get("left_out")
+    if why is None:
+        return ""
+    if not why:
+        return "\n\nThe study's results (report) use this session."
+    words = [f"purpose {w}" if w in SESSION_PURPOSES else w for w in why]
+    return ("\n\nThe study's results (report) leave this session out: " + ", ".join(words)
+            + " (Data folder; `station report --include` brings it back).")
 
 
 def storage_failing(view: StationView) -> bool:
