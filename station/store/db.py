@@ -520,7 +520,13 @@ class Store:
                 yield conn
             finally:
                 if conn.in_transaction:
-                    conn.execute("COMMIT")
+                    # ending a read transaction: a failure here (a damaged file) must not
+                    # hide the error already raised, nor leave the transaction open
+                    try:
+                        conn.execute("COMMIT")
+                    except sqlite3.Error:
+                        with contextlib.suppress(sqlite3.Error):
+                            conn.execute("ROLLBACK")
 
     # -- writes: participants, sessions, consent -----------------------------------------
 
