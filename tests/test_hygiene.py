@@ -283,3 +283,16 @@ def test_the_console_results_say_whether_the_report_uses_the_session(db):
         store.exclude_session(2, "debug run")
     text = results_markdown(session_summary(db, 2))
     assert "leave this session out: aborted, purpose test, excluded" in text
+
+
+def test_a_report_with_every_session_left_out_says_so(db, tmp_path):
+    from station.analysis.report import build_report
+
+    with Store.open(db) as store:
+        for sid in (1, 2, 3):
+            store.exclude_session(sid, "all out")
+    results = build_report([db], tmp_path / "out", progress=lambda _m: None)
+    assert results.notes[0].startswith("no session is used: every session in the databases")
+    with (tmp_path / "out" / "sessions_left_out.csv").open(newline="") as fh:
+        assert [r["why"] for r in csv.DictReader(fh)] == ["excluded: all out"] * 3
+    assert _mode(tmp_path / "out") == 0o700

@@ -62,7 +62,8 @@ def missing_notes(pooled: Pooled, quality: Sequence[dict]) -> list[str]:
     """Sentences naming what is missing or unfinished (empty when the data is complete)."""
     notes = []
     if not pooled.sessions:
-        notes.append("the databases hold no session")
+        notes.append("no session is used: every session in the databases is left out (see "
+                     "Sessions left out)" if pooled.left_out else "the databases hold no session")
     for q in quality:
         who = f"{q['unit']} (session {q['session_id']}, station {q['station']})"
         if q["status"] != COMPLETED:
