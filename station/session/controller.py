@@ -46,6 +46,7 @@ from station.session.commands import (
     Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
     TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
+from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine, fit_usable, observed_trials
 from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.timeline import SessionTimeline
@@ -54,8 +55,8 @@ from station.session.view import (
     build_view)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
-    ENDED_SESSION_STATUSES, INPUT_SOURCES, BlockKind, BlockStatus, InputSource, PauseReason,
-    SessionStatus)
+    ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
+    InputSource, PauseReason, SessionPurpose, SessionStatus)
 
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
@@ -85,6 +86,14 @@ def _input_source(value: str) -> InputSource:
     if value not in INPUT_SOURCES:
         raise StationError(f"unknown input source {value!r}; valid: {', '.join(INPUT_SOURCES)}")
     return InputSource(value)
+
+
+def _purpose(value: str) -> SessionPurpose:
+    """``value`` as a SessionPurpose; StationError (a message for the operator) otherwise."""
+    if value not in SESSION_PURPOSES:
+        raise StationError(f"unknown session purpose {value!r}; valid: "
+                           f"{', '.join(SESSION_PURPOSES)}")
+    return SessionPurpose(value)
 
 
 class StationController:
@@ -141,6 +150,7 @@ class StationController:
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
             TaskShown: self._task_shown,
             Log: self._log, Mark: self._mark,
+            ExcludeSession: self._exclude_session, DeleteParticipant: self._delete_participant,
         }
         """The one dispatch table: command type -> the method the worker runs for it."""
         self._worker = threading.Thread(target=self._work, name="station-worker", daemon=True)
@@ -305,7 +315,8 @@ class StationController:
         seed = secrets.randbits(31) if command.seed is None else command.seed
         self.engine = SessionEngine.create(self.store, loaded, code, seed,
                                            input_source=source,
-                                           synthetic=source == InputSource.SIMULATED)
+                                           synthetic=source == InputSource.SIMULATED,
+                                           purpose=_purpose(command.purpose))
         self.timeline.session_start(self.engine.session_id)
         self._adopt(source)
 
@@ -671,6 +682,42 @@ class StationController:
                         f"({block['n_trials_planned']} new trials); start it when the "
                         "participant is ready")
         self.note_step = "block"
+
+    # -- study hygiene (the Data folder) -------------------------------------------------------
+    def _exclude_session(self, command: ExcludeSession) -> None:
+        """Exclude a session from the results (or revoke that); the note says what happened."""
+        sid = int(command.session_id)
+        if command.revoke:
+            self.store.revoke_exclusion(sid, command.reason)
+            self.message = f"session {sid}: exclusion revoked; it counts in the results again"
+        else:
+            self.store.exclude_session(sid, command.reason)
+            self.message = (f"session {sid} is excluded from the results "
+                            f"({command.reason.strip()}); nothing was deleted")
+
+    def _delete_participant(self, command: DeleteParticipant) -> None:
+        """Delete a participant's data (refused while their session is open here)."""
+        code = (command.code or "").strip()
+        if not code:
+            raise StationError("give the code of the participant whose data is to be deleted")
+        row = self.store.participant_by_code(code)
+        if row is None:
+            raise StationError(f"there is no participant with code {code!r}")
+        e = self.engine
+        mine = e is not None and row["id"] in (e.participant_id, e.second_participant_id)
+        if mine and e.status not in ENDED_SESSION_STATUSES:
+            raise StationError(f"session {e.session_id} of this participant is {e.status} in "
+                               "this station: abort it first; nothing was deleted")
+        done = self.store.delete_participant(code)
+        if mine:
+            self.engine = None  # its session is gone from the database
+            self.fit_view = self.last_trial = self.current_setup = None
+        self._refresh_interrupted()
+        n = done.rows.get("sessions", 0)
+        self.message = (f"the participant's data is deleted: {n} session{'s' if n != 1 else ''}"
+                        f", {done.total_rows} rows, also from the file's free pages and log"
+                        + ("" if done.file_clean else " (another program has the file open: "
+                           "old pages stay until it closes it)"))
 
     def _shutdown(self) -> None:
         if self.unsaved and not self._store_unsaved():

@@ -307,6 +307,14 @@ CREATE TABLE synthetic_truth (
 );
 """
 
+#: Version 6: why a session was run (study, pilot, test, demo); a session stored before
+#: is a study session. A CHECK on the added column, which SQLite accepts for ADD COLUMN
+#: (and checks on every later insert and update); the values are spelt out (a migration is
+#: history; a test keeps them equal to ``SESSION_PURPOSES``).
+SCHEMA_SESSION_PURPOSE = """
+ALTER TABLE sessions ADD COLUMN purpose TEXT NOT NULL DEFAULT 'study' CHECK (purpose = 'study' OR purpose = 'pilot' OR purpose = 'test' OR purpose = 'demo');
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
@@ -315,6 +323,7 @@ MIGRATIONS: tuple[Migration, ...] = (
     # the number is the only thing tied to the order: renumber freely before it ships
     Migration(4, "clock_readings", SCHEMA_CLOCK_READINGS),
     Migration(5, "synthetic_truth", SCHEMA_SYNTHETIC_TRUTH),
+    Migration(6, "session_purpose", SCHEMA_SESSION_PURPOSE),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).
