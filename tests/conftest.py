@@ -103,3 +103,16 @@ def live_station(tmp_path):
     yield make
     for station in made:
         station.close()
+
+
+#: Module fixtures that simulate whole sessions (tens of seconds once per module): every
+#: test that uses one is ``slow``, so the fast subset (``-m "not slow"``) never builds them.
+SIMULATING_FIXTURES = frozenset({"hrc", "hrc_report", "demos", "hrc_db"})
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        if SIMULATING_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

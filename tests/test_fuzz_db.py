@@ -143,6 +143,7 @@ def _read_everything(store: Store) -> None:
                 store.samples_of(trial["id"])
 
 
+@pytest.mark.slow
 def test_damaged_files_open_or_fail_with_store_errors(tmp_path, pristine):
     rng = random.Random(99)
     path = tmp_path / "damaged.db"
@@ -177,6 +178,7 @@ def _cli(argv, capsys) -> tuple[int, str]:
     return code, captured.err
 
 
+@pytest.mark.slow
 def test_export_and_report_of_damaged_files_give_one_line_errors(tmp_path, pristine, capsys):
     rng = random.Random(7)
     path = tmp_path / "damaged.db"

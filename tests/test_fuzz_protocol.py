@@ -112,6 +112,7 @@ def _plan_everything(protocol) -> None:
 
 @settings(max_examples=3000, deadline=None, database=None,
           suppress_health_check=list(HealthCheck))
+@pytest.mark.slow
 @given(name=st.sampled_from(sorted(PARSED)), n_edits=st.integers(1, 4), data=st.data())
 def test_structural_mutations_raise_only_protocol_errors(name, n_edits, data):
     tree = copy.deepcopy(PARSED[name])
@@ -142,6 +143,7 @@ def _numeric_paths(tree):
 
 @settings(max_examples=1500, deadline=None, database=None,
           suppress_health_check=list(HealthCheck))
+@pytest.mark.slow
 @given(name=st.sampled_from(sorted(PARSED)), data=st.data())
 def test_plausible_numeric_edits_validate_or_fail_cleanly_and_valid_ones_plan(name, data):
     """Numbers changed to other plausible numbers: many stay valid and reach the planner."""

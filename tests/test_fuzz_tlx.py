@@ -128,6 +128,7 @@ def _valid_pairs(pairs) -> bool:
     return len(seen) == 15
 
 
+@pytest.mark.slow
 @settings(max_examples=4000, **SETTINGS)
 @given(ratings=RATINGS)
 def test_parse_ratings_raises_only_tlx_errors(ratings):
@@ -152,6 +153,7 @@ def test_the_ratings_form_raises_only_validation_errors(ratings):
     assert _valid_ratings(ratings)
 
 
+@pytest.mark.slow
 @settings(max_examples=4000, **SETTINGS)
 @given(pairs=pair_sets())
 def test_pair_choices_raise_only_tlx_errors(pairs):
@@ -165,6 +167,7 @@ def test_pair_choices_raise_only_tlx_errors(pairs):
     assert len(check_choices(pairs)) == 15
 
 
+@pytest.mark.slow
 @settings(max_examples=1500, **SETTINGS)
 @given(pairs=pair_sets())
 def test_the_pairs_form_raises_only_validation_errors(pairs):
@@ -213,6 +216,7 @@ def due(tmp_path_factory):
 @given(ratings=RATINGS | st.fixed_dictionaries({s: st.sampled_from(range(0, 101, 5))
                                                 for s in SCALES}),
        pairs=pair_sets() | st.none())
+@pytest.mark.slow
 def test_submit_tlx_with_bad_input_changes_nothing(due, ratings, pairs):
     store, engine = due
     before = _fingerprint(store)

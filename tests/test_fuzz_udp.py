@@ -84,6 +84,7 @@ def link():
         yield shared
 
 
+@pytest.mark.slow
 @settings(max_examples=5000, **SETTINGS)
 @given(stream=st.lists(packets(), min_size=1, max_size=12))
 def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, stream):

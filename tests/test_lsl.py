@@ -291,6 +291,7 @@ def _without_pylsl(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_without_pylsl_simulate_lsl_is_one_error_line_and_touches_nothing(tmp_path):
     db = tmp_path / "none.db"
     r = _without_pylsl("simulate", "--protocol", "demo", "--db", str(db), "--lsl",

@@ -254,6 +254,7 @@ def test_ip_check_holds_and_fails_when_robot_movement_times_are_tripled(hrc, hrc
     assert "does not hold" in _html(out2)
 
 
+@pytest.mark.slow
 def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
     robot_near = _copy(hrc, tmp_path / "near.db",
                        "UPDATE trials SET outcome = 'collision', movement_time_s = NULL "
@@ -273,6 +274,7 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
 
 # -- missing data ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_unfinished_session_and_missing_tlx_are_reported(hrc, tmp_path):
     last = "(SELECT id FROM blocks WHERE session_id = 2 AND ordinal = 3)"
     second = "(SELECT id FROM blocks WHERE session_id = 3 AND ordinal = 1)"

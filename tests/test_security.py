@@ -266,6 +266,9 @@ class _FakeApp:
     def start(self):
         pass
 
+    def show_stopped(self):
+        pass
+
     def stop(self):
         pass
 

@@ -120,6 +120,7 @@ def _content(db):
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_same_content(tmp_path):
     a, b = tmp_path / "a.db", tmp_path / "b.db"
     assert simulate(a, "demo", 1, 77) == 0
