@@ -50,13 +50,13 @@ def _advance(c, sessions: list[int]) -> None:
 
 
 def _aggregate(segments: list[dict]) -> dict:
-    steps = sum(s.steps for s in segments)
-    missed = sum(s.missed for s in segments)
-    pooled = pooled_lateness_ms([s.lateness_s for s in segments])
+    steps = sum(s["steps"] for s in segments)
+    missed = sum(s["missed"] for s in segments)
+    pooled = pooled_lateness_ms([s["lateness_s"] for s in segments])
     return {"p50_ms": pooled["p50_ms"], "p99_ms": pooled["p99_ms"],
-            "p99_segment_median_ms": float(np.median([s.p99_ms for s in segments])),
-            "p99_worst_ms": float(max(s.p99_ms for s in segments)),
-            "max_ms": float(max(s.max_ms for s in segments)),
+            "p99_segment_median_ms": float(np.median([s["p99_ms"] for s in segments])),
+            "p99_worst_ms": float(max(s["p99_ms"] for s in segments)),
+            "max_ms": float(max(s["max_ms"] for s in segments)),
             "miss_rate": missed / (steps + missed) if steps + missed else 0.0,
             "steps": steps, "missed": missed}
 

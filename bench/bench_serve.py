@@ -157,15 +157,15 @@ def _lateness_rows(loaded, bare, segment_s):
     def agg(stats, key):
         return float(np.median([s[key] for s in stats]))
 
-    lo = pooled_lateness_ms([s.lateness_s for s in loaded])
-    ba = pooled_lateness_ms([s.lateness_s for s in bare])
+    lo = pooled_lateness_ms([s["lateness_s"] for s in loaded])
+    ba = pooled_lateness_ms([s["lateness_s"] for s in bare])
     out = [row("serve_loop_p50", lo["p50_ms"], "ms", "",
                f"bare loop: {ba['p50_ms']:.4f} ms; over all steps pooled"),
            row("serve_loop_p99", lo["p99_ms"], "ms", "",
                f"bare loop: {ba['p99_ms']:.4f} ms; over all steps pooled ({lo['steps']} and "
                f"{ba['steps']}); median of the segments' p99 {agg(loaded, 'p99_ms'):.4f} ms, "
                f"bare {agg(bare, 'p99_ms'):.4f} ms"),
-           row("serve_loop_max", max(s.max_ms for s in loaded), "ms", "",
+           row("serve_loop_max", max(s["max_ms"] for s in loaded), "ms", "",
                f"bare loop: {max(s['max_ms'] for s in bare):.3f} ms")]
     lp99, bp99 = lo["p99_ms"], ba["p99_ms"]
     lmiss, bmiss = agg(loaded, "miss_rate"), agg(bare, "miss_rate")
@@ -174,8 +174,8 @@ def _lateness_rows(loaded, bare, segment_s):
     out.append(row("serve_loop_p99_ratio", ratio(lp99, bp99), "x bare",
                    "<= 1.5", f"{len(loaded)} + {len(bare)} interleaved segments of {segment_s:.0f} s, "
                    "1 operator + 1 participant page"))
-    ml, nl = sum(s.missed for s in loaded), sum(s.steps + s.missed for s in loaded)
-    mb, nb = sum(s.missed for s in bare), sum(s.steps + s.missed for s in bare)
+    ml, nl = sum(s["missed"] for s in loaded), sum(s["steps"] + s["missed"] for s in loaded)
+    mb, nb = sum(s["missed"] for s in bare), sum(s["steps"] + s["missed"] for s in bare)
     out.append(row("serve_loop_miss_ratio", miss_rate_ratio(ml, nl, mb, nb), "x bare", "<= 1.5",
                    f"missed-deadline rate, loaded / bare, pooled counts +0.5 each: {ml} of "
                    f"{nl} vs {mb} of {nb}"))
