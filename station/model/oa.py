@@ -29,7 +29,6 @@ judged on the true segment.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 from station.model.field import park_xy

@@ -275,13 +275,6 @@ class OperatorPanel:
                     self.fit_img = self.client.gui.add_image(
                         fit.image, label=None, format="png", order=self.accept.order - 0.5)
 
-
-def download_name(what: str, extension: str, at: datetime | None = None) -> str:
-    """File name of a console download: what it is and when (local time, to the minute),
-    e.g. ``station-export-2026-12-15T0431.zip``."""
-    at = at or datetime.now()
-    return f"station-{what}-{at:%Y-%m-%dT%H%M}.{extension}"
-
     def show_stopped(self) -> None:
         """The station was shut down: the console says so and offers nothing more."""
         self.status.content = ("### Station stopped\n\nThe station was shut down; start "
@@ -307,6 +300,13 @@ def download_name(what: str, extension: str, at: datetime | None = None) -> str:
             self._pseudonym_session = None
             self.code.value = new_pseudonym()
             self.code.disabled = False
+
+
+def download_name(what: str, extension: str, at: datetime | None = None) -> str:
+    """File name of a console download: what it is and when (local time, to the minute),
+    e.g. ``station-export-2026-12-15T0431.zip``."""
+    at = at or datetime.now()
+    return f"station-{what}-{at:%Y-%m-%dT%H%M}.{extension}"
 
 
 NO_FIT_TEXT = "No fit yet (it follows the individual block)."
