@@ -44,6 +44,34 @@ def test_results_view_matches_the_stored_trials(tmp_path):
             "JOIN blocks b ON b.id = t.block_id GROUP BY b.id ORDER BY b.ordinal"):
         assert f"| {ordinal + 1} {kind} |" in text and f"| {k}/{n} |" in text
     assert "synthetic data" in text
+    # both movement-time definitions, as the report computes them from the stored trials
+    for ordinal, ip in session_summary(db, 1)["ip_by_block"].items():
+        mo = ip.get("ip_movement_onset_bit_per_s")
+        if mo is not None:
+            assert f"| {mo:.2f} ± " in text
+    assert "IP from movement onset" in text
+
+
+def test_the_fit_folder_shows_each_quantity_with_its_uncertainty(tmp_path):
+    from station.session.view import FitView
+    from station.store.db import Store as _Store
+    from station.ui.console import estimates_markdown
+
+    db = tmp_path / "f.db"
+    assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "4",
+                 "--db", str(db), "--quiet"]) == 0
+    fit = _Store.open(db, readonly=True).latest_fit(1)
+    est = fit["detail"]["estimates"]
+    view = FitView(fit_id=fit["id"], rmse_m=fit["rmse_m"], n_trials=fit["n_trials"],
+                   params=fit["params"], fit_seconds=0.0, image=None,
+                   estimates=tuple((n, e["value"], e["se"], e["pinned_down"])
+                                   for n, e in est.items()))
+    text = estimates_markdown(view)
+    shown = [n for n in est if n.startswith(("K@", "D@", "lambda@", "beta@"))]
+    assert shown
+    for name in shown:
+        line = next(l for l in text.splitlines() if l.startswith(f"| {name} |"))
+        assert ("not pinned down" in line) == (not est[name]["pinned_down"])
 
 
 def test_operator_status_shows_a_stale_device_stream(tmp_path):

@@ -639,6 +639,9 @@ class StationController:
                        image=fit_overlay_image(trials, params),
                        rmse_guide=rmse_guide(float(row["rmse_m"]),
                                              {t.geom.target_width_m for t in trials}),
+                       estimates=tuple(
+                           (name, float(e["value"]), float(e["se"]), bool(e["pinned_down"]))
+                           for name, e in (row.get("detail") or {}).get("estimates", {}).items()),
                        accepted=None if accepted is None else bool(accepted))
 
     def _stored_fit_view(self) -> FitView | None:

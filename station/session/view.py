@@ -126,6 +126,9 @@ class FitView:
     """None while the operator has not decided; True once accepted."""
     rmse_guide: str = ""
     """Plain words on the RMSE (``station.analysis.fit_figure.rmse_guide``)."""
+    estimates: tuple[tuple[str, float, float, bool], ...] = ()
+    """Each fitted quantity (``station.model.fit.quantities``) as (name, value, standard
+    error, pinned down), from the stored fit's ``detail.estimates``."""
 
 
 @dataclass(frozen=True)

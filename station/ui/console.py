@@ -443,12 +443,32 @@ def fit_markdown(fit) -> str:
             f"a_K {p['a_k']:.1f}, b_K {p['b_k']:.1f}, a_D {p['a_d']:.2f}, "
             f"l1 {p['l1']:.2e}, l2 {p['l2']:.4f}, beta c0..c2 {p['c0']:.2f}, "
             f"{p['c1']:.2f}, {p['c2']:.2f}, side {p['side']:+d}, "
-            f"side bias {1000 * p['side_bias_m']:.1f} mm")
+            f"side bias {1000 * p['side_bias_m']:.1f} mm" + estimates_markdown(fit))
+
+
+#: Quantities of the fit shown with their uncertainty (prefixes of fit.quantities' names).
+_PER_LEVEL = ("K@", "D@", "lambda@", "beta@")
+
+
+def estimates_markdown(fit) -> str:
+    """K, D per ID level and lambda, beta per obstacle distance with their 95 % intervals
+    (1.96 standard errors); a quantity the data cannot pin down (interval wider than its
+    value) says so instead of reading as known."""
+    rows = [(n, v, se, ok) for n, v, se, ok in getattr(fit, "estimates", ())
+            if n.startswith(_PER_LEVEL)]
+    if not rows:
+        return ""
+    lines = ["", "", "| quantity | value ± 95 % |", "|---|---|"]
+    for name, value, se, pinned in rows:
+        text = f"{value:.4g} ± {1.96 * se:.2g}"
+        lines.append(f"| {name} | {text if pinned else 'not pinned down (' + text + ')'} |")
+    return "\n".join(lines)
 
 
 def results_markdown(summary: dict) -> str:
     """The results view of one session (from station.analysis.session_summary)."""
-    rows = ["| block | IP [bit/s] | collisions | TLX weighted | TLX raw |", "|---|---|---|---|---|"]
+    rows = ["| block | IP [bit/s] | IP from movement onset [bit/s] | collisions | TLX weighted "
+            "| TLX raw |", "|---|---|---|---|---|---|"]
     ip, col, tlx = (summary.get(k, {}) for k in ("ip_by_block", "collisions_by_block",
                                                  "tlx_by_block"))
     for b in summary.get("blocks", []):
@@ -456,15 +476,18 @@ def results_markdown(summary: dict) -> str:
         i, c, t = (d.get(k) or d.get(str(k)) or {} for d in (ip, col, tlx))
         mean, sd = i.get("ip_bit_per_s"), i.get("ip_sd_bit_per_s") or 0.0
         ip_text = "–" if mean is None else f"{mean:.2f} ± {sd:.2f}"
+        mo, mo_sd = i.get("ip_movement_onset_bit_per_s"), i.get("ip_movement_onset_sd_bit_per_s") or 0.0
+        mo_text = "–" if mo is None else f"{mo:.2f} ± {mo_sd:.2f}"
         w, r = t.get("weighted"), t.get("raw")
         w_text = "–" if w is None else f"{w:.1f}"
         r_text = "–" if r is None else f"{r:.1f}"
-        rows.append(f"| {b['ordinal'] + 1} {b['kind']} | {ip_text} | {c.get('text', '–')} | "
+        rows.append(f"| {b['ordinal'] + 1} {b['kind']} | {ip_text} | {mo_text} | {c.get('text', '–')} | "
                     f"{w_text} | {r_text} |")
     head = f"**Results of session {summary.get('session_id')}** ({summary.get('status')})"
     if summary.get("synthetic"):
         head += " — synthetic data"
-    return (head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD)."
+    return (head + "\n\n" + "\n".join(rows) + "\n\nIP over successful trials (mean ± SD): ID / MT with MT from target onset (the "
+            "reaction time included), and from movement onset."
             + results_use_note(summary))
 
 
