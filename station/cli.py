@@ -129,6 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--yes", action="store_true",
                    help="do not ask (needed when stdin is not a terminal)")
 
+    ft = sub.add_parser("fit", help="fit the OA model to stored trials, with uncertainties")
+    ft.add_argument("db", type=Path, metavar="DB")
+    ft.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    ft.add_argument("--session", type=int, nargs="+", dest="sessions", metavar="ID",
+                    help="sessions to fit (default: every session)")
+    ft.add_argument("--blocks", nargs="+", metavar="KIND",
+                    help="block kinds whose successful trials are fitted (default individual; "
+                         "dyad: each pair's coupled trials)")
+
     pr = sub.add_parser("protocol", help="protocol files")
     prs = pr.add_subparsers(dest="protocol_command", required=True, parser_class=_Parser)
     c = prs.add_parser("check", help="validate a protocol file")
@@ -167,6 +176,10 @@ def _run(args: argparse.Namespace) -> int:
         from station.store.hygiene import delete_participant_command
 
         return delete_participant_command(args.db, args.code, yes=args.yes)
+    if args.command == "fit":
+        from station.session.fit_command import fit_command
+
+        return fit_command(args.db, args.out, args.sessions, args.blocks)
     if args.command == "protocol":
         from station.protocol.cli import protocol_command
 

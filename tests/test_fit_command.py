@@ -1,0 +1,51 @@
+"""``station fit``: the OA model fitted to stored trials, with uncertainties (JSON + table)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from station.cli import main
+from station.model.fit import trajectory_rmse
+from station.model.oa import OAParams
+from station.session.engine import observed_trials
+from station.store.db import Store
+
+
+@pytest.mark.slow
+def test_fit_writes_every_unit_with_its_errors_and_per_trial_rmse(tmp_path, capsys):
+    db = tmp_path / "d.db"
+    assert main(["simulate", "--protocol", "demo", "--participants", "2", "--seed", "3",
+                 "--db", str(db), "--quiet"]) == 0
+    out = tmp_path / "fits.json"
+    assert main(["fit", str(db), "--out", str(out), "--session", "2"]) == 0
+    fits = json.loads(out.read_text())["fits"]
+    assert [f["session_id"] for f in fits] == [2]
+    f = fits[0]
+    with Store.open(db, readonly=True) as store:
+        block = next(b for b in store.blocks_of(2) if b["kind"] == "individual")
+        trials = observed_trials(store, block["id"])
+    assert f["n_trials"] == len(trials) == len(f["rmse_per_trial_m"])
+    params = OAParams.from_dict(f["params"])
+    # the per-trial RMSE is the model's error on that trial, recomputed independently
+    assert f["rmse_per_trial_m"][0] == pytest.approx(trajectory_rmse(params, [trials[0]]),
+                                                     rel=1e-9)
+    for name in ("a_k", "l1", "c0"):
+        e = f["estimates"][name]
+        assert e["se"] >= 0 and e["pinned_down"] == (2 * 1.959964 * e["se"] <= abs(e["value"]))
+    table = capsys.readouterr().out
+    assert "SIM-3-002" in table and "not pinned down" in table
+
+
+def test_fit_bad_input_is_one_line(tmp_path, capsys):
+    empty = tmp_path / "e.db"
+    Store.open(empty).close()
+    out = tmp_path / "f.json"
+    assert main(["fit", str(empty), "--out", str(out)]) != 0
+    assert "holds no session" in capsys.readouterr().err
+    assert main(["fit", str(tmp_path / "none.db"), "--out", str(out)]) != 0
+    assert "no such database file" in capsys.readouterr().err
+    assert main(["fit", str(empty), "--out", str(out), "--blocks", "robot_x"]) != 0
+    assert "unknown block kind 'robot_x'" in capsys.readouterr().err
+    assert not out.exists()
