@@ -277,7 +277,9 @@ def test_the_loop_process_stamps_each_sample_at_its_step_and_its_parent_pushes_t
     assert abs(np.median(steps) - period) < 1e-4  # one stamp per recorded step
     jitter = np.abs(np.asarray(done.clock_s) - done.clock_s[0]
                     - np.array([s[0] for s in done.samples]))
-    assert np.percentile(jitter, 99) < 1e-3 + done.missed_deadlines * period
+    # a missed deadline of k skipped periods shifts the later steps by less than k + 1
+    # periods (the runner re-anchors after it): at most 2 periods per skipped one
+    assert np.percentile(jitter, 99) < 1e-3 + 2 * done.missed_deadlines * period
 
 
 _BLOCKED = ("import sys; sys.modules['pylsl'] = None\n"
