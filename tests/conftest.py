@@ -116,3 +116,20 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if SIMULATING_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+
+
+def assert_block_trials_intact(conn, block_id: int, planned: int, *,
+                               samples_required: bool = False) -> None:
+    """A block's stored trials are the planned ordinals plus one per aborted (repeated)
+    trial, none missing and none twice, and each trial has exactly ``n_samples`` samples
+    (at least one with ``samples_required``): what a kill and a resume must not break."""
+    ordinals = [r[0] for r in conn.execute(
+        "SELECT ordinal FROM trials WHERE block_id = ? ORDER BY ordinal", (block_id,))]
+    aborted = conn.execute("SELECT COUNT(*) FROM trials WHERE block_id = ? AND "
+                           "outcome = 'aborted'", (block_id,)).fetchone()[0]
+    assert ordinals == list(range(planned + aborted))  # none missing, none twice
+    for tid, n in conn.execute("SELECT id, n_samples FROM trials WHERE block_id = ?",
+                               (block_id,)).fetchall():
+        stored = conn.execute("SELECT COUNT(*) FROM samples WHERE trial_id = ?",
+                              (tid,)).fetchone()[0]
+        assert stored == n and (n > 0 or not samples_required)

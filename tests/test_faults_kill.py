@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import wait_until  # also when run as a script: it sits next to this file
+from conftest import assert_block_trials_intact, wait_until  # also when run as a script: it sits next to this file
 
 ROOT = Path(__file__).resolve().parents[1]
 N_KILLS = 22
@@ -281,15 +281,7 @@ def test_sigkill_serve_at_random_moments_then_resume_and_finish(tmp_path):
         for bid, planned, status in conn.execute(
                 "SELECT id, n_trials_planned, status FROM blocks ORDER BY ordinal").fetchall():
             assert status == "completed"
-            ordinals = [r[0] for r in conn.execute(
-                "SELECT ordinal FROM trials WHERE block_id = ? ORDER BY ordinal", (bid,))]
-            aborted = conn.execute("SELECT COUNT(*) FROM trials WHERE block_id = ? AND "
-                                   "outcome = 'aborted'", (bid,)).fetchone()[0]
-            assert ordinals == list(range(planned + aborted))  # none missing, none twice
-            for tid, n in conn.execute("SELECT id, n_samples FROM trials WHERE block_id = ?",
-                                       (bid,)).fetchall():
-                assert conn.execute("SELECT COUNT(*) FROM samples WHERE trial_id = ?",
-                                    (tid,)).fetchone()[0] == n > 0
+            assert_block_trials_intact(conn, bid, planned, samples_required=True)
         assert conn.execute("SELECT COUNT(*) FROM tlx").fetchone()[0] == 3
         assert conn.execute("SELECT COUNT(*) FROM tlx_pairs").fetchone()[0] == 15
         kinds = [r[0] for r in conn.execute("SELECT kind FROM events ORDER BY id")]

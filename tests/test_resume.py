@@ -16,7 +16,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import wait_until
+from conftest import assert_block_trials_intact, wait_until
 
 CMD = [sys.executable, "-m", "station", "simulate", "--protocol", "demo", "--participants", "2",
        "--seed", "31", "--quiet"]
@@ -45,15 +45,7 @@ def _check_complete(db):
         sessions = conn.execute("SELECT id, status FROM sessions ORDER BY id").fetchall()
         assert [s[1] for s in sessions] == ["completed", "completed"]
         for bid, planned in conn.execute("SELECT id, n_trials_planned FROM blocks").fetchall():
-            ordinals = [r[0] for r in conn.execute(
-                "SELECT ordinal FROM trials WHERE block_id = ? ORDER BY ordinal", (bid,))]
-            aborted = conn.execute("SELECT COUNT(*) FROM trials WHERE block_id = ? AND "
-                                   "outcome = 'aborted'", (bid,)).fetchone()[0]
-            assert ordinals == list(range(planned + aborted))  # none missing, none twice
-            for tid, n in conn.execute("SELECT id, n_samples FROM trials WHERE block_id = ?",
-                                       (bid,)).fetchall():
-                assert conn.execute("SELECT COUNT(*) FROM samples WHERE trial_id = ?",
-                                    (tid,)).fetchone()[0] == n
+            assert_block_trials_intact(conn, bid, planned)
         return [r[0] for r in conn.execute("SELECT kind FROM events ORDER BY id")]
 
 
