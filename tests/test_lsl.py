@@ -7,10 +7,8 @@
 * the live loop process stamps each sample at its step, and its parent pushes them;
 * without pylsl, ``--lsl`` is one error line and nothing else happens.
 
-LSL traffic stays on this machine: ``LSLAPICFG`` points liblsl to a configuration with
-``ResolveScope = machine`` and ``KnownPeers = {127.0.0.1}`` (set before liblsl loads).
-The tests run in CI (which installs ``.[test]``, pylsl included); elsewhere they skip
-when pylsl is missing.
+LSL traffic stays on this machine and the tests skip without pylsl (off CI): see
+tests/lsl_setup.py.
 """
 
 from __future__ import annotations
@@ -19,27 +17,14 @@ import os
 import queue
 import subprocess
 import sys
-import tempfile
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
+from lsl_setup import TINY, stream_name
 
-_CFG_DIR = tempfile.mkdtemp(prefix="station-lsl-")
-_CFG = Path(_CFG_DIR) / "lsl_api.cfg"
-_CFG.write_text("[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n"
-                "[log]\nlevel = -2\n", encoding="utf-8")
-os.environ.setdefault("LSLAPICFG", str(_CFG))
-
-try:
-    import pylsl
-except ImportError:
-    if os.environ.get("CI") == "true":
-        raise
-    pytest.skip("pylsl is not installed (pip install 'station[lsl]')", allow_module_level=True)
-
+import pylsl  # noqa: E402 - after lsl_setup (LSLAPICFG, or the skip)
 from conftest import protocol_file  # noqa: E402
 
 from station.loop.lsl import (MARKER_STREAM_TYPE, STATE_CHANNELS, STATE_LABELS,  # noqa: E402
@@ -50,37 +35,6 @@ from station.session.simulate import RealtimeTrialRunner, run_session  # noqa: E
 from station.session.timeline import SessionTimeline  # noqa: E402
 from station.store.db import Store  # noqa: E402
 from station.vocabulary import PHASE_CODES, InputSource, SampleColumn  # noqa: E402
-
-TINY = """
-name = "lsl_tiny"
-title = "Two trials for the LSL tests"
-description = "One individual block of two trials."
-participants_per_session = 1
-
-[consent]
-version = "t-1"
-text = "A test."
-
-[task]
-distances_m = [0.15]
-widths_m = [0.02, 0.03]
-
-[break]
-duration_s = 5.0
-tlx = true
-
-[tlx]
-enabled = true
-pairwise = "once_per_session"
-
-[[blocks]]
-kind = "individual"
-repeats = 1
-"""
-
-
-def _name() -> str:
-    return f"station_test_{uuid.uuid4().hex[:8]}"
 
 
 class _Receiver:
@@ -125,7 +79,7 @@ def test_the_station_clock_is_the_lsl_clock():
 
 
 def test_the_streams_resolve_with_their_channels_units_and_a_stable_source_id():
-    name = _name()
+    name = stream_name()
     outlets = LslOutlets("8c1e-station", rate_hz=1000, name=name)
     try:
         state = pylsl.resolve_bypred(f"name='{name}_state' and type='{STATE_STREAM_TYPE}'",
@@ -169,7 +123,7 @@ def test_a_realtime_simulated_session_streams_every_stored_sample_and_its_marker
     loaded = load_protocol(str(protocol_file(tmp_path, TINY)))
     store = Store.open(tmp_path / "lsl.db")
     outlets = LslOutlets(store.station_id, rate_hz=loaded.protocol.loop.recording_rate_hz,
-                         name=_name())
+                         name=stream_name())
     try:
         rx = _Receiver(outlets)
         engine = SessionEngine.create(store, loaded, "LSL-1", 11,
@@ -244,7 +198,8 @@ def test_the_loop_process_stamps_each_sample_at_its_step_and_its_parent_pushes_t
     engine.consent(True)
     block = engine.start_block()
     planned = engine.pending_trials(block)[0]
-    outlets = LslOutlets(store.station_id, rate_hz=p.loop.recording_rate_hz, name=_name())
+    outlets = LslOutlets(store.station_id, rate_hz=p.loop.recording_rate_hz,
+                         name=stream_name())
     done_q: queue.Queue = queue.Queue()
     lp = None
     try:
@@ -329,7 +284,7 @@ def test_the_live_station_streams_its_samples_and_the_controllers_markers(tmp_pa
     loaded = load_protocol(str(protocol_file(tmp_path, TINY)))
     store = Store.open(tmp_path / "live.db")
     outlets = LslOutlets(store.station_id, rate_hz=loaded.protocol.loop.recording_rate_hz,
-                         name=_name())
+                         name=stream_name())
     c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0,
                           lsl=outlets)
     c.start()
