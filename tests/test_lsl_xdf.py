@@ -191,7 +191,8 @@ def test_the_documented_example_aligns_a_recorded_session_with_its_xdf_file(tmp_
 
     # on the file's axis: the markers' shift is the measuring error of one machine
     xdf_s, shift = ns["xdf_s"], ns["shift"]
-    assert abs(shift) < 1e-3, shift
+    assert sorted(shift) == sorted(str(t) for t in {s["trial_id"] for s in ns["samples"]})
+    assert max(abs(v) for v in shift.values()) < 1e-3, shift
     # the EMG stream's own LSL time at xdf_s (pyxdf added its clock offset to its stamps)
     emg_offset = np.interp(xdf_s, synced_emg["time_stamps"],
                            synced_emg["time_stamps"] - raw_emg["time_stamps"])
