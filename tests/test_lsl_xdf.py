@@ -148,7 +148,7 @@ def test_the_documented_example_aligns_a_recorded_session_with_its_xdf_file(tmp_
                          "samples.trial_id JOIN blocks ON blocks.id = trials.block_id "
                          "WHERE blocks.session_id = ?", sid)[0]["n"]
         # what the station sent before it exited reaches the recorder
-        wait_until(lambda: recorder.counts[0] >= n_stored
+        wait_until(lambda: recorder.check() or recorder.counts[0] >= n_stored
                    and "session_end completed" in recorder.strings[1], 60,
                    f"{n_stored} state samples and session_end in the recording")
     finally:

@@ -118,13 +118,19 @@ class XdfRecorder:
         self._thread = threading.Thread(target=self._run, name="xdf-recorder", daemon=True)
         self._thread.start()
 
-    def _measure_offsets(self) -> None:
+    def _measure_offsets(self, final: bool = False) -> None:
         from pylsl import local_clock
+        from pylsl.util import LostError
 
         for k, inlet in enumerate(self.inlets):
             if k in self.lost:
                 continue
-            offset = inlet.time_correction(timeout=10.0)
+            try:
+                offset = inlet.time_correction(timeout=2.0 if final else 10.0)
+            except (LostError, TimeoutError):
+                if not final:
+                    raise
+                continue  # a stream that ended keeps the offsets measured while it ran
             now = local_clock()
             # LabRecorder's convention: the collection time on the stream's clock
             self._offsets[k].append((now - offset, offset))
@@ -139,7 +145,7 @@ class XdfRecorder:
                 continue
             try:
                 values, stamps = inlet.pull_chunk(timeout=0.0, max_samples=8192)
-            except LostError:  # the outlet closed, and what it sent was pulled
+            except LostError:  # its outlet closed (the test checks that nothing is missing)
                 self.lost.add(k)
                 continue
             if stamps:
@@ -166,15 +172,19 @@ class XdfRecorder:
         except BaseException as err:  # noqa: BLE001 - reported by stop()
             self._error = err
 
+    def check(self) -> None:
+        """Raise what stopped the recording thread, if anything did."""
+        if self._error is not None:
+            raise self._error
+
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(30.0)
         try:
-            if self._error is not None:
-                raise self._error
+            self.check()
             while self._pull():
                 pass
-            self._measure_offsets()
+            self._measure_offsets(final=True)
             for k in range(len(self.inlets)):
                 self._xdf.stream_footer(k + 1, self._first[k] or 0.0, self._last[k] or 0.0,
                                         self.counts[k], self._offsets[k])
