@@ -13,6 +13,8 @@ must hold:
   error;
 * the ``target_onset`` markers in the file sit at the trials' ``onset_clock_s`` mapped
   through the stored clock readings (1 µs in LSL time, 1 ms on the file's axis).
+
+And the XDF writer alone: what it writes, pyxdf reads back.
 """
 
 from __future__ import annotations
@@ -225,3 +227,46 @@ def test_the_documented_example_aligns_a_recorded_session_with_its_xdf_file(tmp_
         assert abs(ns["onset_xdf"][str(t["id"])] - want) < 1e-3
         assert f"trial_end {t['outcome']} {t['id']}" in texts
     assert texts[0] == f"session_start session={sid}" and texts[-1] == "session_end completed"
+
+
+def test_the_xdf_writer_writes_what_pyxdf_reads(tmp_path):
+    """The writer alone: numbers and strings (one longer than 255 bytes: a 4-byte length),
+    more than 255 samples in a chunk, every stamp as written, and the clock offsets applied
+    by pyxdf's synchronization."""
+    from xdf_writer import XdfWriter
+
+    def info(name, fmt, channels, rate):
+        return (f"<?xml version=\"1.0\"?><info><name>{name}</name><type>T</type>"
+                f"<channel_count>{channels}</channel_count><nominal_srate>{rate}"
+                f"</nominal_srate><channel_format>{fmt}</channel_format>"
+                f"<source_id>{name}-src</source_id><created_at>1.0</created_at></info>")
+
+    stamps = 100.0 + np.arange(300) / 1000.0
+    values = np.column_stack([np.sin(stamps), np.cos(stamps)])
+    texts = [["a"], ["b c=1"], ["x" * 300]]
+    w = XdfWriter(tmp_path / "t.xdf")
+    w.stream_header(1, info("num", "double64", 2, 1000), "double64")
+    w.stream_header(7, info("txt", "string", 1, 0), "string")
+    w.samples(1, stamps[:200].tolist(), values[:200].tolist())
+    w.samples(7, [100.05, 100.1, 100.2], texts)
+    w.boundary()
+    w.samples(1, stamps[200:].tolist(), values[200:].tolist())
+    for t in (100.0, 100.3):
+        w.clock_offset(1, t, 0.25)
+        w.clock_offset(7, t, -0.5)
+    w.stream_footer(1, stamps[0], stamps[-1], len(stamps), [(100.0, 0.25), (100.3, 0.25)])
+    w.stream_footer(7, 100.05, 100.2, 3, [(100.0, -0.5), (100.3, -0.5)])
+    w.close()
+
+    raw = {s["info"]["name"][0]: s for s in pyxdf.load_xdf(
+        tmp_path / "t.xdf", synchronize_clocks=False, dejitter_timestamps=False)[0]}
+    assert raw["num"]["time_stamps"].tolist() == stamps.tolist()
+    assert raw["num"]["time_series"].tolist() == values.tolist()
+    assert raw["txt"]["time_series"] == texts
+    assert raw["txt"]["time_stamps"].tolist() == [100.05, 100.1, 100.2]
+    assert raw["num"]["footer"]["info"]["sample_count"] == ["300"]
+    synced = {s["info"]["name"][0]: s for s in pyxdf.load_xdf(
+        tmp_path / "t.xdf", dejitter_timestamps=False)[0]}
+    np.testing.assert_allclose(synced["num"]["time_stamps"], stamps + 0.25, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(synced["txt"]["time_stamps"], [99.55, 99.6, 99.7], rtol=0,
+                               atol=1e-9)
