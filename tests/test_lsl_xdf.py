@@ -168,8 +168,7 @@ def test_the_documented_example_aligns_a_recorded_session_with_its_xdf_file(tmp_
 
     raw = {s["info"]["name"][0]: s for s in pyxdf.load_xdf(
         "session.xdf", synchronize_clocks=False, dejitter_timestamps=False)[0]}
-    state_name = next(n for n in raw if n.endswith("_state") and "station" in n)
-    raw_state = raw[state_name]
+    raw_state = raw["station_state"]
     raw_emg = next(s for s in raw.values() if s["info"]["type"][0] == "EMG")
     synced_emg = ns["emg"]
 
@@ -215,7 +214,7 @@ def test_the_documented_example_aligns_a_recorded_session_with_its_xdf_file(tmp_
     reading = _rows(db, "SELECT * FROM clock_readings WHERE session_id = ? ORDER BY id",
                     sid)[-1]
     lsl_minus_station = reading["lsl_clock_s"] - reading["station_clock_s"]
-    raw_markers = raw[state_name.replace("_state", "_markers")]
+    raw_markers = raw["station_markers"]
     raw_onset = {m[0].split()[1]: x for m, x in zip(raw_markers["time_series"],
                                                    raw_markers["time_stamps"])
                  if m[0].startswith("target_onset")}
