@@ -112,7 +112,8 @@ def example_code() -> str:
     text = (ROOT / "docs" / "lsl.md").read_text(encoding="utf-8")
     m = re.search(r"<!-- example:xdf-align -->\n```python\n(.*?)```\n<!-- /example -->",
                   text, re.S)
-    assert m, "docs/lsl.md lost its example between <!-- example:xdf-align --> and <!-- /example -->"
+    assert m, "docs/lsl.md: no python block between <!-- example:xdf-align --> and " \
+              "<!-- /example -->"
     return m.group(1)
 
 
