@@ -70,17 +70,32 @@ def run(quick: bool) -> list[dict]:
         t0 = time.perf_counter()
         pooled = load_pooled([db])
         load_s = time.perf_counter() - t0
+        # the report as before the held-out recovery study existed (the figure compared
+        # over time), then the default report with it: 5 folds x every synthetic person
         t0 = time.perf_counter()
-        build_report([db], tmp / "report", progress=lambda _: None)
+        build_report([db], tmp / "report", progress=lambda _: None, recovery_folds=0)
         report_s = time.perf_counter() - t0
         size = (tmp / "report" / "report.html").stat().st_size
+        held_out_s = None
+        if not quick:
+            t0 = time.perf_counter()
+            build_report([db], tmp / "report_default", progress=lambda _: None)
+            held_out_s = time.perf_counter() - t0
     trials = len(pooled.trials)
     target = "<= 30" if not quick else ""
-    return [
+    rows = [
         {"benchmark": "report_time", "value": round(report_s, 2), "unit": "s", "target": target,
-         "note": f"{n} participants, {trials} trials, one run; {how}"},
+         "note": f"{n} participants, {trials} trials, one run, --recovery-folds 0 (no "
+                 f"held-out recovery study); {how}"},
         {"benchmark": "report_load", "value": round(load_s, 2), "unit": "s", "target": "",
          "note": "reading the database (samples excluded; they are read for the paths figure)"},
         {"benchmark": "report_html_size", "value": round(size / 1e6, 2), "unit": "MB", "target": "",
          "note": "self-contained report.html (figures embedded)"},
     ]
+    if held_out_s is not None:
+        rows.append({"benchmark": "report_time_default", "value": round(held_out_s, 1),
+                     "unit": "s", "target": "",
+                     "note": f"the default report (--recovery-folds 5): the held-out recovery "
+                             f"study refits each of the {n} synthetic participants 5 times "
+                             "(real participants have no truth and skip it)"})
+    return rows
