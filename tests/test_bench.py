@@ -126,3 +126,19 @@ def test_station_bench_without_a_checkout_says_so_in_one_line(tmp_path, monkeypa
     assert main(["bench", "store"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("station: error: no benchmarks at ")
+
+
+def test_the_lsl_miss_ratio_interval_resamples_whole_rounds(registry):
+    import bench_lsl
+
+    def rnd(on, off):  # one round: missed deadlines of each mode over 10 000 deadlines
+        return {m: {"missed": k, "steps": 10_000 - k, "missed_events": k}
+                for m, k in (("on", on), ("off", off), ("unstamped", off))}
+
+    # twice the misses in every round: the interval lies around 2 and excludes 1
+    lo, hi = bench_lsl.miss_ratio_interval([rnd(20, 10)] * 12, "on", "off", seed=1)
+    assert 1.0 < lo <= hi < 2.2
+    # one round with a burst on either side: the interval is wide and includes 1
+    rounds = [rnd(10, 10)] * 10 + [rnd(300, 10), rnd(10, 300)]
+    lo, hi = bench_lsl.miss_ratio_interval(rounds, "on", "off", seed=1)
+    assert lo < 1.0 < hi and hi / lo > 2
