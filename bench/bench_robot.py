@@ -186,7 +186,7 @@ def bench_udp_rate(quick: bool) -> list[dict]:
                 st = inp.status()
         finally:
             inp.close()
-        lost = s["sent"] - st["received"]
+        lost = s["sent"] + s.get("probe_packets", 0) - st["received"]
         clean = clean and lost == 0 and st["malformed"] == 0 and st["out_of_order"] == 0
         if clean:  # the best rate ends the run of loss-free rates from the lowest one
             best = rate

@@ -1,4 +1,4 @@
-"""Example UDP device client for the station (protocol STN1 v1, see docs/udp.md).
+"""Example UDP device client for the station (protocol STN1 version 2, see docs/udp.md).
 
 Sends force packets at a fixed rate and reads the station's state replies, e.g.
 
@@ -23,33 +23,38 @@ import struct
 import sys
 import time
 
-MAGIC, REPLY_MAGIC, VERSION = b"STN1", b"STS1", 1
+MAGIC, REPLY_MAGIC, VERSION = b"STN1", b"STS1", 2
 KIND_FORCE, KIND_POSITION = 1, 2
 PACKET = struct.Struct("<4sBBHIddd")  # magic, version, kind, slot, seq, device t, x, y
-REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")
+REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")  # the reply to a version-1 packet
+REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")  # version 2: version 1 + the task
 PHASES = ("idle", "hold", "reach", "dwell", "return")
 REPLY_FIELDS = ("station_time_s", "echo_device_time_s", "x", "y", "vx", "vy", "fhx", "fhy",
                 "frx", "fry", "target_x", "target_y", "target_width", "obstacle_ax",
                 "obstacle_ay", "obstacle_bx", "obstacle_by")
+TASK_FIELDS = ("start_x", "start_y", "start_radius", "point_radius", "hold_s", "dwell_s",
+               "time_left_s")
 
 
 def pack_packet(seq: int, device_time_s: float, x: float, y: float, *, slot: int = 0,
-                kind: int = KIND_FORCE) -> bytes:
+                kind: int = KIND_FORCE, version: int = VERSION) -> bytes:
     """One device -> station packet (36 bytes, little-endian, packed)."""
-    return PACKET.pack(MAGIC, VERSION, kind, slot, seq % (1 << 32), device_time_s, x, y)
+    return PACKET.pack(MAGIC, version, kind, slot, seq % (1 << 32), device_time_s, x, y)
 
 
 def parse_state(data: bytes) -> dict | None:
-    """A station -> device reply as a dict, or None if it is not a valid STS1 v1 reply."""
-    if len(data) != REPLY.size:
+    """A station -> device reply (version 1 or 2) as a dict, or None if it is not one."""
+    layout = {REPLY.size: REPLY, REPLY_V2.size: REPLY_V2}.get(len(data))
+    if layout is None:
         return None
-    magic, version, phase, flags, slot, last_seq, malformed, *values = REPLY.unpack(data)
-    if magic != REPLY_MAGIC or version != VERSION:
+    magic, version, phase, flags, slot, last_seq, malformed, *values = layout.unpack(data)
+    if magic != REPLY_MAGIC or (version, layout) not in ((1, REPLY), (2, REPLY_V2)):
         return None
-    out = dict(zip(REPLY_FIELDS, values))
-    out.update(phase=PHASES[phase] if phase < len(PHASES) else "unknown", slot=slot,
-               last_seq=last_seq, malformed=malformed, stale=bool(flags & 1),
-               target_shown=bool(flags & 2), obstacle_live=bool(flags & 4))
+    out = dict(zip(REPLY_FIELDS + TASK_FIELDS, values))
+    out.update(version=version, phase=PHASES[phase] if phase < len(PHASES) else "unknown",
+               slot=slot, last_seq=last_seq, malformed=malformed, stale=bool(flags & 1),
+               target_shown=bool(flags & 2), obstacle_live=bool(flags & 4),
+               held=bool(flags & 8))
     return out
 
 
@@ -63,6 +68,10 @@ def force_profile(kind: str = "constant", fx: float = 1.0, fy: float = 0.0,
         w = 2.0 * math.pi * freq_hz
         return lambda t: (fx + amplitude * math.sin(w * t), fy)
     raise ValueError(f"unknown profile {kind!r} (constant or sine)")
+
+
+NO_REPLY_TIMEOUT_S = 1.0
+"""How long the command line waits for the station's first reply before it gives up [s]."""
 
 
 class DeviceClient:
@@ -125,19 +134,22 @@ class DeviceClient:
 
 
 def run(host: str, port: int, rate_hz: float, duration_s: float, profile, *, slot: int = 0,
-        kind: int = KIND_FORCE, on_reply=None) -> dict:
+        kind: int = KIND_FORCE, on_reply=None, client: DeviceClient | None = None) -> dict:
     """Send ``profile(t)`` at ``rate_hz`` for ``duration_s`` (sleep, then spin to each
     deadline) and collect replies (read after each send, so the round trip includes up to
     one send period of polling). Returns a summary: packets sent, replies, round trip
     (now - echoed device time) and, meaningful only on the station's host where both use
-    the same monotonic clock, the one-way time from sending to the station's reply."""
+    the same monotonic clock, the one-way time from sending to the station's reply.
+    ``client``: send from this open client (its socket and sequence numbers) instead of a
+    new one: the station binds a slot to the sender that opened it while it is live."""
     if not (rate_hz > 0 and duration_s > 0):
         raise ValueError("rate and duration must be > 0")
     period = 1.0 / rate_hz
     n = int(round(rate_hz * duration_s))
     rtt, one_way, replies = [], [], 0
     last = None
-    with DeviceClient(host, port, slot=slot, kind=kind) as dev:
+    dev = client if client is not None else DeviceClient(host, port, slot=slot, kind=kind)
+    try:
         t0 = dev.clock()
         for k in range(n):
             deadline = t0 + k * period
@@ -166,6 +178,9 @@ def run(host: str, port: int, rate_hz: float, duration_s: float, profile, *, slo
                 last = r
             time.sleep(0.001)
         elapsed = dev.clock() - t0
+    finally:
+        if client is None:
+            dev.close()
 
     def ms(values, q):
         if not values:
@@ -197,10 +212,25 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         profile = force_profile(args.profile, args.fx, args.fy, args.amplitude, args.freq)
-        summary = run(args.host, args.port, args.rate, args.duration, profile, slot=args.slot)
+        if not (args.rate > 0 and args.duration > 0):
+            raise ValueError("rate and duration must be > 0")
+        with DeviceClient(args.host, args.port, slot=args.slot) as dev:
+            dev.send(*profile(0.0))  # is a station there? (it replies to every packet)
+            if dev.wait_reply(NO_REPLY_TIMEOUT_S) is None:
+                print(f"udp_device_client: error: no reply from {args.host}:{args.port} "
+                      f"within {NO_REPLY_TIMEOUT_S:g} s (is `station serve` running with a "
+                      "device session, on this --port and slot?)", file=sys.stderr)
+                return 1
+            summary = run(args.host, args.port, args.rate, args.duration, profile,
+                          slot=args.slot, client=dev)
+            summary["probe_packets"] = 1  # the first packet, sent before the run
     except (ValueError, OSError) as e:
         print(f"udp_device_client: error: {e}", file=sys.stderr)
         return 2
+    if summary["replies"] == 0:
+        print(f"udp_device_client: error: {summary['sent']} packets sent, no reply",
+              file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(summary))
     else:

@@ -16,6 +16,7 @@ import os
 import random
 import socket
 import struct
+import sys
 import time
 
 import pytest
@@ -29,7 +30,8 @@ ADDR = ("127.0.0.1", 40000)
 SETTINGS = dict(deadline=None, database=None, suppress_health_check=list(HealthCheck))
 FLOATS = (st.floats(allow_nan=True, allow_infinity=True)
           | st.sampled_from([0.0, -0.0, 1.0, 199.9, 200.0, 200.1, 1.99, 2.0, 2.01, 1e308,
-                             5e-324, math.nan, math.inf, -math.inf]))
+                             5e-324, 2.2250738585072014e-308, 2.2e-308, math.nan, math.inf,
+                             -math.inf]))
 
 
 @st.composite
@@ -44,7 +46,7 @@ def packets(draw):
     version = draw(st.sampled_from([1, 1, 1, 0, 2, 255]))
     pkind = draw(st.sampled_from([1, 2, 1, 2, 0, 3, 255]))
     slot = draw(st.sampled_from([0, 1, 0, 1, 2, 65535]))
-    seq = draw(st.integers(0, 2**32 - 1))
+    seq = draw(st.integers(0, 2**32 - 1) | st.integers(0, 3 * ui.SEQ_WINDOW))
     values = [draw(FLOATS) for _ in range(3)]
     data = ui.PACKET.pack(magic, version, pkind, slot, seq, *values)
     if kind == 3:  # truncated or extended
@@ -58,9 +60,10 @@ def _oracle(data: bytes, max_force: float = 200.0, max_pos: float = 2.0):
     if len(data) != 36:
         return None
     magic, version, kind, slot, seq, t, x, y = struct.unpack("<4sBBHIddd", data)
-    if magic != b"STN1" or version != 1 or kind not in (1, 2) or slot not in (0, 1):
+    if magic != b"STN1" or version not in (1, 2) or kind not in (1, 2) or slot not in (0, 1):
         return None
-    if not all(math.isfinite(v) for v in (t, x, y)):
+    if not all(math.isfinite(v) and (v == 0 or abs(v) >= sys.float_info.min)
+               for v in (t, x, y)):  # finite and not subnormal
         return None
     if math.hypot(x, y) > (max_force if kind == 1 else max_pos):
         return None
@@ -106,6 +109,8 @@ def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, str
             last = expect[slot]
             if last is not None and not ui.seq_newer(seq, last[0]):
                 out_of_order[slot] += 1
+            elif last is not None and (seq - last[0]) % 2**32 > ui.SEQ_WINDOW:
+                malformed += 1  # a jump beyond the window while the slot is live
             else:
                 expect[slot] = (seq, kind, x, y)
         assert link.malformed == malformed

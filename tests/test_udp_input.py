@@ -107,7 +107,8 @@ def garbage_packets():
         good + b"\x00",  # one byte too long
         b"\xff" * 60_000,  # huge
         b"XXXX" + good[4:],  # wrong magic
-        good[:4] + bytes([2]) + good[5:],  # wrong version
+        good[:4] + bytes([3]) + good[5:],  # unknown version
+        good[:4] + bytes([0]) + good[5:],  # version 0
         ui.PACKET.pack(ui.MAGIC, 1, 3, 0, 51, 1.0, 1.0, 1.0),  # unknown kind
         ui.PACKET.pack(ui.MAGIC, 1, 1, 2, 52, 1.0, 1.0, 1.0),  # slot 2
         ui.pack_packet(1, 0, 53, 1.0, math.nan, 0.0),  # NaN force
@@ -358,17 +359,56 @@ def test_example_client_run_against_a_consuming_loop():
     assert summary["last_state"]["phase"] == "idle"
 
 
+class _ReplyingLoop:
+    """A 1 kHz loop thread: core.step() then the reply, as the station's loop does."""
+
+    def __init__(self, inp):
+        self.inp, self.stop = inp, threading.Event()
+        self.core = StationCore(PointMass(2.0, 8.0), 1e-3, [inp])
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        t0, k = time.perf_counter(), 0
+        while not self.stop.is_set():
+            sleep_until(t0 + k * 1e-3)
+            self.core.step()
+            self.inp.publish_core(self.core)
+            k += 1
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+
+
 def test_example_client_cli_json(capsys):
     inp = ui.UdpForceInput(port=0)
     try:
-        assert client.main(["--port", str(inp.port), "--rate", "200", "--duration", "0.1",
-                            "--fx", "1.5", "--json"]) == 0
-        wait_until(lambda: inp.status()["received"] == 20, 10.0, "inp received == 20")
+        with _ReplyingLoop(inp):
+            assert client.main(["--port", str(inp.port), "--rate", "200", "--duration", "0.1",
+                                "--fx", "1.5", "--json"]) == 0
+        # the probe packet, then the run's 20
+        wait_until(lambda: inp.status()["received"] == 21, 10.0, "inp received == 21")
     finally:
         inp.close()
     assert '"sent": 20' in capsys.readouterr().out
     assert client.main(["--port", "1", "--rate", "0"]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_example_client_exits_non_zero_when_nothing_replies(capsys):
+    silent = ui.UdpDeviceLink(port=0, receiver="poll")  # bound, but nobody answers
+    try:
+        t0 = time.monotonic()
+        assert client.main(["--port", str(silent.port), "--duration", "0.1"]) == 1
+        assert time.monotonic() - t0 >= client.NO_REPLY_TIMEOUT_S
+    finally:
+        silent.close()
+    err = capsys.readouterr().err
+    assert f"no reply from 127.0.0.1:{silent.port} within 1 s" in err and err.count("\n") == 1
 
 
 def test_bad_configuration():

@@ -1,77 +1,46 @@
 r"""External device input over UDP: a haptic device (or any program) supplies F_h.
 
-Protocol ``STN1`` version 1 (specified in ``docs/udp.md``). All fields are
-little-endian and packed (no padding). The station listens on ``host:port`` (default
-127.0.0.1:9870; the port is configurable, 0 picks a free one: read
-:attr:`UdpDeviceLink.port`).
+Protocol ``STN1`` (specified in ``docs/udp.md``, the one copy of the wire spec: byte order,
+layouts, the task frame, the phases and the validation rules). Every field is
+little-endian and packed. The station listens on ``host:port`` (default 127.0.0.1:9870;
+0 picks a free one: read :attr:`UdpDeviceLink.port`); ``station serve`` binds it at
+start-up and hands the bound socket to each session's loop process (``sock=``).
 
-Device -> station, 36 bytes (``struct`` format ``<4sBBHIddd``)::
+Device -> station, 36 bytes (``<4sBBHIddd``): magic ``STN1``, version (1 or 2), kind
+(1 force [N], 2 handle position [m]), slot, sequence number, device timestamp, x, y.
+Station -> device: the reply of the version of the slot's last packet; version 1 is 160
+bytes (``<4sBBBxHxxIIxxxx17d``), version 2 the same followed by the task (start, radii,
+hold and dwell times, time left in the phase): 216 bytes (``<4sBBBxHxxIIxxxx24d``).
 
-    offset size type     field
-     0      4   char[4]  magic b"STN1"
-     4      1   uint8    version = 1
-     5      1   uint8    kind: 1 = force [N], 2 = handle position [m]
-     6      2   uint16   participant slot (0 or 1)
-     8      4   uint32   sequence number (+1 per packet, wraps at 2^32)
-    12      8   float64  device timestamp [s] (device clock, echoed back)
-    20      8   float64  x (force x [N] or handle x [m], task plane)
-    28      8   float64  y (force y [N] or handle y [m], task plane)
+Validation (each rejected datagram is counted once; none changes the force):
 
-A packet is *malformed* (counted, ignored, never changes the force) unless it is exactly
-36 bytes, has the magic and version 1, kind 1 or 2, slot 0 or 1, finite timestamp, x and
-y, and ``|(x, y)| <= max_force_n`` (kind 1, default 200 N) or ``<= max_position_m`` (kind
-2, default 2 m). A valid packet whose sequence number is not newer than the last one
-accepted for its slot (serial arithmetic: newer when ``0 < (seq - last) mod 2^32 < 2^31``)
-is dropped as *out of order*. After the stream has been stale any sequence is accepted
-(a restarted device may start again at 0).
+* *malformed*: not 36 bytes, wrong magic or version, kind not 1/2, slot not 0/1, a
+  timestamp, x or y that is not finite or is subnormal (0 < |v| < 2.2e-308), ``|(x, y)|``
+  over ``max_force_n`` (kind 1) or ``max_position_m`` (kind 2), or a sequence number more
+  than :data:`SEQ_WINDOW` ahead of the slot's last one while it is live. A malformed
+  packet that is valid when read big-endian is also counted *byte_swapped*.
+* *wrong_slot*: a valid packet for a slot the session does not use (slot 1 in a
+  one-participant session).
+* *foreign*: a valid packet for a live slot from another address than the sender that
+  opened it: a slot is bound to its sender until that sender is stale.
+* *out_of_order*: sequence number not newer than the last accepted one of the slot
+  (serial arithmetic, RFC 1982). Once the slot is stale any sender and any sequence
+  number may open it again (a restarted device).
 
-Kind 2 (a position device): the force on the point is a virtual spring-damper between the
-handle h and the point p, :math:`F_h = k (h - p) + b (\dot h - \dot p)`, with
-:math:`\dot h` from the last two packets (device timestamps), clipped to max_force_n.
+Receiving, two ways (``receiver=``): ``"thread"`` (a receiver thread per link) or
+``"poll"`` (the loop calls :meth:`UdpDeviceLink.poll` once per step; the station's loop
+process does this: a second Python thread there would take the GIL from the 1 kHz loop at
+moments it cannot choose; measured in CI: a 10 kHz flood through the receiver thread cost
+the loop 3.9 % of its deadlines).
 
-Station -> device, 160 bytes (``<4sBBBxHxxIIxxxx17d``), sent to the address of the last
-valid packet of the slot, at most once per valid packet received (so never faster than
-the device sends), when the loop calls :meth:`UdpForceInput.publish_state`::
-
-    offset size type     field
-     0      4   char[4]  magic b"STS1"
-     4      1   uint8    version = 1
-     5      1   uint8    phase code: 0 idle, 1 hold, 2 reach, 3 dwell, 4 return
-     6      1   uint8    flags: bit 0 stream stale (F_h = 0), bit 1 target shown,
-                         bit 2 obstacle live
-     7      1   -        padding
-     8      2   uint16   slot
-    10      2   -        padding
-    12      4   uint32   last sequence number accepted from this slot
-    16      4   uint32   malformed packets so far (mod 2^32)
-    20      4   -        padding
-    24      8   float64  station time [s] (the station's monotonic clock)
-    32      8   float64  device timestamp of the last accepted packet (echo: RTT on the
-                         device clock = now - echo)
-    40     32   float64  point x, y [m], vx, vy [m/s]
-    72     16   float64  F_h of this slot x, y [N] (what the station applied)
-    88     16   float64  robot partner force x, y [N] (0 without a partner)
-   104     24   float64  target x, y, width [m] (NaN when no target is shown)
-   128     32   float64  obstacle ax, ay, bx, by [m] (NaN when the obstacle is not live)
-
-Receiving, two ways (``receiver=`` of :class:`UdpDeviceLink` and :class:`UdpForceInput`):
-
-* ``"thread"`` (default): one receiver thread per link waits on the socket with a
-  selector (timeout 50 ms, so :meth:`~UdpDeviceLink.close` returns quickly), drains every
-  queued datagram, validates it and stores the latest value per slot as one
-  :class:`LatestPacket` (a single attribute assignment, atomic under the GIL). For a
-  loop that shares its process with other Python threads anyway.
-* ``"poll"``: no thread; the loop calls :meth:`UdpDeviceLink.poll` once per step, which
-  drains the queued datagrams without blocking (at most ``max_packets``; the kernel queues
-  the rest for the next step). The station's loop process uses this: a second Python
-  thread there would take the GIL from the 1 kHz loop at moments it cannot choose
-  (measured in CI: a 10 kHz flood through the receiver thread cost the loop 3.9 % of its
-  deadlines). A packet then waits in the kernel until the next step (at most one
-  period, unless more than ``max_packets`` arrived within one).
-
-Either way :meth:`UdpForceInput.force`, called by the 1 kHz loop, reads the latest
-:class:`LatestPacket` and the clock and never blocks. A slot whose last valid packet is
-older than ``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and reports ``stale``.
+:meth:`UdpForceInput.force`, called by the loop every step, never blocks. A slot whose
+last valid packet is older than ``stale_after_s`` (default 50 ms) gives F_h = (0, 0) and
+reports ``stale``. It also keeps the per-trial device record (time stale and longest gap
+in the reach phase, packet counts: :class:`DeviceTrialRecord`), the stale episodes
+(:attr:`UdpForceInput.episodes`), and flags a reach-phase gap longer than ``max_gap_s``
+(:attr:`UdpForceInput.gap_exceeded`; the loop then aborts the trial). With ``core=`` (the
+loop's :class:`~station.loop.core.StationCore`) the point is held outside trials: in the
+core's ``idle`` mode the device's force is not applied.
 """
 
 from __future__ import annotations
@@ -91,26 +60,38 @@ from station.vocabulary import Phase
 DEFAULT_PORT = 9870
 MAGIC = b"STN1"
 REPLY_MAGIC = b"STS1"
-VERSION = 1
+VERSION = 2  # the newest version; a device may send 1 or 2 and gets replies of its version
+VERSIONS = (1, 2)
 KIND_FORCE = 1
 KIND_POSITION = 2
 SLOTS = (0, 1)
 PACKET = struct.Struct("<4sBBHIddd")
-REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")
+_PACKET_BE = struct.Struct(">4sBBHIddd")  # the same fields read big-endian (byte-swap check)
+REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")  # version 1
+REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")  # version 2: version 1 + the task (7 doubles)
 #: The reply's phase codes (idle 0 .. return 4: the vocabulary's codes without ``done``,
 #: which a device never sees; an unknown phase is sent as 0).
 PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
-FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE = 1, 2, 4
+#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2) the
+#: point is held (no trial armed: the device's force is not applied).
+FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_HELD = 1, 2, 4, 8
 _TARGET_PHASES = (Phase.REACH.value, Phase.DWELL.value)  # the target is shown
+_REACH, _DWELL, _HOLD = Phase.REACH.value, Phase.DWELL.value, Phase.HOLD.value
 _SEQ_MOD = 1 << 32
+#: The largest sequence step accepted while a slot is live: a jump further ahead is
+#: malformed (4096 packets: 82 times the 50 ms stale limit at 1 kHz, so lost packets never
+#: trip it, while a byte-swapped or random number nearly always does).
+SEQ_WINDOW = 4096
+_MIN_NORMAL = 2.2250738585072014e-308  # sys.float_info.min
+_INF = float("inf")
 _NAN = float("nan")
 _RATE_WINDOW_S = 0.25
 
 
 def pack_packet(kind: int, slot: int, seq: int, device_time_s: float, x: float,
-                y: float) -> bytes:
+                y: float, version: int = VERSION) -> bytes:
     """One device -> station packet (36 bytes)."""
-    return PACKET.pack(MAGIC, VERSION, kind, slot, seq % _SEQ_MOD, device_time_s, x, y)
+    return PACKET.pack(MAGIC, version, kind, slot, seq % _SEQ_MOD, device_time_s, x, y)
 
 
 def seq_newer(seq: int, last: int) -> bool:
@@ -119,9 +100,15 @@ def seq_newer(seq: int, last: int) -> bool:
     return 0 < d < (1 << 31)
 
 
+def _plain(v: float) -> bool:
+    """Finite and not subnormal (0 is fine): what a device can mean as a number."""
+    a = abs(v)
+    return a == 0.0 or _MIN_NORMAL <= a < _INF
+
+
 @dataclass(frozen=True)
 class StationState:
-    """What the station sends back to a device (see the reply layout in the module doc)."""
+    """What the station sends back to a device (see the reply layouts in docs/udp.md)."""
 
     t: float = 0.0  # station clock [s]; filled in by publish_state when left at 0
     phase: str = Phase.IDLE.value
@@ -133,21 +120,35 @@ class StationState:
     fry: float = 0.0
     target: tuple[float, float, float] | None = None  # x, y, width [m]
     obstacle: tuple[float, float, float, float] | None = None  # ax, ay, bx, by [m]
+    #: version 2: start x, y, start radius, point radius [m], hold, dwell [s] and the time
+    #: left in the hold or dwell [s]; None (sent as NaN) with no trial armed
+    task: tuple[float, float, float, float, float, float, float] | None = None
+    held: bool = False  # no trial armed: the point is held
 
 
 def state_from_core(core) -> StationState:
     """Snapshot of a :class:`~station.loop.core.StationCore` (call between steps)."""
     p = core.plant
     phase = core.phase
-    target = obstacle = None
+    target = obstacle = task = None
     setup = core.setup
-    if setup is not None and phase in _TARGET_PHASES:
-        g = setup.geom
-        target = (g.target_x, g.target_y, g.target_width_m)
-        if core.logic is not None and core.logic.obstacle_live:
-            obstacle = (g.obstacle_ax, g.obstacle_ay, g.obstacle_bx, g.obstacle_by)
+    if setup is not None:
+        g, rules, logic = setup.geom, setup.rules, core.logic
+        if phase in _TARGET_PHASES:
+            target = (g.target_x, g.target_y, g.target_width_m)
+            if logic is not None and logic.obstacle_live:
+                obstacle = (g.obstacle_ax, g.obstacle_ay, g.obstacle_bx, g.obstacle_by)
+        if phase == _HOLD:
+            left = max(0.0, setup.hold_at_start_s - core.hold_s)
+        elif phase == _DWELL and logic.dwell_start_s is not None:
+            left = max(0.0, rules.dwell_s - (logic.t - logic.dwell_start_s))
+        else:
+            left = _NAN
+        task = (g.start_x, g.start_y, rules.start_radius_m, rules.point_radius_m,
+                setup.hold_at_start_s, rules.dwell_s, left)
     frx, fry = core.last_fr
-    return StationState(0.0, phase, p.x, p.y, p.vx, p.vy, frx, fry, target, obstacle)
+    return StationState(0.0, phase, p.x, p.y, p.vx, p.vy, frx, fry, target, obstacle, task,
+                        core.mode == "idle")
 
 
 class LatestPacket(NamedTuple):
@@ -163,16 +164,19 @@ class LatestPacket(NamedTuple):
     received_s: float  # the station's clock when it was read
     seq: int
     device_time_s: float  # the device's timestamp (echoed in the reply)
+    version: int = 1  # the packet's protocol version (the reply is of the same version)
 
 
 class _Slot:
-    """Per-slot receive state; written by the receiver thread only."""
+    """Per-slot receive state; written by the receiver (thread or poll) only."""
 
-    def __init__(self) -> None:
+    def __init__(self, in_use: bool = True) -> None:
+        self.in_use = in_use  # False: its packets are counted wrong_slot
         self.latest: LatestPacket | None = None
-        self.addr = None
+        self.addr = None  # the sender the slot is bound to (while it is live)
         self.received = 0
         self.out_of_order = 0
+        self.foreign = 0
         self.rate_hz = 0.0
         self._win_t0: float | None = None
         self._win_n = 0
@@ -182,33 +186,71 @@ class _Slot:
 RECEIVERS = ("thread", "poll")
 
 
+def open_socket(host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+                recv_buffer_bytes: int = 1 << 20) -> socket.socket:
+    """A bound, non-blocking UDP socket for a :class:`UdpDeviceLink` (``sock=``): raises
+    OSError when the port is taken."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.setblocking(False)
+    return sock
+
+
+def discard_queued(sock: socket.socket, limit: int = 1 << 20) -> int:
+    """Read and drop every datagram queued on ``sock`` (e.g. sent while no session ran, so
+    none of them is taken as fresh); returns how many."""
+    n = 0
+    while n < limit:
+        try:
+            sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:  # ICMP errors of earlier replies; closed
+            break
+        n += 1
+    return n
+
+
 class UdpDeviceLink:
     """One UDP socket, shared by the inputs of slots 0 and 1, read by its own receiver
-    thread (``receiver="thread"``) or by the loop calling :meth:`poll` (``"poll"``)."""
+    thread (``receiver="thread"``) or by the loop calling :meth:`poll` (``"poll"``).
+
+    ``sock``: an already bound socket (:func:`open_socket`; the link then does not bind,
+    and closing the link closes it). ``slots``: the slots the session uses; valid packets
+    for another slot are counted ``wrong_slot``."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  max_force_n: float = 200.0, max_position_m: float = 2.0,
                  stale_after_s: float = 0.05, clock: Callable[[], float] = time.monotonic,
-                 recv_buffer_bytes: int = 1 << 20, receiver: str = "thread"):
+                 recv_buffer_bytes: int = 1 << 20, receiver: str = "thread",
+                 sock: socket.socket | None = None, slots: tuple[int, ...] = SLOTS):
         if not stale_after_s > 0:
             raise ValueError("stale_after_s must be > 0")
         if receiver not in RECEIVERS:
             raise ValueError(f"receiver must be one of {RECEIVERS} (got {receiver!r})")
+        if not (max_force_n > 0 and max_position_m > 0):
+            raise ValueError("max_force_n and max_position_m must be > 0")
+        if not set(slots) <= set(SLOTS) or not slots:
+            raise ValueError(f"slots must be a non-empty subset of {SLOTS} (got {slots!r})")
         self.receiver = receiver
         self.max_force_n = float(max_force_n)
         self.max_position_m = float(max_position_m)
         self.stale_after_s = float(stale_after_s)
         self.clock = clock
         self.malformed = 0
-        self.slots = {s: _Slot() for s in SLOTS}
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
-            self._sock.bind((host, port))
-        except OSError:
-            self._sock.close()
-            raise
-        self._sock.setblocking(False)
+        self.byte_swapped = 0  # of the malformed: valid when read big-endian
+        self.wrong_slot = 0
+        self.slots = {s: _Slot(s in slots) for s in SLOTS}
+        if sock is None:
+            sock = open_socket(host, port, recv_buffer_bytes)
+        else:
+            sock.setblocking(False)
+        self._sock = sock
         self.host, self.port = self._sock.getsockname()[:2]
         self._recv = self._sock.recvfrom
         self._stop = threading.Event()
@@ -262,6 +304,23 @@ class UdpDeviceLink:
         finally:
             sel.close()
 
+    def _valid(self, version, kind, slot, dev_t, x, y) -> bool:
+        """The field rules of a packet (docs/udp.md, validation), the magic aside."""
+        if version not in VERSIONS or kind not in (KIND_FORCE, KIND_POSITION) \
+                or slot not in self.slots:
+            return False
+        if not (_plain(dev_t) and _plain(x) and _plain(y)):
+            return False
+        limit = self.max_force_n if kind == KIND_FORCE else self.max_position_m
+        return math.hypot(x, y) <= limit
+
+    def _reject(self, data: bytes) -> None:
+        """Count a malformed packet; also byte_swapped when it reads valid big-endian."""
+        self.malformed += 1
+        magic, version, kind, slot, _seq, dev_t, x, y = _PACKET_BE.unpack(data)
+        if magic in (MAGIC, MAGIC[::-1]) and self._valid(version, kind, slot, dev_t, x, y):
+            self.byte_swapped += 1
+
     def _handle(self, data: bytes, addr, now: float | None = None) -> None:
         if now is None:
             now = self.clock()
@@ -269,27 +328,31 @@ class UdpDeviceLink:
             self.malformed += 1
             return
         magic, version, kind, slot, seq, dev_t, x, y = PACKET.unpack(data)
-        if (magic != MAGIC or version != VERSION or slot not in self.slots
-                or kind not in (KIND_FORCE, KIND_POSITION)
-                or not (math.isfinite(dev_t) and math.isfinite(x) and math.isfinite(y))):
-            self.malformed += 1
-            return
-        limit = self.max_force_n if kind == KIND_FORCE else self.max_position_m
-        if math.hypot(x, y) > limit:
-            self.malformed += 1
+        if magic != MAGIC or not self._valid(version, kind, slot, dev_t, x, y):
+            self._reject(data)
             return
         s = self.slots[slot]
+        if not s.in_use:
+            self.wrong_slot += 1
+            return
         prev = s.latest
         hdx = hdy = 0.0
         if prev is not None and now - prev.received_s <= self.stale_after_s:
-            if not seq_newer(seq, prev.seq):
+            if addr != s.addr:  # the slot is bound to its live sender
+                s.foreign += 1
+                return
+            d = (seq - prev.seq) % _SEQ_MOD
+            if d == 0 or d >= (1 << 31):
                 s.out_of_order += 1
+                return
+            if d > SEQ_WINDOW:
+                self._reject(data)
                 return
             if (kind == KIND_POSITION and prev.kind == KIND_POSITION
                     and dev_t > prev.device_time_s):
                 dt = dev_t - prev.device_time_s
                 hdx, hdy = (x - prev.x) / dt, (y - prev.y) / dt
-        s.latest = LatestPacket(kind, x, y, hdx, hdy, now, seq, dev_t)
+        s.latest = LatestPacket(kind, x, y, hdx, hdy, now, seq, dev_t, version)
         s.addr = addr
         s.received += 1
         s._win_n += 1
@@ -332,6 +395,26 @@ class UdpDeviceLink:
         self.close()
 
 
+@dataclass(frozen=True)
+class DeviceTrialRecord:
+    """The device's part of one trial's record (the ``trials.device_*`` columns)."""
+
+    stale_s: float  # time the stream was stale during the reach phase [s]
+    longest_gap_s: float  # longest time without a valid packet during the reach phase [s]
+    received: int  # valid packets accepted during the trial
+    malformed: int  # malformed packets (all slots) during the trial
+    out_of_order: int  # packets of this slot dropped as out of order during the trial
+    foreign: int  # packets for this slot from another sender during the trial
+
+
+class StaleEpisode(NamedTuple):
+    """A time the stream of a slot was stale: from its last packet before to its first
+    packet after (station clock [s]); ``end_s`` None while it lasts."""
+
+    start_s: float
+    end_s: float | None
+
+
 class UdpForceInput:
     """Loop-core input source fed by a UDP device (one participant slot).
 
@@ -340,54 +423,107 @@ class UdpForceInput:
     ``receiver="poll"`` (own link only) leaves the reading to the loop, which then calls
     ``input.link.poll()`` every step (see the module doc).
     ``k_n_per_m`` and ``b_n_s_per_m`` are the virtual coupling of kind-2 (position)
-    devices.
+    devices. ``slots`` (own link only): the slots the session uses (others are counted
+    ``wrong_slot``). ``max_gap_s``: a reach-phase gap longer than this sets :attr:`gap_exceeded`.
+    ``core``: the loop's StationCore; in its ``idle`` mode the point is held (F_h = 0).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, slot: int = 0,
                  link: UdpDeviceLink | None = None, stale_after_s: float = 0.05,
                  k_n_per_m: float = 300.0, b_n_s_per_m: float = 10.0,
-                 max_force_n: float = 200.0, clock: Callable[[], float] = time.monotonic,
-                 receiver: str = "thread"):
+                 max_force_n: float = 200.0, max_position_m: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic, receiver: str = "thread",
+                 sock: socket.socket | None = None, slots: tuple[int, ...] = SLOTS,
+                 max_gap_s: float = _INF, core=None):
         if slot not in SLOTS:
             raise ValueError(f"slot must be 0 or 1 (got {slot})")
         if k_n_per_m < 0 or b_n_s_per_m < 0:
             raise ValueError("k_n_per_m and b_n_s_per_m must be >= 0")
+        if not max_gap_s > 0:
+            raise ValueError("max_gap_s must be > 0")
         self._own_link = link is None
         self.link = link if link is not None else UdpDeviceLink(
-            host, port, max_force_n=max_force_n, stale_after_s=stale_after_s, clock=clock,
-            receiver=receiver)
+            host, port, max_force_n=max_force_n, max_position_m=max_position_m,
+            stale_after_s=stale_after_s, clock=clock, receiver=receiver, sock=sock,
+            slots=slots)
         self.slot = slot
         self._s = self.link.slots[slot]
         self.stale_after_s = float(stale_after_s)
         self.k = float(k_n_per_m)
         self.b = float(b_n_s_per_m)
         self.max_force_n = float(max_force_n)
+        self.max_gap_s = float(max_gap_s)
         self.clock = self.link.clock
+        self.core = core
         self.stale = True
         self.last_force = (0.0, 0.0)
         self.geom = None
         self.obstacle = False
+        #: stale episodes so far (the current one last while it lasts)
+        self.episodes: list[StaleEpisode] = []
+        self.episodes_ended = 0
+        self.gap_exceeded = False  # a reach-phase gap > max_gap_s in the running trial
+        self.trial_record: DeviceTrialRecord | None = None  # of the last trial that ended
+        self._reach_t0 = 0.0
+        self._stale_s = 0.0
+        self._gap_s = 0.0
+        self._counts0 = (0, 0, 0, 0)
 
     @property
     def port(self) -> int:
         return self.link.port
 
+    def _counts(self) -> tuple[int, int, int, int]:
+        s = self._s
+        return s.received, self.link.malformed, s.out_of_order, s.foreign
+
     # -- the loop-core interface --------------------------------------------------------
     def begin_trial(self, geom, obstacle: bool, point_radius_m: float) -> None:
+        """Target onset: the trial's device record starts."""
         self.geom, self.obstacle = geom, obstacle
+        self._reach_t0 = self.clock()
+        self._stale_s = self._gap_s = 0.0
+        self._counts0 = self._counts()
+        self.gap_exceeded = False
 
     def end_trial(self) -> None:
         self.geom = None
+        r, m, o, f = self._counts()
+        r0, m0, o0, f0 = self._counts0
+        self.trial_record = DeviceTrialRecord(self._stale_s, self._gap_s, r - r0, m - m0,
+                                              o - o0, f - f0)
+        self.gap_exceeded = False
 
     def force(self, t: float, dt: float, phase: str, x: float, y: float, vx: float,
               vy: float) -> tuple[float, float]:
-        """F_h [N] from the latest valid packet; (0, 0) when the stream is stale."""
+        """F_h [N] from the latest valid packet; (0, 0) when the stream is stale or the
+        point is held (``core`` in its idle mode). In the reach phase it also keeps the
+        trial's gap and stale time (the gap counts from target onset at the earliest)."""
         latest = self._s.latest  # one atomic read of the receiver's tuple
-        if latest is None or self.clock() - latest.received_s > self.stale_after_s:
-            self.stale = True
+        now = self.clock()
+        last_s = -_INF if latest is None else latest.received_s
+        stale = now - last_s > self.stale_after_s
+        if stale is not self.stale:
+            if latest is not None:  # a stream that never began has no episode
+                eps = self.episodes
+                if stale:
+                    eps.append(StaleEpisode(last_s, None))
+                elif eps and eps[-1].end_s is None:
+                    eps[-1] = StaleEpisode(eps[-1].start_s, last_s)
+                    self.episodes_ended += 1
+            self.stale = stale
+        if phase == _REACH:
+            gap = now - (last_s if last_s > self._reach_t0 else self._reach_t0)
+            if gap > self._gap_s:
+                self._gap_s = gap
+                if gap > self.max_gap_s:
+                    self.gap_exceeded = True
+            if stale:
+                self._stale_s += dt
+        core = self.core
+        if stale or (core is not None and core.mode == "idle"):
             self.last_force = (0.0, 0.0)
             return 0.0, 0.0
-        self.stale = False
         kind, hx, hy, hdx, hdy = latest[:5]  # LatestPacket's first five fields
         if kind == KIND_FORCE:
             f = (hx, hy)
@@ -409,8 +545,9 @@ class UdpForceInput:
         return latest is not None and latest.seq != self._s.replied_seq
 
     def publish_state(self, snapshot: StationState) -> bool:
-        """Send the state reply to the device if a new valid packet came in since the last
-        reply (so replies never outpace the device). Returns True when one was sent."""
+        """Send the state reply (of the version of the slot's last packet) if a new valid
+        packet came in since the last reply: at most one reply per loop step and never
+        more replies than packets. Returns True when one was sent."""
         latest = self._s.latest
         if latest is None or latest.seq == self._s.replied_seq:
             return False
@@ -422,11 +559,16 @@ class UdpForceInput:
         obs = snapshot.obstacle or (_NAN, _NAN, _NAN, _NAN)
         flags = ((FLAG_STALE if stale else 0) | (FLAG_TARGET if snapshot.target else 0)
                  | (FLAG_OBSTACLE if snapshot.obstacle else 0))
-        payload = REPLY.pack(
-            REPLY_MAGIC, VERSION, PHASE_CODES.get(snapshot.phase, 0), flags, self.slot,
-            latest.seq, self.link.malformed % _SEQ_MOD, snapshot.t or now, latest.device_time_s,
-            snapshot.x, snapshot.y, snapshot.vx, snapshot.vy, fx, fy,
-            snapshot.frx, snapshot.fry, *tgt, *obs)
+        head = (REPLY_MAGIC, latest.version, PHASE_CODES.get(snapshot.phase, 0))
+        values = (self.slot, latest.seq, self.link.malformed % _SEQ_MOD, snapshot.t or now,
+                  latest.device_time_s, snapshot.x, snapshot.y, snapshot.vx, snapshot.vy,
+                  fx, fy, snapshot.frx, snapshot.fry, *tgt, *obs)
+        if latest.version == 1:
+            payload = REPLY.pack(*head, flags, *values)
+        else:
+            task = snapshot.task or (_NAN,) * 7
+            flags |= FLAG_HELD if snapshot.held else 0
+            payload = REPLY_V2.pack(*head, flags, *values, *task)
         return self.link.send_reply(self.slot, payload)
 
     def publish_core(self, core) -> bool:
@@ -444,17 +586,23 @@ class UdpForceInput:
         age = None if latest is None else now - latest.received_s
         stale = age is None or age > self.stale_after_s
         rate = 0.0 if age is None or age > 2 * _RATE_WINDOW_S else s.rate_hz
+        link = self.link
         return {
             "packet_rate_hz": rate,
             "last_packet_age_s": age,
-            "malformed": self.link.malformed,
+            "malformed": link.malformed,
+            "byte_swapped": link.byte_swapped,
+            "wrong_slot": link.wrong_slot,
             "received": s.received,
             "out_of_order": s.out_of_order,
+            "foreign": s.foreign,
             "stale": stale,
             "last_seq": None if latest is None else latest.seq,
             "kind": None if latest is None else ("force", "position")[latest.kind - 1],
-            "port": self.link.port,
+            "version": None if latest is None else latest.version,
+            "port": link.port,
             "slot": self.slot,
+            "stale_episodes": len(self.episodes),
         }
 
     def close(self) -> None:

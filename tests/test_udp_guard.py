@@ -1,0 +1,307 @@
+"""Packets that cannot take over a slot, and what the device input records per trial.
+
+Real UDP sockets to a polled :class:`~station.loop.udp_input.UdpDeviceLink`; the loop's
+clock is a test clock where the staleness rules need exact times. Byte-swapped, subnormal,
+foreign-sender, sequence-jump and wrong-slot packets are counted and never obeyed; the
+trial record has the reach-phase gap and stale time; a version-1 device still gets
+version-1 replies, a version-2 device gets the task.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+
+import pytest
+from conftest import wait_until
+
+from station.loop import udp_input as ui
+from station.loop.core import StationCore, TrialSetup
+from station.model.geometry import make_geometry
+from station.model.plant import PointMass
+from station.model.trial import TrialRules
+
+BE = struct.Struct(">4sBBHIddd")  # a sender that forgot the byte order
+
+
+class Clock:
+    def __init__(self, t: float = 100.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Sender:
+    """A device socket of its own (its own address)."""
+
+    def __init__(self, port: int):
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.addr)
+
+    def force(self, seq: int, fx: float, fy: float = 0.0, *, slot: int = 0, version: int = 2,
+              t: float = 1.0) -> None:
+        self.send(ui.pack_packet(ui.KIND_FORCE, slot, seq, t, fx, fy, version=version))
+
+    def reply(self) -> bytes:
+        return self.sock.recv(65536)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def polled():
+    clock = Clock()
+    inp = ui.UdpForceInput(port=0, stale_after_s=0.05, clock=clock, receiver="poll",
+                           slots=(0,), max_gap_s=0.1)
+    a, b = Sender(inp.port), Sender(inp.port)
+    yield inp, clock, a, b
+    a.close()
+    b.close()
+    inp.close()
+
+
+def _drain(inp, expected: int) -> None:
+    """Poll until ``expected`` datagrams were read (they are in flight on loopback)."""
+    got = [0]
+
+    def read():
+        got[0] += inp.link.poll()
+        return got[0] >= expected
+
+    wait_until(read, 10.0, f"{expected} datagrams read", poll_s=0.002)
+
+
+def _force(inp):
+    return inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_byte_swapped_packet_is_detected_counted_and_not_obeyed(polled):
+    inp, clock, a, _ = polled
+    a.force(0, 1.5)
+    _drain(inp, 1)
+    # the issue's stray: a big-endian STN1 packet (seq 5 reads as 83,886,080, 2 N as 3e-319)
+    a.send(BE.pack(b"STN1", 2, 1, 0, 5, 1.0, 2.0, 0.0))
+    a.send(BE.pack(b"STN1", 1, 1, 1, 6, 1.0, 0.5, 0.25))  # slot 1 reads as 256
+    _drain(inp, 2)
+    st = inp.status()
+    assert (st["malformed"], st["byte_swapped"], st["received"]) == (2, 2, 1)
+    assert _force(inp) == (1.5, 0.0) and st["last_seq"] == 0
+
+
+def test_subnormal_non_finite_and_out_of_limit_values_are_malformed(polled):
+    inp, clock, a, _ = polled
+    a.force(0, 1.0)
+    _drain(inp, 1)
+    bad = [ui.pack_packet(1, 0, 1, 1.0, 3.04e-319, 3.04e-319),
+           ui.pack_packet(1, 0, 2, 5e-324, 1.0, 0.0),  # subnormal timestamp
+           ui.pack_packet(1, 0, 3, 1.0, math.inf, 0.0),
+           ui.pack_packet(1, 0, 4, 1.0, 0.0, 250.0)]  # over the 200 N limit
+    for data in bad:
+        a.send(data)
+    _drain(inp, len(bad))
+    st = inp.status()
+    assert st["malformed"] == 4 and st["byte_swapped"] == 0 and st["received"] == 1
+    assert _force(inp) == (1.0, 0.0)
+    a.force(5, 0.0, 1e-300)  # a tiny but normal value is a value
+    _drain(inp, 1)
+    assert _force(inp) == (0.0, 1e-300)
+
+
+def test_a_live_slot_is_bound_to_its_sender_until_that_sender_is_stale(polled):
+    inp, clock, a, b = polled
+    a.force(0, 1.0)
+    _drain(inp, 1)
+    for k in range(3):  # a second sender, with newer sequence numbers: not obeyed
+        b.force(10 + k, -9.0)
+    _drain(inp, 3)
+    st = inp.status()
+    assert st["foreign"] == 3 and st["received"] == 1 and _force(inp) == (1.0, 0.0)
+    assert inp.publish_state(ui.StationState())
+    assert len(a.reply()) == ui.REPLY_V2.size  # the reply goes to the bound sender only
+    b.sock.settimeout(0.05)
+    with pytest.raises(TimeoutError):
+        b.reply()
+    clock.t += 0.051  # the bound sender went stale: anyone may open the slot again
+    assert _force(inp) == (0.0, 0.0) and inp.stale
+    b.force(0, -2.0)  # a restarted device: new address, sequence from 0
+    _drain(inp, 1)
+    assert _force(inp) == (-2.0, 0.0) and inp.status()["received"] == 2
+    a.force(1, 1.0)  # now the old sender is the foreign one
+    _drain(inp, 1)
+    assert inp.status()["foreign"] == 4 and _force(inp) == (-2.0, 0.0)
+
+
+def test_sequence_jumps_beyond_the_window_are_malformed(polled):
+    inp, clock, a, _ = polled
+    a.force(100, 1.0)
+    _drain(inp, 1)
+    a.force(100 + ui.SEQ_WINDOW + 1, 7.0)  # too far ahead while live
+    a.force(100 + ui.SEQ_WINDOW, 2.0)  # the edge of the window: fine
+    _drain(inp, 2)
+    st = inp.status()
+    assert st["malformed"] == 1 and st["received"] == 2 and _force(inp) == (2.0, 0.0)
+    clock.t += 0.06  # stale: a restarted device may jump anywhere
+    a.force(3_000_000_000, 4.0)
+    _drain(inp, 1)
+    assert _force(inp) == (4.0, 0.0) and inp.status()["malformed"] == 1
+
+
+def test_packets_for_a_slot_the_session_does_not_use_are_wrong_slot(polled):
+    inp, clock, a, _ = polled
+    a.force(0, 1.0, slot=1)
+    a.force(0, 1.0, slot=2)  # no such slot at all: malformed
+    _drain(inp, 2)
+    st = inp.status()
+    assert (st["wrong_slot"], st["malformed"], st["received"]) == (1, 1, 0)
+    assert inp.link.slots[1].latest is None and _force(inp) == (0.0, 0.0)
+
+
+def _core_with_trial(inp, hold_s: float = 0.001):
+    g = make_geometry(0.15, 0.02, start_xy=(0.0, -0.12))
+    plant = PointMass(2.0, 8.0)
+    plant.place(0.0, -0.12)
+    core = StationCore(plant, 1e-3, [inp])
+    inp.core = core
+    return core, g, TrialSetup(g, TrialRules(), hold_at_start_s=hold_s)
+
+
+def test_version_1_devices_get_version_1_replies_and_version_2_the_task(polled):
+    inp, clock, a, _ = polled
+    core, g, setup = _core_with_trial(inp, hold_s=0.5)
+    a.force(0, 0.0, version=1)
+    _drain(inp, 1)
+    core.step()
+    assert inp.publish_core(core)
+    r1 = a.reply()
+    assert len(r1) == ui.REPLY.size and r1[4] == 1 and r1[6] & ui.FLAG_HELD == 0
+    a.force(1, 0.0, version=2)
+    _drain(inp, 1)
+    core.step()
+    assert inp.publish_core(core)
+    r2 = ui.REPLY_V2.unpack(a.reply())
+    assert r2[1] == 2 and r2[2] == 0 and r2[3] & ui.FLAG_HELD  # idle: the point is held
+    assert all(math.isnan(v) for v in r2[-7:])  # no trial armed: no task
+    core.arm(setup)
+    for _ in range(100):
+        core.step()
+    a.force(2, 0.0)
+    _drain(inp, 1)
+    core.step()
+    assert inp.publish_core(core)
+    r = ui.REPLY_V2.unpack(a.reply())
+    start_x, start_y, start_r, point_r, hold, dwell, left = r[-7:]
+    assert r[2] == ui.PHASE_CODES["hold"] and not r[3] & ui.FLAG_HELD
+    assert (start_x, start_y) == (g.start_x, g.start_y)
+    assert (start_r, point_r, hold, dwell) == (TrialRules().start_radius_m,
+                                               TrialRules().point_radius_m, 0.5, 0.5)
+    assert left == pytest.approx(0.5 - core.hold_s) and 0.35 < left < 0.45
+    assert math.isnan(r[-14])  # the target is not shown before target onset
+
+
+def test_the_point_is_held_outside_trials():
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0, receiver="poll")
+    try:
+        core, g, setup = _core_with_trial(inp)
+        s = Sender(inp.port)
+        s.force(0, 2.0)  # the issue's 2 N that took the point to x = 2.5 m in a break
+        _drain(inp, 1)
+        for _ in range(2000):
+            core.step()
+        assert (core.plant.x, core.plant.y) == (0.0, -0.12) and core.last_fh == (0.0, 0.0)
+        core.arm(setup)  # armed: the device moves the point (to the start, then the target)
+        core.step()
+        assert core.last_fh == (2.0, 0.0) and core.plant.x > 0.0
+        s.close()
+    finally:
+        inp.close()
+
+
+def test_the_trial_record_has_the_reach_phase_gap_stale_time_and_counts():
+    clock = Clock()
+    inp = ui.UdpForceInput(port=0, stale_after_s=0.05, clock=clock, receiver="poll",
+                           max_gap_s=0.1)
+    try:
+        core, g, setup = _core_with_trial(inp)
+        s = Sender(inp.port)
+        seq = 0
+
+        def step(send: bool, fx: float = 0.0):
+            nonlocal seq
+            if send:
+                s.force(seq, fx, t=clock.t)
+                seq += 1
+                _drain(inp, 1)
+            clock.t += 1e-3
+            return core.step()
+
+        step(True)
+        core.arm(setup)
+        for _ in range(3):  # the hold (1 ms), then target onset
+            step(True)
+        assert core.phase == "reach"
+        for _ in range(20):
+            assert step(True, 1.0) is None
+        s.send(b"junk")
+        _drain(inp, 1)
+        for _ in range(80):  # the device stalls for 80 ms: stale after 50
+            assert step(False) is None
+        assert inp.stale and not inp.gap_exceeded
+        assert inp.episodes[-1].end_s is None
+        for _ in range(10):
+            step(True, 1.0)
+        assert not inp.stale and inp.episodes[-1].end_s is not None
+        assert inp.episodes_ended == 1
+        episode = inp.episodes[-1]
+        assert episode.end_s - episode.start_s == pytest.approx(0.081, abs=1e-9)
+        done = core.abort()
+        rec = inp.trial_record
+        assert done.outcome == "aborted"
+        assert rec.longest_gap_s == pytest.approx(0.081, abs=1e-9)
+        assert rec.stale_s == pytest.approx(0.031, abs=1.5e-3)  # ages 51..81 ms
+        assert (rec.received, rec.malformed, rec.out_of_order, rec.foreign) == (32, 1, 0, 0)
+        # a gap over max_gap_s (0.1 s) in the reach phase is flagged for the loop
+        core.plant.place(g.start_x, g.start_y)  # back at the start, at rest
+        step(True)
+        core.arm(setup)
+        for _ in range(3):
+            step(True)
+        assert core.phase == "reach"
+        for _ in range(95):
+            step(False)
+        assert not inp.gap_exceeded
+        for _ in range(10):
+            step(False)
+        assert inp.gap_exceeded and inp.trial_record is not None
+        s.close()
+    finally:
+        inp.close()
+
+
+def test_a_bound_socket_from_open_socket_and_the_backlog_discarded():
+    sock = ui.open_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    with pytest.raises(OSError):
+        ui.open_socket("127.0.0.1", port)  # taken
+    s = Sender(port)
+    for k in range(5):  # sent while no session ran
+        s.force(k, 9.0)
+    time.sleep(0.05)
+    assert ui.discard_queued(sock) == 5
+    inp = ui.UdpForceInput(sock=sock, receiver="poll")
+    try:
+        assert inp.port == port and inp.link.poll() == 0
+        s.force(0, 1.0)
+        _drain(inp, 1)
+        assert _force(inp) == (1.0, 0.0)
+    finally:
+        s.close()
+        inp.close()
