@@ -54,7 +54,7 @@ def parse_state(data: bytes) -> dict | None:
     out.update(version=version, phase=PHASES[phase] if phase < len(PHASES) else "unknown",
                slot=slot, last_seq=last_seq, malformed=malformed, stale=bool(flags & 1),
                target_shown=bool(flags & 2), obstacle_live=bool(flags & 4),
-               held=bool(flags & 8))
+               bounded=bool(flags & 8))
     return out
 
 

@@ -68,13 +68,29 @@ class PauseReason(StrEnum):
     OPERATOR = "operator"
     PARTICIPANT_DISCONNECTED = "participant_disconnected"
     STORAGE_FAILED = "storage_failed"
+    DEVICE_STALE = "device_stale"
 
     @property
     def description(self) -> str:
         """The reason in words, as the console shows it."""
         return {PauseReason.OPERATOR: "the operator paused the block",
                 PauseReason.PARTICIPANT_DISCONNECTED: "the participant's page disconnected",
-                PauseReason.STORAGE_FAILED: "storing the trials failed"}[self]
+                PauseReason.STORAGE_FAILED: "storing the trials failed",
+                PauseReason.DEVICE_STALE: "the device's stream stopped (no packet for longer "
+                                          "than device.max_gap_s in a reach); the block goes "
+                                          "on by itself once the stream is back"}[self]
+
+
+class TrialAbortReason(StrEnum):
+    """Why a trial ended ``aborted`` (the ``trials.abort_reason`` column; null for other
+    outcomes, and for an aborted trial of a file written before the column existed)."""
+
+    OPERATOR = "operator"  # the operator paused the block or aborted the session
+    PARTICIPANT_DISCONNECTED = "participant_disconnected"
+    DEVICE_STALE = "device_stale"  # a reach-phase gap of the device stream > device.max_gap_s
+
+
+TRIAL_ABORT_REASONS: tuple[str, ...] = tuple(r.value for r in TrialAbortReason)
 
 
 class BlockStatus(StrEnum):

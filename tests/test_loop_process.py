@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import gc
 import multiprocessing as mp
+import socket
 import threading
 import time
 import weakref
@@ -245,27 +246,41 @@ def test_the_child_writes_the_snapshot_the_parent_reads_field_by_field():
 
 
 def test_the_device_status_crosses_shared_memory_unchanged():
-    class Device:
-        def __init__(self, status):
-            self._status = status
-
-        def status(self):
-            return self._status
+    from station.loop import udp_input as ui
 
     ctx = mp.get_context("spawn")
     arr = _SharedArrays.allocate(ctx, 1000, (0.0, 0.0)).device
-    proxy = DeviceProxy(arr, 9870)
+    inp = ui.UdpForceInput(port=0, receiver="poll", slots=(0,))
+    proxy = DeviceProxy(arr, inp.port)
     assert proxy.status()["stale"] and proxy.status()["last_seq"] is None  # no packet yet
-    status = {"packet_rate_hz": 998.5, "last_packet_age_s": 0.002, "malformed": 3,
-              "received": 12000, "stale": False, "port": 9870, "out_of_order": 2,
-              "kind": "position", "last_seq": 11999}
-    _publish_device(Device({**status, "slot": 0}), arr)
-    assert proxy.status() == status
-    _publish_device(Device({**status, "last_packet_age_s": None, "last_seq": None,
-                            "kind": None, "stale": True}), arr)
-    got = proxy.status()
-    assert got["last_packet_age_s"] is None and got["last_seq"] is None
-    assert got["kind"] is None and got["stale"] is True
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for seq in range(3):
+            sock.sendto(ui.pack_packet(ui.KIND_POSITION, 0, seq, 1.0, 0.1, 0.0),
+                        ("127.0.0.1", inp.port))
+        sock.sendto(ui.pack_packet(ui.KIND_FORCE, 1, 0, 1.0, 0.1, 0.0), ("127.0.0.1", inp.port))
+        sock.sendto(b"junk", ("127.0.0.1", inp.port))
+        got = [0]
+        wait_until(lambda: got.__setitem__(0, got[0] + inp.link.poll()) or got[0] == 5, 10,
+                   "5 datagrams")
+        inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
+        _publish_device(inp, arr)
+        mine = inp.status()
+        st = proxy.status()
+        for key in ("malformed", "wrong_slot", "received", "out_of_order", "foreign", "kind",
+                    "last_seq", "version", "byte_swapped"):
+            assert st[key] == mine[key], key
+        assert (st["received"], st["malformed"], st["wrong_slot"]) == (3, 1, 1)
+        assert not st["stale"] and st["last_packet_age_s"] < 0.05
+        assert st["kind"] == "position" and st["last_seq"] == 2 and st["version"] == 2
+        # the age is the parent's, from the clock of the last packet: stale without a new
+        # publication once stale_after_s has passed
+        later = DeviceProxy(arr, inp.port, clock=lambda: time.monotonic() + 0.051)
+        assert later.status()["stale"]
+        assert [s["slot"] for s in proxy.statuses()] == []  # IN_USE is set by the child
+    finally:
+        sock.close()
+        inp.close()
 
 
 def test_pausing_stops_the_steps_at_once_and_resuming_restarts_them():

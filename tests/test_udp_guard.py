@@ -182,13 +182,13 @@ def test_version_1_devices_get_version_1_replies_and_version_2_the_task(polled):
     core.step()
     assert inp.publish_core(core)
     r1 = a.reply()
-    assert len(r1) == ui.REPLY.size and r1[4] == 1 and r1[6] & ui.FLAG_HELD == 0
+    assert len(r1) == ui.REPLY.size and r1[4] == 1 and r1[6] & ui.FLAG_BOUNDED == 0
     a.force(1, 0.0, version=2)
     _drain(inp, 1)
     core.step()
     assert inp.publish_core(core)
     r2 = ui.REPLY_V2.unpack(a.reply())
-    assert r2[1] == 2 and r2[2] == 0 and r2[3] & ui.FLAG_HELD  # idle: the point is held
+    assert r2[1] == 2 and r2[2] == 0 and r2[3] & ui.FLAG_BOUNDED  # idle: the wall
     assert all(math.isnan(v) for v in r2[-7:])  # no trial armed: no task
     core.arm(setup)
     for _ in range(100):
@@ -199,7 +199,7 @@ def test_version_1_devices_get_version_1_replies_and_version_2_the_task(polled):
     assert inp.publish_core(core)
     r = ui.REPLY_V2.unpack(a.reply())
     start_x, start_y, start_r, point_r, hold, dwell, left = r[-7:]
-    assert r[2] == ui.PHASE_CODES["hold"] and not r[3] & ui.FLAG_HELD
+    assert r[2] == ui.PHASE_CODES["hold"] and r[3] & ui.FLAG_BOUNDED  # not started yet
     assert (start_x, start_y) == (g.start_x, g.start_y)
     assert (start_r, point_r, hold, dwell) == (TrialRules().start_radius_m,
                                                TrialRules().point_radius_m, 0.5, 0.5)
@@ -207,19 +207,37 @@ def test_version_1_devices_get_version_1_replies_and_version_2_the_task(polled):
     assert math.isnan(r[-14])  # the target is not shown before target onset
 
 
-def test_the_point_is_held_outside_trials():
-    inp = ui.UdpForceInput(port=0, stale_after_s=10.0, receiver="poll")
+def test_outside_trials_a_virtual_wall_bounds_the_point_to_the_task_area():
+    area = (-0.1, -0.15, 0.1, 0.2)
+    inp = ui.UdpForceInput(port=0, stale_after_s=10.0, receiver="poll", area_m=area)
     try:
         core, g, setup = _core_with_trial(inp)
         s = Sender(inp.port)
         s.force(0, 2.0)  # the 2 N that took the point to x = 2.5 m in a break
         _drain(inp, 1)
-        for _ in range(2000):
+        for _ in range(5000):  # 5 s of a break
             core.step()
-        assert (core.plant.x, core.plant.y) == (0.0, -0.12) and core.last_fh == (0.0, 0.0)
-        core.arm(setup)  # armed: the device moves the point (to the start, then the target)
-        core.step()
-        assert core.last_fh == (2.0, 0.0) and core.plant.x > 0.0
+        # at rest against the wall at x = 0.1 m: 2 N / 5000 N/m = 0.4 mm past it
+        assert core.plant.x == pytest.approx(0.1 + 2.0 / ui.WALL_K_N_PER_M, abs=1e-5)
+        assert abs(core.plant.vx) < 1e-4 and core.last_fh[0] == pytest.approx(0.0, abs=0.01)
+        assert inp.last_force == (2.0, 0.0)  # what the device pushed (the reply's F_h)
+        s.force(1, -200.0)  # the largest valid force, the other way
+        _drain(inp, 1)
+        for _ in range(5000):
+            core.step()
+        assert core.plant.x == pytest.approx(-0.1 - 200.0 / ui.WALL_K_N_PER_M, abs=1e-4)
+        s.force(2, 0.0)
+        _drain(inp, 1)
+        core.plant.place(g.start_x, g.start_y)
+        core.arm(setup)
+        for _ in range(3):
+            core.step()
+        assert core.mode == "trial"
+        s.force(3, 2.0)
+        _drain(inp, 1)
+        for _ in range(300):  # in a trial there is no wall: only the task's rules
+            core.step()
+        assert core.last_fh == (2.0, 0.0)
         s.close()
     finally:
         inp.close()

@@ -62,6 +62,12 @@ class FinishedTrial:
     #: the station clock (``time.monotonic()``, the LSL clock on Linux) at the step of each
     #: sample, set by the code that runs the loop when it stamps them; None when not
     clock_s: list | None = None
+    #: why an ``aborted`` trial was aborted (a station.vocabulary.TrialAbortReason), when
+    #: the code that runs the loop knows it (the loop: device_stale); None otherwise
+    abort_reason: str | None = None
+    #: the external device's record of the trial
+    #: (:class:`station.loop.udp_input.DeviceTrialRecord`); None without a device
+    device: object = None
 
     def stamp_wall_end(self, wall_end_s: float, dt: float) -> None:
         """Record the end time and derive the onset: the trial lasted ``duration_s`` of loop

@@ -60,22 +60,24 @@ import numpy as np
 
 from station.loop.commands import LoopCommand
 from station.loop.runner import window_percentile_ms
-from station.loop.shared import (DEVICE_KIND_CODES, SNAPSHOT_BODY, DeviceField, HandleField,
-                                 LatencyField, Snapshot, SnapshotField, StatsField)
-from station.vocabulary import PHASE_CODES, PHASES, Phase
+from station.loop.shared import (DEVICE_KIND_CODES, DEVICE_SLOTS, N_DEVICE, SNAPSHOT_BODY,
+                                 DeviceField, DeviceSlotField, HandleField, LatencyField,
+                                 Snapshot, SnapshotField, StatsField, device_slot_index)
+from station.vocabulary import PHASE_CODES, PHASES, Phase, TrialAbortReason
 
 # -- shared-memory sizes (the layouts are the IntEnums of station.loop.shared) ----------
 N_SNAP = len(SnapshotField)
 N_STATS = len(StatsField)
 N_HANDLE = len(HandleField)
-N_DEV = len(DeviceField)
+N_DEV = N_DEVICE
 N_LAT = 1024  # drag-to-force latency ring
 STATS_WINDOW_S = 10.0  # the lateness window the percentiles are taken over
 STATS_EVERY = 50  # steps between publications of the lateness counters
-DEVICE_EVERY = 20  # steps between publications of the device's status
+DEVICE_EVERY = 10  # steps between publications of the device's counters (~2 us each)
 GC_EVERY = 100  # steps between collections of the young generation
 SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
 _REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
+DEVICE_STALE = TrialAbortReason.DEVICE_STALE.value
 
 
 class _StatsView:
@@ -137,24 +139,71 @@ class DragProxy:
 
 
 class DeviceProxy:
-    """The external device's status (``UdpForceInput.status()`` published by the child)."""
+    """The external device's status as the loop process publishes it (DeviceField layout):
+    :meth:`status` of one slot, :meth:`statuses` of every slot the session uses. The age of
+    the last packet and the staleness are computed here, at the call, from the station
+    clock of the last packet: they are never older than the call."""
 
     _KINDS = {code: kind for kind, code in DEVICE_KIND_CODES.items()}
 
-    def __init__(self, arr, port: int):
-        self._a, self.port = arr, port
+    def __init__(self, arr, port: int, clock=time.monotonic):
+        self._a, self.port, self.clock = arr, port, clock
 
-    def status(self) -> dict:
+    def status(self, slot: int = 0) -> dict:
         a = self._a
-        age, last_seq = a[DeviceField.LAST_PACKET_AGE_S], a[DeviceField.LAST_SEQ]
-        return {"packet_rate_hz": a[DeviceField.PACKET_RATE_HZ],
-                "last_packet_age_s": None if age < 0 else age,
+        S = DeviceSlotField
+
+        def f(field):
+            return a[device_slot_index(slot, field)]
+
+        last, last_seq = f(S.LAST_PACKET_CLOCK_S), f(S.LAST_SEQ)
+        age = None if last < 0 else max(0.0, self.clock() - last)
+        stale_after = a[DeviceField.STALE_AFTER_S]
+        start, end = f(S.EPISODE_START_S), f(S.EPISODE_END_S)
+        episodes, ended = int(f(S.EPISODES)), int(f(S.EPISODES_ENDED))
+        version = int(f(S.VERSION))
+        return {"packet_rate_hz": f(S.PACKET_RATE_HZ) if age is not None and age < 0.5 else 0.0,
+                "last_packet_age_s": age,
                 "malformed": int(a[DeviceField.MALFORMED]),
-                "received": int(a[DeviceField.RECEIVED]),
-                "stale": bool(a[DeviceField.STALE]), "port": int(a[DeviceField.PORT]),
-                "out_of_order": int(a[DeviceField.OUT_OF_ORDER]),
-                "kind": self._KINDS.get(a[DeviceField.KIND]),
-                "last_seq": None if last_seq < 0 else int(last_seq)}
+                "byte_swapped": int(a[DeviceField.BYTE_SWAPPED]),
+                "wrong_slot": int(a[DeviceField.WRONG_SLOT]),
+                "received": int(f(S.RECEIVED)),
+                "stale": age is None or age > stale_after, "port": int(a[DeviceField.PORT]),
+                "out_of_order": int(f(S.OUT_OF_ORDER)), "foreign": int(f(S.FOREIGN)),
+                "kind": self._KINDS.get(f(S.KIND)),
+                "last_seq": None if last_seq < 0 else int(last_seq),
+                "version": version or None, "slot": slot, "in_use": bool(f(S.IN_USE)),
+                "stale_after_s": stale_after,
+                "stale_episodes": episodes, "stale_episodes_ended": ended,
+                "episode_start_s": None if start < 0 else start,
+                "episode_end_s": None if end < 0 else end}
+
+    def statuses(self) -> tuple[dict, ...]:
+        """The status of each slot the session uses, in slot order."""
+        return tuple(self.status(k) for k in range(DEVICE_SLOTS)
+                     if self._a[device_slot_index(k, DeviceSlotField.IN_USE)])
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """The external device input of a loop process (``input_spec = ("device", spec)``).
+
+    ``sock``: a socket bound by the parent (``station serve`` binds the port at start-up,
+    :func:`station.loop.udp_input.open_socket`); the spawned child receives a duplicate of
+    its descriptor and reads it. Without one the child binds ``host:port`` itself."""
+
+    host: str = "127.0.0.1"
+    port: int = 9870
+    sock: object = None
+    max_force_n: float = 200.0
+    max_position_m: float = 2.0
+    stale_after_s: float = 0.05
+    #: a reach-phase gap longer than this aborts the trial (protocol device.max_gap_s)
+    max_gap_s: float = float("inf")
+    slots: tuple[int, ...] = (0,)
+    #: the task area (x_min, y_min, x_max, y_max) [m] the virtual wall keeps the point in
+    #: outside trials; None: no wall
+    area_m: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -164,7 +213,8 @@ class _ChildConfig:
     rate_hz: int
     mass_kg: float
     damping_n_s_per_m: float
-    #: ``("browser",)``, ``("simulated", traits, seed)`` or ``("device", host, port)``
+    #: ``("browser",)``, ``("simulated", traits, seed)``, ``("device", DeviceSpec)`` or
+    #: ``("device", host, port)``
     input_spec: tuple
     record_every: int
     start_xy: tuple[float, float]
@@ -194,9 +244,11 @@ class _SharedArrays:
         h, d = arrays.handle, arrays.device
         h[HandleField.X], h[HandleField.Y] = start_xy[0], start_xy[1]
         h[HandleField.ARRIVED_S] = -1.0  # no drag yet
-        # no packet yet: stale
-        d[DeviceField.LAST_PACKET_AGE_S], d[DeviceField.LAST_SEQ] = -1.0, -1.0
-        d[DeviceField.STALE] = 1.0
+        d[DeviceField.STALE_AFTER_S] = 0.05
+        for slot in range(DEVICE_SLOTS):  # no packet yet: stale
+            for field in (DeviceSlotField.LAST_PACKET_CLOCK_S, DeviceSlotField.LAST_SEQ,
+                          DeviceSlotField.EPISODE_START_S, DeviceSlotField.EPISODE_END_S):
+                d[device_slot_index(slot, field)] = -1.0
         return arrays
 
 
@@ -267,7 +319,6 @@ class LoopProcess:
         #: Python threads in the loop process: 1, the loop (it also reads the UDP device)
         self.python_threads: int = payload["python_threads"]
         if input_spec[0] == "device":
-            self._dev[DeviceField.PORT] = payload["port"]
             self.device = DeviceProxy(self._dev, payload["port"])
         self._reader = threading.Thread(target=self._read_results, name="loop-results",
                                         daemon=True)
@@ -430,6 +481,8 @@ class _LoopChild:
         self.dumps = ForkingPickler.dumps  # what Connection.send does; recv() reads it
         self.phase_codes = {p: float(c) for p, c in PHASE_CODES.items()}
         device = self.device
+        if device is not None:
+            device.core = self.core  # outside trials the wall bounds the point (area_m)
         self.publish_reply = device.publish_core if device is not None else None
         self.poll_device = device.link.poll if device is not None else None
         self.handlers = {LoopCommand.ARM: self._arm, LoopCommand.ABORT: self.core.abort,
@@ -500,6 +553,14 @@ class _LoopChild:
             self.poll_device()
         core = self.core
         done = core.step() or aborted
+        device = self.device
+        if device is not None:
+            if done is None and device.gap_exceeded:
+                # the device went silent in the reach phase for longer than max_gap_s
+                done = core.abort()
+                done.abort_reason = DEVICE_STALE
+            if done is not None:
+                done.device = device.trial_record
         if done is None:
             samples = core.samples  # after a finished trial: already the next trial's list
             if samples is not self.sent_list:
@@ -521,8 +582,8 @@ class _LoopChild:
             self.write_snapshot()
         if n % STATS_EVERY == 0:
             _publish_stats(self.runner.stats, self.stats_arr)
-        if self.device is not None and n % DEVICE_EVERY == 0:
-            _publish_device(self.device, self.dev_arr)
+        if device is not None and n % DEVICE_EVERY == 0:
+            _publish_device(device, self.dev_arr)
         if done is not None:
             self._send_trial(done)
         self.writer.pump()
@@ -617,11 +678,22 @@ def _build_input(config: _ChildConfig, shared: _SharedArrays):
         src.set_rest(*config.start_xy)
         return src, None
     if kind == "device":
-        from station.loop.udp_input import UdpForceInput
+        from station.loop.udp_input import UdpForceInput, discard_queued
 
-        _, host, port = config.input_spec
+        spec = config.input_spec[1] if len(config.input_spec) == 2 else \
+            DeviceSpec(host=config.input_spec[1], port=config.input_spec[2])
+        if spec.sock is not None:
+            discard_queued(spec.sock)  # sent while no device session ran: none is fresh
         # read by the loop thread itself, each step: no receiver thread in this process
-        device = UdpForceInput(host, port, receiver="poll")
+        device = UdpForceInput(spec.host, spec.port, receiver="poll", sock=spec.sock,
+                               slots=tuple(spec.slots), max_force_n=spec.max_force_n,
+                               max_position_m=spec.max_position_m,
+                               stale_after_s=spec.stale_after_s, max_gap_s=spec.max_gap_s,
+                               area_m=spec.area_m)
+        d = shared.device
+        d[DeviceField.PORT], d[DeviceField.STALE_AFTER_S] = device.port, spec.stale_after_s
+        for slot in spec.slots:
+            d[device_slot_index(slot, DeviceSlotField.IN_USE)] = 1.0
         return device, device
     raise ValueError(f"unknown input spec {config.input_spec!r}")
 
@@ -727,17 +799,31 @@ def _publish_stats(stats, arr) -> None:
 
 
 def _publish_device(device, arr) -> None:
-    s = device.status()
-    age, last_seq = s["last_packet_age_s"], s["last_seq"]
-    arr[DeviceField.PACKET_RATE_HZ] = s["packet_rate_hz"]
-    arr[DeviceField.LAST_PACKET_AGE_S] = -1.0 if age is None else age
-    arr[DeviceField.MALFORMED] = s["malformed"]
-    arr[DeviceField.RECEIVED] = s["received"]
-    arr[DeviceField.STALE] = 1.0 if s["stale"] else 0.0
-    arr[DeviceField.PORT] = s["port"]
-    arr[DeviceField.OUT_OF_ORDER] = s["out_of_order"]
-    arr[DeviceField.KIND] = DEVICE_KIND_CODES.get(s["kind"], 0.0)
-    arr[DeviceField.LAST_SEQ] = -1.0 if last_seq is None else last_seq
+    """The link's counters and the device slot's state (DeviceField layout); the other
+    slot's counters too (packets for it are counted, never obeyed). Slices of plain
+    floats: a few ctypes calls, no dict."""
+    link = device.link
+    arr[DeviceField.MALFORMED:DeviceField.STALE_AFTER_S] = (
+        float(link.malformed), float(link.byte_swapped), float(link.wrong_slot))
+    for slot, s in link.slots.items():
+        base = device_slot_index(slot, DeviceSlotField.PACKET_RATE_HZ)
+        latest = s.latest
+        if latest is None:
+            arr[base:base + 5] = (0.0, -1.0, float(s.received), float(s.out_of_order),
+                                  float(s.foreign))
+            continue
+        arr[base:base + 8] = (s.rate_hz, latest.received_s, float(s.received),
+                              float(s.out_of_order), float(s.foreign),
+                              DEVICE_KIND_CODES["force" if latest.kind == 1 else "position"],
+                              float(latest.seq), float(latest.version))
+    eps = device.episodes
+    if eps:
+        last = eps[-1]
+        ended = device.episodes_ended
+        base = device_slot_index(device.slot, DeviceSlotField.EPISODES)
+        arr[base:base + 4] = (float(len(eps)), float(ended), last.start_s,
+                              last.end_s if last.end_s is not None else
+                              (eps[-2].end_s if len(eps) > 1 else -1.0))
 
 
 class _SharedDragInput:

@@ -71,21 +71,52 @@ class LatencyField(IntEnum):
 
 
 class DeviceField(IntEnum):
-    """The external device's status (child -> parent, every 20 steps); see
-    :meth:`UdpForceInput.status <station.loop.udp_input.UdpForceInput.status>`."""
+    """The external device link's status (child -> parent, every
+    :data:`~station.loop.process.DEVICE_EVERY` steps): the link-wide fields, then one
+    :class:`DeviceSlotField` block per slot from ``SLOT_BASE`` (:func:`device_slot_index`).
+    The parent computes each slot's packet age and staleness itself from
+    ``DeviceSlotField.LAST_PACKET_CLOCK_S`` and the shared monotonic clock, so staleness
+    shows without waiting for the next publication."""
 
-    PACKET_RATE_HZ = 0
-    LAST_PACKET_AGE_S = 1  # < 0: no packet yet
-    MALFORMED = 2
+    PORT = 0
+    MALFORMED = 1  # all slots
+    BYTE_SWAPPED = 2  # of the malformed: valid when read big-endian
+    WRONG_SLOT = 3  # valid packets for a slot the session does not use
+    STALE_AFTER_S = 4
+    SLOT_BASE = 5  # first field of slot 0's block
+
+
+class DeviceSlotField(IntEnum):
+    """One slot's block of the device status (see :class:`DeviceField`)."""
+
+    IN_USE = 0  # 1.0: the session has an input on this slot
+    PACKET_RATE_HZ = 1
+    LAST_PACKET_CLOCK_S = 2  # station clock (time.monotonic) of the last valid packet; < 0: none
     RECEIVED = 3
-    STALE = 4  # 1.0 or 0.0
-    PORT = 5
-    OUT_OF_ORDER = 6
-    KIND = 7  # DEVICE_KIND_CODES; 0 before the first packet
-    LAST_SEQ = 8  # < 0: no packet yet
+    OUT_OF_ORDER = 4
+    FOREIGN = 5  # valid packets from another sender while the slot was bound
+    KIND = 6  # DEVICE_KIND_CODES; 0 before the first packet
+    LAST_SEQ = 7  # < 0: no packet yet
+    VERSION = 8  # protocol version of the last packet; 0: none
+    EPISODES = 9  # stale episodes begun (after a first packet)
+    EPISODES_ENDED = 10
+    EPISODE_START_S = 11  # station clock: the last packet before the newest episode; < 0: none
+    EPISODE_END_S = 12  # station clock: the first packet after the newest ended one; < 0: none
 
 
-#: ``DeviceField.KIND`` codes (the packet kinds of the UDP protocol).
+#: Number of slots in the device status (the UDP protocol's slots 0 and 1).
+DEVICE_SLOTS = 2
+
+
+def device_slot_index(slot: int, field: DeviceSlotField) -> int:
+    """Index of ``field`` of ``slot`` in the device status array."""
+    return DeviceField.SLOT_BASE + slot * len(DeviceSlotField) + field
+
+
+#: Length of the device status array.
+N_DEVICE = DeviceField.SLOT_BASE + DEVICE_SLOTS * len(DeviceSlotField)
+
+#: ``DeviceSlotField.KIND`` codes (the packet kinds of the UDP protocol).
 DEVICE_KIND_CODES: dict[str, float] = {"force": 1.0, "position": 2.0}
 
 

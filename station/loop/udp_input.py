@@ -39,8 +39,9 @@ reports ``stale``. It also keeps the per-trial device record (time stale and lon
 in the reach phase, packet counts: :class:`DeviceTrialRecord`), the stale episodes
 (:attr:`UdpForceInput.episodes`), and flags a reach-phase gap longer than ``max_gap_s``
 (:attr:`UdpForceInput.gap_exceeded`; the loop then aborts the trial). With ``core=`` (the
-loop's :class:`~station.loop.core.StationCore`) the point is held outside trials: in the
-core's ``idle`` mode the device's force is not applied.
+loop's :class:`~station.loop.core.StationCore`) and ``area_m=`` the point is bounded to the
+task area outside trials (no trial armed, or armed and not yet started): a virtual wall,
+:func:`wall_force`, pushes it back in, so no device force drives it away in a break.
 """
 
 from __future__ import annotations
@@ -72,9 +73,14 @@ REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")  # version 2: version 1 + the ta
 #: The reply's phase codes (idle 0 .. return 4: the vocabulary's codes without ``done``,
 #: which a device never sees; an unknown phase is sent as 0).
 PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
-#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2) the
-#: point is held (no trial armed: the device's force is not applied).
-FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_HELD = 1, 2, 4, 8
+#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2) no
+#: trial is running: the virtual wall bounds the point to the task area.
+FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_BOUNDED = 1, 2, 4, 8
+#: The virtual wall around the task area outside trials: stiffness [N/m] and damping
+#: [N s/m] (0.7 of critical damping for the default 2 kg point). A device force F pushes
+#: the point at most F / WALL_K_N_PER_M past the wall (2 N: 0.4 mm; 200 N: 4 cm).
+WALL_K_N_PER_M = 5000.0
+WALL_B_N_S_PER_M = 140.0
 _TARGET_PHASES = (Phase.REACH.value, Phase.DWELL.value)  # the target is shown
 _REACH, _DWELL, _HOLD = Phase.REACH.value, Phase.DWELL.value, Phase.HOLD.value
 _SEQ_MOD = 1 << 32
@@ -100,6 +106,23 @@ def seq_newer(seq: int, last: int) -> bool:
     return 0 < d < (1 << 31)
 
 
+def wall_force(area_m, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
+    """The virtual wall's force [N] on the point at (x, y) moving at (vx, vy): per axis, a
+    spring-damper ``k d - b v`` where the point is a distance d outside the area
+    ``(x_min, y_min, x_max, y_max)`` [m], zero inside."""
+    x0, y0, x1, y1 = area_m
+    fx = fy = 0.0
+    if x < x0:
+        fx = WALL_K_N_PER_M * (x0 - x) - WALL_B_N_S_PER_M * vx
+    elif x > x1:
+        fx = WALL_K_N_PER_M * (x1 - x) - WALL_B_N_S_PER_M * vx
+    if y < y0:
+        fy = WALL_K_N_PER_M * (y0 - y) - WALL_B_N_S_PER_M * vy
+    elif y > y1:
+        fy = WALL_K_N_PER_M * (y1 - y) - WALL_B_N_S_PER_M * vy
+    return fx, fy
+
+
 def _plain(v: float) -> bool:
     """Finite and not subnormal (0 is fine): what a device can mean as a number."""
     a = abs(v)
@@ -123,7 +146,7 @@ class StationState:
     #: version 2: start x, y, start radius, point radius [m], hold, dwell [s] and the time
     #: left in the hold or dwell [s]; None (sent as NaN) with no trial armed
     task: tuple[float, float, float, float, float, float, float] | None = None
-    held: bool = False  # no trial armed: the point is held
+    bounded: bool = False  # no trial running: the virtual wall bounds the point
 
 
 def state_from_core(core) -> StationState:
@@ -148,7 +171,7 @@ def state_from_core(core) -> StationState:
                 setup.hold_at_start_s, rules.dwell_s, left)
     frx, fry = core.last_fr
     return StationState(0.0, phase, p.x, p.y, p.vx, p.vy, frx, fry, target, obstacle, task,
-                        core.mode == "idle")
+                        core.mode != "trial")
 
 
 class LatestPacket(NamedTuple):
@@ -425,7 +448,8 @@ class UdpForceInput:
     ``k_n_per_m`` and ``b_n_s_per_m`` are the virtual coupling of kind-2 (position)
     devices. ``slots`` (own link only): the slots the session uses (others are counted
     ``wrong_slot``). ``max_gap_s``: a reach-phase gap longer than this sets :attr:`gap_exceeded`.
-    ``core``: the loop's StationCore; in its ``idle`` mode the point is held (F_h = 0).
+    ``core`` (the loop's StationCore) and ``area_m`` (x_min, y_min, x_max, y_max) [m]: while
+    the core runs no trial, :func:`wall_force` is added to the device's force.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, slot: int = 0,
@@ -434,7 +458,8 @@ class UdpForceInput:
                  max_force_n: float = 200.0, max_position_m: float = 2.0,
                  clock: Callable[[], float] = time.monotonic, receiver: str = "thread",
                  sock: socket.socket | None = None, slots: tuple[int, ...] = SLOTS,
-                 max_gap_s: float = _INF, core=None):
+                 max_gap_s: float = _INF, core=None,
+                 area_m: tuple[float, float, float, float] | None = None):
         if slot not in SLOTS:
             raise ValueError(f"slot must be 0 or 1 (got {slot})")
         if k_n_per_m < 0 or b_n_s_per_m < 0:
@@ -455,6 +480,7 @@ class UdpForceInput:
         self.max_gap_s = float(max_gap_s)
         self.clock = self.link.clock
         self.core = core
+        self.area_m = None if area_m is None else tuple(float(v) for v in area_m)
         self.stale = True
         self.last_force = (0.0, 0.0)
         self.geom = None
@@ -496,9 +522,10 @@ class UdpForceInput:
 
     def force(self, t: float, dt: float, phase: str, x: float, y: float, vx: float,
               vy: float) -> tuple[float, float]:
-        """F_h [N] from the latest valid packet; (0, 0) when the stream is stale or the
-        point is held (``core`` in its idle mode). In the reach phase it also keeps the
-        trial's gap and stale time (the gap counts from target onset at the earliest)."""
+        """F_h [N] from the latest valid packet, (0, 0) when the stream is stale, plus the
+        virtual wall outside trials (``core`` and ``area_m`` given). In the reach phase it
+        also keeps the trial's gap and stale time (counted from target onset at the
+        earliest)."""
         latest = self._s.latest  # one atomic read of the receiver's tuple
         now = self.clock()
         last_s = -_INF if latest is None else latest.received_s
@@ -520,22 +547,24 @@ class UdpForceInput:
                     self.gap_exceeded = True
             if stale:
                 self._stale_s += dt
-        core = self.core
-        if stale or (core is not None and core.mode == "idle"):
-            self.last_force = (0.0, 0.0)
-            return 0.0, 0.0
-        kind, hx, hy, hdx, hdy = latest[:5]  # LatestPacket's first five fields
-        if kind == KIND_FORCE:
-            f = (hx, hy)
+        if stale:
+            fx = fy = 0.0
         else:
-            fx = self.k * (hx - x) + self.b * (hdx - vx)
-            fy = self.k * (hy - y) + self.b * (hdy - vy)
-            n = math.hypot(fx, fy)
-            if n > self.max_force_n:
-                fx, fy = fx * self.max_force_n / n, fy * self.max_force_n / n
-            f = (fx, fy)
-        self.last_force = f
-        return f
+            kind, hx, hy, hdx, hdy = latest[:5]  # LatestPacket's first five fields
+            if kind == KIND_FORCE:
+                fx, fy = hx, hy
+            else:
+                fx = self.k * (hx - x) + self.b * (hdx - vx)
+                fy = self.k * (hy - y) + self.b * (hdy - vy)
+                n = math.hypot(fx, fy)
+                if n > self.max_force_n:
+                    fx, fy = fx * self.max_force_n / n, fy * self.max_force_n / n
+        self.last_force = (fx, fy)  # the device's part (the reply's F_h)
+        area, core = self.area_m, self.core
+        if area is not None and core is not None and core.mode != "trial":
+            wx, wy = wall_force(area, x, y, vx, vy)
+            return fx + wx, fy + wy
+        return fx, fy
 
     # -- replies and status -------------------------------------------------------------
     @property
@@ -567,7 +596,7 @@ class UdpForceInput:
             payload = REPLY.pack(*head, flags, *values)
         else:
             task = snapshot.task or (_NAN,) * 7
-            flags |= FLAG_HELD if snapshot.held else 0
+            flags |= FLAG_BOUNDED if snapshot.bounded else 0
             payload = REPLY_V2.pack(*head, flags, *values, *task)
         return self.link.send_reply(self.slot, payload)
 
