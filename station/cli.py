@@ -72,7 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
     v.add_argument("--udp-port", type=int, default=9870,
-                   help="UDP port on 127.0.0.1 for the external device input (see README)")
+                   help="UDP port on 127.0.0.1 for the external device input, bound at "
+                        "start-up (0: a free one; docs/udp.md)")
+    v.add_argument("--device-max-force", type=float, default=200.0, metavar="N",
+                   help="largest |F| a force device may send [N] (default 200; larger "
+                        "packets are malformed)")
+    v.add_argument("--device-max-position", type=float, default=2.0, metavar="M",
+                   help="largest |handle position| a position device may send [m] "
+                        "(default 2)")
     v.add_argument("--lsl", action="store_true",
                    help="publish the state and the session's markers as Lab Streaming Layer "
                         "streams (needs pip install 'station[lsl]'; docs/lsl.md)")

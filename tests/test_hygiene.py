@@ -65,7 +65,9 @@ def test_the_migration_spells_out_every_purpose_and_old_sessions_become_study(tm
     from station.store import opening, schema
 
     path = tmp_path / "old.db"
-    before = tuple(m for m in schema.MIGRATIONS if m.name != "session_purpose")
+    # the file as it was before the purpose migration (and the later ones)
+    names = [m.name for m in schema.MIGRATIONS]
+    before = schema.MIGRATIONS[:names.index("session_purpose")]
     with monkeypatch.context() as m:
         m.setattr(opening, "MIGRATIONS", before)
         m.setattr(opening, "SCHEMA_VERSION", before[-1].version)

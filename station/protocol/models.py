@@ -340,6 +340,23 @@ class Loop(_Table):
         return self.rate_hz // self.recording_rate_hz
 
 
+class Device(_Table):
+    """``[device]``: what a session with the external device input (UDP, docs/udp.md)
+    does when the device's stream stops.
+
+    The stream of a slot is *stale* when its last valid packet is older than 50 ms (F_h is
+    then 0). A gap in the reach phase longer than ``max_gap_s`` ends the trial ``aborted``
+    (``trials.abort_reason`` ``device_stale``); it is repeated at the end of the block, and
+    the block pauses until the stream is back, then goes on by itself.
+    """
+
+    max_gap_s: float = Field(
+        0.1, gt=0, le=10.0,
+        description="Longest gap of the device stream in a reach before the trial is aborted "
+                    "(device_stale) and repeated [s], 0 < max_gap_s <= 10.",
+    )
+
+
 class Counterbalancing(_Table):
     """``[counterbalancing]``: how the blocks marked ``counterbalance = true`` are ordered.
 
@@ -526,6 +543,8 @@ class Protocol(_Table):
     plant: Plant = Field(default_factory=Plant, description="Virtual dynamic model.")
     partner: Partner = Field(default_factory=Partner, description="Robot partner impedance.")
     loop: Loop = Field(default_factory=Loop, description="Backend loop rates and deadline rule.")
+    device: Device = Field(default_factory=Device,
+                           description="The external device input's stall rule.")
     counterbalancing: Counterbalancing = Field(
         default_factory=Counterbalancing, description="Block order across sessions."
     )

@@ -39,7 +39,7 @@ import numpy as np
 from station.errors import StationError, StoreError
 from station.loop.commands import LoopCommand
 from station.loop.drag import BrowserDragInput
-from station.loop.process import LoopProcess
+from station.loop.process import DeviceSpec, LoopProcess
 from station.model.oa import rollout
 from station.model.participant import draw_population
 from station.session.commands import (
@@ -56,7 +56,7 @@ from station.session.view import (
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
-    InputSource, PauseReason, SessionPurpose, SessionStatus)
+    InputSource, PauseReason, SessionPurpose, SessionStatus, TrialAbortReason, TrialOutcome)
 
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
@@ -88,6 +88,22 @@ def _input_source(value: str) -> InputSource:
     return InputSource(value)
 
 
+def task_area_m(task) -> tuple[float, float, float, float]:
+    """The task area (x_min, y_min, x_max, y_max) [m] a device session's virtual wall
+    keeps the point in outside trials: the start and every target with the widest target
+    width, the obstacle's half length and 4 cm around them (the part of the plane the
+    screens show)."""
+    import math
+
+    d = max(task.distances_m)
+    a = math.radians(task.direction_deg)
+    sx, sy = task.start_m
+    tx, ty = sx + d * math.cos(a), sy + d * math.sin(a)
+    margin = 0.04 + max(task.widths_m) + 0.5 * task.obstacle_length_m
+    return (min(sx, tx) - margin, min(sy, ty) - margin, max(sx, tx) + margin,
+            max(sy, ty) + margin)
+
+
 def _purpose(value: str) -> SessionPurpose:
     """``value`` as a SessionPurpose; StationError (a message for the operator) otherwise."""
     if value not in SESSION_PURPOSES:
@@ -101,7 +117,8 @@ class StationController:
 
     def __init__(self, store, default_protocol, *, protocols: dict | None = None,
                  clock: Callable[[], float] = time.monotonic, udp_host: str = "127.0.0.1",
-                 udp_port: int = 9870, lsl=None):
+                 udp_port: int = 9870, lsl=None, udp_socket=None,
+                 device_max_force_n: float = 200.0, device_max_position_m: float = 2.0):
         self.store = store
         #: the LSL outlets (station.loop.lsl.LslOutlets) for the station's lifetime, or None
         self.lsl = lsl
@@ -116,7 +133,16 @@ class StationController:
         self.drag = BrowserDragInput()
         self.input_source: InputSource = InputSource.BROWSER
         self.udp_host, self.udp_port = udp_host, udp_port
+        #: the device port bound for the station's lifetime (``station serve`` binds it at
+        #: start-up); each device session's loop process reads a duplicate of it. None: the
+        #: loop process binds udp_host:udp_port itself
+        self.udp_socket = udp_socket
+        if udp_socket is not None:
+            self.udp_host, self.udp_port = udp_socket.getsockname()[:2]
+        self.device_max_force_n = float(device_max_force_n)
+        self.device_max_position_m = float(device_max_position_m)
         self.device = None  # DeviceProxy of the loop process when the input is a UDP device
+        self._episodes_seen: dict[int, tuple[int, int]] = {}  # slot -> (begun, ended) logged
         self.pending: list = []
         self.paused = False
         self.break_ends_at: float | None = None
@@ -254,6 +280,8 @@ class StationController:
             if self.unsaved.retry_due():
                 self._store_unsaved()
                 self._publish()
+            if self.device is not None and self.input_source == InputSource.DEVICE:
+                self._watch_device()
             # the countdowns on both screens change at least once a second
             left = self.get_ready_ends_at if self.get_ready_ends_at is not None \
                 else self.break_ends_at
@@ -263,6 +291,65 @@ class StationController:
                 self._publish()
         except Exception as err:  # noqa: BLE001 - the worker must survive
             self._internal_error("timer", err)
+
+    def _watch_device(self) -> None:
+        """Log each stale episode of the device stream (``device_stale_started`` and
+        ``device_stale_ended`` events, station clock), and go on with a block paused for
+        ``device_stale`` once the stream is back."""
+        statuses = self.device.statuses()
+        for st in statuses:
+            slot = st["slot"]
+            begun, ended = self._episodes_seen.get(slot, (0, 0))
+            if st["stale_episodes"] > begun:
+                self._event("device_stale_started", {
+                    "slot": slot, "start_clock_s": st["episode_start_s"],
+                    "episodes": st["stale_episodes"] - begun,
+                    "phase": self._phase_now()})
+            if st["stale_episodes_ended"] > ended and st["episode_end_s"] is not None:
+                start, end = st["episode_start_s"], st["episode_end_s"]
+                if st["stale_episodes"] > st["stale_episodes_ended"]:
+                    start = None  # a newer episode began: only the end is known here
+                self._event("device_stale_ended", {
+                    "slot": slot, "start_clock_s": start, "end_clock_s": end,
+                    "duration_s": None if start is None else end - start,
+                    "episodes": st["stale_episodes_ended"] - ended})
+            self._episodes_seen[slot] = (st["stale_episodes"], st["stale_episodes_ended"])
+        e = self.engine
+        if (self.paused and self.pause_reason == PauseReason.DEVICE_STALE and e is not None
+                and e.status == SessionStatus.PAUSED and not self.unsaved
+                and statuses and not any(st["stale"] for st in statuses)):
+            e.unpause()
+            self.paused, self.pause_reason = False, None
+            self._event("device_stream_back", {"slots": [st["slot"] for st in statuses]})
+            self.message = "the device's stream is back: the block goes on"
+            self.note_step = "block"
+            self._continue_block()
+            self._publish()
+
+    def _phase_now(self) -> str | None:
+        snap = self.loop.snapshot if self.loop is not None else None
+        return None if snap is None else snap.phase
+
+    def device_stale(self) -> bool:
+        """A device session whose device stream (any slot) is stale now (live read)."""
+        return self.device is not None and self.input_source == InputSource.DEVICE and \
+            any(st["stale"] for st in self.device.statuses())
+
+    def _pause_for_device(self) -> None:
+        """The device stream is gone: pause the running block (the running trial is over
+        or not started) until it is back (:meth:`_watch_device`)."""
+        e = self.engine
+        if e is None or e.status != SessionStatus.RUNNING or self.paused:
+            return
+        e.pause(PauseReason.DEVICE_STALE)
+        self._cancel_get_ready()
+        self.paused, self.pause_reason = True, PauseReason.DEVICE_STALE
+        if self.loop is not None:
+            self.loop.post(LoopCommand.DISARM)
+        self.message = ("the device's stream stopped: the block is paused (a trial whose "
+                        "reach it interrupted is repeated at the end of the block); it goes "
+                        "on by itself once the stream is back")
+        self.note_step = "block"
 
     def _internal_error(self, where: str, err: Exception) -> None:
         self.message = f"internal error in {where}: {err}"
@@ -342,7 +429,11 @@ class StationController:
         if input_source == InputSource.SIMULATED:
             spec = ("simulated", draw_population(1, self.engine.seed)[0], self.engine.seed)
         elif input_source == InputSource.DEVICE:
-            spec = ("device", self.udp_host, self.udp_port)
+            spec = ("device", DeviceSpec(
+                host=self.udp_host, port=self.udp_port, sock=self.udp_socket,
+                max_force_n=self.device_max_force_n, max_position_m=self.device_max_position_m,
+                max_gap_s=p.device.max_gap_s, slots=tuple(range(p.participants_per_session)),
+                area_m=task_area_m(p.task)))
         else:
             spec = ("browser",)
         # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
@@ -358,10 +449,14 @@ class StationController:
                                "is fixed (or resume it later)") from None
         self.drag = self.loop.drag
         self.device = self.loop.device
+        self._episodes_seen = {}
         self._event("loop_started", {"rate_hz": p.loop.rate_hz, "input_source": input_source,
                                      "scheduling": self.loop.scheduling})
         if self.device is not None:
-            self._event("device_listening", {"host": self.udp_host, "port": self.device.port})
+            self._event("device_listening", {"host": self.udp_host, "port": self.device.port,
+                                             "max_gap_s": p.device.max_gap_s,
+                                             "max_force_n": self.device_max_force_n,
+                                             "max_position_m": self.device_max_position_m})
         self.pending, self.paused, self.break_ends_at = [], False, None
         self._cancel_get_ready()
         self.ratings = self.pair_order = self.fit_view = None
@@ -453,6 +548,9 @@ class StationController:
         if self.loop is None:
             raise StationError("the control loop is not running (it failed to start); abort "
                                "the session and create a new one")
+        if self.device_stale():  # no trial starts without the device (it would be aborted)
+            self._pause_for_device()
+            return
         setup = e.trial_setup(self.pending[0])
         self.loop.post(LoopCommand.ARM, setup)
         self.timeline.trial_armed(self.pending[0])
@@ -461,6 +559,14 @@ class StationController:
     def _trial_done(self, command: TrialDone) -> None:
         done = command.done
         planned = done.setup.tag
+        if done.outcome == TrialOutcome.ABORTED and done.abort_reason is None and \
+                self.pause_reason in (PauseReason.OPERATOR, PauseReason.PARTICIPANT_DISCONNECTED):
+            done.abort_reason = TrialAbortReason(self.pause_reason.value)
+        elif done.outcome == TrialOutcome.ABORTED and done.abort_reason is None and \
+                self.engine is not None and self.engine.status == SessionStatus.ABORTED:
+            done.abort_reason = TrialAbortReason.OPERATOR
+        if done.abort_reason == TrialAbortReason.DEVICE_STALE:
+            self._pause_for_device()  # before the next trial could be armed
         trial = UnsavedTrial(planned, done, self.store.now())
         self.last_trial = LastTrialView(planned.ordinal, done.outcome, done.movement_time_s,
                                         done.missed_deadlines)

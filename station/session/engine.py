@@ -392,6 +392,13 @@ class SessionEngine:
         }
         if done.wall_end_s is not None:
             row["ended_at"] = _iso_from_unix(done.wall_end_s)
+        if done.outcome == TrialOutcome.ABORTED and done.abort_reason is not None:
+            row["abort_reason"] = done.abort_reason
+        dev = done.device  # station.loop.udp_input.DeviceTrialRecord, with a UDP device
+        if dev is not None:
+            row.update(device_stale_s=dev.stale_s, device_longest_gap_s=dev.longest_gap_s,
+                       device_received=dev.received, device_malformed=dev.malformed,
+                       device_out_of_order=dev.out_of_order, device_foreign=dev.foreign)
         return self.store.write_trial(row, done.samples, clock_s=done.clock_s)
 
     def finish_block(self) -> None:

@@ -16,6 +16,7 @@ from station.vocabulary import (
     CLOCK_READING_REASONS,
     SESSION_STATUSES,
     TLX_SCALES,
+    TRIAL_ABORT_REASONS,
     TRIAL_OUTCOMES,
     SESSION_PURPOSES,
     InputSource,
@@ -185,6 +186,21 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("onset_clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
          "recorded sample 0 (target onset), = samples.clock_s of sample 0. Null where the loop "
          "does not stamp its steps (station simulate without --realtime)"),
+        ("abort_reason", _T, "", "why an aborted trial was aborted: " + ", ".join(TRIAL_ABORT_REASONS)
+         + " (device_stale: the device stream had a gap longer than device.max_gap_s in the "
+         "reach); null for other outcomes and for trials stored before schema version 7"),
+        ("device_stale_s", _R, "s", "time the external device's stream was stale (no valid "
+         "packet for 50 ms; F_h = 0) during the reach phase; null without a device"),
+        ("device_longest_gap_s", _R, "s", "longest time without a valid packet from the device "
+         "during the reach phase (from target onset at the earliest); null without a device"),
+        ("device_received", _I, "-", "valid device packets accepted during the trial; null "
+         "without a device"),
+        ("device_malformed", _I, "-", "malformed device packets (any slot) received during the "
+         "trial; null without a device"),
+        ("device_out_of_order", _I, "-", "device packets of the trial's slot dropped as out of "
+         "order during the trial; null without a device"),
+        ("device_foreign", _I, "-", "packets for the trial's slot from another sender than the "
+         "device bound to it, during the trial (never obeyed); null without a device"),
     ])
     + _table("samples", [
         ("trial_id", _I, "-", "trials.id"),
@@ -232,7 +248,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("id", _I, "-", "event id (order of the audit trail)"),
         ("session_id", _I, "-", "sessions.id; null for station-level events"),
         ("at", _T, TIME, "when it happened"),
-        ("kind", _T, "", "what happened (e.g. session_started, paused, resumed, interrupted)"),
+        ("kind", _T, "", "what happened (e.g. session_started, paused, resumed, interrupted; "
+         "device_stale_started / device_stale_ended: an episode of the device stream "
+         "without packets, with its start, end and duration on the station clock)"),
         ("detail", _T, "JSON", "JSON object with the event's details"),
     ])
     + _table("clock_readings", [

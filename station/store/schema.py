@@ -315,6 +315,21 @@ SCHEMA_SESSION_PURPOSE = """
 ALTER TABLE sessions ADD COLUMN purpose TEXT NOT NULL DEFAULT 'study' CHECK (purpose = 'study' OR purpose = 'pilot' OR purpose = 'test' OR purpose = 'demo');
 """
 
+#: Version 7: why an aborted trial was aborted, and the external device's record of each
+#: trial of a device session (null without a device, and for trials stored before): time
+#: stale and longest gap of the stream in the reach phase, packet counts during the trial.
+#: The abort reasons are spelt out (a migration is history; a test keeps them equal to
+#: ``TRIAL_ABORT_REASONS``).
+SCHEMA_DEVICE_RECORD = """
+ALTER TABLE trials ADD COLUMN abort_reason TEXT CHECK (abort_reason IS NULL OR abort_reason = 'operator' OR abort_reason = 'participant_disconnected' OR abort_reason = 'device_stale');
+ALTER TABLE trials ADD COLUMN device_stale_s REAL CHECK (device_stale_s >= 0);
+ALTER TABLE trials ADD COLUMN device_longest_gap_s REAL CHECK (device_longest_gap_s >= 0);
+ALTER TABLE trials ADD COLUMN device_received INTEGER CHECK (device_received >= 0);
+ALTER TABLE trials ADD COLUMN device_malformed INTEGER CHECK (device_malformed >= 0);
+ALTER TABLE trials ADD COLUMN device_out_of_order INTEGER CHECK (device_out_of_order >= 0);
+ALTER TABLE trials ADD COLUMN device_foreign INTEGER CHECK (device_foreign >= 0);
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
@@ -324,6 +339,7 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(4, "clock_readings", SCHEMA_CLOCK_READINGS),
     Migration(5, "synthetic_truth", SCHEMA_SYNTHETIC_TRUTH),
     Migration(6, "session_purpose", SCHEMA_SESSION_PURPOSE),
+    Migration(7, "device_record", SCHEMA_DEVICE_RECORD),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).

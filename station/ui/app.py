@@ -359,6 +359,12 @@ def serve_command(args) -> int:
     if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65536:
         raise StationError(f"--port and --udp-port must be valid port numbers "
                            f"(got {args.port}, {args.udp_port})")
+    max_force = getattr(args, "device_max_force", 200.0)
+    max_position = getattr(args, "device_max_position", 2.0)
+    for flag, value in (("--device-max-force", max_force),
+                        ("--device-max-position", max_position)):
+        if not (math.isfinite(value) and value > 0):
+            raise StationError(f"{flag} must be a finite number > 0 (got {value!r})")
     check_bindable(args.host)
     if getattr(args, "lsl", False):
         from station.loop.lsl import require_pylsl
@@ -373,19 +379,33 @@ def serve_command(args) -> int:
     protocols = {name: load_protocol(name) for name in list_builtin()}
     protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
     protocols[default.name] = default
-    store = Store.open(args.db)
+    from station.loop.udp_input import open_socket
+
+    try:  # bound for the station's lifetime: a device can connect before any session
+        udp_socket = open_socket("127.0.0.1", args.udp_port)
+    except OSError as err:
+        raise StationError(f"cannot listen for the device on UDP 127.0.0.1:{args.udp_port}: "
+                           f"{err.strerror or err} (another station running? use "
+                           "--udp-port)") from None
+    try:
+        store = Store.open(args.db)
+    except BaseException:
+        udp_socket.close()
+        raise
     try:
         load_or_create_token(Path(args.db))
     except (TokenFileError, OSError) as err:
         store.close()
+        udp_socket.close()
         raise StationError(f"operator token: {err}") from None
     lsl = None
     if getattr(args, "lsl", False):
         from station.loop.lsl import LslOutlets
 
         lsl = LslOutlets(store.station_id, rate_hz=default.protocol.loop.recording_rate_hz)
-    controller = StationController(store, default, protocols=protocols, udp_port=args.udp_port,
-                                   lsl=lsl)
+    controller = StationController(store, default, protocols=protocols, lsl=lsl,
+                                   udp_socket=udp_socket, device_max_force_n=max_force,
+                                   device_max_position_m=max_position)
     controller.start()
     for r in controller.interrupted:
         print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
@@ -402,6 +422,8 @@ def serve_command(args) -> int:
     print(f"  URL:            {app.url}")
     print(f"  port:           {app.port}")
     print(f"  operator token: {app.token}   (also in {args.db}.token, owner-only)")
+    print(f"  device UDP:     127.0.0.1:{controller.udp_port} (STN1, docs/udp.md; limits "
+          f"{max_force:g} N, {max_position:g} m; read by sessions with the device input)")
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
     sys.stdout.flush()
@@ -416,5 +438,6 @@ def serve_command(args) -> int:
     app.stop()
     if lsl is not None:
         lsl.close()
+    udp_socket.close()
     store.close()
     return 0

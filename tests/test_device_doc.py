@@ -1,0 +1,204 @@
+"""The external device as a lab connects one: the minimal client printed in docs/udp.md,
+run as printed, plays sessions through a real station (store, controller, loop process,
+the device port bound at start-up as ``station serve`` binds it).
+
+* A short protocol played to the end: every trial ends by the task's rules, and every
+  stored F_h is, bit for bit, a force the client sent.
+* The client goes silent mid-reach: the trial ends ``aborted`` with ``abort_reason``
+  ``device_stale`` and its device record, it is repeated at the end of the block, the
+  block paused for ``device_stale`` and went on by itself once the stream was back, and
+  the stale episode is in the audit trail.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, protocol_file, wait_until
+
+from station.loop.udp_input import open_socket
+from station.protocol.load import load_protocol
+from station.session.commands import Consent, Create, StartBlock
+from station.session.controller import StationController
+from station.store.db import Store
+from station.vocabulary import SampleColumn
+
+PROTOCOL = """
+name = "device_doc"
+title = "Device client test"
+description = "Three short trials with the obstacle, for the documented device client."
+participants_per_session = 1
+
+[consent]
+version = "d-1"
+text = "Synthetic consent for the device client test."
+
+[task]
+distances_m = [0.15]
+widths_m = [0.03]
+
+[timing]
+hold_at_start_s = 0.2
+dwell_s = 0.2
+reach_timeout_s = 6.0
+return_timeout_s = 4.0
+get_ready_s = 0.0
+
+[tlx]
+enabled = false
+
+[break]
+tlx = false
+
+# a loaded test machine can hold the client process up for 0.1 s now and then; the test's
+# own stall (0.8 s) is far longer than this limit
+[device]
+max_gap_s = 0.3
+
+[[blocks]]
+kind = "individual"
+repeats = 3
+"""
+
+
+def doc_client_code() -> str:
+    """The python block under "A minimal client" in docs/udp.md, as printed."""
+    text = (ROOT / "docs" / "udp.md").read_text(encoding="utf-8")
+    section = text[text.index("## A minimal client"):]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+
+
+@pytest.fixture
+def station(tmp_path):
+    sock = open_socket("127.0.0.1", 0)  # as station serve: bound before any session
+    store = Store.open(tmp_path / "d.db")
+    loaded = load_protocol(protocol_file(tmp_path, PROTOCOL, "device_doc.toml"))
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
+    c.start()
+    yield c
+    c.stop()
+    store.close()
+    sock.close()
+
+
+def _start(c) -> int:
+    c.post(Create(code="P-DEV", protocol="device_doc", input_source="device"))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    c.wait_idle()
+    assert c.engine is not None and c.device is not None and c.device.port == c.udp_port
+    return c.engine.session_id
+
+
+#: Runs the doc's client in its own process, as a device's driver would be: argv is the
+#: doc's code file, the port, the file the sent forces go to, and "stall" or "steady".
+DRIVER = r"""
+import sys
+code, port, out, mode = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
+ns = {}
+exec(compile(open(code).read(), "docs/udp.md", "exec"), ns)
+sent, stall, reaches = set(), {}, [0, False]
+
+def silent(t, state):
+    # silent for 0.8 s from 0.25 s into the second trial's reach
+    reach = state is not None and state[2] == 2
+    if reach and not reaches[1]:
+        reaches[0] += 1
+        stall.setdefault("reach_t%d" % reaches[0], t)
+    reaches[1] = reach
+    if mode == "stall" and "until" not in stall and reaches[0] == 2 and reach and \
+            t - stall["reach_t2"] >= 0.25:
+        stall["until"] = t + 0.8
+    return "until" in stall and t < stall["until"]
+
+import os
+ns["play"](port=port, seconds=120.0, on_send=lambda fx, fy: sent.add((fx, fy)),
+           silent=silent, until=lambda: os.path.exists(out + ".stop"))
+with open(out, "w") as f:
+    f.write("\n".join(f"{fx!r} {fy!r}" for fx, fy in sent))
+"""
+
+
+def _play(c, session_id: int, tmp_path, mode: str = "steady",
+          timeout_s: float = 90.0) -> set:
+    """Play the session with the doc's client (another process) until it completes;
+    returns the set of forces the client sent."""
+    code = tmp_path / "doc_client.py"
+    code.write_text(doc_client_code(), encoding="utf-8")
+    out = tmp_path / "sent.txt"
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(code), str(c.udp_port),
+                             str(out), mode])
+    try:
+        wait_until(lambda: c.store.get_session(session_id)["status"] == "completed",
+                   timeout_s, "the session completed")
+    finally:
+        Path(str(out) + ".stop").touch()
+        proc.wait(20)
+    sent = set()
+    for line in out.read_text().splitlines():
+        fx, fy = line.split()
+        sent.add((float(fx), float(fy)))
+    return sent
+
+
+def _trials(store, session_id: int) -> list[dict]:
+    return [t for b in store.blocks_of(session_id) for t in store.trials_of(b["id"])]
+
+
+def _stored_forces(store, trial_id: int) -> list[tuple[float, float]]:
+    return [(r[SampleColumn.FHX], r[SampleColumn.FHY]) for r in store.samples_of(trial_id)]
+
+
+@pytest.mark.slow
+def test_the_documented_client_plays_a_protocol_and_the_stored_forces_are_the_sent_ones(
+        station, tmp_path):
+    c = station
+    sid = _start(c)
+    sent = _play(c, sid, tmp_path)
+    trials = _trials(c.store, sid)
+    assert [t["ordinal"] for t in trials] == [0, 1, 2]
+    assert all(t["outcome"] in ("success", "collision", "timeout") for t in trials), trials
+    assert sum(t["outcome"] == "success" for t in trials) >= 2  # the client does the task
+    for t in trials:
+        forces = _stored_forces(c.store, t["id"])
+        assert forces[0] == (0.0, 0.0)  # target onset: no force acted yet
+        assert set(forces[1:]) <= sent  # every later one is a force the device sent
+        assert (t["device_received"] or 0) > 500 and t["device_malformed"] == 0
+        assert t["device_foreign"] == 0 and t["abort_reason"] is None
+        assert 0 <= t["device_longest_gap_s"] < 0.3
+
+
+@pytest.mark.slow
+def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(station, tmp_path):
+    c = station
+    sid = _start(c)
+    sent = _play(c, sid, tmp_path, "stall")
+    trials = _trials(c.store, sid)
+    # trial 1 aborted, then repeated at the end of the block as ordinal 3
+    assert [t["ordinal"] for t in trials] == [0, 1, 2, 3]
+    bad = trials[1]
+    assert (bad["outcome"], bad["abort_reason"]) == ("aborted", "device_stale")
+    assert trials[3]["repeat_of_ordinal"] == 1 and trials[3]["outcome"] != "aborted"
+    assert bad["device_longest_gap_s"] > 0.3  # the gap that ended it (device.max_gap_s)
+    assert bad["device_longest_gap_s"] < 0.3 + 0.2  # ended soon after max_gap_s
+    assert bad["device_stale_s"] > 0.03
+    # a stall is not a force: the silent stretch is stored as zero force, never as sent
+    # values, and the trial says why it has zeros
+    assert set(_stored_forces(c.store, bad["id"])[1:]) <= sent | {(0.0, 0.0)}
+    events = [(e["kind"], json.loads(e["detail"]) if isinstance(e["detail"], str)
+               else e["detail"]) for e in c.store.events_of(sid)]
+    kinds = [k for k, _ in events]
+    assert "device_stale_started" in kinds and "device_stale_ended" in kinds
+    assert any(d["duration_s"] is not None and 0.7 <= d["duration_s"] < 2.0 and d["slot"] == 0
+               for k, d in events if k == "device_stale_ended"), events
+    paused = [d for k, d in events if k == "session_paused"]
+    assert paused and all(d.get("reason") == "device_stale" for d in paused), events
+    assert "device_stream_back" in kinds
+    # the block went on by itself after the stall (also once at the start: the block was
+    # started before the client's first packet)
+    assert "device_stream_back" in kinds[kinds.index("device_stale_started"):]
