@@ -15,7 +15,7 @@ from station.session.commands import Create, Log
 from station.session.controller import StationController
 from station.session.view import StationView, StorageView
 from station.store.db import Store
-from station.ui.console import results_markdown, status_markdown
+from station.ui.console import device_markdown, results_markdown, status_markdown
 
 
 def _client_module():
@@ -83,24 +83,21 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
     try:
         c.post(Create(code="P-DEV", protocol="demo", input_source="device"))
         c.wait_idle()
-        assert c.view.device.stale and "STALE" in status_markdown(c.view, None)
+        # the line is computed from the loop's shared memory at each call, not from the view
+        assert "not connected" in device_markdown(c.device.statuses())
         client_mod = _client_module()
         with client_mod.DeviceClient("127.0.0.1", port) as dev:
             def live():
                 dev.send(1.0, 0.0)
-                c.post(Log("poll", {}))  # republish the view
-                c.wait_idle()
-                return not c.view.device.stale
-            wait_until(live, 5.0, "a live device stream")
-            text = status_markdown(c.view, None)
-            assert "live" in text and "STALE" not in text
+                return not c.device.statuses()[0]["stale"]
+            wait_until(live, 5.0, "a live device stream", poll_s=0.005)
+            text = device_markdown(c.device.statuses())
+            assert "live" in text and "STALE" not in text and "slot 0" in text
             wait_until(lambda: c.loop.snapshot.fhx == pytest.approx(1.0), 1.0, "F_h = 1 N")
             dev.send_raw(b"garbage")
-            time.sleep(0.1)  # > stale_after_s (50 ms): the stream has stalled
-            c.post(Log("poll", {}))
-            c.wait_idle()
-            assert c.view.device.stale and c.view.device.malformed >= 1
-            assert "STALE" in status_markdown(c.view, None)
+            wait_until(lambda: "STALE" in device_markdown(c.device.statuses()), 1.0,
+                       "STALE in the device line (> stale_after_s, 50 ms, without packets)")
+            wait_until(lambda: c.device.statuses()[0]["malformed"] >= 1, 1.0, "malformed 1")
             wait_until(lambda: (c.loop.snapshot.fhx, c.loop.snapshot.fhy) == (0.0, 0.0), 1.0,
                        "F_h = 0 on a stale stream")
     finally:

@@ -26,9 +26,10 @@ from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
-from station.ui.participant import ParticipantScreen
+from station.ui.participant import (DEVICE_LOST_TEXT, DEVICE_TASK_INSTRUCTIONS, TASK_INSTRUCTIONS,
+                                    ParticipantScreen)
 from station.ui.robot_view import RobotView
-from station.vocabulary import Phase
+from station.vocabulary import InputSource, Phase
 
 GET_READY_RENDER_TIMEOUT_S = 10.0
 """How long a participant page may take to answer that it drew the task [s]."""
@@ -187,6 +188,11 @@ class StationApp:
                     stats = loop.stats.summary()
             with self._lock:
                 clients = list(self.clients.values())
+            # the device's live status (shared memory, a few microseconds): every frame, so
+            # the console's device line turns STALE within a frame of the loop's rule
+            device = self.c.device
+            devices = device.statuses() if device is not None and \
+                view.input_source == InputSource.DEVICE else ()
             newest = None
             for st in clients:
                 if st.gone:  # went away since the list was taken
@@ -194,8 +200,9 @@ class StationApp:
                 try:
                     if st.role == "operator":
                         self._refresh_operator(st, view, snap, stats, slow)
+                        st.panel.refresh_device(devices, now)
                     else:
-                        h = self._refresh_participant(st, view, snap)
+                        h = self._refresh_participant(st, view, snap, devices)
                         if h is not None and (newest is None or h.t > newest.t):
                             newest = h
                     # the updates went into this client's own buffer, which viser sends in
@@ -220,8 +227,9 @@ class StationApp:
         st.robot.update(view.session.setup if view.session is not None else None, snap,
                         time.monotonic())
 
-    def _refresh_participant(self, st: _Client, view: StationView, snap):
+    def _refresh_participant(self, st: _Client, view: StationView, snap, devices=()):
         screen = view.screen
+        lost = any(d["stale"] for d in devices)  # a device session's device is not connected
         s = view.session
         key = (screen, s.id if s else None, s.status if s else None)
         session_id = s.id if s else None
@@ -250,15 +258,16 @@ class StationApp:
         elif screen is Screen.ENDED and st.shown[:1] != (Screen.ENDED,):
             st.shown = (Screen.ENDED,)
             st.screen.show_ended()
-        elif screen is Screen.WAITING and st.shown[:1] != (Screen.WAITING,):
-            st.shown = (Screen.WAITING,)
-            st.screen.show_waiting(WAITING_TEXT)
+        elif screen is Screen.WAITING and st.shown[:2] != (Screen.WAITING, lost):
+            st.shown = (Screen.WAITING, lost)
+            st.screen.show_waiting(DEVICE_LOST_TEXT if lost else WAITING_TEXT)
         elif screen is Screen.TASK:
             st.shown = (Screen.TASK,)
-            return self._draw_task(st, s, snap)
+            return self._draw_task(st, s, snap, view.input_source, lost)
         return None
 
-    def _draw_task(self, st: _Client, s: SessionView, snap):
+    def _draw_task(self, st: _Client, s: SessionView, snap, input_source=InputSource.BROWSER,
+                   device_lost: bool = False):
         """Update a participant's task view; returns its handle sample."""
         setup = s.setup
         if setup is None or snap is None:
@@ -272,11 +281,14 @@ class StationApp:
                                     0.5 * g.target_width_m, (g.obstacle_ax, g.obstacle_ay),
                                     (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
             first = st.screen.screen != Screen.TASK  # a new block: the handle starts on the start dot
-            st.screen.show_task(geometry, reset_handle=first)
+            st.screen.show_task(geometry, reset_handle=first,
+                                instructions=DEVICE_TASK_INSTRUCTIONS
+                                if input_source == InputSource.DEVICE else TASK_INSTRUCTIONS)
             self._draw_plan_path(st, s.plan_path)
             if s.get_ready is not None:
                 self._confirm_drawn(st)
         st.screen.set_get_ready(get_ready_markdown(s.get_ready))
+        st.screen.set_notice(DEVICE_LOST_TEXT if device_lost else None)
         live = snap.tag is setup.tag and snap.phase in (Phase.REACH, Phase.DWELL)
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
                                               s.plan_path is not None) else None

@@ -51,6 +51,10 @@ class OperatorPanel:
                             control_width="large")
         gui.main_panel.set_width(460)
         self.status = gui.add_markdown("**Station**: starting")
+        # the device line: its own element, refreshed from the loop's shared memory by the
+        # UI loop (refresh_device), not only when the controller's view changes
+        self.device_md = gui.add_markdown("")
+        self._device_shown = ("", None, 0.0)  # text, stale flags, when sent
         self.message = gui.add_markdown("")  # a note that concerns no one step
         self._pseudonym_session = None  # the session the code field was last reset for
         self._resume_hint = ""
@@ -274,6 +278,18 @@ class OperatorPanel:
                 with self.fit_folder:
                     self.fit_img = self.client.gui.add_image(
                         fit.image, label=None, format="png", order=self.accept.order - 0.5)
+
+    def refresh_device(self, statuses, now: float) -> None:
+        """Show the device's live status (``DeviceProxy.statuses()``; empty: no device
+        session). Sent at once when a slot turns stale or live, else at most every
+        :data:`DEVICE_LINE_PERIOD_S` when the text changed."""
+        text = device_markdown(statuses)
+        stale = tuple(st["stale"] for st in statuses)
+        shown, shown_stale, at = self._device_shown
+        if text == shown or (stale == shown_stale and now - at < DEVICE_LINE_PERIOD_S):
+            return
+        self._device_shown = (text, stale, now)
+        self.device_md.content = text
 
     def show_stopped(self) -> None:
         """The station was shut down: the console says so and offers nothing more."""
@@ -546,6 +562,34 @@ def status_words(s: SessionView) -> str:
     }.get(status, status)
 
 
+DEVICE_LINE_PERIOD_S = 0.1
+"""How often the console's device line is resent while its text changes [s] (a change
+between stale and live is sent at once)."""
+
+
+def device_markdown(statuses) -> str:
+    """The device line(s), one per slot the session uses, from ``DeviceProxy.statuses()``
+    (computed at the call: the packet age and staleness are live)."""
+    lines = []
+    for st in statuses:
+        age = st["last_packet_age_s"]
+        if age is None:
+            state = "**not connected: no packet yet** (F_h = 0)"
+        elif st["stale"]:
+            state = f"**STALE: F_h = 0**, no packet for {age:.1f} s"
+        else:
+            state = (f"live, {10 * round(st['packet_rate_hz'] / 10):.0f} packets/s, "
+                     f"protocol v{st['version']} ({st['kind']})")
+        bad = (f"malformed {st['malformed']}"
+               + (f" ({st['byte_swapped']} byte-swapped)" if st["byte_swapped"] else "")
+               + f", out of order {st['out_of_order']}, foreign {st['foreign']}, "
+               f"wrong slot {st['wrong_slot']}")
+        episodes = st["stale_episodes"]
+        lines.append(f"Device slot {st['slot']} (UDP port {st['port']}): {state}; received "
+                     f"{st['received']}, {bad}; stale episodes {episodes}")
+    return "\n\n".join(lines)
+
+
 def status_markdown(view: StationView, loop_stats: dict | None,
                     robot_saturated: bool = False) -> str:
     """The live status panel as Markdown."""
@@ -589,13 +633,6 @@ def status_markdown(view: StationView, loop_stats: dict | None,
             lines.append(f"NASA-TLX: **{tlx}**")
     source = view.input_source
     lines.append(f"Input: {InputSource(source).description if source in SOURCES else source}")
-    dev = view.device
-    if dev is not None:
-        age = dev.last_packet_age_s
-        state = "**STALE: F_h = 0**" if dev.stale else "live"
-        lines.append(f"Device (UDP port {dev.port}): {state}; {dev.packet_rate_hz:.0f} "
-                     f"packets/s, last packet {'never' if age is None else f'{1000 * age:.0f} ms ago'}"
-                     f", malformed {dev.malformed}, received {dev.received}")
     if robot_saturated:
         lines.append("3D view: the arm is at its joint-speed limit (it lags the point)")
     if loop_stats:

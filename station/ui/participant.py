@@ -37,6 +37,18 @@ TASK_INSTRUCTIONS = (
     "2. When the red target appears, move into it without touching the black line.\n"
     "3. Stay inside until the target disappears, then return to the start."
 )
+DEVICE_TASK_INSTRUCTIONS = (
+    "### Reach the red target\n"
+    "Move the **handle of the device** to move the **white point**.\n\n"
+    "1. Bring the point to the black start dot and keep it still.\n"
+    "2. When the red target appears, move into it without touching the black line.\n"
+    "3. Stay inside until the target disappears, then return to the start."
+)
+DEVICE_LOST_TEXT = (
+    "## Device not connected\n"
+    "The station receives nothing from the device. Let go of the handle and wait: the "
+    "operator is reconnecting it, and the task goes on once it is back."
+)
 
 
 class ParticipantScreen:
@@ -60,6 +72,7 @@ class ParticipantScreen:
         self._break_text: viser.GuiMarkdownHandle | None = None
         self._instructions = ""
         self._get_ready: viser.GuiMarkdownHandle | None = None
+        self._notice: viser.GuiMarkdownHandle | None = None
         gui = client.gui
         gui.configure_theme(
             dark_mode=True, show_logo=False, show_share_button=False, control_width="large"
@@ -84,6 +97,7 @@ class ParticipantScreen:
             self._form = None
         self._break_text = None
         self._get_ready = None
+        self._notice = None
         self._screen = name
         self._generation += 1
         self.task.set_visible(name == "task")
@@ -171,6 +185,24 @@ class ParticipantScreen:
                 self._handles.append(self._get_ready)
             elif self._get_ready.content != text:
                 self._get_ready.content = text
+
+    def set_notice(self, text: str | None) -> None:
+        """A notice above the task (e.g. the device is not connected); None: none."""
+        with self._lock:
+            if self._screen != "task":
+                return
+            current = self._notice
+            if text is None:
+                if current is not None:
+                    current.remove()
+                    self._handles.remove(current)
+                    self._notice = None
+                return
+            if current is None:
+                self._notice = self.client.gui.add_markdown(text, order=-2.0)
+                self._handles.append(self._notice)
+            elif current.content != text:
+                current.content = text
 
     def update_task(
         self,
