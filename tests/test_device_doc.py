@@ -202,3 +202,28 @@ def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(stati
     # the block went on by itself after the stall (also once at the start: the block was
     # started before the client's first packet)
     assert "device_stream_back" in kinds[kinds.index("device_stale_started"):]
+
+
+def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_others(
+        tmp_path):
+    from station.store.schema import MIGRATIONS
+    from station.vocabulary import TRIAL_ABORT_REASONS
+
+    sql = next(m.sql for m in MIGRATIONS if m.name == "device_record")
+    assert sql.count("abort_reason = '") == len(TRIAL_ABORT_REASONS)
+    assert all(f"abort_reason = '{r}'" in sql for r in TRIAL_ABORT_REASONS)
+    import sqlite3
+
+    from station.store.testing import raw_connection
+
+    with Store.open(tmp_path / "m.db") as store:
+        conn = raw_connection(store)
+        cols = {r[1] for r in conn.execute("PRAGMA table_info(trials)")}
+        assert {"abort_reason", "device_stale_s", "device_longest_gap_s", "device_received",
+                "device_malformed", "device_out_of_order", "device_foreign"} <= cols
+        with pytest.raises(sqlite3.IntegrityError, match="CHECK constraint"):
+            conn.execute("INSERT INTO trials (block_id, ordinal, target_distance_m, "
+                         "target_width_m, target_x, target_y, start_x, start_y, "
+                         "index_of_difficulty, outcome, n_samples, started_at, ended_at, "
+                         "abort_reason) VALUES (1, 0, 0.1, 0.01, 0, 0, 0, 0, 1, 'aborted', 0, "
+                         "'t', 't', 'cosmic_ray')")

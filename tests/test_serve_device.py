@@ -1,0 +1,70 @@
+"""`station serve` and the device port: bound at start-up (before any session), printed,
+refused with one line when taken; the device limits come from the command line."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT, wait_until
+
+from station.cli import main
+
+
+def test_serve_refuses_a_taken_device_port_with_one_line_and_touches_nothing(tmp_path,
+                                                                              capsys):
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    port = busy.getsockname()[1]
+    db = tmp_path / "s.db"
+    try:
+        assert main(["serve", "--db", str(db), "--protocol", "demo", "--port", "18790",
+                     "--udp-port", str(port)]) == 1
+    finally:
+        busy.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"UDP 127.0.0.1:{port}" in err and "--udp-port" in err
+    assert not db.exists()  # refused before the database was opened
+
+
+@pytest.mark.parametrize("flag,value", [("--device-max-force", "0"),
+                                        ("--device-max-force", "nan"),
+                                        ("--device-max-position", "-1"),
+                                        ("--device-max-position", "inf")])
+def test_serve_refuses_bad_device_limits(tmp_path, capsys, flag, value):
+    db = tmp_path / "s.db"
+    assert main(["serve", "--db", str(db), "--udp-port", "0", flag, value]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and flag in err and "finite number > 0" in err
+    assert not db.exists()
+
+
+@pytest.mark.slow
+def test_serve_binds_and_prints_the_device_port_before_any_session(tmp_path):
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    proc = subprocess.Popen([sys.executable, "-m", "station", "serve", "--db",
+                             str(tmp_path / "s.db"), "--port", "18780", "--udp-port", str(port),
+                             "--device-max-force", "50"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    lines: list[str] = []
+    try:
+        wait_until(lambda: lines.append(proc.stdout.readline()) or "device UDP:" in lines[-1],
+                   60, "the serve banner's device line")
+        assert f"127.0.0.1:{port}" in lines[-1] and "50 N" in lines[-1], lines
+        # the port is the station's now, with no session created: a second bind fails
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with pytest.raises(OSError):
+            other.bind(("127.0.0.1", port))
+        other.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    assert proc.returncode == 0
