@@ -202,6 +202,12 @@ def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(stati
     # the block went on by itself after the stall (also once at the start: the block was
     # started before the client's first packet)
     assert "device_stream_back" in kinds[kinds.index("device_stale_started"):]
+    # the report counts it under data quality
+    from station.analysis.load import load_session
+    from station.analysis.quality import session_quality
+
+    (row,) = session_quality(load_session(c.store.path, sid))
+    assert (row["aborted"], row["aborted_device_stale"]) == (1, 1)
 
 
 def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_others(

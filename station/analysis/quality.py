@@ -1,7 +1,8 @@
 """Data quality and completeness of the pooled data, and the fitted OA models (pure).
 
-Per session: blocks completed, trials recorded vs planned, aborted trials, timeouts,
-successes without an MT, TLX forms present vs expected (one per completed block and rater
+Per session: blocks completed, trials recorded vs planned, aborted trials (and of them
+those the external device's stream ended, ``aborted_device_stale``), timeouts, successes
+without an MT, TLX forms present vs expected (one per completed block and rater
 when the protocol collects the TLX), missed control-loop deadlines, interruptions and the
 fit. :func:`missing_notes` turns the gaps into sentences for the top of the report.
 """
@@ -14,7 +15,7 @@ from collections.abc import Sequence
 
 from station.analysis.load import Pooled
 from station.analysis.metrics import kind_order
-from station.vocabulary import BlockStatus, TrialOutcome
+from station.vocabulary import BlockStatus, TrialAbortReason, TrialOutcome
 
 COMPLETED = BlockStatus.COMPLETED
 
@@ -47,6 +48,9 @@ def session_quality(pooled: Pooled) -> list[dict]:
                                            if b["status"] != COMPLETED),
             "trials": len(trials), "trials_planned": sum(b["n_trials_planned"] for b in blocks),
             **{o.value: outcomes.count(o) for o in TrialOutcome},
+            # a file from before schema version 7 has no abort_reason: none counted
+            "aborted_device_stale": sum(1 for t in trials if t.get("abort_reason")
+                                        == TrialAbortReason.DEVICE_STALE),
             "success_without_mt": sum(1 for t in trials if t["outcome"] == TrialOutcome.SUCCESS
                                       and not (t["movement_time_s"] or 0) > 0),
             "tlx_forms": len(forms),
