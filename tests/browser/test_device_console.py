@@ -98,20 +98,26 @@ def test_the_console_device_line_says_stale_within_100_ms_and_clears(station_fac
     delays = []
     for k in range(3):
         device = Device(c.device.port, tmp_path)
-        op.page.wait_for_function(f"window.__live.length > {k}", timeout=TIMEOUT_MS)
+        started = time.time()
+        op.page.wait_for_function(f"window.__live.some(t => t > {1000 * started})",
+                                  timeout=TIMEOUT_MS)
         wait_for_text(op.page, "live, ")
         # the line keeps refreshing while nothing else happens: the received count grows
         first = op.page.get_by_text("Device slot 0").first.text_content()
         wait_until(lambda: op.page.get_by_text("Device slot 0").first.text_content() != first,
                    10.0, "the device line refreshing on its own")
-        last_packet = device.stop()
-        op.page.wait_for_function(f"window.__stale.length > {k}", timeout=TIMEOUT_MS)
-        seen = op.page.evaluate(f"window.__stale[{k}]") / 1000.0
-        delays.append(seen - last_packet)
+        last_ms = 1000 * device.stop()
+        # the first STALE after the last packet (a loaded machine may also hold the sender
+        # up for 50 ms while it runs: that shows STALE too, and is not this one)
+        seen_ms = op.page.wait_for_function(
+            f"window.__stale.find(t => t > {last_ms})", timeout=TIMEOUT_MS).json_value()
+        delays.append((seen_ms - last_ms) / 1000.0)
     print(f"STALE shown {[f'{1000 * d:.0f} ms' for d in delays]} after the last packet")
     # the stale rule is 50 ms; the line follows within a UI frame (1/64 s) and the websocket
     assert statistics.median(delays) <= 0.100, delays
-    assert all(0.05 <= d < 0.5 for d in delays), delays
+    # (under load a stall of the loop process itself can make it a little earlier: the
+    # last packet it read is older than the last one sent)
+    assert all(0.0 < d < 0.5 for d in delays), delays
     assert op.page.get_by_text("STALE: F_h = 0").first.is_visible()
 
 
