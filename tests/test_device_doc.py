@@ -2,8 +2,10 @@
 run as printed, plays sessions through a real station (store, controller, loop process,
 the device port bound at start-up as ``station serve`` binds it).
 
-* A short protocol played to the end: every trial ends by the task's rules, and every
-  stored F_h is, bit for bit, a force the client sent.
+* A short protocol played to the end, with a stray sender beside the device (byte-swapped,
+  subnormal and foreign packets): every trial ends by the task's rules, every stored F_h
+  is, bit for bit, a force the client sent, and the stray's packets are counted in the
+  trial rows, never obeyed.
 * The client goes silent mid-reach: the trial ends ``aborted`` with ``abort_reason``
   ``device_stale`` and its device record, it is repeated at the end of the block, the
   block paused for ``device_stale`` and went on by itself once the stream was back, and
@@ -124,8 +126,28 @@ with open(out, "w") as f:
 """
 
 
+#: A stray sender beside the device (argv: port, stop file): at about 1 kHz in turn a
+#: big-endian STN1 packet (7 N), one with a subnormal force (3.04e-319 N, the issue's
+#: byte-reversed 2 N) and a valid packet from its own address (9 N): malformed,
+#: byte-swapped, foreign; none may ever act on the point.
+STRAY = r"""
+import os, socket, struct, sys, time
+port, stop = int(sys.argv[1]), sys.argv[2]
+LE, BE = struct.Struct("<4sBBHIddd"), struct.Struct(">4sBBHIddd")
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+k = 0
+while not os.path.exists(stop):
+    t = time.monotonic()
+    data = (BE.pack(b"STN1", 2, 1, 0, k, t, 7.0, 0.0), LE.pack(b"STN1", 2, 1, 0, k, t,
+            3.04e-319, 3.04e-319), LE.pack(b"STN1", 2, 1, 0, k, t, 9.0, -9.0))[k % 3]
+    s.sendto(data, ("127.0.0.1", port))
+    k += 1
+    time.sleep(0.001)
+"""
+
+
 def _play(c, session_id: int, tmp_path, mode: str = "steady",
-          timeout_s: float = 90.0) -> set:
+          timeout_s: float = 90.0, stray: bool = False) -> set:
     """Play the session with the doc's client (another process) until it completes;
     returns the set of forces the client sent."""
     code = tmp_path / "doc_client.py"
@@ -133,12 +155,19 @@ def _play(c, session_id: int, tmp_path, mode: str = "steady",
     out = tmp_path / "sent.txt"
     proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(code), str(c.udp_port),
                              str(out), mode])
+    strays = None
+    if stray:  # once the device holds the slot (else the stray's valid packets open it)
+        wait_until(lambda: c.device.status()["received"] > 0, 30, "the device's first packet")
+        strays = subprocess.Popen([sys.executable, "-c", STRAY, str(c.udp_port),
+                                   str(out) + ".stop"])
     try:
         wait_until(lambda: c.store.get_session(session_id)["status"] == "completed",
                    timeout_s, "the session completed")
     finally:
         Path(str(out) + ".stop").touch()
         proc.wait(20)
+        if strays is not None:
+            strays.wait(20)
     sent = set()
     for line in out.read_text().splitlines():
         fx, fy = line.split()
@@ -159,7 +188,7 @@ def test_the_documented_client_plays_a_protocol_and_the_stored_forces_are_the_se
         station, tmp_path):
     c = station
     sid = _start(c)
-    sent = _play(c, sid, tmp_path)
+    sent = _play(c, sid, tmp_path, stray=True)
     trials = _trials(c.store, sid)
     assert [t["ordinal"] for t in trials] == [0, 1, 2]
     assert all(t["outcome"] in ("success", "collision", "timeout") for t in trials), trials
@@ -168,8 +197,10 @@ def test_the_documented_client_plays_a_protocol_and_the_stored_forces_are_the_se
         forces = _stored_forces(c.store, t["id"])
         assert forces[0] == (0.0, 0.0)  # target onset: no force acted yet
         assert set(forces[1:]) <= sent  # every later one is a force the device sent
-        assert (t["device_received"] or 0) > 500 and t["device_malformed"] == 0
-        assert t["device_foreign"] == 0 and t["abort_reason"] is None
+        assert not {(7.0, 0.0), (9.0, -9.0), (3.04e-319, 3.04e-319)} & set(forces)
+        # the stray's packets were counted in every trial, and obeyed in none
+        assert (t["device_received"] or 0) > 500 and t["device_malformed"] > 0
+        assert t["device_foreign"] > 0 and t["abort_reason"] is None
         assert 0 <= t["device_longest_gap_s"] < 0.3
 
 

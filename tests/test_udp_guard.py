@@ -116,7 +116,7 @@ def test_subnormal_non_finite_and_out_of_limit_values_are_malformed(polled):
     assert _force(inp) == (0.0, 1e-300)
 
 
-def test_a_live_slot_is_bound_to_its_sender_until_that_sender_is_stale(polled):
+def test_a_slot_is_bound_to_its_sender_until_that_sender_is_silent_for_half_a_second(polled):
     inp, clock, a, b = polled
     a.force(0, 1.0)
     _drain(inp, 1)
@@ -130,14 +130,21 @@ def test_a_live_slot_is_bound_to_its_sender_until_that_sender_is_stale(polled):
     b.sock.settimeout(0.05)
     with pytest.raises(TimeoutError):
         b.reply()
-    clock.t += 0.051  # the bound sender went stale: anyone may open the slot again
+    clock.t += 0.051  # the bound sender is stale (F_h = 0) but still holds the slot
     assert _force(inp) == (0.0, 0.0) and inp.stale
+    b.force(20, -9.0)
+    _drain(inp, 1)
+    assert inp.status()["foreign"] == 4 and _force(inp) == (0.0, 0.0)
+    a.force(0, 1.5)  # the bound sender itself resumes with any sequence number
+    _drain(inp, 1)
+    assert _force(inp) == (1.5, 0.0) and inp.status()["received"] == 2
+    clock.t += ui.REBIND_AFTER_S + 0.001  # silent for 0.5 s: another sender may open it
     b.force(0, -2.0)  # a restarted device: new address, sequence from 0
     _drain(inp, 1)
-    assert _force(inp) == (-2.0, 0.0) and inp.status()["received"] == 2
+    assert _force(inp) == (-2.0, 0.0) and inp.status()["received"] == 3
     a.force(1, 1.0)  # now the old sender is the foreign one
     _drain(inp, 1)
-    assert inp.status()["foreign"] == 4 and _force(inp) == (-2.0, 0.0)
+    assert inp.status()["foreign"] == 5 and _force(inp) == (-2.0, 0.0)
 
 
 def test_sequence_jumps_beyond_the_window_are_malformed(polled):

@@ -21,11 +21,14 @@ Validation (each rejected datagram is counted once; none changes the force):
   packet that is valid when read big-endian is also counted *byte_swapped*.
 * *wrong_slot*: a valid packet for a slot the session does not use (slot 1 in a
   one-participant session).
-* *foreign*: a valid packet for a live slot from another address than the sender that
-  opened it: a slot is bound to its sender until that sender is stale.
+* *foreign*: a valid packet for a slot from another address than the sender that opened
+  it: a slot is bound to its sender until that sender has sent nothing for
+  :data:`REBIND_AFTER_S` (0.5 s; its stream is stale, F_h = 0, after 50 ms already), so a
+  hiccup of the device never hands the slot to a stray sender.
 * *out_of_order*: sequence number not newer than the last accepted one of the slot
-  (serial arithmetic, RFC 1982). Once the slot is stale any sender and any sequence
-  number may open it again (a restarted device).
+  (serial arithmetic, RFC 1982). Once the slot is stale its sender may go on with any
+  sequence number, and after :data:`REBIND_AFTER_S` any sender may open it (a restarted
+  device on a new port).
 
 Receiving, two ways (``receiver=``): ``"thread"`` (a receiver thread per link) or
 ``"poll"`` (the loop calls :meth:`UdpDeviceLink.poll` once per step; the station's loop
@@ -88,6 +91,9 @@ _SEQ_MOD = 1 << 32
 #: malformed (4096 packets: 82 times the 50 ms stale limit at 1 kHz, so lost packets never
 #: trip it, while a byte-swapped or random number nearly always does).
 SEQ_WINDOW = 4096
+#: How long the sender a slot is bound to must have been silent before another sender may
+#: open the slot [s] (a device restarting on a new port takes longer than this).
+REBIND_AFTER_S = 0.5
 _MIN_NORMAL = 2.2250738585072014e-308  # sys.float_info.min
 _INF = float("inf")
 _NAN = float("nan")
@@ -360,10 +366,10 @@ class UdpDeviceLink:
             return
         prev = s.latest
         hdx = hdy = 0.0
+        if prev is not None and addr != s.addr and now - prev.received_s <= REBIND_AFTER_S:
+            s.foreign += 1  # the slot is bound to its sender
+            return
         if prev is not None and now - prev.received_s <= self.stale_after_s:
-            if addr != s.addr:  # the slot is bound to its live sender
-                s.foreign += 1
-                return
             d = (seq - prev.seq) % _SEQ_MOD
             if d == 0 or d >= (1 << 31):
                 s.out_of_order += 1
