@@ -38,9 +38,13 @@ nothing at unchosen moments:
 * no percentiles in the loop: they are computed by the parent from the shared window.
 
 Inputs are built inside the child from specs: ``("browser",)``, ``("simulated", traits,
-seed)``, ``("device", host, port)``. The parent-side :class:`DragProxy` and
+seed)``, ``("device", DeviceSpec)`` (or ``("device", host, port)``). A device spec may carry
+a socket the parent bound (``station serve`` binds the device port at start-up): the spawned
+child gets a duplicate of its descriptor. The parent-side :class:`DragProxy` and
 :class:`DeviceProxy` give the UI the same methods as the in-process inputs. The child's
-side is one object, :class:`_LoopChild`.
+side is one object, :class:`_LoopChild`. With a device, a reach-phase gap longer than the
+spec's ``max_gap_s`` ends the trial ``aborted`` (``abort_reason`` ``device_stale``), and
+every finished trial carries the device's record of it (``FinishedTrial.device``).
 """
 
 from __future__ import annotations
@@ -692,6 +696,8 @@ def _build_input(config: _ChildConfig, shared: _SharedArrays):
                                area_m=spec.area_m)
         d = shared.device
         d[DeviceField.PORT], d[DeviceField.STALE_AFTER_S] = device.port, spec.stale_after_s
+        # one input, slot 0: a live two-participant session (slot 1's input) is not built
+        # yet; its packets are received and counted, and shown per slot
         for slot in spec.slots:
             d[device_slot_index(slot, DeviceSlotField.IN_USE)] = 1.0
         return device, device
