@@ -21,6 +21,16 @@
     whose workload fell (the paper's observation): mean individual weighted TLX of the two
     groups.
 
+Human dyads (sessions of two participants; :mod:`station.analysis.dyad`):
+
+(f) The previous study's finding (Leskovar et al. 2021): the partner who performed better
+    alone (higher individual IP, set 1) does more of the work when coupled (set 2): per
+    pair, the partner with the higher individual IP has the larger mean work share. Holds
+    when that is so in more than half of the pairs; the detail gives the count and the
+    one-sided sign test p (could a coin give as many?).
+(g) In the coupled set, collisions are most frequent at the nearest obstacle: as (c), on
+    the ``dyad`` block's trials only.
+
 Each check has a status: ``holds``, ``does not hold`` or ``cannot be checked`` with what is
 missing; ``detail`` gives the numbers it was decided on.
 
@@ -31,6 +41,8 @@ Enough data (a verdict is only given when it rests on enough observations):
 - (b), (c): at least MIN_COLLISIONS = 5 collisions in the trials compared (the paper's
   Table 1 has 36); one collision more or less must not be able to flip the verdict
   between "holds" and "does not hold" by chance alone;
+- (f): at least MIN_UNITS pairs with both individual IPs and a coupled work share;
+  (g): as (c);
 - (d): at least MIN_UNITS participants with a weighted TLX in the individual block and a
   robot block; (e): at least MIN_UNITS participants in each of the two groups.
 
@@ -39,6 +51,7 @@ With fewer the verdict is ``cannot be checked (n = k)`` with what k counts.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -163,9 +176,15 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
     return Check("b", claim, HOLDS if ok else FAILS, "; ".join(parts))
 
 
-def check_nearest(by_distance: Sequence[Mapping]) -> Check:
-    """(c) from :func:`station.analysis.metrics.collisions_by_distance` rows."""
-    claim = "most collisions happen at the nearest obstacle distance"
+NEAREST_CLAIM = "most collisions happen at the nearest obstacle distance"
+DYAD_NEAREST_CLAIM = ("in the coupled dyad set, collisions are most frequent at the nearest "
+                      "obstacle")
+
+
+def check_nearest(by_distance: Sequence[Mapping], key: str = "c",
+                  claim: str = NEAREST_CLAIM) -> Check:
+    """(c) from :func:`station.analysis.metrics.collisions_by_distance` rows (with ``key``
+    and ``claim``: the same test on other rows, e.g. (g) on the dyad block's)."""
     totals: dict[float, list[int]] = {}
     for r in by_distance:
         t = totals.setdefault(r["obstacle_distance_m"], [0, 0])
@@ -174,20 +193,20 @@ def check_nearest(by_distance: Sequence[Mapping]) -> Check:
     n_coll = sum(v[0] for v in totals.values())
     n_trials = sum(v[1] for v in totals.values())
     if len(totals) < 2:
-        return Check("c", claim, UNKNOWN, "", ("trials at more than one obstacle distance",))
+        return Check(key, claim, UNKNOWN, "", ("trials at more than one obstacle distance",))
     if n_coll == 0:
-        return Check("c", claim, UNKNOWN, "",
+        return Check(key, claim, UNKNOWN, "",
                      (f"collisions (none of the {n_trials} counted trials ended in one)",))
     ds = sorted(totals)
     nearest = ds[0]
     ok = all(totals[nearest][0] > totals[d][0] for d in ds[1:])
     detail = "; ".join(f"o = {100 * d:.1f} cm: {totals[d][0]}/{totals[d][1]}" for d in ds)
     if n_coll < MIN_COLLISIONS:
-        return Check("c", claim, UNKNOWN, detail, too_few=(
+        return Check(key, claim, UNKNOWN, detail, too_few=(
             f"n = {n_coll} collision{'s' if n_coll != 1 else ''}; at least {MIN_COLLISIONS} "
             "needed"))
     share = totals[nearest][0] / n_coll
-    return Check("c", claim, HOLDS if ok else FAILS,
+    return Check(key, claim, HOLDS if ok else FAILS,
                  f"{detail} (nearest holds {100 * share:.0f}% of {n_coll} collisions)")
 
 
@@ -245,3 +264,51 @@ def check_tlx_riser_baseline(tlx_rows: Sequence[Mapping]) -> Check:
         return Check("e", claim, UNKNOWN, detail, too_few=(
             f"n = {n_min} participant in the smaller group; at least {MIN_UNITS} needed"))
     return Check("e", claim, HOLDS if m_rose > m_fell else FAILS, detail)
+
+
+def sign_test_p(k: int, n: int) -> float:
+    """One-sided sign test: P(X >= k) for X ~ Binomial(n, 1/2) (NaN for n = 0)."""
+    return sum(math.comb(n, j) for j in range(k, n + 1)) / 2 ** n if n else math.nan
+
+
+def check_dyad_nearest(by_distance: Sequence[Mapping]) -> Check:
+    """(g): (c) on the coupled dyad block's rows only."""
+    return check_nearest([r for r in by_distance if r["kind"] == BlockKind.DYAD], "g",
+                         DYAD_NEAREST_CLAIM)
+
+
+def check_better_alone_works_more(role_rows: Sequence[Mapping]) -> Check:
+    """(f) from the ``dyad_roles.csv`` rows (:func:`station.analysis.dyad.role_rows`)."""
+    claim = ("the partner who performed better alone (higher individual IP) does more of the "
+             "work when coupled (previous study)")
+    by_pair: dict[str, list[Mapping]] = {}
+    for r in role_rows:
+        by_pair.setdefault(r["pair"], []).append(r)
+    if not by_pair:
+        return Check("f", claim, UNKNOWN, "", ("dyad sessions (two participants coupled)",))
+    usable, ties = [], 0
+    for pair, (a, b) in ((p, rows) for p, rows in by_pair.items() if len(rows) == 2):
+        ips, shares = (a["individual_ip_bit_per_s"], b["individual_ip_bit_per_s"]), \
+            (a["work_share"], b["work_share"])
+        if any(v is None or v != v for v in (*ips, *shares)):
+            continue
+        if ips[0] == ips[1]:
+            ties += 1
+            continue
+        better = 0 if ips[0] > ips[1] else 1
+        usable.append((pair, shares[better], shares[1 - better]))
+    n = len(usable)
+    if n == 0:
+        return Check("f", claim, UNKNOWN, "", (
+            "pairs with an individual IP for both partners and a work share of the coupled "
+            "set (a successful coupled trial)",))
+    k = sum(1 for _, mine, other in usable if mine > other)
+    mean_better = sum(m for _, m, _ in usable) / n
+    detail = (f"in {k} of {n} pair{'s' if n != 1 else ''} the partner with the higher "
+              f"individual IP did more of the coupled work (mean work share of the better "
+              f"partner {mean_better:.2f}; one-sided sign test p = {sign_test_p(k, n):.3g}"
+              + (f"; {ties} pair(s) with equal IPs left out" if ties else "") + ")")
+    if n < MIN_UNITS:
+        return Check("f", claim, UNKNOWN, detail, too_few=(
+            f"n = {n} pair; at least {MIN_UNITS} needed"))
+    return Check("f", claim, HOLDS if 2 * k > n else FAILS, detail)

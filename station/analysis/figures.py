@@ -290,3 +290,61 @@ def _max_lateral(paths: Sequence[DistancePaths]) -> float:
             if np.isfinite(v).any()]
     obstacle = [max(abs(p.obstacle[0]), abs(p.obstacle[2])) for p in paths]
     return max([*vals, *obstacle, 0.0])
+
+
+def dyad_paths_figure(pairs: Sequence, path: Path, note: str, synthetic: str = "") -> Path:
+    """The paper's movement figure for the coupled set: one row per pair, one column per
+    target distance; the pair's mean path (successful coupled trials, right-passing ones
+    mirrored) and the OA model fitted to that pair (dashed), in cm, equal axis scaling.
+
+    ``pairs``: :class:`station.analysis.dyad.PairResult` (``pair``, ``paths``)."""
+    rows = [p for p in pairs if p.paths]
+    if not rows:
+        fig = _new(8.0, 4.0)
+        _empty(fig.add_axes((0.1, 0.2, 0.85, 0.6)),
+               "no successful coupled dyad trials with an obstacle")
+        return _finish(fig, path, "Mean paths of the coupled dyads", note, synthetic)
+    dists = sorted({round(d.distance_m, 6) for p in rows for d in p.paths})
+    n_r, n_c = len(rows), len(dists)
+    top = max(dists) * 100 + 3
+    half = max(4.0, max(_max_lateral(p.paths) for p in rows) * 100 + 1.0)
+    fig = _new(2.4 * n_c + 1.4, 3.6 * n_r + 1.6)
+    axes = fig.subplots(n_r, n_c, sharex=True, sharey=True, squeeze=False)
+    fig.subplots_adjust(left=0.1, right=0.98, top=1 - 1.0 / (3.6 * n_r + 1.6),
+                        bottom=1.1 / (3.6 * n_r + 1.6), wspace=0.08, hspace=0.25)
+    for i, p in enumerate(rows):
+        by_d = {round(d.distance_m, 6): d for d in p.paths}
+        for j, dist in enumerate(dists):
+            ax = axes[i][j]
+            dp = by_d.get(dist)
+            if dp is None:
+                _empty(ax, "no successful trial")
+                continue
+            d = dp.distance_m * 100
+            human, model = dp.mean("human"), dp.mean("model")
+            ax.plot(*_curve(*human, d), color="#9467bd", lw=2.2,
+                    label=f"pair, mean of {dp.n_trials} trials")
+            if dp.model:
+                ax.plot(*_curve(*model, d), color="#ff7f0e", lw=2.0, ls="--",
+                        label="OA model fitted to the pair")
+            la, sa, lb, sb = dp.obstacle
+            ax.plot([la * 100, lb * 100], [sa * 100, sb * 100], color="black", lw=3,
+                    solid_capstyle="butt")
+            for w in dp.widths_m:
+                ax.add_patch(Circle((0, d), w * 50, fill=False, color="#c00000", lw=0.8))
+            ax.plot(0, 0, "ko", ms=4)
+            ax.set_aspect("equal")
+            ax.set_xlim(-half, half)
+            ax.set_ylim(-2, top)
+            ax.set_title(f"{p.pair}\nD = {d:.0f} cm ({dp.n_mirrored} of {dp.n_trials} "
+                         "mirrored)", fontsize=7)
+            ax.grid(alpha=0.25)
+            ax.tick_params(labelsize=7)
+            if i == n_r - 1:
+                ax.set_xlabel("lateral offset [cm] (+ = side passed)", fontsize=8)
+            if j == 0:
+                ax.set_ylabel("along start → target [cm]", fontsize=8)
+            if i == 0 and j == 0:
+                ax.legend(fontsize=6.5, loc="lower left")
+    return _finish(fig, path, "Coupled dyads (set 2): mean paths per target distance and the "
+                   "OA model fitted to each pair", note, synthetic)

@@ -27,6 +27,18 @@ DEFINITIONS = (
 )
 
 
+def people_text(pooled) -> str:
+    """'4 participants' or, with dyad sessions, '4 participants in 2 pairs' (people, not
+    analysis units; a one-person session beside the pairs is counted too)."""
+    n, pairs = h.count(len(pooled.people), "participant"), len(pooled.pairs)
+    if not pairs:
+        return n
+    alone = len(pooled.sessions) - sum(1 for s in pooled.sessions
+                                       if s.get("second_participant") is not None)
+    return f"{n} in {h.count(pairs, 'pair')}" + (
+        f" and {h.count(alone, 'one-person session')}" if alone else "")
+
+
 def _label(kind: str) -> str:
     return KIND_LABEL[kind].replace("\n", " ")
 
@@ -36,7 +48,7 @@ def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
     return [*_intro(r, dbs), *_left_out(r), *_missing(r), *_checks(r), *_ip(r, figs, notes, tables),
             *_collisions(r, figs, notes, tables), *_tlx(r, figs, notes, tables),
             *_regression(r, figs, notes, tables), *_paths(r, figs, notes),
-            *_fits_quality(r, tables), *_recovery(r, tables)]
+            *_dyads(r, figs, notes, tables), *_fits_quality(r, tables), *_recovery(r, tables)]
 
 
 def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
@@ -47,7 +59,7 @@ def _intro(r: Results, dbs: Sequence[Path]) -> list[str]:
     syn = r.synthetic_label
     n = h.count
     parts = [h.para(f"Generated {now} from {n(len(dbs), 'database file')}, opened read-only. "
-                    f"{n(len(r.pooled.units), 'participant')}, "
+                    f"{people_text(r.pooled)}, "
                     f"{n(len(r.pooled.sessions), 'session')}, {n(len(r.pooled.trials), 'trial')}."),
              h.table(src, "Databases pooled")]
     if syn:
@@ -87,9 +99,13 @@ def _checks(r: Results) -> list[str]:
                    "collision counts per obstacle distance, all block types pooled; (d) counts "
                    "the participants whose weighted TLX (mean of their robot blocks) rose or "
                    "fell against their individual block; (e) compares the individual block's "
-                   "weighted TLX of those two groups. Enough data: a verdict needs at least "
-                   "2 participants per compared block type (a, d; per group in e) and at least "
-                   "5 collisions (b, c); with fewer it is 'cannot be checked (n = ...)'.")]
+                   "weighted TLX of those two groups; (f) counts the pairs in which the partner "
+                   "with the higher individual IP has the larger mean work share in the coupled "
+                   "set (holds in more than half of the pairs; the sign test p says how often a "
+                   "coin would do as well); (g) is (c) on the coupled dyad set. Enough data: a "
+                   "verdict needs at least 2 participants per compared block type (a, d; per "
+                   "group in e), 2 pairs (f) and at least 5 collisions (b, c, g); with fewer it "
+                   "is 'cannot be checked (n = ...)'.")]
 
 
 def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
@@ -192,6 +208,40 @@ def _paths(r, figs, notes) -> list[str]:
                      f"({mirrored} of {total} human trials mirrored; model paths mirrored when "
                      "the fitted side is right), so the lateral axis reads 'towards the side "
                      f"passed'. Equal axis scaling; circles: the target widths. {notes['paths']}")]
+
+
+DYAD_DEFINITIONS = (
+    "Work of partner i over the reach phase of a successful coupled trial: W_i = sum_k "
+    "(F_i,k . v_k) dt_k [J], F_1 = (fhx, fhy), F_2 = (fh2x, fh2y), v = (vx, vy); work share "
+    "s_i = W_i / (W_1 + W_2) (the two sum to 1; above 1 when the partner's work was "
+    "negative, i.e. the partner held back or pulled elsewhere), mean over the pair's "
+    "successful coupled trials. Opposing force per sample max(0, -F_1 . F_2) / max(|F_1|, "
+    "|F_2|) [N] (for opposed forces along one line the smaller of the two: the force that "
+    "cancels), mean over the reach; as a fraction of the mean effort (|F_1| + |F_2|)/2.")
+
+
+def _dyads(r, figs, notes, tables) -> list[str]:
+    """Human dyads: each person alone and the pair coupled, roles, the pair's paths."""
+    if not r.pairs:
+        return []
+    return [h.heading("Human dyads"),
+            h.para("Caveat: set 1 (each person alone) has no obstacles and set 2 (the pair "
+                   "coupled) has one midway to every target, so the IP and collisions alone "
+                   "and coupled compare two different tasks, not only being alone or "
+                   "together."),
+            h.table(r.dyad_pairs, "Per pair: IP [bit/s] and collisions k/n of each person "
+                    "alone (set 1, no obstacles) and of the pair coupled (set 2, with "
+                    "obstacles), the opposing force and the pair's OA fit", tables["dyad_pairs"],
+                    digits=3),
+            h.para(DYAD_DEFINITIONS),
+            h.table(r.dyad_roles, "Roles: each person's individual IP and mean work share in "
+                    "the coupled set (n successful coupled trials)", tables["dyad_roles"],
+                    digits=3),
+            h.figure(figs["dyad_paths"], "Mean paths per target distance of each pair's "
+                     "successful coupled trials (reach and dwell, resampled on the progress "
+                     "along the start-target axis, right-passing paths mirrored) and of the OA "
+                     "model fitted to that pair's coupled trials (dashed; the model of 'a "
+                     f"typical pair', as station fit --blocks dyad). {notes['dyad_paths']}")]
 
 
 def _recovery(r, tables) -> list[str]:

@@ -78,6 +78,23 @@ class Pooled:
         return list(dict.fromkeys(s["unit"] for s in self.sessions))
 
     @property
+    def people(self) -> list[str]:
+        """Participant codes (people, not units: a pair's session counts two), in order of
+        first appearance."""
+        codes = []
+        for s in self.sessions:
+            codes.append(s["participant"])
+            if s.get("second_participant") is not None:
+                codes.append(s["second_participant"])
+        return list(dict.fromkeys(codes))
+
+    @property
+    def pairs(self) -> list[str]:
+        """The units of the dyad sessions (``"A+B"``), in order of first appearance."""
+        return list(dict.fromkeys(s["unit"] for s in self.sessions
+                                  if s.get("second_participant") is not None))
+
+    @property
     def n_synthetic_sessions(self) -> int:
         return sum(1 for s in self.sessions if s["synthetic"])
 

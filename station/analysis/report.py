@@ -21,9 +21,10 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 
 from station.analysis import figures as fg
+from station.analysis.dyad import ROLE_COLUMNS
 from station.analysis import html as h
 from station.analysis.errors import ReportError
-from station.analysis.html_sections import sections
+from station.analysis.html_sections import people_text, sections
 from station.analysis.load import load_pooled
 from station.analysis.results import Results, analyse
 from station.analysis.selection import select_sessions
@@ -31,13 +32,14 @@ from station.store.private import make_private_dir
 
 FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
            "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
-           "paths": "paths.png"}
+           "paths": "paths.png", "dyad_paths": "dyad_paths.png"}
 TABLES = {"ip": "ip_per_participant.csv", "ip_summary": "ip_summary.csv",
           "collisions": "collisions_table.csv", "collisions_by_distance": "collisions_by_distance.csv",
           "tlx": "tlx_forms.csv", "tlx_summary": "tlx_summary.csv",
           "regression": "fitts_regression.csv", "fits": "fits.csv", "quality": "data_quality.csv",
           "checks": "checks.csv", "recovery": "recovery.csv",
-          "held_out": "recovery_held_out.csv"}
+          "held_out": "recovery_held_out.csv", "dyad_roles": "dyad_roles.csv",
+          "dyad_pairs": "dyad_pairs.csv", "dyad_trials": "dyad_trials.csv"}
 #: The sessions the report left out and why (written next to :data:`TABLES`).
 LEFT_OUT_TABLE = "sessions_left_out.csv"
 LEFT_OUT_COLUMNS = ("unit", "station", "session_id", "status", "purpose", "synthetic", "why")
@@ -95,9 +97,10 @@ def _prepare(out: Path) -> None:
         raise ReportError(f"{out} is not writable")
 
 
-def write_csv(path: Path, rows: Sequence[Mapping]) -> Path:
-    """Rows (dicts) as CSV; columns are the union of the keys in first-seen order."""
-    cols = list(dict.fromkeys(k for r in rows for k in r))
+def write_csv(path: Path, rows: Sequence[Mapping], columns: Sequence[str] = ()) -> Path:
+    """Rows (dicts) as CSV; columns are ``columns`` (the header even without rows), else
+    the union of the keys in first-seen order."""
+    cols = list(columns) or list(dict.fromkeys(k for r in rows for k in r))
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
@@ -123,9 +126,11 @@ def write_tables(r: Results, out: Path) -> None:
         "quality": r.quality, "recovery": r.recovery, "held_out": r.held_out,
         "checks": [{"key": c.key, "claim": c.claim, "verdict": c.verdict, "detail": c.detail}
                    for c in r.checks],
+        "dyad_pairs": r.dyad_pairs, "dyad_trials": r.dyad_trials,
     }
     for name, rows in tables.items():
         write_csv(out / TABLES[name], rows)
+    write_csv(out / TABLES["dyad_roles"], r.dyad_roles, ROLE_COLUMNS)
 
 
 def _counts(r: Results) -> dict[str, int]:
@@ -142,7 +147,7 @@ def figure_notes(r: Results) -> dict[str, str]:
     """The 'which data went in' footer of every figure."""
     c = _counts(r)
     n = h.count
-    base = (f"{n(c['units'], 'participant')}, {n(c['sessions'], 'session')} from "
+    base = (f"{people_text(r.pooled)}, {n(c['sessions'], 'session')} from "
             f"{n(c['files'], 'database')}")
     ip = f"{base}; {c['ip_trials']} successful trials with MT (of {n(c['trials'], 'trial')})"
     path_trials = sum(p.n_trials for p in r.paths)
@@ -158,6 +163,10 @@ def figure_notes(r: Results) -> dict[str, str]:
         "fitts": ip + "; lines: least squares MT = a + b ID",
         "paths": f"{base}; {path_trials} successful individual trials; model: "
                  f"{n(models, 'fitted session')} (noise-free rollout from rest); positions in cm",
+        "dyad_paths": f"{base}; {sum(p.n_trials for pr in r.pairs for p in pr.paths)} "
+                      "successful coupled trials (set 2, with obstacles); model: the OA model "
+                      f"fitted to each pair's coupled trials ({n(sum(1 for pr in r.pairs if pr.fit), 'pair')} "
+                      "fitted; noise-free rollout from rest); positions in cm",
     }
 
 
@@ -174,6 +183,8 @@ def draw_figures(r: Results, out: Path) -> dict[str, Path]:
         "fitts": fg.fitts_figure(r.fitts_points, r.regressions, out / FIGURES["fitts"],
                                  notes["fitts"], syn, r.fitts_points_movement_onset),
         "paths": fg.paths_figure(r.paths, out / FIGURES["paths"], notes["paths"], syn),
+        "dyad_paths": fg.dyad_paths_figure(r.pairs, out / FIGURES["dyad_paths"],
+                                           notes["dyad_paths"], syn),
     }
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from station.analysis import checks as chk
+from station.analysis import dyad as dy
 from station.analysis import metrics as m
 from station.analysis import recovery as rec
 from station.analysis.load import Pooled, read_paths
@@ -46,6 +47,11 @@ class Results:
     #: synthetic data only (station.analysis.recovery): fitted vs true, held-out errors
     recovery: list[dict] = field(default_factory=list)
     held_out: list[dict] = field(default_factory=list)
+    #: human dyads (station.analysis.dyad): one result per pair and its tables
+    pairs: list[dy.PairResult] = field(default_factory=list)
+    dyad_roles: list[dict] = field(default_factory=list)
+    dyad_pairs: list[dict] = field(default_factory=list)
+    dyad_trials: list[dict] = field(default_factory=list)
 
     @property
     def synthetic_label(self) -> str:
@@ -82,8 +88,11 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
     cases = rec.synthetic_cases(pooled) if pooled.n_synthetic_sessions else []
     recovery = rec.recovery_rows(cases)
     held_out = rec.held_out_rows(cases, recovery_folds, progress=progress)
+    pairs = dy.analyse_pairs(pooled, ip_rows, counts, progress)
+    roles = dy.role_rows(pairs)
     return Results(
-        recovery=recovery, held_out=held_out,
+        recovery=recovery, held_out=held_out, pairs=pairs, dyad_roles=roles,
+        dyad_pairs=dy.pair_rows(pairs), dyad_trials=dy.trial_rows(pairs),
         pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
         collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
@@ -92,7 +101,8 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
         fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
         checks=[chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
                 chk.check_collisions(counts), chk.check_nearest(by_distance),
-                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows)],
+                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
+                chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)],
         notes=notes)
 
 

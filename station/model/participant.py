@@ -51,8 +51,12 @@ and before the correction arrives the point can cross the obstacle.
 
 Between trials and in the return phase the arm is a critically-damped spring to the start
 (state feedback), as before. In a human dyad two of them act on one point,
-:math:`F = F_{h1} + F_{h2}`; each takes on its ``effort_share`` (0.5) of the feed-forward
-and of the impedance, so that two partners with the same plan move the point as one alone.
+:math:`F = F_{h1} + F_{h2}`; each takes on its ``effort_share`` of the feed-forward and of
+the impedance, so that two partners with the same plan move the point as one alone. The
+shares of a pair follow from the two people's ``strength`` (:func:`dyad_effort_shares`,
+``s_i / (s_1 + s_2)``): a stronger partner puts in more force towards their own plan and a
+weaker one yields sooner, so who does the work and whose side wins come out of the
+dynamics, not from a rule.
 """
 
 from __future__ import annotations
@@ -89,6 +93,9 @@ class ParticipantTraits:
     correction_delay_s: float = 0.2
     correction_threshold_m: float = 0.006
     adopt_shown_side_probability: float = 0.8
+    #: relative force a person puts in when sharing the point with a partner [-] (only the
+    #: ratio within a pair matters, :func:`dyad_effort_shares`; alone it has no effect)
+    strength: float = 1.0
     workload_base: tuple[float, ...] = (50, 30, 45, 35, 50, 30)  # per TLX scale
     robot_attitude: float = 0.0  # >0: robot partner raises workload, <0: lowers it
     scale_importance: tuple[float, ...] = (3, 1, 2, 2, 3, 1)  # drives pairwise choices
@@ -123,6 +130,7 @@ class PopulationDefaults:
     correction_delay_s: tuple[float, float] = (0.15, 0.30)
     correction_threshold_m: tuple[float, float] = (0.004, 0.008)
     adopt_shown_side_beta: tuple[float, float] = (8.0, 2.0)  # mean 0.8
+    strength_log_sd: float = 0.35  # log-normal, median 1 (an assumption, not calibrated)
 
 
 POPULATION = PopulationDefaults()
@@ -137,6 +145,8 @@ def draw_population(n: int, seed: int, population: PopulationDefaults = POPULATI
     """
     rng = np.random.default_rng([seed, 7919])
     mech = np.random.default_rng([seed, 7919, 2])
+    # strength has a stream of its own: adding it left every earlier trait as it was
+    dyad = np.random.default_rng([seed, 7919, 3])
     pop = population
     people = []
     for _ in range(n):
@@ -171,9 +181,22 @@ def draw_population(n: int, seed: int, population: PopulationDefaults = POPULATI
             correction_delay_s=float(mech.uniform(*pop.correction_delay_s)),
             correction_threshold_m=float(mech.uniform(*pop.correction_threshold_m)),
             adopt_shown_side_probability=float(mech.beta(*pop.adopt_shown_side_beta)),
+            strength=float(math.exp(pop.strength_log_sd * dyad.normal())),
             workload_base=base, robot_attitude=attitude, scale_importance=importance,
         ))
     return people
+
+
+def dyad_effort_shares(strengths: "list[float] | tuple[float, ...]") -> tuple[float, ...]:
+    """Each driver's ``effort_share`` of the commanded force: ``s_i / sum_j s_j``.
+
+    One driver (alone) gets 1 whatever its strength; two partners of strengths s_1, s_2
+    get s_1/(s_1+s_2) and s_2/(s_1+s_2), which sum to 1 (two partners with the same plan
+    then move the point as one person alone would)."""
+    total = float(sum(strengths))
+    if not strengths or not total > 0 or any(not s > 0 for s in strengths):
+        raise ValueError(f"strengths must be positive (got {list(strengths)})")
+    return tuple(float(s) / total for s in strengths)
 
 
 _GAUSS_BLOCK = 8192  # even: two normals per step

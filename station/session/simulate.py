@@ -10,7 +10,8 @@ and the data are marked synthetic.
 Human dyad protocols (two participants per session): participants 1 and 2 form the first
 pair, 3 and 4 the second, and so on (``--participants`` must be even). Both consent, each
 does the individual block alone in turn, and in the dyad block both act on the point,
-each with half of the commanded force (``effort_share`` 0.5), F = F_h1 + F_h2.
+F = F_h1 + F_h2, each with the share of the commanded force its strength gives it
+(``effort_share`` = s_i / (s_1 + s_2), :func:`~station.model.participant.dyad_effort_shares`).
 
 Determinism: participant k of seed S is ``draw_population(k, S)[k-1]`` with code
 ``SIM-S-kkk``; every trial re-seeds the participant's noise from (session seed, block,
@@ -39,7 +40,7 @@ import numpy as np
 
 from station.errors import SessionError, StationError
 from station.loop.core import StationCore
-from station.model.participant import SimulatedParticipant, draw_population
+from station.model.participant import SimulatedParticipant, draw_population, dyad_effort_shares
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
@@ -48,7 +49,8 @@ from station.vocabulary import (ENDED_SESSION_STATUSES, BlockStatus, InputSource
 
 
 #: names the simulated person's model in synthetic_truth.generator
-GENERATOR = "station.model.participant/2 (impedance around the plan, side choice, delayed correction)"
+GENERATOR = ("station.model.participant/3 (impedance around the plan, side choice, delayed "
+             "correction, strength in a dyad)")
 
 
 def participant_code(seed: int, k: int) -> str:
@@ -176,7 +178,7 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         if timeline is not None:
             timeline.block_start(engine.session_id, block)
         drivers = engine.drivers(block)
-        share = 1.0 / len(drivers)
+        shares = dyad_effort_shares([people[pid].strength for pid in drivers])
         setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
         shown = bool(block.get("show_partner_plan"))
         with _TrialWriter(engine) as writer:
@@ -189,7 +191,8 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
                 inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
                                                mass_kg=p.plant.mass_kg,
                                                damping_n_s_per_m=p.plant.damping_n_s_per_m,
-                                               effort_share=share, shown_partner_side=side)
+                                               effort_share=shares[j],
+                                               shown_partner_side=side)
                           for j, pid in enumerate(drivers)]
                 plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
                 plant.place(setup.geom.start_x, setup.geom.start_y)
