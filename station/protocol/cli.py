@@ -31,6 +31,9 @@ def protocol_command(args: argparse.Namespace) -> int:
     if args.protocol_command == "check":
         loaded = load_protocol(args.file)
         print(f"OK {summary(loaded)}")
+        for i, model in sorted(loaded.robot_models.items()):
+            print(f"robot model of blocks[{i}] ({loaded.protocol.blocks[i].kind}): "
+                  f"{model.describe()}, not the participant's own fit")
         for warning in consent_warnings(loaded.protocol):
             print(f"warning: {warning}")
         return 0

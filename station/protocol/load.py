@@ -12,7 +12,7 @@ import hashlib
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from pydantic import ValidationError
 from station.errors import ProtocolError
 from station.protocol._issues import ProtocolValidationError, issues_from_validation_error
 from station.protocol.models import Protocol
+from station.protocol.robot_model import RobotModel, robot_models
 
 _HERE = Path(__file__).resolve().parent
 PACKAGE_PROTOCOLS_DIR = _HERE / "builtin"
@@ -40,6 +41,9 @@ class LoadedProtocol:
     path: Path
     text: str
     sha256: str
+    #: protocol block index -> the robot_model file's fit driving that robot block
+    #: (:mod:`station.protocol.robot_model`; read and checked when the file is loaded)
+    robot_models: Mapping[int, RobotModel] = field(default_factory=dict)
 
     @property
     def sha256_short(self) -> str:
@@ -145,6 +149,7 @@ def load_protocol(name_or_path: str | os.PathLike[str]) -> LoadedProtocol:
         path=path,
         text=text,
         sha256=hashlib.sha256(raw).hexdigest(),
+        robot_models=robot_models(protocol, path.parent, source),
     )
 
 

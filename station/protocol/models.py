@@ -451,6 +451,11 @@ class Block(_Table):
         False, description="Block belongs to the permuted group; default true for robot kinds."
     )
     label: str | None = Field(None, min_length=1, description="Name shown to the operator; default from kind.")
+    robot_model: str | None = Field(
+        None, min_length=1,
+        description="Robot blocks only: a `station fit` JSON file (one fit; path relative to the "
+                    "protocol file) whose OA parameters drive the robot instead of the participant's "
+                    "own fit; overrides the protocol-level robot_model.")
 
     @model_validator(mode="before")
     @classmethod
@@ -478,6 +483,9 @@ class Block(_Table):
             if self.show_partner_plan:
                 issues.append(Issue(("show_partner_plan",),
                                     f"only robot blocks have a partner plan to show (kind is {self.kind!r})"))
+            if self.robot_model is not None:
+                issues.append(Issue(("robot_model",),
+                                    f"only robot blocks have a robot partner to drive (kind is {self.kind!r})"))
         if issues:
             raise RuleViolations(issues)
         return self
@@ -532,6 +540,12 @@ class Protocol(_Table):
     break_: Break = Field(default_factory=Break, alias="break", description="Rest after each block.")
     tlx: TlxSettings = Field(default_factory=TlxSettings, description="NASA-TLX settings.")
     fit: Fit = Field(default_factory=Fit, description="Bounds of the OA parameter fit.")
+    robot_model: str | None = Field(
+        None, min_length=1,
+        description="A `station fit` JSON file (one fit, e.g. of a human pair's coupled trials; "
+                    "path relative to the protocol file) whose OA parameters drive the robot in every "
+                    "robot block instead of the participant's own fit (the fit after the individual "
+                    "block still runs and is stored).")
     blocks: Annotated[tuple[Block, ...], Field(strict=False, min_length=1)] = Field(
         description="The blocks in protocol order ([[blocks]] tables)."
     )
@@ -569,6 +583,9 @@ class Protocol(_Table):
                                     f"must be 1 because blocks[{robot[0]}] is a {self.blocks[robot[0]].kind} "
                                     f"block (the partner is fitted to one participant) "
                                     f"(got {self.participants_per_session})"))
+        if self.robot_model is not None and not robot:
+            issues.append(Issue(("robot_model",),
+                                "names the robot partner's model, but the protocol has no robot block"))
         for i, block in enumerate(self.blocks):
             if block.kind == BlockKind.DYAD and self.participants_per_session != 2:
                 issues.append(Issue(("participants_per_session",),
@@ -606,6 +623,14 @@ class Protocol(_Table):
     def counterbalanced_indices(self) -> tuple[int, ...]:
         """Protocol indices of the blocks marked ``counterbalance = true``, in protocol order."""
         return tuple(i for i, b in enumerate(self.blocks) if b.counterbalance)
+
+    def robot_model_for(self, block_index: int) -> str | None:
+        """The ``robot_model`` file named for ``blocks[block_index]`` (its own, else the
+        protocol's; None for a block that is not a robot block or without one)."""
+        block = self.blocks[block_index]
+        if not block.has_robot:
+            return None
+        return block.robot_model or self.robot_model
 
     @property
     def has_robot_blocks(self) -> bool:

@@ -48,6 +48,7 @@ from station.model.geometry import TrialGeometry
 from station.model.oa import OAParams
 from station.model.trial import TrialRules
 from station.protocol.load import LoadedProtocol, parse_protocol
+from station.protocol.robot_model import ROBOT_MODEL_EVENT, RobotModel
 from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
                                    plan_block_trials, session_blocks)
 from station import tlx as tlx_scoring
@@ -97,9 +98,14 @@ class SessionEngine:
         self.order = tuple(row["block_order"])
         self.schedule: list[ScheduledBlock] = session_blocks(protocol, self.order)
         # block id of each repeated individual block -> the schedule ordinal it repeats
+        events = store.events_of(session_id)
         self._repeat_of: dict[int, int] = {
             int(ev["detail"]["block_id"]): int(ev["detail"]["schedule_ordinal"])
-            for ev in store.events_of(session_id) if ev["kind"] == REPEAT_EVENT}
+            for ev in events if ev["kind"] == REPEAT_EVENT}
+        # block id -> the protocol's robot_model that drives it, as stored at creation
+        self._robot_models: dict[int, RobotModel] = {
+            int(ev["detail"]["block_id"]): RobotModel.from_event(ev["detail"])
+            for ev in events if ev["kind"] == ROBOT_MODEL_EVENT}
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -139,14 +145,22 @@ class SessionEngine:
                                        synthetic=synthetic, second_participant_id=pid2,
                                        purpose=purpose)
             engine = cls(store, protocol, loaded.name, sid)
+            models = {}
             for sb in engine.schedule:
-                store.create_block(sid, sb.ordinal, sb.block.kind,
+                block_id = store.create_block(sid, sb.ordinal, sb.block.kind,
                                    protocol.block_trial_count(sb.protocol_index),
                                    leader_coefficient=sb.block.leader_coefficient or None,
                                    obstacles=sb.block.obstacles,
                                    show_partner_plan=sb.block.show_partner_plan,
                                    participant_id=engine.participant_ids[sb.slot]
                                    if sb.slot is not None else None)
+                model = loaded.robot_models.get(sb.protocol_index)
+                if model is not None:
+                    # the model is stored with the session: resume never reads the file again
+                    store.log_event(sid, ROBOT_MODEL_EVENT,
+                                    {"block_id": int(block_id), **model.to_event(sb.ordinal)})
+                    models[int(block_id)] = model
+            engine._robot_models = models
             detail = {"participant_code": participant_code, "block_order": list(order),
                       "seed": seed, "protocol_sha256": loaded.sha256,
                       "input_source": input_source, "synthetic": synthetic,
@@ -230,6 +244,12 @@ class SessionEngine:
             return 0
         return sum(1 for b in self.blocks() if int(b["id"]) in self._repeat_of
                    and b["ordinal"] <= block["ordinal"])
+
+    def robot_model_for(self, block: dict) -> RobotModel | None:
+        """The protocol's robot_model that drives this robot block (stored with the session
+        at creation, :mod:`station.protocol.robot_model`), else None: the robot then uses
+        the participant's own accepted fit (``blocks.fit_id``)."""
+        return self._robot_models.get(int(block["id"]))
 
     def fit_source_blocks(self) -> list[dict]:
         """The completed individual blocks the fit pools (the block and its repeats)."""
@@ -352,7 +372,10 @@ class SessionEngine:
             fit = self.store.get_fit(block["fit_id"]) if block["fit_id"] else None
             if fit is None:
                 raise SessionError(f"block {block['ordinal']} has no fit for the robot partner")
-            partner = OAParams.from_dict(fit["params"])
+            model = self.robot_model_for(block)
+            # a protocol's robot_model replaces the participant's fit (which is still stored
+            # and is the block's fit_id: the fit the session made, not the robot's model)
+            partner = model.params if model is not None else OAParams.from_dict(fit["params"])
         return TrialSetup(
             geom=geom, rules=rules_of(p), obstacle=planned.obstacles,
             leader_coefficient=float(block["leader_coefficient"] or 0.0),

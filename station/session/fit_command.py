@@ -3,7 +3,10 @@ fitted to stored trials, with the uncertainty of every quantity.
 
 A *unit* is what one fit describes: by default each session's individual block(s) of one
 participant (the fit the live station makes after the individual block; a dyad session
-has one per person), with ``--blocks dyad`` a pair's coupled trials ("a typical pair").
+has one per person), with ``--blocks dyad`` each pair's coupled trials (the model of "a
+typical pair", ``unit_kind`` "pair"), which a protocol can name as the robot partner's
+model (``robot_model``, :mod:`station.protocol.robot_model`). A progress bar on a terminal
+(stderr) counts the units.
 Only successful trials with an obstacle enter (``station.session.engine.fit_usable``).
 The fit is ``station.model.fit.fit_oa_params`` with the bounds of the session's own
 protocol; the JSON holds per unit the parameters, the trajectory RMSE overall and per
@@ -25,6 +28,7 @@ from station.errors import FitError, StationError
 from station.model.fit import FitBounds, fit_oa_params, trajectory_rmse
 from station.session.engine import SessionEngine, observed_trials
 from station.store.db import Store
+from station.store.progress import ProgressBar
 from station.vocabulary import BLOCK_KINDS, SESSION_STATUSES, BlockKind, BlockStatus
 
 
@@ -37,6 +41,8 @@ class FitUnit:
     who: str
     block_ordinals: tuple[int, ...]
     block_ids: tuple[int, ...]
+    #: "participant" (blocks one person did alone) or "pair" (a dyad's coupled blocks)
+    unit_kind: str = "participant"
 
 
 def _units(store: Store, session_ids: Sequence[int], kinds: Sequence[str]) -> list[FitUnit]:
@@ -52,9 +58,11 @@ def _units(store: Store, session_ids: Sequence[int], kinds: Sequence[str]) -> li
             if b["kind"] in kinds and b["status"] == BlockStatus.COMPLETED:
                 groups.setdefault(b.get("participant_id"), []).append(b)
         for pid, blocks in groups.items():
+            pair = pid is None and len(codes) == 2
             who = codes.get(pid, "?") if pid is not None else "+".join(codes.values())
             units.append(FitUnit(sid, who, tuple(b["ordinal"] for b in blocks),
-                                 tuple(b["id"] for b in blocks)))
+                                 tuple(b["id"] for b in blocks),
+                                 "pair" if pair else "participant"))
     return units
 
 
@@ -75,13 +83,14 @@ def _fit_unit(store: Store, unit: FitUnit) -> dict | None:
                             onset_speed_m_per_s=p.timing.onset_speed_m_per_s)
     except FitError as err:
         return {"session_id": unit.session_id, "participant": unit.who,
-                "blocks": list(unit.block_ordinals), "n_trials": len(trials),
-                "error": str(err)}
+                "unit_kind": unit.unit_kind, "blocks": list(unit.block_ordinals),
+                "n_trials": len(trials), "error": str(err)}
     per_trial = [trajectory_rmse(res.params, [tr], point_radius_m=p.task.point_radius_m,
                                  onset_speed_m_per_s=p.timing.onset_speed_m_per_s)
                  for tr in trials]
     return {"session_id": unit.session_id, "participant": unit.who,
-            "blocks": list(unit.block_ordinals), "n_trials": res.n_trials,
+            "unit_kind": unit.unit_kind, "blocks": list(unit.block_ordinals),
+            "n_trials": res.n_trials,
             "params": res.params.to_dict(), "rmse_m": res.rmse_m,
             "rmse_per_trial_m": per_trial,
             "fit_seconds": time.perf_counter() - started,
@@ -108,10 +117,23 @@ def fit_command(db: Path, out: Path, session_ids: Sequence[int] | None,
                 raise StationError(f"{db} has no session {missing[0]} (sessions: "
                                    f"{', '.join(map(str, stored))})")
         units = _units(store, list(session_ids or stored), kinds)
-        fits = [r for r in (_fit_unit(store, u) for u in units) if r is not None]
+        bar = ProgressBar()
+        fits = []
+        for i, u in enumerate(units):
+            bar("fitting", i, len(units))
+            fit = _fit_unit(store, u)
+            if fit is not None:
+                fits.append(fit)
+        bar("fitting", len(units), len(units))
+        dyad_sessions = [u.session_id for u in units if u.unit_kind == "pair"] or [
+            sid for sid in (session_ids or stored)
+            if store.get_session(sid).get("second_participant_id") is not None]
     if not fits:
+        hint = ("; the individual blocks of a dyad protocol have no obstacles: --blocks dyad "
+                "fits each pair's coupled trials" if dyad_sessions and BlockKind.DYAD not in kinds
+                else "")
         raise StationError(f"no successful trials with an obstacle in the completed "
-                           f"{'/'.join(kinds)} blocks of the chosen sessions")
+                           f"{'/'.join(kinds)} blocks of the chosen sessions{hint}")
     out = Path(out)
     partial = out.with_name(out.name + ".partial")
     try:
@@ -120,16 +142,17 @@ def fit_command(db: Path, out: Path, session_ids: Sequence[int] | None,
         os.replace(partial, out)
     except OSError as err:
         raise StationError(f"cannot write {out}: {err.strerror or err}") from None
-    print(f"{'session':>7}  {'participant':<16} {'blocks':<8} {'n':>3} {'RMSE':>8} {'fit':>6}  "
+    w = max(16, *(len(f["participant"]) for f in fits))
+    print(f"{'session':>7}  {'participant':<{w}} {'blocks':<8} {'n':>3} {'RMSE':>8} {'fit':>6}  "
           "not pinned down")
     for f in fits:
         blocks = ",".join(str(o + 1) for o in f["blocks"])
         if "error" in f:
-            print(f"{f['session_id']:>7}  {f['participant']:<16} {blocks:<8} {f['n_trials']:>3}  "
+            print(f"{f['session_id']:>7}  {f['participant']:<{w}} {blocks:<8} {f['n_trials']:>3}  "
                   f"fit failed: {f['error']}")
             continue
         loose = [n for n, e in f["estimates"].items() if not e["pinned_down"]]
-        print(f"{f['session_id']:>7}  {f['participant']:<16} {blocks:<8} {f['n_trials']:>3} "
+        print(f"{f['session_id']:>7}  {f['participant']:<{w}} {blocks:<8} {f['n_trials']:>3} "
               f"{1000 * f['rmse_m']:>6.2f}mm {f['fit_seconds']:>5.1f}s  "
               f"{', '.join(loose) if loose else '-'}")
     print(f"wrote {len(fits)} fit(s) to {out}", file=sys.stderr)

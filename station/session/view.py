@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, SessionStatus
+from station.protocol.robot_model import RobotModel
+from station.vocabulary import ROBOT_KINDS, ENDED_SESSION_STATUSES, InputSource, SessionStatus
 
 
 class Screen(StrEnum):
@@ -132,6 +133,36 @@ class FitView:
 
 
 @dataclass(frozen=True)
+class RobotModelView:
+    """Which OA model drives the robot in the current robot block: the protocol's
+    ``robot_model`` file (``from_file``) or the participant's own accepted fit."""
+
+    from_file: bool
+    source: str
+    """The file as the protocol names it, or ``fit <id>`` for the participant's fit."""
+    unit: str
+    """Whom the model describes: a participant code, or ``A+B`` for a pair."""
+    sentence: str
+    """The line the console shows, e.g. "The robot uses the model in typical_pair.json
+    (pair SIM-1-001+SIM-1-002, 76 trials, RMSE 2.19 mm), not P07's own fit (fit 3; stored)." """
+
+
+def robot_model_view(block: Mapping[str, Any] | None, model: RobotModel | None,
+                     participant_code: str) -> RobotModelView | None:
+    """The :class:`RobotModelView` of a block row (None unless it is a robot block);
+    ``model``: ``SessionEngine.robot_model_for(block)``."""
+    if block is None or block["kind"] not in ROBOT_KINDS:
+        return None
+    fit = f"fit {block['fit_id']}" if block.get("fit_id") else "the fit after the individual block"
+    if model is not None:
+        return RobotModelView(True, model.source, model.unit,
+                              f"The robot uses the model in {model.describe()}, not "
+                              f"{participant_code}'s own fit ({fit}; stored).")
+    return RobotModelView(False, fit, participant_code,
+                          f"The robot uses {participant_code}'s own fit ({fit}).")
+
+
+@dataclass(frozen=True)
 class FitProgress:
     """What the fit needs and has: successful usable trials of the individual block(s)."""
 
@@ -178,6 +209,8 @@ class SessionView:
     tlx_enabled: bool = True
     ratings: tuple[tuple[str, int], ...] | None = None
     """The TLX ratings the station holds while the pairwise comparisons are due (shown back)."""
+    robot_model: RobotModelView | None = None
+    """Which model drives the robot in the current block (None outside robot blocks)."""
 
 
 @dataclass(frozen=True)
@@ -226,6 +259,7 @@ class SessionFacts:
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
     tlx_enabled: bool = True
     ratings: Mapping[str, int] | None = None
+    robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -293,7 +327,8 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         get_ready=None if s.get_ready_s is None else GetReadyView(
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
             else max(0.0, s.get_ready_ends_at - now)),
-        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()))
+        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
+        robot_model=s.robot_model)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,
