@@ -100,7 +100,32 @@ def test_both_consent_or_the_session_ends(tmp_path):
         assert e2.status == "consented"
 
 
-def test_a_simulated_dyad_session(small_dyad, tmp_path):
+class _Recorded(SimulatedParticipant):
+    """The simulated participant, keeping every force it gave during each trial."""
+
+    made: list["_Recorded"] = []
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.trial_forces: list[tuple[float, float]] | None = None
+        _Recorded.made.append(self)
+
+    def begin_trial(self, *args):
+        super().begin_trial(*args)
+        self.trial_forces = []
+
+    def force(self, t, dt, phase, *state):
+        f = super().force(t, dt, phase, *state)
+        if self.trial_forces is not None:
+            self.trial_forces.append(f)
+        return f
+
+
+def test_a_simulated_dyad_session(small_dyad, tmp_path, monkeypatch):
+    from station.session import simulate as sim
+
+    _Recorded.made = []
+    monkeypatch.setattr(sim, "SimulatedParticipant", _Recorded)
     db = tmp_path / "d.db"
     assert simulate(db, small_dyad, 2, 9) == 0
     conn = sqlite3.connect(db)
@@ -136,6 +161,24 @@ def test_a_simulated_dyad_session(small_dyad, tmp_path):
         v0, v1, f = rows[:-1, 1 + k], rows[1:, 1 + k], rows[1:, f1] + rows[1:, f2]
         assert np.allclose(v1, v0 + (f - b * v0) / m * 1e-3, atol=1e-12)
         assert not np.allclose(v1, v0 + (rows[1:, f1] - b * v0) / m * 1e-3, atol=1e-9)
+    # the stored forces are exactly each input's: fhx/fhy the first's, fh2x/fh2y the second's
+    # (one input per trial in the individual blocks, then two per trial in the dyad block)
+    n_alone = conn.execute("SELECT COUNT(*) FROM trials t JOIN blocks b ON b.id = t.block_id "
+                           "WHERE b.kind = 'individual'").fetchone()[0]
+    coupled = [tid for (tid,) in conn.execute(
+        "SELECT t.id FROM trials t JOIN blocks b ON b.id = t.block_id WHERE b.kind = 'dyad' "
+        "ORDER BY t.id")]
+    assert len(_Recorded.made) == n_alone + 2 * len(coupled)
+    for i, tid in enumerate(coupled):
+        first, second = _Recorded.made[n_alone + 2 * i: n_alone + 2 * i + 2]
+        stored = conn.execute("SELECT fhx, fhy, fh2x, fh2y FROM samples WHERE trial_id = ? "
+                              "ORDER BY rowid", (tid,)).fetchall()
+        assert stored[0] == (0.0, 0.0, 0.0, 0.0)  # target onset: no force acted yet
+        assert [r[2:] for r in stored[1:]] == second.trial_forces  # exact, every sample
+        assert [r[:2] for r in stored[1:]] == first.trial_forces
+        # the two partners take different shares of the commanded force (their strengths)
+        assert first.effort_share + second.effort_share == pytest.approx(1.0)
+        assert first.effort_share != second.effort_share
     conn.close()
 
 
@@ -177,6 +220,29 @@ def test_two_simulated_partners_share_the_force():
     assert pair.samples[0][12:] == (0.0, 0.0) and alone.samples[0][12:] == (None, None)
     with pytest.raises(ValueError, match="effort_share"):
         SimulatedParticipant(traits, seed=1, effort_share=0.0)
+
+
+def test_partners_share_the_force_by_their_strength():
+    from station.model.participant import dyad_effort_shares
+
+    people = draw_population(8, 1)
+    strengths = [p.strength for p in people]
+    # drawn per person (log-normal around 1), so the partners of a pair differ
+    assert len(set(strengths)) == 8 and all(0.2 < s < 5 for s in strengths)
+    assert "strength" in people[0].truth()
+    a, b = dyad_effort_shares(strengths[:2])
+    assert a + b == pytest.approx(1.0) and a / b == pytest.approx(strengths[0] / strengths[1])
+    assert dyad_effort_shares([0.3]) == (1.0,)  # alone: the whole force, whatever the strength
+    with pytest.raises(ValueError, match="positive"):
+        dyad_effort_shares([1.0, 0.0])
+    # the strength has a random stream of its own: drawing it changes no other trait
+    import dataclasses
+
+    from station.model.participant import PopulationDefaults
+
+    flat = draw_population(8, 1, PopulationDefaults(strength_log_sd=0.0))
+    assert all(p.strength == 1.0 for p in flat)
+    assert [dataclasses.replace(p, strength=1.0) for p in people] == flat
 
 
 def test_the_report_gives_individual_blocks_to_each_participant(small_dyad, tmp_path):
