@@ -117,7 +117,9 @@ def test_nearest_obstacle_check_of_the_coupled_set():
     assert g.key == "g" and g.verdict == "does not hold" and "o = 2.5 cm: 2/30" in g.detail
     assert chk.check_dyad_nearest(rows("dyad", (1, 1, 0))).verdict == \
         "cannot be checked (n = 2 collisions; at least 5 needed)"
-    assert chk.check_dyad_nearest(rows("robot_equal", (9, 4, 2))).verdict.startswith(
+    assert chk.check_dyad_nearest(rows("robot_equal", (9, 4, 2))).verdict == \
+        "cannot be checked (missing: coupled dyad trials)"
+    assert chk.check_dyad_nearest(rows("dyad", (9,))).verdict.startswith(
         "cannot be checked (missing: trials at more than one obstacle distance")
 
 

@@ -273,8 +273,10 @@ def sign_test_p(k: int, n: int) -> float:
 
 def check_dyad_nearest(by_distance: Sequence[Mapping]) -> Check:
     """(g): (c) on the coupled dyad block's rows only."""
-    return check_nearest([r for r in by_distance if r["kind"] == BlockKind.DYAD], "g",
-                         DYAD_NEAREST_CLAIM)
+    rows = [r for r in by_distance if r["kind"] == BlockKind.DYAD]
+    if not rows:
+        return Check("g", DYAD_NEAREST_CLAIM, UNKNOWN, "", ("coupled dyad trials",))
+    return check_nearest(rows, "g", DYAD_NEAREST_CLAIM)
 
 
 def check_better_alone_works_more(role_rows: Sequence[Mapping]) -> Check:

@@ -153,6 +153,8 @@ def figure_notes(r: Results) -> dict[str, str]:
     path_trials = sum(p.n_trials for p in r.paths)
     models = len({u for p in r.paths for u in p.model})
     forms = f"{n(c['raters'], 'rater')}, {n(c['forms'], 'TLX form')}"
+    coupled = sum(p.n_trials for pr in r.pairs for p in pr.paths)
+    fitted = sum(1 for pr in r.pairs if pr.fit)
     return {
         "ip": ip + "; IP = ID/MT per trial, mean per participant; bars: mean ± SD over "
               "participants; left MT from target onset, right from movement onset (MT - RT)",
@@ -163,10 +165,10 @@ def figure_notes(r: Results) -> dict[str, str]:
         "fitts": ip + "; lines: least squares MT = a + b ID",
         "paths": f"{base}; {path_trials} successful individual trials; model: "
                  f"{n(models, 'fitted session')} (noise-free rollout from rest); positions in cm",
-        "dyad_paths": f"{base}; {sum(p.n_trials for pr in r.pairs for p in pr.paths)} "
-                      "successful coupled trials (set 2, with obstacles); model: the OA model "
-                      f"fitted to each pair's coupled trials ({n(sum(1 for pr in r.pairs if pr.fit), 'pair')} "
-                      "fitted; noise-free rollout from rest); positions in cm",
+        "dyad_paths": f"{base}; {coupled} successful coupled trials (set 2, with obstacles); "
+                      "model: the OA model fitted to each pair's coupled trials "
+                      f"({n(fitted, 'pair')} fitted; noise-free rollout from rest); positions "
+                      "in cm",
     }
 
 
