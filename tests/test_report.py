@@ -338,7 +338,7 @@ def test_empty_database_still_reports(tmp_path):
     results, out = _report([tmp_path / "empty.db"], tmp_path / "out")
     assert "the databases hold no session" in _html(out)
     verdicts = _verdicts(out)
-    assert len(verdicts) == 6 and all(v.startswith("cannot be checked (missing: ")
+    assert len(verdicts) == 8 and all(v.startswith("cannot be checked (missing: ")
                                       for v in verdicts.values())
     for name in FIGURES.values():
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE
