@@ -223,7 +223,12 @@ DYAD_DEFINITIONS = (
 def _dyads(r, figs, notes, tables) -> list[str]:
     """Human dyads: each person alone and the pair coupled, roles, the pair's paths."""
     if not r.pairs:
-        return []
+        # the figure still renders, saying what is missing (like every figure of the report)
+        return [h.heading("Human dyads"),
+                h.para("No dyad sessions (two participants coupled to one point) in the data: "
+                       "no roles or pair models, and checks (f) and (g) cannot be checked."),
+                h.figure(figs["dyad_paths"], f"Mean paths of the coupled dyads. "
+                         f"{notes['dyad_paths']}")]
     return [h.heading("Human dyads"),
             h.para("Caveat: set 1 (each person alone) has no obstacles and set 2 (the pair "
                    "coupled) has one midway to every target, so the IP and collisions alone "
