@@ -147,13 +147,12 @@ class SessionEngine:
             engine = cls(store, protocol, loaded.name, sid)
             models = {}
             for sb in engine.schedule:
-                block_id = store.create_block(sid, sb.ordinal, sb.block.kind,
-                                   protocol.block_trial_count(sb.protocol_index),
-                                   leader_coefficient=sb.block.leader_coefficient or None,
-                                   obstacles=sb.block.obstacles,
-                                   show_partner_plan=sb.block.show_partner_plan,
-                                   participant_id=engine.participant_ids[sb.slot]
-                                   if sb.slot is not None else None)
+                block_id = store.create_block(
+                    sid, sb.ordinal, sb.block.kind, protocol.block_trial_count(sb.protocol_index),
+                    leader_coefficient=sb.block.leader_coefficient or None,
+                    obstacles=sb.block.obstacles, show_partner_plan=sb.block.show_partner_plan,
+                    participant_id=engine.participant_ids[sb.slot] if sb.slot is not None
+                    else None)
                 model = loaded.robot_models.get(sb.protocol_index)
                 if model is not None:
                     # the model is stored with the session: resume never reads the file again
