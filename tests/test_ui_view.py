@@ -109,3 +109,23 @@ def test_the_controller_does_not_load_matplotlib():
             "sys.exit('matplotlib' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT,
                           env={"PYTHONPATH": str(ROOT), "PATH": ""}).returncode == 0
+
+
+def test_the_console_status_says_which_model_drives_the_robot():
+    from station.session.view import robot_model_view
+    from station.ui.console import status_markdown
+
+    common = dict(version=1, message="", now=100.0, input_source="simulated",
+                  loop_scheduling=None, device_status=None, interrupted=())
+    block = {"ordinal": 1, "kind": "robot_equal", "show_partner_plan": 1, "fit_id": 3}
+    facts = _facts(current_block=block,
+                   robot_model=robot_model_view(block, None, "P-TEST1"))
+    text = status_markdown(build_view(storage=StorageView(), storage_message="",
+                                      session=facts, **common), None)
+    assert "The robot uses P-TEST1's own fit (fit 3)." in text
+    # an individual block has no robot: no line about a robot model
+    solo = {"ordinal": 0, "kind": "individual", "show_partner_plan": 0}
+    facts = _facts(current_block=solo, robot_model=robot_model_view(solo, None, "P-TEST1"))
+    text = status_markdown(build_view(storage=StorageView(), storage_message="",
+                                      session=facts, **common), None)
+    assert "The robot uses" not in text

@@ -52,7 +52,7 @@ from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.timeline import SessionTimeline
 from station.session.view import (
     FitProgress, FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
-    build_view)
+    build_view, robot_model_view)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
@@ -886,8 +886,9 @@ class StationController:
         row = self.store.get_session(e.session_id)
         current = e.current_block()
         setup = self.current_setup
+        code = self.store.get_participant(e.participant_id)["code"]
         return SessionFacts(
-            session_id=e.session_id, code=self.store.get_participant(e.participant_id)["code"],
+            session_id=e.session_id, code=code,
             protocol_name=e.protocol_name, status=row["status"],
             block_order=list(row["block_order"]), consent_text=e.consent_text(),
             blocks=e.blocks(), current_block=current,
@@ -900,7 +901,9 @@ class StationController:
             pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
-            ratings=None if self.ratings is None else dict(self.ratings))
+            ratings=None if self.ratings is None else dict(self.ratings),
+            robot_model=robot_model_view(current, None if current is None else
+                                         e.robot_model_for(current), code))
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

@@ -610,6 +610,8 @@ def status_markdown(view: StationView, loop_stats: dict | None,
                          f"**{min(cb.n_done + 1, cb.n_total)} of {cb.n_total}**; "
                          f"outcomes: {out}; collisions: "
                          f"{cb.outcomes.get(TrialOutcome.COLLISION, 0)}")
+        if s.robot_model is not None:  # which OA model drives the robot in this block
+            lines.append(s.robot_model.sentence)
         t = s.trial
         if t is not None and s.status == SessionStatus.RUNNING:
             lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
