@@ -273,8 +273,8 @@ def paths_figure(paths: Sequence[DistancePaths], path: Path, note: str, syntheti
         ax.legend(fontsize=6.5, loc="lower left")
         ax.grid(alpha=0.25)
     axes[0].set_ylabel("distance along start → target [cm]")
-    return _finish(fig, path, "Mean paths of the individual trials and of the fitted robot model "
-                   "(right-passing paths mirrored)", note, synthetic)
+    return _finish(fig, path, "Mean paths of the individual trials and of the OA model fitted to "
+                   "each participant (right-passing paths mirrored)", note, synthetic)
 
 
 def _curve(lat: np.ndarray, end: tuple[float, float], d_cm: float):
