@@ -69,6 +69,7 @@ class PauseReason(StrEnum):
     PARTICIPANT_DISCONNECTED = "participant_disconnected"
     STORAGE_FAILED = "storage_failed"
     DEVICE_STALE = "device_stale"
+    MISSED_DEADLINES = "missed_deadlines"
 
     @property
     def description(self) -> str:
@@ -78,7 +79,11 @@ class PauseReason(StrEnum):
                 PauseReason.STORAGE_FAILED: "storing the trials failed",
                 PauseReason.DEVICE_STALE: "the device's stream stopped (no packet for longer "
                                           "than device.max_gap_s in a reach); the block goes "
-                                          "on by itself once the stream is back"}[self]
+                                          "on by itself once the stream is back",
+                PauseReason.MISSED_DEADLINES: "the control loop missed loop.max_missed_per_trial "
+                                              "deadlines in one trial (the machine is "
+                                              "overloaded); the trial is repeated at the end of "
+                                              "the block"}[self]
 
 
 class TrialAbortReason(StrEnum):
@@ -88,6 +93,7 @@ class TrialAbortReason(StrEnum):
     OPERATOR = "operator"  # the operator paused the block or aborted the session
     PARTICIPANT_DISCONNECTED = "participant_disconnected"
     DEVICE_STALE = "device_stale"  # a reach-phase gap of the device stream > device.max_gap_s
+    MISSED_DEADLINES = "missed_deadlines"  # the loop missed loop.max_missed_per_trial deadlines
 
 
 TRIAL_ABORT_REASONS: tuple[str, ...] = tuple(r.value for r in TrialAbortReason)

@@ -1,7 +1,8 @@
 """Data quality and completeness of the pooled data, and the fitted OA models (pure).
 
 Per session: blocks completed, trials recorded vs planned, aborted trials (and of them
-those the external device's stream ended, ``aborted_device_stale``), timeouts, successes
+those the external device's stream ended, ``aborted_device_stale``, and those the loop
+could not keep time in, ``aborted_missed_deadlines``), timeouts, successes
 without an MT, TLX forms present vs expected (one per completed block and rater
 when the protocol collects the TLX), missed control-loop deadlines, interruptions and the
 fit. :func:`missing_notes` turns the gaps into sentences for the top of the report.
@@ -51,6 +52,8 @@ def session_quality(pooled: Pooled) -> list[dict]:
             # a file from before schema version 7 has no abort_reason: none counted
             "aborted_device_stale": sum(1 for t in trials if t.get("abort_reason")
                                         == TrialAbortReason.DEVICE_STALE),
+            "aborted_missed_deadlines": sum(1 for t in trials if t.get("abort_reason")
+                                            == TrialAbortReason.MISSED_DEADLINES),
             "success_without_mt": sum(1 for t in trials if t["outcome"] == TrialOutcome.SUCCESS
                                       and not (t["movement_time_s"] or 0) > 0),
             "tlx_forms": len(forms),

@@ -82,6 +82,7 @@ GC_EVERY = 100  # steps between collections of the young generation
 SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
 _REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
 DEVICE_STALE = TrialAbortReason.DEVICE_STALE.value
+MISSED_DEADLINES = TrialAbortReason.MISSED_DEADLINES.value
 
 
 class _StatsView:
@@ -226,6 +227,9 @@ class _ChildConfig:
     realtime: bool
     #: stamp each recorded sample with the station clock (time.monotonic()) of its step
     stamp_clock: bool = True
+    #: a trial that has missed this many deadlines ends aborted (protocol
+    #: loop.max_missed_per_trial); None: no limit
+    max_missed_per_trial: int | None = None
 
 
 @dataclass(frozen=True)
@@ -281,7 +285,8 @@ class LoopProcess:
     def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
                  on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
                  startup_timeout_s: float = 30.0, realtime: bool = True,
-                 stamp_clock: bool = True, on_samples=None):
+                 stamp_clock: bool = True, on_samples=None,
+                 max_missed_per_trial: int | None = None):
         ctx = mp.get_context("spawn")
         self.rate_hz = rate_hz
         self.on_trial = on_trial
@@ -303,7 +308,8 @@ class LoopProcess:
         self.stats = _StatsView(shared.stats, shared.window, self._send)
         config = _ChildConfig(rate_hz, mass_kg, damping_n_s_per_m, tuple(input_spec),
                               record_every, (float(start_xy[0]), float(start_xy[1])),
-                              snapshot_every, realtime, stamp_clock)
+                              snapshot_every, realtime, stamp_clock,
+                              max_missed_per_trial)
         self.proc = ctx.Process(target=_child_main, name="station-loop", daemon=True,
                                 args=(config, shared, cmd_r, res_w))
         self.proc.start()
@@ -466,6 +472,8 @@ class _LoopChild:
         self.cmd, self.res = cmd, res
         self.snap, self.stats_arr, self.dev_arr = shared.snapshot, shared.stats, shared.device
         self.snapshot_every = config.snapshot_every
+        self.max_missed = (config.max_missed_per_trial if config.max_missed_per_trial
+                           else 1 << 62)
         self.tag_id = 0  # the parent's id of the armed trial's tag (0: none)
         self.n = 0  # steps run
         self.running = True  # stepping (False: paused)
@@ -557,6 +565,9 @@ class _LoopChild:
             self.poll_device()
         core = self.core
         done = core.step() or aborted
+        if done is None and core.missed >= self.max_missed and core.mode == "trial":
+            done = core.abort()  # the machine cannot keep the loop's time for this trial
+            done.abort_reason = MISSED_DEADLINES
         device = self.device
         if device is not None:
             if done is None and device.gap_exceeded:

@@ -296,22 +296,24 @@ class Partner(_Table):
 class Loop(_Table):
     """``[loop]``: the fixed-rate backend loop and its rule for missed deadlines.
 
-    Step k is due at ``t0 + k / rate_hz``. A step that starts more than ``late_tolerance_s``
-    after it was due has missed its deadline: it is counted (``trials.missed_deadlines``), it
-    runs once with the nominal step ``1 / rate_hz`` (the loop never runs a burst of steps to
-    catch up) and the schedule is re-anchored, so the next step is due one period after this
-    one started. When one trial has counted ``max_missed_per_trial`` missed deadlines, the
-    trial ends with outcome ``aborted`` and the session pauses until the operator resumes it.
+    Step k is due at ``t0 + k / rate_hz``. A step that starts late but less than one period
+    late runs at once, on the same schedule. When a stall lets deadlines pass (a step would
+    start more than one period late), one step runs in place of them with the nominal step
+    ``1 / rate_hz`` (the loop never runs a burst of steps to catch up), the passed deadlines
+    are counted as missed (``trials.missed_deadlines``) and the schedule is re-anchored.
+    When one trial has counted ``max_missed_per_trial`` missed deadlines, the trial ends
+    with outcome ``aborted`` (``abort_reason`` ``missed_deadlines``; it is repeated at the
+    end of the block) and the block pauses until the operator continues it.
     Samples are recorded every ``rate_hz / recording_rate_hz`` steps.
     """
 
     rate_hz: int = Field(1000, gt=0, le=10000, description="Control and integration rate [Hz], 1..10000.")
     recording_rate_hz: int = Field(1000, gt=0, description="Sample recording rate [Hz]; must divide rate_hz.")
     late_tolerance_s: float = Field(
-        0.0005, gt=0, description="Lateness beyond which a step counts as a missed deadline [s]; < 1/rate_hz."
+        0.0005, gt=0, description="Not used by the loop (a deadline is missed when its step would start more than one period late, see above); kept so that protocol files that set it still load [s]; < 1/rate_hz."
     )
     max_missed_per_trial: int = Field(
-        600, ge=1, description="Missed deadlines in one trial that abort it and pause the session [count]."
+        600, ge=1, description="Missed deadlines in one trial that abort it (repeated at the end of the block) and pause the block [count]."
     )
 
     @model_validator(mode="after")

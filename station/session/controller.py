@@ -335,6 +335,23 @@ class StationController:
         return self.device is not None and self.input_source == InputSource.DEVICE and \
             any(st["stale"] for st in self.device.statuses())
 
+    def _pause_for_missed_deadlines(self, missed: int) -> None:
+        """The loop could not keep time in a trial (loop.max_missed_per_trial): pause the
+        block until the operator continues it; the trial is repeated at the block's end."""
+        e = self.engine
+        if e is None or e.status != SessionStatus.RUNNING or self.paused:
+            return
+        e.pause(PauseReason.MISSED_DEADLINES)
+        self._cancel_get_ready()
+        self.paused, self.pause_reason = True, PauseReason.MISSED_DEADLINES
+        if self.loop is not None:
+            self.loop.post(LoopCommand.DISARM)
+        self.message = (f"the control loop missed {missed} deadlines in one trial (limit "
+                        f"loop.max_missed_per_trial = {e.protocol.loop.max_missed_per_trial}): "
+                        "the block is paused and the trial will be repeated at the end of the "
+                        "block; reduce the load on this computer, then press Continue")
+        self.note_step = "block"
+
     def _pause_for_device(self) -> None:
         """The device stream is gone: pause the running block (the running trial is over
         or not started) until it is back (:meth:`_watch_device`)."""
@@ -442,7 +459,8 @@ class StationController:
                                     spec, on_trial=lambda done: self.post(TrialDone(done)),
                                     record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
                                     start_xy=start,
-                                    on_samples=None if self.lsl is None else self.lsl.push_samples)
+                                    on_samples=None if self.lsl is None else self.lsl.push_samples,
+                                    max_missed_per_trial=p.loop.max_missed_per_trial)
         except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
             raise StationError(f"the control loop could not start ({err}); abort session "
                                f"{self.engine.session_id} and create a new one once the cause "
@@ -567,6 +585,8 @@ class StationController:
             done.abort_reason = TrialAbortReason.OPERATOR
         if done.abort_reason == TrialAbortReason.DEVICE_STALE:
             self._pause_for_device()  # before the next trial could be armed
+        elif done.abort_reason == TrialAbortReason.MISSED_DEADLINES:
+            self._pause_for_missed_deadlines(done.missed_deadlines)
         trial = UnsavedTrial(planned, done, self.store.now())
         self.last_trial = LastTrialView(planned.ordinal, done.outcome, done.movement_time_s,
                                         done.missed_deadlines)

@@ -321,7 +321,7 @@ ALTER TABLE sessions ADD COLUMN purpose TEXT NOT NULL DEFAULT 'study' CHECK (pur
 #: The abort reasons are spelt out (a migration is history; a test keeps them equal to
 #: ``TRIAL_ABORT_REASONS``).
 SCHEMA_DEVICE_RECORD = """
-ALTER TABLE trials ADD COLUMN abort_reason TEXT CHECK (abort_reason IS NULL OR abort_reason = 'operator' OR abort_reason = 'participant_disconnected' OR abort_reason = 'device_stale');
+ALTER TABLE trials ADD COLUMN abort_reason TEXT CHECK (abort_reason IS NULL OR abort_reason = 'operator' OR abort_reason = 'participant_disconnected' OR abort_reason = 'device_stale' OR abort_reason = 'missed_deadlines');
 ALTER TABLE trials ADD COLUMN device_stale_s REAL CHECK (device_stale_s >= 0);
 ALTER TABLE trials ADD COLUMN device_longest_gap_s REAL CHECK (device_longest_gap_s >= 0);
 ALTER TABLE trials ADD COLUMN device_received INTEGER CHECK (device_received >= 0);
