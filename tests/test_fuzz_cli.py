@@ -108,6 +108,10 @@ def _argv(rng: random.Random) -> list[str]:
                                                       "--seed") else VALUES))
     if command == "report":  # a report of a good database is slow; those are tested elsewhere
         argv = [a for a in argv if a != "good.db"]
+    if command == "serve" and "--udp-port" not in argv:
+        # serve binds the device port at start-up: the default one (9870) may be held by a
+        # station running on this machine, which is an error of its own (test_serve_device)
+        argv += ["--udp-port", "0"]
     return argv
 
 
