@@ -262,7 +262,7 @@ def test_serve_refuses_a_two_participant_protocol_before_touching_the_database(t
     from station.cli import main
 
     db = tmp_path / "s.db"
-    assert main(["serve", "--protocol", "dyad_obstacle", "--db", str(db)]) != 0
+    assert main(["serve", "--protocol", "dyad_obstacle", "--db", str(db), "--udp-port", "0"]) != 0
     err = capsys.readouterr().err
     assert "station: error: protocol 'dyad_obstacle' is for two participants" in err
     assert "station simulate" in err and not db.exists()

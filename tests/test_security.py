@@ -245,7 +245,7 @@ def test_token_file_is_owner_only_and_a_readable_one_is_refused(tmp_path, monkey
     started = []
     monkeypatch.setattr("station.session.controller.StationController",
                         lambda *a, **k: started.append(1))
-    assert main(["serve", "--db", str(db), "--protocol", "demo"]) == 1
+    assert main(["serve", "--db", str(db), "--protocol", "demo", "--udp-port", "0"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "accessible by other users" in err
     assert started == []
