@@ -296,3 +296,17 @@ def test_a_report_with_every_session_left_out_says_so(db, tmp_path):
     with (tmp_path / "out" / "sessions_left_out.csv").open(newline="") as fh:
         assert [r["why"] for r in csv.DictReader(fh)] == ["excluded: all out"] * 3
     assert _mode(tmp_path / "out") == 0o700
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o000])
+def test_report_files_are_owner_only_whatever_the_umask(db, tmp_path, umask):
+    from station.analysis.report import build_report
+
+    old = os.umask(umask)
+    try:
+        build_report([db], tmp_path / "out", progress=lambda _m: None)
+    finally:
+        os.umask(old)
+    files = list((tmp_path / "out").iterdir())
+    assert {"report.html", "sessions_left_out.csv", "ip.png"} <= {f.name for f in files}
+    assert {f.name: _mode(f) for f in files} == {f.name: 0o600 for f in files}

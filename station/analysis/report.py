@@ -27,7 +27,7 @@ from station.analysis.html_sections import sections
 from station.analysis.load import load_pooled
 from station.analysis.results import Results, analyse
 from station.analysis.selection import select_sessions
-from station.store.private import make_private_dir
+from station.store.private import create_private_file, make_private_dir
 
 FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
            "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
@@ -77,8 +77,8 @@ def build_report(dbs: Sequence[Path], out: Path,
     write_tables(results, out)
     progress("drawing figures")
     figs = draw_figures(results, out)
-    (out / "report.html").write_text(render_html(results, figs, [Path(d) for d in dbs]),
-                                     encoding="utf-8")
+    _private(out / "report.html").write_text(render_html(results, figs, [Path(d) for d in dbs]),
+                                             encoding="utf-8")
     progress(f"done in {time.perf_counter() - t0:.1f} s: {out / 'report.html'}")
     return results
 
@@ -95,10 +95,17 @@ def _prepare(out: Path) -> None:
         raise ReportError(f"{out} is not writable")
 
 
+def _private(path: Path) -> Path:
+    """``path``, created owner-only before it is written: like the folder and the exports,
+    every file of the report names participants (the mode does not follow the umask)."""
+    create_private_file(path)
+    return path
+
+
 def write_csv(path: Path, rows: Sequence[Mapping]) -> Path:
     """Rows (dicts) as CSV; columns are the union of the keys in first-seen order."""
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with _private(path).open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)
@@ -107,7 +114,7 @@ def write_csv(path: Path, rows: Sequence[Mapping]) -> Path:
 
 def write_left_out(path: Path, rows: Sequence[Mapping]) -> Path:
     """The sessions left out, as CSV (the header even when none was left out)."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with _private(path).open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=LEFT_OUT_COLUMNS)
         w.writeheader()
         w.writerows(rows)
@@ -164,16 +171,17 @@ def figure_notes(r: Results) -> dict[str, str]:
 def draw_figures(r: Results, out: Path) -> dict[str, Path]:
     """Every figure of the report as PNG in ``out`` (names in :data:`FIGURES`)."""
     notes, syn = figure_notes(r), r.synthetic_label
+    path = {k: _private(out / name) for k, name in FIGURES.items()}  # every figure is drawn
     return {
-        "ip": fg.ip_figure(r.ip_rows, r.ip_summary, out / FIGURES["ip"], notes["ip"], syn),
-        "collisions": fg.collisions_figure(r.collisions_by_distance, out / FIGURES["collisions"],
+        "ip": fg.ip_figure(r.ip_rows, r.ip_summary, path["ip"], notes["ip"], syn),
+        "collisions": fg.collisions_figure(r.collisions_by_distance, path["collisions"],
                                            notes["collisions"], syn),
-        "tlx": fg.tlx_figure(r.tlx_summary, out / FIGURES["tlx"], notes["tlx"], syn),
-        "tlx_units": fg.tlx_units_figure(r.tlx_rows, out / FIGURES["tlx_units"],
+        "tlx": fg.tlx_figure(r.tlx_summary, path["tlx"], notes["tlx"], syn),
+        "tlx_units": fg.tlx_units_figure(r.tlx_rows, path["tlx_units"],
                                          notes["tlx_units"], syn),
-        "fitts": fg.fitts_figure(r.fitts_points, r.regressions, out / FIGURES["fitts"],
+        "fitts": fg.fitts_figure(r.fitts_points, r.regressions, path["fitts"],
                                  notes["fitts"], syn, r.fitts_points_movement_onset),
-        "paths": fg.paths_figure(r.paths, out / FIGURES["paths"], notes["paths"], syn),
+        "paths": fg.paths_figure(r.paths, path["paths"], notes["paths"], syn),
     }
 
 
