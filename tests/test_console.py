@@ -1,5 +1,6 @@
 """The operator console's text views, from a real controller and database (no browser)."""
 
+import dataclasses
 import importlib.util
 import socket
 import sqlite3
@@ -188,3 +189,54 @@ def test_the_console_shows_the_fit_figure_once_as_sent(live_station):
     finally:
         operator.close()
         participant.close()
+
+
+def _session_view(**changes):
+    """A session's view as the console gets it (the fields that matter here in ``changes``)."""
+    from station.session.view import SessionView
+
+    base = dict(id=2, code="P-VIEW", protocol="demo", status="running",
+                block_order=("individual", "robot_follower"), consent_text="", blocks=(),
+                current_block=None, trial=None, setup=None, plan_path=None, tlx_due=False,
+                pairs=None, ratings_given=False, break_left_s=None, fit=None, last_trial=None,
+                paused=False)
+    return StationView(session=SessionView(**{**base, **changes}))
+
+
+def test_status_during_the_get_ready_names_no_condition_yet():
+    from station.session.view import BlockView, CurrentBlockView, GetReadyView, TrialView
+
+    view = _session_view(
+        blocks=(BlockView(0, "individual", "running", 9),),
+        current_block=CurrentBlockView(0, "individual", 9, 0, {}, False),
+        trial=TrialView(0, 0.15, 0.02, 3.09), get_ready=GetReadyView(3.0, 2.2))
+    text = status_markdown(view, None)
+    assert "Get ready: **3 s** until the first trial" in text
+    assert "Condition:" not in text  # no target is shown yet
+    after = dataclasses.replace(view.session, get_ready=None)
+    assert "Condition: distance 15 cm, width 2 cm" in status_markdown(
+        dataclasses.replace(view, session=after), None)
+
+
+def test_status_in_a_break_with_a_short_fit_promises_no_robot_block():
+    from station.session.view import BlockView, CurrentBlockView, FitProgress
+
+    view = _session_view(
+        status="break", break_left_s=12.0, fit_progress=FitProgress(have=8, need=9, short=True),
+        blocks=(BlockView(0, "individual", "completed", 9),
+                BlockView(1, "robot_follower", "pending", 9)),
+        current_block=CurrentBlockView(1, "robot_follower", 9, 0, {}, False))
+    text = status_markdown(view, None)
+    assert "trial **1 of 9**" not in text and "next: block 2" not in text
+    assert ("**break; the fit has too few successful trials: repeat the individual block or "
+            "abort**") in text
+    assert "Next block: none until the individual block is repeated (or abort)" in text
+    # the repeat is made: it is the next block, not started
+    repeated = dataclasses.replace(
+        view.session, fit_progress=FitProgress(have=8, need=9, short=False),
+        blocks=(BlockView(0, "individual", "completed", 9), BlockView(1, "individual", "pending", 9),
+                BlockView(2, "robot_follower", "pending", 9)),
+        current_block=CurrentBlockView(1, "individual", 9, 0, {}, False))
+    text = status_markdown(dataclasses.replace(view, session=repeated), None)
+    assert "break; next: block 2 (individual)" in text
+    assert "Next block 2 `individual`: 9 trials" in text and "trial **1 of 9**" not in text

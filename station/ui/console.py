@@ -528,6 +528,8 @@ def status_words(s: SessionView) -> str:
     status = s.status
     cb = s.current_block
     block = "" if cb is None else f" {cb.ordinal + 1} ({cb.kind.replace('_', ' ')})"
+    if status == SessionStatus.BREAK and s.fit_progress is not None and s.fit_progress.short:
+        return "break; the fit has too few successful trials: repeat the individual block or abort"
     if status == SessionStatus.PAUSED:
         reason = s.pause_reason
         text = PauseReason(reason).description if reason in PauseReason._value2member_map_ \
@@ -560,14 +562,22 @@ def status_markdown(view: StationView, loop_stats: dict | None,
             f"{'**' if b.status == BlockStatus.RUNNING else ''}{b.kind}"
             f"{'**' if b.status == BlockStatus.RUNNING else ''} ({b.status})" for b in s.blocks))
         cb = s.current_block
-        if cb is not None:
+        # a block not started yet has no "trial 1 of n"; with a short fit it is not next
+        started = cb is not None and any(b.ordinal == cb.ordinal and
+                                         b.status != BlockStatus.PENDING for b in s.blocks)
+        if cb is not None and not started:
+            short = s.fit_progress is not None and s.fit_progress.short
+            lines.append("Next block: none until the individual block is repeated (or abort)"
+                         if short else
+                         f"Next block {cb.ordinal + 1} `{cb.kind}`: {cb.n_total} trials")
+        elif cb is not None:
             out = ", ".join(f"{k} {v}" for k, v in sorted(cb.outcomes.items())) or "none yet"
             lines.append(f"Block {cb.ordinal + 1} `{cb.kind}`: trial "
                          f"**{min(cb.n_done + 1, cb.n_total)} of {cb.n_total}**; "
                          f"outcomes: {out}; collisions: "
                          f"{cb.outcomes.get(TrialOutcome.COLLISION, 0)}")
         t = s.trial
-        if t is not None and s.status == SessionStatus.RUNNING:
+        if t is not None and s.status == SessionStatus.RUNNING and s.get_ready is None:
             lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
                          f"{100 * t.width_m:.0f} cm, ID {t.index_of_difficulty:.2f} bit")
         lt = s.last_trial
