@@ -18,8 +18,12 @@ checkout as it found it.
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import re
 import shutil
+import sqlite3
 import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -33,7 +37,11 @@ from station.session.controller import StationController
 from station.session.view import Screen
 from station.store.db import Store
 from station.ui.app import StationApp
+from station.ui.layout import SCENE_UNITS_PER_M
 from station.ui.participant import ParticipantScreen
+from station.ui.task_view import (FOV_RAD, OBSTACLE_RGB, POINT_RGB, SCREEN_RGB, START_RGB,
+                                  TARGET_RGB)
+from station.ui.tlx_form import CHOSEN_MARK
 
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -171,14 +179,109 @@ def wait_for_text(page: object, text: str) -> object:
 
 def log_in(page, token: str) -> None:
     """Open the Operator folder, type ``token`` and press the button."""
+    field = token_field(page)
+    field.fill(token)
+    field.press("Tab")  # commit the value before the click is sent
+    page.get_by_role("button", name="Log in as operator").click()
+
+
+def token_field(page):
+    """Open the Operator folder; the token field, found as a password input."""
+    from playwright.sync_api import expect
+
     button = page.get_by_role("button", name="Log in as operator")
     if not button.is_visible():
         page.get_by_text("Operator", exact=True).click()
     button.wait_for(state="visible")
-    field = page.locator("input[type=password]")  # the token field is masked
+    field = page.locator("input[type=password]")
+    expect(field).to_have_count(1)  # masked: the page script made it a password field
+    return field
+
+
+def enter_token(page, token: str) -> None:
+    """Type ``token`` into the masked field and press Enter (no click)."""
+    field = token_field(page)
     field.fill(token)
-    field.press("Tab")  # commit the value before the click is sent
-    button.click()
+    field.press("Enter")
+
+
+def stored_events(db, kind: str) -> list[dict]:
+    """The ``detail`` of every stored event of ``kind``, oldest first (own connection)."""
+    conn = sqlite3.connect(db)
+    try:
+        rows = conn.execute("SELECT detail FROM events WHERE kind = ? ORDER BY id", (kind,)).fetchall()
+    finally:
+        conn.close()
+    return [json.loads(r[0]) if r[0] else {} for r in rows]
+
+
+def gui_input(page, label: str):
+    """The input in the row of a viser label (the label's ``for`` does not name it)."""
+    return page.locator("label", has_text=label).first.locator(
+        "xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
+
+
+def choose(page, current: str, option: str) -> None:
+    """In the dropdown that now shows ``current``, pick ``option`` (a real click on each)."""
+    from playwright.sync_api import expect
+
+    boxes = page.get_by_role("combobox")
+    box = next(boxes.nth(i) for i in range(boxes.count())
+               if boxes.nth(i).input_value() == current)
+    box.click()
+    page.get_by_role("option", name=option, exact=True).click()
+    expect(box).to_have_value(option)
+
+
+def tlx_button(page, index: int, value: int):
+    """The button ``value`` of the ``index``-th NASA-TLX scale (each scale's row has one,
+    marked once it is that scale's received answer)."""
+    return page.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(index)
+
+
+def download(page, label: str, folder: Path, timeout_ms: float = 2 * TIMEOUT_MS) -> tuple[str, Path]:
+    """Press the console button ``label``; the file the browser downloads, saved into
+    ``folder``: (its suggested name, its path)."""
+    with page.expect_download(timeout=timeout_ms) as info:
+        page.get_by_role("button", name=label).click()
+    got = info.value
+    path = folder / got.suggested_filename
+    got.save_as(path)
+    return got.suggested_filename, path
+
+
+# -- the task canvas: what it renders and where a task point is on the page --------------
+def hex_of(rgb: tuple[int, int, int]) -> str:
+    return "".join(f"{c:02x}" for c in rgb)
+
+
+TASK_COLOURS = [hex_of(c) for c in (SCREEN_RGB, START_RGB, TARGET_RGB, OBSTACLE_RGB, POINT_RGB)]
+"""The task view's mesh colours; asking for all of them puts every position in the frame of
+``/task`` (their common ancestor), which is viser's world frame."""
+
+
+def rendered_meshes(page) -> list[dict]:
+    """The task's visible meshes as the page renders them now (THREE_HOOK)."""
+    return page.evaluate("(c) => window.__stationMeshes(c)", TASK_COLOURS)
+
+
+def scene_xy_m(mesh: dict) -> tuple[float, float]:
+    """A rendered mesh's position in the task plane [m]."""
+    return mesh["x"] / SCENE_UNITS_PER_M, mesh["y"] / SCENE_UNITS_PER_M
+
+
+def canvas_point(page, screen, xy_m: tuple[float, float],
+                 box: dict | None = None) -> tuple[float, float]:
+    """Page pixel of task point ``xy_m`` under the locked top-down camera (``box``: the
+    canvas's bounding box, if known; else it is asked for)."""
+    box = box or page.locator("canvas").first.bounding_box()
+    lock = screen.task.camera_lock
+    camera = screen.client.camera
+    position, _, distance = lock.wanted_pose(camera.image_width / camera.image_height)
+    px_per_unit = camera.image_height / (2 * distance * math.tan(FOV_RAD / 2))
+    x = box["x"] + box["width"] / 2 + (xy_m[0] * SCENE_UNITS_PER_M - position[0]) * px_per_unit
+    y = box["y"] + box["height"] / 2 - (xy_m[1] * SCENE_UNITS_PER_M - position[1]) * px_per_unit
+    return x, y
 
 
 _screenshot_tmp: Path | None = None

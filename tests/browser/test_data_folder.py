@@ -11,7 +11,7 @@ from conftest import wait_until
 
 from station.store.testing import populate
 
-from .conftest import log_in, save_screenshot, wait_for_text
+from .conftest import gui_input, log_in, save_screenshot, wait_for_text
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SHOTS = Path(os.environ.get("STATION_DATA_SHOTS", "")) if os.environ.get("STATION_DATA_SHOTS") else None
@@ -24,12 +24,6 @@ def _shot(page, name: str) -> None:
         page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=True)
 
 
-def _field(page, label: str):
-    """The input in the row of a viser label (the label's ``for`` does not name it)."""
-    return page.locator("label", has_text=label).first.locator(
-        "xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
-
-
 def test_data_folder_excludes_and_deletes(station_factory) -> None:
     station = station_factory("demo")
     populate(station.store, n_sessions=2, code_prefix="QZXW7K")
@@ -39,8 +33,8 @@ def test_data_folder_excludes_and_deletes(station_factory) -> None:
     wait_for_text(page, "use completed study sessions")
     wait_for_text(page, "QZXW7K-0-001")
 
-    _field(page, "Session id").fill("1")
-    reason = _field(page, "Reason")
+    gui_input(page, "Session id").fill("1")
+    reason = gui_input(page, "Reason")
     reason.fill("handle slipped")
     reason.press("Tab")
     page.get_by_role("button", name="Exclude session from results").click()
@@ -49,7 +43,7 @@ def test_data_folder_excludes_and_deletes(station_factory) -> None:
     wait_for_text(page, "no: excluded (handle slipped)")
     _shot(page, "console_data_exclude")
 
-    code = _field(page, "Code to delete")
+    code = gui_input(page, "Code to delete")
     code.fill("QZXW7K-0-000")
     code.press("Tab")
     page.get_by_role("button", name="Delete participant's data (asks again)").click()

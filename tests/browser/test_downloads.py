@@ -6,23 +6,13 @@ from __future__ import annotations
 import re
 import sqlite3
 import zipfile
-from pathlib import Path
 
 import pytest
 
-from .conftest import TIMEOUT_MS, log_in, save_screenshot
+from .conftest import download, log_in, save_screenshot
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 STAMP = r"\d{4}-\d{2}-\d{2}T\d{4}"
-
-
-def _download(page, label: str, folder: Path):
-    with page.expect_download(timeout=2 * TIMEOUT_MS) as info:
-        page.get_by_role("button", name=label).click()
-    download = info.value
-    path = folder / download.suggested_filename
-    download.save_as(path)
-    return download.suggested_filename, path
 
 
 def test_console_downloads_are_files_named_for_what_and_when(station_factory, tmp_path) -> None:
@@ -32,20 +22,20 @@ def test_console_downloads_are_files_named_for_what_and_when(station_factory, tm
     page = operator.page
     page.get_by_role("button", name="Download database").wait_for(state="visible")
 
-    name, path = _download(page, "Download database", tmp_path)
+    name, path = download(page, "Download database", tmp_path)
     assert re.fullmatch(rf"station-database-{STAMP}\.db", name), name
     assert path.read_bytes()[:16] == b"SQLite format 3\x00"
     conn = sqlite3.connect(path)
     assert conn.execute("SELECT COUNT(*) FROM events WHERE kind = 'operator_login'").fetchone() >= (1,)
     conn.close()
 
-    name, path = _download(page, "Download export (CSV, zip)", tmp_path)
+    name, path = download(page, "Download export (CSV, zip)", tmp_path)
     assert re.fullmatch(rf"station-export-{STAMP}\.zip", name), name
     with zipfile.ZipFile(path) as z:
         names = z.namelist()
         assert "events.csv" in names, names
         assert "operator_login" in z.read("events.csv").decode()
-    name, path = _download(page, "Download the report (HTML, zip)", tmp_path)
+    name, path = download(page, "Download the report (HTML, zip)", tmp_path)
     assert re.fullmatch(rf"station-report-{STAMP}\.zip", name), name
     with zipfile.ZipFile(path) as z:
         assert "<html" in z.read("report.html").decode().lower()

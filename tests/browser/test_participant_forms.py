@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import queue
-import re
 from itertools import combinations
 
 import numpy as np
@@ -15,7 +14,7 @@ from conftest import wait_until
 
 from station.ui.tlx_form import CHOSEN_MARK, PAIR_QUESTION, SUBMIT_LABEL, TITLES
 
-from .conftest import TIMEOUT_MS, save_screenshot, wait_for_text
+from .conftest import TIMEOUT_MS, save_screenshot, tlx_button, wait_for_text
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]  # each over 5 s under software WebGL
 WAIT_S = TIMEOUT_MS / 1000
@@ -40,12 +39,6 @@ def test_consent_buttons_call_their_callback_once(page_factory, button: str, exp
     assert calls.empty()
 
 
-def _scale_button(page, index: int, value: int):
-    """The button ``value`` of the ``index``-th scale (each scale's row has one, marked
-    once it is that scale's received answer)."""
-    return page.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(index)
-
-
 def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     participant = page_factory("participant")
     page, screen = participant.page, participant.screen
@@ -64,12 +57,12 @@ def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     assert page.get_by_text("100 = High").count() == 5
 
     # The midpoint is an answer like any other: a real mouse click on 50.
-    _scale_button(page, 0, 50).click()
+    tlx_button(page, 0, 50).click()
     wait_for_text(page, "your answer: 50")
     expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(1)
     expected = {"mental": 50}
     for index, (key, value) in enumerate(zip(SCALES[1:5], (0, 35, 100, 75)), start=1):
-        _scale_button(page, index, value).click()
+        tlx_button(page, index, value).click()
         wait_for_text(page, f"your answer: {value}")
         expected[key] = value
     wait_for_text(page, "Not answered yet: Frustration")
@@ -77,13 +70,13 @@ def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     assert screen.screen == "tlx"
     assert submitted.empty()
     # a changed mind: the newest received value is the answer, and only it is marked
-    _scale_button(page, 0, 55).click()
+    tlx_button(page, 0, 55).click()
     wait_for_text(page, "your answer: 55")
     expected["mental"] = 55
     expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(0)
     save_screenshot(page, "participant_tlx")
 
-    _scale_button(page, 5, 20).click()
+    tlx_button(page, 5, 20).click()
     expected["frustration"] = 20
     wait_for_text(page, "All six scales answered.")
     expect(submit).to_be_enabled()
@@ -104,7 +97,7 @@ def test_tlx_a_click_the_station_never_received_shows_no_answer(page_factory) ->
     submit = page.get_by_role("button", name=SUBMIT_LABEL)
     submit.wait_for(state="visible")
     for index in range(4):
-        _scale_button(page, index, 30).click()
+        tlx_button(page, index, 30).click()
         wait_for_text(page, "Not answered yet: " + TITLES[SCALES[index + 1]])
     # clicked in one task: Frustration 10, Effort 60, Frustration 60
     page.evaluate("""() => {
@@ -116,7 +109,7 @@ def test_tlx_a_click_the_station_never_received_shows_no_answer(page_factory) ->
     assert "effort" not in screen._form.received
     assert page.get_by_text("not answered yet", exact=True).count() == 1
     assert submit.is_disabled()
-    _scale_button(page, 4, 60).click()
+    tlx_button(page, 4, 60).click()
     wait_for_text(page, "All six scales answered.")
     submit.click()
     assert submitted.get(timeout=WAIT_S) == {k: (30 if i < 4 else 60) for i, k in enumerate(SCALES)}

@@ -8,7 +8,6 @@ the database then holds all of it with correct scores.
 
 from __future__ import annotations
 
-import re
 import sqlite3
 import time
 from urllib.parse import urlsplit
@@ -19,9 +18,8 @@ from playwright.sync_api import expect
 
 from station.session.view import Screen
 from station.tlx import SCALE_INFO, SCALES
-from station.ui.tlx_form import CHOSEN_MARK
 
-from .conftest import log_in, save_screenshot, wait_for_text
+from .conftest import choose, log_in, save_screenshot, tlx_button, wait_for_text
 
 pytestmark = pytest.mark.browser
 
@@ -42,12 +40,7 @@ def test_operator_and_participant_run_a_demo_block(station_factory):
     create.wait_for(state="visible")
     assert participant.get_by_role("button", name="Create session").count() == 0
 
-    boxes = operator.get_by_role("combobox")
-    source = next(boxes.nth(i) for i in range(boxes.count())
-                  if boxes.nth(i).input_value() == "browser drag")  # the input dropdown
-    source.click()
-    operator.get_by_role("option", name="simulated participant (demo)").click()
-    expect(source).to_have_value("simulated participant (demo)")
+    choose(operator, "browser drag", "simulated participant (demo)")  # the input dropdown
     create.click()
     wait_until(lambda: controller.view.session is not None, 10, "the session")
     code = controller.view.session.code
@@ -74,7 +67,7 @@ def test_operator_and_participant_run_a_demo_block(station_factory):
     shown_values = {}
     for i, scale in enumerate(SCALES):
         value = 50 + 5 * i
-        participant.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(i).click()
+        tlx_button(participant, i, value).click()
         wait_until(lambda: participant.get_by_text(f"your answer: {value}").count() > 0, 20,
                    f"the answer on {scale}")
         shown_values[scale] = value

@@ -11,9 +11,10 @@ import pytest
 from conftest import wait_until
 
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry
-from station.ui.task_view import FOV_RAD, OBSTACLE_RGB, POINT_RGB, SCREEN_RGB, START_RGB, TARGET_RGB
+from station.ui.task_view import OBSTACLE_RGB, POINT_RGB, START_RGB, TARGET_RGB
 
-from .conftest import TIMEOUT_MS, save_screenshot, wait_for_text
+from .conftest import (TIMEOUT_MS, canvas_point, hex_of, rendered_meshes, save_screenshot,
+                       wait_for_text)
 
 pytestmark = pytest.mark.browser
 GEOMETRY = TaskGeometry(
@@ -40,13 +41,6 @@ def point_on_circle(t: float) -> tuple[float, float]:
             CIRCLE_CENTER[1] + CIRCLE_RADIUS_M * math.sin(phase))
 
 
-def hex_of(rgb: tuple[int, int, int]) -> str:
-    return "".join(f"{c:02x}" for c in rgb)
-
-
-TASK_COLOURS = [hex_of(c) for c in (SCREEN_RGB, START_RGB, TARGET_RGB, OBSTACLE_RGB, POINT_RGB)]
-
-
 def find_mesh(meshes: list[dict], rgb: tuple[int, int, int], xy_m: tuple[float, float]) -> dict | None:
     """The visible mesh of colour ``rgb`` at task point ``xy_m`` (1 mm tolerance)."""
     x, y = (c * SCENE_UNITS_PER_M for c in xy_m)
@@ -61,7 +55,7 @@ def rendered_until(page, condition) -> list[dict]:
     """Poll the rendered meshes until ``condition(meshes)`` holds; return them."""
     deadline = time.monotonic() + TIMEOUT_MS / 1000
     while True:
-        meshes = page.evaluate("(c) => window.__stationMeshes(c)", TASK_COLOURS)
+        meshes = rendered_meshes(page)
         if condition(meshes):
             return meshes
         if time.monotonic() > deadline:
@@ -130,18 +124,6 @@ def test_task_view_renders_items_and_follows_python(page_factory) -> None:
     screen.update_task((0.012, 0.16), True, True, partner_plan_xy=(0.02, 0.17))
     rendered_until(page, lambda m: find_mesh(m, POINT_RGB, (0.012, 0.16)) is not None)
     save_screenshot(page, "participant_task")
-
-
-def canvas_point(page, screen, xy_m: tuple[float, float]) -> tuple[float, float]:
-    """Page pixel of task point ``xy_m`` under the locked top-down camera."""
-    box = page.locator("canvas").first.bounding_box()
-    lock = screen.task.camera_lock
-    camera = screen.client.camera
-    position, _, distance = lock.wanted_pose(camera.image_width / camera.image_height)
-    px_per_unit = camera.image_height / (2 * distance * math.tan(FOV_RAD / 2))
-    x = box["x"] + box["width"] / 2 + (xy_m[0] * SCENE_UNITS_PER_M - position[0]) * px_per_unit
-    y = box["y"] + box["height"] / 2 - (xy_m[1] * SCENE_UNITS_PER_M - position[1]) * px_per_unit
-    return x, y
 
 
 def wait_handle(screen, predicate) -> object:
