@@ -146,13 +146,15 @@ class Hand:
         self.page.mouse.up()
         self.page.set_viewport_size(VIEWPORT)
 
-    def reach(self, *, through_obstacle: bool = False, on_the_way=None) -> dict:
+    def reach(self, *, through_obstacle: bool = False, on_sight=None) -> dict:
         """One trial: wait for the target, drag into it (past the line's end, or straight
         through the line), hold until the target goes, head back to the start (the next
-        trial's target appears once the point rests there). ``on_the_way()`` runs once
-        the point is beside the line. Returns what the page showed at the onset."""
+        trial's target appears once the point rests there). ``on_sight()`` runs when the
+        target is seen, before the hand moves. Returns what the page showed at the onset."""
         seen = self._until("the red target and the black line",
                            lambda s: None not in (s["target"], s["obstacle"], s["start"]), 60)
+        if on_sight is not None:
+            on_sight()
         (tx, ty), _ = seen["target"]
         (mx, my), length = seen["obstacle"]
         sx, sy = seen["start"]
@@ -169,8 +171,6 @@ class Hand:
             wait_until(lambda: (lambda p: p.phase not in REACHING or _near(
                 (p.x, p.y), side, 2 * NEAR_M) or (p.x - mx) * ux + (p.y - my) * uy > 0.01)(
                     loop.snapshot), 20, "the point beside the line")
-            if on_the_way is not None:
-                on_the_way()
         self._move((tx, ty))
         self._until("the end of the reach (the target goes)", lambda s: s["target"] is None, 30)
         self._move((sx, sy))
@@ -280,7 +280,8 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     wait_for_text(participant, "The session has ended")
     hand.let_go()
     wait_for_text(operator, f"Results of session {test_id}")
-    wait_for_text(operator, "leave this session out: aborted, purpose test")
+    wait_for_text(operator, "leave this session out: aborted, purpose test") \
+        .scroll_into_view_if_needed()
     shot(operator, "walk_03_operator_test_session_aborted")
 
     # -- the study session: consent ----------------------------------------------------------
@@ -394,9 +395,11 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
         hand.grab()
         for i in range(9):
             snap = (lambda: (shot(participant, "walk_12_participant_robot_reach"),
+                             operator.get_by_text("Station", exact=True).first
+                             .scroll_into_view_if_needed(),
                              shot(operator, "walk_13_operator_robot_block"))) \
-                if (k, i) == (0, 1) else None
-            hand.reach(on_the_way=snap)
+                if (k, i) == (0, 1) else None  # this trial's outcome is no matter then
+            hand.reach(on_sight=snap)
         hand.let_go()
         if k == 1:
             participant.get_by_role("button", name=SUBMIT_LABEL).wait_for(state="visible")
@@ -426,6 +429,7 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     wait_for_text(operator, f"Results of session {sid}")
     wait_for_text(operator, "The study's results (report) use this session.")
     results = _table(operator, "IP from movement onset")
+    operator.get_by_text(f"Results of session {sid}").first.scroll_into_view_if_needed()
     shot(operator, "walk_17_operator_results")
     sessions = _table(operator, "in results")
     operator.get_by_text("in results").first.scroll_into_view_if_needed()
