@@ -240,3 +240,18 @@ def test_status_in_a_break_with_a_short_fit_promises_no_robot_block():
     text = status_markdown(dataclasses.replace(view, session=repeated), None)
     assert "break; next: block 2 (individual)" in text
     assert "Next block 2 `individual`: 9 trials" in text and "trial **1 of 9**" not in text
+
+
+def test_status_names_a_purpose_the_results_leave_out():
+    view = _session_view(purpose="test")
+    assert "Purpose **test**: the study's results leave this session out" in status_markdown(
+        view, None)
+    assert "Purpose" not in status_markdown(_session_view(), None)
+
+
+def test_the_live_view_carries_the_session_purpose(live_station):
+    st = live_station("demo", port=None)
+    st.controller.post(Create(code="P-PURPOSE", protocol="demo", purpose="pilot",
+                              input_source="simulated"))
+    st.controller.wait_idle(30)
+    assert st.controller.view.session.purpose == "pilot"

@@ -794,7 +794,8 @@ class StationController:
             pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
-            ratings=None if self.ratings is None else dict(self.ratings))
+            ratings=None if self.ratings is None else dict(self.ratings),
+            purpose=row.get("purpose") or "study")
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

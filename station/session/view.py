@@ -178,6 +178,8 @@ class SessionView:
     tlx_enabled: bool = True
     ratings: tuple[tuple[str, int], ...] | None = None
     """The TLX ratings the station holds while the pairwise comparisons are due (shown back)."""
+    purpose: str = "study"
+    """The session's purpose (study, pilot, test, demo): the results use study sessions only."""
 
 
 @dataclass(frozen=True)
@@ -226,6 +228,7 @@ class SessionFacts:
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
     tlx_enabled: bool = True
     ratings: Mapping[str, int] | None = None
+    purpose: str = "study"
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -293,7 +296,8 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         get_ready=None if s.get_ready_s is None else GetReadyView(
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
             else max(0.0, s.get_ready_ends_at - now)),
-        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()))
+        ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
+        purpose=s.purpose)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

@@ -558,6 +558,8 @@ def status_markdown(view: StationView, loop_stats: dict | None,
     else:
         lines.append(f"Session **{s.id}**, participant **{s.code}**, protocol "
                      f"`{s.protocol}`: **{status_words(s)}**")
+        if s.purpose != "study":  # the Purpose dropdown keeps the last choice: say it
+            lines.append(f"Purpose **{s.purpose}**: the study's results leave this session out")
         lines.append("Block order: " + " → ".join(
             f"{'**' if b.status == BlockStatus.RUNNING else ''}{b.kind}"
             f"{'**' if b.status == BlockStatus.RUNNING else ''} ({b.status})" for b in s.blocks))
