@@ -297,16 +297,21 @@ def screenshot_dir() -> Path:
     return _screenshot_tmp
 
 
+def close_notice(page: object) -> None:
+    """Close the software-WebGL notice, only a headless-Chromium artefact (a click: not in
+    the middle of a drag)."""
+    close = page.locator(".mantine-Notification-root button").first
+    if close.count():
+        close.click()
+        close.wait_for(state="detached", timeout=TIMEOUT_MS)
+
+
 def save_screenshot(page: object, name: str) -> Path:
     """Write ``<name>.png`` into :func:`screenshot_dir` and return its path."""
     folder = screenshot_dir()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.png"
-    # The software-WebGL notice is only a headless-Chromium artefact: close it first.
-    close = page.locator(".mantine-Notification-root button").first
-    if close.count():
-        close.click()
-        close.wait_for(state="detached", timeout=TIMEOUT_MS)
+    close_notice(page)
     page.screenshot(path=str(path))
     assert path.stat().st_size > 0
     return path

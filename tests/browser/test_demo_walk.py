@@ -35,9 +35,9 @@ from station.ui.task_view import OBSTACLE_RGB, POINT_RGB, START_RGB, TARGET_RGB
 from station.ui.tlx_form import SUBMIT_LABEL, TITLES
 from station.vocabulary import Phase, SessionStatus
 
-from .conftest import (TIMEOUT_MS, VIEWPORT, canvas_point, choose, download, enter_token, hex_of,
-                       rendered_meshes, save_screenshot, scene_xy_m, stored_events, tlx_button,
-                       wait_connected, wait_for_text)
+from .conftest import (TIMEOUT_MS, VIEWPORT, canvas_point, choose, close_notice, download,
+                       enter_token, hex_of, rendered_meshes, save_screenshot, scene_xy_m,
+                       stored_events, tlx_button, wait_connected, wait_for_text)
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 WAIT_S = TIMEOUT_MS / 1000
@@ -130,6 +130,7 @@ class Hand:
         wait_until(lambda: abs(camera.image_width - self._box["width"]) <= 2 and
                    abs(camera.image_height - self._box["height"]) <= 2, WAIT_S,
                    "the camera of the smaller canvas")
+        close_notice(self.page)  # now: a screenshot during the drag must not click
         hx, hy = self.screen.handle_position().xy  # where the page shows the handle
         self._move((hx, hy))
         self.page.mouse.down()
@@ -392,10 +393,11 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
         expect(start).to_be_enabled(timeout=TIMEOUT_MS)
         start.click()
         wait_for_text(participant, "Get ready")
+        if k == 0:  # not during the drag: a screenshot of the page can end it
+            shot(participant, "walk_12_participant_robot_get_ready")
         hand.grab()
         for i in range(9):
-            snap = (lambda: (shot(participant, "walk_12_participant_robot_reach"),
-                             operator.get_by_text("Station", exact=True).first
+            snap = (lambda: (operator.get_by_text("Station", exact=True).first
                              .scroll_into_view_if_needed(),
                              shot(operator, "walk_13_operator_robot_block"))) \
                 if (k, i) == (0, 1) else None  # this trial's outcome is no matter then
