@@ -129,3 +129,18 @@ def test_the_console_status_says_which_model_drives_the_robot():
     text = status_markdown(build_view(storage=StorageView(), storage_message="",
                                       session=facts, **common), None)
     assert "The robot uses" not in text
+
+
+def test_an_ended_session_says_where_it_stopped_not_which_trial_is_next():
+    from station.ui.console import status_markdown
+
+    common = dict(version=1, message="", now=100.0, input_source="simulated",
+                  loop_scheduling=None, device_status=None, interrupted=())
+    blocks = [{"ordinal": 0, "kind": "individual", "status": "aborted", "n_trials_planned": 9}]
+    facts = _facts(status=SessionStatus.ABORTED, blocks=blocks, tlx_due=False,
+                   break_ends_at=None,
+                   current_block={"ordinal": 0, "kind": "individual", "show_partner_plan": 0})
+    text = status_markdown(build_view(storage=StorageView(), storage_message="",
+                                      session=facts, **common), None)
+    assert "3 of 9 trials done when the session ended" in text
+    assert "trial **" not in text and "Next block" not in text

@@ -923,7 +923,8 @@ class StationController:
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
             ratings=None if self.ratings is None else dict(self.ratings),
             robot_model=robot_model_view(current, None if current is None else
-                                         e.robot_model_for(current), code))
+                                         e.robot_model_for(current), code),
+            purpose=row.get("purpose") or "study")
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

@@ -211,6 +211,8 @@ class SessionView:
     """The TLX ratings the station holds while the pairwise comparisons are due (shown back)."""
     robot_model: RobotModelView | None = None
     """Which model drives the robot in the current block (None outside robot blocks)."""
+    purpose: str = "study"
+    """The session's purpose (study, pilot, test, demo): the results use study sessions only."""
 
 
 @dataclass(frozen=True)
@@ -260,6 +262,7 @@ class SessionFacts:
     tlx_enabled: bool = True
     ratings: Mapping[str, int] | None = None
     robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
+    purpose: str = "study"
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -328,7 +331,8 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
             else max(0.0, s.get_ready_ends_at - now)),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
-        robot_model=s.robot_model)
+        robot_model=s.robot_model,
+        purpose=s.purpose)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

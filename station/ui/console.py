@@ -115,11 +115,17 @@ class OperatorPanel:
         self._wire(on_shutdown)
 
     # -- wiring ---------------------------------------------------------------------------
+    def _on_create(self, _event) -> None:
+        self.c.post(Create(code=self.code.value, protocol=self.protocol.value,
+                           input_source=SOURCE_BY_LABEL[self.source.value],
+                           purpose=self.purpose.value))
+        # a pilot or test session is chosen for one session: the next one is a study
+        # session unless the operator chooses again
+        self.purpose.value = SESSION_PURPOSES[0]
+
     def _wire(self, on_shutdown) -> None:
         c = self.c
-        self.create.on_click(lambda _e: c.post(Create(
-            code=self.code.value, protocol=self.protocol.value,
-            input_source=SOURCE_BY_LABEL[self.source.value], purpose=self.purpose.value)))
+        self.create.on_click(self._on_create)
         self.resume.on_click(self._on_resume)
         self.retry_storage.on_click(lambda _e: c.post(RetryStorage()))
         self.start_block.on_click(lambda _e: c.post(StartBlock()))
@@ -544,6 +550,8 @@ def status_words(s: SessionView) -> str:
     status = s.status
     cb = s.current_block
     block = "" if cb is None else f" {cb.ordinal + 1} ({cb.kind.replace('_', ' ')})"
+    if status == SessionStatus.BREAK and s.fit_progress is not None and s.fit_progress.short:
+        return "break; the fit has too few successful trials: repeat the individual block or abort"
     if status == SessionStatus.PAUSED:
         reason = s.pause_reason
         text = PauseReason(reason).description if reason in PauseReason._value2member_map_ \
@@ -600,20 +608,35 @@ def status_markdown(view: StationView, loop_stats: dict | None,
     else:
         lines.append(f"Session **{s.id}**, participant **{s.code}**, protocol "
                      f"`{s.protocol}`: **{status_words(s)}**")
+        if s.purpose != "study":  # the Purpose dropdown keeps the last choice: say it
+            lines.append(f"Purpose **{s.purpose}**: the study's results leave this session out")
         lines.append("Block order: " + " → ".join(
             f"{'**' if b.status == BlockStatus.RUNNING else ''}{b.kind}"
             f"{'**' if b.status == BlockStatus.RUNNING else ''} ({b.status})" for b in s.blocks))
         cb = s.current_block
-        if cb is not None:
+        # a block not started yet has no "trial 1 of n"; with a short fit it is not next
+        started = cb is not None and any(b.ordinal == cb.ordinal and
+                                         b.status != BlockStatus.PENDING for b in s.blocks)
+        ended = s.status in ENDED_SESSION_STATUSES
+        if cb is not None and ended:  # an aborted session: where it stopped, nothing next
+            if started:
+                lines.append(f"Block {cb.ordinal + 1} `{cb.kind}`: {cb.n_done} of "
+                             f"{cb.n_total} trials done when the session ended")
+        elif cb is not None and not started:
+            short = s.fit_progress is not None and s.fit_progress.short
+            lines.append("Next block: none until the individual block is repeated (or abort)"
+                         if short else
+                         f"Next block {cb.ordinal + 1} `{cb.kind}`: {cb.n_total} trials")
+        elif cb is not None:
             out = ", ".join(f"{k} {v}" for k, v in sorted(cb.outcomes.items())) or "none yet"
             lines.append(f"Block {cb.ordinal + 1} `{cb.kind}`: trial "
                          f"**{min(cb.n_done + 1, cb.n_total)} of {cb.n_total}**; "
                          f"outcomes: {out}; collisions: "
                          f"{cb.outcomes.get(TrialOutcome.COLLISION, 0)}")
-        if s.robot_model is not None:  # which OA model drives the robot in this block
+        if s.robot_model is not None and not ended:  # the OA model driving the robot
             lines.append(s.robot_model.sentence)
         t = s.trial
-        if t is not None and s.status == SessionStatus.RUNNING:
+        if t is not None and s.status == SessionStatus.RUNNING and s.get_ready is None:
             lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
                          f"{100 * t.width_m:.0f} cm, ID {t.index_of_difficulty:.2f} bit")
         lt = s.last_trial
