@@ -135,7 +135,19 @@ class OperatorPanel:
                                           lambda: c.post(Abort(reason="operator"))))
         self.extend.on_click(lambda _e: c.post(ExtendBreak(seconds=60.0)))
         self.skip.on_click(lambda _e: c.post(SkipBreak()))
-        self.accept.on_click(lambda _e: c.post(AcceptFit(accepted=True)))
+        accept_poor = self._confirm(
+            self.accept, self.accept.label, lambda: c.post(AcceptFit(accepted=True)),
+            warning=lambda: " of a POOR fit (the robot will not move like this participant)")
+
+        def on_accept(event) -> None:
+            # a poor fit (its RMSE guide says so) is accepted on the second press only
+            s = c.view.session
+            fit = None if s is None else s.fit
+            if fit is not None and fit.rmse_guide.startswith("**poor**"):
+                accept_poor(event)
+            else:
+                c.post(AcceptFit(accepted=True))
+        self.accept.on_click(on_accept)
         self.refit.on_click(lambda _e: c.post(AcceptFit(accepted=False)))
         self.repeat_block.on_click(lambda _e: c.post(RepeatIndividualBlock()))
         self.dl_db.on_click(lambda _e: self._download_db())

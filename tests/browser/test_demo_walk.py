@@ -240,6 +240,15 @@ def _fit_successes(db, session_id: int) -> int:
         conn.close()
 
 
+def _stored_fit_accepted(db, fit_id: int):
+    """The stored ``fits.accepted`` of a fit (None while undecided)."""
+    conn = sqlite3.connect(db)
+    try:
+        return conn.execute("SELECT accepted FROM fits WHERE id = ?", (fit_id,)).fetchone()[0]
+    finally:
+        conn.close()
+
+
 def _trials(conn, block_id: int) -> list[tuple]:
     return conn.execute("SELECT ordinal, outcome FROM trials WHERE block_id = ? ORDER BY "
                         "ordinal", (block_id,)).fetchall()
@@ -286,7 +295,11 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     shot(operator, "walk_03_operator_test_session_aborted")
 
     # -- the study session: consent ----------------------------------------------------------
-    choose(operator, "test", "study")  # the purpose stays as last chosen: set it back
+    # the purpose was chosen for that one session: the dropdown is back on study
+    boxes = operator.get_by_role("combobox")
+    wait_until(lambda: [boxes.nth(i).input_value() for i in range(boxes.count())].count("study")
+               == 1 and "test" not in [boxes.nth(i).input_value() for i in range(boxes.count())],
+               20, "the Purpose dropdown back on study")
     expect(create).to_be_enabled(timeout=TIMEOUT_MS)
     create.click()
     wait_until(lambda: c.view.session is not None and c.view.session.id != test_id, WAIT_S,
@@ -385,6 +398,12 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     operator.locator("img").last.scroll_into_view_if_needed()
     shot(operator, "walk_10_operator_fit")
     operator.get_by_role("button", name="Accept fit, allow robot blocks").click()
+    if fit.rmse_guide.startswith("**poor**"):  # a poor fit is accepted on a second press
+        confirm = operator.get_by_role("button", name="Press again to confirm: Accept fit, "
+                                       "allow robot blocks of a POOR fit", exact=False)
+        expect(confirm).to_be_visible(timeout=TIMEOUT_MS)
+        assert _stored_fit_accepted(st.db, fit.fit_id) is None  # not yet
+        confirm.click()
     wait_for_text(operator, f"fit {fit.fit_id} accepted: the robot blocks use it")
     shot(operator, "walk_11_operator_fit_accepted")
 
