@@ -12,6 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: A velocity smaller than this [m/s] is exactly 0: a point coasting to rest under damping
+#: alone reaches 0 instead of decaying into subnormal numbers (which get stuck at 5e-324, and
+#: which a device echoing the state back, e.g. a damping term ``-b v``, would send and have
+#: its packets rejected as malformed, docs/udp.md). 1e-15 m/s: a dead zone of 2e-12 N.
+REST_SPEED_M_PER_S = 1e-15
+
 
 @dataclass
 class PointMass:
@@ -36,6 +42,10 @@ class PointMass:
         b = self.damping_n_s_per_m
         self.vx += dt * (fx - b * self.vx) * inv_m
         self.vy += dt * (fy - b * self.vy) * inv_m
+        if abs(self.vx) < REST_SPEED_M_PER_S:
+            self.vx = 0.0
+        if abs(self.vy) < REST_SPEED_M_PER_S:
+            self.vy = 0.0
         self.x += dt * self.vx
         self.y += dt * self.vy
 
