@@ -315,6 +315,11 @@ class StationController:
                     "episodes": st["stale_episodes_ended"] - ended})
             self._episodes_seen[slot] = (st["stale_episodes"], st["stale_episodes_ended"])
         e = self.engine
+        if (self.get_ready_due and self.get_ready_ends_at is None and e is not None
+                and self.input_source == InputSource.DEVICE and not self.paused
+                and e.status == SessionStatus.RUNNING and not self.device_stale()):
+            self._start_get_ready(rendered=False, client_id=None)  # the device is live now
+            self._publish()
         if (self.paused and self.pause_reason == PauseReason.DEVICE_STALE and e is not None
                 and e.status == SessionStatus.PAUSED and not self.unsaved
                 and statuses and not any(st["stale"] for st in statuses)):
@@ -517,7 +522,9 @@ class StationController:
         # count starts once the page has drawn it (or now, without a browser to wait for)
         self.current_setup = e.trial_setup(self.pending[0])
         self.get_ready_due, self.get_ready_ends_at = True, None
-        if self.input_source != InputSource.BROWSER:
+        if self.input_source != InputSource.BROWSER and not self.device_stale():
+            # (a device session whose device does not send yet counts down once it does:
+            # the participant sees "Device not connected" until then, _watch_device)
             self._start_get_ready(rendered=False, client_id=None)
 
     def _task_shown(self, command: TaskShown) -> None:
