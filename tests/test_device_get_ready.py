@@ -20,6 +20,7 @@ from station.protocol.load import load_protocol
 from station.session.commands import Consent, Create, StartBlock
 from station.session.controller import StationController
 from station.store.db import Store
+from station.ui.console import console_actions
 
 PROTOCOL = """
 name = "dev_ready"
@@ -102,3 +103,28 @@ def test_the_get_ready_waits_for_the_device_and_then_counts_down(station):
     finally:
         stop.set()
         sender.join(5)
+
+
+
+def test_a_block_paused_for_the_device_is_not_said_to_need_continue(tmp_path):
+    """The console said "the block is paused: press Continue" beside its note that the
+    block goes on by itself once the device's stream is back."""
+    sock = open_socket("127.0.0.1", 0)
+    store = Store.open(tmp_path / "p.db")
+    text = PROTOCOL.replace("get_ready_s = 1.0", "get_ready_s = 0.0")
+    loaded = load_protocol(protocol_file(tmp_path, text, "dev_ready.toml"))
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
+    c.start()
+    try:
+        c.post(Create(code="P-GR2", protocol="dev_ready", input_source="device"))
+        c.post(Consent(agreed=True))
+        c.post(StartBlock())  # no device sends: the block pauses for it at once
+        c.wait_idle()
+        wait_until(lambda: c.view.session.status == "paused", 10, "the pause for the device")
+        assert c.view.session.pause_reason == "device_stale"
+        reason = console_actions(c.view)["start_block"].reason
+        assert "press Continue" not in reason and "goes on by itself" in reason, reason
+    finally:
+        c.stop()
+        store.close()
+        sock.close()

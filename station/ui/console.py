@@ -379,6 +379,9 @@ def console_actions(view: StationView) -> dict[str, ActionState]:
         out["start_block"] = no(False, "waiting for the participant's consent")
     elif status == SessionStatus.RUNNING:
         out["start_block"] = no(False, "a block is running")
+    elif status == SessionStatus.PAUSED and s.pause_reason == PauseReason.DEVICE_STALE:
+        out["start_block"] = no(False, "the block is paused until the device's stream is "
+                                       "back; it goes on by itself")
     elif status == SessionStatus.PAUSED:
         out["start_block"] = no(False, "the block is paused: press Continue")
     elif status == SessionStatus.INTERRUPTED:
