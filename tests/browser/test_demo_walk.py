@@ -147,13 +147,17 @@ class Hand:
         self.page.mouse.up()
         self.page.set_viewport_size(VIEWPORT)
 
-    def reach(self, *, through_obstacle: bool = False, on_sight=None) -> dict:
+    def reach(self, *, through_obstacle: bool = False, on_sight=None, stop=None) -> dict | None:
         """One trial: wait for the target, drag into it (past the line's end, or straight
         through the line), hold until the target goes, head back to the start (the next
         trial's target appears once the point rests there). ``on_sight()`` runs when the
-        target is seen, before the hand moves. Returns what the page showed at the onset."""
+        target is seen, before the hand moves. Returns what the page showed at the onset, or
+        None when ``stop()`` (e.g. the block has ended) came true before a target showed."""
         seen = self._until("the red target and the black line",
-                           lambda s: None not in (s["target"], s["obstacle"], s["start"]), 60)
+                           lambda s: None not in (s["target"], s["obstacle"], s["start"])
+                           or (stop is not None and stop()), 60)
+        if None in (seen["target"], seen["obstacle"], seen["start"]):
+            return None  # stop() came first
         if on_sight is not None:
             on_sight()
         (tx, ty), _ = seen["target"]
@@ -415,12 +419,18 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
         if k == 0:  # not during the drag: a screenshot of the page can end it
             shot(participant, "walk_12_participant_robot_get_ready")
         hand.grab()
-        for i in range(9):
+        # reach until the block has ended (its trial count is checked against the database
+        # below): a robot that pulls the point into a collision can end a trial quickly
+        block_over = (lambda: st.controller.view.session is None or
+                      st.controller.view.session.status != SessionStatus.RUNNING)
+        i = 0
+        while not block_over():
             snap = (lambda: (operator.get_by_text("Station", exact=True).first
                              .scroll_into_view_if_needed(),
                              shot(operator, "walk_13_operator_robot_block"))) \
                 if (k, i) == (0, 1) else None  # this trial's outcome is no matter then
-            hand.reach(on_sight=snap)
+            hand.reach(on_sight=snap, stop=block_over)
+            i += 1
         hand.let_go()
         if k == 1:
             participant.get_by_role("button", name=SUBMIT_LABEL).wait_for(state="visible")
