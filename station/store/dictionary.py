@@ -249,8 +249,9 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("session_id", _I, "-", "sessions.id; null for station-level events"),
         ("at", _T, TIME, "when it happened"),
         ("kind", _T, "", "what happened (e.g. session_started, paused, resumed, interrupted; "
-         "device_stale_started / device_stale_ended: an episode of the device stream "
-         "without packets, with its start, end and duration on the station clock)"),
+         "device_stale_started / device_stale_ended: episodes of the device stream "
+         "without packets as polled ten times a second (detail.episodes counts them), "
+         "with start, end and duration on the station clock where known)"),
         ("detail", _T, "JSON", "JSON object with the event's details"),
     ])
     + _table("clock_readings", [
