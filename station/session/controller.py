@@ -663,6 +663,8 @@ class StationController:
     def _after_block(self) -> None:
         e = self.engine
         self._cancel_get_ready()
+        if self.note_step == "block":  # a note on the running block is over with it
+            self.message, self.note_step = "", ""
         if e.status == SessionStatus.BREAK:
             self.break_ends_at = self.clock() + e.protocol.break_.duration_s
             self.ratings = None
