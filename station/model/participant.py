@@ -60,6 +60,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,41 +182,100 @@ _GAUSS_BLOCK = 8192  # even: two normals per step
 _PLAN_CHUNK = 256  # plan steps computed ahead at a time
 
 
-class _Rollout:
-    """The participant's plan: the noise-free OA rollout from the start at rest, read at
-    plan step k, optionally mirrored about the start-target line (item 5). Computed in
-    chunks as far as it is read; it holds its last state once ``reach_timeout`` worth of
-    steps is reached."""
+class _PlanSteps:
+    """The noise-free OA rollout of one (plan parameters, geometry, obstacle, radius, dt,
+    horizon) from the start at rest: the steps computed so far (``buf``), the progress of
+    each along the start-target axis (``prog``) and the planner that continues them.
 
-    __slots__ = ("planner", "dt", "k", "mirrored", "buf", "sx", "sy", "ux", "uy", "length",
-                 "obstacle_progress", "max_steps")
+    It is deterministic, so every trial with the same key reads the same steps: they are
+    computed once and shared (:func:`_plan_steps`) instead of once per trial (a trial
+    whose correction re-times the plan past its end computes the whole horizon)."""
+
+    __slots__ = ("planner", "dt", "buf", "prog", "max_steps", "sx", "sy", "ux", "uy",
+                 "length", "lock")
 
     def __init__(self, oa: OAParams, geom: TrialGeometry, obstacle: bool, radius: float,
-                 dt: float, horizon_s: float = 8.0):
-        self.planner = OAPlanner(oa, geom, obstacle=obstacle, point_radius_m=radius)
-        self.planner.running = True
+                 dt: float, horizon_s: float):
+        self.planner = p = OAPlanner(oa, geom, obstacle=obstacle, point_radius_m=radius)
+        p.running = True
         self.dt = dt
-        self.k = 0
-        self.mirrored = False
-        p = self.planner
-        self.buf = [(p.x, p.y, 0.0, 0.0) + p.acceleration(p.x, p.y, 0.0, 0.0)]
         self.sx, self.sy = geom.start_x, geom.start_y
         L = math.hypot(geom.target_x - geom.start_x, geom.target_y - geom.start_y)
         self.ux, self.uy = (geom.target_x - geom.start_x) / L, (geom.target_y - geom.start_y) / L
         self.length = L
-        self.obstacle_progress = geom.obstacle_distance_m / L
         self.max_steps = int(horizon_s / dt)
+        self.buf = [(p.x, p.y, 0.0, 0.0) + p.acceleration(p.x, p.y, 0.0, 0.0)]
+        self.prog = [self._progress(p.x, p.y)]
+        self.lock = threading.Lock()
+
+    def _progress(self, x: float, y: float) -> float:
+        # the same expression as _Rollout.frame()[0]
+        rx, ry = x - self.sx, y - self.sy
+        return (rx * self.ux + ry * self.uy) / self.length
+
+    def extend(self, k: int) -> None:
+        with self.lock:
+            p, dt, buf, prog = self.planner, self.dt, self.buf, self.prog
+            sx, sy, ux, uy, L = self.sx, self.sy, self.ux, self.uy, self.length
+            while len(buf) <= k and len(buf) <= self.max_steps:
+                for _ in range(_PLAN_CHUNK):
+                    ax, ay = buf[-1][4], buf[-1][5]
+                    p.vx += dt * ax
+                    p.vy += dt * ay
+                    p.x += dt * p.vx
+                    p.y += dt * p.vy
+                    buf.append((p.x, p.y, p.vx, p.vy) + p.acceleration(p.x, p.y, p.vx, p.vy))
+                    rx, ry = p.x - sx, p.y - sy
+                    prog.append((rx * ux + ry * uy) / L)
+
+
+_PLAN_CACHE: "OrderedDict[tuple, _PlanSteps]" = OrderedDict()
+_PLAN_CACHE_SIZE = 24  # a session's conditions x sides; a plan of 8 s is ~2 MB
+_PLAN_CACHE_LOCK = threading.Lock()
+
+
+def _plan_steps(oa: OAParams, geom: TrialGeometry, obstacle: bool, radius: float, dt: float,
+                horizon_s: float) -> _PlanSteps:
+    """The shared steps of this plan (least recently used ones are dropped)."""
+    # repr: exact floats (and -0.0 apart from 0.0), so equal keys give the same rollout
+    key = (repr(oa), repr(geom), bool(obstacle), repr(float(radius)), repr(float(dt)),
+           repr(float(horizon_s)))
+    with _PLAN_CACHE_LOCK:
+        steps = _PLAN_CACHE.get(key)
+        if steps is None:
+            steps = _PLAN_CACHE[key] = _PlanSteps(oa, geom, obstacle, radius, dt, horizon_s)
+            while len(_PLAN_CACHE) > _PLAN_CACHE_SIZE:
+                _PLAN_CACHE.popitem(last=False)
+        else:
+            _PLAN_CACHE.move_to_end(key)
+    return steps
+
+
+class _Rollout:
+    """The participant's plan: the noise-free OA rollout from the start at rest, read at
+    plan step k, optionally mirrored about the start-target line (item 5). Computed in
+    chunks as far as it is read (shared between trials with the same plan, see
+    :class:`_PlanSteps`); it holds its last state once ``reach_timeout`` worth of steps is
+    reached."""
+
+    __slots__ = ("steps", "dt", "k", "mirrored", "buf", "prog", "sx", "sy", "ux", "uy",
+                 "length", "obstacle_progress", "max_steps")
+
+    def __init__(self, oa: OAParams, geom: TrialGeometry, obstacle: bool, radius: float,
+                 dt: float, horizon_s: float = 8.0):
+        self.steps = steps = _plan_steps(oa, geom, obstacle, radius, dt, horizon_s)
+        self.dt = dt
+        self.k = 0
+        self.mirrored = False
+        self.buf, self.prog = steps.buf, steps.prog
+        self.sx, self.sy = steps.sx, steps.sy
+        self.ux, self.uy = steps.ux, steps.uy
+        self.length = steps.length
+        self.obstacle_progress = geom.obstacle_distance_m / steps.length
+        self.max_steps = steps.max_steps
 
     def _extend(self, k: int) -> None:
-        p, dt, buf = self.planner, self.dt, self.buf
-        while len(buf) <= k and len(buf) <= self.max_steps:
-            for _ in range(_PLAN_CHUNK):
-                ax, ay = buf[-1][4], buf[-1][5]
-                p.vx += dt * ax
-                p.vy += dt * ay
-                p.x += dt * p.vx
-                p.y += dt * p.vy
-                buf.append((p.x, p.y, p.vx, p.vy) + p.acceleration(p.x, p.y, p.vx, p.vy))
+        self.steps.extend(k)
 
     def state(self):
         """(x, y, vx, vy, ax, ay) of the plan at step k (mirrored if so)."""
@@ -240,16 +301,24 @@ class _Rollout:
     def index_at_progress(self, progress: float) -> int:
         """The first plan step at which the plan's progress reaches ``progress`` (searched
         from the current step on)."""
-        k = self.k
+        k, prog, max_steps = self.k, self.prog, self.max_steps
         while True:
-            if k >= len(self.buf):
-                if len(self.buf) > self.max_steps:
-                    return min(k, self.max_steps)
+            n = len(prog)
+            if k >= n:
+                if n > max_steps:
+                    return min(k, max_steps)
                 self._extend(k)
-            x, y = self.buf[min(k, len(self.buf) - 1)][:2]
-            if self.frame(x, y)[0] >= progress or k >= self.max_steps:
-                return k
-            k += 1
+                n = len(prog)
+                if k >= n:  # k past the horizon (the last step is held)
+                    return k
+            # the first step j in k..min(n - 1, max_steps) with prog[j] >= progress
+            end = min(n - 1, max_steps)
+            for j in range(k, end + 1):
+                if prog[j] >= progress:
+                    return j
+            if end >= max_steps:
+                return max(k, max_steps)
+            k = end + 1
 
 
 class SimulatedParticipant:
