@@ -443,7 +443,10 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
         J = np.empty((r.shape[1], len(th)))
         for i in range(len(th)):
             J[:, i] = (r[i + 1] - r[0]) / (thetas[i + 1][i] - th[i])
-        cache.clear()
+        # a few recent points: the standard errors below re-read the solution's, which is
+        # often not the last point evaluated (a rejected trial step comes after it)
+        while len(cache) >= 4:
+            del cache[next(iter(cache))]
         cache[key] = (r[0], J)
         return cache[key]
 
