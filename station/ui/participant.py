@@ -47,7 +47,7 @@ DEVICE_TASK_INSTRUCTIONS = (
 DEVICE_LOST_TEXT = (
     "## Device not connected\n"
     "The station receives nothing from the device. Let go of the handle and wait: the "
-    "operator is reconnecting it, and the task goes on once it is back."
+    "operator sees it too, and the task goes on once the device is back."
 )
 
 
