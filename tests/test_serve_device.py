@@ -65,6 +65,6 @@ def test_serve_binds_and_prints_the_device_port_before_any_session(tmp_path):
             other.bind(("127.0.0.1", port))
         other.close()
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)  # a clean stop, as Ctrl-C
         proc.wait(30)
     assert proc.returncode == 0

@@ -303,7 +303,10 @@ def test_serve_prints_the_interrupted_sessions_it_found(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "station", "serve", "--db", str(db),
                              "--port", "18770", "--udp-port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            # Ctrl-C reaches it even when this test runs in a background job
+                            # (which starts with SIGINT ignored, and Python keeps that)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines: list[str] = []
     try:
         wait_until(lambda: lines.append(proc.stdout.readline()) or "URL:" in lines[-1], 60,

@@ -11,6 +11,7 @@ thread.
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -439,6 +440,12 @@ def serve_command(args) -> int:
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
     sys.stdout.flush()
+
+    def on_sigterm(_signum, _frame) -> None:  # e.g. `kill`, systemd: the same clean stop
+        print("station: terminated (SIGTERM), shutting down", file=sys.stderr)
+        app.shutdown_requested.set()
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     try:
         while not app.shutdown_requested.wait(0.5):
             pass

@@ -41,14 +41,16 @@ while not os.path.exists(stop):
 print(repr(last), flush=True)
 """
 
-# Records, in the page, when the text "STALE: F_h = 0" appears and disappears.
+# Records, in the page, when the device line turns stale ("STALE: F_h = 0", or "not connected:
+# no packet yet" before the first packet) and live again.
 OBSERVER = """
 () => {
   window.__stale = [];
   window.__live = [];
   window.__lastStale = null;
   const check = () => {
-    const stale = document.body.textContent.includes('STALE: F_h = 0');
+    const text = document.body.textContent;  // no packet yet counts as stale too
+    const stale = text.includes('STALE: F_h = 0') || text.includes('not connected: no packet yet');
     if (stale !== window.__lastStale) {
       (stale ? window.__stale : window.__live).push(Date.now());
       window.__lastStale = stale;
