@@ -89,7 +89,7 @@ def _device_session(station):
 
 @pytest.mark.slow
 def test_the_console_device_line_says_stale_within_100_ms_and_clears(station_factory,
-                                                                       tmp_path):
+                                                                       tmp_path, request):
     station = station_factory()
     op = station.open_page("operator")
     log_in(op.page, station.app.token)
@@ -100,6 +100,7 @@ def test_the_console_device_line_says_stale_within_100_ms_and_clears(station_fac
     delays = []
     for k in range(3):
         device = Device(c.device.port, tmp_path)
+        request.addfinalizer(device.proc.kill)  # a failed wait must not leave it sending
         started = time.time()
         op.page.wait_for_function(f"window.__live.some(t => t > {1000 * started})",
                                   timeout=TIMEOUT_MS)
