@@ -474,6 +474,7 @@ class _LoopChild:
         self.snapshot_every = config.snapshot_every
         self.max_missed = (config.max_missed_per_trial if config.max_missed_per_trial
                            else 1 << 62)
+        self.overrun = False  # the running trial reached max_missed (set in _note_missed)
         self.tag_id = 0  # the parent's id of the armed trial's tag (0: none)
         self.n = 0  # steps run
         self.running = True  # stepping (False: paused)
@@ -503,7 +504,7 @@ class _LoopChild:
                          LoopCommand.PAUSE_RUNNER: self._pause,
                          LoopCommand.RESUME_RUNNER: self._resume, LoopCommand.STOP: self._stop}
         self.runner = FixedRateRunner(
-            self.step, config.rate_hz, on_missed=self.core.note_missed_deadlines,
+            self.step, config.rate_hz, on_missed=self._note_missed,
             stats=LatenessStats(len(shared.window), buffer=shared.window))
         self.writer: _ResultWriter | None = None  # made in run(), after "ready"
         self.gc_pacer: _GcPacer | None = None
@@ -565,9 +566,11 @@ class _LoopChild:
             self.poll_device()
         core = self.core
         done = core.step() or aborted
-        if done is None and core.missed >= self.max_missed and core.mode == "trial":
-            done = core.abort()  # the machine cannot keep the loop's time for this trial
-            done.abort_reason = MISSED_DEADLINES
+        if self.overrun:  # checked where deadlines are missed, not on every step
+            self.overrun = False
+            if done is None and core.mode == "trial":
+                done = core.abort()  # the machine cannot keep the loop's time for this trial
+                done.abort_reason = MISSED_DEADLINES
         device = self.device
         if device is not None:
             if done is None and device.gap_exceeded:
@@ -627,6 +630,14 @@ class _LoopChild:
             fhx, fhy, frx, fry, float(self.tag_id if core.mode != "idle" else 0),
             float(self.n))
         snap[SnapshotField.SEQ] = seq
+
+    def _note_missed(self, n: int) -> None:
+        """The runner skipped ``n`` deadlines: count them into the trial, and flag the trial
+        for abort once it has missed ``max_missed`` (the next step ends it)."""
+        core = self.core
+        core.note_missed_deadlines(n)
+        if core.mode == "trial" and core.missed >= self.max_missed:
+            self.overrun = True
 
     def _stamp(self, samples: list, now: float) -> None:
         """Stamp the samples this step recorded (none or one)."""
