@@ -133,3 +133,22 @@ def assert_block_trials_intact(conn, block_id: int, planned: int, *,
         stored = conn.execute("SELECT COUNT(*) FROM samples WHERE trial_id = ?",
                               (tid,)).fetchone()[0]
         assert stored == n and (n > 0 or not samples_required)
+
+
+def device_controller(folder: Path, protocol_text: str, name: str):
+    """A started StationController on an inline protocol with its device socket bound
+    first, as `station serve` binds it (a generator for a fixture: yields, then stops)."""
+    from station.loop.udp_input import open_socket
+    from station.protocol.load import load_protocol
+    from station.session.controller import StationController
+    from station.store.db import Store
+
+    sock = open_socket("127.0.0.1", 0)
+    store = Store.open(Path(folder) / f"{Path(name).stem}.db")
+    loaded = load_protocol(protocol_file(folder, protocol_text, name))
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
+    c.start()
+    yield c
+    c.stop()
+    store.close()
+    sock.close()

@@ -21,12 +21,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, protocol_file, wait_until
+from conftest import ROOT, device_controller, wait_until
 
-from station.loop.udp_input import open_socket
-from station.protocol.load import load_protocol
 from station.session.commands import Consent, Create, StartBlock
-from station.session.controller import StationController
 from station.store.db import Store
 from station.vocabulary import SampleColumn
 
@@ -77,15 +74,7 @@ def doc_client_code() -> str:
 
 @pytest.fixture
 def station(tmp_path):
-    sock = open_socket("127.0.0.1", 0)  # as station serve: bound before any session
-    store = Store.open(tmp_path / "d.db")
-    loaded = load_protocol(protocol_file(tmp_path, PROTOCOL, "device_doc.toml"))
-    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
-    c.start()
-    yield c
-    c.stop()
-    store.close()
-    sock.close()
+    yield from device_controller(tmp_path, PROTOCOL, "device_doc.toml")
 
 
 def _start(c) -> int:

@@ -13,13 +13,9 @@ import threading
 import time
 
 import pytest
-from conftest import protocol_file, wait_until
+from conftest import device_controller, wait_until
 
-from station.loop.udp_input import open_socket
-from station.protocol.load import load_protocol
 from station.session.commands import Consent, Create, StartBlock
-from station.session.controller import StationController
-from station.store.db import Store
 from station.ui.console import console_actions
 
 PROTOCOL = """
@@ -53,15 +49,7 @@ repeats = 1
 
 @pytest.fixture
 def station(tmp_path):
-    sock = open_socket("127.0.0.1", 0)
-    store = Store.open(tmp_path / "g.db")
-    loaded = load_protocol(protocol_file(tmp_path, PROTOCOL, "dev_ready.toml"))
-    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
-    c.start()
-    yield c
-    c.stop()
-    store.close()
-    sock.close()
+    yield from device_controller(tmp_path, PROTOCOL, "dev_ready.toml")
 
 
 def test_the_get_ready_waits_for_the_device_and_then_counts_down(station):
@@ -109,12 +97,9 @@ def test_the_get_ready_waits_for_the_device_and_then_counts_down(station):
 def test_a_block_paused_for_the_device_is_not_said_to_need_continue(tmp_path):
     """The console said "the block is paused: press Continue" beside its note that the
     block goes on by itself once the device's stream is back."""
-    sock = open_socket("127.0.0.1", 0)
-    store = Store.open(tmp_path / "p.db")
     text = PROTOCOL.replace("get_ready_s = 1.0", "get_ready_s = 0.0")
-    loaded = load_protocol(protocol_file(tmp_path, text, "dev_ready.toml"))
-    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock)
-    c.start()
+    made = device_controller(tmp_path, text, "dev_ready.toml")
+    c = next(made)
     try:
         c.post(Create(code="P-GR2", protocol="dev_ready", input_source="device"))
         c.post(Consent(agreed=True))
@@ -125,6 +110,4 @@ def test_a_block_paused_for_the_device_is_not_said_to_need_continue(tmp_path):
         reason = console_actions(c.view)["start_block"].reason
         assert "press Continue" not in reason and "goes on by itself" in reason, reason
     finally:
-        c.stop()
-        store.close()
-        sock.close()
+        next(made, None)  # stops the controller, closes the store and the socket
