@@ -37,6 +37,19 @@ ROBOT_KINDS: tuple[BlockKind, ...] = (BlockKind.ROBOT_FOLLOWER, BlockKind.ROBOT_
                                       BlockKind.ROBOT_LEADER)
 
 
+class IndividualMode(StrEnum):
+    """How the two participants of a human dyad session do their individual block (the
+    protocol's ``individual_mode``): ``simultaneous``, both at the same time, each on a
+    point, screen and trial order of their own (the paper's two separate haptic
+    interfaces); ``in_turn``, one after the other."""
+
+    SIMULTANEOUS = "simultaneous"
+    IN_TURN = "in_turn"
+
+
+INDIVIDUAL_MODES: tuple[str, ...] = tuple(m.value for m in IndividualMode)
+
+
 class SessionStatus(StrEnum):
     """The life cycle of a session (the ``sessions.status`` column)."""
 

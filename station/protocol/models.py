@@ -43,7 +43,7 @@ from pydantic import (
 )
 
 from station.protocol._issues import Issue, RuleViolations, format_value
-from station.vocabulary import BLOCK_KINDS, ROBOT_KINDS, BlockKind
+from station.vocabulary import BLOCK_KINDS, INDIVIDUAL_MODES, ROBOT_KINDS, BlockKind, IndividualMode
 
 BlockKindName = Literal[BLOCK_KINDS]  # type: ignore[valid-type]
 """The five kinds of block as the protocol file spells them (the values of
@@ -532,7 +532,8 @@ class Protocol(_Table):
       ``individual`` block with obstacles that is not counterbalanced (the partner is fitted
       from it), it has at least ``fit.min_successful_trials`` trials (at least 3: the OA fit
       runs on no fewer), and the session has one participant;
-    * a ``dyad`` block needs ``participants_per_session = 2``;
+    * a ``dyad`` block needs ``participants_per_session = 2``; ``individual_mode`` says whether
+      the two then do the individual blocks at the same time or in turn (ignored with one);
     * the counterbalanced group holds each kind at most once (orders are recorded by kind)
       and, for ``balanced_complete``, at most 6 blocks;
     * ``break.tlx`` and ``tlx.enabled`` agree (the TLX is filled in during the breaks).
@@ -546,6 +547,14 @@ class Protocol(_Table):
     description: str = Field(min_length=1, description="What the protocol is for (free text).")
     participants_per_session: int = Field(
         1, ge=1, le=2, description="Participants in one session: 1, or 2 for a human dyad driving one point."
+    )
+    individual_mode: Literal[INDIVIDUAL_MODES] = Field(  # type: ignore[valid-type]
+        IndividualMode.SIMULTANEOUS.value,
+        description="With participants_per_session = 2: how the two participants do the "
+                    "individual blocks. 'simultaneous': both at the same time, each on a point, "
+                    "screen and trial order of their own (two separate haptic interfaces); "
+                    "'in_turn': the first participant's block, then the second's. Ignored with "
+                    "one participant.",
     )
     consent: Consent = Field(description="Informed-consent text and version.")
     task: Task = Field(default_factory=Task, description="Target conditions and geometry.")
