@@ -1,18 +1,34 @@
 """The session state machine: one session of a protocol, UI-independent.
 
 A session has one participant, or two in a human dyad protocol
-(``participants_per_session = 2``): both consent, each does the individual block alone
-in turn (two blocks, ``blocks.participant_id``), then both move one point together in
-the dyad block (:func:`~station.protocol.plan.session_blocks`).
+(``participants_per_session = 2``). Each of the two answers the consent form
+(:meth:`SessionEngine.consent_of`, in any order; the session is ``consented`` once both
+agreed and ``declined`` at the first decline). Every individual block of the protocol
+becomes two block rows, slot 0 for the first participant and slot 1 for the second
+(``blocks.participant_id``, :func:`~station.protocol.plan.session_blocks`), each with a
+trial order of its own; then both move one point together in the dyad block.
+
+What runs together (:meth:`SessionEngine.block_group`): with ``individual_mode =
+"simultaneous"`` (the default) the two rows of one individual block are one group: both
+participants do their block at the same time, each on a point and screen of their own;
+``start_block`` starts the whole group and ``finish_block`` completes it only when neither
+block has trials left. With ``"in_turn"`` (and in every other case) a group is one block,
+so the second participant's block follows the first's after a break.
 
 States (``sessions.status``)::
 
-    registered --consent--> consented --start_block--> running --finish_block--> break
-    break --end_break--> running (next block) | fitting (after the individual block) | completed
+    registered --consent (all agreed)--> consented --start_block--> running
+    running --finish_block (whole group)--> break
+    break --end_break--> running (next group) | fitting (after the individual block) | completed
     fitting --accept_fit--> break (then the first robot block) | --reject--> fitting (refit)
     break/fitting --repeat_individual_block--> break (a new individual block is next)
-    registered --decline--> declined        any --abort--> aborted
+    registered --a decline--> declined        any --abort--> aborted
     running/break/fitting --crash or operator--> interrupted --resume--> where it stopped
+
+``registered`` stays while only one of two participants has agreed; a resumed session
+keeps that answer and asks only the other participant. The session leaves a break only
+when every NASA-TLX form due is in (:meth:`SessionEngine.tlx_due`: each participant rates
+each block of the last group they took part in).
 
 Everything the engine knows is in the database: an engine can be rebuilt from it at any
 moment (:meth:`SessionEngine.load`), which is how resume after a crash works. Each finished
@@ -58,6 +74,7 @@ from station.vocabulary import (
     ROBOT_KINDS,
     BlockKind,
     BlockStatus,
+    IndividualMode,
     SessionPurpose,
     SessionStatus,
     TrialOutcome,
@@ -66,6 +83,8 @@ from station.vocabulary import (
 
 REPEAT_EVENT = "individual_block_repeated"
 """The event that records a repeated individual block (which row repeats which block)."""
+REGISTERED_EVENT = "session_registered"
+"""The event that records a new session (codes, block order, seed, individual_mode)."""
 REPEAT_SEED_STRIDE = 1_000_003
 """Seed offset of the k-th repeat's shuffle (session seed + k x stride)."""
 
@@ -99,6 +118,13 @@ class SessionEngine:
         self.schedule: list[ScheduledBlock] = session_blocks(protocol, self.order)
         # block id of each repeated individual block -> the schedule ordinal it repeats
         events = store.events_of(session_id)
+        registered = next((ev for ev in events if ev["kind"] == REGISTERED_EVENT), None)
+        self.individual_mode = IndividualMode(protocol.individual_mode)
+        if (registered is not None and self.second_participant_id is not None
+                and "individual_mode" not in registered["detail"]):
+            # a dyad session registered before individual_mode existed ran them in turn (its
+            # stored protocol text lacks the key, which would parse as the new default)
+            self.individual_mode = IndividualMode.IN_TURN
         self._repeat_of: dict[int, int] = {
             int(ev["detail"]["block_id"]): int(ev["detail"]["schedule_ordinal"])
             for ev in events if ev["kind"] == REPEAT_EVENT}
@@ -116,8 +142,9 @@ class SessionEngine:
         """Register the participant(s) and a session with a counterbalanced block order.
 
         ``purpose``: why the session is run (study, pilot, test, demo; stored with it).
-        A two-participant protocol needs ``second_participant_code`` (and no NASA-TLX: one
-        form per block and rater is not wired); a one-participant protocol refuses it.
+        A two-participant protocol needs ``second_participant_code``; a one-participant
+        protocol refuses it. A two-participant session records its ``individual_mode`` in
+        the ``session_registered`` event.
         """
         protocol = loaded.protocol
         if input_source is None:
@@ -129,9 +156,6 @@ class SessionEngine:
         if n == 1 and second_participant_code is not None:
             raise SessionError(f"protocol {loaded.name!r} is for one participant; a second "
                                "participant code was given")
-        if n == 2 and protocol.tlx.enabled:
-            raise SessionError(f"protocol {loaded.name!r}: a NASA-TLX for each of two "
-                               "participants is not supported; set [tlx] enabled = false")
         if second_participant_code == participant_code:
             raise SessionError(f"the two participants need different codes (both "
                                f"{participant_code!r})")
@@ -166,7 +190,8 @@ class SessionEngine:
                       "purpose": str(purpose)}
             if second_participant_code is not None:
                 detail["second_participant_code"] = second_participant_code
-            store.log_event(sid, "session_registered", detail)
+                detail["individual_mode"] = str(engine.individual_mode)
+            store.log_event(sid, REGISTERED_EVENT, detail)
         return engine
 
     @classmethod
@@ -192,6 +217,31 @@ class SessionEngine:
         if block.get("participant_id") is not None:
             return (int(block["participant_id"]),)
         return self.participant_ids
+
+    def slot_of(self, block: dict) -> int | None:
+        """0 or 1 for a block done alone by the session's first or second participant
+        (``blocks.participant_id``), None for a block that names no participant: the dyad
+        block both drive, and every block of a one-participant session."""
+        pid = block.get("participant_id")
+        return None if pid is None else self.participant_ids.index(int(pid))
+
+    def block_group(self, block: dict | None = None) -> list[dict]:
+        """The blocks that run together with ``block`` (default: the current block), in
+        ordinal order: under ``individual_mode = "simultaneous"`` the two rows of one
+        protocol individual block (slot 0 and slot 1, each participant on a point of their
+        own), else ``[block]``. A repeated individual block (one-participant robot
+        protocols only) is a group of one. ``[]`` when no block is left."""
+        if block is None:
+            block = self.current_block()
+            if block is None:
+                return []
+        sb = self.scheduled(block)
+        if (sb.slot is None or self.individual_mode != IndividualMode.SIMULTANEOUS
+                or int(block["id"]) in self._repeat_of):
+            return [block]
+        return [b for b in self.blocks() if int(b["id"]) not in self._repeat_of
+                and (o := self.scheduled(b)).protocol_index == sb.protocol_index
+                and o.slot is not None]
 
     @property
     def status(self) -> str:
@@ -279,19 +329,36 @@ class SessionEngine:
         return (nxt is not None and nxt["kind"] in ROBOT_KINDS
                 and self.store.latest_fit(self.session_id, accepted_only=True) is None)
 
-    def tlx_missing(self) -> dict | None:
-        """The completed block whose TLX is still due (None if none is)."""
+    def tlx_due(self) -> list[tuple[dict, int]]:
+        """The NASA-TLX forms still missing, ``(block, participant_id)``: every participant
+        rates every block they took part in (:meth:`drivers`) of the block group that
+        completed last: in a dyad session both rate the dyad block, and after a
+        simultaneous individual group each rates their own block."""
         if not (self.protocol.tlx.enabled and self.protocol.break_.tlx):
-            return None
+            return []
         last = self.last_completed_block()
         if last is None:
-            return None
-        have = {r["block_id"] for r in self.store.tlx_of(self.session_id)}
-        return None if last["id"] in have else last
+            return []
+        have = {(r["block_id"], r["participant_id"]) for r in self.store.tlx_of(self.session_id)}
+        return [(b, pid) for b in self.block_group(last) if b["status"] == BlockStatus.COMPLETED
+                for pid in self.drivers(b) if (b["id"], pid) not in have]
 
-    def pairs_needed(self) -> bool:
+    def tlx_missing(self) -> dict | None:
+        """The first completed block with a TLX form still due (None if none is)."""
+        due = self.tlx_due()
+        return due[0][0] if due else None
+
+    def pairs_needed(self, participant_id: int | None = None) -> bool:
+        """True when the 15 pairwise comparisons of ``participant_id`` (None: the first or
+        only participant) are due with their next TLX (``pairwise = "once_per_session"``,
+        none stored for them yet)."""
+        pid = self.participant_id if participant_id is None else int(participant_id)
         return (self.protocol.tlx.enabled and self.protocol.tlx.pairwise == "once_per_session"
-                and not self.store.tlx_pairs_of(self.session_id))
+                and not self._pairs_of(pid))
+
+    def _pairs_of(self, participant_id: int) -> list[dict]:
+        return [r for r in self.store.tlx_pairs_of(self.session_id)
+                if int(r["participant_id"]) == participant_id]
 
     # -- transitions --------------------------------------------------------------------
     def _set_status(self, status: SessionStatus, *, ended: bool = False, **detail) -> None:
@@ -309,33 +376,73 @@ class SessionEngine:
         """The consent text for this session's input source: the one shown and stored."""
         return self.protocol.consent.text_for(self.store.get_session(self.session_id)["input_source"])
 
+    def consent_answers(self) -> dict[int, bool]:
+        """The consent answers given so far in this session, participant id -> agreed (read
+        from the store, so a rebuilt engine knows who has answered)."""
+        out: dict[int, bool] = {}
+        for r in self.store.consents_of(self.session_id):
+            out.setdefault(int(r["participant_id"]), bool(r["agreed"]))
+        return out
+
+    def consent_of(self, participant_id: int, agreed: bool) -> str:
+        """Record one participant's answer to the consent form (the text shown is
+        :meth:`consent_text`); returns the session status after it.
+
+        Everyone agreed -> ``consented``. A decline -> ``declined`` at once (blocks aborted,
+        session ended); the other participant, if not asked yet, is not asked and nothing
+        is recorded for them. One agreement of two -> still ``registered``, waiting for the
+        other answer. An unknown participant, a second answer of the same participant or a
+        session that is not ``registered``: SessionError, nothing recorded.
+        """
+        self._require(SessionStatus.REGISTERED)
+        pid = int(participant_id)
+        if pid not in self.participant_ids:
+            raise SessionError(f"participant {pid} is not in session {self.session_id} (its "
+                               f"participants: {', '.join(map(str, self.participant_ids))})")
+        answers = self.consent_answers()
+        if pid in answers:
+            given = "agreed" if answers[pid] else "declined"
+            raise SessionError(f"participant {pid} has already answered the consent form of "
+                               f"session {self.session_id} ({given})")
+        c = self.protocol.consent
+        with self.store.atomic():
+            self.store.record_consent(self.session_id, pid, c.version, self.consent_text(),
+                                      bool(agreed))
+            if not agreed:
+                for b in self.blocks():
+                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
+                self._set_status(SessionStatus.DECLINED, ended=True, consent_version=c.version,
+                                 participant_id=pid)
+            elif {*answers, pid} >= set(self.participant_ids):
+                self._set_status(SessionStatus.CONSENTED, consent_version=c.version)
+            else:  # the other participant has not answered yet: no state change
+                self.store.log_event(self.session_id, "consent_answered",
+                                     {"participant_id": pid, "agreed": True,
+                                      "consent_version": c.version})
+        return self.status
+
     def consent(self, agreed: bool, second_agreed: bool | None = None) -> None:
         """Record the answer(s) to the consent form: the participant's, and in a dyad session
-        the second participant's (``second_agreed``, required there). Anyone declining ends
-        the session."""
+        the second participant's (``second_agreed``, required there), through
+        :meth:`consent_of` in that order (a first decline ends the session before the
+        second answer is recorded). Anyone declining ends the session."""
         self._require(SessionStatus.REGISTERED)
         if (second_agreed is None) != (self.second_participant_id is None):
             raise SessionError("this session has two participants: both answers are needed"
                                if second_agreed is None else
                                "this session has one participant: one answer is needed")
-        c = self.protocol.consent
-        text = self.consent_text()
-        answers = [(self.participant_id, agreed)]
-        if second_agreed is not None:
-            answers.append((self.second_participant_id, second_agreed))
-            agreed = agreed and second_agreed
+        if self.consent_answers():
+            raise SessionError(f"session {self.session_id} already has a consent answer: ask "
+                               "the participant(s) still to answer one by one (consent_of)")
         with self.store.atomic():
-            for pid, answer in answers:
-                self.store.record_consent(self.session_id, pid, c.version, text, answer)
-            if agreed:
-                self._set_status(SessionStatus.CONSENTED, consent_version=c.version)
-            else:
-                for b in self.blocks():
-                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
-                self._set_status(SessionStatus.DECLINED, ended=True, consent_version=c.version)
+            if (self.consent_of(self.participant_id, agreed) == SessionStatus.REGISTERED
+                    and second_agreed is not None):
+                self.consent_of(self.second_participant_id, second_agreed)
 
     def start_block(self) -> dict:
-        """Start (or continue) the current block."""
+        """Start (or continue) the current block and the blocks that run together with it
+        (:meth:`block_group`): every unfinished block of the group is set running, with one
+        ``session_running`` change whose ``block_ordinals`` name them. Returns the first."""
         status = self._require(SessionStatus.CONSENTED, SessionStatus.BREAK, SessionStatus.RUNNING,
                                SessionStatus.INTERRUPTED, SessionStatus.PAUSED)
         if status == SessionStatus.BREAK and self.tlx_missing() is not None:
@@ -345,14 +452,15 @@ class SessionEngine:
         block = self.current_block()
         if block is None:
             raise SessionError("all blocks are completed")
+        group = [b for b in self.block_group(block) if b["status"] != BlockStatus.COMPLETED]
         with self.store.atomic():
-            self.store.set_block_status(block["id"], BlockStatus.RUNNING)
-            if self.store.latest_fit(self.session_id, accepted_only=True) and \
-                    block["kind"] in ROBOT_KINDS and block["fit_id"] is None:
-                self.store.set_block_fit(block["id"], self.store.latest_fit(
-                    self.session_id, accepted_only=True)["id"])
+            fit = self.store.latest_fit(self.session_id, accepted_only=True)
+            for b in group:
+                self.store.set_block_status(b["id"], BlockStatus.RUNNING)
+                if fit and b["kind"] in ROBOT_KINDS and b["fit_id"] is None:
+                    self.store.set_block_fit(b["id"], fit["id"])
             self._set_status(SessionStatus.RUNNING, block_ordinal=block["ordinal"],
-                             kind=block["kind"])
+                             kind=block["kind"], block_ordinals=[b["ordinal"] for b in group])
         return self.store.get_block(block["id"])
 
     def trial_setup(self, planned: PlannedTrial) -> TrialSetup:
@@ -424,57 +532,75 @@ class SessionEngine:
         return self.store.write_trial(row, done.samples, clock_s=done.clock_s)
 
     def finish_block(self) -> None:
-        """The current block has no pending trials left: go to the break."""
+        """The current block group (:meth:`block_group`) has no pending trials left: complete
+        every block of it and go to the break (or end the session). Refused, naming the
+        block, while any block of the group still has trials to run."""
         self._require(SessionStatus.RUNNING)
-        block = self.current_block()
-        if self.pending_trials(block):
-            raise SessionError(f"block {block['ordinal']} still has trials to run")
+        group = [b for b in self.block_group() if b["status"] != BlockStatus.COMPLETED]
+        for b in group:
+            n = len(self.pending_trials(b))
+            if n:
+                raise SessionError(f"block {b['ordinal']} still has trials to run ({n} pending)")
         with self.store.atomic():
-            self.store.set_block_status(block["id"], BlockStatus.COMPLETED)
-            self.store.log_event(self.session_id, "block_completed",
-                                 {"block_ordinal": block["ordinal"], "kind": block["kind"]})
-            if self.current_block() is None and self.tlx_missing() is None:
+            for b in group:
+                self.store.set_block_status(b["id"], BlockStatus.COMPLETED)
+                self.store.log_event(self.session_id, "block_completed",
+                                     {"block_ordinal": b["ordinal"], "kind": b["kind"]})
+            if self.current_block() is None and not self.tlx_due():
                 self._set_status(SessionStatus.COMPLETED, ended=True)
             else:
-                self._set_status(SessionStatus.BREAK, after_block=block["ordinal"],
+                self._set_status(SessionStatus.BREAK, after_block=group[-1]["ordinal"],
                                  break_s=self.protocol.break_.duration_s)
 
-    def submit_tlx(self, ratings: dict, pair_choices: list | None = None) -> dict:
-        """Store the TLX of the last completed block (and, once per session, the pairs).
+    def submit_tlx(self, ratings: dict, pair_choices: list | None = None, *,
+                   participant_id: int | None = None) -> dict:
+        """Store one participant's TLX of a completed block due from them (:meth:`tlx_due`)
+        and, once per session and participant, their pairwise comparisons.
 
+        ``participant_id``: whose form it is (None: the first or only participant).
         ``pair_choices``: ``(scale_a, scale_b, chosen)`` tuples or mappings with those keys, in
-        presentation order (checked by :func:`station.tlx.check_choices`). Returns the
-        scores. Raises TlxError/SessionError for bad or unexpected input; nothing is stored
-        then.
+        presentation order (checked by :func:`station.tlx.check_choices`); the weighted
+        score uses that participant's own comparisons. Returns the scores. The session goes
+        on (completed after the last block) only when every due form is in. Raises
+        TlxError/SessionError for bad or unexpected input; nothing is stored then.
         """
         self._require(SessionStatus.BREAK)
-        block = self.tlx_missing()
-        if block is None:
-            raise SessionError("no NASA-TLX is due")
+        pid = self.participant_id if participant_id is None else int(participant_id)
+        if pid not in self.participant_ids:
+            raise SessionError(f"participant {pid} is not in session {self.session_id} (its "
+                               f"participants: {', '.join(map(str, self.participant_ids))})")
+        due = [b for b, who in self.tlx_due() if who == pid]
+        if not due:
+            raise SessionError("no NASA-TLX is due" + (
+                f" from participant {pid}" if self.second_participant_id is not None else ""))
+        block = due[0]
         clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
         checked: list = []
-        if self.pairs_needed():
+        pairs_due = self.pairs_needed(pid)
+        if pairs_due:
             if pair_choices is None:
                 raise SessionError("the 15 pairwise comparisons are due with this TLX")
             checked = tlx_scoring.check_choices(pair_choices)  # tuples or mappings
             w = tlx_scoring.weights(checked)
         else:
-            stored = self.store.tlx_pairs_of(self.session_id)
+            stored = self._pairs_of(pid)
             w = tlx_scoring.weights([(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored]) \
                 if stored else None
         result = tlx_scoring.score(clean, w)
         with self.store.atomic():
-            if self.pairs_needed():
+            if pairs_due:
                 self.store.record_tlx_pairs(
-                    self.session_id, self.participant_id,
+                    self.session_id, pid,
                     [(c.scale_a, c.scale_b, c.chosen, i) for i, c in enumerate(checked)],
                     block_id=block["id"])
-            self.store.record_tlx(self.session_id, block["id"], self.participant_id, clean,
+            self.store.record_tlx(self.session_id, block["id"], pid, clean,
                                   result.raw_score, result.weighted_score)
-            self.store.log_event(self.session_id, "tlx_submitted",
-                                 {"block_ordinal": block["ordinal"], "raw": result.raw_score,
-                                  "weighted": result.weighted_score})
-            if self.current_block() is None:
+            detail = {"block_ordinal": block["ordinal"], "raw": result.raw_score,
+                      "weighted": result.weighted_score}
+            if self.second_participant_id is not None:
+                detail["participant_id"] = pid
+            self.store.log_event(self.session_id, "tlx_submitted", detail)
+            if self.current_block() is None and not self.tlx_due():
                 self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
 
@@ -568,8 +694,10 @@ class SessionEngine:
     def resume(self) -> dict:
         """Continue an interrupted session where it stopped; returns finished trials per block.
 
-        The state is derived from the database: no consent yet -> registered; no block
-        finished -> consented; otherwise break (the TLX, fit or next block follow from there).
+        The state is derived from the database: not everyone agreed yet -> registered (the
+        answers given are kept, :meth:`consent_answers`); no block finished -> consented;
+        otherwise break (the TLX, fit or next block follow from there). A block group that
+        was running continues with each block's pending trials.
         """
         self._require(SessionStatus.INTERRUPTED)
         finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))

@@ -9,9 +9,15 @@ and the data are marked synthetic.
 
 Human dyad protocols (two participants per session): participants 1 and 2 form the first
 pair, 3 and 4 the second, and so on (``--participants`` must be even). Both consent, each
-does the individual block alone in turn, and in the dyad block both act on the point,
+does the individual block alone, and in the dyad block both act on the point,
 F = F_h1 + F_h2, each with the share of the commanded force its strength gives it
 (``effort_share`` = s_i / (s_1 + s_2), :func:`~station.model.participant.dyad_effort_shares`).
+Under ``individual_mode = "simultaneous"`` the two individual blocks are one group
+(:meth:`~station.session.engine.SessionEngine.block_group`): started together and finished
+together, but offline their trials are simulated one block after the other (first the
+first participant's, then the second's); the two people do not interact in them, so the
+trials are those of ``"in_turn"``. Each participant fills in the NASA-TLX forms due from
+them (:meth:`~station.session.engine.SessionEngine.tlx_due`), with comparisons of their own.
 
 Determinism: participant k of seed S is ``draw_population(k, S)[k-1]`` with code
 ``SIM-S-kkk``; every trial re-seeds the participant's noise from (session seed, block,
@@ -120,11 +126,8 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
     (``second_traits``); resumes where it is. With ``realtime`` the trials run on real
     deadlines; ``timeline`` (a :class:`~station.session.timeline.SessionTimeline`) gets the
     session's moments (clock readings, LSL markers)."""
-    p = engine.protocol
     if timeline is not None:
         timeline.session_start(engine.session_id)
-    dt = 1.0 / p.loop.rate_hz
-    stride = p.loop.rate_hz // p.loop.recording_rate_hz
     people = {engine.participant_id: traits}
     if engine.second_participant_id is not None:
         if second_traits is None:
@@ -139,26 +142,33 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             if timeline is not None:
                 timeline.session_end(engine.status)
             return
-    pair_rng = np.random.default_rng([engine.seed, 15])
+    # the first participant keeps the one-participant stream of pairwise choices
+    pair_rngs = {pid: np.random.default_rng([engine.seed, 15] + ([j] if j else []))
+                 for j, pid in enumerate(engine.participant_ids)}
     while True:
         status = engine.status
         if status in ENDED_SESSION_STATUSES:
             if timeline is not None:
                 timeline.session_end(status)
             return
-        if status == SessionStatus.BREAK and engine.tlx_missing() is not None:
-            block = engine.tlx_missing()
-            sp = SimulatedParticipant(traits, seed=engine.seed * 7 + block["ordinal"])
+        due = engine.tlx_due() if status == SessionStatus.BREAK else []
+        if due:
+            block, pid = due[0]
+            j = engine.participant_ids.index(pid)
+            # the first participant keeps the one-participant seed (same ratings as before)
+            sp = SimulatedParticipant(people[pid], seed=engine.seed * 7 + block["ordinal"]
+                                      + 104_729 * j)
             trials = engine.store.trials_of(block["id"])
             collisions = sum(t["outcome"] == "collision" for t in trials)
             ratings = sp.tlx_ratings(float(block["leader_coefficient"] or 0.0), collisions,
                                      len(trials))
             pairs = None
-            if engine.pairs_needed():
+            if engine.pairs_needed(pid):
                 from station.tlx import presentation_order
 
-                pairs = [(a, b, sp.choose_pair(a, b)) for a, b in presentation_order(pair_rng)]
-            engine.submit_tlx(ratings, pairs)
+                pairs = [(a, b, sp.choose_pair(a, b))
+                         for a, b in presentation_order(pair_rngs[pid])]
+            engine.submit_tlx(ratings, pairs, participant_id=pid)
             if timeline is not None:
                 timeline.tlx_submitted(block["ordinal"])
             continue
@@ -174,58 +184,73 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             fit_id, _ = engine.fit()
             engine.accept_fit(fit_id, True)
             continue
-        block = engine.start_block()
-        if timeline is not None:
-            timeline.block_start(engine.session_id, block)
-        drivers = engine.drivers(block)
-        shares = dyad_effort_shares([people[pid].strength for pid in drivers])
-        setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
-        shown = bool(block.get("show_partner_plan"))
-        with _TrialWriter(engine) as writer:
-            for planned, setup in setups:
-                trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
-                # the first driver keeps the one-participant seed (same data as before)
-                # show_partner_plan: the robot's side is on screen (its plan's side)
-                side = (setup.partner_params.side if shown and setup.partner_params is not None
-                        and setup.leader_coefficient > 0 else None)
-                inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
-                                               mass_kg=p.plant.mass_kg,
-                                               damping_n_s_per_m=p.plant.damping_n_s_per_m,
-                                               effort_share=shares[j],
-                                               shown_partner_side=side)
-                          for j, pid in enumerate(drivers)]
-                plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
-                plant.place(setup.geom.start_x, setup.geom.start_y)
-                core = StationCore(plant, dt, inputs, record_every=stride)
-                core.arm(setup)
-                if timeline is not None:
-                    timeline.trial_armed(planned)
-                started_at = engine.store.now()
-                wall_start_s = time.time()
-                if realtime is not None:
-                    done = realtime.run(core)
-                else:
-                    step = core.step
-                    while (done := step()) is None:
-                        pass
-                # simulated time runs faster than the clock: the stamps are the real moments
-                # the simulation of this trial began and ended
-                done.wall_start_s, done.wall_end_s = wall_start_s, time.time()
-                if realtime is not None:
-                    # target onset, not the arming: the hold before it took real time too
-                    done.wall_start_s = done.wall_end_s - (time.monotonic() - done.clock_s[0])
-                    # stored here, not on the writer: the trial's markers must go out before
-                    # the next trial's (the writer's thread would race this one)
-                    trial_id = engine.record_trial(planned, done, started_at)
-                    if timeline is not None:
-                        timeline.trial_stored(trial_id, planned, done)
-                else:
-                    writer.put(planned, done, started_at)
-                if on_trial is not None:
-                    on_trial(done)
+        first = engine.start_block()
+        group = engine.block_group(first)
+        for block in group:  # a simultaneous group: offline, one block after the other
+            if block["status"] != BlockStatus.COMPLETED:
+                _run_block(engine, block, people, on_trial, realtime, timeline)
+        block = group[-1]
         engine.finish_block()
         if timeline is not None and engine.status == SessionStatus.BREAK:
             timeline.break_start(block["ordinal"])
+
+
+
+def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realtime,
+               timeline) -> None:
+    """Simulate and store the pending trials of one running block (``people``: the traits
+    of each participant id)."""
+    p = engine.protocol
+    dt = 1.0 / p.loop.rate_hz
+    stride = p.loop.rate_hz // p.loop.recording_rate_hz
+    if timeline is not None:
+        timeline.block_start(engine.session_id, block)
+    drivers = engine.drivers(block)
+    shares = dyad_effort_shares([people[pid].strength for pid in drivers])
+    setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
+    shown = bool(block.get("show_partner_plan"))
+    with _TrialWriter(engine) as writer:
+        for planned, setup in setups:
+            trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
+            # the first driver keeps the one-participant seed (same data as before)
+            # show_partner_plan: the robot's side is on screen (its plan's side)
+            side = (setup.partner_params.side if shown and setup.partner_params is not None
+                    and setup.leader_coefficient > 0 else None)
+            inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
+                                           mass_kg=p.plant.mass_kg,
+                                           damping_n_s_per_m=p.plant.damping_n_s_per_m,
+                                           effort_share=shares[j],
+                                           shown_partner_side=side)
+                      for j, pid in enumerate(drivers)]
+            plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
+            plant.place(setup.geom.start_x, setup.geom.start_y)
+            core = StationCore(plant, dt, inputs, record_every=stride)
+            core.arm(setup)
+            if timeline is not None:
+                timeline.trial_armed(planned)
+            started_at = engine.store.now()
+            wall_start_s = time.time()
+            if realtime is not None:
+                done = realtime.run(core)
+            else:
+                step = core.step
+                while (done := step()) is None:
+                    pass
+            # simulated time runs faster than the clock: the stamps are the real moments
+            # the simulation of this trial began and ended
+            done.wall_start_s, done.wall_end_s = wall_start_s, time.time()
+            if realtime is not None:
+                # target onset, not the arming: the hold before it took real time too
+                done.wall_start_s = done.wall_end_s - (time.monotonic() - done.clock_s[0])
+                # stored here, not on the writer: the trial's markers must go out before
+                # the next trial's (the writer's thread would race this one)
+                trial_id = engine.record_trial(planned, done, started_at)
+                if timeline is not None:
+                    timeline.trial_stored(trial_id, planned, done)
+            else:
+                writer.put(planned, done, started_at)
+            if on_trial is not None:
+                on_trial(done)
 
 
 class _TrialWriter:

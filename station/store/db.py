@@ -442,6 +442,12 @@ class Store:
                           "WHERE session_id = ? AND agreed = 1", (session_id,))
         return {r["participant_id"] for r in rows}
 
+    def consents_of(self, session_id: int) -> list[dict[str, Any]]:
+        """The consent answers of a session (who, version, text hash, agreed), in the order
+        they were given."""
+        return self._rows("SELECT id, participant_id, consent_version, text_sha256, agreed, at "
+                          "FROM consents WHERE session_id = ? ORDER BY id", (session_id,))
+
     def completed_block_orders(
         self, protocol_name: str, *, synthetic: bool | None = None
     ) -> list[tuple[str, ...]]:
