@@ -415,10 +415,8 @@ class SessionEngine:
                                  participant_id=pid)
             elif {*answers, pid} >= set(self.participant_ids):
                 self._set_status(SessionStatus.CONSENTED, consent_version=c.version)
-            else:  # the other participant has not answered yet: no state change
-                self.store.log_event(self.session_id, "consent_answered",
-                                     {"participant_id": pid, "agreed": True,
-                                      "consent_version": c.version})
+            # else the other participant has not answered yet: no state change, and the
+            # consents row (with its time) is the record of this answer
         return self.status
 
     def consent(self, agreed: bool, second_agreed: bool | None = None) -> None:
