@@ -131,7 +131,8 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("started_at", _T, TIME, "when the block first started running; null if never"),
         ("ended_at", _T, TIME, "when the block was completed or aborted; null while open"),
         ("participant_id", _I, "-", "participants.id of the participant who does this block "
-         "alone in a two-participant session (each does the individual block in turn); "
+         "alone in a two-participant session (each does the individual block alone, at the "
+         "same time or in turn: the protocol's individual_mode); "
          "null: the session's participant, or both in a dyad block"),
     ])
     + _table("fits", [
