@@ -204,6 +204,10 @@ def test_a_second_answer_or_a_stranger_is_refused_and_changes_nothing(store, tmp
     stranger = store.create_participant("C")
     with pytest.raises(SessionError, match=f"participant {stranger} is not in session"):
         e.consent_of(stranger, True)
+    with pytest.raises(SessionError, match="a participant id is an integer"):
+        e.consent_of(str(b), True)
+    with pytest.raises(SessionError, match="true or false"):
+        e.consent_of(b, "no")  # a string would be truthy: never taken as an answer
     with pytest.raises(SessionError, match="already has a consent answer"):
         e.consent(True, True)  # the both-at-once form: only before anyone answered
     assert consents(store) == [(a, 1)] and e.status == "registered"

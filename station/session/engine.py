@@ -366,6 +366,16 @@ class SessionEngine:
             self.store.set_session_status(self.session_id, status, ended=ended)
             self.store.log_event(self.session_id, f"session_{status}", detail)
 
+    def _member(self, participant_id) -> int:
+        """``participant_id`` as an int, if it is one of this session's participants."""
+        if isinstance(participant_id, bool) or not isinstance(participant_id, (int, np.integer)):
+            raise SessionError(f"a participant id is an integer (got {participant_id!r})")
+        pid = int(participant_id)
+        if pid not in self.participant_ids:
+            raise SessionError(f"participant {pid} is not in session {self.session_id} (its "
+                               f"participants: {', '.join(map(str, self.participant_ids))})")
+        return pid
+
     def _require(self, *statuses: str) -> str:
         s = self.status
         if s not in statuses:
@@ -395,10 +405,9 @@ class SessionEngine:
         session that is not ``registered``: SessionError, nothing recorded.
         """
         self._require(SessionStatus.REGISTERED)
-        pid = int(participant_id)
-        if pid not in self.participant_ids:
-            raise SessionError(f"participant {pid} is not in session {self.session_id} (its "
-                               f"participants: {', '.join(map(str, self.participant_ids))})")
+        pid = self._member(participant_id)
+        if not isinstance(agreed, (bool, np.bool_)):
+            raise SessionError(f"a consent answer is true or false (got {agreed!r})")
         answers = self.consent_answers()
         if pid in answers:
             given = "agreed" if answers[pid] else "declined"
@@ -563,10 +572,7 @@ class SessionEngine:
         TlxError/SessionError for bad or unexpected input; nothing is stored then.
         """
         self._require(SessionStatus.BREAK)
-        pid = self.participant_id if participant_id is None else int(participant_id)
-        if pid not in self.participant_ids:
-            raise SessionError(f"participant {pid} is not in session {self.session_id} (its "
-                               f"participants: {', '.join(map(str, self.participant_ids))})")
+        pid = self.participant_id if participant_id is None else self._member(participant_id)
         due = [b for b, who in self.tlx_due() if who == pid]
         if not due:
             raise SessionError("no NASA-TLX is due" + (
