@@ -235,9 +235,10 @@ def session_blocks(protocol: Protocol, order: Sequence[str]) -> list[ScheduledBl
     """The blocks of one session, as stored in its ``blocks`` rows (``ordinal`` = row order).
 
     :func:`block_specs_in_order`, except that in a two-participant protocol every
-    ``individual`` block is done by each participant alone, one after the other: it becomes
-    two blocks, ``slot`` 0 (the first participant) then ``slot`` 1 (the second), each with
-    all of the block's trials in a shuffle of its own. The blocks where both act on one
+    ``individual`` block is done by each participant alone: it becomes two blocks, ``slot``
+    0 (the first participant) then ``slot`` 1 (the second), each with all of the block's
+    trials in a shuffle of its own. The rows are the same whether the two run at the same
+    time or in turn (``individual_mode``; the session engine groups them). The blocks where both act on one
     point (``dyad``) stay one block.
     """
     specs = block_specs_in_order(protocol, order)
