@@ -14,12 +14,19 @@ from enum import StrEnum
 class LoopCommand(StrEnum):
     """What the loop process does at the start of its next step."""
 
-    #: arm a trial: ``post(ARM, setup)`` (ignored while a trial runs)
+    #: arm a trial: ``post(ARM, setup)`` on lane 0, ``post(ARM, setup, lane)`` or
+    #: :meth:`LoopProcess.arm` on another (ignored while that lane runs a trial, or when
+    #: the lane is not in force)
     ARM = "arm"
-    #: end the running trial as aborted (it is handed back like a finished one)
+    #: end the running trials of every lane as aborted (each is handed back like a
+    #: finished one); ``post(ABORT, lane)`` one lane's
     ABORT = "abort"
-    #: take back an armed trial whose target has not appeared yet
+    #: take back the armed trials (of every lane, or ``post(DISARM, lane)``: one) whose
+    #: target has not appeared yet
     DISARM = "disarm"
+    #: which inputs drive which lane: ``post(SET_LANES, lanes)`` =
+    #: :meth:`LoopProcess.set_lanes` (applied once every lane is idle)
+    SET_LANES = "set_lanes"
     #: restart the lateness statistics (:meth:`LoopStatsView.reset` waits for it)
     RESET_STATS = "reset_stats"
     #: stop stepping; the process stays (benchmarks run a bare loop meanwhile)

@@ -68,6 +68,9 @@ class FinishedTrial:
     #: the external device's record of the trial
     #: (:class:`station.loop.udp_input.DeviceTrialRecord`); None without a device
     device: object = None
+    #: the lane (the point, one StationCore) of the loop process the trial ran on, set by
+    #: the loop process (:meth:`station.loop.process.LoopProcess.set_lanes`); 0 otherwise
+    lane: int = 0
 
     def stamp_wall_end(self, wall_end_s: float, dt: float) -> None:
         """Record the end time and derive the onset: the trial lasted ``duration_s`` of loop

@@ -219,6 +219,11 @@ class FixedRateRunner:
         self._saved_switch: float | None = None
         self.error: BaseException | None = None
 
+    def set_step(self, step: Callable[[], object]) -> None:
+        """The step the next :meth:`run_for` / :meth:`run_steps` / :meth:`start` calls (a
+        running loop keeps the step it started with)."""
+        self._step = step
+
     # -- running in the calling thread --------------------------------------------------
     def run_for(self, seconds: float) -> LatenessStats:
         """Run the deadlines that fall in the next ``seconds`` of the clock; returns stats.

@@ -1,5 +1,6 @@
 """What the parent and the loop process share without a lock: one named index map per
-shared-memory array, and the parent's :class:`Snapshot` of the point.
+shared-memory array, the parent's :class:`Snapshot` of a point, and the encoding of the
+lanes in force (:class:`LanesField`).
 
 Each array is a ``multiprocessing.RawArray`` of doubles. The child writes it, the parent
 reads it (the browser handle the other way round), and both index it through the
@@ -39,6 +40,36 @@ class SnapshotField(IntEnum):
 #: The fields the child writes between the two writes of ``SEQ``, in index order (it
 #: writes them as one slice: one ctypes call instead of fifteen).
 SNAPSHOT_BODY = slice(SnapshotField.WALL_S, len(SnapshotField))
+
+
+#: At most this many lanes (points, each a StationCore) run in one loop process, and at
+#: most this many inputs (participant slots) feed them.
+MAX_LANES = 2
+MAX_INPUTS = 2
+
+
+class LanesField(IntEnum):
+    """The lanes in force (child -> parent, written when they change): which inputs drive
+    each lane's point. ``LANE_0``/``LANE_1`` hold a bit mask of input indices (bit i:
+    input i; 0: no such lane). ``SEQ`` as in :class:`SnapshotField`."""
+
+    SEQ = 0
+    APPLIED = 1  # the id of the last set_lanes request in force (0: the lanes at start)
+    PENDING = 2  # the id of a request deferred until every lane is idle (0: none)
+    COUNT = 3  # lanes in force (1 or 2)
+    LANE_0 = 4
+    LANE_1 = 5
+
+
+def lane_mask(inputs) -> float:
+    """The ``LanesField.LANE_k`` value of a lane driven by ``inputs`` (input indices)."""
+    return float(sum(1 << i for i in inputs))
+
+
+def lane_inputs(mask: float) -> tuple[int, ...]:
+    """The input indices of a ``LanesField.LANE_k`` value, ascending."""
+    m = int(mask)
+    return tuple(i for i in range(MAX_INPUTS) if m >> i & 1)
 
 
 class StatsField(IntEnum):
