@@ -10,17 +10,18 @@ only through
 * a command pipe (parent -> child: the :class:`~station.loop.commands.LoopCommand`
   members, with their arguments), drained at the start of a step with a non-blocking
   ``poll()``;
-* a result pipe (child -> parent: the samples of the running trial in chunks of
+* a result pipe (child -> parent: the samples of each running trial in chunks of
   :data:`SAMPLE_CHUNK`, each with its samples' step times when ``stamp_clock``, then the
-  finished trial), read by a parent thread that calls ``on_samples`` per chunk (the LSL
-  outlet pushes from there, never from the loop) and ``on_trial``;
-* shared memory (``multiprocessing.RawArray`` of doubles, no locks): the point's snapshot,
-  the loop's lateness window (written every step; the parent takes the percentiles) and
-  counters (every 50 steps), the browser handle position (parent -> child), the
-  drag-to-force latencies and the external device's status (child -> parent), each laid
-  out by one IntEnum of :mod:`station.loop.shared` that the writer and the reader both
-  index with. A reader can see a half-written snapshot at worst one step old; a sequence
-  counter written last lets it retry.
+  finished trial), read by a parent thread that calls ``on_samples`` per chunk of lane 0
+  (the LSL outlet pushes from there, never from the loop) and ``on_trial``;
+* shared memory (``multiprocessing.RawArray`` of doubles, no locks): each lane's snapshot
+  of its point, the loop's lateness window (written every step; the parent takes the
+  percentiles) and counters (every 50 steps), the lanes in force, each browser input's
+  handle position (parent -> child), its drag-to-force latencies and the external
+  device's status (child -> parent), each laid out by one IntEnum of
+  :mod:`station.loop.shared` that the writer and the reader both index with. A reader can
+  see a half-written snapshot at worst one step old; a sequence counter written last lets
+  it retry.
 
 The child is built to keep time like the bare reference loop, so its one thread does
 nothing at unchosen moments:
@@ -37,14 +38,37 @@ nothing at unchosen moments:
   over every module's objects: 13 missed deadlines);
 * no percentiles in the loop: they are computed by the parent from the shared window.
 
-Inputs are built inside the child from specs: ``("browser",)``, ``("simulated", traits,
-seed)``, ``("device", DeviceSpec)`` (or ``("device", host, port)``). A device spec may carry
-a socket the parent bound (``station serve`` binds the device port at start-up): the spawned
-child gets a duplicate of its descriptor. The parent-side :class:`DragProxy` and
-:class:`DeviceProxy` give the UI the same methods as the in-process inputs. The child's
-side is one object, :class:`_LoopChild`. With a device, a reach-phase gap longer than the
-spec's ``max_gap_s`` ends the trial ``aborted`` (``abort_reason`` ``device_stale``), and
-every finished trial carries the device's record of it (``FinishedTrial.device``).
+Inputs and lanes. A loop has one or two inputs (participant slots 0 = A and 1 = B), built
+inside the child from specs: ``("browser",)``, ``("simulated", traits, seed)``,
+``("device", DeviceSpec)`` (or ``("device", host, port)``); ``input_spec`` for one,
+``inputs=(spec_a, spec_b)`` for two. Device inputs share one UDP socket and link
+(:class:`~station.loop.udp_input.UdpDeviceLink`); with ``inputs=`` a device input's slot
+is its input index. A device spec may carry a socket the parent bound (``station serve``
+binds the device port at start-up): the spawned child gets a duplicate of its descriptor.
+
+A *lane* is one :class:`~station.loop.core.StationCore` (one point, its plant and trial
+logic; :class:`_Lane`) driven by one input, or by both coupled (F = F_h1 + F_h2: the core
+records input 0's force in ``fhx``/``fhy`` and input 1's in ``fh2x``/``fh2y``). At most two
+lanes run in the one loop, at the start ``((0,),)`` with one input and ``((0,), (1,))``
+with two; :meth:`LoopProcess.set_lanes` changes them. Lane k always has plant k, so a
+point keeps its position across changes; the core of no lane is not stepped. A change is
+applied at the start of a step once every lane in force is idle (no trial armed or
+running), else it waits (``LanesField.PENDING``) until they all are; the lanes in force
+are published in shared memory (:attr:`LoopProcess.lanes`). With one lane the runner's
+step is :meth:`_LoopChild.step` (the one-lane path: no loop over lanes), with two
+:meth:`_LoopChild.step_lanes`; a change of their number ends the runner's slice so the
+next one runs the right step.
+
+Per lane: its trial's tag, its samples' chunks and step times, its snapshot, its device
+rules. A device input's reach-phase gap longer than the spec's ``max_gap_s`` ends its
+lane's trial ``aborted`` (``abort_reason`` ``device_stale``); every finished trial carries
+the record of the lane's first device input (``FinishedTrial.device``) and its lane
+(``FinishedTrial.lane``). Missed deadlines count into every running lane's trial, and a
+trial over ``max_missed_per_trial`` ends ``aborted`` (``missed_deadlines``). Each device
+input replies with the state of the lane it drives; only a lane's first device input adds
+the virtual wall (``area_m``), so the wall acts once per point. The parent-side
+:class:`DragProxy` (one per browser input) and :class:`DeviceProxy` give the UI the same
+methods as the in-process inputs. The child's side is one object, :class:`_LoopChild`.
 """
 
 from __future__ import annotations
@@ -64,15 +88,18 @@ import numpy as np
 
 from station.loop.commands import LoopCommand
 from station.loop.runner import window_percentile_ms
-from station.loop.shared import (DEVICE_KIND_CODES, DEVICE_SLOTS, N_DEVICE, SNAPSHOT_BODY,
-                                 DeviceField, DeviceSlotField, HandleField, LatencyField,
-                                 Snapshot, SnapshotField, StatsField, device_slot_index)
+from station.loop.shared import (DEVICE_KIND_CODES, DEVICE_SLOTS, MAX_INPUTS, MAX_LANES,
+                                 N_DEVICE, SNAPSHOT_BODY, DeviceField, DeviceSlotField,
+                                 HandleField, LanesField, LatencyField, Snapshot,
+                                 SnapshotField, StatsField, device_slot_index, lane_inputs,
+                                 lane_mask)
 from station.vocabulary import PHASE_CODES, PHASES, Phase, TrialAbortReason
 
 # -- shared-memory sizes (the layouts are the IntEnums of station.loop.shared) ----------
 N_SNAP = len(SnapshotField)
 N_STATS = len(StatsField)
 N_HANDLE = len(HandleField)
+N_LANES = len(LanesField)
 N_DEV = N_DEVICE
 N_LAT = 1024  # drag-to-force latency ring
 STATS_WINDOW_S = 10.0  # the lateness window the percentiles are taken over
@@ -83,6 +110,7 @@ SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0
 _REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
 DEVICE_STALE = TrialAbortReason.DEVICE_STALE.value
 MISSED_DEADLINES = TrialAbortReason.MISSED_DEADLINES.value
+INPUT_KINDS = ("browser", "simulated", "device")
 
 
 class _StatsView:
@@ -189,13 +217,18 @@ class DeviceProxy:
                      if self._a[device_slot_index(k, DeviceSlotField.IN_USE)])
 
 
+
+
 @dataclass(frozen=True)
 class DeviceSpec:
-    """The external device input of a loop process (``input_spec = ("device", spec)``).
+    """An external device input of a loop process (``("device", spec)``).
 
     ``sock``: a socket bound by the parent (``station serve`` binds the port at start-up,
     :func:`station.loop.udp_input.open_socket`); the spawned child receives a duplicate of
-    its descriptor and reads it. Without one the child binds ``host:port`` itself."""
+    its descriptor and reads it. Without one the child binds ``host:port`` itself. Two
+    device inputs share one socket and link: they must name the same ``host``, ``port``
+    and ``sock``, and the link's limits (``max_force_n``, ``max_position_m``,
+    ``stale_after_s``) are the first device input's."""
 
     host: str = "127.0.0.1"
     port: int = 9870
@@ -205,10 +238,39 @@ class DeviceSpec:
     stale_after_s: float = 0.05
     #: a reach-phase gap longer than this aborts the trial (protocol device.max_gap_s)
     max_gap_s: float = float("inf")
+    #: the slots the session uses with one ``input_spec`` (packets for another slot are
+    #: counted ``wrong_slot``); with ``inputs=`` the slots in use are the device inputs'
+    #: indices and this is not read
     slots: tuple[int, ...] = (0,)
     #: the task area (x_min, y_min, x_max, y_max) [m] the virtual wall keeps the point in
     #: outside trials; None: no wall
     area_m: tuple[float, float, float, float] | None = None
+
+
+def _device_spec(spec: tuple) -> DeviceSpec:
+    """The DeviceSpec of ``("device", DeviceSpec)`` or ``("device", host, port)``."""
+    return spec[1] if len(spec) == 2 else DeviceSpec(host=spec[1], port=spec[2])
+
+
+def _checked_inputs(input_spec, inputs) -> tuple[tuple, ...]:
+    """The loop's input specs by input index (one or two), device specs as
+    ``("device", DeviceSpec)``; ValueError for what the child could not build."""
+    specs = (input_spec,) if inputs is None else tuple(inputs)
+    if not 1 <= len(specs) <= MAX_INPUTS:
+        raise ValueError(f"a loop has 1 or {MAX_INPUTS} inputs (got {len(specs)})")
+    out = []
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, tuple) or not spec or spec[0] not in INPUT_KINDS:
+            raise ValueError(f"input {i}: unknown input spec {spec!r} (kinds: "
+                             f"{', '.join(INPUT_KINDS)})")
+        out.append(("device", _device_spec(spec)) if spec[0] == "device" else spec)
+    devices = [s[1] for s in out if s[0] == "device"]
+    if len(devices) == 2:
+        a, b = devices
+        if (a.host, a.port) != (b.host, b.port) or a.sock is not b.sock:
+            raise ValueError("the two device inputs share one socket: give both the same "
+                             "host, port and sock")
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -218,9 +280,9 @@ class _ChildConfig:
     rate_hz: int
     mass_kg: float
     damping_n_s_per_m: float
-    #: ``("browser",)``, ``("simulated", traits, seed)``, ``("device", DeviceSpec)`` or
-    #: ``("device", host, port)``
-    input_spec: tuple
+    #: the one input's spec: ``("browser",)``, ``("simulated", traits, seed)``,
+    #: ``("device", DeviceSpec)`` or ``("device", host, port)``; None with ``inputs``
+    input_spec: tuple | None
     record_every: int
     start_xy: tuple[float, float]
     snapshot_every: int
@@ -230,28 +292,55 @@ class _ChildConfig:
     #: a trial that has missed this many deadlines ends aborted (protocol
     #: loop.max_missed_per_trial); None: no limit
     max_missed_per_trial: int | None = None
+    #: the specs of the inputs by index (participant slot), when built with ``inputs=``
+    inputs: tuple | None = None
+
+    @property
+    def input_specs(self) -> tuple:
+        return self.inputs if self.inputs is not None else (self.input_spec,)
 
 
 @dataclass(frozen=True)
 class _SharedArrays:
-    """The shared memory of one loop process (layouts in :mod:`station.loop.shared`)."""
+    """The shared memory of one loop process (layouts in :mod:`station.loop.shared`); the
+    per-lane and per-input arrays are allocated for :data:`MAX_LANES` lanes and
+    :data:`MAX_INPUTS` inputs (a few kB)."""
 
-    snapshot: object  # N_SNAP doubles, SnapshotField
+    snapshots: tuple  # per lane: N_SNAP doubles, SnapshotField
     stats: object  # N_STATS doubles, StatsField
     window: object  # the lateness window [s], STATS_WINDOW_S * rate_hz doubles
-    handle: object  # N_HANDLE doubles, HandleField
-    latencies: object  # 1 + N_LAT doubles, LatencyField
+    handles: tuple  # per input: N_HANDLE doubles, HandleField (read by a browser input)
+    latency_rings: tuple  # per input: 1 + N_LAT doubles, LatencyField
     device: object  # N_DEV doubles, DeviceField
+    lanes: object  # N_LANES doubles, LanesField
+
+    @property
+    def snapshot(self):
+        """Lane 0's snapshot array."""
+        return self.snapshots[0]
+
+    @property
+    def handle(self):
+        """Input 0's handle array."""
+        return self.handles[0]
+
+    @property
+    def latencies(self):
+        """Input 0's latency ring."""
+        return self.latency_rings[0]
 
     @classmethod
     def allocate(cls, ctx, rate_hz: int, start_xy) -> _SharedArrays:
-        arrays = cls(ctx.RawArray("d", N_SNAP), ctx.RawArray("d", N_STATS),
+        arrays = cls(tuple(ctx.RawArray("d", N_SNAP) for _ in range(MAX_LANES)),
+                     ctx.RawArray("d", N_STATS),
                      ctx.RawArray("d", max(1, int(round(STATS_WINDOW_S * rate_hz)))),
-                     ctx.RawArray("d", N_HANDLE), ctx.RawArray("d", 1 + N_LAT),
-                     ctx.RawArray("d", N_DEV))
-        h, d = arrays.handle, arrays.device
-        h[HandleField.X], h[HandleField.Y] = start_xy[0], start_xy[1]
-        h[HandleField.ARRIVED_S] = -1.0  # no drag yet
+                     tuple(ctx.RawArray("d", N_HANDLE) for _ in range(MAX_INPUTS)),
+                     tuple(ctx.RawArray("d", 1 + N_LAT) for _ in range(MAX_INPUTS)),
+                     ctx.RawArray("d", N_DEV), ctx.RawArray("d", N_LANES))
+        for h in arrays.handles:
+            h[HandleField.X], h[HandleField.Y] = start_xy[0], start_xy[1]
+            h[HandleField.ARRIVED_S] = -1.0  # no drag yet
+        d = arrays.device
         d[DeviceField.STALE_AFTER_S] = 0.05
         for slot in range(DEVICE_SLOTS):  # no packet yet: stale
             for field in (DeviceSlotField.LAST_PACKET_CLOCK_S, DeviceSlotField.LAST_SEQ,
@@ -278,38 +367,84 @@ def read_snapshot(arr, tags: dict) -> Snapshot | None:
         tag=tags.get(int(vals[F.TAG])), steps=int(vals[F.STEPS]))
 
 
+def read_lanes(arr) -> tuple[tuple[tuple[int, ...], ...], int, int] | None:
+    """The lanes in the shared array ``arr`` (LanesField layout) with the ids of the
+    request in force and of a deferred one, if consistent and ever written, else None."""
+    seq = arr[LanesField.SEQ]
+    vals = arr[:]
+    if vals[LanesField.SEQ] != seq or seq <= 0:
+        return None
+    count = int(vals[LanesField.COUNT])
+    lanes = tuple(lane_inputs(vals[LanesField.LANE_0 + k]) for k in range(count))
+    return lanes, int(vals[LanesField.APPLIED]), int(vals[LanesField.PENDING])
+
+
+def _publish_lanes(arr, lanes, applied: int, pending: int) -> None:
+    """The lanes in force into shared memory (LanesField layout, SEQ last)."""
+    seq = arr[LanesField.SEQ] + 1.0
+    arr[LanesField.SEQ] = -seq  # writing
+    masks = [lane_mask(inputs) for inputs in lanes] + [0.0] * (MAX_LANES - len(lanes))
+    arr[LanesField.APPLIED:] = (float(applied), float(pending), float(len(lanes)), *masks)
+    arr[LanesField.SEQ] = seq
+
+
 class LoopProcess:
     """Parent side of the loop process: commands in, snapshots, statistics and finished
-    trials out."""
+    trials out.
 
-    def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float, input_spec: tuple,
-                 on_trial, *, record_every: int = 1, start_xy=(0.0, 0.0), snapshot_every: int = 4,
+    ``input_spec``: the one input's spec; ``inputs=(spec_a, spec_b)``: one spec per
+    participant slot (``input_spec`` may then be None). ``on_trial(done)`` is called on the
+    results thread for the finished trials of every lane, in the order they ended
+    (``done.lane``). ``on_samples`` sees lane 0's samples only."""
+
+    def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float,
+                 input_spec: tuple | None, on_trial, *, record_every: int = 1,
+                 start_xy=(0.0, 0.0), snapshot_every: int = 4,
                  startup_timeout_s: float = 30.0, realtime: bool = True,
                  stamp_clock: bool = True, on_samples=None,
-                 max_missed_per_trial: int | None = None):
+                 max_missed_per_trial: int | None = None, inputs: tuple | None = None):
+        specs = _checked_inputs(input_spec, inputs)
         ctx = mp.get_context("spawn")
         self.rate_hz = rate_hz
         self.on_trial = on_trial
         #: called on the results thread with (samples, their step times [s, station
-        #: clock] or None) as each chunk arrives, in order, before on_trial (e.g. the LSL
-        #: state outlet); it must not block for long: it delays the next chunk
+        #: clock] or None) as each chunk of lane 0's trials arrives, in order, before
+        #: on_trial (e.g. the LSL state outlet; a second lane's point is not streamed); it
+        #: must not block for long: it delays the next chunk
         self.on_samples = on_samples
+        #: the input specs by input index (participant slot)
+        self.input_specs: tuple[tuple, ...] = specs
         shared = _SharedArrays.allocate(ctx, rate_hz, start_xy)
         self._snap, self._stats, self._dev = shared.snapshot, shared.stats, shared.device
+        self._snaps, self._lanes_arr = shared.snapshots, shared.lanes
         cmd_r, self._cmd = ctx.Pipe(duplex=False)
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
         self._chunks: dict[int, list] = {}  # samples of running trials, as they arrive
         self._chunk_stamps: dict[int, list] = {}  # and their step times (stamp_clock)
         self._last_snapshot: Snapshot | None = None
+        self._last_snapshots: list[Snapshot | None] = [None] * MAX_LANES
+        self._last_lanes = ((0,),) if len(specs) == 1 else ((0,), (1,))
         self._next_tag = 1
+        self._lane_request = 0  # the id of the last set_lanes request sent
+        #: ARM commands the child ignored (the lane ran a trial, or was not in force)
+        self.arms_ignored = 0
         self._lock = threading.Lock()
-        self.drag = DragProxy(shared.handle, shared.latencies)
+        #: per input: the browser handle's proxy (None for another kind of input)
+        self.drags: tuple[DragProxy | None, ...] = tuple(
+            DragProxy(shared.handles[i], shared.latency_rings[i]) if spec[0] == "browser"
+            else None for i, spec in enumerate(specs))
+        first_browser = next((d for d in self.drags if d is not None), None)
+        #: the first browser input's proxy; without a browser input, a proxy of input 0's
+        #: handle that no input reads (code that feeds it unconditionally keeps working)
+        self.drag: DragProxy = first_browser if first_browser is not None else \
+            DragProxy(shared.handles[0], shared.latency_rings[0])
         self.stats = _StatsView(shared.stats, shared.window, self._send)
-        config = _ChildConfig(rate_hz, mass_kg, damping_n_s_per_m, tuple(input_spec),
+        config = _ChildConfig(rate_hz, mass_kg, damping_n_s_per_m,
+                              specs[0] if inputs is None else None,
                               record_every, (float(start_xy[0]), float(start_xy[1])),
                               snapshot_every, realtime, stamp_clock,
-                              max_missed_per_trial)
+                              max_missed_per_trial, None if inputs is None else specs)
         self.proc = ctx.Process(target=_child_main, name="station-loop", daemon=True,
                                 args=(config, shared, cmd_r, res_w))
         self.proc.start()
@@ -328,7 +463,7 @@ class LoopProcess:
         self.scheduling: str = payload["scheduling"]
         #: Python threads in the loop process: 1, the loop (it also reads the UDP device)
         self.python_threads: int = payload["python_threads"]
-        if input_spec[0] == "device":
+        if any(spec[0] == "device" for spec in specs):
             self.device = DeviceProxy(self._dev, payload["port"])
         self._reader = threading.Thread(target=self._read_results, name="loop-results",
                                         daemon=True)
@@ -343,20 +478,112 @@ class LoopProcess:
                 pass  # the child is gone; stop() reports it
 
     def post(self, command: LoopCommand | str, *args) -> None:
-        """Send a command to the loop: ``ARM`` (setup) | ``ABORT`` | ``DISARM`` |
-        ``PAUSE_RUNNER`` | ``RESUME_RUNNER`` (see :class:`LoopCommand`; a plain string
-        of the same value works too). Raises ValueError for an unknown command."""
+        """Send a command to the loop: ``ARM`` (setup[, lane]) | ``ABORT`` [lane] |
+        ``DISARM`` [lane] | ``SET_LANES`` (lanes) | ``PAUSE_RUNNER`` | ``RESUME_RUNNER``
+        (see :class:`LoopCommand`; a plain string of the same value works too). ``ABORT``
+        and ``DISARM`` without a lane act on every lane. Raises ValueError for an unknown
+        command or lane."""
         command = LoopCommand(command)
         if command is LoopCommand.ARM:
-            setup = args[0]
-            tag_id = self._next_tag
-            self._next_tag += 1
-            self._tags[tag_id] = setup.tag
-            # the tag stays here: pickled, it would make the loop process import the
-            # session engine (and with it pydantic, scipy, sqlite) in the middle of a step
-            self._send((command, _with_tag(setup, None), tag_id))
+            self.arm(*args)
+        elif command is LoopCommand.SET_LANES:
+            self.set_lanes(*args)
+        elif command in (LoopCommand.ABORT, LoopCommand.DISARM) and args:
+            self._send((command, self._checked_lane(args[0])))
         else:
             self._send((command, *args))
+
+    def arm(self, setup, lane: int = 0) -> None:
+        """Arm a trial on ``lane`` (ignored by the loop while that lane runs a trial, or
+        when the lane is not in force: :attr:`arms_ignored` counts it)."""
+        lane = self._checked_lane(lane)
+        tag_id = self._next_tag
+        self._next_tag += 1
+        self._tags[tag_id] = setup.tag
+        # the tag stays here: pickled, it would make the loop process import the
+        # session engine (and with it pydantic, scipy, sqlite) in the middle of a step
+        message = (LoopCommand.ARM, _with_tag(setup, None), tag_id)
+        self._send(message if lane == 0 else message + (lane,))
+
+    def abort(self, lane: int | None = None) -> None:
+        """End the running trial of ``lane`` (None: of every lane) as aborted."""
+        self._send((LoopCommand.ABORT,) if lane is None else
+                   (LoopCommand.ABORT, self._checked_lane(lane)))
+
+    def disarm(self, lane: int | None = None) -> None:
+        """Take back the armed, not yet started trial of ``lane`` (None: of every lane)."""
+        self._send((LoopCommand.DISARM,) if lane is None else
+                   (LoopCommand.DISARM, self._checked_lane(lane)))
+
+    def set_lanes(self, lanes, wait_s: float = 0.5) -> bool:
+        """Which inputs drive which point: ``((0,), (1,))`` two points, one participant
+        each; ``((0, 1),)`` one point driven by both (coupled; input 0's force is
+        ``fhx``/``fhy``, input 1's ``fh2x``/``fh2y``: a lane's inputs are taken in
+        ascending order); ``((1,),)`` one point driven by participant B. 1 or 2 lanes, each
+        input index valid and used at most once (ValueError otherwise).
+
+        The loop applies the lanes at its next step if every lane in force is idle (no
+        trial armed or running), else once they all are (a newer request replaces a
+        waiting one); abort or disarm first to change them at once. Returns True once
+        they are in force (read back from shared memory: :attr:`lanes`), False if they
+        still wait after ``wait_s``."""
+        lanes = self._checked_lanes(lanes)
+        self._lane_request += 1
+        request = self._lane_request
+        self._send((LoopCommand.SET_LANES, lanes, request))
+        end = time.monotonic() + wait_s
+        while True:
+            got = read_lanes(self._lanes_arr)
+            if got is not None and got[1] >= request:
+                return True
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.002)
+
+    @property
+    def lanes(self) -> tuple[tuple[int, ...], ...]:
+        """The lanes in force (published by the loop when it applies them)."""
+        for _ in range(5):
+            got = read_lanes(self._lanes_arr)
+            if got is not None:
+                self._last_lanes = got[0]
+                break
+        return self._last_lanes
+
+    @property
+    def lanes_pending(self) -> bool:
+        """A :meth:`set_lanes` request waits for every lane to be idle."""
+        got = read_lanes(self._lanes_arr)
+        return got is not None and got[2] > got[1]
+
+    def _checked_lane(self, lane) -> int:
+        if isinstance(lane, bool) or not isinstance(lane, int) or \
+                not 0 <= lane < len(self.input_specs):
+            raise ValueError(f"lane {lane!r}: this loop has lanes 0.."
+                             f"{len(self.input_specs) - 1}")
+        return lane
+
+    def _checked_lanes(self, lanes) -> tuple[tuple[int, ...], ...]:
+        n = len(self.input_specs)
+        try:
+            lanes = tuple(tuple(lane) for lane in lanes)
+        except TypeError:
+            raise ValueError(f"lanes must be a tuple of tuples of input indices, e.g. "
+                             f"((0,), (1,)) (got {lanes!r})") from None
+        if not 1 <= len(lanes) <= MAX_LANES:
+            raise ValueError(f"1 or {MAX_LANES} lanes (got {len(lanes)}: {lanes!r})")
+        seen: set[int] = set()
+        for k, lane in enumerate(lanes):
+            if not lane:
+                raise ValueError(f"lane {k} has no input: {lanes!r}")
+            for i in lane:
+                if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < n:
+                    raise ValueError(f"lane {k}: {i!r} is not an input of this loop "
+                                     f"(inputs 0..{n - 1}): {lanes!r}")
+                if i in seen:
+                    raise ValueError(f"input {i} is used more than once: {lanes!r}")
+                seen.add(i)
+        return tuple(tuple(sorted(lane)) for lane in lanes)
 
     def start(self) -> None:
         """Resume stepping after :meth:`pause_stepping` (the process runs from creation)."""
@@ -378,7 +605,8 @@ class LoopProcess:
 
     @property
     def snapshot(self) -> Snapshot | None:
-        """The newest consistent snapshot (the previous one if the child is mid-write)."""
+        """Lane 0's newest consistent snapshot (the previous one if the child is
+        mid-write)."""
         for _ in range(5):
             snap = read_snapshot(self._snap, self._tags)
             if snap is not None:
@@ -386,6 +614,19 @@ class LoopProcess:
                 return snap
         return self._last_snapshot
 
+    def snapshot_of(self, lane: int) -> Snapshot | None:
+        """The newest consistent snapshot of ``lane``'s point; None when the lane is not
+        in force (or was never written)."""
+        if lane == 0:
+            return self.snapshot
+        if not 0 <= lane < MAX_LANES or lane >= len(self.lanes):
+            return None
+        for _ in range(5):
+            snap = read_snapshot(self._snaps[lane], self._tags)
+            if snap is not None:
+                self._last_snapshots[lane] = snap
+                return snap
+        return self._last_snapshots[lane]
 
     def _read_results(self) -> None:
         while True:
@@ -394,14 +635,16 @@ class LoopProcess:
             except (EOFError, OSError):
                 return
             if kind == "samples":
-                tag_id, chunk, stamps = payload
+                tag_id, chunk, stamps, lane = payload
                 self._chunks.setdefault(tag_id, []).extend(chunk)
                 if stamps is not None:
                     self._chunk_stamps.setdefault(tag_id, []).extend(stamps)
-                self._hand_samples(chunk, stamps)
+                if lane == 0:
+                    self._hand_samples(chunk, stamps)
             elif kind == "trial":
                 tag_id, done, n_samples = payload
-                self._hand_samples(done.samples, done.clock_s)
+                if done.lane == 0:
+                    self._hand_samples(done.samples, done.clock_s)
                 if done.clock_s is not None:
                     done.clock_s = self._chunk_stamps.pop(tag_id, []) + list(done.clock_s)
                 done.samples = self._chunks.pop(tag_id, []) + done.samples
@@ -413,7 +656,9 @@ class LoopProcess:
                 if tag is not None:
                     done.setup = _with_tag(done.setup, tag)
                 self.on_trial(done)
-
+            elif kind == "ignored":  # an ARM the loop did not take: its tag is not needed
+                self._tags.pop(payload[0], None)
+                self.arms_ignored += 1
 
     def _hand_samples(self, samples, stamps) -> None:
         if self.on_samples is None or not samples:
@@ -447,39 +692,26 @@ def _child_main(config: _ChildConfig, shared: _SharedArrays, cmd, res) -> None:
     child.run(scheduling)
 
 
-class _LoopChild:
-    """The loop process's one thread: the core on a fixed-rate runner, fed by the command
-    pipe, publishing to shared memory and writing finished trials to the result pipe.
+class _Lane:
+    """One lane of the loop child: a StationCore (one point: plant, trial logic), the
+    inputs that drive it (set by :meth:`_LoopChild._apply_lanes`), its snapshot array and
+    the transfer of its running trial (samples in chunks, their step times, its tag).
 
-    :meth:`step` is the runner's step (the hot path: everything it needs is bound to
-    attributes here, once). :meth:`run` runs the runner in slices of 0.5 s; a pause or a
-    stop command ends the current slice at once (``FixedRateRunner.request_stop``), and
-    while paused :meth:`_rest` keeps the pipes and the device socket drained.
-    """
+    :meth:`advance` is the lane's part of a step (the hot path: what it needs is bound to
+    attributes once)."""
 
-    def __init__(self, config: _ChildConfig, shared: _SharedArrays, cmd, res):
-        from multiprocessing.reduction import ForkingPickler
-
-        from station.loop.core import StationCore
-        from station.loop.runner import FixedRateRunner, LatenessStats
-        from station.model.plant import PointMass
-
-        self.src, self.device = _build_input(config, shared)
-        plant = PointMass(config.mass_kg, config.damping_n_s_per_m)
-        plant.place(*config.start_xy)
-        self.core = StationCore(plant, 1.0 / config.rate_hz, [self.src],
-                                record_every=config.record_every)
-        self.cmd, self.res = cmd, res
-        self.snap, self.stats_arr, self.dev_arr = shared.snapshot, shared.stats, shared.device
-        self.snapshot_every = config.snapshot_every
-        self.max_missed = (config.max_missed_per_trial if config.max_missed_per_trial
-                           else 1 << 62)
-        self.overrun = False  # the running trial reached max_missed (set in _note_missed)
+    def __init__(self, index: int, core, snap, *, stamping: bool, snapshot_every: int,
+                 dumps, phase_codes: dict):
+        self.index = index
+        self.core = core
+        self.snap = snap
+        self.inputs: tuple[int, ...] = ()  # the input indices driving the lane
         self.tag_id = 0  # the parent's id of the armed trial's tag (0: none)
-        self.n = 0  # steps run
-        self.running = True  # stepping (False: paused)
-        self.stopping = False
-        self.idle_slice = True  # the runner's slice runs without a trial armed (no spin)
+        self.overrun = False  # the running trial reached max_missed (set in _note_missed)
+        # the lane's device inputs (its first one's record goes with each trial) and
+        # their replies (bound publish_core); None: none
+        self.device = self.device2 = None
+        self.publish_reply = self.publish_reply2 = None
         # samples go to the parent in chunks while the trial runs: a whole trial's
         # samples in one message (~400 kB) would block in send() until the parent, busy
         # with the UI, read the pipe (measured: 3-20 ms stalls of the loop at every
@@ -488,84 +720,22 @@ class _LoopChild:
         self.sent_upto = 0
         # the station clock at the step of each sample of sent_list (stamp_clock only):
         # one clock read per step, an array append per recorded sample
-        self.stamping = config.stamp_clock
+        self.stamping = stamping
         self.stamps = array("d")
-        self.clock = time.monotonic
-        self.dumps = ForkingPickler.dumps  # what Connection.send does; recv() reads it
-        self.phase_codes = {p: float(c) for p, c in PHASE_CODES.items()}
-        device = self.device
-        if device is not None:
-            device.core = self.core  # outside trials the wall bounds the point (area_m)
-        self.publish_reply = device.publish_core if device is not None else None
-        self.poll_device = device.link.poll if device is not None else None
-        self.handlers = {LoopCommand.ARM: self._arm, LoopCommand.ABORT: self.core.abort,
-                         LoopCommand.DISARM: self.core.disarm,
-                         LoopCommand.RESET_STATS: self._reset_stats,
-                         LoopCommand.PAUSE_RUNNER: self._pause,
-                         LoopCommand.RESUME_RUNNER: self._resume, LoopCommand.STOP: self._stop}
-        self.runner = FixedRateRunner(
-            self.step, config.rate_hz, on_missed=self._note_missed,
-            stats=LatenessStats(len(shared.window), buffer=shared.window))
-        self.writer: _ResultWriter | None = None  # made in run(), after "ready"
-        self.gc_pacer: _GcPacer | None = None
+        self.snapshot_every = snapshot_every
+        self.dumps = dumps  # what Connection.send does; recv() reads it
+        self.phase_codes = phase_codes
+        self.put = None  # the result writer's put (bound when the loop runs)
 
-    # -- running --------------------------------------------------------------------------
-    def run(self, scheduling: str) -> None:
-        self.write_snapshot()
-        device = self.device
-        self.res.send(("ready", {"port": device.port if device is not None else 0,
-                                 "scheduling": scheduling,
-                                 "python_threads": threading.active_count()}))
-        self.writer = _ResultWriter(self.res)
-        self.gc_pacer = _GcPacer(GC_EVERY)
-        runner = self.runner
-        armed_spin_s = runner.spin_s
-        while not self.stopping:
-            if self.running:
-                # No trial armed: the runner only sleeps to each deadline (no busy-wait
-                # before it); the point still moves with the input. A slice ends as soon as
-                # a trial is armed or ends (step), so an armed or running trial always has
-                # the runner's full timing.
-                self.idle_slice = self.core.mode == "idle"
-                runner.spin_s = 0.0 if self.idle_slice else armed_spin_s
-                runner.run_for(0.5)  # a pause or a stop ends the slice early (request_stop)
-            else:
-                self._rest()
-        self.gc_pacer.close()
-        self.writer.flush(10.0)  # the last trial reaches the parent before the process ends
-        if device is not None:
-            device.close()
+    @property
+    def idle(self) -> bool:
+        return self.core.mode == "idle"
 
-    def _rest(self) -> None:
-        """One wait of at most 50 ms for a command while paused."""
-        self.writer.pump()  # what the pipe did not take before the pause still goes out
-        if self.poll_device is not None:
-            self.poll_device(4096)  # no backlog of old packets when stepping resumes
-        if self.cmd.poll(0.05):
-            try:
-                done = self._handle(self.cmd.recv())
-            except (EOFError, OSError):  # the parent is gone
-                self._stop()
-                return
-            if done is not None:  # an abort while paused: the trial still goes out
-                self._send_trial(done)
-
-    def step(self) -> None:
-        """One step of the loop (called by the runner on each deadline)."""
-        now = self.clock() if self.stamping else 0.0  # the step's time, first
-        aborted = None
-        cmd = self.cmd
-        while cmd.poll():
-            try:
-                message = cmd.recv()
-            except (EOFError, OSError):  # the parent is gone
-                self._stop()
-                return None
-            aborted = self._handle(message) or aborted
-        if self.poll_device is not None:
-            self.poll_device()
+    def advance(self, now: float, n: int):
+        """Step the lane's core; stream its trial's samples, reply to its devices, write
+        its snapshot and send its trial if one ended (returned, else None)."""
         core = self.core
-        done = core.step() or aborted
+        done = core.step()
         if self.overrun:  # checked where deadlines are missed, not on every step
             self.overrun = False
             if done is None and core.mode == "trial":
@@ -573,8 +743,9 @@ class _LoopChild:
                 done.abort_reason = MISSED_DEADLINES
         device = self.device
         if device is not None:
-            if done is None and device.gap_exceeded:
-                # the device went silent in the reach phase for longer than max_gap_s
+            if done is None and (device.gap_exceeded or (
+                    self.device2 is not None and self.device2.gap_exceeded)):
+                # a device went silent in the reach phase for longer than max_gap_s
                 done = core.abort()
                 done.abort_reason = DEVICE_STALE
             if done is not None:
@@ -593,25 +764,18 @@ class _LoopChild:
                     self._send_chunk(samples)
         elif self.stamping and done.samples is self.sent_list:
             self._stamp(done.samples, now)  # the trial's last sample
-        if self.publish_reply is not None:
-            self.publish_reply(core)
-        n = self.n = self.n + 1
+        publish_reply = self.publish_reply
+        if publish_reply is not None:
+            publish_reply(core)
+            if self.publish_reply2 is not None:
+                self.publish_reply2(core)
         if n % self.snapshot_every == 0 or done is not None:
-            self.write_snapshot()
-        if n % STATS_EVERY == 0:
-            _publish_stats(self.runner.stats, self.stats_arr)
-        if device is not None and n % DEVICE_EVERY == 0:
-            _publish_device(device, self.dev_arr)
+            self.write_snapshot(n)
         if done is not None:
-            self._send_trial(done)
-        self.writer.pump()
-        self.gc_pacer.after_step(n)
-        if (core.mode == "idle") is not self.idle_slice:
-            self.runner.request_stop()  # armed or ended: the next slice has the right timing
-        return None
+            self.send_trial(done)
+        return done
 
-    # -- results ----------------------------------------------------------------------------
-    def write_snapshot(self) -> None:
+    def write_snapshot(self, n: int) -> None:
         """The point's state into shared memory (SnapshotField layout, SEQ last)."""
         core = self.core
         p, partner, logic = core.plant, core.partner, core.logic
@@ -628,16 +792,8 @@ class _LoopChild:
             logic.t if logic is not None else 0.0,
             partner.plan.x if live else math.nan, partner.plan.y if live else math.nan,
             fhx, fhy, frx, fry, float(self.tag_id if core.mode != "idle" else 0),
-            float(self.n))
+            float(n))
         snap[SnapshotField.SEQ] = seq
-
-    def _note_missed(self, n: int) -> None:
-        """The runner skipped ``n`` deadlines: count them into the trial, and flag the trial
-        for abort once it has missed ``max_missed`` (the next step ends it)."""
-        core = self.core
-        core.note_missed_deadlines(n)
-        if core.mode == "trial" and core.missed >= self.max_missed:
-            self.overrun = True
 
     def _stamp(self, samples: list, now: float) -> None:
         """Stamp the samples this step recorded (none or one)."""
@@ -649,10 +805,13 @@ class _LoopChild:
         upto = self.sent_upto
         end = upto + SAMPLE_CHUNK
         stamps = self.stamps[upto:end] if self.stamping else None
-        self.writer.put(self.dumps(("samples", (self.tag_id, samples[upto:end], stamps))))
+        self.put(self.dumps(("samples", (self.tag_id, samples[upto:end], stamps,
+                                         self.index))))
         self.sent_upto = end
 
-    def _send_trial(self, done) -> None:
+    def send_trial(self, done) -> None:
+        """The finished trial (what its chunks did not carry) to the parent."""
+        done.lane = self.index
         done.stamp_wall_end(time.time(), self.core.dt)
         n_samples = len(done.samples)
         if done.samples is self.sent_list:
@@ -660,18 +819,276 @@ class _LoopChild:
                 done.clock_s = self.stamps[self.sent_upto:]
             done.samples = done.samples[self.sent_upto:]  # the rest went in chunks
         self.sent_list, self.sent_upto = None, 0
-        self.writer.put(self.dumps(("trial", (self.tag_id, done, n_samples))))
+        self.put(self.dumps(("trial", (self.tag_id, done, n_samples))))
         self.tag_id = 0
 
-    # -- commands ---------------------------------------------------------------------------
-    def _handle(self, message: tuple):
-        """Run one command; returns the trial an abort ended (else None)."""
-        return self.handlers[message[0]](*message[1:])
 
-    def _arm(self, setup, tag_id: int) -> None:
-        if self.core.mode != "trial":
-            self.tag_id = tag_id
-            self.core.arm(setup)
+class _LoopChild:
+    """The loop process's one thread: the lanes' cores on a fixed-rate runner, fed by the
+    command pipe, publishing to shared memory and writing finished trials to the result
+    pipe.
+
+    :meth:`step` (one lane) and :meth:`step_lanes` (two) are the runner's step (the hot
+    path: everything they need is bound to attributes here, once). :meth:`run` runs the
+    runner in slices of 0.5 s; a pause or a stop command ends the current slice at once
+    (``FixedRateRunner.request_stop``), and while paused :meth:`_rest` keeps the pipes and
+    the device socket drained. ``core`` is lane 0's core.
+    """
+
+    def __init__(self, config: _ChildConfig, shared: _SharedArrays, cmd, res):
+        from multiprocessing.reduction import ForkingPickler
+
+        from station.loop.core import StationCore
+        from station.loop.runner import FixedRateRunner, LatenessStats
+        from station.model.plant import PointMass
+
+        self.inputs, self.devices, self.link = _build_inputs(config, shared)
+        #: the first device input (None without one)
+        self.device = next((d for d in self.devices if d is not None), None)
+        self._other_devices = tuple(d for d in self.devices
+                                    if d is not None and d is not self.device)
+        dt = 1.0 / config.rate_hz
+        self.cores = []
+        for k in range(len(self.inputs)):  # a lane per input at most: plant k is lane k's
+            plant = PointMass(config.mass_kg, config.damping_n_s_per_m)
+            plant.place(*config.start_xy)
+            self.cores.append(StationCore(plant, dt, [self.inputs[k]],
+                                          record_every=config.record_every))
+        self.core = self.cores[0]
+        self.cmd, self.res = cmd, res
+        self.stats_arr, self.dev_arr = shared.stats, shared.device
+        self.lanes_arr = shared.lanes
+        self.max_missed = (config.max_missed_per_trial if config.max_missed_per_trial
+                           else 1 << 62)
+        self.n = 0  # steps run
+        self.running = True  # stepping (False: paused)
+        self.stopping = False
+        self.idle_slice = True  # the runner's slice runs without a trial armed (no spin)
+        self.stamping = config.stamp_clock
+        self.clock = time.monotonic
+        phase_codes = {p: float(c) for p, c in PHASE_CODES.items()}
+        self.all_lanes = tuple(
+            _Lane(k, core, shared.snapshots[k], stamping=config.stamp_clock,
+                  snapshot_every=config.snapshot_every, dumps=ForkingPickler.dumps,
+                  phase_codes=phase_codes) for k, core in enumerate(self.cores))
+        self.lanes: tuple[_Lane, ...] = ()  # in force
+        self.pending_lanes: tuple | None = None  # (lanes, request id) waiting for idle
+        self.applied_request = 0
+        self.poll_device = self.link.poll if self.link is not None else None
+        self.handlers = {LoopCommand.ARM: self._arm, LoopCommand.ABORT: self._abort,
+                         LoopCommand.DISARM: self._disarm,
+                         LoopCommand.SET_LANES: self._set_lanes,
+                         LoopCommand.RESET_STATS: self._reset_stats,
+                         LoopCommand.PAUSE_RUNNER: self._pause,
+                         LoopCommand.RESUME_RUNNER: self._resume, LoopCommand.STOP: self._stop}
+        self.runner = FixedRateRunner(
+            self.step, config.rate_hz, on_missed=self._note_missed,
+            stats=LatenessStats(len(shared.window), buffer=shared.window))
+        self._apply_lanes(((0,),) if len(self.inputs) == 1 else ((0,), (1,)), 0)
+        self.writer: _ResultWriter | None = None  # made in run(), after "ready"
+        self.gc_pacer: _GcPacer | None = None
+
+    # -- running --------------------------------------------------------------------------
+    def run(self, scheduling: str) -> None:
+        self.write_snapshot()
+        device = self.device
+        self.res.send(("ready", {"port": device.port if device is not None else 0,
+                                 "scheduling": scheduling,
+                                 "python_threads": threading.active_count()}))
+        self.use_writer(_ResultWriter(self.res))
+        self.gc_pacer = _GcPacer(GC_EVERY)
+        runner = self.runner
+        armed_spin_s = runner.spin_s
+        while not self.stopping:
+            if self.running:
+                # No trial armed: the runner only sleeps to each deadline (no busy-wait
+                # before it); the points still move with their inputs. A slice ends as
+                # soon as a trial is armed or ends (step), so an armed or running trial
+                # always has the runner's full timing.
+                self.idle_slice = self._all_idle()
+                runner.spin_s = 0.0 if self.idle_slice else armed_spin_s
+                runner.run_for(0.5)  # a pause or a stop ends the slice early (request_stop)
+            else:
+                self._rest()
+        self.gc_pacer.close()
+        self.writer.flush(10.0)  # the last trial reaches the parent before the process ends
+        if self.link is not None:
+            self.link.close()
+
+    def use_writer(self, writer: _ResultWriter) -> None:
+        """Write the results through ``writer`` (every lane)."""
+        self.writer = writer
+        for lane in self.all_lanes:
+            lane.put = writer.put
+
+    def _rest(self) -> None:
+        """One wait of at most 50 ms for a command while paused."""
+        self.writer.pump()  # what the pipe did not take before the pause still goes out
+        if self.poll_device is not None:
+            self.poll_device(4096)  # no backlog of old packets when stepping resumes
+        if self.cmd.poll(0.05):
+            try:
+                message = self.cmd.recv()
+            except (EOFError, OSError):  # the parent is gone
+                self._stop()
+                return
+            self._handle(message)  # an abort while paused: its trial still goes out
+
+    def _drain_commands(self) -> bool:
+        """Run the commands waiting in the pipe; False when the parent is gone."""
+        cmd = self.cmd
+        while cmd.poll():
+            try:
+                message = cmd.recv()
+            except (EOFError, OSError):  # the parent is gone
+                self._stop()
+                return False
+            self._handle(message)
+        return True
+
+    def step(self) -> None:
+        """One step of the loop with one lane (called by the runner on each deadline)."""
+        now = self.clock() if self.stamping else 0.0  # the step's time, first
+        if self.cmd.poll() and not self._drain_commands():
+            return None
+        if self.poll_device is not None:
+            self.poll_device()
+        n = self.n = self.n + 1
+        if self.advance0(now, n) is not None and self.pending_lanes is not None:
+            self._apply_pending()
+        if n % STATS_EVERY == 0:
+            _publish_stats(self.runner.stats, self.stats_arr)
+        device = self.device
+        if device is not None and n % DEVICE_EVERY == 0:
+            _publish_device(device, self.dev_arr, self._other_devices)
+        self.writer.pump()
+        self.gc_pacer.after_step(n)
+        if (self.core.mode == "idle") is not self.idle_slice:
+            self.runner.request_stop()  # armed or ended: the next slice has the right timing
+        return None
+
+    def step_lanes(self) -> None:
+        """One step of the loop with two lanes: :meth:`step` with each lane advanced."""
+        now = self.clock() if self.stamping else 0.0
+        if self.cmd.poll() and not self._drain_commands():
+            return None
+        if self.poll_device is not None:
+            self.poll_device()
+        n = self.n = self.n + 1
+        ended = False
+        for lane in self.lanes:
+            if lane.advance(now, n) is not None:
+                ended = True
+        if ended and self.pending_lanes is not None:
+            self._apply_pending()
+        if n % STATS_EVERY == 0:
+            _publish_stats(self.runner.stats, self.stats_arr)
+        device = self.device
+        if device is not None and n % DEVICE_EVERY == 0:
+            _publish_device(device, self.dev_arr, self._other_devices)
+        self.writer.pump()
+        self.gc_pacer.after_step(n)
+        if self._all_idle() is not self.idle_slice:
+            self.runner.request_stop()
+        return None
+
+    def _all_idle(self) -> bool:
+        for lane in self.lanes:
+            if lane.core.mode != "idle":
+                return False
+        return True
+
+    # -- lanes ------------------------------------------------------------------------------
+    def _apply_lanes(self, lanes: tuple, request_id: int) -> None:
+        """Put ``lanes`` (input indices per lane) in force (every lane idle) and publish
+        them; the runner's next slice runs the step for their number."""
+        devices = self.devices
+        for d in devices:
+            if d is not None:
+                d.core = None
+        for k, members in enumerate(lanes):
+            lane = self.all_lanes[k]
+            lane.inputs = tuple(members)
+            lane.core.inputs = [self.inputs[i] for i in members]
+            devs = [devices[i] for i in members if devices[i] is not None]
+            lane.device = devs[0] if devs else None
+            lane.device2 = devs[1] if len(devs) > 1 else None
+            lane.publish_reply = devs[0].publish_core if devs else None
+            lane.publish_reply2 = devs[1].publish_core if len(devs) > 1 else None
+            if devs:  # outside trials the wall bounds the point (area_m), once per point
+                devs[0].core = lane.core
+        self.lanes = self.all_lanes[:len(lanes)]
+        self.advance0 = self.all_lanes[0].advance
+        self.applied_request = request_id
+        _publish_lanes(self.lanes_arr, lanes, request_id,
+                       self.pending_lanes[1] if self.pending_lanes is not None else 0)
+        step = self.step if len(lanes) == 1 else self.step_lanes
+        if self.runner._step != step:
+            self.runner.set_step(step)
+            self.runner.request_stop()  # the next slice runs the step for this many lanes
+
+    def _apply_pending(self) -> None:
+        """Apply the waiting lanes if every lane in force is idle."""
+        if self.pending_lanes is not None and self._all_idle():
+            lanes, request_id = self.pending_lanes
+            self.pending_lanes = None
+            self._apply_lanes(lanes, request_id)
+
+    def _set_lanes(self, lanes: tuple, request_id: int) -> None:
+        self.pending_lanes = (lanes, request_id)
+        _publish_lanes(self.lanes_arr, tuple(lane.inputs for lane in self.lanes),
+                       self.applied_request, request_id)
+        self._apply_pending()
+
+    def _lanes_of(self, lane: int | None) -> tuple[_Lane, ...]:
+        return self.lanes if lane is None else self.lanes[lane:lane + 1]
+
+    # -- results ----------------------------------------------------------------------------
+    def write_snapshot(self) -> None:
+        """Each lane's point into its shared snapshot array."""
+        for lane in self.lanes:
+            lane.write_snapshot(self.n)
+
+    def _note_missed(self, n: int) -> None:
+        """The runner skipped ``n`` deadlines: count them into every lane's trial, and
+        flag each trial that has missed ``max_missed`` for abort (the next step ends it)."""
+        for lane in self.lanes:
+            core = lane.core
+            core.note_missed_deadlines(n)
+            if core.mode == "trial" and core.missed >= self.max_missed:
+                lane.overrun = True
+
+    def _finish_now(self, lane: _Lane, done) -> None:
+        """A trial a command ended (abort): out at once, with the lane's device record."""
+        if lane.device is not None:
+            done.device = lane.device.trial_record
+        lane.write_snapshot(self.n)
+        lane.send_trial(done)
+
+    # -- commands ---------------------------------------------------------------------------
+    def _handle(self, message: tuple) -> None:
+        """Run one command."""
+        self.handlers[message[0]](*message[1:])
+
+    def _arm(self, setup, tag_id: int, lane: int = 0) -> None:
+        if lane < len(self.lanes) and self.lanes[lane].core.mode != "trial":
+            target = self.lanes[lane]
+            target.tag_id = tag_id
+            target.core.arm(setup)
+        else:  # the parent forgets the tag
+            self.writer.put(self.all_lanes[0].dumps(("ignored", (tag_id, lane))))
+
+    def _abort(self, lane: int | None = None) -> None:
+        for target in self._lanes_of(lane):
+            done = target.core.abort()
+            if done is not None:
+                self._finish_now(target, done)
+        self._apply_pending()
+
+    def _disarm(self, lane: int | None = None) -> None:
+        for target in self._lanes_of(lane):
+            target.core.disarm()
+        self._apply_pending()
 
     def _reset_stats(self, reset_seq: float) -> None:
         self.runner.stats.reset()
@@ -690,40 +1107,55 @@ class _LoopChild:
         self.runner.request_stop()
 
 
-def _build_input(config: _ChildConfig, shared: _SharedArrays):
-    """The participant's input from its spec; returns (input, the UDP device or None)."""
-    kind = config.input_spec[0]
-    if kind == "browser":
-        return _SharedDragInput(shared.handle, shared.latencies), None
-    if kind == "simulated":
-        from station.model.participant import SimulatedParticipant
+def _build_inputs(config: _ChildConfig, shared: _SharedArrays):
+    """The inputs from their specs: (inputs by index, the device input or None by index,
+    the UDP link the device inputs share or None)."""
+    specs = config.input_specs
+    inputs, devices = [], []
+    link = None
+    device_specs = [(i, _device_spec(s)) for i, s in enumerate(specs) if s[0] == "device"]
+    if device_specs:
+        from station.loop.udp_input import UdpDeviceLink, UdpForceInput, discard_queued
 
-        _, traits, seed = config.input_spec
-        src = SimulatedParticipant(traits, seed=seed, mass_kg=config.mass_kg,
-                                   damping_n_s_per_m=config.damping_n_s_per_m)
-        src.set_rest(*config.start_xy)
-        return src, None
-    if kind == "device":
-        from station.loop.udp_input import UdpForceInput, discard_queued
-
-        spec = config.input_spec[1] if len(config.input_spec) == 2 else \
-            DeviceSpec(host=config.input_spec[1], port=config.input_spec[2])
-        if spec.sock is not None:
-            discard_queued(spec.sock)  # sent while no device session ran: none is fresh
+        first = device_specs[0][1]
+        # one input: the session's slots (its packets on slot 0); with inputs=, device
+        # input i is slot i
+        slots = tuple(first.slots) if config.inputs is None else \
+            tuple(i for i, _ in device_specs)
+        if first.sock is not None:
+            discard_queued(first.sock)  # sent while no device session ran: none is fresh
         # read by the loop thread itself, each step: no receiver thread in this process
-        device = UdpForceInput(spec.host, spec.port, receiver="poll", sock=spec.sock,
-                               slots=tuple(spec.slots), max_force_n=spec.max_force_n,
-                               max_position_m=spec.max_position_m,
-                               stale_after_s=spec.stale_after_s, max_gap_s=spec.max_gap_s,
-                               area_m=spec.area_m)
+        link = UdpDeviceLink(first.host, first.port, max_force_n=first.max_force_n,
+                             max_position_m=first.max_position_m,
+                             stale_after_s=first.stale_after_s, receiver="poll",
+                             sock=first.sock, slots=slots)
         d = shared.device
-        d[DeviceField.PORT], d[DeviceField.STALE_AFTER_S] = device.port, spec.stale_after_s
-        # one input, slot 0: a live two-participant session (slot 1's input) is not built
-        # yet; its packets are received and counted, and shown per slot
-        for slot in spec.slots:
+        d[DeviceField.PORT], d[DeviceField.STALE_AFTER_S] = link.port, first.stale_after_s
+        for slot in slots:
             d[device_slot_index(slot, DeviceSlotField.IN_USE)] = 1.0
-        return device, device
-    raise ValueError(f"unknown input spec {config.input_spec!r}")
+    for i, spec in enumerate(specs):
+        kind = spec[0]
+        device = None
+        if kind == "browser":
+            src = _SharedDragInput(shared.handles[i], shared.latency_rings[i])
+        elif kind == "simulated":
+            from station.model.participant import SimulatedParticipant
+
+            _, traits, seed = spec
+            src = SimulatedParticipant(traits, seed=seed, mass_kg=config.mass_kg,
+                                       damping_n_s_per_m=config.damping_n_s_per_m)
+            src.set_rest(*config.start_xy)
+        elif kind == "device":
+            ds = _device_spec(spec)
+            src = device = UdpForceInput(
+                slot=0 if config.inputs is None else i, link=link,
+                stale_after_s=ds.stale_after_s, max_force_n=ds.max_force_n,
+                max_position_m=ds.max_position_m, max_gap_s=ds.max_gap_s, area_m=ds.area_m)
+        else:
+            raise ValueError(f"unknown input spec {spec!r}")
+        inputs.append(src)
+        devices.append(device)
+    return inputs, devices, link
 
 
 class _ResultWriter:
@@ -826,10 +1258,12 @@ def _publish_stats(stats, arr) -> None:
     arr[StatsField.WINDOW_FILLED] = stats.window_filled
 
 
-def _publish_device(device, arr) -> None:
-    """The link's counters and the device slot's state (DeviceField layout); the other
-    slot's counters too (packets for it are counted, never obeyed). Slices of plain
-    floats: a few ctypes calls, no dict."""
+
+def _publish_device(device, arr, others=()) -> None:
+    """The link's counters and each slot's state (DeviceField layout; also of a slot the
+    session does not use: its packets are counted, never obeyed), then the stale episodes
+    of ``device`` and of the ``others`` on its link. Slices of plain floats: a few ctypes
+    calls, no dict."""
     link = device.link
     arr[DeviceField.MALFORMED:DeviceField.STALE_AFTER_S] = (
         float(link.malformed), float(link.byte_swapped), float(link.wrong_slot))
@@ -844,6 +1278,13 @@ def _publish_device(device, arr) -> None:
                               float(s.out_of_order), float(s.foreign),
                               DEVICE_KIND_CODES["force" if latest.kind == 1 else "position"],
                               float(latest.seq), float(latest.version))
+    _publish_episodes(device, arr)
+    for other in others:
+        _publish_episodes(other, arr)
+
+
+def _publish_episodes(device, arr) -> None:
+    """The stale episodes of one device input's slot."""
     eps = device.episodes
     if eps:
         last = eps[-1]
