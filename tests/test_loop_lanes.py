@@ -280,6 +280,7 @@ class _Device:
         self.port, self.slot, self.force, self.version = port, slot, force, version
         self.sent: set = set()
         self.replies: list[bytes] = []
+        self.silent = False  # True: sends nothing (the device stalls)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -288,6 +289,9 @@ class _Device:
         seq = 0
         while not self._stop.is_set():
             fx, fy = self.force
+            if self.silent:
+                time.sleep(0.001)
+                continue
             self.sent.add((fx, fy))
             self.sock.sendto(ui.pack_packet(ui.KIND_FORCE, self.slot, seq, time.monotonic(),
                                             fx, fy, version=self.version),
@@ -343,3 +347,39 @@ def test_two_devices_on_one_socket_drive_one_point_each_with_its_own_force():
     # each device got replies of the shared lane's state
     assert all(len(r) == ui.REPLY_V2.size for d in devices for r in d.replies)
     assert all(d.replies for d in devices)
+
+
+def test_a_stalled_device_aborts_only_its_own_lanes_trial():
+    trials = _Trials()
+    spec = DeviceSpec(port=0, max_gap_s=0.2)
+    loop = _loop((("device", spec), ("device", spec)), trials)
+    devices = []
+    try:
+        assert loop.lanes == ((0,), (1,))
+        devices = [_Device(loop.device.port, k, (0.0, 0.0)) for k in (0, 1)]
+        wait_until(lambda: all(not s["stale"] for s in loop.device.statuses()), 10,
+                   "both slots live")
+        geom = make_geometry(0.12, 0.04, start_xy=START)
+        for lane in (0, 1):
+            loop.arm(TrialSetup(geom, TrialRules(reach_timeout_s=60.0), obstacle=False,
+                                hold_at_start_s=0.05, tag=f"t{lane}"), lane)
+        wait_until(lambda: all(loop.snapshot_of(k).phase == "reach" for k in (0, 1)), 20,
+                   "both targets shown")
+        devices[1].silent = True
+        wait_until(lambda: trials.done, 10, "lane 1's trial to end")
+        # lane 0's trial runs on for longer than max_gap_s: its device still sends
+        ended_at = trials.done[0].duration_s
+        wait_until(lambda: loop.snapshot_of(0).trial_t > ended_at + 0.3, 10,
+                   "lane 0's trial to run on")
+        assert loop.snapshot_of(0).phase == "reach" and len(trials.done) == 1
+        loop.abort(0)
+        wait_until(lambda: len(trials.done) == 2, 10, "lane 0's trial")
+    finally:
+        for d in devices:
+            d.close()
+        loop.stop()
+    stalled, aborted = trials.done
+    assert (stalled.lane, stalled.setup.tag, stalled.abort_reason) == (1, "t1", "device_stale")
+    assert stalled.device.longest_gap_s > 0.2
+    assert (aborted.lane, aborted.setup.tag, aborted.abort_reason) == (0, "t0", None)
+    assert aborted.device.longest_gap_s < 0.2 and aborted.device.received > 0
