@@ -10,6 +10,8 @@ the device port bound at start-up as ``station serve`` binds it).
   ``device_stale`` and its device record, it is repeated at the end of the block, the
   block paused for ``device_stale`` and went on by itself once the stream was back, and
   the stale episode is in the audit trail.
+* The layout tables match the station's struct formats: the packet and the replies of
+  versions 1, 2 and 3 (the partner's force), each where the previous one ended.
 """
 
 from __future__ import annotations
@@ -253,3 +255,37 @@ def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_o
                          "index_of_difficulty, outcome, n_samples, started_at, ended_at, "
                          "abort_reason) VALUES (1, 0, 0.1, 0.01, 0, 0, 0, 0, 1, 'aborted', 0, "
                          "'t', 't', 'cosmic_ray')")
+
+
+def test_the_documented_layouts_are_the_stations():
+    """Each layout table in docs/udp.md names the station's struct format and its size, and
+    its rows run without a gap from where the previous version's reply ended to the size:
+    the packet (36 bytes) and the replies of versions 1 (160), 2 (216) and 3 (232, the
+    partner's force last)."""
+    import struct
+
+    from station.loop import udp_input as ui
+
+    text = (ROOT / "docs" / "udp.md").read_text(encoding="utf-8")
+    sections = re.split(r"\n(?=##+ )", text)
+
+    def table(heading: str) -> tuple[str, list[tuple[int, int]]]:
+        (section,) = [s for s in sections if s.startswith(heading)]
+        fmt = re.search(r"`(<[^`]+)`", section.splitlines()[0]).group(1)
+        rows = [(int(m.group(1)), int(m.group(2)))
+                for m in re.finditer(r"^\| (\d+) \| (\d+) \|", section, re.M)]
+        return fmt, rows
+
+    layouts = [("## Device -> station: 36 bytes", ui.PACKET, 0),
+               ("### Version 1: 160 bytes", ui.REPLY, 0),
+               ("### Version 2: 216 bytes", ui.REPLY_V2, ui.REPLY.size),
+               ("### Version 3: 232 bytes", ui.REPLY_V3, ui.REPLY_V2.size)]
+    for heading, layout, first in layouts:
+        fmt, rows = table(heading)
+        assert fmt == layout.format and struct.calcsize(fmt) == layout.size, heading
+        assert rows[0][0] == first, heading
+        for (offset, size), (next_offset, _) in zip(rows, rows[1:]):
+            assert offset + size == next_offset, (heading, offset)
+        assert rows[-1][0] + rows[-1][1] == layout.size, heading
+    assert ui.VERSIONS == (1, 2, 3)
+    assert "version not 1, 2 or 3" in text

@@ -43,7 +43,7 @@ def packets(draw):
     if kind == 1:
         return os.urandom(draw(st.sampled_from([0, 1, 35, 36, 37, 1000, 65507])))
     magic = draw(st.sampled_from([ui.MAGIC, ui.MAGIC, ui.MAGIC, b"STN0", b"STS1", b"\0\0\0\0"]))
-    version = draw(st.sampled_from([1, 1, 1, 0, 2, 255]))
+    version = draw(st.sampled_from([1, 1, 1, 0, 2, 3, 4, 255]))
     pkind = draw(st.sampled_from([1, 2, 1, 2, 0, 3, 255]))
     slot = draw(st.sampled_from([0, 1, 0, 1, 2, 65535]))
     seq = draw(st.integers(0, 2**32 - 1) | st.integers(0, 3 * ui.SEQ_WINDOW))
@@ -60,7 +60,7 @@ def _oracle(data: bytes, max_force: float = 200.0, max_pos: float = 2.0):
     if len(data) != 36:
         return None
     magic, version, kind, slot, seq, t, x, y = struct.unpack("<4sBBHIddd", data)
-    if magic != b"STN1" or version not in (1, 2) or kind not in (1, 2) or slot not in (0, 1):
+    if magic != b"STN1" or version not in (1, 2, 3) or kind not in (1, 2) or slot not in (0, 1):
         return None
     if not all(math.isfinite(v) and (v == 0 or abs(v) >= sys.float_info.min)
                for v in (t, x, y)):  # finite and not subnormal

@@ -13,7 +13,10 @@
   force; an arm on a lane not in force is ignored.
 * ABORT acts on every lane, ``abort(lane)`` on one.
 * Two UDP devices on the one socket, coupled: the stored forces are each slot's force,
-  and both slots show in use.
+  both slots show in use, a version-3 device's replies carry the partner's force of each
+  step (as stored in fh2x/fh2y) and a version-2 device's replies stay version 2; a device
+  coupled with a browser input hears the browser's force the same way.
+* A stalled device aborts its own lane's trial (``device_stale``) only.
 """
 
 from __future__ import annotations
@@ -310,7 +313,18 @@ class _Device:
         self.sock.close()
 
 
+def _replies_by_state(device, version):
+    """The device's replies (all of ``version``'s size) by the point's state they carry."""
+    layout = {2: ui.REPLY_V2, 3: ui.REPLY_V3}[version]
+    assert device.replies and all(len(r) == layout.size for r in device.replies)
+    replies = [layout.unpack(r) for r in device.replies]
+    assert all(r[1] == version for r in replies)
+    return {r[9:13]: r for r in replies}
+
+
 def test_two_devices_on_one_socket_drive_one_point_each_with_its_own_force():
+    """Slot 0 speaks version 3 (its replies carry the partner's force), slot 1 version 2
+    (its replies stay exactly version 2)."""
     trials = _Trials()
     spec = DeviceSpec(port=0)
     loop = _loop((("device", spec), ("device", spec)), trials)
@@ -319,7 +333,8 @@ def test_two_devices_on_one_socket_drive_one_point_each_with_its_own_force():
         assert loop.set_lanes(((0, 1),), wait_s=5.0)
         port = loop.device.port
         # opposite forces: the point rests at the start, so the hold ends
-        devices = [_Device(port, 0, (1.5, -0.5)), _Device(port, 1, (-1.5, 0.5))]
+        devices = [_Device(port, 0, (1.5, -0.5), version=3),
+                   _Device(port, 1, (-1.5, 0.5), version=2)]
         wait_until(lambda: [s["slot"] for s in loop.device.statuses()] == [0, 1] and
                    all(not s["stale"] and s["in_use"] for s in loop.device.statuses()),
                    10, "both slots live")
@@ -344,9 +359,56 @@ def test_two_devices_on_one_socket_drive_one_point_each_with_its_own_force():
     assert f1 <= devices[0].sent | {(0.0, 0.0)} and (2.0, 1.0) in f1
     assert f2 <= devices[1].sent | {(0.0, 0.0)} and (-1.0, 0.25) in f2
     assert not f1 & devices[1].sent and not f2 & devices[0].sent
-    # each device got replies of the shared lane's state
-    assert all(len(r) == ui.REPLY_V2.size for d in devices for r in d.replies)
-    assert all(d.replies for d in devices)
+    # each device got replies of the shared point's state, in its own version; a reply
+    # after a trial step (matched to its sample by the state) carries, in version 3, the
+    # partner's force of that step: slot 1's force, as stored in fh2x/fh2y
+    v3, v2 = _replies_by_state(devices[0], 3), _replies_by_state(devices[1], 2)
+    matched = 0
+    for s in steps:
+        r = v3.get(s[2:6])
+        if r is not None:
+            assert r[-2:] == (s[FH2], s[FH2 + 1]) and r[13:15] == (s[FH], s[FH + 1])
+            matched += 1
+        if s[2:6] in v2:
+            assert v2[s[2:6]][13:15] == (s[FH2], s[FH2 + 1])  # its own force
+    assert matched > 20
+
+
+def test_a_device_coupled_with_a_browser_hears_the_browsers_force():
+    trials = _Trials()
+    loop = _loop((("device", DeviceSpec(port=0)), ("browser",)), trials)
+    device = None
+    try:
+        assert loop.drags[0] is None and loop.drag is loop.drags[1]
+        assert [s["slot"] for s in loop.device.statuses()] == [0]  # slot 1 is the browser
+        assert loop.set_lanes(((0, 1),), wait_s=5.0)
+        device = _Device(loop.device.port, 0, (0.0, 0.0), version=3)
+        wait_until(lambda: not loop.device.status(0)["stale"], 10, "the device live")
+        geom = make_geometry(0.12, 0.04, start_xy=START)
+        loop.arm(TrialSetup(geom, TrialRules(reach_timeout_s=60.0), obstacle=False,
+                            hold_at_start_s=0.05, tag="mixed"))
+        wait_until(lambda: loop.snapshot.phase == "reach", 20, "target onset")
+        loop.drags[1].set_handle(geom.target_x, geom.target_y)  # B pulls, A holds 1 N
+        device.force = (1.0, 0.0)
+        wait_until(lambda: loop.snapshot.y > START[1] + 0.01, 10, "the point moving")
+        loop.abort()
+        wait_until(lambda: trials.done, 10, "the aborted trial")
+    finally:
+        if device is not None:
+            device.close()
+        loop.stop()
+    (done,) = trials.done
+    steps = done.samples[1:]
+    assert {(s[FH], s[FH + 1]) for s in steps} <= device.sent | {(0.0, 0.0)}
+    assert max(abs(s[FH2 + 1]) for s in steps) > 1.0  # the browser spring pulled
+    replies = _replies_by_state(device, 3)
+    matched = 0
+    for s in steps:
+        r = replies.get(s[2:6])
+        if r is not None:
+            assert r[-2:] == (s[FH2], s[FH2 + 1])
+            matched += 1
+    assert matched > 20
 
 
 def test_a_stalled_device_aborts_only_its_own_lanes_trial():

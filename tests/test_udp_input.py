@@ -264,6 +264,55 @@ def test_two_slots_share_one_port():
         link.close()
 
 
+def test_a_version_3_reply_carries_the_partners_force_and_older_versions_are_unchanged():
+    """Version 3 = the version-2 reply + the partner's F_h (``partner.last_force``; 0 with
+    no partner); a slot's reply follows the version of its last packet."""
+    import socket
+
+    link = ui.UdpDeviceLink(port=0, stale_after_s=10.0, receiver="poll")
+    a = ui.UdpForceInput(slot=0, link=link, stale_after_s=10.0)
+    b = ui.UdpForceInput(slot=1, link=link, stale_after_s=10.0)
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for sock in socks:
+            sock.settimeout(5.0)
+
+        def send(k, seq, fx, fy, version):
+            socks[k].sendto(ui.pack_packet(ui.KIND_FORCE, k, seq, 1.0, fx, fy, version),
+                            ("127.0.0.1", link.port))
+            wait_until(lambda: link.poll() or ((a, b)[k].status()["last_seq"] == seq), 10.0,
+                       "the packet read")
+
+        send(0, 0, 1.0, 0.5, 3)
+        send(1, 0, -2.0, 0.25, 3)
+        core = StationCore(PointMass(2.0, 8.0), 1e-3, [a, b])
+        core.step()
+        a.partner, b.partner = b, a
+        assert a.publish_core(core) and b.publish_core(core)
+        r0, r1 = (ui.REPLY_V3.unpack(s.recv(512)) for s in socks)
+        v2_fields = ui.REPLY_V2.size // 8 - 3  # the doubles of the version-2 layout
+        assert r0[1] == 3 and r0[-2:] == (-2.0, 0.25) and r0[13:15] == (1.0, 0.5)
+        assert r1[-2:] == (1.0, 0.5) and len(r0) == 7 + v2_fields + 2
+        a.partner = None  # no partner: zeros
+        send(0, 1, 1.0, 0.5, 3)
+        core.step()
+        assert a.publish_core(core)
+        assert ui.REPLY_V3.unpack(socks[0].recv(512))[-2:] == (0.0, 0.0)
+        # the same slot in version 2, then 1: the old layouts, byte for byte the same size
+        a.partner = b
+        for seq, version, layout in ((2, 2, ui.REPLY_V2), (3, 1, ui.REPLY)):
+            send(0, seq, 1.0, 0.5, version)
+            core.step()
+            assert a.publish_core(core)
+            reply = socks[0].recv(512)
+            assert len(reply) == layout.size and reply[4] == version
+        assert ui.REPLY_V3.size == ui.REPLY_V2.size + 16 == 232
+    finally:
+        for sock in socks:
+            sock.close()
+        link.close()
+
+
 def test_a_polled_link_has_no_thread_and_reads_only_when_polled():
     before = threading.active_count()
     inp = ui.UdpForceInput(port=0, stale_after_s=10.0, receiver="poll")

@@ -1005,11 +1005,21 @@ class _LoopChild:
         devices = self.devices
         for d in devices:
             if d is not None:
-                d.core = None
+                d.core = d.partner = None
         for k, members in enumerate(lanes):
             lane = self.all_lanes[k]
             lane.inputs = tuple(members)
-            lane.core.inputs = [self.inputs[i] for i in members]
+            srcs = [self.inputs[i] for i in members]
+            if len(members) == 2:  # coupled: each device's reply carries the other's force
+                for me, other in ((0, 1), (1, 0)):
+                    device = devices[members[me]]
+                    if device is None:
+                        continue
+                    partner = devices[members[other]]
+                    if partner is None:  # a browser or simulated partner: keep its force
+                        partner = srcs[other] = _ForceRecorder(srcs[other])
+                    device.partner = partner
+            lane.core.inputs = srcs
             devs = [devices[i] for i in members if devices[i] is not None]
             lane.device = devs[0] if devs else None
             lane.device2 = devs[1] if len(devs) > 1 else None
@@ -1293,6 +1303,29 @@ def _publish_episodes(device, arr) -> None:
         arr[base:base + 4] = (float(len(eps)), float(ended), last.start_s,
                               last.end_s if last.end_s is not None else
                               (eps[-2].end_s if len(eps) > 1 else -1.0))
+
+
+class _ForceRecorder:
+    """An input whose last force is kept (``last_force``, as a device input keeps its
+    own): the partner of a device on a coupled lane, for the device's version-3 reply.
+    Only on such a lane: it adds a call to each step of the input it wraps."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.last_force = (0.0, 0.0)
+
+    def force(self, t, dt, phase, x, y, vx, vy):
+        f = self.last_force = self.inner.force(t, dt, phase, x, y, vx, vy)
+        return f
+
+    def begin_trial(self, *args) -> None:
+        self.inner.begin_trial(*args)
+
+    def end_trial(self) -> None:
+        self.inner.end_trial()
+
+    def __getattr__(self, name):  # set_rest, where the input has it (hasattr works)
+        return getattr(self.inner, name)
 
 
 class _SharedDragInput:

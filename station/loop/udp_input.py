@@ -6,11 +6,14 @@ little-endian and packed. The station listens on ``host:port`` (default 127.0.0.
 0 picks a free one: read :attr:`UdpDeviceLink.port`); ``station serve`` binds it at
 start-up and hands the bound socket to each session's loop process (``sock=``).
 
-Device -> station, 36 bytes (``<4sBBHIddd``): magic ``STN1``, version (1 or 2), kind
+Device -> station, 36 bytes (``<4sBBHIddd``): magic ``STN1``, version (1, 2 or 3), kind
 (1 force [N], 2 handle position [m]), slot, sequence number, device timestamp, x, y.
 Station -> device: the reply of the version of the slot's last packet; version 1 is 160
 bytes (``<4sBBBxHxxIIxxxx17d``), version 2 the same followed by the task (start, radii,
-hold and dwell times, time left in the phase): 216 bytes (``<4sBBBxHxxIIxxxx24d``).
+hold and dwell times, time left in the phase): 216 bytes (``<4sBBBxHxxIIxxxx24d``),
+version 3 version 2 followed by the partner's force (:attr:`UdpForceInput.partner`: the
+other participant's F_h on the same point, 0 without one): 232 bytes
+(``<4sBBBxHxxIIxxxx26d``).
 
 Validation (each rejected datagram is counted once; none changes the force):
 
@@ -64,8 +67,10 @@ from station.vocabulary import Phase
 DEFAULT_PORT = 9870
 MAGIC = b"STN1"
 REPLY_MAGIC = b"STS1"
-VERSION = 2  # the newest version; a device may send 1 or 2 and gets replies of its version
-VERSIONS = (1, 2)
+#: the version :func:`pack_packet` sends by default; a device may send 1, 2 or 3 and gets
+#: replies of its version (3: version 2 plus the partner's force, for coupled dyads)
+VERSION = 2
+VERSIONS = (1, 2, 3)
 KIND_FORCE = 1
 KIND_POSITION = 2
 SLOTS = (0, 1)
@@ -73,10 +78,11 @@ PACKET = struct.Struct("<4sBBHIddd")
 _PACKET_BE = struct.Struct(">4sBBHIddd")  # the same fields read big-endian (byte-swap check)
 REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")  # version 1
 REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")  # version 2: version 1 + the task (7 doubles)
+REPLY_V3 = struct.Struct("<4sBBBxHxxIIxxxx26d")  # version 3: version 2 + the partner's force
 #: The reply's phase codes (idle 0 .. return 4: the vocabulary's codes without ``done``,
 #: which a device never sees; an unknown phase is sent as 0).
 PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
-#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2) no
+#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2, 3) no
 #: trial is running: the virtual wall bounds the point to the task area.
 FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_BOUNDED = 1, 2, 4, 8
 #: The virtual wall around the task area outside trials: stiffness [N/m] and damping
@@ -496,6 +502,9 @@ class UdpForceInput:
         self.episodes_ended = 0
         self.gap_exceeded = False  # a reach-phase gap > max_gap_s in the running trial
         self.trial_record: DeviceTrialRecord | None = None  # of the last trial that ended
+        #: the other input driving the same point (anything with ``last_force``, the F_h it
+        #: gave in the last step), whose force version-3 replies carry; None: no partner
+        self.partner = None
         self._reach_t0 = 0.0
         self._stale_s = 0.0
         self._gap_s = 0.0
@@ -603,7 +612,12 @@ class UdpForceInput:
         else:
             task = snapshot.task or (_NAN,) * 7
             flags |= FLAG_BOUNDED if snapshot.bounded else 0
-            payload = REPLY_V2.pack(*head, flags, *values, *task)
+            if latest.version == 2:
+                payload = REPLY_V2.pack(*head, flags, *values, *task)
+            else:
+                partner = self.partner
+                pfx, pfy = (0.0, 0.0) if partner is None else partner.last_force
+                payload = REPLY_V3.pack(*head, flags, *values, *task, pfx, pfy)
         return self.link.send_reply(self.slot, payload)
 
     def publish_core(self, core) -> bool:
