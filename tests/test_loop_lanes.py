@@ -17,6 +17,8 @@
   step (as stored in fh2x/fh2y) and a version-2 device's replies stay version 2; a device
   coupled with a browser input hears the browser's force the same way.
 * A stalled device aborts its own lane's trial (``device_stale``) only.
+* A real stall of the loop process (SIGSTOP): the missed deadlines count into both
+  running trials, and each over ``max_missed_per_trial`` ends ``missed_deadlines``.
 """
 
 from __future__ import annotations
@@ -445,3 +447,34 @@ def test_a_stalled_device_aborts_only_its_own_lanes_trial():
     assert stalled.device.longest_gap_s > 0.2
     assert (aborted.lane, aborted.setup.tag, aborted.abort_reason) == (0, "t0", None)
     assert aborted.device.longest_gap_s < 0.2 and aborted.device.received > 0
+
+
+def test_missed_deadlines_count_into_every_running_lanes_trial():
+    """A real stall (the loop process stopped with SIGSTOP for 0.2 s): the runner finds the
+    passed deadlines when continued, and each running trial over the limit is aborted."""
+    import os
+    import signal
+
+    trials = _Trials()
+    loop = _loop((("browser",), ("browser",)), trials, max_missed_per_trial=50)
+    try:
+        geom = make_geometry(0.12, 0.04, start_xy=START)
+        for lane in (0, 1):
+            loop.arm(TrialSetup(geom, TrialRules(reach_timeout_s=60.0), obstacle=False,
+                                hold_at_start_s=0.05, tag=f"t{lane}"), lane)
+        wait_until(lambda: all(loop.snapshot_of(k).phase == "reach" for k in (0, 1)), 20,
+                   "both targets shown")
+        os.kill(loop.proc.pid, signal.SIGSTOP)
+        try:
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end:  # the stall itself: the loop cannot run
+                time.sleep(0.01)
+        finally:
+            os.kill(loop.proc.pid, signal.SIGCONT)
+        wait_until(lambda: len(trials.done) == 2, 10, "both trials aborted")
+    finally:
+        loop.stop()
+    assert sorted((d.lane, d.setup.tag) for d in trials.done) == [(0, "t0"), (1, "t1")]
+    for done in trials.done:
+        assert done.outcome == "aborted" and done.abort_reason == "missed_deadlines"
+        assert done.missed_deadlines >= 50
