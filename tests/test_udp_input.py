@@ -107,7 +107,7 @@ def garbage_packets():
         good + b"\x00",  # one byte too long
         b"\xff" * 60_000,  # huge
         b"XXXX" + good[4:],  # wrong magic
-        good[:4] + bytes([3]) + good[5:],  # unknown version
+        good[:4] + bytes([4]) + good[5:],  # unknown version (the newest is 3)
         good[:4] + bytes([0]) + good[5:],  # version 0
         ui.PACKET.pack(ui.MAGIC, 1, 3, 0, 51, 1.0, 1.0, 1.0),  # unknown kind
         ui.PACKET.pack(ui.MAGIC, 1, 1, 2, 52, 1.0, 1.0, 1.0),  # slot 2

@@ -727,10 +727,6 @@ class _Lane:
         self.phase_codes = phase_codes
         self.put = None  # the result writer's put (bound when the loop runs)
 
-    @property
-    def idle(self) -> bool:
-        return self.core.mode == "idle"
-
     def advance(self, now: float, n: int):
         """Step the lane's core; stream its trial's samples, reply to its devices, write
         its snapshot and send its trial if one ended (returned, else None)."""
@@ -881,6 +877,8 @@ class _LoopChild:
                          LoopCommand.RESET_STATS: self._reset_stats,
                          LoopCommand.PAUSE_RUNNER: self._pause,
                          LoopCommand.RESUME_RUNNER: self._resume, LoopCommand.STOP: self._stop}
+        self.dumps = ForkingPickler.dumps
+        self.step_fn = self.step  # the runner's step: step (one lane) or step_lanes
         self.runner = FixedRateRunner(
             self.step, config.rate_hz, on_missed=self._note_missed,
             stats=LatenessStats(len(shared.window), buffer=shared.window))
@@ -1033,7 +1031,8 @@ class _LoopChild:
         _publish_lanes(self.lanes_arr, lanes, request_id,
                        self.pending_lanes[1] if self.pending_lanes is not None else 0)
         step = self.step if len(lanes) == 1 else self.step_lanes
-        if self.runner._step != step:
+        if step != self.step_fn:
+            self.step_fn = step
             self.runner.set_step(step)
             self.runner.request_stop()  # the next slice runs the step for this many lanes
 
@@ -1086,7 +1085,7 @@ class _LoopChild:
             target.tag_id = tag_id
             target.core.arm(setup)
         else:  # the parent forgets the tag
-            self.writer.put(self.all_lanes[0].dumps(("ignored", (tag_id, lane))))
+            self.writer.put(self.dumps(("ignored", (tag_id, lane))))
 
     def _abort(self, lane: int | None = None) -> None:
         for target in self._lanes_of(lane):
