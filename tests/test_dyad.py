@@ -257,17 +257,6 @@ def test_the_report_gives_individual_blocks_to_each_participant(small_dyad, tmp_
                      ("dyad", "SIM-6-001+SIM-6-002"), ("dyad", "SIM-6-003+SIM-6-004")}
 
 
-def test_serve_refuses_a_two_participant_protocol_before_touching_the_database(tmp_path,
-                                                                              capsys):
-    from station.cli import main
-
-    db = tmp_path / "s.db"
-    assert main(["serve", "--protocol", "dyad_obstacle", "--db", str(db), "--udp-port", "0"]) != 0
-    err = capsys.readouterr().err
-    assert "station: error: protocol 'dyad_obstacle' is for two participants" in err
-    assert "station simulate" in err and not db.exists()
-
-
 def test_an_interrupted_dyad_session_resumes_where_it_stopped(small_dyad, tmp_path):
     from station.session import simulate as sim
 

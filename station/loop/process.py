@@ -1062,6 +1062,7 @@ class _LoopChild:
                         partner = srcs[other] = _ForceRecorder(srcs[other])
                     device.partner = partner
             lane.core.inputs = srcs
+            _share_effort([self.inputs[i] for i in members])
             devs = [devices[i] for i in members if devices[i] is not None]
             lane.device = devs[0] if devs else None
             lane.device2 = devs[1] if len(devs) > 1 else None
@@ -1209,6 +1210,26 @@ def _build_inputs(config: _ChildConfig, shared: _SharedArrays):
         inputs.append(src)
         devices.append(device)
     return inputs, devices, link
+
+
+def _share_effort(drivers: list) -> None:
+    """The simulated participants driving one point take their share of the effort: alone
+    all of it; two simulated partners by strength (:func:`~station.model.participant.
+    dyad_effort_shares`, as in `station simulate`); a simulated partner of a person half
+    (the person's strength is unknown), so a coupled point is not pushed twice as hard."""
+    simulated = [d for d in drivers if hasattr(d, "effort_share") and hasattr(d, "traits")]
+    if not simulated:
+        return
+    if len(drivers) == 1:
+        shares = (1.0,)
+    elif len(simulated) == 2:
+        from station.model.participant import dyad_effort_shares
+
+        shares = dyad_effort_shares([d.traits.strength for d in simulated])
+    else:
+        shares = (0.5,)
+    for d, share in zip(simulated, shares):
+        d.effort_share = float(share)
 
 
 class _ResultWriter:

@@ -27,6 +27,10 @@ class Create:
     input_source: str = InputSource.BROWSER
     seed: int | None = None
     purpose: str = SessionPurpose.STUDY
+    #: a two-participant protocol: participant B's code (empty: a random pseudonym) and
+    #: input (None: the same kind as A's)
+    second_code: str = ""
+    second_input_source: str | None = None
 
 
 @dataclass(frozen=True)
@@ -40,8 +44,21 @@ class Resume:
 
 @dataclass(frozen=True)
 class Consent:
+    """A participant's answer to the consent form (``slot`` 1: participant B of a dyad)."""
+
     name: ClassVar[str] = "consent"
     agreed: bool
+    slot: int = 0
+
+
+@dataclass(frozen=True)
+class AssignPage:
+    """In a two-participant session, make the participant page ``client_id`` the screen of
+    participant ``slot`` (0 = A, 1 = B); ``client_id`` None takes the slot's screen away."""
+
+    name: ClassVar[str] = "assign_page"
+    slot: int
+    client_id: int | None
 
 
 @dataclass(frozen=True)
@@ -188,7 +205,7 @@ class DeleteParticipant:
     code: str
 
 
-Command = (Create | Resume | Consent | StartBlock | Pause | Unpause | Abort | ExtendBreak
+Command = (Create | Resume | Consent | AssignPage | StartBlock | Pause | Unpause | Abort | ExtendBreak
            | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RepeatIndividualBlock
            | RetryStorage | TrialDone | TaskShown
            | ClientDisconnected | Log | Mark | Shutdown | ExcludeSession | DeleteParticipant)

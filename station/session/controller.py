@@ -43,16 +43,19 @@ from station.loop.process import DeviceSpec, LoopProcess
 from station.model.oa import rollout
 from station.model.participant import draw_population
 from station.session.commands import (
-    Abort, AcceptFit, ClientDisconnected, Command, Consent, Create, ExtendBreak, Log, Mark,
+    Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, Create, ExtendBreak,
+    Log, Mark,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
     TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
 from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine, fit_usable, observed_trials
+from station.session.lanes import Lane, lane_of_slot, loop_lanes, plan_lanes
 from station.session.recovery import UnsavedTrial, UnsavedTrials
 from station.session.timeline import SessionTimeline
 from station.session.view import (
-    FitProgress, FitView, InterruptedSessionView, LastTrialView, SessionFacts, StationView, StorageView,
-    build_view, robot_model_view)
+    SLOT_LETTERS, FitProgress, FitView, InterruptedSessionView, LastTrialView, SessionFacts,
+    SlotView, StationView, StorageView, build_view, participant_screen, robot_model_view,
+    slot_screen, slot_waiting_text)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
@@ -131,7 +134,15 @@ class StationController:
         self.engine: SessionEngine | None = None
         self.loop: LoopProcess | None = None
         self.drag = BrowserDragInput()
+        #: the browser inputs of the loop, by participant slot (None: not a browser input)
+        self.drags: tuple = (self.drag,)
         self.input_source: InputSource = InputSource.BROWSER
+        #: each participant slot's input (one entry, or two in a two-participant session)
+        self.slot_inputs: tuple[InputSource, ...] = (InputSource.BROWSER,)
+        #: two-participant sessions: participant slot -> the client id of its page
+        self.pages: dict[int, int] = {}
+        #: pages that drew the task of the get-ready now due (their client ids)
+        self._drawn_pages: set[int] = set()
         self.udp_host, self.udp_port = udp_host, udp_port
         #: the device port bound for the station's lifetime (``station serve`` binds it at
         #: start-up); each device session's loop process reads a duplicate of it. None: the
@@ -143,7 +154,8 @@ class StationController:
         self.device_max_position_m = float(device_max_position_m)
         self.device = None  # DeviceProxy of the loop process when the input is a UDP device
         self._episodes_seen: dict[int, tuple[int, int]] = {}  # slot -> (begun, ended) logged
-        self.pending: list = []
+        #: the lanes of the running block (station.session.lanes): what each point runs
+        self.lanes: list[Lane] = []
         self.paused = False
         self.break_ends_at: float | None = None
         self.ratings: dict | None = None
@@ -168,6 +180,7 @@ class StationController:
         self.stopped = threading.Event()
         self._handlers: dict[type, Callable] = {
             Create: self._create, Resume: self._resume, Consent: self._consent,
+            AssignPage: self._assign_page,
             StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
             Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
             TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
@@ -280,7 +293,7 @@ class StationController:
             if self.unsaved.retry_due():
                 self._store_unsaved()
                 self._publish()
-            if self.device is not None and self.input_source == InputSource.DEVICE:
+            if self.device is not None and self.has_device:
                 self._watch_device()
             # the countdowns on both screens change at least once a second
             left = self.get_ready_ends_at if self.get_ready_ends_at is not None \
@@ -316,7 +329,7 @@ class StationController:
             self._episodes_seen[slot] = (st["stale_episodes"], st["stale_episodes_ended"])
         e = self.engine
         if (self.get_ready_due and self.get_ready_ends_at is None and e is not None
-                and self.input_source == InputSource.DEVICE and not self.paused
+                and self.has_device and not self.paused and self._pages_drawn()
                 and e.status == SessionStatus.RUNNING and not self.device_stale()):
             self._start_get_ready(rendered=False, client_id=None)  # the device is live now
             self._publish()
@@ -331,13 +344,23 @@ class StationController:
             self._continue_block()
             self._publish()
 
+    @property
+    def has_device(self) -> bool:
+        """A participant of the session uses the external device (UDP)."""
+        return InputSource.DEVICE in self.slot_inputs
+
+    @property
+    def dyad(self) -> bool:
+        """The open session has two participants (slots A and B)."""
+        return self.engine is not None and self.engine.second_participant_id is not None
+
     def _phase_now(self) -> str | None:
         snap = self.loop.snapshot if self.loop is not None else None
         return None if snap is None else snap.phase
 
     def device_stale(self) -> bool:
         """A device session whose device stream (any slot) is stale now (live read)."""
-        return self.device is not None and self.input_source == InputSource.DEVICE and \
+        return self.device is not None and self.has_device and \
             any(st["stale"] for st in self.device.statuses())
 
     def _pause_for_missed_deadlines(self, missed: int) -> None:
@@ -349,6 +372,7 @@ class StationController:
         e.pause(PauseReason.MISSED_DEADLINES)
         self._cancel_get_ready()
         self.paused, self.pause_reason = True, PauseReason.MISSED_DEADLINES
+        self._unarm_lanes()
         if self.loop is not None:
             self.loop.post(LoopCommand.DISARM)
         self.message = (f"the control loop missed {missed} deadlines in one trial (limit "
@@ -366,6 +390,7 @@ class StationController:
         e.pause(PauseReason.DEVICE_STALE)
         self._cancel_get_ready()
         self.paused, self.pause_reason = True, PauseReason.DEVICE_STALE
+        self._unarm_lanes()
         if self.loop is not None:
             self.loop.post(LoopCommand.DISARM)
         self.message = ("the device's stream stopped: the block is paused (a trial whose "
@@ -400,12 +425,56 @@ class StationController:
         self._event("client_disconnected", {"client_id": command.client_id,
                                             "role": command.role})
         e = self.engine
-        if command.role == "participant" and self.input_source == InputSource.BROWSER and \
-                e is not None and e.status == SessionStatus.RUNNING:
+        if command.role != "participant" or e is None:
+            return
+        if self.dyad:
+            slot = next((k for k, cid in self.pages.items() if cid == command.client_id), None)
+            if slot is None:
+                return  # a page that was nobody's screen
+            del self.pages[slot]
+            letter = SLOT_LETTERS[slot]
+            self._event("page_unassigned", {"slot": slot, "client_id": command.client_id,
+                                            "why": "disconnected"})
+            if self.slot_inputs[slot] == InputSource.BROWSER and \
+                    e.status == SessionStatus.RUNNING and lane_of_slot(self.lanes, slot):
+                self._pause_block(PauseReason.PARTICIPANT_DISCONNECTED)
+                self.message = (f"participant {letter}'s page disconnected: the block is paused "
+                                "and the running trial(s) will be repeated; assign "
+                                f"{letter}'s screen again (Participants) and press Continue")
+            else:
+                self.message = (f"participant {letter}'s page disconnected: assign "
+                                f"{letter}'s screen again (Participants)")
+            self.note_step = "block"
+            return
+        if self.input_source == InputSource.BROWSER and e.status == SessionStatus.RUNNING:
             self._pause_block(PauseReason.PARTICIPANT_DISCONNECTED)
             self.message = ("the participant's browser disconnected: the block is paused and "
                             "the running trial will be repeated; press Continue when ready")
             self.note_step = "block"
+
+    def _assign_page(self, command: AssignPage) -> None:
+        """A two-participant session: the operator makes a participant page the screen of
+        participant A or B (``client_id`` None: takes the slot's screen away)."""
+        e = self._require_engine()
+        if not self.dyad:
+            raise StationError("screens are assigned to participants only in a "
+                               "two-participant session; every page shows this one")
+        if command.slot not in (0, 1):
+            raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
+        letter = SLOT_LETTERS[command.slot]
+        if e.status in ENDED_SESSION_STATUSES:
+            raise StationError(f"session {e.session_id} has ended ({e.status})")
+        if command.client_id is None:
+            self.pages.pop(command.slot, None)
+        else:
+            other = 1 - command.slot
+            if self.pages.get(other) == command.client_id:
+                raise StationError(f"screen {command.client_id} is participant "
+                                   f"{SLOT_LETTERS[other]}'s; each participant needs a screen "
+                                   "of their own")
+            self.pages[command.slot] = int(command.client_id)
+        self._event("page_assigned", {"slot": command.slot, "letter": letter,
+                                      "client_id": command.client_id})
 
     def _require_no_open_session(self, hint: str) -> None:
         if self.engine is not None and self.engine.status not in ENDED_SESSION_STATUSES:
@@ -422,12 +491,31 @@ class StationController:
             raise StationError(f"unknown protocol {command.protocol!r}; valid: "
                                f"{', '.join(self.protocols)}")
         seed = secrets.randbits(31) if command.seed is None else command.seed
-        self.engine = SessionEngine.create(self.store, loaded, code, seed,
-                                           input_source=source,
-                                           synthetic=source == InputSource.SIMULATED,
-                                           purpose=_purpose(command.purpose))
+        purpose = _purpose(command.purpose)
+        if loaded.protocol.participants_per_session == 2:
+            if loaded.protocol.tlx.enabled:
+                raise StationError(
+                    f"protocol {loaded.name!r} asks both participants for a NASA-TLX, and the "
+                    "live station shows the form to one participant only; set [tlx] enabled "
+                    "= false for a live session (`station simulate` collects both)")
+            sources = (source, _input_source(command.second_input_source or source))
+            second = (command.second_code or "").strip() or new_pseudonym()
+            if second == code:
+                raise StationError(f"the two participants need different codes (both {code!r})")
+            self.engine = SessionEngine.create(
+                self.store, loaded, code, seed, input_source=source,
+                synthetic=all(x == InputSource.SIMULATED for x in sources),
+                second_participant_code=second, purpose=purpose)
+            self._event("slot_inputs", {"inputs": [str(x) for x in sources]})
+        else:
+            sources = (source,)
+            self.engine = SessionEngine.create(self.store, loaded, code, seed,
+                                               input_source=source,
+                                               synthetic=source == InputSource.SIMULATED,
+                                               purpose=purpose)
         self.timeline.session_start(self.engine.session_id)
-        self._adopt(source)
+        self.pages = {}
+        self._adopt(sources)
 
     def _resume(self, command: Resume) -> None:
         self._require_saved()
@@ -437,56 +525,90 @@ class StationController:
         self.engine = engine
         self.timeline.session_start(engine.session_id)
         row = self.store.get_session(engine.session_id)
-        self._adopt(_input_source(command.input_source or row["input_source"]))
+        first = _input_source(command.input_source or row["input_source"])
+        sources: tuple[InputSource, ...] = (first,)
+        if engine.second_participant_id is not None:
+            stored = [ev["detail"]["inputs"] for ev in self.store.events_of(engine.session_id)
+                      if ev["kind"] == "slot_inputs"]
+            sources = (first, _input_source(stored[-1][1]) if stored else first)
+        self.pages = {}
+        self._adopt(sources)
         self._refresh_interrupted()
 
-    def _adopt(self, input_source: InputSource) -> None:
-        """Set up the loop and the inputs for the current engine."""
+    def _input_spec(self, source: InputSource, slot: int) -> tuple:
+        """The loop process's spec of participant ``slot``'s input (station.loop.process)."""
+        e, p = self.engine, self.engine.protocol
+        if source == InputSource.SIMULATED:
+            n = len(e.participant_ids)
+            # slot 0 of a one-participant session keeps the population draw it always had
+            return ("simulated", draw_population(n, e.seed)[slot], e.seed + slot)
+        if source == InputSource.DEVICE:
+            return ("device", DeviceSpec(
+                host=self.udp_host, port=self.udp_port, sock=self.udp_socket,
+                max_force_n=self.device_max_force_n, max_position_m=self.device_max_position_m,
+                max_gap_s=p.device.max_gap_s,
+                slots=tuple(k for k, x in enumerate(self.slot_inputs)
+                            if x == InputSource.DEVICE),
+                area_m=task_area_m(p.task)))
+        return ("browser",)
+
+    def _adopt(self, sources: tuple[InputSource, ...]) -> None:
+        """Set up the loop and the inputs (one per participant slot) for the current engine."""
         p = self.engine.protocol
-        self.input_source = input_source
+        self.slot_inputs = tuple(sources)
+        self.input_source = sources[0]
         if self.loop is not None:
             self.loop.stop()
             self.loop = None  # never post to a stopped loop (its commands would be lost)
         start = tuple(p.task.start_m)
-        if input_source == InputSource.SIMULATED:
-            spec = ("simulated", draw_population(1, self.engine.seed)[0], self.engine.seed)
-        elif input_source == InputSource.DEVICE:
-            spec = ("device", DeviceSpec(
-                host=self.udp_host, port=self.udp_port, sock=self.udp_socket,
-                max_force_n=self.device_max_force_n, max_position_m=self.device_max_position_m,
-                max_gap_s=p.device.max_gap_s, slots=tuple(range(p.participants_per_session)),
-                area_m=task_area_m(p.task)))
-        else:
-            spec = ("browser",)
+        specs = tuple(self._input_spec(x, k) for k, x in enumerate(sources))
         # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
         try:
             self.loop = LoopProcess(p.loop.rate_hz, p.plant.mass_kg, p.plant.damping_n_s_per_m,
-                                    spec, on_trial=lambda done: self.post(TrialDone(done)),
+                                    specs[0] if len(specs) == 1 else None,
+                                    on_trial=lambda done: self.post(TrialDone(done)),
                                     record_every=p.loop.rate_hz // p.loop.recording_rate_hz,
                                     start_xy=start,
                                     on_samples=None if self.lsl is None else self.lsl.push_samples,
-                                    max_missed_per_trial=p.loop.max_missed_per_trial)
+                                    max_missed_per_trial=p.loop.max_missed_per_trial,
+                                    **({"inputs": specs} if len(specs) > 1 else {}))
         except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
             raise StationError(f"the control loop could not start ({err}); abort session "
                                f"{self.engine.session_id} and create a new one once the cause "
                                "is fixed (or resume it later)") from None
         self.drag = self.loop.drag
+        self.drags = tuple(getattr(self.loop, "drags", (self.loop.drag,)))
         self.device = self.loop.device
         self._episodes_seen = {}
-        self._event("loop_started", {"rate_hz": p.loop.rate_hz, "input_source": input_source,
+        self._event("loop_started", {"rate_hz": p.loop.rate_hz, "input_source": sources[0],
+                                     "inputs": [str(x) for x in sources],
                                      "scheduling": self.loop.scheduling})
         if self.device is not None:
             self._event("device_listening", {"host": self.udp_host, "port": self.device.port,
                                              "max_gap_s": p.device.max_gap_s,
                                              "max_force_n": self.device_max_force_n,
                                              "max_position_m": self.device_max_position_m})
-        self.pending, self.paused, self.break_ends_at = [], False, None
+        self.lanes, self.paused, self.break_ends_at = [], False, None
         self._cancel_get_ready()
         self.ratings = self.pair_order = self.fit_view = None
         self.last_trial, self.pause_reason = None, None
         self.fit_view = self._stored_fit_view()
+        self._simulated_consent()
         if self.engine.status == SessionStatus.BREAK:
             self._after_block()
+
+    def _simulated_consent(self) -> None:
+        """A simulated participant of a two-participant session (a demo partner) reads no
+        form: their agreement is recorded as soon as the session is open."""
+        e = self.engine
+        if not self.dyad or e.status != SessionStatus.REGISTERED:
+            return
+        answers = e.consent_answers()
+        for slot, source in enumerate(self.slot_inputs):
+            pid = e.participant_ids[slot]
+            if source == InputSource.SIMULATED and pid not in answers:
+                e.consent_of(pid, True)
+                self._event("simulated_consent", {"slot": slot, "participant_id": pid})
 
     def _require_saved(self) -> None:
         if self.unsaved:
@@ -499,7 +621,13 @@ class StationController:
         return self.engine
 
     def _consent(self, command: Consent) -> None:
-        self._require_engine().consent(bool(command.agreed))
+        e = self._require_engine()
+        if not self.dyad:
+            e.consent(bool(command.agreed))
+            return
+        if command.slot not in (0, 1):
+            raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
+        e.consent_of(e.participant_ids[command.slot], bool(command.agreed))
 
     def _start_block(self, _command: StartBlock) -> None:
         e = self._require_engine()
@@ -510,27 +638,62 @@ class StationController:
         if self.loop is None:  # refused before anything changes
             raise StationError("the control loop is not running (it failed to start); abort "
                                "the session and create a new one")
+        if self.dyad:
+            self._require_pages(e.block_group())
         self.timeline.block_start(e.session_id, e.start_block())
         self.break_ends_at = None
         self.paused = False
-        block = e.current_block()
-        self.pending = e.pending_trials(block)
-        if not self.pending or e.protocol.timing.get_ready_s <= 0:
+        self.lanes = plan_lanes(e, e.block_group())
+        if self.dyad:
+            self.loop.set_lanes(loop_lanes(self.lanes))
+        self._drawn_pages = set()
+        if not any(lane.pending for lane in self.lanes) or e.protocol.timing.get_ready_s <= 0:
             self._continue_block()
             return
-        # get ready: the participant's page shows the first trial's task, no target; the
-        # count starts once the page has drawn it (or now, without a browser to wait for)
-        self.current_setup = e.trial_setup(self.pending[0])
+        # get ready: the participants' pages show the first trial's task, no target; the
+        # count starts once the pages have drawn it (or now, without a browser to wait for)
+        for lane in self.lanes:
+            lane.setup = e.trial_setup(lane.pending[0]) if lane.pending else None
+        self.current_setup = self.lanes[0].setup
         self.get_ready_due, self.get_ready_ends_at = True, None
-        if self.input_source != InputSource.BROWSER and not self.device_stale():
+        if self._pages_drawn() and not self.device_stale():
             # (a device session whose device does not send yet counts down once it does:
             # the participant sees "Device not connected" until then, _watch_device)
             self._start_get_ready(rendered=False, client_id=None)
 
+    def _require_pages(self, group: list[dict]) -> None:
+        """Every person in ``group`` (browser or device input) has a screen assigned."""
+        e = self.engine
+        slots = {k for b in group for k in ((0, 1) if e.slot_of(b) is None else (e.slot_of(b),))}
+        missing = [SLOT_LETTERS[k] for k in sorted(slots)
+                   if self.slot_inputs[k] != InputSource.SIMULATED and k not in self.pages]
+        if missing:
+            raise StationError("assign a screen to participant " + " and ".join(missing)
+                               + " first (Participants)")
+
+    def _waiting_pages(self) -> set[int]:
+        """The pages whose drawing of the task the get-ready waits for: one participant, any
+        page (an empty set: none needed for a simulated or device input); two, the assigned
+        browser pages of the participants in the running block."""
+        if not self.dyad:
+            return set()
+        return {self.pages[k] for lane in self.lanes for k in lane.drivers
+                if self.slot_inputs[k] == InputSource.BROWSER and k in self.pages}
+
+    def _pages_drawn(self) -> bool:
+        """The get-ready may count: every page it waits for has drawn the task (one
+        participant with the browser: a page did)."""
+        if not self.dyad:
+            return self.input_source != InputSource.BROWSER or bool(self._drawn_pages)
+        return self._waiting_pages() <= self._drawn_pages
+
     def _task_shown(self, command: TaskShown) -> None:
-        """A participant page drew the task: the get-ready's count starts (once)."""
+        """A participant page drew the task: the get-ready's count starts once every page
+        it waits for did (:meth:`_pages_drawn`)."""
         if self.get_ready_due and self.get_ready_ends_at is None:
-            self._start_get_ready(rendered=command.rendered, client_id=command.client_id)
+            self._drawn_pages.add(command.client_id)
+            if self._pages_drawn() and not self.device_stale():
+                self._start_get_ready(rendered=command.rendered, client_id=command.client_id)
 
     def _start_get_ready(self, *, rendered: bool, client_id: int | None) -> None:
         seconds = self.engine.protocol.timing.get_ready_s
@@ -552,23 +715,31 @@ class StationController:
         self.get_ready_due, self.get_ready_ends_at = False, None
 
     def _continue_block(self) -> None:
-        """Arm the next pending trial of the current block, or end the block when it has
-        none left. The latter also covers a block whose last trial was stored just before
-        the station stopped (the block was never marked completed): resuming it ends it."""
+        """Arm the next pending trial of each lane of the running block, or end the block
+        (its group) when no lane has one left and none is running. The latter also covers
+        a block whose last trial was stored just before the station stopped (the block was
+        never marked completed): resuming it ends it."""
         e = self.engine
-        block = e.current_block()
-        self.pending = e.pending_trials(block) if block is not None else []
+        if not self.lanes and e.current_block() is not None:
+            self.lanes = plan_lanes(e, e.block_group())
+            if self.dyad and self.loop is not None:
+                self.loop.set_lanes(loop_lanes(self.lanes))
+        for lane in self.lanes:
+            lane.pending = e.pending_trials(self.store.get_block(lane.block_id))
         if self.paused:
             return
-        if self.pending:
-            self._arm_next()
-        elif e.status == SessionStatus.RUNNING:
+        if any(lane.pending for lane in self.lanes):
+            for lane in self.lanes:
+                if not lane.armed:
+                    self._arm_next(lane)
+        elif e.status == SessionStatus.RUNNING and not any(lane.armed for lane in self.lanes):
             e.finish_block()
+            self.lanes = []
             self._after_block()
 
-    def _arm_next(self) -> None:
+    def _arm_next(self, lane: Lane) -> None:
         e = self.engine
-        if self.paused or not self.pending:
+        if self.paused or not lane.pending or lane.armed:
             return
         if self.loop is None:
             raise StationError("the control loop is not running (it failed to start); abort "
@@ -576,10 +747,16 @@ class StationController:
         if self.device_stale():  # no trial starts without the device (it would be aborted)
             self._pause_for_device()
             return
-        setup = e.trial_setup(self.pending[0])
-        self.loop.post(LoopCommand.ARM, setup)
-        self.timeline.trial_armed(self.pending[0])
-        self.current_setup = setup
+        planned = lane.pending[0]
+        setup = e.trial_setup(planned)
+        if lane.index == 0:
+            self.loop.post(LoopCommand.ARM, setup)
+        else:
+            self.loop.arm(setup, lane=lane.index)
+        lane.setup, lane.armed = setup, True
+        self.timeline.trial_armed(planned)
+        if lane.index == 0:
+            self.current_setup = setup
 
     def _trial_done(self, command: TrialDone) -> None:
         done = command.done
@@ -594,6 +771,9 @@ class StationController:
             self._pause_for_device()  # before the next trial could be armed
         elif done.abort_reason == TrialAbortReason.MISSED_DEADLINES:
             self._pause_for_missed_deadlines(done.missed_deadlines)
+        lane = next((x for x in self.lanes if x.block_id == planned.block_id), None)
+        if lane is not None:
+            lane.armed = False
         trial = UnsavedTrial(planned, done, self.store.now())
         self.last_trial = LastTrialView(planned.ordinal, done.outcome, done.movement_time_s,
                                         done.missed_deadlines)
@@ -619,6 +799,7 @@ class StationController:
         """A finished trial could not be stored: stop recording (see the module docstring)."""
         self.unsaved.keep(trial, err)
         self.paused = True
+        self._unarm_lanes()
         if self.loop is not None:
             self.loop.post(LoopCommand.DISARM)
         e = self.engine
@@ -646,8 +827,8 @@ class StationController:
         except StationError:
             pass
         self._event("storage_recovered", {})
-        block = e.current_block()
-        self.pending = e.pending_trials(block) if block is not None else []
+        for lane in self.lanes:
+            lane.pending = e.pending_trials(self.store.get_block(lane.block_id))
         self.message = ("storage works again: every finished trial is stored; press Continue "
                         "to go on with the block")
         self.note_step = "block"
@@ -685,14 +866,24 @@ class StationController:
         self._cancel_get_ready()  # Continue arms the next trial at once
         self.paused = True
         self.pause_reason = reason
+        self._unarm_lanes()
         if self.loop is not None:
-            self.loop.post(LoopCommand.ABORT)  # the running trial ends 'aborted' and is repeated later
+            # every lane's running trial ends 'aborted' and is repeated later
+            self.loop.post(LoopCommand.ABORT)
+
+    def _unarm_lanes(self) -> None:
+        """An abort or disarm went to every lane: no lane has a trial armed any more (an
+        aborted running trial still comes back as a TrialDone, and is stored)."""
+        for lane in self.lanes:
+            lane.armed = False
 
     def _unpause(self, _command: Unpause) -> None:
         e = self._require_engine()
         if self.unsaved:
             raise StationError(f"recording is stopped: {len(self.unsaved)} finished trial(s) "
                                f"are not stored yet ({self.unsaved.error})")
+        if self.dyad:
+            self._require_pages(e.block_group())
         e.unpause()
         self.paused = False
         self.pause_reason = None
@@ -701,7 +892,8 @@ class StationController:
     def _abort(self, command: Abort) -> None:
         e = self._require_engine()
         self.paused = True
-        self.pending = []
+        self._unarm_lanes()
+        self.lanes = []
         if self.loop is not None:
             self.loop.post(LoopCommand.ABORT)
         e.abort(command.reason)
@@ -933,7 +1125,41 @@ class StationController:
             ratings=None if self.ratings is None else dict(self.ratings),
             robot_model=robot_model_view(current, None if current is None else
                                          e.robot_model_for(current), code),
-            purpose=row.get("purpose") or "study")
+            purpose=row.get("purpose") or "study",
+            slots=self._slot_views(row["status"], e.tlx_missing() is not None))
+
+    def _slot_views(self, status: str, tlx_due: bool) -> tuple[SlotView, ...]:
+        """The two participants of a two-participant session (empty with one)."""
+        e = self.engine
+        if not self.dyad:
+            return ()
+        answers = e.consent_answers()
+        shared = participant_screen(status, tlx_due=tlx_due, ratings_given=self.ratings is not None,
+                                    break_running=self.break_ends_at is not None)
+        running = status in (SessionStatus.RUNNING, SessionStatus.PAUSED)
+        lanes = self.lanes if running else []
+        out = []
+        for slot, pid in enumerate(e.participant_ids):
+            lane = lane_of_slot(lanes, slot)
+            other = lane_of_slot(lanes, 1 - slot)
+            n_done = n_total = 0
+            if lane is not None:
+                block = self.store.get_block(lane.block_id)
+                n_total = len(e.trial_queue(block))
+                n_done = sum(self.store.outcome_counts(lane.block_id).values())
+            consent = answers.get(pid)
+            letter, partner = SLOT_LETTERS[slot], SLOT_LETTERS[1 - slot]
+            out.append(SlotView(
+                slot=slot, letter=letter, code=self.store.get_participant(pid)["code"],
+                input_source=self.slot_inputs[slot], page=self.pages.get(slot),
+                consent=consent, lane=None if lane is None else lane.index,
+                setup=None if lane is None else lane.setup, n_done=n_done, n_total=n_total,
+                screen=slot_screen(status, consent=consent, in_block=lane is not None,
+                                   shared=shared),
+                waiting_text=slot_waiting_text(status, letter, partner, consent=consent,
+                                               in_block=lane is not None,
+                                               other_in_block=other is not None)))
+        return tuple(out)
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

@@ -183,6 +183,42 @@ class GetReadyView:
     drawn the task yet (the count starts then)."""
 
 
+SLOT_LETTERS = ("A", "B")
+"""The names of the participant slots of a two-participant session, as the screens say them."""
+
+
+@dataclass(frozen=True)
+class SlotView:
+    """One participant of a two-participant session (slot 0 = A, slot 1 = B): who, with
+    which input, on which page, and what that page shows."""
+
+    slot: int
+    letter: str
+    code: str
+    input_source: str
+    page: int | None
+    """The viser client id of the participant page assigned to this slot (None: none)."""
+    consent: bool | None
+    """This participant's answer to the consent form (None: not answered yet)."""
+    lane: int | None
+    """The loop lane (point) this participant moves in the running block; None when the
+    participant is not in it (in turn: the other one's block) or no block runs."""
+    setup: Any
+    """The armed (or last) trial of that lane, what the page draws."""
+    n_done: int
+    n_total: int
+    """Trials stored and planned in this participant's block of the running group (for the
+    coupled block: the block both drive)."""
+    screen: Screen
+    waiting_text: str = ""
+    """What the page says on a waiting screen (e.g. the other participant's turn)."""
+
+    @property
+    def needs_page(self) -> bool:
+        """A person reads this slot's consent and task on a page (not a simulated one)."""
+        return self.input_source != InputSource.SIMULATED
+
+
 @dataclass(frozen=True)
 class SessionView:
     id: int
@@ -213,6 +249,8 @@ class SessionView:
     """Which model drives the robot in the current block (None outside robot blocks)."""
     purpose: str = "study"
     """The session's purpose (study, pilot, test, demo): the results use study sessions only."""
+    slots: tuple[SlotView, ...] = ()
+    """The two participants of a two-participant session; empty with one participant."""
 
 
 @dataclass(frozen=True)
@@ -263,6 +301,7 @@ class SessionFacts:
     ratings: Mapping[str, int] | None = None
     robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
     purpose: str = "study"
+    slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -283,6 +322,30 @@ def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool
             return Screen.PAIRS if ratings_given else Screen.TLX
         return Screen.BREAK if break_running else Screen.WAITING
     return Screen.WAITING
+
+
+def slot_screen(status: str | None, *, consent: bool | None, in_block: bool,
+                shared: Screen) -> Screen:
+    """What the page of one participant of a two-participant session shows: the consent
+    form until this participant answered, the task only while their block runs (in turn,
+    the other one waits), else what both see (``shared``, :func:`participant_screen`)."""
+    if status == SessionStatus.REGISTERED:
+        return Screen.CONSENT if consent is None else Screen.WAITING
+    if status == SessionStatus.RUNNING:
+        return Screen.TASK if in_block else Screen.WAITING
+    return shared
+
+
+def slot_waiting_text(status: str | None, letter: str, other: str, *, consent: bool | None,
+                      in_block: bool, other_in_block: bool) -> str:
+    """The waiting screen's words for participant ``letter`` (``other``: the partner)."""
+    if status == SessionStatus.REGISTERED and consent is not None:
+        return (f"## Thank you\nPlease wait: participant {other} is reading the consent "
+                "form.")
+    if status == SessionStatus.RUNNING and not in_block and other_in_block:
+        return (f"## Participant {other}'s turn\nPlease wait: participant {other} does "
+                "this set alone.")
+    return "## Please wait\nThe operator is preparing the next step."
 
 
 def build_view(*, version: int, message: str, now: float, note_step: str = "", input_source: str,
@@ -332,7 +395,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
             else max(0.0, s.get_ready_ends_at - now)),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
-        purpose=s.purpose)
+        purpose=s.purpose, slots=tuple(s.slots))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

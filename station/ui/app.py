@@ -10,6 +10,7 @@ thread.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import threading
@@ -22,7 +23,7 @@ import viser
 
 from station.session.commands import (
     ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
-from station.session.view import Screen, SessionView, StationView
+from station.session.view import Screen, SessionView, SlotView, StationView
 from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
@@ -38,6 +39,12 @@ UI_RATE_HZ = 64.0  # a little above 60 Hz, so that jitter still leaves >= 60 upd
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
 
 
+def unassigned_text(client_id: int) -> str:
+    """A two-participant session's page that is nobody's screen yet."""
+    return (f"## Screen {client_id}\nThis screen is not assigned to a participant yet: the "
+            f"operator assigns it to participant A or B (Participants, screen {client_id}).")
+
+
 @dataclass
 class _Client:
     handle: viser.ClientHandle
@@ -51,6 +58,9 @@ class _Client:
     last_handle_t: float = 0.0
     extra: dict = field(default_factory=dict)
     gone: bool = False  # disconnected: the UI loop stops updating it
+    address: str = ""
+    connected_at: float = 0.0
+    slot_label: str | None = None  # the participant letter the page shows (dyads)
 
 
 def get_ready_markdown(get_ready) -> str | None:
@@ -132,7 +142,8 @@ class StationApp:
     # -- clients ----------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
         screen = ParticipantScreen(client, self.viewport)
-        state = _Client(client, screen)
+        state = _Client(client, screen, address=client_address(self.server, client.client_id),
+                        connected_at=time.time())
         with self._lock:
             self.clients[client.client_id] = state
         OperatorLogin(client, self.token, self._on_login, throttle=self.throttle,
@@ -180,6 +191,10 @@ class StationApp:
             view = self.c.view
             loop = self.c.loop
             snap = loop.snapshot if loop is not None else None
+            dyad = view.session is not None and bool(view.session.slots)
+            # the second point (two lanes: a two-participant session's individual set)
+            snap2 = loop.snapshot_of(1) if dyad and loop is not None and \
+                len(getattr(loop, "lanes", ())) > 1 else None
             now = time.monotonic()
             slow = now - last_slow >= 0.25
             stats = None
@@ -193,15 +208,21 @@ class StationApp:
             # the console's device line turns STALE within a frame of the loop's rule
             device = self.c.device
             devices = device.statuses() if device is not None and \
-                view.input_source == InputSource.DEVICE else ()
+                InputSource.DEVICE in self.c.slot_inputs else ()
             newest = None
+            pages = [(x.handle.client_id, x.address, x.connected_at) for x in clients
+                     if x.role == "participant" and not x.gone] if slow else None
             for st in clients:
                 if st.gone:  # went away since the list was taken
                     continue
                 try:
                     if st.role == "operator":
-                        self._refresh_operator(st, view, snap, stats, slow)
+                        self._refresh_operator(st, view, snap, stats, slow, snap2)
                         st.panel.refresh_device(devices, now)
+                        if pages is not None:
+                            st.panel.refresh_pages(view, pages)
+                    elif dyad:
+                        self._refresh_slot_page(st, view, (snap, snap2), devices)
                     else:
                         h = self._refresh_participant(st, view, snap, devices)
                         if h is not None and (newest is None or h.t > newest.t):
@@ -222,11 +243,69 @@ class StationApp:
             else:
                 next_t = time.monotonic()
 
-    def _refresh_operator(self, st: _Client, view: StationView, snap, stats, slow) -> None:
+    def _refresh_operator(self, st: _Client, view: StationView, snap, stats, slow,
+                          snap2=None) -> None:
         if slow:
             st.panel.refresh(view, stats, robot_saturated=st.robot.saturated)
-        st.robot.update(view.session.setup if view.session is not None else None, snap,
-                        time.monotonic())
+        s = view.session
+        arms = None
+        if s is not None and s.slots:
+            # a dyad: each arm follows its participant's point (coupled: both the one
+            # point); the arm of a participant not in the running block rests
+            snaps = (snap, snap2)
+            arms = tuple(snaps[x.lane] if x.lane is not None else None for x in s.slots)
+        st.robot.update(s.setup if s is not None else None, snap, time.monotonic(),
+                        arms=arms)
+
+    def _refresh_slot_page(self, st: _Client, view: StationView, snaps, devices=()) -> None:
+        """A page of a two-participant session: the screen of the participant it is
+        assigned to (large letter on top), or "not assigned"."""
+        s = view.session
+        cid = st.handle.client_id
+        slot = next((x for x in s.slots if x.page == cid), None)
+        label = None if slot is None else f"# Participant {slot.letter}"
+        if st.slot_label != label:
+            st.slot_label = label
+            st.screen.set_slot_label(label)
+        if slot is None:
+            key = ("unassigned", s.id)
+            if st.shown != key:
+                st.shown = key
+                st.screen.show_waiting(unassigned_text(cid))
+            return
+        c = self.c
+        screen = slot.screen
+        key = (screen, s.id, s.status, slot.slot)
+        lost = any(d["stale"] for d in devices if d["slot"] == slot.slot) and \
+            slot.input_source == InputSource.DEVICE
+        if screen is Screen.CONSENT and st.shown != key:
+            st.shown = key
+            k = slot.slot
+            st.screen.show_consent(s.consent_text,
+                                   on_agree=lambda: c.post(Consent(agreed=True, slot=k)),
+                                   on_decline=lambda: c.post(Consent(agreed=False, slot=k)))
+        elif screen is Screen.TASK:
+            st.shown = key
+            snap = snaps[slot.lane] if slot.lane is not None and slot.lane < len(snaps) else None
+            lane_view = dataclasses.replace(s, setup=slot.setup)
+            h = self._draw_task(st, lane_view, snap, slot.input_source, lost)
+            drags = c.drags
+            drag = drags[slot.slot] if slot.slot < len(drags) else None
+            if h is not None and drag is not None and h.t > st.last_handle_t:
+                st.last_handle_t = h.t
+                drag.set_handle(h.xy[0], h.xy[1], h.t)
+        elif screen is Screen.WAITING and st.shown != (key, slot.waiting_text, lost):
+            st.shown = (key, slot.waiting_text, lost)
+            st.screen.show_waiting(DEVICE_LOST_TEXT if lost else slot.waiting_text)
+        elif screen is Screen.BREAK:
+            st.shown = key
+            st.screen.show_break(s.break_left_s or 0.0)
+        elif screen is Screen.THANKS and st.shown != key:
+            st.shown = key
+            st.screen.show_thanks()
+        elif screen is Screen.ENDED and st.shown != key:
+            st.shown = key
+            st.screen.show_ended()
 
     def _refresh_participant(self, st: _Client, view: StationView, snap, devices=()):
         screen = view.screen
@@ -384,13 +463,7 @@ def serve_command(args) -> int:
 
         require_pylsl()  # no pylsl: one error line, nothing started or opened
     default = load_protocol(args.protocol)
-    if default.protocol.participants_per_session != 1:
-        raise StationError(
-            f"protocol {default.name!r} is for two participants, and the browser station has "
-            "one participant screen and one input; `station simulate` runs it with simulated "
-            "participants")
     protocols = {name: load_protocol(name) for name in list_builtin()}
-    protocols = {n: p for n, p in protocols.items() if p.protocol.participants_per_session == 1}
     protocols[default.name] = default
     from station.loop.udp_input import open_socket
 

@@ -22,8 +22,8 @@ import viser
 
 from station.session import recovery
 from station.session.commands import (
-    Abort, AcceptFit, Create, ExtendBreak, Log, Pause, RepeatIndividualBlock, Resume,
-    RetryStorage, SkipBreak, StartBlock, Unpause)
+    Abort, AcceptFit, AssignPage, Create, ExtendBreak, Log, Pause, RepeatIndividualBlock,
+    Resume, RetryStorage, SkipBreak, StartBlock, Unpause)
 from station.session.controller import new_pseudonym
 from station.session.view import SessionView, StationView
 from station.ui.data_panel import DataPanel
@@ -66,6 +66,10 @@ class OperatorPanel:
                                              initial_value=controller.default_protocol.name)
             self.source = gui.add_dropdown("Input", options=list(SOURCE_BY_LABEL),
                                            initial_value=InputSource.BROWSER.description)
+            # participant B of a two-participant protocol (shown only for such a protocol)
+            self.code_b = gui.add_text("Participant B code", initial_value=new_pseudonym())
+            self.source_b = gui.add_dropdown("Input B", options=list(SOURCE_BY_LABEL),
+                                             initial_value=InputSource.BROWSER.description)
             self.purpose = gui.add_dropdown("Purpose", options=list(SESSION_PURPOSES),
                                             initial_value=SessionPurpose.STUDY.value)
             self.create = gui.add_button("Create session", color="green")
@@ -74,6 +78,16 @@ class OperatorPanel:
             self.resume_info = gui.add_markdown("")
             self.resume = gui.add_button("Resume selected session")
             self.session_hint = gui.add_markdown("")
+        # a two-participant session: who is A and B, and which page is whose screen
+        self.pair_folder = gui.add_folder("Participants", visible=False)
+        with self.pair_folder:
+            self.pair_md = gui.add_markdown("")
+            self.page_a = gui.add_dropdown("Screen of A", options=[NO_PAGE],
+                                           initial_value=NO_PAGE)
+            self.page_b = gui.add_dropdown("Screen of B", options=[NO_PAGE],
+                                           initial_value=NO_PAGE)
+        self._page_options: tuple = ()
+        self._pages_shown: tuple = ()
         with gui.add_folder("Block"):
             self.start_block = gui.add_button("Start next block", color="green")
             self.pause = gui.add_button("Pause (aborts the running trial)")
@@ -116,16 +130,70 @@ class OperatorPanel:
 
     # -- wiring ---------------------------------------------------------------------------
     def _on_create(self, _event) -> None:
+        pair = self._two_participants(self.protocol.value)
         self.c.post(Create(code=self.code.value, protocol=self.protocol.value,
                            input_source=SOURCE_BY_LABEL[self.source.value],
-                           purpose=self.purpose.value))
+                           purpose=self.purpose.value,
+                           second_code=self.code_b.value if pair else "",
+                           second_input_source=SOURCE_BY_LABEL[self.source_b.value]
+                           if pair else None))
         # a pilot or test session is chosen for one session: the next one is a study
         # session unless the operator chooses again
         self.purpose.value = SESSION_PURPOSES[0]
 
+    def _two_participants(self, protocol_name: str) -> bool:
+        loaded = self.c.protocols.get(protocol_name)
+        return loaded is not None and loaded.protocol.participants_per_session == 2
+
+    def _show_pair_fields(self) -> None:
+        """Participant B's code and input only for a two-participant protocol."""
+        pair = self._two_participants(self.protocol.value)
+        self.code.label = "Participant A code" if pair else "Participant code"
+        self.source.label = "Input A" if pair else "Input"
+        self.code_b.visible = self.source_b.visible = pair
+
+    def _on_page_choice(self, slot: int, dropdown) -> None:
+        choice = dropdown.value
+        client_id = None if choice == NO_PAGE else int(choice.split()[1])
+        self.c.post(AssignPage(slot=slot, client_id=client_id))
+
+    def refresh_pages(self, view: StationView, pages) -> None:
+        """The Participants folder of a two-participant session: each participant's code,
+        input, screen and consent, and the connected participant pages to choose from
+        (``pages``: (client id, address, connected at) of each participant page)."""
+        s = view.session
+        slots = () if s is None or s.status in ENDED_SESSION_STATUSES else s.slots
+        if self.pair_folder.visible != bool(slots):
+            self.pair_folder.visible = bool(slots)
+        if not slots:
+            return
+        options = (NO_PAGE,) + tuple(page_label(cid, address, at) for cid, address, at in pages)
+        labels = {cid: page_label(cid, address, at) for cid, address, at in pages}
+        shown = (options, tuple((x.page, x.consent, x.input_source, x.code) for x in slots))
+        if shown == self._pages_shown:
+            return
+        self._pages_shown = shown
+        self.pair_md.content = pair_markdown(slots, set(labels))
+        for slot, dropdown in zip(slots, (self.page_a, self.page_b)):
+            if tuple(dropdown.options) != options:
+                dropdown.options = list(options)
+            value = labels.get(slot.page, NO_PAGE)
+            if dropdown.value != value:
+                dropdown.value = value
+            need = slot.needs_page
+            if dropdown.disabled == need:
+                dropdown.disabled = not need
+
     def _wire(self, on_shutdown) -> None:
         c = self.c
         self.create.on_click(self._on_create)
+        self.protocol.on_update(lambda _e: self._show_pair_fields())
+        # only the operator's choices (viser also calls back when refresh_pages sets one)
+        self.page_a.on_update(lambda e: e.client is not None and
+                              self._on_page_choice(0, self.page_a))
+        self.page_b.on_update(lambda e: e.client is not None and
+                              self._on_page_choice(1, self.page_b))
+        self._show_pair_fields()
         self.resume.on_click(self._on_resume)
         self.retry_storage.on_click(lambda _e: c.post(RetryStorage()))
         self.start_block.on_click(lambda _e: c.post(StartBlock()))
@@ -344,6 +412,33 @@ def download_name(what: str, extension: str, at: datetime | None = None) -> str:
 
 
 NO_FIT_TEXT = "No fit yet (it follows the individual block)."
+NO_PAGE = "(no screen)"
+
+
+def page_label(client_id: int, address: str, connected_at: float) -> str:
+    """A participant page in the console's screen choice (its number is on the page)."""
+    return f"screen {client_id} ({address}, since {datetime.fromtimestamp(connected_at):%H:%M:%S})"
+
+
+def pair_markdown(slots, connected: set[int]) -> str:
+    """Who participant A and B are, their inputs, screens and consent."""
+    lines = ["Each participant needs a screen of their own: open the station's URL on it "
+             "(it shows its number), then choose it here."]
+    for x in slots:
+        source = InputSource(x.input_source).description if x.input_source in SOURCES \
+            else x.input_source
+        if not x.needs_page:
+            screen = "no screen needed (simulated)"
+        elif x.page is None:
+            screen = "**no screen assigned**"
+        else:
+            screen = f"screen {x.page}" + ("" if x.page in connected else " (**disconnected**)")
+        consent = {None: "not answered", True: "agreed", False: "declined"}[x.consent]
+        progress = f"; trial {min(x.n_done + 1, x.n_total)} of {x.n_total}" \
+            if x.lane is not None and x.n_total else ""
+        lines.append(f"**{x.letter}**: {x.code}, {source}; {screen}; consent {consent}"
+                     f"{progress}")
+    return "\n\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -393,7 +488,12 @@ def console_actions(view: StationView) -> dict[str, ActionState]:
     out["abort"] = no(True)
     fit, progress = s.fit, s.fit_progress
     # start
-    if status == SessionStatus.REGISTERED:
+    unassigned = [x.letter for x in s.slots if x.needs_page and x.page is None]
+    if status == SessionStatus.REGISTERED and s.slots:
+        out["start_block"] = no(False, "waiting for both participants' consent" + (
+            f" (assign the screen of {' and '.join(unassigned)} under Participants: the "
+            "consent form appears there)" if unassigned else ""))
+    elif status == SessionStatus.REGISTERED:
         out["start_block"] = no(False, "waiting for the participant's consent")
     elif status == SessionStatus.RUNNING:
         out["start_block"] = no(False, "a block is running")
@@ -414,11 +514,17 @@ def console_actions(view: StationView) -> dict[str, ActionState]:
     elif status == SessionStatus.FITTING or (s.current_block is not None and progress is not None
                                             and s.current_block.kind != "individual"):
         out["start_block"] = no(False, "the robot blocks need an accepted fit")
+    elif unassigned and status != SessionStatus.RUNNING:
+        out["start_block"] = no(False, f"assign a screen to participant "
+                                       f"{' and '.join(unassigned)} first (Participants)")
     else:
         out["start_block"] = no(True)
     out["pause"] = no(True) if status == SessionStatus.RUNNING and not s.paused else \
         no(False, "no block is running")
-    if status == SessionStatus.PAUSED:
+    if status == SessionStatus.PAUSED and unassigned:
+        out["unpause"] = no(False, f"assign a screen to participant {' and '.join(unassigned)} "
+                                   "first (Participants)")
+    elif status == SessionStatus.PAUSED:
         out["unpause"] = no(False, "recording is stopped: retry storage first") if failing \
             else no(True)
     else:
@@ -573,13 +679,15 @@ def status_words(s: SessionView) -> str:
             else "paused"
         return f"paused: {text}"
     return {
-        SessionStatus.REGISTERED: "waiting for the participant's consent",
+        SessionStatus.REGISTERED: "waiting for the participants' consent" if s.slots
+        else "waiting for the participant's consent",
         SessionStatus.CONSENTED: "consent given; ready for the first block",
         SessionStatus.RUNNING: f"running block{block}",
         SessionStatus.BREAK: "break" + (f"; next: block{block}" if cb is not None else ""),
         SessionStatus.FITTING: "fitting the robot partner",
         SessionStatus.COMPLETED: "completed",
-        SessionStatus.DECLINED: "ended: the participant declined consent",
+        SessionStatus.DECLINED: "ended: a participant declined consent" if s.slots
+        else "ended: the participant declined consent",
         SessionStatus.ABORTED: "ended: aborted",
         SessionStatus.INTERRUPTED: "interrupted: resume it to continue",
     }.get(status, status)
@@ -621,8 +729,10 @@ def status_markdown(view: StationView, loop_stats: dict | None,
     if s is None:
         lines.append("No session. Create one in **Session** (or resume an interrupted one).")
     else:
-        lines.append(f"Session **{s.id}**, participant **{s.code}**, protocol "
-                     f"`{s.protocol}`: **{status_words(s)}**")
+        who = (", ".join(f"participant {x.letter} **{x.code}**" for x in s.slots) if s.slots
+               else f"participant **{s.code}**")
+        lines.append(f"Session **{s.id}**, {who}, protocol `{s.protocol}`: "
+                     f"**{status_words(s)}**")
         if s.purpose != "study":  # the Purpose dropdown keeps the last choice: say it
             lines.append(f"Purpose **{s.purpose}**: the study's results leave this session out")
         lines.append("Block order: " + " → ".join(
@@ -671,8 +781,14 @@ def status_markdown(view: StationView, loop_stats: dict | None,
         if s.status in (SessionStatus.BREAK, SessionStatus.FITTING) and s.tlx_enabled:
             tlx = "waiting for the participant" if s.tlx_due else "submitted"
             lines.append(f"NASA-TLX: **{tlx}**")
-    source = view.input_source
-    lines.append(f"Input: {InputSource(source).description if source in SOURCES else source}")
+    def words(source: str) -> str:
+        return InputSource(source).description if source in SOURCES else source
+
+    if s is not None and s.slots:
+        lines.append("Inputs: " + ", ".join(f"{x.letter} {words(x.input_source)}"
+                                            for x in s.slots))
+    else:
+        lines.append(f"Input: {words(view.input_source)}")
     if robot_saturated:
         lines.append("3D view: the arm is at its joint-speed limit (it lags the point)")
     if loop_stats:

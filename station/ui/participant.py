@@ -73,6 +73,7 @@ class ParticipantScreen:
         self._instructions = ""
         self._get_ready: viser.GuiMarkdownHandle | None = None
         self._notice: viser.GuiMarkdownHandle | None = None
+        self._slot_label: viser.GuiMarkdownHandle | None = None
         gui = client.gui
         gui.configure_theme(
             dark_mode=True, show_logo=False, show_share_button=False, control_width="large"
@@ -128,11 +129,27 @@ class ParticipantScreen:
 
     def close(self) -> None:
         """Take this screen off the client (e.g. when it becomes the operator's) and free the camera."""
+        self.set_slot_label(None)
         with self._lock, self.client.atomic():
             self._replace("closed")
             self.task.camera_lock.enabled = False
 
     # -- screens ---------------------------------------------------------------------
+    def set_slot_label(self, text: str | None) -> None:
+        """The participant this page belongs to, large, above every screen (a two-participant
+        session: "# Participant A"); None removes it. It stays when the screen changes."""
+        with self._lock:
+            label = getattr(self, "_slot_label", None)
+            if text is None:
+                if label is not None:
+                    label.remove()
+                    self._slot_label = None
+                return
+            if label is None:
+                self._slot_label = self.client.gui.add_markdown(text, order=-10.0)
+            elif label.content != text:
+                label.content = text
+
     def show_consent(
         self, text: str, on_agree: Callable[[], None], on_decline: Callable[[], None]
     ) -> None:

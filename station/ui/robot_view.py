@@ -4,7 +4,9 @@ The left arm's flange follows the controlled point in its horizontal plane (the 
 plane mapped into the workspace by :mod:`station.robot.workspace`), solved by the
 rate-limited IK of :mod:`station.robot.tracker` once per display frame. In HRC blocks the
 participant's arm shows the combined motion of the point (human + robot partner forces)
-and the other arm rests over the start; in a dyad each arm would follow its participant.
+and the other arm rests over the start. In a two-participant session each arm follows its
+participant's point: in the individual set each their own, in the coupled set both the one
+point.
 The monitor shows the live task (start, target, obstacle, point) on its screen.
 
 Only the operator's clients build this view; it runs in the UI thread at the display rate
@@ -112,8 +114,12 @@ class RobotView:
     def _uv(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         return ((x - self._cx) * self._s, (y - self._cy) * self._s, z)
 
-    def update(self, setup, snap, now_s: float) -> None:
-        """Move the point (and the arm at ROBOT_RATE_HZ) to the loop's latest snapshot."""
+    def update(self, setup, snap, now_s: float, arms=None) -> None:
+        """Move the point (and the arm at ROBOT_RATE_HZ) to the loop's latest snapshot.
+
+        ``arms``: a two-participant session's (left, right) snapshots, the point each
+        participant's arm follows (None: that arm rests over the start); without it the
+        left arm follows ``snap`` and the right one rests."""
         if snap is None:
             return
         if setup is not None and self._geom_key != id(setup):
@@ -136,7 +142,11 @@ class RobotView:
         if now_s - self._last_robot >= 1.0 / ROBOT_RATE_HZ - 0.004:
             self._last_robot = now_s
             rest = (setup.geom.start_x, setup.geom.start_y) if setup is not None else (snap.x, snap.y)
-            res = self.tracker.update((snap.x, snap.y), rest)
+            if arms is None:
+                res = self.tracker.update((snap.x, snap.y), rest)
+            else:
+                left, right = ((a.x, a.y) if a is not None else rest for a in arms)
+                res = self.tracker.update(left, right)
             self.saturated = any(r.saturated for r in res.values())
             q = self.tracker.configuration()
             if self._moving_frames is None:

@@ -1,0 +1,226 @@
+"""A human dyad session in real browsers: one operator page and two participant pages,
+each participant dragging their handle with a real mouse.
+
+The operator creates a two-participant session (both inputs browser drags) and assigns
+each page to participant A or B from the console; each page shows its letter. Both
+consent on their own screens. In the individual set both drag **at the same time**, each
+their own point (two lanes of the one loop); in the coupled set both drag the one point.
+The stored samples show both forces: each individual block its own participant's, the
+coupled block both (``fh2x``/``fh2y``), and the trials of the two individual blocks
+overlap in time.
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+import time
+
+import pytest
+from conftest import wait_until
+from playwright.sync_api import expect
+
+from station.vocabulary import Phase, SessionStatus
+
+from test_dyad_live import small_dyad_text
+from station.ui.participant import TASK_PANEL_WIDTH_PX
+from station.ui.task_view import POINT_RGB, START_RGB
+
+from .conftest import (TIMEOUT_MS, canvas_point, close_notice, enter_token, gui_input, hex_of,
+                       rendered_meshes, save_screenshot, scene_xy_m, wait_for_text)
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+WAIT_S = TIMEOUT_MS / 1000
+WINDOW = {"width": 760, "height": 460}
+"""A small window renders fast enough in software WebGL for a drag to keep up."""
+
+
+def choose_by_label(page, label: str, option: str) -> None:
+    """Pick ``option`` in the console dropdown labelled ``label`` (real clicks)."""
+    box = gui_input(page, label)
+    box.click()
+    page.get_by_role("option", name=option, exact=True).click()
+    expect(box).to_have_value(option)
+
+
+class Hand:
+    """A participant's mouse, held down on their handle for a whole block."""
+
+    def __init__(self, station, role_page, slot: int):
+        self.st, self.page, self.slot = station, role_page.page, slot
+        self.client_id = role_page.client_id
+        self.box = None
+
+    @property
+    def screen(self):
+        return self.st.app.clients[self.client_id].screen
+
+    def look(self) -> dict[str, tuple[float, float]]:
+        """Where the page renders the start dot and the point now (task-plane metres)."""
+        seen = {}
+        for m in rendered_meshes(self.page):
+            if m["color"] == hex_of(POINT_RGB):
+                seen["point"] = scene_xy_m(m)
+            elif m["color"] == hex_of(START_RGB) and m["geometry"] == "CylinderGeometry":
+                seen["start"] = scene_xy_m(m)
+        return seen
+
+    def move(self, xy) -> None:
+        self.page.mouse.move(*canvas_point(self.page, self.screen, xy, self.box))
+
+    def grab(self) -> None:
+        """Press on the handle (where the page shows it) and start the drag."""
+        wait_until(lambda: {"start", "point"} <= set(self.look()), 2 * WAIT_S,
+                   f"the task on participant {'AB'[self.slot]}'s page")
+        self.page.set_viewport_size(WINDOW)
+        canvas = self.page.locator("canvas").first
+        self.box = wait_until(lambda: (lambda b: b if b and b["width"] < WINDOW["width"]
+                                       - TASK_PANEL_WIDTH_PX + 5 else None)(
+            canvas.bounding_box()), WAIT_S, "the smaller canvas")
+        camera = self.screen.client.camera
+        wait_until(lambda: abs(camera.image_width - self.box["width"]) <= 2, WAIT_S,
+                   "the camera of the smaller canvas")
+        close_notice(self.page)
+        hx, hy = self.screen.handle_position().xy
+        self.move((hx, hy))
+        self.page.mouse.down()
+        self.move((hx + 0.01, hy))
+        wait_until(lambda: self.screen.handle_position().dragging, WAIT_S, "the drag to start")
+
+    def release(self) -> None:
+        self.page.mouse.up()
+
+
+def _slot(c, slot: int):
+    s = c.view.session
+    return None if s is None or not s.slots else s.slots[slot]
+
+
+def _drive(c, hands, until, timeout_s: float) -> None:
+    """Both hands at once, a move each in turn: into the target of their lane's armed
+    trial while it reaches (past the line's end when it has one), back to the start
+    otherwise; until ``until()``."""
+    end = time.monotonic() + timeout_s
+    while not until():
+        assert time.monotonic() < end, "the block did not end while both participants dragged"
+        for hand in hands:
+            slot = _slot(c, hand.slot)
+            if slot is None or slot.lane is None or slot.setup is None:
+                continue
+            snap = c.loop.snapshot_of(slot.lane)
+            g = slot.setup.geom
+            if snap is not None and snap.phase in (Phase.REACH, Phase.DWELL):
+                if g.has_obstacle:
+                    # past the line's end, on its right, then into the target
+                    mx, my = (g.obstacle_ax + g.obstacle_bx) / 2, (g.obstacle_ay + g.obstacle_by) / 2
+                    half = math.dist((g.obstacle_ax, g.obstacle_ay), (g.obstacle_bx, g.obstacle_by)) / 2
+                    beside = snap.y < my
+                    hand.move((mx + half + 0.03, my) if beside else (g.target_x, g.target_y))
+                else:
+                    hand.move((g.target_x, g.target_y))
+            else:
+                hand.move((g.start_x, g.start_y))
+
+
+def _forces(db, session_id: int) -> dict[str, tuple]:
+    """Per block kind + slot: trial count, max |F_h1|, max |F_h2|, the trials' time span."""
+    conn = sqlite3.connect(db)
+    try:
+        out = {}
+        for block_id, kind, pid in conn.execute(
+                "SELECT id, kind, participant_id FROM blocks WHERE session_id = ? ORDER BY "
+                "ordinal", (session_id,)).fetchall():
+            f1, f2 = conn.execute(
+                "SELECT MAX(fhx * fhx + fhy * fhy), MAX(fh2x * fh2x + fh2y * fh2y) FROM "
+                "samples s JOIN trials t ON t.id = s.trial_id WHERE t.block_id = ?",
+                (block_id,)).fetchone()
+            n, t0, t1 = conn.execute("SELECT COUNT(*), MIN(started_at), MAX(ended_at) FROM "
+                                     "trials WHERE block_id = ?", (block_id,)).fetchone()
+            out[f"{kind}:{pid}"] = (n, math.sqrt(f1 or 0.0), None if f2 is None
+                                    else math.sqrt(f2), t0, t1)
+        return out
+    finally:
+        conn.close()
+
+
+def test_two_participants_drag_alone_at_once_then_together(station_factory) -> None:
+    st = station_factory("dyad_live.toml", small_dyad_text())
+    c, app = st.controller, st.app
+    operator = st.open_page("operator").page
+    pages = [st.open_page(), st.open_page()]
+    enter_token(operator, app.token)
+    create = operator.get_by_role("button", name="Create session")
+    expect(create).to_be_visible(timeout=TIMEOUT_MS)
+
+    # -- a two-participant session: B's code and input appear for this protocol -------------
+    expect(operator.get_by_text("Participant B code")).to_be_visible(timeout=TIMEOUT_MS)
+    create.click()
+    wait_until(lambda: c.view.session is not None and c.view.session.slots, WAIT_S,
+               "the dyad session")
+    for p in pages:  # each page says which screen it is, for the operator's choice
+        wait_for_text(p.page, f"Screen {p.client_id}")
+    wait_for_text(operator, "no screen assigned")
+    save_screenshot(operator, "dyad_01_operator_two_slots")
+    for slot, (label, p) in enumerate(zip(("Screen of A", "Screen of B"), pages)):
+        option = next(o for o in gui_options(operator, label) if o.startswith(
+            f"screen {p.client_id} "))
+        choose_by_label(operator, label, option)
+        wait_until(lambda: _slot(c, slot).page == p.client_id, WAIT_S, "the assignment")
+    for letter, p in zip("AB", pages):
+        wait_for_text(p.page, f"Participant {letter}")
+        wait_for_text(p.page, "by dragging it with the mouse")  # the browser consent text
+    save_screenshot(pages[1].page, "dyad_02_participant_b_consent")
+    pages[0].page.get_by_role("button", name="I agree").click()
+    wait_for_text(pages[0].page, "participant B is reading the consent form")
+    assert c.view.session.status == SessionStatus.REGISTERED  # one answer is not enough
+    pages[1].page.get_by_role("button", name="I agree").click()
+    wait_until(lambda: c.view.session.status == SessionStatus.CONSENTED, WAIT_S, "consent")
+
+    # -- set 1: each alone on their own point, at the same time -----------------------------
+    start = operator.get_by_role("button", name="Start next block")
+    expect(start).to_be_enabled(timeout=TIMEOUT_MS)
+    start.click()
+    wait_until(lambda: all(_slot(c, k).lane is not None for k in (0, 1)), WAIT_S,
+               "both participants on their lanes")
+    assert c.loop.lanes == ((0,), (1,))
+    hands = [Hand(st, p, k) for k, p in enumerate(pages)]
+    for hand in hands:
+        hand.grab()
+    save_screenshot(operator, "dyad_03_operator_individual_set")
+    _drive(c, hands, lambda: c.view.session.status == SessionStatus.BREAK, 240)
+    for hand in hands:
+        hand.release()
+    sid = c.view.session.id
+    pa, pb = c.engine.participant_ids
+    got = _forces(st.db, sid)
+    (na, fa, fa2, a0, a1), (nb, fb, fb2, b0, b1) = got[f"individual:{pa}"], got[f"individual:{pb}"]
+    assert na >= 2 and nb >= 2
+    assert fa > 0.5 and fb > 0.5, "each participant's drag moved their own point"
+    assert fa2 is None and fb2 is None  # alone: no second force
+    assert a0 < b1 and b0 < a1, "the two individual blocks ran at the same time"
+
+    # -- set 2: both on the one point -------------------------------------------------------
+    operator.get_by_role("button", name="End break now").click()
+    expect(start).to_be_enabled(timeout=TIMEOUT_MS)
+    start.click()
+    wait_until(lambda: c.loop.lanes == ((0, 1),), WAIT_S, "the coupled lane")
+    for hand in hands:
+        hand.grab()
+    wait_until(lambda: _slot(c, 0).setup is not None, WAIT_S, "the coupled trial")
+    save_screenshot(pages[0].page, "dyad_04_participant_a_coupled")
+    _drive(c, hands, lambda: c.view.session.status == SessionStatus.COMPLETED, 240)
+    for hand in hands:
+        hand.release()
+    n, f1, f2, _, _ = _forces(st.db, sid)["dyad:None"]
+    assert n >= 2 and f1 > 0.5 and f2 is not None and f2 > 0.5, "both forces in the coupled set"
+    wait_for_text(pages[0].page, "Thank you")
+    wait_for_text(pages[1].page, "Thank you")
+
+
+def gui_options(page, label: str) -> list[str]:
+    """The options of the console dropdown labelled ``label`` (opens and closes it)."""
+    box = gui_input(page, label)
+    box.click()
+    options = page.get_by_role("option").all_inner_texts()
+    page.keyboard.press("Escape")
+    return options

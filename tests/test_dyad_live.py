@@ -1,0 +1,159 @@
+"""A two-participant session live (`station serve`'s controller and loop process, no
+browser): both participants simulated, the individual set simultaneous (two points in the
+one loop, both blocks' trials overlapping in time), then the coupled set on one point
+driven by both (fh2x/fh2y stored).
+
+The browser walk with two participant pages is tests/browser/test_dyad_browser.py.
+"""
+
+from __future__ import annotations
+
+import pytest
+from conftest import ROOT, wait_until
+
+from station.session.commands import AssignPage, Consent, Create, SkipBreak, StartBlock
+from station.store.testing import raw_connection
+from station.vocabulary import SessionStatus
+
+WAIT_S = 120.0
+
+
+def small_dyad_text(individual_mode: str = "simultaneous") -> str:
+    """dyad_obstacle with 2 conditions and 1 repeat: 2 + 2 individual trials, 2 coupled."""
+    text = (ROOT / "protocols" / "dyad_obstacle.toml").read_text()
+    text = text.replace('name = "dyad_obstacle"', 'name = "dyad_live"')
+    text = text.replace("distances_m = [0.05, 0.15, 0.25]", "distances_m = [0.1]")
+    text = text.replace("widths_m = [0.01, 0.02, 0.03]", "widths_m = [0.02, 0.03]")
+    text = text.replace("repeats = 10", "repeats = 1")
+    text = text.replace("duration_s = 300.0", "duration_s = 2.0")
+    text = text.replace('individual_mode = "simultaneous"', f'individual_mode = "{individual_mode}"')
+    text = text.replace("[timing]\n", "[timing]\nget_ready_s = 0.5\n")
+    return text
+
+
+def _status(c) -> str | None:
+    s = c.view.session
+    return None if s is None else s.status
+
+
+@pytest.mark.slow
+def test_simulated_pair_runs_simultaneous_then_coupled(live_station):
+    station = live_station("dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    c = station.controller
+    c.post(Create(code="PA", second_code="PB", protocol="dyad_live",
+                  input_source="simulated", second_input_source="simulated"))
+    # simulated participants read no form: their agreement is recorded at once
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "both consents")
+    view = c.view.session
+    assert [(x.letter, x.code, x.consent) for x in view.slots] == [("A", "PA", True),
+                                                                   ("B", "PB", True)]
+    c.post(StartBlock())
+    wait_until(lambda: _status(c) == SessionStatus.RUNNING, 30, "the individual set")
+    lanes = wait_until(lambda: [x.lane for x in c.view.session.slots]
+                       if all(x.lane is not None for x in c.view.session.slots) else None,
+                       30, "both participants on a lane")
+    assert lanes == [0, 1]  # simultaneous: two points
+    assert c.loop.lanes == ((0,), (1,))
+    wait_until(lambda: _status(c) == SessionStatus.BREAK, WAIT_S, "the end of the individual set")
+    c.post(SkipBreak())
+    c.post(StartBlock())
+    wait_until(lambda: c.loop is not None and c.loop.lanes == ((0, 1),), 30, "the coupled lane")
+    wait_until(lambda: _status(c) == SessionStatus.COMPLETED, WAIT_S, "the coupled set")
+    sid = c.view.session.id
+    conn = raw_connection(station.store)
+    blocks = conn.execute("SELECT id, kind, participant_id FROM blocks WHERE session_id = ? "
+                          "ORDER BY ordinal", (sid,)).fetchall()
+    assert [(k, p is not None) for _, k, p in blocks] == [
+        ("individual", True), ("individual", True), ("dyad", False)]
+    spans = {}
+    for block_id, kind, _ in blocks:
+        rows = conn.execute("SELECT started_at, ended_at, outcome FROM trials WHERE "
+                            "block_id = ?", (block_id,)).fetchall()
+        assert len(rows) >= 2
+        spans[block_id] = (min(r[0] for r in rows), max(r[1] for r in rows))
+        fh2 = conn.execute("SELECT COUNT(*), COUNT(s.fh2x) FROM samples s JOIN trials t ON "
+                           "t.id = s.trial_id WHERE t.block_id = ?", (block_id,)).fetchone()
+        if kind == "dyad":
+            assert fh2[0] > 0 and fh2[1] == fh2[0]  # both forces of every coupled sample
+        else:
+            assert fh2[0] > 0 and fh2[1] == 0  # one person alone
+    (a0, a1), (b0, b1) = spans[blocks[0][0]], spans[blocks[1][0]]
+    assert a0 < b1 and b0 < a1, "the two individual blocks ran at the same time"
+
+
+@pytest.mark.slow
+def test_in_turn_runs_one_point_at_a_time(live_station):
+    station = live_station("dyad_live.toml", protocol_text=small_dyad_text("in_turn"),
+                           port=None)
+    c = station.controller
+    c.post(Create(code="QA", second_code="QB", protocol="dyad_live",
+                  input_source="simulated", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "both consents")
+    c.post(StartBlock())
+    wait_until(lambda: _status(c) == SessionStatus.RUNNING, 30, "A's block")
+    slots = wait_until(lambda: c.view.session.slots if c.view.session.slots[0].lane == 0
+                       else None, 30, "A on the lane")
+    assert slots[1].lane is None and "turn" in slots[1].waiting_text
+    assert c.loop.lanes == ((0,),)
+    wait_until(lambda: _status(c) == SessionStatus.BREAK, WAIT_S, "the end of A's block")
+    c.post(SkipBreak())
+    c.post(StartBlock())
+    wait_until(lambda: c.loop.lanes == ((1,),), 30, "B alone on the lane")
+
+
+def test_browser_participants_need_their_screens(live_station):
+    """A browser participant reads the consent on a screen of their own: the session does
+    not start while one has none, and one page cannot be both."""
+    station = live_station("dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    c = station.controller
+    c.post(Create(code="RA", second_code="RB", protocol="dyad_live",
+                  input_source="browser", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
+    c.wait_idle()
+    slots = c.view.session.slots
+    assert slots[0].consent is None and slots[1].consent is True  # B is simulated
+    c.post(AssignPage(slot=0, client_id=7))
+    c.post(AssignPage(slot=1, client_id=7))
+    c.wait_idle()
+    assert "each participant needs a screen of their own" in c.view.message
+    assert c.view.session.slots[0].page == 7
+    c.post(Consent(agreed=True, slot=0))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "A's consent")
+    c.post(AssignPage(slot=0, client_id=None))
+    c.post(StartBlock())
+    c.wait_idle()
+    assert "assign a screen to participant A first" in c.view.message
+    assert _status(c) == SessionStatus.CONSENTED  # nothing started
+
+
+def test_a_live_pair_with_the_nasa_tlx_is_refused_before_anything_is_stored(live_station):
+    """The live station shows the TLX form to one participant only: a two-participant
+    protocol that asks both is refused at Create with a clear word, nothing stored."""
+    text = small_dyad_text().replace("[break]\nduration_s = 2.0\ntlx = false",
+                                     "[break]\nduration_s = 2.0\ntlx = true")
+    text = text.replace("[tlx]\nenabled = false", "[tlx]\nenabled = true")
+    station = live_station("dyad_live.toml", protocol_text=text, port=None)
+    c = station.controller
+    c.post(Create(code="TA", second_code="TB", protocol="dyad_live",
+                  input_source="simulated", second_input_source="simulated"))
+    c.wait_idle()
+    assert "NASA-TLX" in c.view.message and "enabled = false" in c.view.message
+    assert c.view.session is None
+    assert raw_connection(station.store).execute("SELECT COUNT(*) FROM sessions").fetchone()[0] == 0
+
+
+def test_simulated_partners_share_the_effort_of_one_point():
+    """Two simulated partners on one point split the commanded force by strength (as in
+    `station simulate`); with a person, the simulated one takes half; alone, all."""
+    from station.loop.process import _share_effort
+    from station.model.participant import SimulatedParticipant, draw_population
+
+    a, b = (SimulatedParticipant(t, seed=1) for t in draw_population(2, 5))
+    _share_effort([a, b])
+    total = a.traits.strength + b.traits.strength
+    assert a.effort_share == pytest.approx(a.traits.strength / total)
+    assert a.effort_share + b.effort_share == pytest.approx(1.0)
+    _share_effort([a, object()])  # a browser or device partner
+    assert a.effort_share == 0.5
+    _share_effort([a])
+    assert a.effort_share == 1.0
