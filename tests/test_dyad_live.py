@@ -157,3 +157,80 @@ def test_simulated_partners_share_the_effort_of_one_point():
     assert a.effort_share == 0.5
     _share_effort([a])
     assert a.effort_share == 1.0
+
+
+def test_a_disconnected_page_pauses_the_block_and_names_its_participant(live_station):
+    """A browser participant's page goes away mid-block: the block pauses (the running
+    trial is repeated), the console names the participant, and Continue waits for a new
+    screen; a page that was nobody's screen changes nothing."""
+    from station.session.commands import ClientDisconnected, TaskShown, Unpause
+
+    station = live_station("dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    c = station.controller
+    c.post(Create(code="DA", second_code="DB", protocol="dyad_live",
+                  input_source="browser", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
+    c.post(AssignPage(slot=0, client_id=11))
+    c.post(Consent(agreed=True, slot=0))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "consent")
+    c.post(StartBlock())
+    c.wait_idle()
+    assert c.view.session.get_ready is not None and c.view.session.get_ready.left_s is None
+    c.post(TaskShown(client_id=11))  # A's page drew the task: the count starts
+    wait_until(lambda: c.view.session.get_ready is None and _status(c) == SessionStatus.RUNNING,
+               30, "the get-ready's end")
+    c.post(ClientDisconnected(client_id=99, role="participant"))  # nobody's screen
+    c.wait_idle()
+    assert _status(c) == SessionStatus.RUNNING
+    c.post(ClientDisconnected(client_id=11, role="participant"))
+    wait_until(lambda: _status(c) == SessionStatus.PAUSED, 30, "the pause")
+    assert "participant A's page disconnected" in c.view.message
+    assert c.view.session.slots[0].page is None
+    c.post(Unpause())
+    c.wait_idle()
+    assert "assign a screen to participant A first" in c.view.message
+    assert _status(c) == SessionStatus.PAUSED
+    c.post(AssignPage(slot=0, client_id=12))
+    c.post(Unpause())
+    wait_until(lambda: _status(c) == SessionStatus.RUNNING, 30, "the block going on")
+
+
+@pytest.mark.slow
+def test_an_interrupted_live_pair_resumes_with_its_inputs_and_both_blocks(tmp_path):
+    """The station stops in the middle of the simultaneous set: resumed on a new station,
+    the session gets each participant's input back and both blocks go on where they
+    stopped (no trial lost or twice)."""
+    from conftest import LiveStation, assert_block_trials_intact
+
+    from station.session.commands import Resume
+
+    db = tmp_path / "pair.db"
+    first = LiveStation(db, "dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    c = first.controller
+    c.post(Create(code="EA", second_code="EB", protocol="dyad_live",
+                  input_source="simulated", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "both consents")
+    sid = c.view.session.id
+    c.post(StartBlock())
+    conn = raw_connection(first.store)
+    wait_until(lambda: conn.execute("SELECT COUNT(*) FROM trials t JOIN blocks b ON "
+                                    "b.id = t.block_id WHERE b.session_id = ?",
+                                    (sid,)).fetchone()[0] >= 1, WAIT_S, "a stored trial")
+    first.close()
+    second = LiveStation(db, "dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    try:
+        c = second.controller
+        c.post(Resume(session_id=sid))
+        # no block finished yet: the resumed session is ready for its first group again
+        wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "the resumed session")
+        assert c.slot_inputs == ("simulated", "simulated")
+        c.post(StartBlock())
+        wait_until(lambda: c.loop is not None and c.loop.lanes == ((0,), (1,)), 30, "two lanes")
+        wait_until(lambda: _status(c) == SessionStatus.BREAK and not c.lanes, WAIT_S,
+                   "the individual set's end")
+        conn = raw_connection(second.store)
+        for (block_id,) in conn.execute("SELECT id FROM blocks WHERE session_id = ? AND kind "
+                                        "= 'individual'", (sid,)).fetchall():
+            assert_block_trials_intact(conn, block_id, 2, samples_required=True)
+    finally:
+        second.close()
