@@ -126,22 +126,6 @@ def test_browser_participants_need_their_screens(live_station):
     assert _status(c) == SessionStatus.CONSENTED  # nothing started
 
 
-def test_a_live_pair_with_the_nasa_tlx_is_refused_before_anything_is_stored(live_station):
-    """The live station shows the TLX form to one participant only: a two-participant
-    protocol that asks both is refused at Create with a clear word, nothing stored."""
-    text = small_dyad_text().replace("[break]\nduration_s = 2.0\ntlx = false",
-                                     "[break]\nduration_s = 2.0\ntlx = true")
-    text = text.replace("[tlx]\nenabled = false", "[tlx]\nenabled = true")
-    station = live_station("dyad_live.toml", protocol_text=text, port=None)
-    c = station.controller
-    c.post(Create(code="TA", second_code="TB", protocol="dyad_live",
-                  input_source="simulated", second_input_source="simulated"))
-    c.wait_idle()
-    assert "NASA-TLX" in c.view.message and "enabled = false" in c.view.message
-    assert c.view.session is None
-    assert raw_connection(station.store).execute("SELECT COUNT(*) FROM sessions").fetchone()[0] == 0
-
-
 def test_simulated_partners_share_the_effort_of_one_point():
     """Two simulated partners on one point split the commanded force by strength (as in
     `station simulate`); with a person, the simulated one takes half; alone, all."""
@@ -234,3 +218,64 @@ def test_an_interrupted_live_pair_resumes_with_its_inputs_and_both_blocks(tmp_pa
             assert_block_trials_intact(conn, block_id, 2, samples_required=True)
     finally:
         second.close()
+
+
+@pytest.mark.slow
+def test_each_participant_gives_their_own_nasa_tlx(live_station):
+    """A two-participant protocol with the NASA-TLX: after each block every participant
+    who took part rates it on their own page (a simulated partner rates by themselves);
+    the pairwise comparisons once per participant; the session goes on only when all are
+    in."""
+    from station.session.commands import TaskShown, TlxPairs, TlxRatings
+    from station.tlx import SCALES
+
+    text = small_dyad_text().replace("duration_s = 2.0\ntlx = false", "duration_s = 2.0\ntlx = true")
+    text = text.replace('[tlx]\nenabled = false\npairwise = "never"',
+                        '[tlx]\nenabled = true\npairwise = "once_per_session"')
+    text = text.replace("reach_timeout_s = 6.0", "reach_timeout_s = 0.8")
+    text = text.replace("return_timeout_s = 10.0", "return_timeout_s = 0.5")
+    station = live_station("dyad_live.toml", protocol_text=text, port=None)
+    c = station.controller
+    c.post(Create(code="XA", second_code="XB", protocol="dyad_live",
+                  input_source="browser", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
+    c.post(AssignPage(slot=0, client_id=3))
+    c.post(Consent(agreed=True, slot=0))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "consent")
+    ratings = dict(zip(SCALES, (50, 20, 30, 40, 60, 70)))
+    for block in ("the individual set", "the coupled set"):
+        c.post(StartBlock())
+        c.wait_idle()
+        c.post(TaskShown(client_id=3))
+        slots = wait_until(lambda: c.view.session.slots if _status(c) in (
+            SessionStatus.BREAK, SessionStatus.COMPLETED) and c.view.session.slots[0].tlx_due
+            else None, WAIT_S, f"A's NASA-TLX after {block}")
+        assert not slots[1].tlx_due  # the simulated partner rated it already
+        assert _status(c) == SessionStatus.BREAK  # A's form is still due
+        assert slots[0].screen == "tlx" and slots[1].screen in ("break", "waiting")
+        c.post(TlxRatings(ratings=ratings, slot=1))  # B's form is in: refused
+        c.wait_idle()
+        assert "no NASA-TLX is due from participant B" in c.view.message
+        c.post(TlxRatings(ratings=ratings, slot=0))
+        c.wait_idle()
+        a = c.view.session.slots[0]
+        if a.pairs is not None:  # the first time: A's 15 pairwise comparisons
+            assert a.screen == "pairs" and len(a.pairs) == 15
+            c.post(TlxPairs(choices=[(x, y, x) for x, y in a.pairs], slot=0))
+            c.wait_idle()
+        assert not c.view.session.slots[0].tlx_due
+        if block == "the individual set":
+            from station.session.commands import SkipBreak as Skip
+
+            c.post(Skip())
+    wait_until(lambda: _status(c) == SessionStatus.COMPLETED, 30, "the completed session")
+    conn = raw_connection(station.store)
+    sid = c.view.session.id
+    rows = conn.execute("SELECT b.kind, t.participant_id FROM tlx t JOIN blocks b ON "
+                        "b.id = t.block_id WHERE b.session_id = ? ORDER BY b.ordinal, "
+                        "t.participant_id", (sid,)).fetchall()
+    pa, pb = c.engine.participant_ids
+    assert rows == [("individual", pa), ("individual", pb), ("dyad", pa), ("dyad", pb)]
+    pairs = conn.execute("SELECT participant_id, COUNT(*) FROM tlx_pairs WHERE session_id = ? "
+                         "GROUP BY participant_id", (sid,)).fetchall()
+    assert sorted(pairs) == sorted([(pa, 15), (pb, 15)])

@@ -99,10 +99,12 @@ class SkipBreak:
 
 @dataclass(frozen=True)
 class TlxRatings:
-    """The six NASA-TLX ratings as the browser sent them (checked by the controller)."""
+    """The six NASA-TLX ratings as the browser sent them (checked by the controller);
+    ``slot``: whose (1: participant B of a dyad)."""
 
     name: ClassVar[str] = "tlx_ratings"
     ratings: Any
+    slot: int = 0
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,7 @@ class TlxPairs:
 
     name: ClassVar[str] = "tlx_pairs"
     choices: Any
+    slot: int = 0
 
 
 @dataclass(frozen=True)

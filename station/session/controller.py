@@ -160,6 +160,10 @@ class StationController:
         self.break_ends_at: float | None = None
         self.ratings: dict | None = None
         self.pair_order: list | None = None
+        #: a two-participant session: the TLX ratings held per slot while that participant's
+        #: pairwise comparisons are due, and each slot's order of the 15 pairs
+        self.slot_ratings: dict[int, dict] = {}
+        self.slot_pair_orders: dict[int, list] = {}
         self.fit_view: FitView | None = None
         self.message = ""
         self.note_step = ""  # the console step the message concerns (NOTE_STEP)
@@ -493,11 +497,6 @@ class StationController:
         seed = secrets.randbits(31) if command.seed is None else command.seed
         purpose = _purpose(command.purpose)
         if loaded.protocol.participants_per_session == 2:
-            if loaded.protocol.tlx.enabled:
-                raise StationError(
-                    f"protocol {loaded.name!r} asks both participants for a NASA-TLX, and the "
-                    "live station shows the form to one participant only; set [tlx] enabled "
-                    "= false for a live session (`station simulate` collects both)")
             sources = (source, _input_source(command.second_input_source or source))
             second = (command.second_code or "").strip() or new_pseudonym()
             if second == code:
@@ -591,6 +590,7 @@ class StationController:
         self.lanes, self.paused, self.break_ends_at = [], False, None
         self._cancel_get_ready()
         self.ratings = self.pair_order = self.fit_view = None
+        self.slot_ratings, self.slot_pair_orders = {}, {}
         self.last_trial, self.pause_reason = None, None
         self.fit_view = self._stored_fit_view()
         self._simulated_consent()
@@ -850,11 +850,41 @@ class StationController:
             self.break_ends_at = self.clock() + e.protocol.break_.duration_s
             self.ratings = None
             self.pair_order = None
-            if e.tlx_missing() is not None and e.pairs_needed():
-                from station.tlx import presentation_order
+            self.slot_ratings, self.slot_pair_orders = {}, {}
+            from station.tlx import presentation_order
 
+            if e.tlx_missing() is not None and e.pairs_needed():
                 self.pair_order = presentation_order(np.random.default_rng([e.seed, 15]))
+            if self.dyad:
+                due = {pid for _, pid in e.tlx_due()}
+                for slot, pid in enumerate(e.participant_ids):
+                    if pid in due and e.pairs_needed(pid):  # slot 0: the session's order
+                        self.slot_pair_orders[slot] = presentation_order(
+                            np.random.default_rng([e.seed, 15] + ([slot] if slot else [])))
+                self._simulated_tlx()
         self._maybe_fit()
+
+    def _simulated_tlx(self) -> None:
+        """A simulated participant of a two-participant session fills in their NASA-TLX
+        (and pairs) themselves, as in `station simulate` (they have no screen)."""
+        from station.model.participant import SimulatedParticipant
+
+        e = self.engine
+        for block, pid in e.tlx_due():
+            slot = e.participant_ids.index(pid)
+            if self.slot_inputs[slot] != InputSource.SIMULATED:
+                continue
+            traits = draw_population(len(e.participant_ids), e.seed)[slot]
+            sp = SimulatedParticipant(traits, seed=e.seed * 7 + block["ordinal"] + 1_009 * slot)
+            trials = self.store.trials_of(block["id"])
+            collisions = sum(t["outcome"] == TrialOutcome.COLLISION for t in trials)
+            ratings = sp.tlx_ratings(float(block["leader_coefficient"] or 0.0), collisions,
+                                     len(trials))
+            order = self.slot_pair_orders.get(slot)
+            pairs = [(a, b, sp.choose_pair(a, b)) for a, b in order] if order else None
+            e.submit_tlx(ratings, pairs, participant_id=pid)
+            self.timeline.tlx_submitted(block["ordinal"])
+            self._event("simulated_tlx", {"slot": slot, "block_ordinal": block["ordinal"]})
 
     def _pause(self, _command: Pause) -> None:
         self._require_engine()
@@ -912,12 +942,33 @@ class StationController:
         self.break_ends_at = None
         self._event("break_skipped", {})
 
+    def _tlx_due_from(self, slot: int) -> int:
+        """A two-participant session: the participant id of ``slot`` whose TLX is due."""
+        e = self.engine
+        if slot not in (0, 1):
+            raise StationError(f"participant slot must be 0 (A) or 1 (B), not {slot!r}")
+        pid = e.participant_ids[slot]
+        if pid not in {p for _, p in e.tlx_due()}:
+            raise StationError(f"no NASA-TLX is due from participant {SLOT_LETTERS[slot]}")
+        return pid
+
     def _tlx_ratings(self, command: TlxRatings) -> None:
         e = self._require_engine()
-        if e.tlx_missing() is None:
-            raise StationError("no NASA-TLX is due")
         from station.tlx import parse_ratings
 
+        if self.dyad:
+            pid = self._tlx_due_from(command.slot)
+            clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+            if e.pairs_needed(pid):
+                self.slot_ratings[command.slot] = clean  # the pairwise comparisons come next
+                return
+            block = e.tlx_missing()
+            e.submit_tlx(clean, participant_id=pid)
+            self.timeline.tlx_submitted(block["ordinal"])
+            self._maybe_fit()
+            return
+        if e.tlx_missing() is None:
+            raise StationError("no NASA-TLX is due")
         clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
         if e.pairs_needed():
             self.ratings = clean  # the pairwise comparisons come next
@@ -928,13 +979,22 @@ class StationController:
 
     def _tlx_pairs(self, command: TlxPairs) -> None:
         e = self._require_engine()
-        if self.ratings is None:
+        held = self.slot_ratings.get(command.slot) if self.dyad else self.ratings
+        if held is None:
             raise StationError("the ratings come before the pairwise comparisons")
         try:  # the browser sends lists; the engine stores (scale_a, scale_b, chosen) tuples
             items = [tuple(c) for c in command.choices]
         except TypeError:
             raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
                                "chosen)") from None
+        if self.dyad:
+            pid = self._tlx_due_from(command.slot)
+            block = e.tlx_missing()
+            e.submit_tlx(held, items, participant_id=pid)
+            self.timeline.tlx_submitted(block["ordinal"])
+            del self.slot_ratings[command.slot]
+            self._maybe_fit()
+            return
         e.submit_tlx(self.ratings, items)
         self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
         self.ratings = None
@@ -1126,7 +1186,8 @@ class StationController:
             robot_model=robot_model_view(current, None if current is None else
                                          e.robot_model_for(current), code),
             purpose=row.get("purpose") or "study",
-            slots=self._slot_views(row["status"], e.tlx_missing() is not None))
+            slots=self._slot_views(row["status"], e.tlx_missing() is not None),
+            robot_blocks=e.protocol.has_robot_blocks)
 
     def _slot_views(self, status: str, tlx_due: bool) -> tuple[SlotView, ...]:
         """The two participants of a two-participant session (empty with one)."""
@@ -1134,8 +1195,7 @@ class StationController:
         if not self.dyad:
             return ()
         answers = e.consent_answers()
-        shared = participant_screen(status, tlx_due=tlx_due, ratings_given=self.ratings is not None,
-                                    break_running=self.break_ends_at is not None)
+        due = {pid for _, pid in e.tlx_due()} if tlx_due else set()
         running = status in (SessionStatus.RUNNING, SessionStatus.PAUSED)
         lanes = self.lanes if running else []
         out = []
@@ -1149,6 +1209,12 @@ class StationController:
                 n_done = sum(self.store.outcome_counts(lane.block_id).values())
             consent = answers.get(pid)
             letter, partner = SLOT_LETTERS[slot], SLOT_LETTERS[1 - slot]
+            # each participant's own NASA-TLX (and pairs) in the break
+            shared = participant_screen(status, tlx_due=pid in due,
+                                        ratings_given=slot in self.slot_ratings,
+                                        break_running=self.break_ends_at is not None)
+            order = self.slot_pair_orders.get(slot)
+            held = self.slot_ratings.get(slot)
             out.append(SlotView(
                 slot=slot, letter=letter, code=self.store.get_participant(pid)["code"],
                 input_source=self.slot_inputs[slot], page=self.pages.get(slot),
@@ -1158,7 +1224,10 @@ class StationController:
                                    shared=shared),
                 waiting_text=slot_waiting_text(status, letter, partner, consent=consent,
                                                in_block=lane is not None,
-                                               other_in_block=other is not None)))
+                                               other_in_block=other is not None),
+                tlx_due=pid in due,
+                pairs=None if order is None else tuple(tuple(x) for x in order),
+                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items())))
         return tuple(out)
 
     def _fit_progress(self) -> FitProgress | None:

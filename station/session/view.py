@@ -212,6 +212,12 @@ class SlotView:
     screen: Screen
     waiting_text: str = ""
     """What the page says on a waiting screen (e.g. the other participant's turn)."""
+    tlx_due: bool = False
+    """This participant's NASA-TLX of the last block is still due."""
+    pairs: tuple[tuple[str, str], ...] | None = None
+    """This participant's order of the 15 pairwise comparisons, while they are due."""
+    ratings: tuple[tuple[str, int], ...] | None = None
+    """This participant's ratings the station holds while their pairs are due."""
 
     @property
     def needs_page(self) -> bool:
@@ -251,6 +257,8 @@ class SessionView:
     """The session's purpose (study, pilot, test, demo): the results use study sessions only."""
     slots: tuple[SlotView, ...] = ()
     """The two participants of a two-participant session; empty with one participant."""
+    robot_blocks: bool = True
+    """The session's protocol has robot blocks (so the OA model is fitted during it)."""
 
 
 @dataclass(frozen=True)
@@ -302,6 +310,7 @@ class SessionFacts:
     robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
     purpose: str = "study"
     slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
+    robot_blocks: bool = True  # the protocol has robot blocks (a fit during the session)
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -395,7 +404,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
             else max(0.0, s.get_ready_ends_at - now)),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
-        purpose=s.purpose, slots=tuple(s.slots))
+        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

@@ -297,6 +297,19 @@ class StationApp:
         elif screen is Screen.WAITING and st.shown != (key, slot.waiting_text, lost):
             st.shown = (key, slot.waiting_text, lost)
             st.screen.show_waiting(DEVICE_LOST_TEXT if lost else slot.waiting_text)
+        elif screen is Screen.TLX and st.shown != key:
+            st.shown = key
+            engine = c.engine  # its protocol is immutable: safe to read here
+            step = engine.protocol.tlx.step if engine is not None else 5
+            k = slot.slot
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings, slot=k)),
+                               step=step)
+        elif screen is Screen.PAIRS and st.shown != key:
+            st.shown = key
+            k = slot.slot
+            st.screen.show_pairs(list(slot.pairs or ()), lambda choices: c.post(
+                TlxPairs(choices=[tuple(ch) for ch in choices], slot=k)),
+                stored_ratings=dict(slot.ratings) if slot.ratings else None)
         elif screen is Screen.BREAK:
             st.shown = key
             st.screen.show_break(s.break_left_s or 0.0)

@@ -169,7 +169,8 @@ class OperatorPanel:
             return
         options = (NO_PAGE,) + tuple(page_label(cid, address, at) for cid, address, at in pages)
         labels = {cid: page_label(cid, address, at) for cid, address, at in pages}
-        shown = (options, tuple((x.page, x.consent, x.input_source, x.code) for x in slots))
+        shown = (options, tuple((x.page, x.consent, x.input_source, x.code, x.lane, x.n_done,
+                                 x.tlx_due) for x in slots))
         if shown == self._pages_shown:
             return
         self._pages_shown = shown
@@ -344,13 +345,15 @@ class OperatorPanel:
         self.data.refresh(view.version)
         fit = view.session.fit if view.session is not None else None
         progress = view.session.fit_progress if view.session is not None else None
-        fit_key = (None if fit is None else (fit.fit_id, fit.accepted), progress)
+        fit_key = (None if fit is None else (fit.fit_id, fit.accepted), progress,
+                   view.session is None or view.session.robot_blocks)
         if fit_key != self._fit_shown:
             image_changed = (None if fit is None else fit.fit_id) != (
                 None if not self._fit_shown or self._fit_shown[0] is None
                 else self._fit_shown[0][0])
             self._fit_shown = fit_key
-            self.fit_md.content = fit_status_markdown(fit, progress)
+            self.fit_md.content = fit_status_markdown(fit, progress) if fit_key[2] else \
+                NO_ROBOT_FIT_TEXT
             if not image_changed:
                 return
             if self.fit_img is not None:
@@ -412,6 +415,8 @@ def download_name(what: str, extension: str, at: datetime | None = None) -> str:
 
 
 NO_FIT_TEXT = "No fit yet (it follows the individual block)."
+NO_ROBOT_FIT_TEXT = ("This protocol has no robot blocks: nothing is fitted during the session "
+                     "(`station fit` fits the OA model to stored trials afterwards).")
 NO_PAGE = "(no screen)"
 
 
@@ -436,8 +441,9 @@ def pair_markdown(slots, connected: set[int]) -> str:
         consent = {None: "not answered", True: "agreed", False: "declined"}[x.consent]
         progress = f"; trial {min(x.n_done + 1, x.n_total)} of {x.n_total}" \
             if x.lane is not None and x.n_total else ""
+        tlx = "; NASA-TLX due" if x.tlx_due else ""
         lines.append(f"**{x.letter}**: {x.code}, {source}; {screen}; consent {consent}"
-                     f"{progress}")
+                     f"{progress}{tlx}")
     return "\n\n".join(lines)
 
 
@@ -533,6 +539,10 @@ def console_actions(view: StationView) -> dict[str, ActionState]:
     out["extend_break"] = out["skip_break"] = no(True) if breaking else \
         no(False, "no break is running")
     undecided = fit is not None and fit.accepted is None
+    if not s.robot_blocks:
+        out["accept_fit"] = out["reject_fit"] = out["repeat_block"] = no(
+            False, "no robot blocks in this protocol")
+        return out
     out["accept_fit"] = out["reject_fit"] = no(True) if undecided else no(
         False, f"fit {fit.fit_id} is accepted" if fit is not None else "no fit to decide on yet")
     # the individual block is done and the robot blocks wait for a fit (too few successes,
@@ -624,8 +634,15 @@ def results_markdown(summary: dict) -> str:
         w, r = t.get("weighted"), t.get("raw")
         w_text = "–" if w is None else f"{w:.1f}"
         r_text = "–" if r is None else f"{r:.1f}"
-        rows.append(f"| {b['ordinal'] + 1} {b['kind']} | {ip_text} | {mo_text} | {c.get('text', '–')} | "
-                    f"{w_text} | {r_text} |")
+        raters = (summary.get("tlx_by_rater") or {}).get(k) or (summary.get(
+            "tlx_by_rater") or {}).get(str(k))
+        if raters:  # a two-participant session: each participant's own form
+            w_text = ", ".join(f"{who} {'–' if wt is None else f'{wt:.1f}'}"
+                               for who, _, wt in raters)
+            r_text = ", ".join(f"{who} {raw:.1f}" for who, raw, _ in raters)
+        who = f" ({b['who']})" if b.get("who") else ""
+        rows.append(f"| {b['ordinal'] + 1} {b['kind']}{who} | {ip_text} | {mo_text} | "
+                    f"{c.get('text', '–')} | {w_text} | {r_text} |")
     head = f"**Results of session {summary.get('session_id')}** ({summary.get('status')})"
     if summary.get("synthetic"):
         head += " — synthetic data"

@@ -160,6 +160,7 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     for p in pages:  # each page says which screen it is, for the operator's choice
         wait_for_text(p.page, f"Screen {p.client_id}")
     wait_for_text(operator, "no screen assigned")
+    save_screenshot(pages[0].page, "dyad_00_participant_page_unassigned")
     save_screenshot(operator, "dyad_01_operator_two_slots")
     for slot, (label, p) in enumerate(zip(("Screen of A", "Screen of B"), pages)):
         option = next(o for o in gui_options(operator, label) if o.startswith(
@@ -172,6 +173,7 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     save_screenshot(pages[1].page, "dyad_02_participant_b_consent")
     pages[0].page.get_by_role("button", name="I agree").click()
     wait_for_text(pages[0].page, "participant B is reading the consent form")
+    save_screenshot(pages[0].page, "dyad_02_participant_a_waits_for_b")
     assert c.view.session.status == SessionStatus.REGISTERED  # one answer is not enough
     pages[1].page.get_by_role("button", name="I agree").click()
     wait_until(lambda: c.view.session.status == SessionStatus.CONSENTED, WAIT_S, "consent")
@@ -187,6 +189,12 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     for hand in hands:
         hand.grab()
     save_screenshot(operator, "dyad_03_operator_individual_set")
+    wait_until(lambda: all(c.loop.snapshot_of(k) is not None and c.loop.snapshot_of(k).phase
+                           in (Phase.REACH, Phase.DWELL) for k in (0, 1))
+               or c.view.session.status != SessionStatus.RUNNING, 2 * WAIT_S,
+               "both targets up")
+    save_screenshot(pages[0].page, "dyad_03_participant_a_alone")
+    save_screenshot(pages[1].page, "dyad_03_participant_b_alone")
     _drive(c, hands, lambda: c.view.session.status == SessionStatus.BREAK, 240)
     for hand in hands:
         hand.release()
@@ -207,7 +215,11 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     for hand in hands:
         hand.grab()
     wait_until(lambda: _slot(c, 0).setup is not None, WAIT_S, "the coupled trial")
+    wait_until(lambda: c.loop.snapshot is not None and c.loop.snapshot.phase in (
+        Phase.REACH, Phase.DWELL) or c.view.session.status != SessionStatus.RUNNING,
+        2 * WAIT_S, "the coupled target up")
     save_screenshot(pages[0].page, "dyad_04_participant_a_coupled")
+    save_screenshot(pages[1].page, "dyad_04_participant_b_coupled")
     _drive(c, hands, lambda: c.view.session.status == SessionStatus.COMPLETED, 240)
     for hand in hands:
         hand.release()
@@ -215,6 +227,8 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     assert n >= 2 and f1 > 0.5 and f2 is not None and f2 > 0.5, "both forces in the coupled set"
     wait_for_text(pages[0].page, "Thank you")
     wait_for_text(pages[1].page, "Thank you")
+    save_screenshot(pages[1].page, "dyad_05_participant_b_thanks")
+    save_screenshot(operator, "dyad_05_operator_completed")
 
 
 def gui_options(page, label: str) -> list[str]:
