@@ -238,3 +238,63 @@ def gui_options(page, label: str) -> list[str]:
     options = page.get_by_role("option").all_inner_texts()
     page.keyboard.press("Escape")
     return options
+
+
+def test_a_participant_rates_their_own_block_beside_a_simulated_partner(station_factory) -> None:
+    """A two-participant protocol with the NASA-TLX, participant A on a browser page and a
+    simulated B: after the individual set A's page shows A's own form (real clicks on all
+    six scales, then the 15 pairs), while B's form is already in; the stored forms are one
+    per participant and block."""
+    from station.tlx import SCALES
+
+    from .test_demo_walk import _fill_tlx as fill_tlx
+    from .test_demo_walk import _pairs as pick_pairs
+
+    text = small_dyad_text().replace("duration_s = 2.0\ntlx = false",
+                                     "duration_s = 30.0\ntlx = true")
+    text = text.replace('[tlx]\nenabled = false\npairwise = "never"',
+                        '[tlx]\nenabled = true\npairwise = "once_per_session"')
+    text = text.replace("reach_timeout_s = 6.0", "reach_timeout_s = 0.8")
+    text = text.replace("return_timeout_s = 10.0", "return_timeout_s = 0.5")
+    st = station_factory("dyad_live.toml", text)
+    c, app = st.controller, st.app
+    operator = st.open_page("operator").page
+    a = st.open_page()
+    enter_token(operator, app.token)
+    create = operator.get_by_role("button", name="Create session")
+    expect(create).to_be_visible(timeout=TIMEOUT_MS)
+    choose_by_label(operator, "Input B", "simulated participant (demo)")
+    create.click()
+    wait_until(lambda: c.view.session is not None and c.view.session.slots, WAIT_S, "the session")
+    option = next(o for o in gui_options(operator, "Screen of A")
+                  if o.startswith(f"screen {a.client_id} "))
+    choose_by_label(operator, "Screen of A", option)
+    wait_for_text(a.page, "Participant A")
+    a.page.get_by_role("button", name="I agree").click()
+    start = operator.get_by_role("button", name="Start next block")
+    expect(start).to_be_enabled(timeout=TIMEOUT_MS)
+    start.click()
+    # no drag: A's trials time out; B's simulated ones run beside them
+    wait_until(lambda: c.view.session.status == SessionStatus.BREAK, 120, "the break")
+    assert not _slot(c, 1).tlx_due  # the simulated partner rated their block at once
+    values = dict(zip(SCALES, (50, 15, 25, 35, 45, 65)))
+    fill_tlx(a.page, values)
+    wait_for_text(a.page, "Mental Demand: 50")  # A's own ratings shown back, then the pairs
+    save_screenshot(a.page, "dyad_06_participant_a_ratings_back")
+    a.page.get_by_role("button", name="Continue").click()
+    chosen = pick_pairs(a.page)
+    wait_until(lambda: not _slot(c, 0).tlx_due, WAIT_S, "A's form stored")
+    save_screenshot(a.page, "dyad_07_participant_a_break_after_tlx")
+    conn = sqlite3.connect(st.db)
+    try:
+        sid = c.view.session.id
+        pa, pb = c.engine.participant_ids
+        rows = conn.execute("SELECT t.participant_id, t.mental, t.frustration FROM tlx t JOIN "
+                            "blocks b ON b.id = t.block_id WHERE b.session_id = ? ORDER BY "
+                            "t.participant_id", (sid,)).fetchall()
+        pairs = conn.execute("SELECT scale_a, scale_b, chosen FROM tlx_pairs WHERE "
+                             "participant_id = ? ORDER BY presented_index", (pa,)).fetchall()
+    finally:
+        conn.close()
+    assert [r[0] for r in rows] == [pa, pb] and rows[0][1:] == (50, 65)
+    assert [tuple(p) for p in pairs] == chosen
