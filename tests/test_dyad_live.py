@@ -279,3 +279,35 @@ def test_each_participant_gives_their_own_nasa_tlx(live_station):
     pairs = conn.execute("SELECT participant_id, COUNT(*) FROM tlx_pairs WHERE session_id = ? "
                          "GROUP BY participant_id", (sid,)).fetchall()
     assert sorted(pairs) == sorted([(pa, 15), (pb, 15)])
+
+
+def test_a_pair_of_devices_shares_the_one_port_by_slot(live_station):
+    """Both participants on external devices: one port, slot 0 for A and slot 1 for B; the
+    console's device lines show both slots, and a packet for each makes each live."""
+    import socket
+
+    from station.loop.udp_input import pack_packet
+
+    station = live_station("dyad_live.toml", protocol_text=small_dyad_text(), port=None)
+    c = station.controller
+    c.post(Create(code="UA", second_code="UB", protocol="dyad_live",
+                  input_source="device", second_input_source="device"))
+    wait_until(lambda: c.device is not None, 30, "the device link")
+    assert [st["slot"] for st in c.device.statuses()] == [0, 1]
+    port = c.device.port
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        seq = 0
+
+        def both_live():
+            nonlocal seq
+            seq += 1
+            for slot in (0, 1):
+                sender.sendto(pack_packet(1, slot, seq, seq * 1e-3, 0.5 * (slot + 1), 0.0),
+                              ("127.0.0.1", port))
+            return not any(st["stale"] for st in c.device.statuses())
+
+        wait_until(both_live, 30, "both slots live", poll_s=0.005)
+        assert all(st["received"] > 0 for st in c.device.statuses())
+    finally:
+        sender.close()

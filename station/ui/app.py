@@ -522,7 +522,8 @@ def serve_command(args) -> int:
     print(f"  port:           {app.port}")
     print(f"  operator token: {app.token}   (also in {args.db}.token, owner-only)")
     print(f"  device UDP:     127.0.0.1:{controller.udp_port} (STN1, docs/udp.md; limits "
-          f"{max_force:g} N, {max_position:g} m; read by sessions with the device input)")
+          f"{max_force:g} N, {max_position:g} m; read by sessions with the device input; "
+          "slot 0 = participant A, slot 1 = participant B of a dyad)")
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
     sys.stdout.flush()

@@ -401,10 +401,15 @@ class OperatorPanel:
                 self._pseudonym_session = s.id
                 self.code.value = s.code
                 self.code.disabled = True
+                if s.slots:  # participant B's too
+                    self.code_b.value = s.slots[1].code
+                    self.code_b.disabled = True
         elif self._pseudonym_session is not None:
             self._pseudonym_session = None
             self.code.value = new_pseudonym()
             self.code.disabled = False
+            self.code_b.value = new_pseudonym()
+            self.code_b.disabled = False
 
 
 def download_name(what: str, extension: str, at: datetime | None = None) -> str:
