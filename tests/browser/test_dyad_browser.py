@@ -74,12 +74,17 @@ class Hand:
                    f"the task on participant {'AB'[self.slot]}'s page")
         self.page.set_viewport_size(WINDOW)
         canvas = self.page.locator("canvas").first
-        self.box = wait_until(lambda: (lambda b: b if b and b["width"] < WINDOW["width"]
-                                       - TASK_PANEL_WIDTH_PX + 5 else None)(
-            canvas.bounding_box()), WAIT_S, "the smaller canvas")
         camera = self.screen.client.camera
-        wait_until(lambda: abs(camera.image_width - self.box["width"]) <= 2, WAIT_S,
-                   "the camera of the smaller canvas")
+
+        def settled():
+            # the canvas beside the task's narrow panel, and the camera reporting its size
+            # (the panel changes width between screens: measure once both agree)
+            b = canvas.bounding_box()
+            return b if b and b["width"] < WINDOW["width"] - TASK_PANEL_WIDTH_PX + 5 and \
+                abs(camera.image_width - b["width"]) <= 2 and \
+                abs(camera.image_height - b["height"]) <= 2 else None
+
+        self.box = wait_until(settled, 2 * WAIT_S, "the smaller canvas and its camera")
         close_notice(self.page)
         hx, hy = self.screen.handle_position().xy
         self.move((hx, hy))
@@ -144,7 +149,10 @@ def _forces(db, session_id: int) -> dict[str, tuple]:
 
 
 def test_two_participants_drag_alone_at_once_then_together(station_factory) -> None:
-    st = station_factory("dyad_live.toml", small_dyad_text())
+    # a long get-ready: both hands hold their handles before the first targets appear
+    st = station_factory("dyad_live.toml",
+                         small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 20.0")
+                         .replace("duration_s = 2.0", "duration_s = 120.0"))
     c, app = st.controller, st.app
     operator = st.open_page("operator").page
     pages = [st.open_page(), st.open_page()]
@@ -188,6 +196,7 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     hands = [Hand(st, p, k) for k, p in enumerate(pages)]
     for hand in hands:
         hand.grab()
+    assert c.view.session.get_ready is not None, "the hands held on before the first target"
     save_screenshot(operator, "dyad_03_operator_individual_set")
     wait_until(lambda: all(c.loop.snapshot_of(k) is not None and c.loop.snapshot_of(k).phase
                            in (Phase.REACH, Phase.DWELL) for k in (0, 1))
@@ -214,6 +223,7 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
     wait_until(lambda: c.loop.lanes == ((0, 1),), WAIT_S, "the coupled lane")
     for hand in hands:
         hand.grab()
+    assert c.view.session.get_ready is not None, "the hands held on before the first target"
     wait_until(lambda: _slot(c, 0).setup is not None, WAIT_S, "the coupled trial")
     wait_until(lambda: c.loop.snapshot is not None and c.loop.snapshot.phase in (
         Phase.REACH, Phase.DWELL) or c.view.session.status != SessionStatus.RUNNING,
@@ -248,7 +258,6 @@ def test_a_participant_rates_their_own_block_beside_a_simulated_partner(station_
     from station.tlx import SCALES
 
     from .test_demo_walk import _fill_tlx as fill_tlx
-    from .test_demo_walk import _pairs as pick_pairs
 
     text = small_dyad_text().replace("duration_s = 2.0\ntlx = false",
                                      "duration_s = 30.0\ntlx = true")
@@ -298,3 +307,21 @@ def test_a_participant_rates_their_own_block_beside_a_simulated_partner(station_
         conn.close()
     assert [r[0] for r in rows] == [pa, pb] and rows[0][1:] == (50, 65)
     assert [tuple(p) for p in pairs] == chosen
+
+
+def pick_pairs(page) -> list[tuple[str, str, str]]:
+    """The 15 pairwise choices, read off the page and clicked (first, second, first, ...);
+    each pair is read once both of its buttons are on the page."""
+    from station.ui.tlx_form import TITLES
+
+    titles = {v: k for k, v in TITLES.items()}
+    chosen = []
+    for index in range(15):
+        wait_for_text(page, f"Pair {index + 1} of 15")
+        buttons = wait_until(lambda: (lambda b: b if len(b) == 2 else None)(
+            [b for b in page.get_by_role("button").all_inner_texts() if b in titles]),
+            WAIT_S, f"the two buttons of pair {index + 1}")
+        pick = buttons[index % 2]
+        page.get_by_role("button", name=pick, exact=True).click()
+        chosen.append((titles[buttons[0]], titles[buttons[1]], titles[pick]))
+    return chosen
