@@ -22,7 +22,7 @@ from station import bench as station_bench  # noqa: E402
 from station.cli import main  # noqa: E402
 
 EXPECTED = {"sim_speed", "runner_lateness", "fit_time", "simulate_session", "store", "robot",
-            "report", "serve_loop", "load_loop", "e2e_session", "lsl"}
+            "report", "serve_loop", "load_loop", "e2e_session", "lsl", "dyad_loop"}
 
 
 @pytest.fixture(scope="module")
@@ -142,3 +142,39 @@ def test_the_lsl_miss_ratio_interval_resamples_whole_rounds(registry):
     rounds = [rnd(10, 10)] * 10 + [rnd(300, 10), rnd(10, 300)]
     lo, hi = bench_lsl.miss_ratio_interval(rounds, "on", "off", seed=1)
     assert lo < 1.0 < hi and hi / lo > 2
+
+
+def test_every_benchmark_has_a_readme_entry(registry):
+    readme = (BENCH_DIR / "README.md").read_text()
+    assert [name for name in registry if f"`{name}`" not in readme] == []
+
+
+def test_the_dyad_benchmark_protocol_and_its_moving_stand_in(registry):
+    import dataclasses
+    import tomllib
+    import types
+
+    import bench_dyad
+    from station.protocol import load
+
+    text = bench_dyad.protocol_text(2, 3, quick=True)
+    assert f'name = "{bench_dyad.PROTOCOL}"' in text and "duration_s = 2.0" in text
+    assert text.index("repeats = 2") < text.index("repeats = 3")  # individual, then coupled
+    assert "distances_m = [0.15]" in text
+    proto = load.parse_protocol(tomllib.loads(text))
+    assert proto.participants_per_session == 2 and proto.individual_mode == "simultaneous"
+
+    @dataclasses.dataclass
+    class Snap:
+        x: float
+        y: float
+
+    # the resting live loop: its points stand still, lane 1 at x = 0.1
+    loop = types.SimpleNamespace(lanes=((0,), (1,)), snapshot=Snap(0.0, 0.0),
+                                 snapshot_of=lambda lane: Snap(0.1 * lane, 0.0)
+                                 if lane < 2 else None)
+    animated = bench_dyad.AnimatedLanes(loop)
+    assert animated.lanes == ((0,), (1,))  # the rest passes through
+    a, b = animated.snapshot_of(0), animated.snapshot_of(1)
+    assert 0 < abs(a.x - 0.0) + abs(a.y) <= 0.03 and 0 < abs(b.x - 0.1) + abs(b.y) <= 0.03
+    assert animated.snapshot_of(2) is None
