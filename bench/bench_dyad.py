@@ -75,6 +75,10 @@ def _moves_point(messages) -> bool:
                m.get("name") == POINT_NODE for m in messages)
 
 
+def _in_trial(snap) -> bool:
+    return snap is not None and snap.phase in ("hold", "reach", "dwell", "return")
+
+
 def _moving(snap) -> bool:
     return snap is not None and snap.phase in ("reach", "dwell", "return") and \
         float(np.hypot(snap.vx, snap.vy)) > MOVING_M_PER_S
@@ -102,12 +106,12 @@ def dyad_loop(quick: bool) -> list[dict]:
     from station.ui.app import StationApp
 
     chromium = chromium_path()
-    segment_s, n_pairs = (3.0, 2) if quick else (10.0, 3)
+    segment_s, n_pairs = (3.0, 1) if quick else (10.0, 3)
     tmp = tempfile.TemporaryDirectory()
     folder = Path(tmp.name)
     # the individual set must outlast its loaded segments (the loop rests in bare ones):
-    # a simulated trial takes about 3 s: 2 x 9 trials (quick: 2 x 3) per participant
-    (folder / f"{PROTOCOL}.toml").write_text(protocol_text(2, 10, quick))
+    # a simulated trial takes about 3 s: 2 x 9 trials (quick: 1 x 3) per participant
+    (folder / f"{PROTOCOL}.toml").write_text(protocol_text(1 if quick else 2, 10, quick))
     proto = load_protocol(folder / f"{PROTOCOL}.toml")
     db = folder / "bench.db"
     store = Store.open(db)
@@ -158,7 +162,8 @@ def dyad_loop(quick: bool) -> list[dict]:
                        c.view.session.status == "running", 30, "the individual set")
             for p in pages:
                 p.get_by_text("Participant", exact=False).first.wait_for(timeout=20000)
-            time.sleep(1.0)
+            # past the "get ready": the first trials run
+            wait_until(lambda: _in_trial(c.loop.snapshot_of(0)), 60, "the individual set's trials")
 
             def measure(lanes, label):
                 loaded, bare, ui_rates = [], [], []
@@ -215,7 +220,7 @@ def dyad_loop(quick: bool) -> list[dict]:
             c.post(StartBlock())
             wait_until(lambda: c.loop is not None and c.loop.lanes == ((0, 1),) and
                        c.view.session.status == "running", 30, "the coupled set")
-            time.sleep(1.0)
+            wait_until(lambda: _in_trial(c.loop.snapshot_of(0)), 60, "the coupled set's trials")
             coupled = measure(((0, 1),), "coupled")
             rows += _rows("two_lanes", *two, segment_s,
                           "individual set: two points, one per simulated participant")
