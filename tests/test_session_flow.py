@@ -76,6 +76,9 @@ def _play_block(c: StationController, *, fail_first: bool) -> None:
             done.outcome = TrialOutcome.TIMEOUT
         e.record_trial(planned, done, e.store.now())
     c.paused = False
+    # the trial the loop had armed is not the one stored here (this test has no worker to
+    # take its result): no lane waits for it
+    c._unarm_lanes()
     c._continue_block()  # no trial left: the block ends, the break starts
     c._publish()
 
@@ -96,7 +99,7 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
     assert _enabled(c) == {"create"}  # no session: create one (resume: none interrupted)
 
     c.engine = SessionEngine.create(store, demo, "P-FLOW", 11)
-    c._adopt(InputSource.BROWSER)  # the loop process, as Create starts it
+    c._adopt((InputSource.BROWSER,))  # the loop process, as Create starts it
     request.addfinalizer(c.loop.stop)
     c._publish()
     assert c.view.session.status == SessionStatus.REGISTERED

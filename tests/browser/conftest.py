@@ -298,12 +298,16 @@ def screenshot_dir() -> Path:
 
 
 def close_notice(page: object) -> None:
-    """Close the software-WebGL notice, only a headless-Chromium artefact (a click: not in
-    the middle of a drag)."""
-    close = page.locator(".mantine-Notification-root button").first
-    if close.count():
-        close.click()
-        close.wait_for(state="detached", timeout=TIMEOUT_MS)
+    """Close the notices: the software-WebGL one (a headless-Chromium artefact) and any a
+    download left (a click each: not in the middle of a drag)."""
+    # every notice: downloads add their own, and ``.first`` then names the next one
+    closes = page.locator(".mantine-Notification-root button")
+    for _ in range(20):
+        n = closes.count()
+        if n == 0:
+            return
+        closes.first.click()
+        wait_until(lambda: closes.count() < n, TIMEOUT_MS / 1000, "the notice to close")
 
 
 def save_screenshot(page: object, name: str) -> Path:
