@@ -698,8 +698,8 @@ class _Lane:
     the transfer of its running trial (samples in chunks, their step times, its tag).
 
     :meth:`advance` is the lane's part of a step (the hot path: what it needs is bound to
-    attributes once); :meth:`_LoopChild.step`, the one-lane step, has a copy of it inline
-    (change both)."""
+    attributes once), called by both :meth:`_LoopChild.step` (one lane) and
+    :meth:`_LoopChild.step_lanes` (two)."""
 
     def __init__(self, index: int, core, snap, *, stamping: bool, snapshot_every: int,
                  dumps, phase_codes: dict):
@@ -946,58 +946,17 @@ class _LoopChild:
         return True
 
     def step(self) -> None:
-        """One step of the loop with one lane (called by the runner on each deadline):
-        lane 0's :meth:`_Lane.advance` is inline here, so a one-lane loop's step does what
-        it did before lanes existed."""
+        """One step of the loop with one lane (called by the runner on each deadline): lane
+        0's :meth:`_Lane.advance`, then the loop's own publications."""
         now = self.clock() if self.stamping else 0.0  # the step's time, first
         if self.cmd.poll() and not self._drain_commands():
             return None
         if self.poll_device is not None:
             self.poll_device()
         n = self.n = self.n + 1
-        # lane 0's _Lane.advance, inline: the one-lane step costs no extra call
         lane = self.lane0
-        core = lane.core
-        done = core.step()
-        if lane.overrun:  # checked where deadlines are missed, not on every step
-            lane.overrun = False
-            if done is None and core.mode == "trial":
-                done = core.abort()  # the machine cannot keep the loop's time for this trial
-                done.abort_reason = MISSED_DEADLINES
-        device = lane.device
-        if device is not None:
-            if done is None and (device.gap_exceeded or (
-                    lane.device2 is not None and lane.device2.gap_exceeded)):
-                # a device went silent in the reach phase for longer than max_gap_s
-                done = core.abort()
-                done.abort_reason = DEVICE_STALE
-            if done is not None:
-                done.device = device.trial_record
-        if done is None:
-            samples = core.samples  # after a finished trial: already the next trial's list
-            if samples is not lane.sent_list:
-                lane.sent_list, lane.sent_upto = samples, 0
-                if lane.stamping:
-                    lane.stamps = array("d")
-                    lane._stamp(samples, now)
-            else:
-                if lane.stamping:
-                    lane._stamp(samples, now)
-                if len(samples) - lane.sent_upto >= SAMPLE_CHUNK:
-                    lane._send_chunk(samples)
-        elif lane.stamping and done.samples is lane.sent_list:
-            lane._stamp(done.samples, now)  # the trial's last sample
-        publish_reply = lane.publish_reply
-        if publish_reply is not None:
-            publish_reply(core)
-            if lane.publish_reply2 is not None:
-                lane.publish_reply2(core)
-        if n % lane.snapshot_every == 0 or done is not None:
-            lane.write_snapshot(n)
-        if done is not None:
-            lane.send_trial(done)
-            if self.pending_lanes is not None:
-                self._apply_pending()
+        if lane.advance(now, n) is not None and self.pending_lanes is not None:
+            self._apply_pending()
         if n % STATS_EVERY == 0:
             _publish_stats(self.runner.stats, self.stats_arr)
         device = self.device
@@ -1005,7 +964,7 @@ class _LoopChild:
             _publish_device(device, self.dev_arr, self._other_devices)
         self.writer.pump()
         self.gc_pacer.after_step(n)
-        if (core.mode == "idle") is not self.idle_slice:
+        if (lane.core.mode == "idle") is not self.idle_slice:
             self.runner.request_stop()  # armed or ended: the next slice has the right timing
         return None
 
