@@ -328,13 +328,14 @@ def test_the_loop_sleeps_while_no_trial_is_armed_and_spins_again_when_armed():
     real_run_for = child.runner.run_for
     slices = []
 
-    def run_slice(seconds):
+    def run_slice(seconds, continue_grid=False):
+        assert continue_grid  # the slices keep one deadline grid
         slices.append((child.runner.spin_s, child.core.mode))
         command = {1: (LoopCommand.ARM, setup, 1), 2: (LoopCommand.DISARM,)}.get(
             len(slices), (LoopCommand.STOP,))
         cmd_w.send(command)
         t0 = time.monotonic()
-        real_run_for(seconds)  # real steps; the command ends the slice early
+        real_run_for(seconds, continue_grid=continue_grid)  # the command ends it early
         slices[-1] += (time.monotonic() - t0 < seconds,)
 
     child.runner.run_for = run_slice

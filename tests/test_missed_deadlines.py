@@ -37,7 +37,7 @@ widths_m = [0.02, 0.03, 0.04]
 get_ready_s = 0.2
 
 [loop]
-max_missed_per_trial = 50
+max_missed_per_trial = 200
 
 [break]
 tlx = false
@@ -63,9 +63,11 @@ def test_a_trial_the_loop_cannot_keep_time_in_is_aborted_paused_and_repeated(liv
                and c.loop.snapshot.phase == "reach", 30, "a trial in its reach")
     first = c.view.session.trial.ordinal
     pid = c.loop.proc.pid
-    os.kill(pid, signal.SIGSTOP)  # 0.3 s without a step: ~300 deadlines pass
+    # 0.5 s without a step: ~500 deadlines pass. The limit (200) leaves a loaded machine
+    # 200 ms of its own stalls per trial, so only this stall aborts a trial.
+    os.kill(pid, signal.SIGSTOP)
     try:
-        time.sleep(0.3)  # the stall itself, not a wait for a state
+        time.sleep(0.5)  # the stall itself, not a wait for a state
     finally:
         os.kill(pid, signal.SIGCONT)
     wait_until(lambda: c.view.session.status == SessionStatus.PAUSED, 20, "the pause")
@@ -76,12 +78,17 @@ def test_a_trial_the_loop_cannot_keep_time_in_is_aborted_paused_and_repeated(liv
                            "WHERE outcome = 'aborted'").fetchall()
     assert len(aborted) == 1
     ordinal, _, reason, missed = aborted[0]
-    assert (ordinal, reason) == (first, "missed_deadlines") and missed >= 50
+    assert (ordinal, reason) == (first, "missed_deadlines") and missed >= 200
     paused = conn.execute("SELECT detail FROM events WHERE kind = 'session_paused'").fetchall()
     assert any('"missed_deadlines"' in d for (d,) in paused)
     c.post(Unpause())
+    c.wait_idle(timeout=30.0)  # the block runs again before the wait below looks
+    assert c.engine.status == SessionStatus.RUNNING
     wait_until(lambda: c.engine.status in (SessionStatus.COMPLETED, SessionStatus.BREAK,
-                                           SessionStatus.FITTING), 60, "the block's end")
+                                                   SessionStatus.FITTING)
+                       or (c.engine.status == SessionStatus.PAUSED and c.view.message), 60,
+                       "the block's end")
+    assert c.engine.status != SessionStatus.PAUSED, f"paused again: {c.view.message}"
     rows = conn.execute("SELECT ordinal, outcome FROM trials ORDER BY ordinal").fetchall()
     assert [r[0] for r in rows] == [0, 1, 2, 3]  # three planned + the repeat at the end
     assert sum(1 for r in rows if r[1] == "aborted") == 1

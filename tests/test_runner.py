@@ -270,3 +270,75 @@ def test_real_clock_smoke():
     stats = FixedRateRunner(lambda: None, RATE).run_for(0.2)
     assert stats.steps > 100
     assert stats.steps + stats.missed <= 200  # at most one step or miss per period
+
+
+# -- consecutive runs on one grid ------------------------------------------------------------
+
+def test_consecutive_runs_that_continue_the_grid_keep_one_schedule():
+    """The loop process runs 0.5 s slices; with ``continue_grid`` their steps form one
+    grid t0 + k / rate, whatever the work between the slices takes (under a period)."""
+    clock = FakeClock()
+    rec = Recorder(clock)
+    runner = make(rec, clock)
+    runner.run_for(0.1)
+    for _ in range(4):
+        clock.advance(0.3 * P)  # the child's work between two slices
+        runner.run_for(0.1, continue_grid=True)
+    assert runner.stats.steps == len(rec.starts) == 500 and runner.stats.missed == 0
+    offsets = np.array(rec.starts) - (rec.starts[0] + np.arange(500) * P)
+    assert np.all(np.abs(offsets) < 5e-6)
+
+
+def test_without_continue_grid_each_run_starts_a_schedule_of_its_own():
+    clock = FakeClock()
+    rec = Recorder(clock)
+    runner = make(rec, clock)
+    runner.run_for(0.1)
+    clock.advance(0.3 * P)
+    runner.run_for(0.1)
+    # the second run's first step comes at once: 0.7 periods early on the first grid
+    assert rec.starts[100] - rec.starts[99] == pytest.approx(0.3 * P, abs=5e-6)
+
+
+def test_a_gap_of_several_periods_between_continued_runs_counts_as_missed():
+    clock = FakeClock()
+    rec = Recorder(clock)
+    missed: list[int] = []
+    runner = make(rec, clock, on_missed=missed.append)
+    runner.run_for(0.1)
+    # the run ended right after its last step, a period before the next deadline; 5.5
+    # periods later that deadline is 4.5 periods past: 4 missed, the fifth runs now
+    clock.advance(5.5 * P)
+    runner.run_for(0.1, continue_grid=True)
+    assert missed == [4]
+    # 100 deadlines fell in the second run's 0.1 s (from its grid start): steps + missed
+    assert runner.stats.steps + runner.stats.missed == 200
+
+
+def test_forget_grid_makes_a_deliberate_pause_no_missed_deadlines():
+    clock = FakeClock()
+    rec = Recorder(clock)
+    runner = make(rec, clock)
+    runner.run_for(0.1)
+    clock.advance(2.0)  # paused by the operator
+    runner.forget_grid()
+    runner.run_for(0.1, continue_grid=True)
+    assert runner.stats.missed == 0 and runner.stats.steps == 200
+
+
+def test_a_stop_request_mid_run_hands_the_next_deadline_to_the_next_run():
+    clock = FakeClock()
+    rec = Recorder(clock)
+    runner = make(rec, clock)
+
+    def step():
+        rec()
+        if len(rec.starts) == 37:
+            runner.request_stop()  # as a step that arms a trial does
+
+    runner.set_step(step)
+    runner.run_for(0.5)
+    assert len(rec.starts) == 37
+    runner.run_for(0.05, continue_grid=True)
+    offsets = np.array(rec.starts) - (rec.starts[0] + np.arange(len(rec.starts)) * P)
+    assert len(rec.starts) == 87 and np.all(np.abs(offsets) < 5e-6)

@@ -906,7 +906,9 @@ class _LoopChild:
                 # always has the runner's full timing.
                 self.idle_slice = self._all_idle()
                 runner.spin_s = 0.0 if self.idle_slice else armed_spin_s
-                runner.run_for(0.5)  # a pause or a stop ends the slice early (request_stop)
+                # a pause or a stop ends the slice early (request_stop); the slices keep one
+                # deadline grid, so a sample's clock stays its step count times the period
+                runner.run_for(0.5, continue_grid=True)
             else:
                 self._rest()
         self.gc_pacer.close()
@@ -1114,6 +1116,7 @@ class _LoopChild:
 
     def _resume(self) -> None:
         self.running = True
+        self.runner.forget_grid()  # the pause was deliberate: no missed deadlines for it
 
     def _stop(self) -> None:
         self.stopping = True

@@ -28,6 +28,13 @@ step that starts on time and then takes 50 periods (a stall of 50 periods) lets 
 deadlines of the next 50 periods pass; the next step starts 49 periods late (exactly on
 the 50th), so one step runs and 49 deadlines are counted as missed.
 
+Consecutive timed runs (:meth:`~FixedRateRunner.run_for` with ``continue_grid=True``)
+keep one schedule: the next run's first deadline is the one that followed the previous
+run's last step, so the time spent between the runs is part of the timing (a gap of more
+than a period counts as missed deadlines, by the rule above) and the steps stay on one
+grid ``t0 + k / rate`` across the runs. :meth:`~FixedRateRunner.forget_grid` starts the
+next run afresh (after a deliberate pause).
+
 The clock and the sleep function are injectable, so the logic is tested with a fake clock.
 Results of ``step()`` that are not None (finished trials) go to ``on_result``; hand them
 to another thread (a queue) there, never store from inside the loop.
@@ -215,6 +222,8 @@ class FixedRateRunner:
         self.stats = stats if stats is not None else LatenessStats(
             max(1, int(round(stats_window_s * self.rate_hz))))
         self._stop_requested = False
+        # the first unserved deadline when the last run ended (None: start afresh)
+        self._next_deadline: float | None = None
         self._thread: threading.Thread | None = None
         self._saved_switch: float | None = None
         self.error: BaseException | None = None
@@ -225,17 +234,26 @@ class FixedRateRunner:
         self._step = step
 
     # -- running in the calling thread --------------------------------------------------
-    def run_for(self, seconds: float) -> LatenessStats:
+    def run_for(self, seconds: float, *, continue_grid: bool = False) -> LatenessStats:
         """Run the deadlines that fall in the next ``seconds`` of the clock; returns stats.
 
         Without stalls that is ``round(seconds * rate)`` steps; with stalls, steps + missed.
+        ``continue_grid``: the run starts on the deadline that followed the previous run's
+        last step (the ``seconds`` count from it), instead of now; a first run, or one after
+        :meth:`forget_grid`, starts now.
         """
         if seconds < 0:
             raise ValueError("seconds must be >= 0")
         self._check_idle()
         self._stop_requested = False
-        self._loop(max_steps=0, duration_s=seconds)
+        self._loop(max_steps=0, duration_s=seconds,
+                   anchor=self._next_deadline if continue_grid else None)
         return self.stats
+
+    def forget_grid(self) -> None:
+        """The next ``run_for(..., continue_grid=True)`` starts a new schedule at its start
+        (the time until then is a deliberate pause, not missed deadlines)."""
+        self._next_deadline = None
 
     def run_steps(self, n: int) -> LatenessStats:
         """Run exactly ``n`` steps (missed deadlines do not count as steps); returns stats."""
@@ -303,47 +321,53 @@ class FixedRateRunner:
             raise RuntimeError("the runner is already running on its thread")
 
     # -- the loop -----------------------------------------------------------------------
-    def _loop(self, max_steps: int, duration_s: float | None) -> None:
+    def _loop(self, max_steps: int, duration_s: float | None,
+              anchor: float | None = None) -> None:
         clock, sleep, spin = self._clock, self._sleep, self.spin_s
         rate, period = self.rate_hz, self.period_s
         step, on_result, on_missed = self._step, self.on_result, self.on_missed
         stats = self.stats
         record = stats.record
-        anchor = clock()
+        if anchor is None:
+            anchor = clock()
         end = None if duration_s is None else anchor + duration_s - _FLOOR_EPS * period
         k = 0
         n = 0
-        while not self._stop_requested:
-            deadline = anchor + k / rate
-            if end is not None and deadline >= end:
-                break
-            now = clock()
-            while now < deadline:
-                remaining = deadline - now
-                if remaining > spin:
-                    sleep(remaining - spin)
-                now = clock()
-            late = now - deadline
-            if late > period:
-                if end is not None and now >= end:
-                    # the stall outlasted the run: its deadlines left all passed unserved
-                    missed = math.ceil((end - deadline) * rate)
-                else:
-                    missed = int(late * rate + _FLOOR_EPS)
-                stats.note_missed(missed)
-                if on_missed is not None:
-                    on_missed(missed)
-                if end is not None and now >= end:
+        try:
+            while not self._stop_requested:
+                deadline = anchor + k / rate
+                if end is not None and deadline >= end:
                     break
-                anchor, k = now, 0
-            record(late)
-            result = step()
-            k += 1
-            n += 1
-            if result is not None and on_result is not None:
-                on_result(result)
-            if n == max_steps:
-                break
+                now = clock()
+                while now < deadline:
+                    remaining = deadline - now
+                    if remaining > spin:
+                        sleep(remaining - spin)
+                    now = clock()
+                late = now - deadline
+                if late > period:
+                    if end is not None and now >= end:
+                        # the stall outlasted the run: its deadlines left all passed unserved
+                        missed = math.ceil((end - deadline) * rate)
+                        k += missed  # the grid goes on at the first deadline after the end
+                    else:
+                        missed = int(late * rate + _FLOOR_EPS)
+                    stats.note_missed(missed)
+                    if on_missed is not None:
+                        on_missed(missed)
+                    if end is not None and now >= end:
+                        break
+                    anchor, k = now, 0
+                record(late)
+                result = step()
+                k += 1
+                n += 1
+                if result is not None and on_result is not None:
+                    on_result(result)
+                if n == max_steps:
+                    break
+        finally:
+            self._next_deadline = anchor + k / rate  # the first deadline not served
 
 
 def bare_runner(rate_hz: float, **kwargs) -> FixedRateRunner:

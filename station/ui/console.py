@@ -342,7 +342,8 @@ class OperatorPanel:
                 f"- session {r.session_id}: finished trials per block {list(r.finished_trials)}"
                 for r in view.interrupted) or "No interrupted sessions."
         self._show_results(view.session)
-        self.data.refresh(view.version)
+        self.data.refresh(view.version, None if view.session is None else
+                          (view.session.id, view.session.status))
         fit = view.session.fit if view.session is not None else None
         progress = view.session.fit_progress if view.session is not None else None
         fit_key = (None if fit is None else (fit.fit_id, fit.accepted), progress,

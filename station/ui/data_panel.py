@@ -52,6 +52,7 @@ class DataPanel:
         self.db_path = Path(db_path)
         self._listed_at = -LIST_EVERY_S
         self._listed_version = -1
+        self._listed_status: tuple | None = None
         self.sessions_md = gui.add_markdown("")
         self.session_id = gui.add_number("Session id", initial_value=0, min=0, step=1)
         self.reason = gui.add_text("Reason", initial_value="")
@@ -117,14 +118,21 @@ class DataPanel:
         self.feedback.content = f"**{self.c.view.message}**" if self.c.view.message else ""
         self._listed_at = -LIST_EVERY_S  # show the change at once
 
-    def refresh(self, view_version: int) -> None:
-        """Read the session list again when the station changed (at most every few s)."""
+    def refresh(self, view_version: int, session_status: tuple | None = None) -> None:
+        """Read the session list again when the station changed (at most every few s).
+
+        ``session_status`` is the current session's (id, status): when it changes (a session
+        created, completed, aborted) the list is read at once, so it never says "unfinished"
+        beside a Results folder that says the session is complete."""
         now = time.monotonic()
-        if view_version == self._listed_version and now - self._listed_at < 10 * LIST_EVERY_S:
+        if session_status != self._listed_status:
+            pass
+        elif view_version == self._listed_version and now - self._listed_at < 10 * LIST_EVERY_S:
             return
-        if now - self._listed_at < LIST_EVERY_S:
+        elif now - self._listed_at < LIST_EVERY_S:
             return
         self._listed_at, self._listed_version = now, view_version
+        self._listed_status = session_status
         from station.analysis.load import open_readonly
 
         try:

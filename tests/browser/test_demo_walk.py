@@ -462,7 +462,9 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     results = _table(operator, "IP from movement onset")
     operator.get_by_text(f"Results of session {sid}").first.scroll_into_view_if_needed()
     shot(operator, "walk_17_operator_results")
-    sessions = _table(operator, "in results")
+    # the Data folder lists the session as used as soon as it completed (no stale "unfinished")
+    sessions = wait_until(lambda: (lambda rows: rows if rows and rows[0][4] == "yes" else None)(
+        _table(operator, "in results")), WAIT_S, "the Data folder to list the session as used")
     operator.get_by_text("in results").first.scroll_into_view_if_needed()
     shot(operator, "walk_18_operator_data_folder")
 
