@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="port (the next free one if busy)")
     v.add_argument("--udp-port", type=int, default=9870,
                    help="UDP port on 127.0.0.1 for the external device input, bound at "
-                        "start-up (0: a free one; docs/udp.md)")
+                        "start-up (0: a free one; docs/udp.md); the next port is "
+                        "participant B's own in a dyad (0: a free one too)")
     v.add_argument("--device-max-force", type=float, default=200.0, metavar="N",
                    help="largest |F| a force device may send [N] (default 200; larger "
                         "packets are malformed)")

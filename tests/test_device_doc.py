@@ -202,7 +202,9 @@ def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(stati
     sent = _play(c, sid, tmp_path, "stall")
     trials = _trials(c.store, sid)
     # trial 1 aborted, then repeated at the end of the block as ordinal 3
-    assert [t["ordinal"] for t in trials] == [0, 1, 2, 3]
+    assert [t["ordinal"] for t in trials] == [0, 1, 2, 3], [
+        (t["ordinal"], t["outcome"], t["abort_reason"], t["missed_deadlines"],
+         t["device_longest_gap_s"]) for t in trials]
     bad = trials[1]
     assert (bad["outcome"], bad["abort_reason"]) == ("aborted", "device_stale")
     assert trials[3]["repeat_of_ordinal"] == 1 and trials[3]["outcome"] != "aborted"

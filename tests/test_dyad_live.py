@@ -311,3 +311,95 @@ def test_a_pair_of_devices_shares_the_one_port_by_slot(live_station):
         assert all(st["received"] > 0 for st in c.device.statuses())
     finally:
         sender.close()
+
+
+@pytest.mark.slow
+def test_participant_b_s_device_on_its_own_port_drives_b_s_block(tmp_path):
+    """`station serve` binds the station's port and the next one, B's own: a device built
+    for one participant (slot 0) sends to B's port and is participant B. Both devices run
+    the minimal client of docs/udp.md; set 1 runs both blocks at once, and every force
+    stored in each block is one its own device sent. B's replies come from B's port."""
+    import socket
+    import threading
+
+    from conftest import protocol_file
+    from test_device_doc import doc_client_code
+
+    from station.loop.udp_input import REPLY_V2, open_socket, pack_packet
+    from station.protocol.load import load_protocol
+    from station.session.controller import StationController
+    from station.store.db import Store
+    from station.ui.console import device_markdown
+    from station.vocabulary import SampleColumn
+
+    ns: dict = {}
+    exec(compile(doc_client_code(), "docs/udp.md", "exec"), ns)
+    sock, sock_b = open_socket("127.0.0.1", 0), open_socket("127.0.0.1", 0)
+    store = Store.open(tmp_path / "ports.db")
+    loaded = load_protocol(protocol_file(tmp_path, small_dyad_text(), "dyad_live.toml"))
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_socket=sock,
+                          udp_socket_b=sock_b)
+    c.start()
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.connect(("127.0.0.1", c.udp_port_b))  # takes replies from B's port only
+    probe.settimeout(5.0)
+    done = threading.Event()
+    sent: dict[str, set] = {"a": set(), "b": set()}
+    devices = [threading.Thread(target=ns["play"], daemon=True, kwargs=dict(
+        port=port, slot=0, seconds=WAIT_S, until=done.is_set,
+        on_send=lambda fx, fy, who=who: sent[who].add((fx, fy))))
+        for who, port in (("a", c.udp_port), ("b", c.udp_port_b))]
+    try:
+        assert c.udp_port_b not in (None, c.udp_port)
+        c.post(Create(code="PA", second_code="PB", protocol="dyad_live",
+                      input_source="device", second_input_source="device"))
+        wait_until(lambda: c.device is not None, 30, "the device link")
+        probe.send(pack_packet(1, 0, 0, 0.0, 0.0, 0.0))  # slot 0, to B's port: B's
+        reply = probe.recv(512)
+        assert len(reply) == REPLY_V2.size and REPLY_V2.unpack(reply)[4] == 1  # slot 1's
+        wait_until(lambda: c.device.statuses()[1]["stale"], 30, "the probe gone stale")
+        for device in devices:
+            device.start()
+        wait_until(lambda: not any(st["stale"] for st in c.device.statuses()), 30,
+                   "both devices live")
+        statuses = c.device.statuses()
+        assert statuses[1]["port_b"] == c.udp_port_b and statuses[0]["foreign"] == 0
+        assert f"B's port {c.udp_port_b}" in device_markdown(statuses)
+        for slot, page in ((0, 21), (1, 22)):
+            c.post(AssignPage(slot=slot, client_id=page))
+            c.post(Consent(agreed=True, slot=slot))
+        wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "both consents")
+        c.post(StartBlock())
+        wait_until(lambda: _status(c) in (SessionStatus.BREAK, SessionStatus.COMPLETED), WAIT_S,
+                   "the individual set's end")
+    finally:
+        done.set()
+        for device in devices:
+            if device.is_alive():
+                device.join(5)
+        c.stop()
+        if c.loop is not None:
+            c.loop.stop()
+        probe.close()
+        sock.close()
+        sock_b.close()
+    conn = raw_connection(store)
+    try:
+        blocks = conn.execute("SELECT b.id, p.code FROM blocks b JOIN participants p ON "
+                              "p.id = b.participant_id WHERE b.status = 'completed'").fetchall()
+        assert sorted(code for _, code in blocks) == ["PA", "PB"]
+        for block_id, code in blocks:
+            own, other = (sent["a"], sent["b"]) if code == "PA" else (sent["b"], sent["a"])
+            stored = [(s[SampleColumn.FHX], s[SampleColumn.FHY])
+                      for (trial_id,) in conn.execute("SELECT id FROM trials WHERE block_id = ?",
+                                                      (block_id,))
+                      for s in store.samples_of(trial_id)]
+            moving = [f for f in stored if f != (0.0, 0.0)]
+            assert len(moving) > 0.5 * len(stored), code
+            assert all(f in own for f in moving), code
+            # the two devices play alike from alike states (a few forces are equal to the
+            # bit), but nearly every one stored is its own device's alone
+            assert sum(f not in other for f in moving) > 0.95 * len(moving), code
+    finally:
+        conn.close()
+        store.close()

@@ -264,6 +264,55 @@ def test_two_slots_share_one_port():
         link.close()
 
 
+@pytest.mark.parametrize("receiver", ui.RECEIVERS)
+def test_participant_b_may_send_to_a_port_of_its_own(receiver):
+    """B's own port: every valid packet there is slot 1's, whatever slot it names (a device
+    built for one participant sends 0); B's replies come from B's port (a connected device
+    socket takes only those); slot 1 is bound to B's sender on B's port, so a slot-1 packet
+    to the station's port meanwhile is foreign."""
+    import socket
+
+    link = ui.UdpDeviceLink(port=0, port_b=0, stale_after_s=10.0, receiver=receiver)
+    a = ui.UdpForceInput(slot=0, link=link, stale_after_s=10.0)
+    b = ui.UdpForceInput(slot=1, link=link, stale_after_s=10.0)
+    dev_b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert link.port_b not in (None, link.port)
+        dev_b.connect(("127.0.0.1", link.port_b))  # takes datagrams from B's port only
+        dev_b.settimeout(5.0)
+        with client.DeviceClient(port=link.port, slot=0) as dev_a, \
+                client.DeviceClient(port=link.port, slot=1) as stray:
+            dev_a.send(1.0, 0.0)
+            # slot 0 in the packet, sent to B's port: B's
+            dev_b.send(ui.pack_packet(ui.KIND_FORCE, 0, 0, 1.0, 0.0, -2.0))
+            read = (lambda: receiver == "thread" or link.poll() >= 0)
+            wait_until(lambda: read() and a.status()["received"] == 1
+                       and b.status()["received"] == 1, 10.0, "one packet for each")
+            assert a.force(0, 1e-3, "idle", 0, 0, 0, 0) == (1.0, 0.0)
+            assert b.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, -2.0)
+            core = StationCore(PointMass(2.0, 8.0), 1e-3, [a, b])
+            core.step()
+            assert a.publish_core(core) and b.publish_core(core)
+            r_a, r_b = dev_a.wait_reply(), client.parse_state(dev_b.recv(512))
+            assert (r_a["slot"], r_a["fhx"]) == (0, 1.0)
+            assert (r_b["slot"], r_b["fhy"]) == (1, -2.0)  # the reply names the slot it is
+            stray.send(9.0, 9.0)
+            wait_until(lambda: read() and b.status()["foreign"] == 1, 10.0, "the stray counted")
+            assert b.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, -2.0)
+    finally:
+        dev_b.close()
+        link.close()
+    assert not link.alive
+
+
+def test_without_a_port_of_its_own_b_has_none():
+    link = ui.UdpDeviceLink(port=0, stale_after_s=10.0)
+    try:
+        assert link.port_b is None
+    finally:
+        link.close()
+
+
 def test_a_version_3_reply_carries_the_partners_force_and_older_versions_are_unchanged():
     """Version 3 = the version-2 reply + the partner's F_h (``partner.last_force``; 0 with
     no partner); a slot's reply follows the version of its last packet."""

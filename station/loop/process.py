@@ -202,6 +202,8 @@ class DeviceProxy:
                 "wrong_slot": int(a[DeviceField.WRONG_SLOT]),
                 "received": int(f(S.RECEIVED)),
                 "stale": age is None or age > stale_after, "port": int(a[DeviceField.PORT]),
+                # slot 1 may also send to participant B's own port (None: there is none)
+                "port_b": None if a[DeviceField.PORT_B] < 0 else int(a[DeviceField.PORT_B]),
                 "out_of_order": int(f(S.OUT_OF_ORDER)), "foreign": int(f(S.FOREIGN)),
                 "kind": self._KINDS.get(f(S.KIND)),
                 "last_seq": None if last_seq < 0 else int(last_seq),
@@ -225,14 +227,18 @@ class DeviceSpec:
 
     ``sock``: a socket bound by the parent (``station serve`` binds the port at start-up,
     :func:`station.loop.udp_input.open_socket`); the spawned child receives a duplicate of
-    its descriptor and reads it. Without one the child binds ``host:port`` itself. Two
-    device inputs share one socket and link: they must name the same ``host``, ``port``
-    and ``sock``, and the link's limits (``max_force_n``, ``max_position_m``,
+    its descriptor and reads it. Without one the child binds ``host:port`` itself.
+    ``sock_b`` / ``port_b``: participant B's own port (bound by the parent, or a port for
+    the child to bind; None: none), whose packets are all slot 1's. Two device inputs
+    share one link: they must name the same ``host``, ``port``, ``sock``, ``sock_b`` and
+    ``port_b``, and the link's limits (``max_force_n``, ``max_position_m``,
     ``stale_after_s``) are the first device input's."""
 
     host: str = "127.0.0.1"
     port: int = 9870
     sock: object = None
+    sock_b: object = None
+    port_b: int | None = None
     max_force_n: float = 200.0
     max_position_m: float = 2.0
     stale_after_s: float = 0.05
@@ -267,9 +273,10 @@ def _checked_inputs(input_spec, inputs) -> tuple[tuple, ...]:
     devices = [s[1] for s in out if s[0] == "device"]
     if len(devices) == 2:
         a, b = devices
-        if (a.host, a.port) != (b.host, b.port) or a.sock is not b.sock:
-            raise ValueError("the two device inputs share one socket: give both the same "
-                             "host, port and sock")
+        if (a.host, a.port, a.port_b) != (b.host, b.port, b.port_b) or a.sock is not b.sock \
+                or a.sock_b is not b.sock_b:
+            raise ValueError("the two device inputs share one link: give both the same "
+                             "host, port, sock, sock_b and port_b")
     return tuple(out)
 
 
@@ -1138,15 +1145,18 @@ def _build_inputs(config: _ChildConfig, shared: _SharedArrays):
         # input i is slot i
         slots = tuple(first.slots) if config.inputs is None else \
             tuple(i for i, _ in device_specs)
-        if first.sock is not None:
-            discard_queued(first.sock)  # sent while no device session ran: none is fresh
+        for sock in (first.sock, first.sock_b):
+            if sock is not None:
+                discard_queued(sock)  # sent while no device session ran: none is fresh
         # read by the loop thread itself, each step: no receiver thread in this process
         link = UdpDeviceLink(first.host, first.port, max_force_n=first.max_force_n,
                              max_position_m=first.max_position_m,
                              stale_after_s=first.stale_after_s, receiver="poll",
-                             sock=first.sock, slots=slots)
+                             sock=first.sock, slots=slots, sock_b=first.sock_b,
+                             port_b=first.port_b)
         d = shared.device
         d[DeviceField.PORT], d[DeviceField.STALE_AFTER_S] = link.port, first.stale_after_s
+        d[DeviceField.PORT_B] = -1 if link.port_b is None else link.port_b
         for slot in slots:
             d[device_slot_index(slot, DeviceSlotField.IN_USE)] = 1.0
     for i, spec in enumerate(specs):

@@ -114,7 +114,8 @@ class DeviceField(IntEnum):
     BYTE_SWAPPED = 2  # of the malformed: valid when read big-endian
     WRONG_SLOT = 3  # valid packets for a slot the session does not use
     STALE_AFTER_S = 4
-    SLOT_BASE = 5  # first field of slot 0's block
+    PORT_B = 5  # participant B's own port (slot 1's packets); < 0: none
+    SLOT_BASE = 6  # first field of slot 0's block
 
 
 class DeviceSlotField(IntEnum):

@@ -216,6 +216,7 @@ class _Slot:
         self._win_t0: float | None = None
         self._win_n = 0
         self.replied_seq: int | None = None
+        self.sock: socket.socket | None = None  # the socket its sender's packets came in on
 
 
 RECEIVERS = ("thread", "poll")
@@ -252,18 +253,24 @@ def discard_queued(sock: socket.socket, limit: int = 1 << 20) -> int:
 
 
 class UdpDeviceLink:
-    """One UDP socket, shared by the inputs of slots 0 and 1, read by its own receiver
-    thread (``receiver="thread"``) or by the loop calling :meth:`poll` (``"poll"``).
+    """The station's UDP port, shared by the inputs of slots 0 and 1 (the packet's slot
+    field says whose it is), and optionally participant B's own port (every valid packet
+    there is slot 1's, whatever slot it names: a device built for one participant sends
+    slot 0). Read by its own receiver thread (``receiver="thread"``) or by the loop
+    calling :meth:`poll` (``"poll"``); a slot's replies go out on the socket its sender
+    uses.
 
-    ``sock``: an already bound socket (:func:`open_socket`; the link then does not bind,
-    and closing the link closes it). ``slots``: the slots the session uses; valid packets
-    for another slot are counted ``wrong_slot``."""
+    ``sock`` / ``sock_b``: already bound sockets (:func:`open_socket`; the link then does
+    not bind, and closing the link closes them); ``port_b``: B's port to bind when
+    ``sock_b`` is not given (None: no port of B's own). ``slots``: the slots the session
+    uses; valid packets for another slot are counted ``wrong_slot``."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  max_force_n: float = 200.0, max_position_m: float = 2.0,
                  stale_after_s: float = 0.05, clock: Callable[[], float] = time.monotonic,
                  recv_buffer_bytes: int = 1 << 20, receiver: str = "thread",
-                 sock: socket.socket | None = None, slots: tuple[int, ...] = SLOTS):
+                 sock: socket.socket | None = None, slots: tuple[int, ...] = SLOTS,
+                 sock_b: socket.socket | None = None, port_b: int | None = None):
         if not stale_after_s > 0:
             raise ValueError("stale_after_s must be > 0")
         if receiver not in RECEIVERS:
@@ -287,7 +294,19 @@ class UdpDeviceLink:
             sock.setblocking(False)
         self._sock = sock
         self.host, self.port = self._sock.getsockname()[:2]
-        self._recv = self._sock.recvfrom
+        if sock_b is None and port_b is not None:
+            try:
+                sock_b = open_socket(host, port_b, recv_buffer_bytes)
+            except OSError:
+                sock.close()
+                raise
+        elif sock_b is not None:
+            sock_b.setblocking(False)
+        self._sock_b = sock_b
+        #: participant B's own port (None: B sends slot 1 to :attr:`port`)
+        self.port_b: int | None = None if sock_b is None else sock_b.getsockname()[1]
+        # (socket, slot every valid packet on it counts for or None: the packet's field)
+        self._socks = ((sock, None),) + (() if sock_b is None else ((sock_b, 1),))
         self._stop = threading.Event()
         self._thread = None
         if receiver == "thread":
@@ -297,45 +316,51 @@ class UdpDeviceLink:
 
     # -- receiving (the loop, receiver="poll") ------------------------------------------
     def poll(self, max_packets: int = 64) -> int:
-        """Drain up to ``max_packets`` queued datagrams without blocking; returns how many
-        were read. Call once per loop step (``receiver="poll"``). The bound keeps a step
+        """Drain up to ``max_packets`` queued datagrams per port without blocking; returns
+        how many were read. Call once per loop step (``receiver="poll"``). The bound keeps a step
         short under any flood (a datagram costs ~2 us here, so 64 cost ~0.15 ms): 64 per
         millisecond is 6x the 10 kHz a device could sensibly send, and what is left waits
         in the kernel for the next step."""
-        recv, handle = self._recv, self._handle
+        handle = self._handle
         now = self.clock()
-        n = 0
-        while n < max_packets:
-            try:
-                data, addr = recv(65536)
-            except OSError:  # nothing queued (EAGAIN), ICMP port unreachable, or closed
-                break
-            handle(data, addr, now)
-            n += 1
-        return n
+        total = 0
+        for sock, owner in self._socks:  # each port its own budget: a flood on one
+            recv = sock.recvfrom           # never starves the other
+            n = 0
+            while n < max_packets:
+                try:
+                    data, addr = recv(65536)
+                except OSError:  # nothing queued (EAGAIN), ICMP port unreachable, or closed
+                    break
+                handle(data, addr, now, sock, owner)
+                n += 1
+            total += n
+        return total
 
     # -- receiving (receiver thread) ----------------------------------------------------
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
-        sel.register(self._sock, selectors.EVENT_READ)
-        recv = self._sock.recvfrom
+        for sock, owner in self._socks:
+            sel.register(sock, selectors.EVENT_READ, owner)
         try:
             while not self._stop.is_set():
                 try:
-                    if not sel.select(timeout=0.05):
-                        continue
+                    ready = sel.select(timeout=0.05)
                 except (OSError, ValueError):  # the socket was closed under us
                     return
-                while True:
-                    try:
-                        data, addr = recv(65536)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # e.g. ICMP port unreachable from a reply; or closed
-                        if self._stop.is_set():
-                            return
-                        break
-                    self._handle(data, addr)
+                for key, _events in ready:
+                    sock, owner = key.fileobj, key.data
+                    recv = sock.recvfrom
+                    while True:
+                        try:
+                            data, addr = recv(65536)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:  # e.g. ICMP port unreachable from a reply; or closed
+                            if self._stop.is_set():
+                                return
+                            break
+                        self._handle(data, addr, None, sock, owner)
         finally:
             sel.close()
 
@@ -356,7 +381,10 @@ class UdpDeviceLink:
         if magic in (MAGIC, MAGIC[::-1]) and self._valid(version, kind, slot, dev_t, x, y):
             self.byte_swapped += 1
 
-    def _handle(self, data: bytes, addr, now: float | None = None) -> None:
+    def _handle(self, data: bytes, addr, now: float | None = None,
+                sock: socket.socket | None = None, owner: int | None = None) -> None:
+        """One datagram from ``addr`` on ``sock`` (None: the station's port); ``owner``:
+        the slot every valid packet on that socket is (None: the packet's slot field)."""
         if now is None:
             now = self.clock()
         if len(data) != PACKET.size:
@@ -366,14 +394,18 @@ class UdpDeviceLink:
         if magic != MAGIC or not self._valid(version, kind, slot, dev_t, x, y):
             self._reject(data)
             return
+        if owner is not None:
+            slot = owner
+        sock = self._sock if sock is None else sock
         s = self.slots[slot]
         if not s.in_use:
             self.wrong_slot += 1
             return
         prev = s.latest
         hdx = hdy = 0.0
-        if prev is not None and addr != s.addr and now - prev.received_s <= REBIND_AFTER_S:
-            s.foreign += 1  # the slot is bound to its sender
+        if prev is not None and (addr != s.addr or sock is not s.sock) \
+                and now - prev.received_s <= REBIND_AFTER_S:
+            s.foreign += 1  # the slot is bound to its sender (on its port)
             return
         if prev is not None and now - prev.received_s <= self.stale_after_s:
             d = (seq - prev.seq) % _SEQ_MOD
@@ -388,7 +420,7 @@ class UdpDeviceLink:
                 dt = dev_t - prev.device_time_s
                 hdx, hdy = (x - prev.x) / dt, (y - prev.y) / dt
         s.latest = LatestPacket(kind, x, y, hdx, hdy, now, seq, dev_t, version)
-        s.addr = addr
+        s.addr, s.sock = addr, sock
         s.received += 1
         s._win_n += 1
         if s._win_t0 is None:
@@ -403,7 +435,7 @@ class UdpDeviceLink:
         if s.addr is None:
             return False
         try:
-            self._sock.sendto(payload, s.addr)
+            s.sock.sendto(payload, s.addr)
         except OSError:
             return False
         return True
@@ -421,7 +453,8 @@ class UdpDeviceLink:
         t = self._thread
         if t is not None and t.is_alive() and threading.current_thread() is not t:
             t.join(timeout=2.0)
-        self._sock.close()
+        for sock, _owner in self._socks:
+            sock.close()
 
     def __enter__(self):
         return self

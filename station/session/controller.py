@@ -120,7 +120,7 @@ class StationController:
 
     def __init__(self, store, default_protocol, *, protocols: dict | None = None,
                  clock: Callable[[], float] = time.monotonic, udp_host: str = "127.0.0.1",
-                 udp_port: int = 9870, lsl=None, udp_socket=None,
+                 udp_port: int = 9870, lsl=None, udp_socket=None, udp_socket_b=None,
                  device_max_force_n: float = 200.0, device_max_position_m: float = 2.0):
         self.store = store
         #: the LSL outlets (station.loop.lsl.LslOutlets) for the station's lifetime, or None
@@ -150,6 +150,11 @@ class StationController:
         self.udp_socket = udp_socket
         if udp_socket is not None:
             self.udp_host, self.udp_port = udp_socket.getsockname()[:2]
+        #: participant B's own device port (every valid packet there is slot 1's), bound
+        #: for the station's lifetime like ``udp_socket``; None: B sends slot 1 to udp_port
+        self.udp_socket_b = udp_socket_b
+        self.udp_port_b: int | None = None if udp_socket_b is None else \
+            udp_socket_b.getsockname()[1]
         self.device_max_force_n = float(device_max_force_n)
         self.device_max_position_m = float(device_max_position_m)
         self.device = None  # DeviceProxy of the loop process when the input is a UDP device
@@ -544,6 +549,7 @@ class StationController:
         if source == InputSource.DEVICE:
             return ("device", DeviceSpec(
                 host=self.udp_host, port=self.udp_port, sock=self.udp_socket,
+                sock_b=self.udp_socket_b, port_b=self.udp_port_b,
                 max_force_n=self.device_max_force_n, max_position_m=self.device_max_position_m,
                 max_gap_s=p.device.max_gap_s,
                 slots=tuple(k for k, x in enumerate(self.slot_inputs)

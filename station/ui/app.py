@@ -461,8 +461,9 @@ def serve_command(args) -> int:
     from station.store.db import Store
     from station.ui.auth import TokenFileError
 
-    if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65536:
-        raise StationError(f"--port and --udp-port must be valid port numbers "
+    if not 0 < args.port < 65536 or not 0 <= args.udp_port < 65535:
+        raise StationError(f"--port and --udp-port must be valid port numbers, and "
+                           f"--udp-port leaves the next one for participant B "
                            f"(got {args.port}, {args.udp_port})")
     max_force = getattr(args, "device_max_force", 200.0)
     max_position = getattr(args, "device_max_position", 2.0)
@@ -480,22 +481,33 @@ def serve_command(args) -> int:
     protocols[default.name] = default
     from station.loop.udp_input import open_socket
 
-    try:  # bound for the station's lifetime: a device can connect before any session
-        udp_socket = open_socket("127.0.0.1", args.udp_port)
-    except OSError as err:
-        raise StationError(f"cannot listen for the device on UDP 127.0.0.1:{args.udp_port}: "
-                           f"{err.strerror or err} (another station running? use "
-                           "--udp-port)") from None
+    # bound for the station's lifetime: a device can connect before any session. The next
+    # port is participant B's own (a dyad's second device may send there instead of
+    # slot 1 to the station's port)
+    sockets = []
+    port_b = 0 if args.udp_port == 0 else args.udp_port + 1
+    for port, whose in ((args.udp_port, "the device"), (port_b, "participant B's device")):
+        try:
+            sockets.append(open_socket("127.0.0.1", port))
+        except OSError as err:
+            for sock in sockets:
+                sock.close()
+            raise StationError(f"cannot listen for {whose} on UDP 127.0.0.1:{port}: "
+                               f"{err.strerror or err} (another station running? use "
+                               "--udp-port: it and the next port are the station's)") from None
+    udp_socket, udp_socket_b = sockets
     try:
         store = Store.open(args.db)
     except BaseException:
         udp_socket.close()
+        udp_socket_b.close()
         raise
     try:
         load_or_create_token(Path(args.db))
     except (TokenFileError, OSError) as err:
         store.close()
         udp_socket.close()
+        udp_socket_b.close()
         raise StationError(f"operator token: {err}") from None
     lsl = None
     if getattr(args, "lsl", False):
@@ -503,7 +515,8 @@ def serve_command(args) -> int:
 
         lsl = LslOutlets(store.station_id, rate_hz=default.protocol.loop.recording_rate_hz)
     controller = StationController(store, default, protocols=protocols, lsl=lsl,
-                                   udp_socket=udp_socket, device_max_force_n=max_force,
+                                   udp_socket=udp_socket, udp_socket_b=udp_socket_b,
+                                   device_max_force_n=max_force,
                                    device_max_position_m=max_position)
     controller.start()
     for r in controller.interrupted:
@@ -524,6 +537,8 @@ def serve_command(args) -> int:
     print(f"  device UDP:     127.0.0.1:{controller.udp_port} (STN1, docs/udp.md; limits "
           f"{max_force:g} N, {max_position:g} m; read by sessions with the device input; "
           "slot 0 = participant A, slot 1 = participant B of a dyad)")
+    print(f"  B's device UDP: 127.0.0.1:{controller.udp_port_b} (participant B of a dyad, "
+          "any slot; or slot 1 to the port above)")
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
     sys.stdout.flush()
@@ -545,5 +560,6 @@ def serve_command(args) -> int:
     if lsl is not None:
         lsl.close()
     udp_socket.close()
+    udp_socket_b.close()
     store.close()
     return 0

@@ -739,7 +739,10 @@ def device_markdown(statuses) -> str:
                + f", out of order {st['out_of_order']}, foreign {st['foreign']}, "
                f"wrong slot {st['wrong_slot']}")
         episodes = st["stale_episodes"]
-        lines.append(f"Device slot {st['slot']} (UDP port {st['port']}): {state}; received "
+        where = f"UDP port {st['port']}"
+        if st["slot"] == 1 and st.get("port_b") is not None:
+            where += f" as slot 1, or B's port {st['port_b']}"
+        lines.append(f"Device slot {st['slot']} ({where}): {state}; received "
                      f"{st['received']}, {bad}; stale episodes {episodes}")
     return "\n\n".join(lines)
 
