@@ -12,6 +12,7 @@ import pytest
 from conftest import ROOT, wait_until
 
 from station.session.commands import AssignPage, Consent, Create, SkipBreak, StartBlock
+from station.ui.app import arm_points
 from station.store.testing import raw_connection
 from station.vocabulary import SessionStatus
 
@@ -54,10 +55,18 @@ def test_simulated_pair_runs_simultaneous_then_coupled(live_station):
                        30, "both participants on a lane")
     assert lanes == [0, 1]  # simultaneous: two points
     assert c.loop.lanes == ((0,), (1,))
+    # the 3D view: A's arm follows A's point, B's arm B's (the two points apart)
+    snaps = (c.loop.snapshot_of(0), c.loop.snapshot_of(1))
+    arms = arm_points(c.view.session.slots, snaps)
+    assert arms[0] is snaps[0] and arms[1] is snaps[1]
     wait_until(lambda: _status(c) == SessionStatus.BREAK, WAIT_S, "the end of the individual set")
     c.post(SkipBreak())
     c.post(StartBlock())
     wait_until(lambda: c.loop is not None and c.loop.lanes == ((0, 1),), 30, "the coupled lane")
+    wait_until(lambda: all(x.lane == 0 for x in c.view.session.slots), 30, "both on the lane")
+    one = c.loop.snapshot_of(0)
+    arms = arm_points(c.view.session.slots, (one, None))
+    assert arms[0] is one and arms[1] is one  # both arms: the one point
     wait_until(lambda: _status(c) == SessionStatus.COMPLETED, WAIT_S, "the coupled set")
     sid = c.view.session.id
     conn = raw_connection(station.store)
@@ -95,6 +104,9 @@ def test_in_turn_runs_one_point_at_a_time(live_station):
                        else None, 30, "A on the lane")
     assert slots[1].lane is None and "turn" in slots[1].waiting_text
     assert c.loop.lanes == ((0,),)
+    snap = c.loop.snapshot_of(0)
+    arms = arm_points(slots, (snap, None))
+    assert arms[0] is snap and arms[1] is None  # B's arm rests over the start
     wait_until(lambda: _status(c) == SessionStatus.BREAK, WAIT_S, "the end of A's block")
     c.post(SkipBreak())
     c.post(StartBlock())

@@ -313,6 +313,21 @@ def test_without_a_port_of_its_own_b_has_none():
         link.close()
 
 
+def test_b_s_port_in_a_one_participant_session_counts_wrong_slot():
+    link = ui.UdpDeviceLink(port=0, port_b=0, stale_after_s=10.0, receiver="poll",
+                            slots=(0,))
+    a = ui.UdpForceInput(slot=0, link=link, stale_after_s=10.0)
+    try:
+        with client.DeviceClient(port=link.port_b, slot=0) as dev:
+            dev.send(3.0, 0.0)
+            wait_until(lambda: link.poll() >= 0 and link.wrong_slot == 1, 10.0,
+                       "the packet counted")
+        assert a.status()["received"] == 0
+        assert a.force(0, 1e-3, "idle", 0, 0, 0, 0) == (0.0, 0.0)
+    finally:
+        link.close()
+
+
 def test_a_version_3_reply_carries_the_partners_force_and_older_versions_are_unchanged():
     """Version 3 = the version-2 reply + the partner's F_h (``partner.last_force``; 0 with
     no partner); a slot's reply follows the version of its last packet."""

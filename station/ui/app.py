@@ -63,6 +63,14 @@ class _Client:
     slot_label: str | None = None  # the participant letter the page shows (dyads)
 
 
+def arm_points(slots, lane_snapshots) -> tuple:
+    """A two-participant session's 3D view: the snapshot each arm (A left, B right)
+    follows, by the lane its participant moves in the running block (set 1: each their
+    own point; coupled: both the one point); None: that participant is in no lane, and
+    the arm rests over the start."""
+    return tuple(lane_snapshots[x.lane] if x.lane is not None else None for x in slots)
+
+
 def get_ready_markdown(get_ready) -> str | None:
     """The participant's get-ready line (a :class:`~station.session.view.GetReadyView`)."""
     if get_ready is None:
@@ -248,12 +256,7 @@ class StationApp:
         if slow:
             st.panel.refresh(view, stats, robot_saturated=st.robot.saturated)
         s = view.session
-        arms = None
-        if s is not None and s.slots:
-            # a dyad: each arm follows its participant's point (coupled: both the one
-            # point); the arm of a participant not in the running block rests
-            snaps = (snap, snap2)
-            arms = tuple(snaps[x.lane] if x.lane is not None else None for x in s.slots)
+        arms = arm_points(s.slots, (snap, snap2)) if s is not None and s.slots else None
         st.robot.update(s.setup if s is not None else None, snap, time.monotonic(),
                         arms=arms)
 
