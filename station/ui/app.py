@@ -28,7 +28,7 @@ from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
 from station.ui.operator import OperatorLogin
-from station.ui.participant import (DEVICE_LOST_TEXT, DEVICE_TASK_INSTRUCTIONS, TASK_INSTRUCTIONS,
+from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
                                     ParticipantScreen)
 from station.ui.robot_view import RobotView
 from station.vocabulary import InputSource, Phase
@@ -378,8 +378,8 @@ class StationApp:
                                     (g.obstacle_bx, g.obstacle_by), setup.rules.point_radius_m)
             first = st.screen.screen != Screen.TASK  # a new block: the handle starts on the start dot
             st.screen.show_task(geometry, reset_handle=first,
-                                instructions=DEVICE_TASK_INSTRUCTIONS
-                                if input_source == InputSource.DEVICE else TASK_INSTRUCTIONS)
+                                instructions=task_instructions(
+                                    input_source == InputSource.DEVICE, setup.obstacle))
             self._draw_plan_path(st, s.plan_path)
             if s.get_ready is not None:
                 self._confirm_drawn(st)

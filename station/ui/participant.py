@@ -29,21 +29,22 @@ TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
 TLX_PANEL_WIDTH_PX = 1100
 """The TLX form: 21 rating buttons per scale fit in one row on a 1280 px wide tablet."""
-TASK_INSTRUCTIONS = (
-    "### Reach the red target\n"
-    "Drag anywhere on the dark screen to move the **white point**: the light circle "
-    "follows your finger or mouse.\n\n"
-    "1. Bring the point to the black start dot.\n"
-    "2. When the red target appears, move into it without touching the black line.\n"
-    "3. Stay inside until the target disappears, then return to the start."
-)
-DEVICE_TASK_INSTRUCTIONS = (
-    "### Reach the red target\n"
-    "Move the **handle of the device** to move the **white point**.\n\n"
-    "1. Bring the point to the black start dot and keep it still.\n"
-    "2. When the red target appears, move into it without touching the black line.\n"
-    "3. Stay inside until the target disappears, then return to the start."
-)
+def task_instructions(device: bool = False, obstacle: bool = True) -> str:
+    """What the task screen tells the participant: how they move the point (the browser
+    handle, or the device's), and the black line only in a block that shows it."""
+    move = ("Move the **handle of the device** to move the **white point**.\n\n"
+            if device else
+            "Drag anywhere on the dark screen to move the **white point**: the light circle "
+            "follows your finger or mouse.\n\n")
+    rest = " and keep it still" if device else ""
+    line = " without touching the black line" if obstacle else ""
+    return ("### Reach the red target\n" + move
+            + f"1. Bring the point to the black start dot{rest}.\n"
+            + f"2. When the red target appears, move into it{line}.\n"
+            + "3. Stay inside until the target disappears, then return to the start.")
+
+
+TASK_INSTRUCTIONS = task_instructions()
 DEVICE_LOST_TEXT = (
     "## Device not connected\n"
     "The station receives nothing from the device. Let go of the handle and wait: the "

@@ -204,6 +204,9 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
                "both targets up")
     save_screenshot(pages[0].page, "dyad_03_participant_a_alone")
     save_screenshot(pages[1].page, "dyad_03_participant_b_alone")
+    for p in pages:  # set 1 has no obstacle: the instructions do not speak of one
+        wait_for_text(p.page, "move into it.")
+        assert p.page.get_by_text("black line").count() == 0
     _drive(c, hands, lambda: c.view.session.status == SessionStatus.BREAK, 240)
     for hand in hands:
         hand.release()
@@ -230,6 +233,8 @@ def test_two_participants_drag_alone_at_once_then_together(station_factory) -> N
         2 * WAIT_S, "the coupled target up")
     save_screenshot(pages[0].page, "dyad_04_participant_a_coupled")
     save_screenshot(pages[1].page, "dyad_04_participant_b_coupled")
+    for p in pages:  # set 2 has one
+        wait_for_text(p.page, "without touching the black line")
     _drive(c, hands, lambda: c.view.session.status == SessionStatus.COMPLETED, 240)
     for hand in hands:
         hand.release()
