@@ -31,18 +31,23 @@ def _row(panel: DataPanel, sid: int) -> str:
                 if line.startswith(f"| {sid} |"))
 
 
-def test_the_list_is_read_again_at_once_when_the_session_completes(tmp_path, server,
-                                                                   monkeypatch):
-    """A change of the session's status lists at once; other changes wait out the rate limit
-    (the session list is read from the database, so not on every frame)."""
+def _one_session(tmp_path, server, monkeypatch, status: str):
+    """A database with one session of ``status``, a Data panel on it, the session id, and
+    the panel's clock (a list whose one value the test moves on)."""
     now = [100.0]
     monkeypatch.setattr(data_panel.time, "monotonic", lambda: now[0])
     db = tmp_path / "station.db"
     with Store.open(db) as store:
         pid = store.create_participant("p1")
-        sid = store.create_session(pid, "demo", "x = 1", ["individual"], 1,
-                                   status=SessionStatus.RUNNING)
-    panel = DataPanel(server.gui, controller=None, db_path=db)
+        sid = store.create_session(pid, "demo", "x = 1", ["individual"], 1, status=status)
+    return DataPanel(server.gui, controller=None, db_path=db), db, sid, now
+
+
+def test_the_list_is_read_again_at_once_when_the_session_completes(tmp_path, server,
+                                                                   monkeypatch):
+    """A change of the session's status lists at once; other changes wait out the rate limit
+    (the session list is read from the database, so not on every frame)."""
+    panel, db, sid, now = _one_session(tmp_path, server, monkeypatch, SessionStatus.RUNNING)
     panel.refresh(1, (sid, SessionStatus.RUNNING))
     assert _row(panel, sid).endswith("| running | no: unfinished |")
 
@@ -57,14 +62,7 @@ def test_the_list_is_read_again_at_once_when_the_session_completes(tmp_path, ser
 
 def test_without_a_status_change_the_list_follows_within_the_rate_limit(tmp_path, server,
                                                                        monkeypatch):
-    now = [100.0]
-    monkeypatch.setattr(data_panel.time, "monotonic", lambda: now[0])
-    db = tmp_path / "station.db"
-    with Store.open(db) as store:
-        pid = store.create_participant("p1")
-        sid = store.create_session(pid, "demo", "x = 1", ["individual"], 1,
-                                   status=SessionStatus.COMPLETED)
-    panel = DataPanel(server.gui, controller=None, db_path=db)
+    panel, db, sid, now = _one_session(tmp_path, server, monkeypatch, SessionStatus.COMPLETED)
     panel.refresh(1, None)
     assert _row(panel, sid).endswith("| completed | yes |")
     with Store.open(db) as store:  # an exclusion stored by another writer

@@ -32,6 +32,17 @@ def small_dyad_text(individual_mode: str = "simultaneous") -> str:
     return text
 
 
+def _consented_browser_a_beside_simulated_b(c, code: str, page: int) -> None:
+    """A pair session: A (``code``) drags on browser page ``page`` and agrees there, B
+    (``code`` with B for its last letter) is simulated; returns once both consented."""
+    c.post(Create(code=code, second_code=code[:-1] + "B", protocol="dyad_live",
+                  input_source="browser", second_input_source="simulated"))
+    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
+    c.post(AssignPage(slot=0, client_id=page))
+    c.post(Consent(agreed=True, slot=0))
+    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "consent")
+
+
 def _status(c) -> str | None:
     s = c.view.session
     return None if s is None else s.status
@@ -163,12 +174,7 @@ def test_a_disconnected_page_pauses_the_block_and_names_its_participant(live_sta
 
     station = live_station("dyad_live.toml", protocol_text=small_dyad_text(), port=None)
     c = station.controller
-    c.post(Create(code="DA", second_code="DB", protocol="dyad_live",
-                  input_source="browser", second_input_source="simulated"))
-    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
-    c.post(AssignPage(slot=0, client_id=11))
-    c.post(Consent(agreed=True, slot=0))
-    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "consent")
+    _consented_browser_a_beside_simulated_b(c, "DA", page=11)
     c.post(StartBlock())
     c.wait_idle()
     assert c.view.session.get_ready is not None and c.view.session.get_ready.left_s is None
@@ -248,12 +254,7 @@ def test_each_participant_gives_their_own_nasa_tlx(live_station):
     text = text.replace("return_timeout_s = 10.0", "return_timeout_s = 0.5")
     station = live_station("dyad_live.toml", protocol_text=text, port=None)
     c = station.controller
-    c.post(Create(code="XA", second_code="XB", protocol="dyad_live",
-                  input_source="browser", second_input_source="simulated"))
-    wait_until(lambda: _status(c) == SessionStatus.REGISTERED, 30, "the session")
-    c.post(AssignPage(slot=0, client_id=3))
-    c.post(Consent(agreed=True, slot=0))
-    wait_until(lambda: _status(c) == SessionStatus.CONSENTED, 30, "consent")
+    _consented_browser_a_beside_simulated_b(c, "XA", page=3)
     ratings = dict(zip(SCALES, (50, 20, 30, 40, 60, 70)))
     for block in ("the individual set", "the coupled set"):
         c.post(StartBlock())

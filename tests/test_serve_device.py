@@ -34,17 +34,24 @@ def _free_pair() -> int:
     raise RuntimeError("no two adjacent free UDP ports")
 
 
-def test_serve_refuses_a_taken_device_port_with_one_line_and_touches_nothing(tmp_path,
-                                                                              capsys):
+def _serve_with_taken(db, udp_port: int, taken: int) -> int:
+    """`station serve --udp-port udp_port` while another socket holds UDP port ``taken``
+    (0: a free one); returns the port that was taken."""
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    busy.bind(("127.0.0.1", 0))
-    port = busy.getsockname()[1]
-    db = tmp_path / "s.db"
+    busy.bind(("127.0.0.1", taken))
+    taken = busy.getsockname()[1]
     try:
         assert main(["serve", "--db", str(db), "--protocol", "demo", "--port", "18790",
-                     "--udp-port", str(port)]) == 1
+                     "--udp-port", str(udp_port or taken)]) == 1
     finally:
         busy.close()
+    return taken
+
+
+def test_serve_refuses_a_taken_device_port_with_one_line_and_touches_nothing(tmp_path,
+                                                                              capsys):
+    db = tmp_path / "s.db"
+    port = _serve_with_taken(db, 0, 0)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"UDP 127.0.0.1:{port}" in err and "--udp-port" in err
     assert not db.exists()  # refused before the database was opened
@@ -53,14 +60,8 @@ def test_serve_refuses_a_taken_device_port_with_one_line_and_touches_nothing(tmp
 def test_serve_refuses_a_taken_port_for_participant_b_and_releases_the_first(tmp_path,
                                                                            capsys):
     port = _free_pair()
-    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    busy.bind(("127.0.0.1", port + 1))
     db = tmp_path / "s.db"
-    try:
-        assert main(["serve", "--db", str(db), "--protocol", "demo", "--port", "18790",
-                     "--udp-port", str(port)]) == 1
-    finally:
-        busy.close()
+    _serve_with_taken(db, port, port + 1)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"UDP 127.0.0.1:{port + 1}" in err
     assert "participant B" in err and "--udp-port" in err

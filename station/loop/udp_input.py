@@ -302,7 +302,6 @@ class UdpDeviceLink:
                 raise
         elif sock_b is not None:
             sock_b.setblocking(False)
-        self._sock_b = sock_b
         #: participant B's own port (None: B sends slot 1 to :attr:`port`)
         self.port_b: int | None = None if sock_b is None else sock_b.getsockname()[1]
         # (socket, slot every valid packet on it counts for or None: the packet's field)
@@ -383,10 +382,13 @@ class UdpDeviceLink:
 
     def _handle(self, data: bytes, addr, now: float | None = None,
                 sock: socket.socket | None = None, owner: int | None = None) -> None:
-        """One datagram from ``addr`` on ``sock`` (None: the station's port); ``owner``:
-        the slot every valid packet on that socket is (None: the packet's slot field)."""
+        """One datagram from ``addr`` on ``sock`` (None: the station's port), read at ``now``
+        (None: the clock now); ``owner``: the slot every valid packet on that socket is
+        (None: the packet's slot field)."""
         if now is None:
             now = self.clock()
+        if sock is None:
+            sock = self._sock
         if len(data) != PACKET.size:
             self.malformed += 1
             return
@@ -396,7 +398,6 @@ class UdpDeviceLink:
             return
         if owner is not None:
             slot = owner
-        sock = self._sock if sock is None else sock
         s = self.slots[slot]
         if not s.in_use:
             self.wrong_slot += 1

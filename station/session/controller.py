@@ -888,9 +888,15 @@ class StationController:
                                      len(trials))
             order = self.slot_pair_orders.get(slot)
             pairs = [(a, b, sp.choose_pair(a, b)) for a, b in order] if order else None
-            e.submit_tlx(ratings, pairs, participant_id=pid)
-            self.timeline.tlx_submitted(block["ordinal"])
+            self._submit_tlx_of(pid, ratings, pairs, block)
             self._event("simulated_tlx", {"slot": slot, "block_ordinal": block["ordinal"]})
+
+    def _submit_tlx_of(self, pid: int, ratings, pairs=None, block=None) -> None:
+        """Store one participant's NASA-TLX (two-participant session) of ``block`` (default:
+        the first whose form is missing) and mark it on the timeline."""
+        block = self.engine.tlx_missing() if block is None else block
+        self.engine.submit_tlx(ratings, pairs, participant_id=pid)
+        self.timeline.tlx_submitted(block["ordinal"])
 
     def _pause(self, _command: Pause) -> None:
         self._require_engine()
@@ -968,9 +974,7 @@ class StationController:
             if e.pairs_needed(pid):
                 self.slot_ratings[command.slot] = clean  # the pairwise comparisons come next
                 return
-            block = e.tlx_missing()
-            e.submit_tlx(clean, participant_id=pid)
-            self.timeline.tlx_submitted(block["ordinal"])
+            self._submit_tlx_of(pid, clean)
             self._maybe_fit()
             return
         if e.tlx_missing() is None:
@@ -994,10 +998,7 @@ class StationController:
             raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
                                "chosen)") from None
         if self.dyad:
-            pid = self._tlx_due_from(command.slot)
-            block = e.tlx_missing()
-            e.submit_tlx(held, items, participant_id=pid)
-            self.timeline.tlx_submitted(block["ordinal"])
+            self._submit_tlx_of(self._tlx_due_from(command.slot), held, items)
             del self.slot_ratings[command.slot]
             self._maybe_fit()
             return

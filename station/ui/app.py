@@ -502,15 +502,15 @@ def serve_command(args) -> int:
     try:
         store = Store.open(args.db)
     except BaseException:
-        udp_socket.close()
-        udp_socket_b.close()
+        for sock in sockets:
+            sock.close()
         raise
     try:
         load_or_create_token(Path(args.db))
     except (TokenFileError, OSError) as err:
         store.close()
-        udp_socket.close()
-        udp_socket_b.close()
+        for sock in sockets:
+            sock.close()
         raise StationError(f"operator token: {err}") from None
     lsl = None
     if getattr(args, "lsl", False):
@@ -562,7 +562,7 @@ def serve_command(args) -> int:
     app.stop()
     if lsl is not None:
         lsl.close()
-    udp_socket.close()
-    udp_socket_b.close()
+    for sock in sockets:
+        sock.close()
     store.close()
     return 0

@@ -125,11 +125,10 @@ class DataPanel:
         created, completed, aborted) the list is read at once, so it never says "unfinished"
         beside a Results folder that says the session is complete."""
         now = time.monotonic()
-        if session_status != self._listed_status:
-            pass
-        elif view_version == self._listed_version and now - self._listed_at < 10 * LIST_EVERY_S:
-            return
-        elif now - self._listed_at < LIST_EVERY_S:
+        since = now - self._listed_at
+        if session_status == self._listed_status and (
+                since < LIST_EVERY_S or (view_version == self._listed_version
+                                         and since < 10 * LIST_EVERY_S)):
             return
         self._listed_at, self._listed_version = now, view_version
         self._listed_status = session_status

@@ -29,6 +29,8 @@ TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
 TLX_PANEL_WIDTH_PX = 1100
 """The TLX form: 21 rating buttons per scale fit in one row on a 1280 px wide tablet."""
+
+
 def task_instructions(device: bool = False, obstacle: bool = True) -> str:
     """What the task screen tells the participant: how they move the point (the browser
     handle, or the device's), and the black line only in a block that shows it."""
@@ -45,6 +47,7 @@ def task_instructions(device: bool = False, obstacle: bool = True) -> str:
 
 
 TASK_INSTRUCTIONS = task_instructions()
+"""The instructions with the browser handle and the black line (the screen's default)."""
 DEVICE_LOST_TEXT = (
     "## Device not connected\n"
     "The station receives nothing from the device. Let go of the handle and wait: the "
