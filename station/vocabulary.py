@@ -107,6 +107,8 @@ class TrialAbortReason(StrEnum):
     PARTICIPANT_DISCONNECTED = "participant_disconnected"
     DEVICE_STALE = "device_stale"  # a reach-phase gap of the device stream > device.max_gap_s
     MISSED_DEADLINES = "missed_deadlines"  # the loop missed loop.max_missed_per_trial deadlines
+    #: the device sent only forces over --device-max-force for longer than the stale limit
+    DEVICE_OVER_LIMIT = "device_over_limit"
 
 
 TRIAL_ABORT_REASONS: tuple[str, ...] = tuple(r.value for r in TrialAbortReason)
@@ -208,6 +210,22 @@ class SampleColumn(IntEnum):
     REF_Y = 11
     FH2X = 12
     FH2Y = 13
+
+
+class ConsentMethod(StrEnum):
+    """How a consent answer was given (the ``consents.method`` column)."""
+
+    SCREEN = "screen"
+    PAPER = "paper"
+
+    @property
+    def description(self) -> str:
+        return {"screen": "the participant answered the form on their screen",
+                "paper": "the participant signed a paper form; the operator recorded it "
+                         "(station ctl consent --on-paper)"}[self.value]
+
+
+CONSENT_METHODS: tuple[str, ...] = tuple(m.value for m in ConsentMethod)
 
 
 class ClockReadingReason(StrEnum):

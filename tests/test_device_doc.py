@@ -239,7 +239,8 @@ def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_o
     from station.store.schema import MIGRATIONS
     from station.vocabulary import TRIAL_ABORT_REASONS
 
-    sql = next(m.sql for m in MIGRATIONS if m.name == "device_record")
+    # the newest migration that (re)defines the column's CHECK spells out every reason
+    sql = [m.sql for m in MIGRATIONS if "ADD COLUMN abort_reason TEXT CHECK" in m.sql][-1]
     assert sql.count("abort_reason = '") == len(TRIAL_ABORT_REASONS)
     assert all(f"abort_reason = '{r}'" in sql for r in TRIAL_ABORT_REASONS)
     import sqlite3

@@ -43,7 +43,7 @@ def packets(draw):
     if kind == 1:
         return os.urandom(draw(st.sampled_from([0, 1, 35, 36, 37, 1000, 65507])))
     magic = draw(st.sampled_from([ui.MAGIC, ui.MAGIC, ui.MAGIC, b"STN0", b"STS1", b"\0\0\0\0"]))
-    version = draw(st.sampled_from([1, 1, 1, 0, 2, 3, 4, 255]))
+    version = draw(st.sampled_from([1, 1, 1, 0, 2, 3, 4, 5, 255]))
     pkind = draw(st.sampled_from([1, 2, 1, 2, 0, 3, 255]))
     slot = draw(st.sampled_from([0, 1, 0, 1, 2, 65535]))
     seq = draw(st.integers(0, 2**32 - 1) | st.integers(0, 3 * ui.SEQ_WINDOW))
@@ -56,17 +56,18 @@ def packets(draw):
 
 
 def _oracle(data: bytes, max_force: float = 200.0, max_pos: float = 2.0):
-    """(slot, seq, kind, x, y) of a valid packet per the protocol document, else None."""
+    """(slot, seq, kind, x, y) of a valid packet per the protocol document, "over" for a
+    well-formed one over the limit, else None (malformed)."""
     if len(data) != 36:
         return None
     magic, version, kind, slot, seq, t, x, y = struct.unpack("<4sBBHIddd", data)
-    if magic != b"STN1" or version not in (1, 2, 3) or kind not in (1, 2) or slot not in (0, 1):
+    if magic != b"STN1" or version not in (1, 2, 3, 4) or kind not in (1, 2) or slot not in (0, 1):
         return None
     if not all(math.isfinite(v) and (v == 0 or abs(v) >= sys.float_info.min)
                for v in (t, x, y)):  # finite and not subnormal
         return None
     if math.hypot(x, y) > (max_force if kind == 1 else max_pos):
-        return None
+        return "over"
     return slot, seq, kind, x, y
 
 
@@ -92,11 +93,11 @@ def link():
 @given(stream=st.lists(packets(), min_size=1, max_size=12))
 def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, stream):
     clock = link.clock
-    link.malformed = 0  # a fresh receive state for this example
+    link.malformed = link.over_limit = 0  # a fresh receive state for this example
     link.slots = {s: ui._Slot() for s in ui.SLOTS}
     inputs = {s: ui.UdpForceInput(slot=s, link=link, stale_after_s=10.0) for s in (0, 1)}
     expect = {0: None, 1: None}  # last accepted (seq, kind, x, y) per slot
-    malformed = 0
+    malformed = over_limit = 0
     out_of_order = {0: 0, 1: 0}
     for data in stream:
         clock.t += 0.001
@@ -104,6 +105,8 @@ def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, str
         v = _oracle(data)
         if v is None:
             malformed += 1
+        elif v == "over":
+            over_limit += 1
         else:
             slot, seq, kind, x, y = v
             last = expect[slot]
@@ -113,7 +116,7 @@ def test_random_packets_are_counted_and_never_change_the_force_wrongly(link, str
                 malformed += 1  # a jump beyond the window while the slot is live
             else:
                 expect[slot] = (seq, kind, x, y)
-        assert link.malformed == malformed
+        assert link.malformed == malformed and link.over_limit == over_limit
         for s in (0, 1):
             assert link.slots[s].out_of_order == out_of_order[s]
             latest = link.slots[s].latest

@@ -97,7 +97,8 @@ def test_a_byte_swapped_packet_is_detected_counted_and_not_obeyed(polled):
     assert _force(inp) == (1.5, 0.0) and st["last_seq"] == 0
 
 
-def test_subnormal_non_finite_and_out_of_limit_values_are_malformed(polled):
+def test_subnormal_and_non_finite_values_are_malformed_and_out_of_limit_ones_over_limit(
+        polled):
     inp, clock, a, _ = polled
     a.force(0, 1.0)
     _drain(inp, 1)
@@ -109,7 +110,8 @@ def test_subnormal_non_finite_and_out_of_limit_values_are_malformed(polled):
         a.send(data)
     _drain(inp, len(bad))
     st = inp.status()
-    assert st["malformed"] == 4 and st["byte_swapped"] == 0 and st["received"] == 1
+    assert st["malformed"] == 3 and st["over_limit"] == 1 and st["byte_swapped"] == 0
+    assert st["received"] == 1
     assert _force(inp) == (1.0, 0.0)
     a.force(5, 0.0, 1e-300)  # a tiny but normal value is a value
     _drain(inp, 1)

@@ -107,7 +107,7 @@ def garbage_packets():
         good + b"\x00",  # one byte too long
         b"\xff" * 60_000,  # huge
         b"XXXX" + good[4:],  # wrong magic
-        good[:4] + bytes([4]) + good[5:],  # unknown version (the newest is 3)
+        good[:4] + bytes([5]) + good[5:],  # unknown version (the newest is 4)
         good[:4] + bytes([0]) + good[5:],  # version 0
         ui.PACKET.pack(ui.MAGIC, 1, 3, 0, 51, 1.0, 1.0, 1.0),  # unknown kind
         ui.PACKET.pack(ui.MAGIC, 1, 1, 2, 52, 1.0, 1.0, 1.0),  # slot 2
@@ -128,11 +128,13 @@ def test_garbage_is_counted_as_malformed_and_does_not_change_the_force():
             bad = garbage_packets()
             for data in bad:
                 dev.send_raw(data)
-            wait_until(lambda: inp.status()["malformed"] == len(bad), 10.0,
-                       "every bad packet counted")
+            # the last two are well-formed, over the force and the position limit
+            wait_until(lambda: inp.status()["malformed"] == len(bad) - 2 and
+                       inp.status()["over_limit"] == 2, 10.0, "every bad packet counted")
             time.sleep(0.05)
             st = inp.status()
-            assert st["malformed"] == len(bad) and st["received"] == 1 and st["last_seq"] == 0
+            assert st["malformed"] == len(bad) - 2 and st["over_limit"] == 2
+            assert st["received"] == 1 and st["last_seq"] == 0
             assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (2.0, -1.0)
             assert inp.link.alive
             dev.send(0.5, 0.25)  # still listening

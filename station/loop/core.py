@@ -68,6 +68,10 @@ class FinishedTrial:
     #: the external device's record of the trial
     #: (:class:`station.loop.udp_input.DeviceTrialRecord`); None without a device
     device: object = None
+    #: per sample, the sequence numbers of the device packets whose forces are its fhx/fhy
+    #: and fh2x/fh2y (None: not a device's, or stale), set by the loop process for a
+    #: device session; None otherwise
+    device_seq: list | None = None
     #: the lane (the point, one StationCore) of the loop process the trial ran on, set by
     #: the loop process (:meth:`station.loop.process.LoopProcess.set_lanes`); 0 otherwise
     lane: int = 0

@@ -109,6 +109,9 @@ GC_EVERY = 100  # steps between collections of the young generation
 SAMPLE_CHUNK = 500  # samples per message while a trial runs (~65 kB pickled, ~0.2 ms to pickle)
 _REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
 DEVICE_STALE = TrialAbortReason.DEVICE_STALE.value
+DEVICE_OVER_LIMIT = TrialAbortReason.DEVICE_OVER_LIMIT.value
+_PHASE_CODE = dict(PHASE_CODES)  # a stale episode's phase in the device status
+_PHASE_NAME = {c: p for p, c in PHASE_CODES.items()}
 MISSED_DEADLINES = TrialAbortReason.MISSED_DEADLINES.value
 INPUT_KINDS = ("browser", "simulated", "device")
 
@@ -200,6 +203,7 @@ class DeviceProxy:
                 "malformed": int(a[DeviceField.MALFORMED]),
                 "byte_swapped": int(a[DeviceField.BYTE_SWAPPED]),
                 "wrong_slot": int(a[DeviceField.WRONG_SLOT]),
+                "over_limit": int(a[DeviceField.OVER_LIMIT]),
                 "received": int(f(S.RECEIVED)),
                 "stale": age is None or age > stale_after, "port": int(a[DeviceField.PORT]),
                 # slot 1 may also send to participant B's own port (None: there is none)
@@ -211,6 +215,8 @@ class DeviceProxy:
                 "stale_after_s": stale_after,
                 "stale_episodes": episodes, "stale_episodes_ended": ended,
                 "episode_start_s": None if start < 0 else start,
+                # the phase of the last live step before the newest episode began
+                "episode_phase": _PHASE_NAME.get(int(f(S.EPISODE_PHASE))),
                 "episode_end_s": None if end < 0 else end}
 
     def statuses(self) -> tuple[dict, ...]:
@@ -351,7 +357,8 @@ class _SharedArrays:
         d[DeviceField.STALE_AFTER_S] = 0.05
         for slot in range(DEVICE_SLOTS):  # no packet yet: stale
             for field in (DeviceSlotField.LAST_PACKET_CLOCK_S, DeviceSlotField.LAST_SEQ,
-                          DeviceSlotField.EPISODE_START_S, DeviceSlotField.EPISODE_END_S):
+                          DeviceSlotField.EPISODE_START_S, DeviceSlotField.EPISODE_END_S,
+                          DeviceSlotField.EPISODE_PHASE):
                 d[device_slot_index(slot, field)] = -1.0
         return arrays
 
@@ -428,6 +435,7 @@ class LoopProcess:
         self._res, res_w = ctx.Pipe(duplex=False)
         self._tags: dict[int, object] = {}
         self._chunks: dict[int, list] = {}  # samples of running trials, as they arrive
+        self._chunk_seqs: dict[int, list] = {}  # their device packets' seqs (flat pairs)
         self._chunk_stamps: dict[int, list] = {}  # and their step times (stamp_clock)
         self._last_snapshot: Snapshot | None = None
         self._last_snapshots: list[Snapshot | None] = [None] * MAX_LANES
@@ -642,10 +650,12 @@ class LoopProcess:
             except (EOFError, OSError):
                 return
             if kind == "samples":
-                tag_id, chunk, stamps, lane = payload
+                tag_id, chunk, stamps, lane, seqs = payload
                 self._chunks.setdefault(tag_id, []).extend(chunk)
                 if stamps is not None:
                     self._chunk_stamps.setdefault(tag_id, []).extend(stamps)
+                if seqs is not None:
+                    self._chunk_seqs.setdefault(tag_id, []).extend(seqs)
                 if lane == 0:
                     self._hand_samples(chunk, stamps)
             elif kind == "trial":
@@ -655,6 +665,11 @@ class LoopProcess:
                 if done.clock_s is not None:
                     done.clock_s = self._chunk_stamps.pop(tag_id, []) + list(done.clock_s)
                 done.samples = self._chunks.pop(tag_id, []) + done.samples
+                flat = self._chunk_seqs.pop(tag_id, [])
+                if done.device_seq is not None:  # -1: no packet (null)
+                    it = iter(flat + list(done.device_seq))
+                    done.device_seq = [(None if a < 0 else a, None if b < 0 else b)
+                                       for a, b in zip(it, it)]
                 if len(done.samples) != n_samples:  # cannot happen with an intact pipe
                     # say so, and still hand the trial on: the reader must not die
                     print(f"station: trial samples lost in transfer from the loop process: "
@@ -720,6 +735,11 @@ class _Lane:
         # their replies (bound publish_core); None: none
         self.device = self.device2 = None
         self.publish_reply = self.publish_reply2 = None
+        # the device inputs behind the core's inputs 0 and 1 (None: not a device), whose
+        # used_seq each recorded sample keeps (samples.device_seq, device2_seq), in seqs:
+        # two per sample, -1 for none
+        self.seq_src = self.seq_src2 = None
+        self.seqs = array("q")
         # samples go to the parent in chunks while the trial runs: a whole trial's
         # samples in one message (~400 kB) would block in send() until the parent, busy
         # with the UI, read the pipe (measured: 3-20 ms stalls of the loop at every
@@ -747,8 +767,14 @@ class _Lane:
                 done.abort_reason = MISSED_DEADLINES
         device = self.device
         if device is not None:
-            if done is None and (device.gap_exceeded or (
-                    self.device2 is not None and self.device2.gap_exceeded)):
+            device2 = self.device2
+            if done is None and (device.over_limit_exceeded or (
+                    device2 is not None and device2.over_limit_exceeded)):
+                # only forces over the limit came for longer than the stale limit
+                done = core.abort()
+                done.abort_reason = DEVICE_OVER_LIMIT
+            elif done is None and (device.gap_exceeded or (
+                    device2 is not None and device2.gap_exceeded)):
                 # a device went silent in the reach phase for longer than max_gap_s
                 done = core.abort()
                 done.abort_reason = DEVICE_STALE
@@ -761,13 +787,20 @@ class _Lane:
                 if self.stamping:
                     self.stamps = array("d")
                     self._stamp(samples, now)
+                if device is not None:  # sample 0 (target onset): no force acted yet
+                    self.seqs = array("q", (-1, -1) * len(samples))
             else:
                 if self.stamping:
                     self._stamp(samples, now)
+                if device is not None:
+                    self._keep_seq(samples)
                 if len(samples) - self.sent_upto >= SAMPLE_CHUNK:
                     self._send_chunk(samples)
-        elif self.stamping and done.samples is self.sent_list:
-            self._stamp(done.samples, now)  # the trial's last sample
+        elif done.samples is self.sent_list:  # the trial's last sample
+            if self.stamping:
+                self._stamp(done.samples, now)
+            if device is not None:
+                self._keep_seq(done.samples)
         publish_reply = self.publish_reply
         if publish_reply is not None:
             publish_reply(core)
@@ -805,12 +838,23 @@ class _Lane:
         while len(stamps) < len(samples):
             stamps.append(now)
 
+    def _keep_seq(self, samples: list) -> None:
+        """The packets behind the forces of the samples this step recorded (none or one)."""
+        seqs = self.seqs
+        a, b = self.seq_src, self.seq_src2
+        while len(seqs) < 2 * len(samples):
+            s1 = None if a is None else a.used_seq
+            s2 = None if b is None else b.used_seq
+            seqs.append(-1 if s1 is None else s1)
+            seqs.append(-1 if s2 is None else s2)
+
     def _send_chunk(self, samples: list) -> None:
         upto = self.sent_upto
         end = upto + SAMPLE_CHUNK
         stamps = self.stamps[upto:end] if self.stamping else None
+        seqs = self.seqs[2 * upto:2 * end] if self.device is not None else None
         self.put(self.dumps(("samples", (self.tag_id, samples[upto:end], stamps,
-                                         self.index))))
+                                         self.index, seqs))))
         self.sent_upto = end
 
     def send_trial(self, done) -> None:
@@ -821,6 +865,8 @@ class _Lane:
         if done.samples is self.sent_list:
             if self.stamping:
                 done.clock_s = self.stamps[self.sent_upto:]
+            if self.device is not None:
+                done.device_seq = self.seqs[2 * self.sent_upto:]  # flat; paired by the parent
             done.samples = done.samples[self.sent_upto:]  # the rest went in chunks
         self.sent_list, self.sent_upto = None, 0
         self.put(self.dumps(("trial", (self.tag_id, done, n_samples))))
@@ -1034,6 +1080,10 @@ class _LoopChild:
             devs = [devices[i] for i in members if devices[i] is not None]
             lane.device = devs[0] if devs else None
             lane.device2 = devs[1] if len(devs) > 1 else None
+            lane.seq_src = devices[members[0]]
+            lane.seq_src2 = devices[members[1]] if len(members) > 1 else None
+            for d in devs:  # the phase a stall began in (StaleEpisode.phase)
+                d.phase_core = lane.core
             lane.publish_reply = devs[0].publish_core if devs else None
             lane.publish_reply2 = devs[1].publish_core if len(devs) > 1 else None
             if devs:  # outside trials the wall bounds the point (area_m), once per point
@@ -1313,6 +1363,7 @@ def _publish_device(device, arr, others=()) -> None:
     link = device.link
     arr[DeviceField.MALFORMED:DeviceField.STALE_AFTER_S] = (
         float(link.malformed), float(link.byte_swapped), float(link.wrong_slot))
+    arr[DeviceField.OVER_LIMIT] = float(link.over_limit)
     for slot, s in link.slots.items():
         base = device_slot_index(slot, DeviceSlotField.PACKET_RATE_HZ)
         latest = s.latest
@@ -1336,9 +1387,10 @@ def _publish_episodes(device, arr) -> None:
         last = eps[-1]
         ended = device.episodes_ended
         base = device_slot_index(device.slot, DeviceSlotField.EPISODES)
-        arr[base:base + 4] = (float(len(eps)), float(ended), last.start_s,
+        arr[base:base + 5] = (float(len(eps)), float(ended), last.start_s,
                               last.end_s if last.end_s is not None else
-                              (eps[-2].end_s if len(eps) > 1 else -1.0))
+                              (eps[-2].end_s if len(eps) > 1 else -1.0),
+                              float(_PHASE_CODE.get(last.phase, -1)))
 
 
 class _ForceRecorder:

@@ -115,7 +115,8 @@ class DeviceField(IntEnum):
     WRONG_SLOT = 3  # valid packets for a slot the session does not use
     STALE_AFTER_S = 4
     PORT_B = 5  # participant B's own port (slot 1's packets); < 0: none
-    SLOT_BASE = 6  # first field of slot 0's block
+    OVER_LIMIT = 6  # well-formed packets over the force or position limit (all slots)
+    SLOT_BASE = 7  # first field of slot 0's block
 
 
 class DeviceSlotField(IntEnum):
@@ -134,6 +135,7 @@ class DeviceSlotField(IntEnum):
     EPISODES_ENDED = 10
     EPISODE_START_S = 11  # station clock: the last packet before the newest episode; < 0: none
     EPISODE_END_S = 12  # station clock: the first packet after the newest ended one; < 0: none
+    EPISODE_PHASE = 13  # PHASE_CODES of the phase the newest episode began in; < 0: none
 
 
 #: Number of slots in the device status (the UDP protocol's slots 0 and 1).

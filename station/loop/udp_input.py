@@ -13,15 +13,22 @@ bytes (``<4sBBBxHxxIIxxxx17d``), version 2 the same followed by the task (start,
 hold and dwell times, time left in the phase): 216 bytes (``<4sBBBxHxxIIxxxx24d``),
 version 3 version 2 followed by the partner's force (:attr:`UdpForceInput.partner`: the
 other participant's F_h on the same point, 0 without one): 232 bytes
-(``<4sBBBxHxxIIxxxx26d``).
+(``<4sBBBxHxxIIxxxx26d``); version 4 version 3 followed by the point's mass and damping:
+248 bytes (``<4sBBBxHxxIIxxxx28d``). While no session's loop reads the ports,
+:class:`IdleResponder` (in ``station serve``'s own process) answers every valid packet
+with flag bit 4 (no session) and phase idle.
 
 Validation (each rejected datagram is counted once; none changes the force):
 
 * *malformed*: not 36 bytes, wrong magic or version, kind not 1/2, slot not 0/1, a
-  timestamp, x or y that is not finite or is subnormal (0 < |v| < 2.2e-308), ``|(x, y)|``
-  over ``max_force_n`` (kind 1) or ``max_position_m`` (kind 2), or a sequence number more
-  than :data:`SEQ_WINDOW` ahead of the slot's last one while it is live. A malformed
-  packet that is valid when read big-endian is also counted *byte_swapped*.
+  timestamp, x or y that is not finite or is subnormal (0 < |v| < 2.2e-308), or a
+  sequence number more than :data:`SEQ_WINDOW` ahead of the slot's last one while it is
+  live. A malformed packet is also counted *byte_swapped* when it is plausible read
+  big-endian and implausible as sent (:func:`plausible_fields`).
+* *over_limit*: a well-formed packet whose ``|(x, y)|`` is over ``max_force_n`` (kind 1)
+  or ``max_position_m`` (kind 2); never obeyed. While only such packets come in a trial's
+  reach or dwell for longer than the stale limit, :attr:`UdpForceInput.over_limit_exceeded`
+  is set (the loop aborts the trial: ``device_over_limit``).
 * *wrong_slot*: a valid packet for a slot the session does not use (slot 1 in a
   one-participant session).
 * *foreign*: a valid packet for a slot from another address than the sender that opened
@@ -70,7 +77,7 @@ REPLY_MAGIC = b"STS1"
 #: the version :func:`pack_packet` sends by default; a device may send 1, 2 or 3 and gets
 #: replies of its version (3: version 2 plus the partner's force, for coupled dyads)
 VERSION = 2
-VERSIONS = (1, 2, 3)
+VERSIONS = (1, 2, 3, 4)
 KIND_FORCE = 1
 KIND_POSITION = 2
 SLOTS = (0, 1)
@@ -79,12 +86,14 @@ _PACKET_BE = struct.Struct(">4sBBHIddd")  # the same fields read big-endian (byt
 REPLY = struct.Struct("<4sBBBxHxxIIxxxx17d")  # version 1
 REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")  # version 2: version 1 + the task (7 doubles)
 REPLY_V3 = struct.Struct("<4sBBBxHxxIIxxxx26d")  # version 3: version 2 + the partner's force
+REPLY_V4 = struct.Struct("<4sBBBxHxxIIxxxx28d")  # version 4: version 3 + mass, damping
 #: The reply's phase codes (idle 0 .. return 4: the vocabulary's codes without ``done``,
 #: which a device never sees; an unknown phase is sent as 0).
 PHASE_CODES: dict[str, int] = {p: c for p, c in _PHASE_CODES.items() if p != Phase.DONE}
-#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2, 3) no
-#: trial is running: the virtual wall bounds the point to the task area.
-FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_BOUNDED = 1, 2, 4, 8
+#: Reply flags: bit 0 stale (F_h = 0), 1 target shown, 2 obstacle live, 3 (version 2 on) no
+#: trial is running: the virtual wall bounds the point to the task area; 4 no session reads
+#: the port (:class:`IdleResponder`: the point's fields are 0, the task's NaN).
+FLAG_STALE, FLAG_TARGET, FLAG_OBSTACLE, FLAG_BOUNDED, FLAG_NO_SESSION = 1, 2, 4, 8, 16
 #: The virtual wall around the task area outside trials: stiffness [N/m] and damping
 #: [N s/m] (0.7 of critical damping for the default 2 kg point). A device force F pushes
 #: the point at most F / WALL_K_N_PER_M past the wall (2 N: 0.4 mm; 200 N: 4 cm).
@@ -101,6 +110,10 @@ SEQ_WINDOW = 4096
 #: open the slot [s] (a device restarting on a new port takes longer than this).
 REBIND_AFTER_S = 0.5
 _MIN_NORMAL = 2.2250738585072014e-308  # sys.float_info.min
+#: The magnitudes a device can mean (besides 0): a timestamp, force or position between
+#: 1e-6 and 1e12 (seconds of any clock, Unix time included; micronewtons to the limit).
+#: Bytes of such a double read in the other order land in this range ~3 % of the time.
+PLAUSIBLE_MIN, PLAUSIBLE_MAX = 1e-6, 1e12
 _INF = float("inf")
 _NAN = float("nan")
 _RATE_WINDOW_S = 0.25
@@ -141,6 +154,33 @@ def _plain(v: float) -> bool:
     return a == 0.0 or _MIN_NORMAL <= a < _INF
 
 
+def fields_valid(version, kind, slot, dev_t, x, y, max_force_n: float,
+                 max_position_m: float) -> bool:
+    """The field rules of a packet (docs/udp.md, validation), the magic aside: the
+    version, kind and slot, plain numbers, and ``|(x, y)|`` within the kind's limit."""
+    if version not in VERSIONS or kind not in (KIND_FORCE, KIND_POSITION) or slot not in SLOTS:
+        return False
+    if not (_plain(dev_t) and _plain(x) and _plain(y)):
+        return False
+    return math.hypot(x, y) <= (max_force_n if kind == KIND_FORCE else max_position_m)
+
+
+def plausible_fields(version, kind, slot, dev_t, x, y, max_force_n: float,
+                     max_position_m: float) -> bool:
+    """Valid (:func:`fields_valid`) and every number one a device can mean: 0 or a
+    magnitude in [PLAUSIBLE_MIN, PLAUSIBLE_MAX]. The byte-swap heuristic: a packet sent
+    big-endian reads plausible when swapped and not as sent (its timestamp's bytes
+    reversed are rarely a plausible number), while a little-endian packet with a bad
+    value (1e300, a subnormal) keeps a plausible timestamp as sent, whose reversal is not."""
+    if not fields_valid(version, kind, slot, dev_t, x, y, max_force_n, max_position_m):
+        return False
+    for v in (dev_t, x, y):
+        a = abs(v)
+        if a != 0.0 and not PLAUSIBLE_MIN <= a <= PLAUSIBLE_MAX:
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class StationState:
     """What the station sends back to a device (see the reply layouts in docs/udp.md)."""
@@ -159,6 +199,8 @@ class StationState:
     #: left in the hold or dwell [s]; None (sent as NaN) with no trial armed
     task: tuple[float, float, float, float, float, float, float] | None = None
     bounded: bool = False  # no trial running: the virtual wall bounds the point
+    mass_kg: float = _NAN  # the point's mass and damping (version 4)
+    damping_n_s_per_m: float = _NAN
 
 
 def state_from_core(core) -> StationState:
@@ -183,7 +225,7 @@ def state_from_core(core) -> StationState:
                 setup.hold_at_start_s, rules.dwell_s, left)
     frx, fry = core.last_fr
     return StationState(0.0, phase, p.x, p.y, p.vx, p.vy, frx, fry, target, obstacle, task,
-                        core.mode != "trial")
+                        core.mode != "trial", p.mass_kg, p.damping_n_s_per_m)
 
 
 class LatestPacket(NamedTuple):
@@ -217,6 +259,11 @@ class _Slot:
         self._win_n = 0
         self.replied_seq: int | None = None
         self.sock: socket.socket | None = None  # the socket its sender's packets came in on
+        self.over_limit = 0  # well-formed packets of this slot over the limit
+        #: station clock of the first and the newest over-limit packet since the last valid
+        #: one (None: none since)
+        self.over_limit_since: float | None = None
+        self.over_limit_at: float | None = None
 
 
 RECEIVERS = ("thread", "poll")
@@ -285,8 +332,9 @@ class UdpDeviceLink:
         self.stale_after_s = float(stale_after_s)
         self.clock = clock
         self.malformed = 0
-        self.byte_swapped = 0  # of the malformed: valid when read big-endian
+        self.byte_swapped = 0  # of the malformed: plausible big-endian, implausible as sent
         self.wrong_slot = 0
+        self.over_limit = 0  # well-formed packets over the force or position limit
         self.slots = {s: _Slot(s in slots) for s in SLOTS}
         if sock is None:
             sock = open_socket(host, port, recv_buffer_bytes)
@@ -363,22 +411,24 @@ class UdpDeviceLink:
         finally:
             sel.close()
 
-    def _valid(self, version, kind, slot, dev_t, x, y) -> bool:
-        """The field rules of a packet (docs/udp.md, validation), the magic aside."""
+    def _well_formed(self, version, kind, slot, dev_t, x, y) -> bool:
+        """The field rules of a packet but the limit (docs/udp.md, validation)."""
         if version not in VERSIONS or kind not in (KIND_FORCE, KIND_POSITION) \
                 or slot not in self.slots:
             return False
-        if not (_plain(dev_t) and _plain(x) and _plain(y)):
-            return False
-        limit = self.max_force_n if kind == KIND_FORCE else self.max_position_m
-        return math.hypot(x, y) <= limit
+        return _plain(dev_t) and _plain(x) and _plain(y)
 
     def _reject(self, data: bytes) -> None:
-        """Count a malformed packet; also byte_swapped when it reads valid big-endian."""
+        """Count a malformed packet; also byte_swapped when it is plausible read
+        big-endian and implausible as sent (:func:`plausible_fields`)."""
         self.malformed += 1
+        lim = self.max_force_n, self.max_position_m
         magic, version, kind, slot, _seq, dev_t, x, y = _PACKET_BE.unpack(data)
-        if magic in (MAGIC, MAGIC[::-1]) and self._valid(version, kind, slot, dev_t, x, y):
-            self.byte_swapped += 1
+        if magic in (MAGIC, MAGIC[::-1]) and plausible_fields(version, kind, slot, dev_t, x,
+                                                              y, *lim):
+            _m, version, kind, slot, _seq, dev_t, x, y = PACKET.unpack(data)
+            if not plausible_fields(version, kind, slot, dev_t, x, y, *lim):
+                self.byte_swapped += 1
 
     def _handle(self, data: bytes, addr, now: float | None = None,
                 sock: socket.socket | None = None, owner: int | None = None) -> None:
@@ -393,7 +443,7 @@ class UdpDeviceLink:
             self.malformed += 1
             return
         magic, version, kind, slot, seq, dev_t, x, y = PACKET.unpack(data)
-        if magic != MAGIC or not self._valid(version, kind, slot, dev_t, x, y):
+        if magic != MAGIC or not self._well_formed(version, kind, slot, dev_t, x, y):
             self._reject(data)
             return
         if owner is not None:
@@ -408,6 +458,13 @@ class UdpDeviceLink:
                 and now - prev.received_s <= REBIND_AFTER_S:
             s.foreign += 1  # the slot is bound to its sender (on its port)
             return
+        if math.hypot(x, y) > (self.max_force_n if kind == KIND_FORCE else self.max_position_m):
+            self.over_limit += 1  # well-formed but over the limit: counted, never obeyed
+            s.over_limit += 1
+            if s.over_limit_since is None:
+                s.over_limit_since = now
+            s.over_limit_at = now
+            return
         if prev is not None and now - prev.received_s <= self.stale_after_s:
             d = (seq - prev.seq) % _SEQ_MOD
             if d == 0 or d >= (1 << 31):
@@ -421,6 +478,7 @@ class UdpDeviceLink:
                 dt = dev_t - prev.device_time_s
                 hdx, hdy = (x - prev.x) / dt, (y - prev.y) / dt
         s.latest = LatestPacket(kind, x, y, hdx, hdy, now, seq, dev_t, version)
+        s.over_limit_since = None
         s.addr, s.sock = addr, sock
         s.received += 1
         s._win_n += 1
@@ -474,14 +532,17 @@ class DeviceTrialRecord:
     malformed: int  # malformed packets (all slots) during the trial
     out_of_order: int  # packets of this slot dropped as out of order during the trial
     foreign: int  # packets for this slot from another sender during the trial
+    over_limit: int = 0  # packets of this slot over the force/position limit in the trial
 
 
 class StaleEpisode(NamedTuple):
     """A time the stream of a slot was stale: from its last packet before to its first
-    packet after (station clock [s]); ``end_s`` None while it lasts."""
+    packet after (station clock [s]); ``end_s`` None while it lasts; ``phase``: the phase
+    of the last step in which the stream was live (where the stall began)."""
 
     start_s: float
     end_s: float | None
+    phase: str = Phase.IDLE.value
 
 
 class UdpForceInput:
@@ -526,6 +587,8 @@ class UdpForceInput:
         self.max_gap_s = float(max_gap_s)
         self.clock = self.link.clock
         self.core = core
+        #: the core whose phase a stall is recorded in (the loop sets it per lane)
+        self.phase_core = core
         self.area_m = None if area_m is None else tuple(float(v) for v in area_m)
         self.stale = True
         self.last_force = (0.0, 0.0)
@@ -535,6 +598,12 @@ class UdpForceInput:
         self.episodes: list[StaleEpisode] = []
         self.episodes_ended = 0
         self.gap_exceeded = False  # a reach-phase gap > max_gap_s in the running trial
+        #: only over-limit packets for longer than the stale limit in the reach or dwell
+        self.over_limit_exceeded = False
+        #: the sequence number of the packet whose force the last force() call gave (None:
+        #: stale, no packet; the samples' device_seq)
+        self.used_seq: int | None = None
+        self._live_phase = Phase.IDLE.value  # the phase of the last step with a live stream
         self.trial_record: DeviceTrialRecord | None = None  # of the last trial that ended
         #: the other input driving the same point (anything with ``last_force``, the F_h it
         #: gave in the last step), whose force version-3 replies carry; None: no partner
@@ -542,15 +611,15 @@ class UdpForceInput:
         self._reach_t0 = 0.0
         self._stale_s = 0.0
         self._gap_s = 0.0
-        self._counts0 = (0, 0, 0, 0)
+        self._counts0 = (0, 0, 0, 0, 0)
 
     @property
     def port(self) -> int:
         return self.link.port
 
-    def _counts(self) -> tuple[int, int, int, int]:
+    def _counts(self) -> tuple[int, int, int, int, int]:
         s = self._s
-        return s.received, self.link.malformed, s.out_of_order, s.foreign
+        return s.received, self.link.malformed, s.out_of_order, s.foreign, s.over_limit
 
     # -- the loop-core interface --------------------------------------------------------
     def begin_trial(self, geom, obstacle: bool, point_radius_m: float) -> None:
@@ -559,15 +628,15 @@ class UdpForceInput:
         self._reach_t0 = self.clock()
         self._stale_s = self._gap_s = 0.0
         self._counts0 = self._counts()
-        self.gap_exceeded = False
+        self.gap_exceeded = self.over_limit_exceeded = False
 
     def end_trial(self) -> None:
         self.geom = None
-        r, m, o, f = self._counts()
-        r0, m0, o0, f0 = self._counts0
+        r, m, o, f, ol = self._counts()
+        r0, m0, o0, f0, ol0 = self._counts0
         self.trial_record = DeviceTrialRecord(self._stale_s, self._gap_s, r - r0, m - m0,
-                                              o - o0, f - f0)
-        self.gap_exceeded = False
+                                              o - o0, f - f0, ol - ol0)
+        self.gap_exceeded = self.over_limit_exceeded = False
 
     def force(self, t: float, dt: float, phase: str, x: float, y: float, vx: float,
               vy: float) -> tuple[float, float]:
@@ -583,9 +652,9 @@ class UdpForceInput:
             if latest is not None:  # a stream that never began has no episode
                 eps = self.episodes
                 if stale:
-                    eps.append(StaleEpisode(last_s, None))
+                    eps.append(StaleEpisode(last_s, None, self._live_phase))
                 elif eps and eps[-1].end_s is None:
-                    eps[-1] = StaleEpisode(eps[-1].start_s, last_s)
+                    eps[-1] = StaleEpisode(eps[-1].start_s, last_s, eps[-1].phase)
                     self.episodes_ended += 1
             self.stale = stale
         if phase == _REACH:
@@ -598,7 +667,17 @@ class UdpForceInput:
                 self._stale_s += dt
         if stale:
             fx = fy = 0.0
+            self.used_seq = None
+            if phase == _REACH or phase == _DWELL:
+                s = self._s  # only over-limit packets (the newest one fresh) for too long
+                since = s.over_limit_since
+                if since is not None and now - since > self.stale_after_s and \
+                        now - s.over_limit_at <= self.stale_after_s:
+                    self.over_limit_exceeded = True
         else:
+            core = self.phase_core  # "hold" is passed as idle; the core knows it
+            self._live_phase = core.phase if core is not None else phase
+            self.used_seq = latest.seq
             kind, hx, hy, hdx, hdy = latest[:5]  # LatestPacket's first five fields
             if kind == KIND_FORCE:
                 fx, fy = hx, hy
@@ -651,7 +730,11 @@ class UdpForceInput:
             else:
                 partner = self.partner
                 pfx, pfy = (0.0, 0.0) if partner is None else partner.last_force
-                payload = REPLY_V3.pack(*head, flags, *values, *task, pfx, pfy)
+                if latest.version == 3:
+                    payload = REPLY_V3.pack(*head, flags, *values, *task, pfx, pfy)
+                else:
+                    payload = REPLY_V4.pack(*head, flags, *values, *task, pfx, pfy,
+                                            snapshot.mass_kg, snapshot.damping_n_s_per_m)
         return self.link.send_reply(self.slot, payload)
 
     def publish_core(self, core) -> bool:
@@ -676,6 +759,7 @@ class UdpForceInput:
             "malformed": link.malformed,
             "byte_swapped": link.byte_swapped,
             "wrong_slot": link.wrong_slot,
+            "over_limit": link.over_limit,
             "received": s.received,
             "out_of_order": s.out_of_order,
             "foreign": s.foreign,
@@ -686,6 +770,7 @@ class UdpForceInput:
             "port": link.port,
             "slot": self.slot,
             "stale_episodes": len(self.episodes),
+            "episode_phase": self.episodes[-1].phase if self.episodes else None,
         }
 
     def close(self) -> None:
@@ -698,3 +783,123 @@ class UdpForceInput:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: The most replies per second :class:`IdleResponder` sends (a flood beyond it is read and
+#: dropped, so it never takes ``station serve``'s process from the operator's pages).
+IDLE_MAX_REPLIES_PER_S = 5000
+
+
+class IdleResponder:
+    """Answers the device ports while no session's loop process reads them (``station
+    serve`` binds them at start-up, before any session): every valid packet gets a reply
+    of its version with phase idle and flag bit 4, *no session* (F_h, the point's state and
+    the robot's force 0; target, obstacle, task and, in version 4, mass and damping NaN),
+    so a device can check its wire format and port alone. A thread in the serve process;
+    :meth:`pause` before a device session's loop process starts reading the sockets (it
+    returns once the thread reads no more), :meth:`resume` after it stopped.
+
+    ``socks``: the bound sockets (not closed here); packets that are not valid (the same
+    field rules and limits as a session's) are counted in :attr:`malformed` (which the
+    replies carry) and get no reply."""
+
+    def __init__(self, socks, *, max_force_n: float = 200.0, max_position_m: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.socks = list(socks)
+        self.max_force_n, self.max_position_m = float(max_force_n), float(max_position_m)
+        self.clock = clock
+        self.malformed = 0
+        self.replied = 0
+        self.dropped = 0  # valid packets left unanswered over IDLE_MAX_REPLIES_PER_S
+        self._lock = threading.Lock()  # held while the thread reads the sockets
+        self._paused = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="udp-idle-replies", daemon=True)
+        self._window = (0.0, 0)  # (start of the current second, replies in it)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def pause(self) -> None:
+        """Stop reading the sockets (returns once the thread is out of its read loop)."""
+        with self._lock:
+            self._paused = True
+
+    def resume(self) -> None:
+        with self._lock:
+            self._paused = False
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+
+    def reply_to(self, data: bytes, addr, sock) -> bool:
+        """Answer one datagram (True: a reply went out)."""
+        if len(data) != PACKET.size:
+            self.malformed += 1
+            return False
+        magic, version, kind, slot, seq, dev_t, x, y = PACKET.unpack(data)
+        if magic != MAGIC or not fields_valid(version, kind, slot, dev_t, x, y,
+                                              self.max_force_n, self.max_position_m):
+            self.malformed += 1
+            return False
+        now = self.clock()
+        start, n = self._window
+        if now - start >= 1.0:
+            start, n = now, 0
+        if n >= IDLE_MAX_REPLIES_PER_S:
+            self.dropped += 1
+            return False
+        self._window = (start, n + 1)
+        values = (slot, seq, self.malformed % _SEQ_MOD, now, dev_t, 0.0, 0.0, 0.0, 0.0,
+                  0.0, 0.0, 0.0, 0.0, *(_NAN,) * 7)
+        head = (REPLY_MAGIC, version, PHASE_CODES[Phase.IDLE.value], FLAG_NO_SESSION)
+        task = (_NAN,) * 7
+        if version == 1:
+            payload = REPLY.pack(*head, *values)
+        elif version == 2:
+            payload = REPLY_V2.pack(*head, *values, *task)
+        elif version == 3:
+            payload = REPLY_V3.pack(*head, *values, *task, 0.0, 0.0)
+        else:
+            payload = REPLY_V4.pack(*head, *values, *task, 0.0, 0.0, _NAN, _NAN)
+        try:
+            sock.sendto(payload, addr)
+        except OSError:
+            return False
+        self.replied += 1
+        return True
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        try:
+            for sock in self.socks:
+                sel.register(sock, selectors.EVENT_READ)
+            while not self._stop.is_set():
+                if self._paused:  # a loop process reads the sockets: no select (it spins)
+                    self._stop.wait(0.05)
+                    continue
+                try:
+                    ready = sel.select(timeout=0.05)
+                except (OSError, ValueError):  # a socket was closed under us
+                    return
+                with self._lock:
+                    if self._paused:
+                        continue
+                    for key, _events in ready:
+                        sock = key.fileobj
+                        for _ in range(256):  # a bounded batch per wake-up
+                            try:
+                                data, addr = sock.recvfrom(65536)
+                            except (BlockingIOError, InterruptedError):
+                                break
+                            except OSError:  # ICMP errors of earlier replies; closed
+                                break
+                            self.reply_to(data, addr, sock)
+        finally:
+            sel.close()

@@ -52,6 +52,17 @@ class Consent:
 
 
 @dataclass(frozen=True)
+class PaperConsent:
+    """The operator records that participant ``slot`` (1: B of a dyad) consented on a
+    signed paper form (``station ctl consent --on-paper``): stored as a paper consent with
+    who confirmed it (``confirmed_by``), never as the participant's own answer on screen."""
+
+    name: ClassVar[str] = "paper_consent"
+    confirmed_by: str
+    slot: int = 0
+
+
+@dataclass(frozen=True)
 class AssignPage:
     """In a two-participant session, make the participant page ``client_id`` the screen of
     participant ``slot`` (0 = A, 1 = B); ``client_id`` None takes the slot's screen away."""
@@ -208,7 +219,7 @@ class DeleteParticipant:
     code: str
 
 
-Command = (Create | Resume | Consent | AssignPage | StartBlock | Pause | Unpause | Abort | ExtendBreak
+Command = (Create | Resume | Consent | PaperConsent | AssignPage | StartBlock | Pause | Unpause | Abort | ExtendBreak
            | SkipBreak | TlxRatings | TlxPairs | AcceptFit | RepeatIndividualBlock
            | RetryStorage | TrialDone | TaskShown
            | ClientDisconnected | Log | Mark | Shutdown | ExcludeSession | DeleteParticipant)

@@ -44,7 +44,7 @@ from station.model.oa import rollout
 from station.model.participant import draw_population
 from station.session.commands import (
     Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, Create, ExtendBreak,
-    Log, Mark,
+    Log, Mark, PaperConsent,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
     TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
 from station.session.commands import DeleteParticipant, ExcludeSession
@@ -69,7 +69,8 @@ PLAN_PATH_EVERY = 20
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
 _BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown)
 #: Which console step a command belongs to (the note goes next to it).
-NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", StartBlock: "block",
+NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", PaperConsent: "block",
+             StartBlock: "block",
              Pause: "block", Unpause: "block", Abort: "block", ExtendBreak: "break",
              SkipBreak: "break", AcceptFit: "fit", RepeatIndividualBlock: "fit",
              RetryStorage: "block", ClientDisconnected: "block", TlxRatings: "break",
@@ -189,7 +190,7 @@ class StationController:
         self.stopped = threading.Event()
         self._handlers: dict[type, Callable] = {
             Create: self._create, Resume: self._resume, Consent: self._consent,
-            AssignPage: self._assign_page,
+            PaperConsent: self._paper_consent, AssignPage: self._assign_page,
             StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
             Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
             TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
@@ -202,6 +203,18 @@ class StationController:
         }
         """The one dispatch table: command type -> the method the worker runs for it."""
         self._worker = threading.Thread(target=self._work, name="station-worker", daemon=True)
+        #: who hears how a posted command ended (post's ``reply``), by the command's id()
+        self._replies: dict[int, Callable[[str | None], None]] = {}
+        self._error: str | None = None  # the refusal of the command running now
+        #: replies "no session" to device packets while no loop process reads the ports
+        self.idle_replies = None
+        if udp_socket is not None:
+            from station.loop.udp_input import IdleResponder
+
+            self.idle_replies = IdleResponder(
+                [s for s in (udp_socket, udp_socket_b) if s is not None],
+                max_force_n=self.device_max_force_n,
+                max_position_m=self.device_max_position_m)
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -220,6 +233,8 @@ class StationController:
                 self._interrupt_found(session_id, when)
             self._refresh_interrupted()
         self._publish()
+        if self.idle_replies is not None:
+            self.idle_replies.start()
         self._worker.start()
 
     def _interrupt_found(self, session_id: int, when: str) -> None:
@@ -238,10 +253,15 @@ class StationController:
                 "station stopped before consent (found at start-up)" if when == "before consent"
                 else f"station stopped while the session was {engine.status} (found at start-up)")
 
-    def post(self, command: Command) -> None:
-        """Queue a command (from any thread); the worker runs it in order."""
+    def post(self, command: Command,
+             reply: Callable[[str | None], None] | None = None) -> None:
+        """Queue a command (from any thread); the worker runs it in order. ``reply`` (if
+        given) is called on the worker once the command ran and the view shows its result:
+        with None, or with the station's reason when it refused the command."""
         if type(command) not in self._handlers and not isinstance(command, Shutdown):
             raise TypeError(f"not a station command: {command!r}")
+        if reply is not None:
+            self._replies[id(command)] = reply
         self.queue.put(command)
 
     def stop(self, timeout: float = 10.0) -> None:
@@ -272,19 +292,27 @@ class StationController:
             if not isinstance(command, _BACKGROUND_COMMANDS):
                 # a note is true until the next step: an operator command clears it
                 self.message, self.note_step = "", ""
+            self._error = None
             try:
                 self._handlers[type(command)](command)
                 self.timeline.after_command(self.engine)  # break start, session end
             except StationError as err:
+                self._error = str(err)
                 self.message, self.note_step = str(err), NOTE_STEP.get(type(command), "")
                 self._event("operator_error", {"command": command.name, "message": str(err)})
             except Exception as err:  # keep the station alive; the audit trail says what broke
-                self.message = f"internal error in {command.name}: {err}"
+                self.message = self._error = f"internal error in {command.name}: {err}"
                 self.note_step = ""
                 self._event("internal_error", {"command": command.name,
                                                "traceback": traceback.format_exc(limit=5)})
             self._tick()
             self._publish()
+            reply = self._replies.pop(id(command), None)
+            if reply is not None:
+                try:
+                    reply(self._error)
+                except Exception as err:  # noqa: BLE001 - a caller's failure is not ours
+                    self._internal_error("a command's reply", err)
 
     def _tick(self) -> None:
         """Timers: the break countdown ends on its own; unsaved trials are retried.
@@ -323,10 +351,11 @@ class StationController:
             slot = st["slot"]
             begun, ended = self._episodes_seen.get(slot, (0, 0))
             if st["stale_episodes"] > begun:
+                # the phase of the last step the stream was live in (the loop's record)
                 self._event("device_stale_started", {
                     "slot": slot, "start_clock_s": st["episode_start_s"],
                     "episodes": st["stale_episodes"] - begun,
-                    "phase": self._phase_now()})
+                    "phase": st.get("episode_phase") or self._phase_now()})
             if st["stale_episodes_ended"] > ended and st["episode_end_s"] is not None:
                 start, end = st["episode_start_s"], st["episode_end_s"]
                 if st["stale_episodes"] > st["stale_episodes_ended"]:
@@ -390,9 +419,10 @@ class StationController:
                         "block; reduce the load on this computer, then press Continue")
         self.note_step = "block"
 
-    def _pause_for_device(self) -> None:
-        """The device stream is gone: pause the running block (the running trial is over
-        or not started) until it is back (:meth:`_watch_device`)."""
+    def _pause_for_device(self, over_limit: bool = False) -> None:
+        """The device stream is gone (``over_limit``: only forces over the limit come):
+        pause the running block (the running trial is over or not started) until it is
+        back (:meth:`_watch_device`)."""
         e = self.engine
         if e is None or e.status != SessionStatus.RUNNING or self.paused:
             return
@@ -402,7 +432,10 @@ class StationController:
         self._unarm_lanes()
         if self.loop is not None:
             self.loop.post(LoopCommand.DISARM)
-        self.message = ("the device's stream stopped: the block is paused (a trial whose "
+        self.message = ((f"the device sent only forces over the limit ({self.device_max_force_n:g}"
+                         " N, --device-max-force)" if over_limit else
+                         "the device's stream stopped")
+                        + ": the block is paused (a trial whose "
                         "reach it interrupted is repeated at the end of the block); it goes "
                         "on by itself once the stream is back")
         self.note_step = "block"
@@ -565,6 +598,11 @@ class StationController:
         if self.loop is not None:
             self.loop.stop()
             self.loop = None  # never post to a stopped loop (its commands would be lost)
+        if self.idle_replies is not None:  # a device session's loop process reads the ports
+            if InputSource.DEVICE in sources:
+                self.idle_replies.pause()
+            else:
+                self.idle_replies.resume()
         start = tuple(p.task.start_m)
         specs = tuple(self._input_spec(x, k) for k, x in enumerate(sources))
         # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
@@ -578,6 +616,8 @@ class StationController:
                                     max_missed_per_trial=p.loop.max_missed_per_trial,
                                     **({"inputs": specs} if len(specs) > 1 else {}))
         except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
+            if self.idle_replies is not None:
+                self.idle_replies.resume()
             raise StationError(f"the control loop could not start ({err}); abort session "
                                f"{self.engine.session_id} and create a new one once the cause "
                                "is fixed (or resume it later)") from None
@@ -625,6 +665,27 @@ class StationController:
         if self.engine is None:
             raise StationError("no session: create or resume one first")
         return self.engine
+
+    def _paper_consent(self, command: PaperConsent) -> None:
+        """The operator records a signed paper consent form (never a click of the
+        participant's): a ``paper`` consents row naming who recorded it, and an event."""
+        e = self._require_engine()
+        who = (command.confirmed_by or "").strip()
+        if not who:
+            raise StationError("a paper consent names who recorded it")
+        if command.slot not in (0, 1) or (command.slot == 1 and not self.dyad):
+            raise StationError(f"participant slot must be 0 (A) or 1 (B) of a two-participant "
+                               f"session, not {command.slot!r}")
+        letter = SLOT_LETTERS[command.slot]
+        pid = e.participant_ids[command.slot]
+        e.consent_of(pid, True, method="paper", confirmed_by=who)
+        self._event("consent_on_paper", {"slot": command.slot, "participant_id": pid,
+                                         "confirmed_by": who})
+        whose = f"participant {letter}'s" if self.dyad else "the participant's"
+        self.message = (f"{whose} signed paper consent form is recorded (confirmed by {who})"
+                        + ("; start the first block when ready"
+                           if e.status == SessionStatus.CONSENTED else ""))
+        self.note_step = "block"
 
     def _consent(self, command: Consent) -> None:
         e = self._require_engine()
@@ -773,8 +834,10 @@ class StationController:
         elif done.outcome == TrialOutcome.ABORTED and done.abort_reason is None and \
                 self.engine is not None and self.engine.status == SessionStatus.ABORTED:
             done.abort_reason = TrialAbortReason.OPERATOR
-        if done.abort_reason == TrialAbortReason.DEVICE_STALE:
-            self._pause_for_device()  # before the next trial could be armed
+        if done.abort_reason in (TrialAbortReason.DEVICE_STALE,
+                                 TrialAbortReason.DEVICE_OVER_LIMIT):
+            self._pause_for_device(over_limit=done.abort_reason ==
+                                   TrialAbortReason.DEVICE_OVER_LIMIT)  # before the next arm
         elif done.abort_reason == TrialAbortReason.MISSED_DEADLINES:
             self._pause_for_missed_deadlines(done.missed_deadlines)
         lane = next((x for x in self.lanes if x.block_id == planned.block_id), None)
@@ -1133,6 +1196,8 @@ class StationController:
         except StationError as err:  # the next start-up marks it interrupted instead
             print(f"station: could not mark the session interrupted: {err}", file=sys.stderr)
         finally:  # the device socket lives in the loop process, closed with it
+            if self.idle_replies is not None:
+                self.idle_replies.close()
             self.stopped.set()
 
     # -- the view -------------------------------------------------------------------------

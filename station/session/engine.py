@@ -394,7 +394,8 @@ class SessionEngine:
             out.setdefault(int(r["participant_id"]), bool(r["agreed"]))
         return out
 
-    def consent_of(self, participant_id: int, agreed: bool) -> str:
+    def consent_of(self, participant_id: int, agreed: bool, *, method: str = "screen",
+                   confirmed_by: str | None = None) -> str:
         """Record one participant's answer to the consent form (the text shown is
         :meth:`consent_text`); returns the session status after it.
 
@@ -402,7 +403,9 @@ class SessionEngine:
         session ended); the other participant, if not asked yet, is not asked and nothing
         is recorded for them. One agreement of two -> still ``registered``, waiting for the
         other answer. An unknown participant, a second answer of the same participant or a
-        session that is not ``registered``: SessionError, nothing recorded.
+        session that is not ``registered``: SessionError, nothing recorded. ``method``
+        ``paper`` with ``confirmed_by``: a signed paper form the operator recorded
+        (station.store's ``record_consent``).
         """
         self._require(SessionStatus.REGISTERED)
         pid = self._member(participant_id)
@@ -416,7 +419,7 @@ class SessionEngine:
         c = self.protocol.consent
         with self.store.atomic():
             self.store.record_consent(self.session_id, pid, c.version, self.consent_text(),
-                                      bool(agreed))
+                                      bool(agreed), method=method, confirmed_by=confirmed_by)
             if not agreed:
                 for b in self.blocks():
                     self.store.set_block_status(b["id"], BlockStatus.ABORTED)
@@ -535,8 +538,10 @@ class SessionEngine:
         if dev is not None:
             row.update(device_stale_s=dev.stale_s, device_longest_gap_s=dev.longest_gap_s,
                        device_received=dev.received, device_malformed=dev.malformed,
-                       device_out_of_order=dev.out_of_order, device_foreign=dev.foreign)
-        return self.store.write_trial(row, done.samples, clock_s=done.clock_s)
+                       device_out_of_order=dev.out_of_order, device_foreign=dev.foreign,
+                       device_over_limit=getattr(dev, "over_limit", 0))
+        return self.store.write_trial(row, done.samples, clock_s=done.clock_s,
+                                      device_seq=getattr(done, "device_seq", None))
 
     def finish_block(self) -> None:
         """The current block group (:meth:`block_group`) has no pending trials left: complete

@@ -47,6 +47,7 @@ from station.vocabulary import (
     BLOCK_KINDS,
     BLOCK_STATUSES,
     CLOCK_READING_REASONS,
+    CONSENT_METHODS,
     INPUT_SOURCES,
     SAMPLE_COLUMNS,
     SAMPLE_PHASES,
@@ -56,6 +57,7 @@ from station.vocabulary import (
     TRIAL_OUTCOMES,
     UNFINISHED_SESSION_STATUSES,
     BlockStatus,
+    ConsentMethod,
     InputSource,
     SessionPurpose,
     SessionStatus,
@@ -69,6 +71,10 @@ _INSERT_SAMPLES = (
 _INSERT_STAMPED_SAMPLES = (
     f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}, clock_s) "
     f"VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 2))})"
+)
+_INSERT_DEVICE_SAMPLES = (
+    f"INSERT INTO samples (trial_id, {', '.join(SAMPLE_COLUMNS)}, clock_s, device_seq, "
+    f"device2_seq) VALUES ({', '.join('?' for _ in range(len(SAMPLE_COLUMNS) + 4))})"
 )
 _SELECT_SAMPLES = f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE trial_id = ? ORDER BY rowid"
 _PHASES = frozenset(SAMPLE_PHASES)
@@ -445,8 +451,8 @@ class Store:
     def consents_of(self, session_id: int) -> list[dict[str, Any]]:
         """The consent answers of a session (who, version, text hash, agreed), in the order
         they were given."""
-        return self._rows("SELECT id, participant_id, consent_version, text_sha256, agreed, at "
-                          "FROM consents WHERE session_id = ? ORDER BY id", (session_id,))
+        return self._rows("SELECT * FROM consents WHERE session_id = ? ORDER BY id",
+                          (session_id,))
 
     def completed_block_orders(
         self, protocol_name: str, *, synthetic: bool | None = None
@@ -645,10 +651,19 @@ class Store:
 
     def record_consent(
         self, session_id: int, participant_id: int, consent_version: str, consent_text: str,
-        agreed: bool,
+        agreed: bool, *, method: str = ConsentMethod.SCREEN, confirmed_by: str | None = None,
     ) -> int:
-        """Store the consent form shown (full text and its SHA-256) and the answer; return id."""
+        """Store the consent form shown (full text and its SHA-256) and the answer; return id.
+
+        ``method``: how it was given (:class:`~station.vocabulary.ConsentMethod`); a paper
+        form names who recorded it (``confirmed_by``), an answer on screen names nobody."""
         require_text(consent_text, "consent text")
+        if method not in CONSENT_METHODS:
+            raise ConstraintError(f"consent method {method!r} is not one of "
+                                  f"{', '.join(CONSENT_METHODS)}")
+        if (method == ConsentMethod.PAPER) != bool(confirmed_by and str(confirmed_by).strip()):
+            raise ConstraintError("a paper consent names who recorded it (confirmed_by); "
+                                  "an answer on screen does not")
         row = {
             "session_id": session_id,
             "participant_id": participant_id,
@@ -658,6 +673,8 @@ class Store:
             "agreed": int(bool(agreed)),
             "at": self.now(),
         }
+        if method != ConsentMethod.SCREEN:  # the column's default: files before version 8
+            row.update(method=str(method), confirmed_by=str(confirmed_by).strip())
         with self._tx(f"recording consent of session {session_id}"):
             self._require_row("sessions", session_id, "session")
             self._require_row("participants", participant_id, "participant")
@@ -736,18 +753,24 @@ class Store:
     # -- trials ------------------------------------------------------------------------------
 
     def write_trial(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]],
-                    clock_s: Sequence[float] | None = None) -> int:
+                    clock_s: Sequence[float] | None = None,
+                    device_seq: Sequence[tuple[int | None, int | None]] | None = None) -> int:
         """Store one finished trial and all its samples in one transaction; return its id.
 
         ``trial`` maps ``trials`` column names to values (``n_samples`` is set from
         ``samples``; ``ended_at`` defaults to now). Each sample is a tuple in
         :data:`~station.vocabulary.SAMPLE_COLUMNS` order. If the block already has a
         trial with this ordinal, :class:`DuplicateTrialError` is raised and nothing is
-        written. ``clock_s``: the station clock at each sample's step (``samples.clock_s``).
+        written. ``clock_s``: the station clock at each sample's step (``samples.clock_s``);
+        ``device_seq``: per sample, the sequence numbers of the device packets behind its
+        fhx/fhy and fh2x/fh2y (``samples.device_seq``, ``device2_seq``; None: no packet).
         """
         row = self._trial_row(trial, samples)
         if clock_s is not None and len(clock_s) != len(samples):
             raise ConstraintError(f"{len(clock_s)} sample clock times for {len(samples)} samples")
+        if device_seq is not None and len(device_seq) != len(samples):
+            raise ConstraintError(f"{len(device_seq)} device sequence numbers for "
+                                  f"{len(samples)} samples")
         block_id, ordinal = row["block_id"], row["ordinal"]
         columns = sorted(row)
         sql = (f"INSERT INTO trials ({', '.join(columns)}) "
@@ -761,7 +784,12 @@ class Store:
                     "nothing was written"
                 )
             trial_id = conn.execute(sql, [row[c] for c in columns]).lastrowid
-            if clock_s is None:
+            if device_seq is not None:
+                stamps = clock_s if clock_s is not None else [None] * len(samples)
+                conn.executemany(_INSERT_DEVICE_SAMPLES,
+                                 [(trial_id, *s, c, *q)
+                                  for s, c, q in zip(samples, stamps, device_seq)])
+            elif clock_s is None:
                 conn.executemany(_INSERT_SAMPLES, [(trial_id, *s) for s in samples])
             else:
                 conn.executemany(_INSERT_STAMPED_SAMPLES,

@@ -19,6 +19,7 @@ from station.vocabulary import (
     TRIAL_ABORT_REASONS,
     TRIAL_OUTCOMES,
     SESSION_PURPOSES,
+    ConsentMethod,
     InputSource,
 )
 
@@ -115,6 +116,11 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("text_sha256", _T, "hex", "SHA-256 of consent_text (UTF-8), kept in anonymized exports"),
         ("agreed", _I, "0/1", "1 if the participant agreed, 0 if declined"),
         ("at", _T, TIME, "when the answer was given"),
+        ("method", _T, "", "how the answer was given: " + "; ".join(
+            f"{m.value} ({m.description})" for m in ConsentMethod)),
+        ("confirmed_by", _T, "", "paper: who recorded the signed form (the operator's user "
+         "name on the station's computer, confirmed with station ctl consent --on-paper); "
+         "null for screen"),
     ])
     + _table("blocks", [
         ("id", _I, "-", "block id"),
@@ -187,9 +193,6 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("onset_clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
          "recorded sample 0 (target onset), = samples.clock_s of sample 0. Null where the loop "
          "does not stamp its steps (station simulate without --realtime)"),
-        ("abort_reason", _T, "", "why an aborted trial was aborted: " + ", ".join(TRIAL_ABORT_REASONS)
-         + " (device_stale: the device stream had a gap longer than device.max_gap_s in the "
-         "reach); null for other outcomes and for trials stored before schema version 7"),
         ("device_stale_s", _R, "s", "time the external device's stream was stale (no valid "
          "packet for 50 ms; F_h = 0) during the reach phase; null without a device"),
         ("device_longest_gap_s", _R, "s", "longest time without a valid packet from the device "
@@ -202,6 +205,15 @@ COLUMNS: tuple[Column, ...] = tuple(
          "order during the trial; null without a device"),
         ("device_foreign", _I, "-", "packets for the trial's slot from another sender than the "
          "device bound to it, during the trial (never obeyed); null without a device"),
+        ("device_over_limit", _I, "-", "well-formed packets of the trial's slot whose force "
+         "(position) was over --device-max-force (--device-max-position) during the trial, "
+         "never obeyed and not counted malformed; null without a device and before schema "
+         "version 8"),
+        ("abort_reason", _T, "", "why an aborted trial was aborted: " + ", ".join(TRIAL_ABORT_REASONS)
+         + " (device_stale: the device stream had a gap longer than device.max_gap_s in the "
+         "reach; device_over_limit: the device sent only forces over --device-max-force, "
+         "none usable, for longer than the stale limit in the reach or dwell); null for "
+         "other outcomes and for trials stored before schema version 7"),
     ])
     + _table("samples", [
         ("trial_id", _I, "-", "trials.id"),
@@ -222,6 +234,12 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("clock_s", _R, "s", "station clock (the loop's monotonic clock) at the step that "
          "recorded the sample; with clock_readings it maps to LSL and Unix time. Null where "
          "the loop does not stamp its steps (station simulate without --realtime)"),
+        ("device_seq", _I, "-", "sequence number of the external device packet whose force "
+         "is fhx/fhy (the newest valid packet read by that step; docs/udp.md); null for other "
+         "inputs, while the stream is stale (F_h = 0), at t = 0 and in samples stored before "
+         "schema version 8"),
+        ("device2_seq", _I, "-", "the same for fh2x/fh2y (the second participant of a dyad "
+         "on a device); null otherwise"),
     ])
     + _table("tlx", [
         ("id", _I, "-", "TLX form id"),

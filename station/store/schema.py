@@ -330,6 +330,30 @@ ALTER TABLE trials ADD COLUMN device_out_of_order INTEGER CHECK (device_out_of_o
 ALTER TABLE trials ADD COLUMN device_foreign INTEGER CHECK (device_foreign >= 0);
 """
 
+#: Version 8: (a) each sample's ``device_seq`` / ``device2_seq``: the sequence number of
+#: the device packet whose force is the sample's fhx/fhy (fh2x/fh2y), null for other inputs
+#: and while the stream is stale; (b) how a consent answer was given (``method``: on the
+#: participant's screen, or a signed paper form recorded by the operator, who is named in
+#: ``confirmed_by``); (c) ``device_over_limit``: the trial's count of device packets over
+#: the force or position limit, and among the abort reasons. SQLite cannot
+#: change a column's CHECK in place, so (c) moves ``abort_reason`` through a scratch
+#: column (ADD, copy, DROP, ADD with the new CHECK, copy back, DROP; DROP COLUMN needs
+#: SQLite 3.35): the column ends up last, in new and migrated files alike. Values spelt
+#: out (a migration is history; a test keeps them equal to the vocabulary).
+SCHEMA_DEVICE_SEQ_PAPER_CONSENT = """
+ALTER TABLE samples ADD COLUMN device_seq INTEGER CHECK (device_seq BETWEEN 0 AND 4294967295);
+ALTER TABLE samples ADD COLUMN device2_seq INTEGER CHECK (device2_seq BETWEEN 0 AND 4294967295);
+ALTER TABLE consents ADD COLUMN method TEXT NOT NULL DEFAULT 'screen' CHECK (method = 'screen' OR method = 'paper');
+ALTER TABLE consents ADD COLUMN confirmed_by TEXT CHECK (confirmed_by <> '');
+ALTER TABLE trials ADD COLUMN device_over_limit INTEGER CHECK (device_over_limit >= 0);
+ALTER TABLE trials ADD COLUMN abort_reason_v7 TEXT;
+UPDATE trials SET abort_reason_v7 = abort_reason;
+ALTER TABLE trials DROP COLUMN abort_reason;
+ALTER TABLE trials ADD COLUMN abort_reason TEXT CHECK (abort_reason IS NULL OR abort_reason = 'operator' OR abort_reason = 'participant_disconnected' OR abort_reason = 'device_stale' OR abort_reason = 'missed_deadlines' OR abort_reason = 'device_over_limit');
+UPDATE trials SET abort_reason = abort_reason_v7;
+ALTER TABLE trials DROP COLUMN abort_reason_v7;
+"""
+
 #: Every migration, in order. Append only; never edit one that has shipped.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial_schema", SCHEMA_V1),
@@ -340,6 +364,7 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(5, "synthetic_truth", SCHEMA_SYNTHETIC_TRUTH),
     Migration(6, "session_purpose", SCHEMA_SESSION_PURPOSE),
     Migration(7, "device_record", SCHEMA_DEVICE_RECORD),
+    Migration(8, "device_seq_paper_consent", SCHEMA_DEVICE_SEQ_PAPER_CONSENT),
 )
 
 #: The schema version this code writes (``PRAGMA user_version`` of an up-to-date file).

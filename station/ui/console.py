@@ -14,13 +14,13 @@ from __future__ import annotations
 import io
 import tempfile
 import zipfile
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
 import viser
 
 from station.session import recovery
+from station.session.actions import ActionState, actions
 from station.session.commands import (
     Abort, AcceptFit, AssignPage, Create, ExtendBreak, Log, Pause, RepeatIndividualBlock,
     Resume, RetryStorage, SkipBreak, StartBlock, Unpause)
@@ -322,10 +322,10 @@ class OperatorPanel:
         failing = storage_failing(view)
         if self.retry_storage.visible != failing:
             self.retry_storage.visible = failing
-        actions = console_actions(view)
+        actions = console_actions(view, self.resume_choice.value.startswith("session "))
         for name, state in actions.items():
-            button = self._buttons[name]
-            if button.disabled != (not state.enabled):
+            button = self._buttons.get(name)  # consent on paper, screens: no button here
+            if button is not None and button.disabled != (not state.enabled):
                 button.disabled = not state.enabled
         for folder, hint in self._hints.items():
             text = hint_markdown(actions, folder, view.message if step == folder else "")
@@ -453,14 +453,6 @@ def pair_markdown(slots, connected: set[int]) -> str:
     return "\n\n".join(lines)
 
 
-@dataclass(frozen=True)
-class ActionState:
-    """Whether a console action is valid now; ``reason`` says why not (or what it does)."""
-
-    enabled: bool
-    reason: str = ""
-
-
 #: Which folder each action's reason is shown in, and the button's label there.
 ACTION_FOLDERS = {"create": ("session", "Create session"),
                   "resume": ("session", "Resume selected session"),
@@ -472,97 +464,10 @@ ACTION_FOLDERS = {"create": ("session", "Create session"),
                   "repeat_block": ("fit", "Repeat the individual block")}
 
 
-def console_actions(view: StationView) -> dict[str, ActionState]:
-    """Every console action with whether it is valid in ``view`` and, if not, why.
-
-    Pure: the same rules the controller enforces, so a disabled button never hides a step
-    the station would take and an enabled one is never refused for its state."""
-    no = ActionState
-    s = view.session
-    status = None if s is None else s.status
-    ended = s is None or status in ENDED_SESSION_STATUSES
-    failing = storage_failing(view)
-    out: dict[str, ActionState] = {}
-    if ended and not failing:
-        out["create"] = no(True)
-        out["resume"] = no(True) if view.interrupted else no(False, "no interrupted session")
-    else:
-        why = ("finished trials are not stored yet: fix the storage first" if failing else
-               f"session {s.id} is open; finish or abort it first")
-        out["create"] = out["resume"] = no(False, why)
-    none = "no session: create or resume one"
-    if ended:
-        why = none if s is None else f"session {s.id} has ended ({status})"
-        for name in ("start_block", "pause", "unpause", "abort", "extend_break", "skip_break",
-                     "accept_fit", "reject_fit", "repeat_block"):
-            out[name] = no(False, why)
-        return out
-    out["abort"] = no(True)
-    fit, progress = s.fit, s.fit_progress
-    # start
-    unassigned = [x.letter for x in s.slots if x.needs_page and x.page is None]
-    if status == SessionStatus.REGISTERED and s.slots:
-        out["start_block"] = no(False, "waiting for both participants' consent" + (
-            f" (assign the screen of {' and '.join(unassigned)} under Participants: the "
-            "consent form appears there)" if unassigned else ""))
-    elif status == SessionStatus.REGISTERED:
-        out["start_block"] = no(False, "waiting for the participant's consent")
-    elif status == SessionStatus.RUNNING:
-        out["start_block"] = no(False, "a block is running")
-    elif status == SessionStatus.PAUSED and s.pause_reason == PauseReason.DEVICE_STALE:
-        out["start_block"] = no(False, "the block is paused until the device's stream is "
-                                       "back; it goes on by itself")
-    elif status == SessionStatus.PAUSED:
-        out["start_block"] = no(False, "the block is paused: press Continue")
-    elif status == SessionStatus.INTERRUPTED:
-        out["start_block"] = no(False, "the session is interrupted: resume it")
-    elif s.tlx_due:
-        out["start_block"] = no(False, "waiting for the participant's NASA-TLX")
-    elif progress is not None and progress.short:
-        out["start_block"] = no(False, f"the fit needs {progress.need} successful trials and "
-                                       f"has {progress.have}: repeat the individual block")
-    elif fit is not None and fit.accepted is None:
-        out["start_block"] = no(False, f"decide on fit {fit.fit_id} first")
-    elif status == SessionStatus.FITTING or (s.current_block is not None and progress is not None
-                                            and s.current_block.kind != "individual"):
-        out["start_block"] = no(False, "the robot blocks need an accepted fit")
-    elif unassigned and status != SessionStatus.RUNNING:
-        out["start_block"] = no(False, f"assign a screen to participant "
-                                       f"{' and '.join(unassigned)} first (Participants)")
-    else:
-        out["start_block"] = no(True)
-    out["pause"] = no(True) if status == SessionStatus.RUNNING and not s.paused else \
-        no(False, "no block is running")
-    if status == SessionStatus.PAUSED and unassigned:
-        out["unpause"] = no(False, f"assign a screen to participant {' and '.join(unassigned)} "
-                                   "first (Participants)")
-    elif status == SessionStatus.PAUSED:
-        out["unpause"] = no(False, "recording is stopped: retry storage first") if failing \
-            else no(True)
-    else:
-        out["unpause"] = no(False, "the block is not paused")
-    breaking = s.break_left_s is not None
-    out["extend_break"] = out["skip_break"] = no(True) if breaking else \
-        no(False, "no break is running")
-    undecided = fit is not None and fit.accepted is None
-    if not s.robot_blocks:
-        out["accept_fit"] = out["reject_fit"] = out["repeat_block"] = no(
-            False, "no robot blocks in this protocol")
-        return out
-    out["accept_fit"] = out["reject_fit"] = no(True) if undecided else no(
-        False, f"fit {fit.fit_id} is accepted" if fit is not None else "no fit to decide on yet")
-    # the individual block is done and the robot blocks wait for a fit (too few successes,
-    # an undecided or a failed fit): the engine's repeat_individual_block accepts this
-    fit_due = progress is not None and s.current_block is not None and \
-        s.current_block.kind != "individual"
-    if status not in (SessionStatus.BREAK, SessionStatus.FITTING) or not fit_due:
-        out["repeat_block"] = no(False, "only after the individual block, before the fit "
-                                        "is accepted")
-    elif s.tlx_due:
-        out["repeat_block"] = no(False, "waiting for the participant's NASA-TLX")
-    else:
-        out["repeat_block"] = no(True)
-    return out
+def console_actions(view: StationView, resume_selected: bool = True) -> dict[str, ActionState]:
+    """The operator actions valid in ``view`` (:func:`station.session.actions.actions`, the
+    one copy of the rules, shared with ``station ctl``)."""
+    return actions(view, resume_selected=resume_selected)
 
 
 def hint_markdown(actions: dict[str, ActionState], folder: str, note: str = "") -> str:
@@ -736,6 +641,7 @@ def device_markdown(statuses) -> str:
                      f"protocol v{st['version']} ({st['kind']})")
         bad = (f"malformed {st['malformed']}"
                + (f" ({st['byte_swapped']} byte-swapped)" if st["byte_swapped"] else "")
+               + (f", over limit {st['over_limit']}" if st.get("over_limit") else "")
                + f", out of order {st['out_of_order']}, foreign {st['foreign']}, "
                f"wrong slot {st['wrong_slot']}")
         episodes = st["stale_episodes"]
