@@ -1,4 +1,4 @@
-"""Command line: ``station serve|simulate|export|report|exclude|delete-participant|protocol|bench``.
+"""Command line: ``station serve|ctl|simulate|export|report|exclude|delete-participant|protocol|bench``.
 
 Every command turns a :class:`station.errors.StationError` (and argparse errors) into a
 one-line message on stderr and a non-zero exit code; no traceback reaches the user.
@@ -85,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish the state and the session's markers as Lab Streaming Layer "
                         "streams (needs pip install 'station[lsl]'; docs/lsl.md)")
 
+    from station.ui.ctl_client import add_ctl_parser
+
+    add_ctl_parser(sub, _Parser)
+
     s = sub.add_parser("simulate", help="run complete sessions with simulated participants")
     s.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
     s.add_argument("--participants", type=_participants, default=None,
@@ -163,6 +167,10 @@ def _run(args: argparse.Namespace) -> int:
         from station.ui.app import serve_command
 
         return serve_command(args)
+    if args.command == "ctl":
+        from station.ui.ctl_client import ctl_command
+
+        return ctl_command(args)
     if args.command == "simulate":
         from station.session.simulate import simulate_command
 

@@ -521,6 +521,21 @@ def serve_command(args) -> int:
                                    udp_socket=udp_socket, udp_socket_b=udp_socket_b,
                                    device_max_force_n=max_force,
                                    device_max_position_m=max_position)
+    from station.ui.ctl import CtlServer
+
+    # station ctl: the console's commands over DB.ctl (refused at once when another
+    # station answers there: before anything is marked interrupted)
+    ctl = CtlServer(controller, Path(args.db), lambda: app.request_shutdown())
+    try:
+        ctl.start()
+    except StationError as err:
+        if "another station" in str(err):
+            store.close()
+            for sock in sockets:
+                sock.close()
+            raise
+        print(f"note: station ctl is not available: {err}", file=sys.stderr)
+        ctl = None
     controller.start()
     for r in controller.interrupted:
         print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
@@ -544,6 +559,8 @@ def serve_command(args) -> int:
           "any slot; or slot 1 to the port above)")
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
+    if ctl is not None:
+        print(f"  control:        {ctl.path} (station ctl {args.db} COMMAND; owner-only)")
     sys.stdout.flush()
 
     def on_sigterm(_signum, _frame) -> None:  # e.g. `kill`, systemd: the same clean stop
@@ -556,6 +573,8 @@ def serve_command(args) -> int:
             pass
     except KeyboardInterrupt:
         print("station: interrupted, shutting down", file=sys.stderr)
+    if ctl is not None:
+        ctl.close()
     app.show_stopped()
     controller.stop()
     time.sleep(0.5)  # let the pages receive the last words before the server closes
