@@ -69,9 +69,13 @@ def status_line(view: StationView) -> str:
         out += f"; last trial {s.last_trial.ordinal + 1}: {s.last_trial.outcome}"
     if s.break_left_s is not None:
         out += f"; break {int(round(s.break_left_s))} s left"
-    if s.get_ready is not None:
-        out += ("; get ready: waiting for the task to be drawn" if s.get_ready.left_s is None
-                else f"; get ready: {s.get_ready.left_s:.1f} s")
+    if s.get_ready is not None and s.get_ready.left_s is None:
+        # a device session's get-ready waits for the device's stream, a browser's for pages
+        device = InputSource.DEVICE in (view.input_source, *(x.input_source for x in s.slots))
+        out += ("; get ready: it counts down once the device sends" if device else
+                "; get ready: waiting for the participant's page to draw the task")
+    elif s.get_ready is not None:
+        out += f"; get ready: {s.get_ready.left_s:.1f} s"
     return out
 
 
