@@ -97,6 +97,82 @@ def test_a_byte_swapped_packet_is_detected_counted_and_not_obeyed(polled):
     assert _force(inp) == (1.5, 0.0) and st["last_seq"] == 0
 
 
+def test_byte_swapped_counts_only_packets_plausible_swapped_and_implausible_as_sent(polled):
+    """Little-endian packets with a denormal or a 1e300 force are malformed, not
+    byte-swapped (their timestamp is plausible as sent, and implausible reversed); a
+    big-endian sender's packets are both (plausible swapped, implausible as sent)."""
+    inp, clock, a, _ = polled
+    a.force(0, 1.5, t=12345.678)
+    _drain(inp, 1)
+    t = 12345.679  # a device's clock, as the device sends it (little-endian)
+    little = [ui.pack_packet(1, 0, 1, t, 3.04e-319, 3.04e-319),  # the issue's denormal
+              ui.pack_packet(1, 0, 2, t, 1e300, 0.0),  # garbage far over any limit
+              ui.pack_packet(1, 0, 3, t, 5e-324, 0.0)]
+    for data in little:
+        a.send(data)
+    _drain(inp, len(little))
+    st = inp.status()
+    assert (st["malformed"], st["byte_swapped"], st["over_limit"]) == (2, 0, 1)
+    big = [BE.pack(b"STN1", 2, 1, 0, 4, t, 2.0, 0.0),
+           BE.pack(b"STN1", 2, 1, 0, 5, t + 0.001, -3.5, 1.25),
+           BE.pack(b"STN1", 2, 2, 0, 6, 0.5, 0.01, -0.02)]  # a position device
+    for data in big:
+        a.send(data)
+    _drain(inp, len(big))
+    st = inp.status()
+    assert (st["malformed"], st["byte_swapped"]) == (2 + len(big), len(big))
+    assert _force(inp) == (1.5, 0.0) and st["received"] == 1
+
+
+def test_forces_over_the_limit_for_longer_than_the_stale_limit_in_a_trial_are_flagged(
+        polled):
+    """A saturating device: its over-limit packets are counted (not malformed), never
+    obeyed; in the reach, once only such packets came for longer than the stale limit
+    (50 ms), over_limit_exceeded is set (the loop aborts: device_over_limit), before the
+    gap rule (max_gap_s 0.1 s) would; the trial record counts them. Outside trials the
+    same stream only goes stale."""
+    inp, clock, a, _ = polled
+    a.force(0, 1.0)
+    _drain(inp, 1)
+    inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
+    for seq in range(1, 4):  # idle: counted, stale, no flag
+        clock.t += 0.03
+        a.force(seq, 250.0)
+        _drain(inp, 1)
+        assert _force(inp) == (0.0, 0.0) or clock.t - 100.0 < 0.05
+    assert not inp.over_limit_exceeded and inp.status()["over_limit"] == 3
+    a.force(10, 1.0)
+    _drain(inp, 1)
+    inp.begin_trial(None, False, 0.01)
+    assert inp.force(0.0, 1e-3, "reach", 0.0, 0.0, 0.0, 0.0) == (1.0, 0.0)
+    assert inp.used_seq == 10
+    for k, seq in enumerate(range(11, 20)):
+        clock.t += 0.01
+        a.force(seq, 0.0, 300.0)
+        _drain(inp, 1)
+        f = inp.force(0.0, 1e-3, "reach", 0.0, 0.0, 0.0, 0.0)
+        assert f in ((1.0, 0.0), (0.0, 0.0))  # never the 300 N
+        if inp.over_limit_exceeded:
+            break
+    assert inp.over_limit_exceeded and inp.used_seq is None
+    assert 0.05 < clock.t - 100.0 - 0.09 <= 0.07  # 50-70 ms after the last valid packet
+    assert not inp.gap_exceeded
+    inp.end_trial()
+    assert inp.trial_record.over_limit == k + 1 and inp.trial_record.malformed == 0
+
+
+def test_a_stall_records_the_phase_it_began_in(polled):
+    inp, clock, a, _ = polled
+    a.force(0, 1.0)
+    _drain(inp, 1)
+    inp.force(0.0, 1e-3, "reach", 0.0, 0.0, 0.0, 0.0)
+    clock.t += 0.01
+    inp.force(0.0, 1e-3, "dwell", 0.0, 0.0, 0.0, 0.0)  # live in the dwell, then silent
+    clock.t += 0.06
+    inp.force(0.0, 1e-3, "return", 0.0, 0.0, 0.0, 0.0)  # stale by now, in the return
+    assert inp.episodes[-1].phase == "dwell" and inp.status()["episode_phase"] == "dwell"
+
+
 def test_subnormal_and_non_finite_values_are_malformed_and_out_of_limit_ones_over_limit(
         polled):
     inp, clock, a, _ = polled
