@@ -54,7 +54,7 @@ def parse_state(data: bytes) -> dict | None:
     out.update(version=version, phase=PHASES[phase] if phase < len(PHASES) else "unknown",
                slot=slot, last_seq=last_seq, malformed=malformed, stale=bool(flags & 1),
                target_shown=bool(flags & 2), obstacle_live=bool(flags & 4),
-               bounded=bool(flags & 8))
+               bounded=bool(flags & 8), no_session=bool(flags & 16))
     return out
 
 
@@ -216,11 +216,15 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("rate and duration must be > 0")
         with DeviceClient(args.host, args.port, slot=args.slot) as dev:
             dev.send(*profile(0.0))  # is a station there? (it replies to every packet)
-            if dev.wait_reply(NO_REPLY_TIMEOUT_S) is None:
+            first = dev.wait_reply(NO_REPLY_TIMEOUT_S)
+            if first is None:
                 print(f"udp_device_client: error: no reply from {args.host}:{args.port} "
-                      f"within {NO_REPLY_TIMEOUT_S:g} s (is `station serve` running with a "
-                      "device session, on this --port and slot?)", file=sys.stderr)
+                      f"within {NO_REPLY_TIMEOUT_S:g} s (is `station serve` running, on "
+                      "this --port and slot?)", file=sys.stderr)
                 return 1
+            if first["no_session"]:  # the station answers; no session reads the port yet
+                print("udp_device_client: the station answers: no session yet (the wire "
+                      "format and the port are right)", file=sys.stderr)
             summary = run(args.host, args.port, args.rate, args.duration, profile,
                           slot=args.slot, client=dev)
             summary["probe_packets"] = 1  # the first packet, sent before the run

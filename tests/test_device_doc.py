@@ -218,6 +218,8 @@ def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(stati
                else e["detail"]) for e in c.store.events_of(sid)]
     kinds = [k for k, _ in events]
     assert "device_stale_started" in kinds and "device_stale_ended" in kinds
+    # the stall began in the reach, and is recorded there (not as the idle after the abort)
+    assert [d["phase"] for k, d in events if k == "device_stale_started"][0] == "reach"
     assert any(d["duration_s"] is not None and 0.7 <= d["duration_s"] < 2.0 and d["slot"] == 0
                for k, d in events if k == "device_stale_ended"), events
     paused = [d for k, d in events if k == "session_paused"]
@@ -263,8 +265,8 @@ def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_o
 def test_the_documented_layouts_are_the_stations():
     """Each layout table in docs/udp.md names the station's struct format and its size, and
     its rows run without a gap from where the previous version's reply ended to the size:
-    the packet (36 bytes) and the replies of versions 1 (160), 2 (216) and 3 (232, the
-    partner's force last)."""
+    the packet (36 bytes) and the replies of versions 1 (160), 2 (216), 3 (232, the
+    partner's force) and 4 (248, the point's mass and damping last)."""
     import struct
 
     from station.loop import udp_input as ui
@@ -282,7 +284,8 @@ def test_the_documented_layouts_are_the_stations():
     layouts = [("## Device -> station: 36 bytes", ui.PACKET, 0),
                ("### Version 1: 160 bytes", ui.REPLY, 0),
                ("### Version 2: 216 bytes", ui.REPLY_V2, ui.REPLY.size),
-               ("### Version 3: 232 bytes", ui.REPLY_V3, ui.REPLY_V2.size)]
+               ("### Version 3: 232 bytes", ui.REPLY_V3, ui.REPLY_V2.size),
+               ("### Version 4: 248 bytes", ui.REPLY_V4, ui.REPLY_V3.size)]
     for heading, layout, first in layouts:
         fmt, rows = table(heading)
         assert fmt == layout.format and struct.calcsize(fmt) == layout.size, heading
@@ -290,5 +293,5 @@ def test_the_documented_layouts_are_the_stations():
         for (offset, size), (next_offset, _) in zip(rows, rows[1:]):
             assert offset + size == next_offset, (heading, offset)
         assert rows[-1][0] + rows[-1][1] == layout.size, heading
-    assert ui.VERSIONS == (1, 2, 3)
-    assert "version not 1, 2 or 3" in text
+    assert ui.VERSIONS == (1, 2, 3, 4)
+    assert "version not 1, 2, 3 or 4" in text
