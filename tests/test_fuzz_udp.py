@@ -158,19 +158,23 @@ def test_a_junk_stream_through_a_real_socket_is_counted_and_ignored():
                 data = ui.PACKET.pack(ui.MAGIC, 1, 1, 0, 2 + k, 0.0, math.nan, 0.0)
             else:
                 data = ui.PACKET.pack(ui.MAGIC, 1, 1, 0, 2 + k, 0.0, 150.0, 150.0)
-            assert _oracle(data) is None
+            assert _oracle(data) in (None, "over")  # malformed, or over the force limit
             junk.append(data)
         for i, data in enumerate(junk):
             sock.sendto(data, ("127.0.0.1", inp.port))
             if i % 50 == 0:
                 time.sleep(0.005)  # let the receiver drain (the socket buffer is finite)
         end = time.monotonic() + 5
-        while inp.status()["malformed"] < len(junk) and time.monotonic() < end:
+        over = sum(_oracle(d) == "over" for d in junk)
+        while inp.status()["malformed"] + inp.status()["over_limit"] < len(junk) and \
+                time.monotonic() < end:
             time.sleep(0.005)
         status = inp.status()
         # loopback UDP may still drop a few datagrams when the receiver thread is starved of
         # CPU (a busy machine): what matters is that none was accepted
-        assert 0.9 * len(junk) <= status["malformed"] <= len(junk), status
+        assert 0.9 * len(junk) <= status["malformed"] + status["over_limit"] <= len(junk), \
+            status
+        assert 0.9 * over <= status["over_limit"] <= over, status
         assert status["received"] == 1 and status["last_seq"] == 1
         assert inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0) == (1.5, -0.5)
         assert inp.link.alive
