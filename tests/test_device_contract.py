@@ -24,6 +24,7 @@ from conftest import device_controller, wait_until
 
 from station.loop import udp_input as ui
 from station.session.commands import Abort, Consent, Create, StartBlock
+from station.store.db import Store
 
 PROTOCOL = """
 name = "contract"
@@ -210,3 +211,39 @@ def test_a_stall_that_begins_in_the_reach_is_recorded_in_the_reach(station):
     assert started[0]["phase"] == "reach", started
     wait_until(lambda: _trials(c), 30, "the first trial stored")
     assert _trials(c)[0]["abort_reason"] == "device_stale"
+
+
+def test_migration_8_keeps_the_abort_reasons_and_adds_the_new_columns(tmp_path, monkeypatch):
+    """A file of schema 7 with a device_stale trial: after the migration the reason is
+    kept, device_over_limit is accepted and anything else refused; its consents are
+    ``screen`` answers and its samples have no device_seq."""
+    import sqlite3
+
+    from station.store import opening, schema
+    from station.store.testing import populate, raw_connection
+
+    path = tmp_path / "v7.db"
+    before = schema.MIGRATIONS[:7]
+    with monkeypatch.context() as m:
+        m.setattr(opening, "MIGRATIONS", before)
+        m.setattr(opening, "SCHEMA_VERSION", 7)
+        with Store.open(path) as store:
+            populate(store)
+            conn = raw_connection(store)
+            conn.execute("UPDATE trials SET outcome = 'aborted', abort_reason = 'device_stale' "
+                         "WHERE id = (SELECT min(id) FROM trials)")
+            n_samples = conn.execute("SELECT count(*) FROM samples").fetchone()[0]
+    with Store.open(path) as store:
+        conn = raw_connection(store)
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == 8
+        assert conn.execute("SELECT abort_reason FROM trials ORDER BY id").fetchone()[0] == \
+            "device_stale"
+        assert conn.execute("SELECT count(*), count(device_seq) FROM samples").fetchone() == \
+            (n_samples, 0)
+        assert {r[0] for r in conn.execute("SELECT method FROM consents")} == {"screen"}
+        conn.execute("UPDATE trials SET abort_reason = 'device_over_limit' "
+                     "WHERE id = (SELECT min(id) FROM trials)")
+        with pytest.raises(sqlite3.IntegrityError, match="CHECK constraint"):
+            conn.execute("UPDATE trials SET abort_reason = 'cosmic_ray'")
+        with pytest.raises(sqlite3.IntegrityError, match="CHECK constraint"):
+            conn.execute("UPDATE consents SET method = 'telepathy'")

@@ -15,7 +15,9 @@ from collections.abc import Sequence
 from typing import Any
 
 #: ``(table, column)`` left out of anonymized exports.
-DROPPED_COLUMNS = frozenset({("consents", "consent_text"), ("sessions", "protocol_text")})
+#: (``consents.confirmed_by``: the user name of the operator who recorded a paper form)
+DROPPED_COLUMNS = frozenset({("consents", "consent_text"), ("sessions", "protocol_text"),
+                             ("consents", "confirmed_by")})
 #: Tables left out of anonymized exports entirely: a simulated person's generator
 #: parameters would tell synthetic from real participants and are not study data.
 DROPPED_TABLES = frozenset({"synthetic_truth"})

@@ -11,6 +11,7 @@ client (:mod:`station.ui.ctl_client`) loads nothing of the station's UI.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 #: The longest request or reply line read [bytes] (a status is a few kB).
@@ -24,8 +25,19 @@ def ctl_path(db: Path | str) -> Path:
     return Path(str(db) + ".ctl")
 
 
+def _finite(value):
+    """``value`` with every NaN or infinity as None (JSON has neither)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def encode(message: dict) -> bytes:
-    return (json.dumps(message, allow_nan=False, default=str) + "\n").encode("utf-8")
+    return (json.dumps(_finite(message), allow_nan=False, default=str) + "\n").encode("utf-8")
 
 
 def read_message(sock) -> dict:
