@@ -1,8 +1,9 @@
 """Data quality and completeness of the pooled data, and the fitted OA models (pure).
 
 Per session: blocks completed, trials recorded vs planned, aborted trials (and of them
-those the external device's stream ended, ``aborted_device_stale``, and those the loop
-could not keep time in, ``aborted_missed_deadlines``), timeouts, successes
+those the external device's stream ended, ``aborted_device_stale``, those the loop
+could not keep time in, ``aborted_missed_deadlines``, and those a device sending only
+forces over the limit ended, ``aborted_device_over_limit``), timeouts, successes
 without an MT, TLX forms present vs expected (one per completed block and rater
 when the protocol collects the TLX), missed control-loop deadlines, interruptions and the
 fit. :func:`missing_notes` turns the gaps into sentences for the top of the report.
@@ -54,6 +55,8 @@ def session_quality(pooled: Pooled) -> list[dict]:
                                         == TrialAbortReason.DEVICE_STALE),
             "aborted_missed_deadlines": sum(1 for t in trials if t.get("abort_reason")
                                             == TrialAbortReason.MISSED_DEADLINES),
+            "aborted_device_over_limit": sum(1 for t in trials if t.get("abort_reason")
+                                             == TrialAbortReason.DEVICE_OVER_LIMIT),
             "success_without_mt": sum(1 for t in trials if t["outcome"] == TrialOutcome.SUCCESS
                                       and not (t["movement_time_s"] or 0) > 0),
             "tlx_forms": len(forms),
