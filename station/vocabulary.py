@@ -220,7 +220,8 @@ class ConsentMethod(StrEnum):
 
     @property
     def description(self) -> str:
-        return {"screen": "the participant answered the form on their screen",
+        return {"screen": "the participant's own answer to the form on their screen (a "
+                          "simulated participant's answer is stored so too)",
                 "paper": "the participant signed a paper form; the operator recorded it "
                          "(station ctl consent --on-paper)"}[self.value]
 

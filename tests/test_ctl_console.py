@@ -81,3 +81,33 @@ def test_the_console_resume_button_and_a_ctl_command_as_if_clicked(tmp_path):
         operator.close()
         ctl.close()
         st.close()
+
+
+def test_ctl_in_a_two_participant_session(tmp_path):
+    """assign and consent --on-paper per participant, through the control socket's handler
+    (the same code the socket runs), with the controller's state checked after each."""
+    st = LiveStation(tmp_path / "d.db", "dyad_obstacle", port=None)
+    ctl = CtlServer(st.controller, st.db, lambda: None)
+    try:
+        def run(command, **args):
+            return ctl.handle({"command": command, "args": args}, uid=0)
+
+        r = run("create", code="P-A", input="browser", code_b="P-B", input_b="simulated")
+        assert r["ok"], r
+        assert run("assign", screen="7", slot="A")["ok"]
+        assert st.controller.pages == {0: 7}
+        r = run("assign", screen="seven", slot="B")
+        assert not r["ok"] and r["line"] == ("SCREEN is the number a participant page shows "
+                                             "(or none), not 'seven'")
+        r = run("consent", on_paper=True, participant="B")  # simulated: agreed already
+        assert not r["ok"] and r["line"] == "participant B has answered the consent form already"
+        r = run("consent", on_paper=True, participant="A")
+        assert r["ok"] and "participant A's signed paper consent form is recorded" in r["line"]
+        data = run("status")["data"]
+        assert data["session"]["status"] == "consented"
+        assert [(p["letter"], p["screen"], p["consent"]) for p in
+                data["session"]["participants"]] == [("A", 7, True), ("B", None, True)]
+        methods = {c["participant_id"]: c["method"] for c in st.store.consents_of(1)}
+        assert sorted(methods.values()) == ["paper", "screen"]
+    finally:
+        st.close()
