@@ -413,6 +413,13 @@ def test_participant_b_s_device_on_its_own_port_drives_b_s_block(tmp_path):
             # the two devices play alike from alike states (a few forces are equal to the
             # bit), but nearly every one stored is its own device's alone
             assert sum(f not in other for f in moving) > 0.95 * len(moving), code
+            # each block's samples name the packets of its own device (its lane's first
+            # input): every force a packet's, the stale steps' zeros none's
+            rows = conn.execute("SELECT s.fhx, s.fhy, s.device_seq, s.device2_seq FROM samples s "
+                                "JOIN trials t ON t.id = s.trial_id WHERE t.block_id = ?",
+                                (block_id,)).fetchall()
+            assert all(q2 is None for *_, q2 in rows), code
+            assert all(q is not None for fx, fy, q, _ in rows if (fx, fy) != (0.0, 0.0)), code
     finally:
         conn.close()
         store.close()
