@@ -276,3 +276,21 @@ def test_the_example_file_is_the_documented_client():
     block = re.search(r"```python\n(.*?)```", text[text.index("## A minimal client"):],
                       re.S).group(1)
     assert (ROOT / "examples" / "udp_minimal_client.py").read_text(encoding="utf-8") == block
+
+
+def test_serve_refuses_a_database_another_station_answers_for(tmp_path):
+    """A second `station serve` of a database whose DB.ctl answers stops with one line
+    before it marks anything interrupted; its first station's socket stays."""
+    listening = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listening.bind(str(tmp_path / "st.db.ctl"))
+    listening.listen(1)
+    try:
+        r = subprocess.run([sys.executable, "-m", "station", "serve", "--db",
+                            str(tmp_path / "st.db"), "--udp-port", "0", "--port", "18937"],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert r.returncode == 1
+        assert one_line(r.stderr) == (f"station: error: another station serves {tmp_path}/st.db "
+                                      f"({tmp_path}/st.db.ctl answers): stop it first")
+        assert (tmp_path / "st.db.ctl").exists()
+    finally:
+        listening.close()

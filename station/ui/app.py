@@ -523,19 +523,17 @@ def serve_command(args) -> int:
                                    device_max_position_m=max_position)
     from station.ui.ctl import CtlServer
 
-    # station ctl: the console's commands over DB.ctl (refused at once when another
-    # station answers there: before anything is marked interrupted)
+    # station ctl: the console's commands over DB.ctl; refused at once when another
+    # station answers there (before anything is marked interrupted), served once the
+    # station has started
     ctl = CtlServer(controller, Path(args.db), lambda: app.request_shutdown())
     try:
-        ctl.start()
-    except StationError as err:
-        if "another station" in str(err):
-            store.close()
-            for sock in sockets:
-                sock.close()
-            raise
-        print(f"note: station ctl is not available: {err}", file=sys.stderr)
-        ctl = None
+        ctl.refuse_if_served()
+    except StationError:
+        store.close()
+        for sock in sockets:
+            sock.close()
+        raise
     controller.start()
     for r in controller.interrupted:
         print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
@@ -543,6 +541,11 @@ def serve_command(args) -> int:
               f"{list(r.finished_trials)}; resume it in the console (Session)")
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
     app.start()
+    try:
+        ctl.start()
+    except StationError as err:
+        print(f"note: station ctl is not available: {err}", file=sys.stderr)
+        ctl = None
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"WARNING: bound to {args.host}: other machines on the network can reach the "
               "station (the operator token still guards the console)", file=sys.stderr)

@@ -161,6 +161,11 @@ class CtlServer:
         self._sock = sock
         self._thread.start()
 
+    def refuse_if_served(self) -> None:
+        """StationError when another station answers on this database's socket (or the
+        path is not ours to replace); a socket left by a stopped station is removed."""
+        self._clear_stale(self.path)
+
     def _clear_stale(self, path: Path) -> None:
         try:
             st = os.lstat(path)
