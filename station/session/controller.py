@@ -432,10 +432,13 @@ class StationController:
         self._unarm_lanes()
         if self.loop is not None:
             self.loop.post(LoopCommand.DISARM)
-        self.message = ((f"the device sent only forces over the limit ({self.device_max_force_n:g}"
-                         " N, --device-max-force)" if over_limit else
-                         "the device's stream stopped")
-                        + ": the block is paused (a trial whose "
+        kinds = {st["kind"] for st in self.device.statuses()} if self.device is not None else set()
+        limit = (f"positions over the limit ({self.device_max_position_m:g} m, "
+                 "--device-max-position)" if kinds == {"position"} else
+                 f"forces over the limit ({self.device_max_force_n:g} N, --device-max-force)")
+        self.message = (f"the device sent only {limit}" if over_limit else
+                        "the device's stream stopped")
+        self.message += (": the block is paused (a trial whose "
                         "reach it interrupted is repeated at the end of the block); it goes "
                         "on by itself once the stream is back")
         self.note_step = "block"
