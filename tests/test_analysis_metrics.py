@@ -39,12 +39,16 @@ def test_both_mt_definitions_on_the_same_trials():
     assert s["individual"]["ip_movement_onset_bit_per_s"] == pytest.approx(3.0)
     # a block that wins only through the reaction time: higher IP from target onset, lower
     # from movement onset; the two checks disagree
-    trials = [_trial(u, idb=2, mt=1.0, onset=0.3) for u in "AB"] + \
-             [_trial(u, kind="robot_equal", idb=2, mt=0.9, onset=0.05) for u in "AB"]
+    alone, robot = (1.0, 1.1, 1.05), (0.9, 1.0, 0.93)
+    trials = [_trial(u, idb=2, mt=mt, onset=0.3) for u, mt in zip("ABC", alone)] + \
+             [_trial(u, kind="robot_equal", idb=2, mt=mt, onset=0.05)
+              for u, mt in zip("ABC", robot)]
     ip_rows = m.ip_table(trials)
-    assert chk.check_ip(ip_rows, "target_onset").verdict == "holds"
+    a = chk.check_ip(ip_rows, "target_onset")
+    assert a.verdict == "holds" and a.p_value < 0.05
     mo = chk.check_ip(ip_rows, "movement_onset")
-    assert mo.verdict == "does not hold" and mo.key == "a_mo"
+    assert mo.verdict.startswith("not shown (p = ") and mo.key == "a_mo"
+    assert mo.verdict.endswith("n = 3; the data point the other way)") and mo.estimate < 0
     assert "movement onset" in mo.claim
     reg = {r["kind"]: r for r in m.regressions_by_kind(
         [_trial(idb=i, mt=0.3 + 0.2 * i, onset=0.3) for i in (1, 2, 3)])}
@@ -169,23 +173,43 @@ def _ip_row(unit, kind, ip):
 def test_check_ip_holds_fails_and_cannot_be_checked():
     rows = [_ip_row("A", "individual", 3.0), _ip_row("B", "individual", 3.2),
             _ip_row("A", "robot_equal", 4.0), _ip_row("B", "robot_equal", 3.1)]
+    # the means point the claimed way, but 1 of 2 participants is not higher: not shown
+    # (the old rule, "the means point the right way", said "holds" here)
     c = chk.check_ip(rows)
-    assert c.verdict == "holds" and "1 of 2 participants higher" in c.detail
+    assert c.verdict.startswith("not shown (p = 0.282, n = 2; the data point the claimed way")
+    assert "1 of 2 participants higher" in c.detail
     assert "not in the data: robot_follower, robot_leader" in c.detail
-    c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0), _ip_row("B", "robot_leader", 2.0)])
-    assert c.verdict == "does not hold"
+    rows += [_ip_row("C", "individual", 3.1), _ip_row("C", "robot_equal", 3.9)]
+    rows[3] = _ip_row("B", "robot_equal", 4.1)
+    c = chk.check_ip(rows)
+    assert c.verdict == "holds" and c.n == 3 and c.ci95_low > 0
+    c = chk.check_ip(rows + [_ip_row(u, "robot_leader", 2.0 + i / 10) for i, u in
+                             enumerate("ABC")])
+    assert c.verdict.endswith("the data point the other way)")
+    assert c.estimate_of.startswith("mean over participants of IP(robot_leader)")
     c = chk.check_ip(rows + [_ip_row("A", "robot_leader", 2.0)])  # one participant only
-    assert c.verdict == "cannot be checked (n = 1 participant in a compared block type; " \
-                        "at least 2 needed)"
+    assert c.verdict == "cannot be checked (n = 1 participant with the individual block " \
+                        "and a compared robot block type; at least 2 needed)"
     c = chk.check_ip(rows[:2])
     assert c.verdict == "cannot be checked (missing: robot blocks with successful trials)"
 
 
 def test_check_collisions_uses_rates():
-    counts = {("A", "individual"): (0, 45), ("A", "robot_leader"): (5, 45)}
-    assert chk.check_collisions(counts).verdict == "holds"
-    counts[("A", "robot_follower")] = (0, 45)
-    assert chk.check_collisions(counts).verdict == "does not hold"
+    counts = {(u, "individual"): (0, 45) for u in "ABCDE"}
+    counts |= {(u, "robot_leader"): (k, 45) for u, k in zip("ABCDE", (1, 2, 1, 3, 1))}
+    c = chk.check_collisions(counts)
+    assert c.verdict == "holds" and c.p_value == pytest.approx(1 / 32) and c.estimate == 1.0
+    # one participant's rise alone is no evidence (the old rule said "holds" on this)
+    one_person = {("A", "individual"): (0, 45), ("A", "robot_leader"): (5, 45)}
+    assert chk.check_collisions(one_person).verdict == \
+        "not shown (p = 0.5, n = 1; the data point the claimed way)"
+    counts |= {(u, "robot_follower"): (0, 45) for u in "ABCDE"}
+    c = chk.check_collisions(counts)
+    assert c.verdict == "not shown (p = 1, n = 0; no difference either way)"
+    assert "robot_follower: rate higher than alone for 0, lower for 0, equal for 5" in c.detail
+    # rates, not counts: 2/20 with the robot is more than 3/45 alone
+    rates = {("A", "individual"): (3, 45), ("A", "robot_equal"): (2, 20)}
+    assert "higher than alone for 1" in chk.check_collisions(rates).detail
     # one collision is not enough to call it
     one = {("A", "individual"): (0, 45), ("A", "robot_leader"): (1, 45)}
     assert chk.check_collisions(one).verdict == "cannot be checked (n = 1 collision; at " \
@@ -195,16 +219,22 @@ def test_check_collisions_uses_rates():
 
 
 def test_check_nearest_distance():
-    rows = [{"kind": "robot_equal", "obstacle_distance_m": o, "collisions": k, "trials": 15}
-            for o, k in ((0.025, 4), (0.075, 1), (0.125, 0))]
-    assert chk.check_nearest(rows).verdict == "holds"
-    rows[1]["collisions"] = 4
-    assert chk.check_nearest(rows).verdict == "does not hold"
-    rows[1]["collisions"], rows[0]["collisions"] = 0, 1
-    assert chk.check_nearest(rows).verdict.startswith("cannot be checked (n = 1 collision")
-    for r in rows:
-        r["collisions"] = 0
-    assert "missing: collisions" in chk.check_nearest(rows).verdict
+    def rows(*per_unit):
+        return [{"unit": f"P{i}", "kind": "robot_equal", "obstacle_distance_m": o,
+                 "collisions": k, "trials": 15}
+                for i, ks in enumerate(per_unit) for o, k in zip((0.025, 0.075, 0.125), ks)]
+
+    five = rows(*[(4, 1, 0)] * 5)
+    c = chk.check_nearest(five)
+    assert c.verdict == "holds" and c.p_value == pytest.approx(1 / 32) and c.n == 5
+    assert "the nearest holds 80% of 25 collisions" in c.detail
+    # pooled, the nearest has the most (20 of 26), but it rests on one person: not shown
+    assert chk.check_nearest(rows((20, 1, 0), (0, 1, 0), (0, 0, 1), (0, 1, 0), (0, 1, 1))
+                             ).verdict == ("not shown (p = 0.938, n = 4; the data point the "
+                                           "other way)")
+    assert chk.check_nearest(rows((1, 0, 0))).verdict.startswith(
+        "cannot be checked (n = 1 collision")
+    assert "missing: collisions" in chk.check_nearest(rows((0, 0, 0))).verdict
 
 
 def _form(rater, kind, weighted):
@@ -218,16 +248,23 @@ def test_tlx_checks_count_risers_and_compare_their_individual_block():
              _form("C", "robot_equal", 30), _form("D", "individual", 35),
              _form("D", "robot_leader", 20)]
     d = chk.check_tlx_split(forms)
-    assert d.verdict == "holds" and "rose for 2, fell for 2" in d.detail
+    assert "rose for 2, fell for 2" in d.detail
+    # only A has two robot forms: the spread to test against is 10 points on 1 df
+    assert d.verdict.startswith("not shown (p = ") and d.verdict.endswith(
+        "n = 4; rose for 2, fell for 2)")
     e = chk.check_tlx_riser_baseline(forms)
-    assert e.verdict == "holds" and "rose group 57.5 (n=2), fell group 37.5 (n=2)" in e.detail
+    assert "rose group 57.5 (n=2), fell group 37.5 (n=2)" in e.detail
+    assert e.verdict == "holds" and e.estimate == pytest.approx(20.0) and e.p_value < 0.05
     swapped = [dict(f, weighted=100 - f["weighted"]) for f in forms]  # risers now fell
     assert chk.check_tlx_riser_baseline(swapped).verdict == "holds"  # mirrored: still holds
     lower = forms[:5] + [_form("C", "individual", 90), forms[6], _form("D", "individual", 95),
                          forms[8]]
-    assert chk.check_tlx_riser_baseline(lower).verdict == "does not hold"
+    assert chk.check_tlx_riser_baseline(lower).verdict.endswith("the data point the other way)")
     all_rise = [f for f in forms if f["rater"] in "AB"]
-    assert chk.check_tlx_split(all_rise).verdict == "does not hold"
+    assert chk.check_tlx_split(all_rise).verdict.endswith("n = 2; rose for 2, fell for 0)")
+    one_form_each = [f for f in forms if f["rater"] in "BC"]
+    assert chk.check_tlx_split(one_form_each).verdict.startswith(
+        "cannot be checked (no participant with two or more robot-block forms")
     assert chk.check_tlx_riser_baseline(all_rise).verdict.startswith("cannot be checked (missing")
     assert chk.check_tlx_riser_baseline(forms[:7]).verdict.startswith(
         "cannot be checked (n = 1 participant in the smaller group")

@@ -77,25 +77,38 @@ def test_opposing_force_is_the_part_of_the_weaker_force_against_the_stronger():
 # -- the checks on hand-built rows -------------------------------------------------------------
 
 def _roles(*pairs):
-    """Rows of dyad_roles.csv from (ip_a, share_a, ip_b) per pair (share_b = 1 - share_a)."""
+    """Rows of dyad_roles.csv from (ip_a, share_a, ip_b) per pair: A's summed work is
+    share_a of the pair's (10 + i J for pair i), B's the rest."""
     rows = []
     for i, (ip_a, share_a, ip_b) in enumerate(pairs):
-        pair = f"A{i}+B{i}"
+        pair, total = f"A{i}+B{i}", 10.0 + i
         rows += [{"pair": pair, "participant": f"A{i}", "individual_ip_bit_per_s": ip_a,
-                  "work_share": share_a, "n_trials": 10},
+                  "work_share": share_a, "n_trials": 10,
+                  "work_j": None if share_a is None else share_a * total},
                  {"pair": pair, "participant": f"B{i}", "individual_ip_bit_per_s": ip_b,
-                  "work_share": None if share_a is None else 1 - share_a, "n_trials": 10}]
+                  "work_share": None if share_a is None else 1 - share_a, "n_trials": 10,
+                  "work_j": None if share_a is None else (1 - share_a) * total}]
     return rows
 
 
-def test_better_alone_works_more_holds_fails_or_cannot_be_checked():
-    held = chk.check_better_alone_works_more(_roles((3.5, 0.7, 3.0), (2.9, 0.4, 3.1),
-                                                    (3.0, 0.2, 3.3)))
-    assert held.key == "f" and held.verdict == "holds"
-    assert "in 3 of 3 pairs" in held.detail and "p = 0.125" in held.detail
+def test_better_alone_works_more_holds_only_with_a_sign_test_p_below_005():
+    # 3 of 3 pairs: the sign test p is 0.125, so not shown (the old rule said "holds")
+    three = chk.check_better_alone_works_more(_roles((3.5, 0.7, 3.0), (2.9, 0.4, 3.1),
+                                                     (3.0, 0.2, 3.3)))
+    assert three.key == "f" and "in 3 of 3 pairs" in three.detail
+    assert three.verdict == "not shown (p = 0.125, n = 3; the data point the claimed way)"
+    five = _roles((3.5, 0.7, 3.0), (2.9, 0.4, 3.1), (3.0, 0.2, 3.3), (3.4, 0.9, 3.3),
+                  (3.0, 0.45, 3.1))
+    held = chk.check_better_alone_works_more(five)
+    assert held.verdict == "holds" and held.p_value == pytest.approx(1 / 32) and held.n == 5
+    # the estimate: the better partners' share of all the summed work
+    better = [0.7 * 10, 0.6 * 11, 0.8 * 12, 0.9 * 13, 0.55 * 14]
+    assert held.estimate == pytest.approx(sum(better) / sum(range(10, 15)))
+    assert held.ci95_low < held.estimate < held.ci95_high
     failed = chk.check_better_alone_works_more(_roles((3.5, 0.3, 3.0), (2.9, 0.4, 3.1),
                                                       (3.0, 0.2, 3.3), (3.0, 0.6, 3.3)))
-    assert failed.verdict == "does not hold" and "in 2 of 4 pairs" in failed.detail
+    assert failed.verdict.startswith("not shown (p = 0.688, n = 4")
+    assert "in 2 of 4 pairs" in failed.detail
     one = chk.check_better_alone_works_more(_roles((3.5, 0.7, 3.0)))
     assert one.verdict == "cannot be checked (n = 1 pair; at least 2 needed)"
     none = chk.check_better_alone_works_more([])
@@ -106,15 +119,20 @@ def test_better_alone_works_more_holds_fails_or_cannot_be_checked():
 
 
 def test_nearest_obstacle_check_of_the_coupled_set():
-    def rows(kind, counts):
-        return [{"kind": kind, "obstacle_distance_m": o, "collisions": k, "trials": 30}
-                for o, k in zip((0.025, 0.075, 0.125), counts)]
+    def rows(kind, counts, pairs=1):
+        return [{"unit": f"P{i}+Q{i}", "kind": kind, "obstacle_distance_m": o,
+                 "collisions": k, "trials": 30}
+                for i in range(pairs) for o, k in zip((0.025, 0.075, 0.125), counts)]
 
-    assert chk.check_dyad_nearest(rows("dyad", (9, 4, 2))).verdict == "holds"
+    assert chk.check_dyad_nearest(rows("dyad", (9, 4, 2), pairs=5)).verdict == "holds"
+    # one pair: no sign test can show it (the old rule said "holds" on 9 / 4 / 2)
+    assert chk.check_dyad_nearest(rows("dyad", (9, 4, 2))).verdict == \
+        "not shown (p = 0.5, n = 1; the data point the claimed way)"
     # only the dyad block counts: robot blocks with other counts change nothing
-    mixed = rows("dyad", (2, 9, 4)) + rows("robot_equal", (30, 0, 0))
+    mixed = rows("dyad", (2, 9, 4), pairs=2) + rows("robot_equal", (30, 0, 0), pairs=2)
     g = chk.check_dyad_nearest(mixed)
-    assert g.key == "g" and g.verdict == "does not hold" and "o = 2.5 cm: 2/30" in g.detail
+    assert g.key == "g" and g.verdict.endswith("n = 2; the data point the other way)")
+    assert "o = 2.5 cm: 4/60" in g.detail and "pairs" in g.estimate_of
     assert chk.check_dyad_nearest(rows("dyad", (1, 1, 0))).verdict == \
         "cannot be checked (n = 2 collisions; at least 5 needed)"
     assert chk.check_dyad_nearest(rows("robot_equal", (9, 4, 2))).verdict == \
@@ -218,18 +236,25 @@ def test_dyad_pairs_table_and_checks_follow_the_data(dyad_report):
     for r in roles:
         by_pair.setdefault(r["pair"], []).append(r)
     better = [max(v, key=lambda r: float(r["individual_ip_bit_per_s"])) for v in by_pair.values()]
-    k = sum(float(r["work_share"]) > 0.5 for r in better)
+    k = sum(float(r["summed_work_share"]) > 0.5 for r in better)
     assert f"in {k} of 2 pairs" in checks["f"]["detail"]
-    assert checks["f"]["verdict"] == ("holds" if k == 2 else "does not hold")
+    # no sign test over 2 pairs reaches 0.05 (the old rule said "holds" on 2 of 2)
+    assert checks["f"]["verdict"].startswith(f"not shown (p = {0.25 if k == 2 else 0.75 if k else 1}")
+    assert float(checks["f"]["p_value"]) >= 0.25 and checks["f"]["n"] == "2"
+    work = [float(r["work_j"]) for r in better]
+    total = [sum(float(r["work_j"]) for r in v) for v in by_pair.values()]
+    assert float(checks["f"]["estimate"]) == pytest.approx(sum(work) / sum(total))
+    assert float(checks["f"]["ci95_low"]) < float(checks["f"]["estimate"]) < float(
+        checks["f"]["ci95_high"])
     # (g) on the dyad block's collisions per obstacle distance
     per_d = dict(conn.execute(
         "SELECT ROUND(target_distance_m / 2, 4), SUM(outcome = 'collision') FROM trials t "
         "JOIN blocks b ON b.id = t.block_id WHERE b.kind = 'dyad' AND outcome != 'aborted' "
         "GROUP BY 1").fetchall())
     total = sum(per_d.values())
-    expected = ("cannot be checked" if total < 5 else
-                "holds" if per_d[0.025] > max(per_d[0.075], per_d[0.125]) else "does not hold")
-    assert checks["g"]["verdict"].startswith(expected)
+    # 2 pairs: never enough for a sign test
+    assert checks["g"]["verdict"].startswith("cannot be checked" if total < 5 else "not shown")
+    assert all(float(c["p_value"]) < 0.05 for c in checks.values() if c["verdict"] == "holds")
     # the robot's checks have nothing to work on in a dyad study
     assert checks["a"]["verdict"].startswith("cannot be checked")
     assert [c.key for c in results.checks][-2:] == ["f", "g"]

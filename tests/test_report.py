@@ -250,8 +250,44 @@ def test_ip_check_holds_and_fails_when_robot_movement_times_are_tripled(hrc, hrc
     slow = _copy(hrc, tmp_path / "slow.db",
                  f"UPDATE trials SET movement_time_s = movement_time_s * 3 WHERE block_id IN {ROBOT}")
     _, out2 = _report([slow], tmp_path / "out")
-    assert _verdicts(out2)["a"] == "does not hold"
-    assert "does not hold" in _html(out2)
+    assert _verdicts(out2)["a"].startswith("not shown (p = 1, n = 4; the data point the other way")
+    assert "not shown (p = 1, n = 4" in _html(out2)
+
+
+def test_a_4_person_cohort_s_verdicts_carry_p_values_and_intervals(hrc, hrc_report):
+    results, out = hrc_report
+    rows = {r["key"]: r for r in _csv(out, "checks")}
+    assert list(rows) == ["a", "a_mo", "b", "c", "d", "e", "f", "g"]
+    assert list(_csv(out, "checks")[0]) == ["key", "claim", "verdict", "estimate", "ci95_low",
+                                            "ci95_high", "p_value", "test", "n", "estimate_of",
+                                            "p_holm", "detail"]
+    html = _html(out)
+    for key in ("a", "a_mo", "b", "c"):  # tested on every 4-person hrc cohort
+        r = rows[key]
+        assert 0 <= float(r["p_value"]) <= 1 and r["test"] and int(r["n"]) >= 1
+        assert float(r["p_holm"]) >= float(r["p_value"])
+        if r["verdict"] == "holds":
+            assert float(r["p_value"]) < 0.05
+        else:
+            assert r["verdict"].startswith(f"not shown (p = {float(r['p_value']):.3g}, "
+                                           f"n = {r['n']}; ")
+    # (a): the paired t-test of the per-participant means, recomputed here
+    ip = {(r["unit"], r["kind"]): float(r["ip_bit_per_s"]) for r in _csv(out, "ip")}
+    units = sorted({u for u, _ in ip})
+    ps = {}
+    for kind in ("robot_follower", "robot_equal", "robot_leader"):
+        t = stats.ttest_rel([ip[(u, kind)] for u in units], [ip[(u, "individual")] for u in units])
+        ps[kind] = (stats.ttest_rel([ip[(u, kind)] for u in units],
+                                    [ip[(u, "individual")] for u in units],
+                                    alternative="greater").pvalue, t.confidence_interval())
+    p, ci = max(ps.values(), key=lambda v: v[0])
+    assert float(rows["a"]["p_value"]) == pytest.approx(p, rel=1e-9)
+    assert (float(rows["a"]["ci95_low"]), float(rows["a"]["ci95_high"])) == pytest.approx(
+        (ci.low, ci.high), rel=1e-9)
+    # the HTML shows the estimate with its interval
+    assert f"{float(rows['a']['estimate']):.3g} (95 % CI {float(rows['a']['ci95_low']):.3g} to " \
+           f"{float(rows['a']['ci95_high']):.3g}); one-sided p = " in html
+    assert all(float(c.p_value) < 0.05 for c in results.checks if c.verdict == "holds")
 
 
 @pytest.mark.slow
@@ -269,7 +305,8 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
                       "AND target_distance_m > 0.2 AND ordinal % 4 = 0")
     _, out2 = _report([alone_far], tmp_path / "out_far")
     v = _verdicts(out2)
-    assert (v["b"], v["c"]) == ("does not hold", "does not hold")
+    assert v["b"].endswith("the data point the other way)")
+    assert v["c"].endswith("the data point the other way)")
 
 
 # -- missing data ------------------------------------------------------------------------------

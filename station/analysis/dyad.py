@@ -53,7 +53,7 @@ from station.vocabulary import BlockKind, Phase, SampleColumn, TrialOutcome
 
 #: The columns of :data:`dyad_roles.csv <ROLE_COLUMNS>`, one row per person.
 ROLE_COLUMNS = ("pair", "participant", "individual_ip_bit_per_s", "work_share", "n_trials",
-                "work_share_sd", "opposing_force_n")
+                "work_share_sd", "opposing_force_n", "work_j", "summed_work_share")
 
 
 # -- the pure formulas ---------------------------------------------------------------------
@@ -143,6 +143,14 @@ class PairResult:
             return None
         a = np.asarray(s)
         return float(a[:, 0].mean()), float(a[:, 1].mean())
+
+    def summed_work(self) -> tuple[float, float] | None:
+        """(W_1, W_2) [J] summed over the trials that have a share (net work > 0)."""
+        w = [tr.work_j for tr in self.trials if tr.shares is not None]
+        if not w:
+            return None
+        a = np.asarray(w)
+        return float(a[:, 0].sum()), float(a[:, 1].sum())
 
     def share_sd(self) -> float:
         s = self.shares()
@@ -279,18 +287,24 @@ def _fit_pair(session, observed, progress, pair) -> tuple[dict | None, str]:
 
 def role_rows(pairs: Sequence[PairResult]) -> list[dict]:
     """``dyad_roles.csv``: one row per person (:data:`ROLE_COLUMNS`); the two work shares
-    of a pair sum to 1 (empty when the pair has no successful coupled trial with a share)."""
+    of a pair sum to 1 (empty when the pair has no successful coupled trial with a share).
+    ``work_share`` is the mean of the per-trial shares; ``work_j`` the person's work summed
+    over those trials and ``summed_work_share`` = W_i / (W_1 + W_2) of the sums, which
+    check (f) uses (a trial with little net work cannot swing it)."""
     rows = []
     for p in pairs:
         shares = p.mean_shares()
         n = len(p.shares())
         sd = p.share_sd()
+        work = p.summed_work()
         for j, person in enumerate(p.people):
             rows.append({"pair": p.pair, "participant": person,
                          "individual_ip_bit_per_s": p.ip_alone[j],
                          "work_share": None if shares is None else shares[j],
                          "n_trials": n, "work_share_sd": sd,
-                         "opposing_force_n": p.opposing_force_n()})
+                         "opposing_force_n": p.opposing_force_n(),
+                         "work_j": None if work is None else work[j],
+                         "summed_work_share": None if work is None else work[j] / sum(work)})
     return rows
 
 

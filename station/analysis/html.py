@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from station.analysis.checks import FAILS, HOLDS, Check
+from station.analysis.checks import HOLDS, NOT_SHOWN, Check
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
@@ -92,12 +92,31 @@ def table(rows: Sequence[Mapping], caption: str, csv_name: str | None = None,
             + "".join(body) + "</table>")
 
 
+def _number(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "-"
+    return f"{x:.3g}" if abs(x) < 1000 else f"{x:.0f}"
+
+
+def inference(c: Check) -> str:
+    """'estimate 0.42 (95 % CI 0.21 to 0.63), p = 0.003, n = 8: paired t-test ...' (plain
+    text; empty for a check that was not tested)."""
+    if c.p_value is None:
+        return ""
+    holm = "" if c.p_holm is None else f" (Holm over the checks: {c.p_holm:.3g})"
+    return (f"{c.estimate_of}: {_number(c.estimate)} (95 % CI {_number(c.ci95_low)} to "
+            f"{_number(c.ci95_high)}); one-sided p = {c.p_value:.3g}{holm}, n = {c.n}; "
+            f"{c.test}")
+
+
 def checks(items: Sequence[Check]) -> str:
-    """The directional findings with their verdicts."""
+    """The directional findings with their verdicts, estimates, intervals and p."""
     out = []
     for c in items:
-        css = "holds" if c.status == HOLDS else "fails" if c.status == FAILS else "unknown"
+        css = "holds" if c.status == HOLDS else "fails" if c.status == NOT_SHOWN else "unknown"
+        stat = inference(c)
+        stat = f"<br><small><b>{esc(stat)}</b></small>" if stat else ""
         detail = f"<br><small>{esc(c.detail)}</small>" if c.detail else ""
         out.append(f'<li>({esc(c.key)}) {esc(c.claim)}: <span class="{css}">{esc(c.verdict)}'
-                   f"</span>{detail}</li>")
+                   f"</span>{stat}{detail}</li>")
     return "<ul>" + "".join(out) + "</ul>"

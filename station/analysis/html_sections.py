@@ -93,19 +93,29 @@ def _missing(r: Results) -> list[str]:
 def _checks(r: Results) -> list[str]:
     return [h.heading("The paper's directional findings, checked on this data"),
             h.checks(r.checks),
-            h.para("(a) compares the mean over participants per robot block type with the "
-                   "individual block, with MT from target onset (a) and from movement onset "
-                   "(a_mo); (b) compares pooled collision rates k/n; (c) compares the "
-                   "collision counts per obstacle distance, all block types pooled; (d) counts "
-                   "the participants whose weighted TLX (mean of their robot blocks) rose or "
-                   "fell against their individual block; (e) compares the individual block's "
-                   "weighted TLX of those two groups; (f) counts the pairs in which the partner "
-                   "with the higher individual IP has the larger mean work share in the coupled "
-                   "set (holds in more than half of the pairs; the sign test p says how often a "
-                   "coin would do as well); (g) is (c) on the coupled dyad set. Enough data: a "
-                   "verdict needs at least 2 participants per compared block type (a, d; per "
-                   "group in e), 2 pairs (f) and at least 5 collisions (b, c, g); with fewer it "
-                   "is 'cannot be checked (n = ...)'.")]
+            h.para("Each claim is a one-sided test with the participant (for (f) and (g) the "
+                   "pair) as the unit, since the trials of one person are repeated measures, "
+                   "not independent replications: (a) and (a_mo) the paired t-test of the "
+                   "per-participant mean IP with each robot block type against the individual "
+                   "block (MT from target onset, and from movement onset); (b) the exact sign "
+                   "test over participants of the collision rate with each robot block type "
+                   "against alone; (c) the exact sign test over participants of the collision "
+                   "rate at the nearest obstacle distance against each other distance; (d) "
+                   "whether at least one participant's weighted TLX rose and one's fell "
+                   "beyond the spread among their robot-block forms (OLS, Holm over the "
+                   "participants); (e) Welch's t-test of the individual block's weighted TLX, "
+                   "rose vs fell group; (f) the exact sign test over pairs of the better "
+                   "partner's share of the pair's summed coupled work against 1/2, with the "
+                   "ratio of all pairs' summed work as the estimate; (g) is (c) on the coupled "
+                   "dyad set. 'In every' claims hold only when every part does "
+                   "(intersection-union; the estimate, interval, p and n are those of the "
+                   "part with the largest p). A claim holds when p < 0.05; otherwise it is "
+                   "'not shown', with the direction of the data in words. Each check is one of "
+                   "the paper's claims decided on its own; the Holm-adjusted p over the checks "
+                   "is given beside it (checks.csv p_holm). Intervals are two-sided 95 %. "
+                   "Enough data: at least 2 participants per compared block type (a, d; per "
+                   "group in e), 2 pairs (f) and 5 collisions (b, c, g); with fewer it is "
+                   "'cannot be checked (n = ...)'. The tests and why: docs/analysis.md.")]
 
 
 def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:

@@ -179,18 +179,21 @@ def collision_layout(counts: Mapping[tuple[str, str], tuple[int, int]], units: S
     return rows
 
 
-def collisions_by_distance(trials: Iterable[Mapping]) -> list[dict]:
-    """Per block kind x obstacle distance o [m]: collisions and counted trials."""
-    groups: dict[tuple[str, float], list[int]] = {}
+def collisions_by_distance(trials: Iterable[Mapping], by_unit: bool = False) -> list[dict]:
+    """Per block kind x obstacle distance o [m]: collisions and counted trials (with
+    ``by_unit``: per unit x block kind x distance, each row with its ``unit``)."""
+    groups: dict[tuple[str, str, float], list[int]] = {}
     for t in trials:
         if t["outcome"] in COUNTED_OUTCOMES and t.get("has_obstacle", True):
             o = round(float(t["target_distance_m"]) / 2.0, 6)
-            g = groups.setdefault((t["kind"], o), [0, 0])
+            g = groups.setdefault((t["unit"] if by_unit else "", t["kind"], o), [0, 0])
             g[0] += t["outcome"] == TrialOutcome.COLLISION
             g[1] += 1
     order = {k: i for i, k in enumerate(BLOCK_KINDS)}
-    return [{"kind": k, "obstacle_distance_m": o, "collisions": v[0], "trials": v[1]}
-            for (k, o), v in sorted(groups.items(), key=lambda kv: (order[kv[0][0]], kv[0][1]))]
+    return [{**({"unit": u} if by_unit else {}), "kind": k, "obstacle_distance_m": o,
+             "collisions": v[0], "trials": v[1]}
+            for (u, k, o), v in sorted(groups.items(),
+                                       key=lambda kv: (kv[0][0], order[kv[0][1]], kv[0][2]))]
 
 
 # -- NASA-TLX ----------------------------------------------------------------------------

@@ -21,6 +21,7 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 
 from station.analysis import figures as fg
+from station.analysis.checks import CHECK_COLUMNS
 from station.analysis.dyad import ROLE_COLUMNS
 from station.analysis import html as h
 from station.analysis.errors import ReportError
@@ -131,12 +132,11 @@ def write_tables(r: Results, out: Path) -> None:
         "collisions_by_distance": r.collisions_by_distance, "tlx": r.tlx_rows,
         "tlx_summary": r.tlx_summary, "regression": r.regressions, "fits": r.fits,
         "quality": r.quality, "recovery": r.recovery, "held_out": r.held_out,
-        "checks": [{"key": c.key, "claim": c.claim, "verdict": c.verdict, "detail": c.detail}
-                   for c in r.checks],
+        "checks": [c.row() for c in r.checks],
         "dyad_pairs": r.dyad_pairs, "dyad_trials": r.dyad_trials,
     }
     for name, rows in tables.items():
-        write_csv(out / TABLES[name], rows)
+        write_csv(out / TABLES[name], rows, CHECK_COLUMNS if name == "checks" else ())
     write_csv(out / TABLES["dyad_roles"], r.dyad_roles, ROLE_COLUMNS)
 
 

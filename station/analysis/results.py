@@ -99,10 +99,10 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
         fitts_points=m.fitts_points(trials),
         fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
-        checks=[chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
-                chk.check_collisions(counts), chk.check_nearest(by_distance),
-                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
-                chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)],
+        checks=chk.run_checks(chk.CheckInputs(
+            ip_rows=ip_rows, collision_counts=counts,
+            collisions_by_unit_distance=m.collisions_by_distance(trials, by_unit=True),
+            tlx_rows=tlx_rows, role_rows=roles)),
         notes=notes)
 
 
