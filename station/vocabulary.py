@@ -50,6 +50,19 @@ class IndividualMode(StrEnum):
 INDIVIDUAL_MODES: tuple[str, ...] = tuple(m.value for m in IndividualMode)
 
 
+class RobotModelSide(StrEnum):
+    """Which side a protocol's ``robot_model`` file passes the obstacle on (the protocol's
+    ``robot_model_side``): ``model``, the side in the file (the side the fitted pair
+    preferred); ``participant``, the file's model mirrored to the side the participant
+    preferred in their individual block (their own fit's side)."""
+
+    MODEL = "model"
+    PARTICIPANT = "participant"
+
+
+ROBOT_MODEL_SIDES: tuple[str, ...] = tuple(m.value for m in RobotModelSide)
+
+
 class SessionStatus(StrEnum):
     """The life cycle of a session (the ``sessions.status`` column)."""
 

@@ -4,6 +4,7 @@ robot instead of the participant's own fit (the robot behaving like a typical pa
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import sqlite3
 from pathlib import Path
 from types import SimpleNamespace
@@ -14,6 +15,7 @@ from station.cli import main
 from station.errors import ProtocolError
 from station.model.oa import OAParams
 from station.protocol.load import load_protocol
+from station.protocol.robot_model import RobotModel
 from station.session.engine import SessionEngine
 from station.session.simulate import simulate_command
 from station.session.view import robot_model_view
@@ -122,10 +124,33 @@ def test_robot_model_only_where_a_robot_drives(tmp_path, capsys):
     assert "robot model of blocks[1] (robot_follower): pair.json (pair P1+P2, 76 trials" in out
 
 
-@pytest.mark.slow
-def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
+def test_robot_model_side_mirrors_the_file_to_the_participants_side(tmp_path, capsys):
     _fit_file(tmp_path / "pair.json", [_pair_fit()])
-    protocol = _protocol(tmp_path, 'robot_model = "pair.json"')
+    default = load_protocol(_protocol(tmp_path, 'robot_model = "pair.json"'))
+    assert default.protocol.robot_model_side == "participant"
+    m = next(iter(default.robot_models.values()))
+    assert m.side_mode == "participant"
+    assert m.params_for(+1) == replace(PAIR, side=1) and m.params_for(-1) == PAIR
+    assert RobotModel.from_event(m.to_event(1)) == m
+    # a session stored before robot_model_side existed ran the file's side
+    legacy = {k: v for k, v in m.to_event(1).items() if k != "side_mode"}
+    assert RobotModel.from_event(legacy).side_mode == "model"
+    assert RobotModel.from_event(legacy).params_for(+1) == PAIR
+    kept = load_protocol(_protocol(tmp_path, 'robot_model = "pair.json"\n'
+                                             'robot_model_side = "model"'))
+    assert next(iter(kept.robot_models.values())).params_for(+1) == PAIR
+    assert main(["protocol", "check", str(_protocol(tmp_path, 'robot_model = "pair.json"'))]) == 0
+    assert "(side: mirrored to the participant's preferred side)" in capsys.readouterr().out
+    bad = _protocol(tmp_path, 'robot_model = "pair.json"\nrobot_model_side = "left"')
+    assert main(["protocol", "check", str(bad)]) != 0
+    assert "robot_model_side" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side_mode", ["model", "participant"])
+def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, side_mode):
+    _fit_file(tmp_path / "pair.json", [_pair_fit()])
+    protocol = _protocol(tmp_path, f'robot_model = "pair.json"\nrobot_model_side = "{side_mode}"')
     db = tmp_path / "s.db"
     assert simulate_command(SimpleNamespace(protocol=str(protocol), participants=1, seed=3,
                                             db=db, resume=False, quiet=True)) == 0
@@ -143,17 +168,22 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
             assert block["fit_id"] == fit["id"]
             model = engine.robot_model_for(block)
             assert model is not None and model.params == PAIR and model.unit == "P1+P2"
+            assert model.side_mode == side_mode
             planned = engine.trial_queue(block)[0]
-            assert engine.trial_setup(planned).partner_params == PAIR
+            drives = PAIR if side_mode == "model" else replace(PAIR, side=own.side)
+            assert engine.trial_setup(planned).partner_params == drives
             view = robot_model_view(block, model, "SIM-3-001")
             assert view.from_file and view.unit == "P1+P2"
+            side = (", on the side in the file" if side_mode == "model"
+                    else ", mirrored to SIM-3-001's preferred side")
             assert view.sentence == (
-                "The robot uses the model in pair.json (pair P1+P2, 76 trials, RMSE 2.10 mm), "
-                f"not SIM-3-001's own fit (fit {fit['id']}; stored).")
+                f"The robot uses the model in pair.json (pair P1+P2, 76 trials, RMSE 2.10 mm)"
+                f"{side}, not SIM-3-001's own fit (fit {fit['id']}; stored).")
+        robot_side = PAIR.side if side_mode == "model" else own.side
         individual = engine.blocks()[0]
         assert engine.robot_model_for(individual) is None
         assert robot_model_view(individual, None, "SIM-3-001") is None
-    # the robot's recorded plan is the file's: it passes on the file's side (-1, right)
+    # the robot's recorded plan passes on the side it was given (the file's: -1, right)
     conn = sqlite3.connect(db)
     sides = conn.execute(
         "SELECT t.id, t.target_x, t.start_x, t.target_y, t.start_y FROM trials t JOIN blocks b "
@@ -163,8 +193,8 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
     refs = conn.execute("SELECT ref_x, ref_y FROM samples WHERE trial_id = ? AND ref_x IS NOT "
                         "NULL ORDER BY rowid", (tid,)).fetchall()
     ux, uy = tx - sx, ty - sy
-    lateral = [ux * (ry - sy) - uy * (rx - sx) for rx, ry in refs]  # > 0: left of the line
-    assert min(lateral) < 0 and abs(min(lateral)) > abs(max(lateral))
+    lateral = [robot_side * (ux * (ry - sy) - uy * (rx - sx)) for rx, ry in refs]
+    assert max(lateral) > 0 and abs(max(lateral)) > abs(min(lateral))  # > 0: on that side
     conn.close()
 
 

@@ -33,7 +33,9 @@ def protocol_command(args: argparse.Namespace) -> int:
         print(f"OK {summary(loaded)}")
         for i, model in sorted(loaded.robot_models.items()):
             print(f"robot model of blocks[{i}] ({loaded.protocol.blocks[i].kind}): "
-                  f"{model.describe()}, not the participant's own fit")
+                  f"{model.describe()}, not the participant's own fit (side: "
+                  + ("mirrored to the participant's preferred side)"
+                     if model.side_mode == "participant" else "the file's)"))
         for warning in consent_warnings(loaded.protocol):
             print(f"warning: {warning}")
         return 0

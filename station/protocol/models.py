@@ -44,6 +44,7 @@ from pydantic import (
 
 from station.protocol._issues import Issue, RuleViolations, format_value
 from station.vocabulary import BLOCK_KINDS, INDIVIDUAL_MODES, ROBOT_KINDS, BlockKind, IndividualMode
+from station.vocabulary import ROBOT_MODEL_SIDES, RobotModelSide
 
 BlockKindName = Literal[BLOCK_KINDS]  # type: ignore[valid-type]
 """The five kinds of block as the protocol file spells them (the values of
@@ -576,6 +577,14 @@ class Protocol(_Table):
                     "path relative to the protocol file) whose OA parameters drive the robot in every "
                     "robot block instead of the participant's own fit (the fit after the individual "
                     "block still runs and is stored).")
+    robot_model_side: Literal[ROBOT_MODEL_SIDES] = Field(  # type: ignore[valid-type]
+        RobotModelSide.PARTICIPANT.value,
+        description="With a robot_model file: which side of the obstacle the robot's model "
+                    "passes on. 'participant': the file's model mirrored to the side the "
+                    "participant preferred in their individual block (their own fit's side), so "
+                    "that the robot's role, not a clash of sides, is what differs between "
+                    "participants; 'model': the side in the file (the fitted pair's). A session "
+                    "stores the side it used with the model (docs/analysis.md).")
     blocks: Annotated[tuple[Block, ...], Field(strict=False, min_length=1)] = Field(
         description="The blocks in protocol order ([[blocks]] tables)."
     )

@@ -19,12 +19,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from station.errors import ProtocolError
 from station.model.oa import OAParams
+from station.vocabulary import RobotModelSide
 
 #: The event a session logs at creation for each robot block driven by a robot_model file.
 ROBOT_MODEL_EVENT = "robot_model_loaded"
@@ -44,6 +45,18 @@ class RobotModel:
     n_trials: int
     rmse_m: float | None
     params: OAParams
+    #: the protocol's ``robot_model_side`` (:class:`station.vocabulary.RobotModelSide`); a
+    #: session stored before the setting existed ran the file's side: "model"
+    side_mode: str = RobotModelSide.MODEL.value
+
+    def params_for(self, participant_side: int) -> OAParams:
+        """The parameters that drive the robot of a participant whose own fit passes on
+        ``participant_side`` (+1/-1): the file's, mirrored to that side under
+        ``side_mode = "participant"`` (the obstacle lies on the start-target line, so the
+        mirrored model is the same model reflected about that line)."""
+        if self.side_mode == RobotModelSide.PARTICIPANT and participant_side in (1, -1):
+            return replace(self.params, side=int(participant_side))
+        return self.params
 
     def describe(self) -> str:
         """E.g. ``typical_pair.json (pair SIM-1-001+SIM-1-002, 76 trials, RMSE 2.19 mm)``."""
@@ -56,7 +69,7 @@ class RobotModel:
                 "sha256": self.sha256, "unit": self.unit, "unit_kind": self.unit_kind,
                 "session_id": self.session_id, "database": self.database,
                 "n_trials": self.n_trials, "rmse_m": self.rmse_m,
-                "params": self.params.to_dict()}
+                "params": self.params.to_dict(), "side_mode": self.side_mode}
 
     @classmethod
     def from_event(cls, detail: dict[str, Any]) -> "RobotModel":
@@ -64,7 +77,8 @@ class RobotModel:
                    unit=detail["unit"], unit_kind=detail["unit_kind"],
                    session_id=detail.get("session_id"), database=detail.get("database", ""),
                    n_trials=int(detail["n_trials"]), rmse_m=detail.get("rmse_m"),
-                   params=OAParams.from_dict(detail["params"]))
+                   params=OAParams.from_dict(detail["params"]),
+                   side_mode=detail.get("side_mode", RobotModelSide.MODEL.value))
 
 
 def read_robot_model(source: str, base_dir: Path, where: str) -> RobotModel:
@@ -129,6 +143,7 @@ def robot_models(protocol, base_dir: Path, protocol_source: str = "<protocol>"
         where = f"{protocol_source}: " + (f"blocks[{i}].robot_model" if block.robot_model
                                           else "robot_model")
         if source not in read:
-            read[source] = read_robot_model(source, base_dir, where)
+            read[source] = replace(read_robot_model(source, base_dir, where),
+                                   side_mode=str(protocol.robot_model_side))
         out[i] = read[source]
     return out

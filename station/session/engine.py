@@ -488,8 +488,10 @@ class SessionEngine:
                 raise SessionError(f"block {block['ordinal']} has no fit for the robot partner")
             model = self.robot_model_for(block)
             # a protocol's robot_model replaces the participant's fit (which is still stored
-            # and is the block's fit_id: the fit the session made, not the robot's model)
-            partner = model.params if model is not None else OAParams.from_dict(fit["params"])
+            # and is the block's fit_id: the fit the session made, not the robot's model);
+            # robot_model_side = "participant" mirrors it to that fit's side
+            own = OAParams.from_dict(fit["params"])
+            partner = model.params_for(own.side) if model is not None else own
         return TrialSetup(
             geom=geom, rules=rules_of(p), obstacle=planned.obstacles,
             leader_coefficient=float(block["leader_coefficient"] or 0.0),

@@ -155,8 +155,10 @@ def robot_model_view(block: Mapping[str, Any] | None, model: RobotModel | None,
         return None
     fit = f"fit {block['fit_id']}" if block.get("fit_id") else "the fit after the individual block"
     if model is not None:
+        side = (f", mirrored to {participant_code}'s preferred side"
+                if model.side_mode == "participant" else ", on the side in the file")
         return RobotModelView(True, model.source, model.unit,
-                              f"The robot uses the model in {model.describe()}, not "
+                              f"The robot uses the model in {model.describe()}{side}, not "
                               f"{participant_code}'s own fit ({fit}; stored).")
     return RobotModelView(False, fit, participant_code,
                           f"The robot uses {participant_code}'s own fit ({fit}).")
