@@ -487,3 +487,28 @@ def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
     real = _copy(hrc, tmp_path / "real.db", "DELETE FROM synthetic_truth")
     results2, out2 = _report([real], tmp_path / "out2", recovery_folds=2)
     assert results2.recovery == [] and "Parameter recovery" not in _html(out2)
+
+
+def test_each_robot_block_names_the_fit_that_drove_it(hrc, hrc_report):
+    import json
+
+    _, out = hrc_report
+    rows = _csv(out, "robot_models")
+    fits = {r["fit_id"]: r for r in _csv(out, "fits")}
+    stored = dict(_query(hrc, "SELECT id, params FROM fits"))
+    assert len(rows) == 12  # 4 participants x 3 robot blocks
+    kinds = defaultdict(list)
+    for r in rows:
+        assert r["driven_by"] == "participant's own fit" and r["model_sha256"] == ""
+        assert json.loads(r["robot_params"]) == json.loads(stored[int(r["fit_id"])])
+        assert r["robot_side"] == r["participant_side"] == str(json.loads(
+            stored[int(r["fit_id"])])["side"])
+        k, n = _query(hrc, "SELECT SUM(t.outcome = 'collision'), COUNT(*) FROM trials t JOIN "
+                           "blocks b ON b.id = t.block_id WHERE b.session_id = ? AND "
+                           "b.ordinal = ? AND t.outcome != 'aborted'",
+                      (int(r["session_id"]), int(r["block_ordinal"])))[0]
+        assert r["collisions"] == f"{k}/{n}"
+        kinds[r["fit_id"]].append(r["kind"])
+    for fit_id, ks in kinds.items():
+        assert fits[fit_id]["drove_robot_blocks"] == ", ".join(ks)
+    assert "What drove the robot in each robot block" in _html(out)

@@ -3,6 +3,8 @@ robot instead of the participant's own fit (the robot behaving like a typical pa
 
 from __future__ import annotations
 
+import csv
+import hashlib
 import json
 from dataclasses import replace
 import sqlite3
@@ -11,6 +13,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from station.analysis import build_report
 from station.cli import main
 from station.errors import ProtocolError
 from station.model.oa import OAParams
@@ -154,6 +157,7 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
     db = tmp_path / "s.db"
     assert simulate_command(SimpleNamespace(protocol=str(protocol), participants=1, seed=3,
                                             db=db, resume=False, quiet=True)) == 0
+    sha = hashlib.sha256((tmp_path / "pair.json").read_bytes()).hexdigest()
     (tmp_path / "pair.json").unlink()  # the session stored the model: the file is not needed
     with Store.open(db, readonly=True) as store:
         engine = SessionEngine.load(store, 1)
@@ -196,6 +200,26 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
     lateral = [robot_side * (ux * (ry - sy) - uy * (rx - sx)) for rx, ry in refs]
     assert max(lateral) > 0 and abs(max(lateral)) > abs(min(lateral))  # > 0: on that side
     conn.close()
+    # the report names what drove each robot block: the file (path, SHA-256, pair, side)
+    results = build_report([db], tmp_path / "report", progress=lambda _: None,
+                           recovery_folds=0)
+    with (tmp_path / "report" / "robot_models.csv").open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["kind"] for r in rows] == [b["kind"] for b in robot_blocks]
+    for r in rows:
+        assert r["driven_by"] == "robot_model file" and r["model_file"] == "pair.json"
+        assert r["model_sha256"] == sha and r["model_unit"] == "P1+P2"
+        assert r["model_path"] == str((tmp_path / "pair.json").resolve())
+        assert r["robot_model_side"] == side_mode and r["model_side"] == "-1"
+        assert int(r["participant_side"]) == own.side and int(r["robot_side"]) == robot_side
+        assert json.loads(r["robot_params"]) == {**PAIR.to_dict(), "side": robot_side}
+        assert r["fit_id"] == str(fit["id"])
+    fits = {r["fit_id"]: r for r in csv.DictReader(
+        (tmp_path / "report" / "fits.csv").open(newline="", encoding="utf-8"))}
+    assert fits[str(fit["id"])]["drove_robot_blocks"] == "none (robot_model file)"
+    html = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
+    assert "3 robot blocks: 0 driven by the participant&#x27;s own fit, 3 by a protocol" in html
+    assert len(results.robot_models) == 3
 
 
 def test_without_a_robot_model_the_view_names_the_participants_fit():

@@ -286,8 +286,27 @@ def _recovery(r, tables) -> list[str]:
     return parts
 
 
+def _robot_models(r, tables) -> list[str]:
+    """What drove the robot in each robot block (station.analysis.provenance)."""
+    if not r.robot_models:
+        return []
+    cols = [c for c in r.robot_models[0] if c != "robot_params"]
+    from_file = sum(1 for x in r.robot_models if x["driven_by"] == "robot_model file")
+    text = (f"{h.count(len(r.robot_models), 'robot block')}: "
+            f"{len(r.robot_models) - from_file} driven by the participant's own fit, "
+            f"{from_file} by a protocol's robot_model file (path and SHA-256 as stored when "
+            "the session was created; robot_model_side 'participant': the file's model "
+            "mirrored to the side of the participant's own fit, 'model': the file's side). "
+            "The parameters each block ran are in robot_models.csv (robot_params).")
+    return [h.para(text),
+            h.table(r.robot_models, "What drove the robot in each robot block",
+                    tables["robot_models"], columns=cols)]
+
+
 def _fits_quality(r, tables) -> list[str]:
     return [h.heading("6. Model fits and data quality"),
             h.table(r.fits, "OA model fit of each session (parameters in SI units as stored, "
-                    "RMSE of the fitted trajectories in mm)", tables["fits"], digits=4),
+                    "RMSE of the fitted trajectories in mm; drove_robot_blocks: the robot "
+                    "blocks it drove)", tables["fits"], digits=4),
+            *_robot_models(r, tables),
             h.table(r.quality, "Data quality per session", tables["quality"], digits=2)]

@@ -32,6 +32,7 @@ import numpy as np
 
 from station.analysis.errors import ParticipantCodeCollision, ReportError
 from station.errors import StationError
+from station.protocol.robot_model import ROBOT_MODEL_EVENT
 from station.store.db import Store
 from station.vocabulary import Phase, SessionPurpose
 
@@ -168,6 +169,11 @@ def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
     """Every row the report uses from one file (one session's rows with ``session_id``)."""
     with open_readonly(path) as store:
         rows = store.analysis_rows(session_id)
+        # the robot_model file each robot block ran on, as stored at session creation
+        models = {s["id"]: {int(ev["detail"]["block_id"]): ev["detail"]
+                            for ev in store.events_of(s["id"])
+                            if ev["kind"] == ROBOT_MODEL_EVENT}
+                  for s in rows.sessions}
     station_id = rows.station_id or f"file:{path.resolve()}"
     codes = {p["id"]: p["code"] for p in rows.participants}
     synthetic = {p["code"] for p in rows.participants if p["synthetic"]}
@@ -176,6 +182,7 @@ def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
         # a file from before sessions had a purpose holds study sessions only
         s.setdefault("purpose", SessionPurpose.STUDY.value)
         s["excluded"] = rows.exclusions.get(s["id"])  # the reason, or None
+        s["robot_models"] = models.get(s["id"], {})  # block id -> robot_model_loaded detail
     return _DbRows(Source(path, station_id), codes, synthetic, rows.sessions, rows.blocks,
                    rows.trials, rows.tlx, rows.tlx_pairs, rows.fits)
 

@@ -27,6 +27,7 @@ from station.analysis import html as h
 from station.analysis.errors import ReportError
 from station.analysis.html_sections import people_text, sections
 from station.analysis.load import load_pooled
+from station.analysis.provenance import ROBOT_MODEL_COLUMNS
 from station.analysis.results import Results, analyse
 from station.analysis.selection import select_sessions
 from station.store.private import create_private_file, make_private_dir
@@ -40,7 +41,8 @@ TABLES = {"ip": "ip_per_participant.csv", "ip_summary": "ip_summary.csv",
           "regression": "fitts_regression.csv", "fits": "fits.csv", "quality": "data_quality.csv",
           "checks": "checks.csv", "recovery": "recovery.csv",
           "held_out": "recovery_held_out.csv", "dyad_roles": "dyad_roles.csv",
-          "dyad_pairs": "dyad_pairs.csv", "dyad_trials": "dyad_trials.csv"}
+          "dyad_pairs": "dyad_pairs.csv", "dyad_trials": "dyad_trials.csv",
+          "robot_models": "robot_models.csv"}
 #: The sessions the report left out and why (written next to :data:`TABLES`).
 LEFT_OUT_TABLE = "sessions_left_out.csv"
 LEFT_OUT_COLUMNS = ("unit", "station", "session_id", "status", "purpose", "synthetic", "why")
@@ -138,6 +140,7 @@ def write_tables(r: Results, out: Path) -> None:
     for name, rows in tables.items():
         write_csv(out / TABLES[name], rows, CHECK_COLUMNS if name == "checks" else ())
     write_csv(out / TABLES["dyad_roles"], r.dyad_roles, ROLE_COLUMNS)
+    write_csv(out / TABLES["robot_models"], r.robot_models, ROBOT_MODEL_COLUMNS)
 
 
 def _counts(r: Results) -> dict[str, int]:

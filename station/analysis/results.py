@@ -16,6 +16,7 @@ import numpy as np
 from station.analysis import checks as chk
 from station.analysis import dyad as dy
 from station.analysis import metrics as m
+from station.analysis import provenance as prov
 from station.analysis import recovery as rec
 from station.analysis.load import Pooled, read_paths
 from station.analysis.paths import DistancePaths, mean_paths
@@ -52,6 +53,8 @@ class Results:
     dyad_roles: list[dict] = field(default_factory=list)
     dyad_pairs: list[dict] = field(default_factory=list)
     dyad_trials: list[dict] = field(default_factory=list)
+    #: what drove each robot block (station.analysis.provenance)
+    robot_models: list[dict] = field(default_factory=list)
 
     @property
     def synthetic_label(self) -> str:
@@ -90,20 +93,34 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
     held_out = rec.held_out_rows(cases, recovery_folds, progress=progress)
     pairs = dy.analyse_pairs(pooled, ip_rows, counts, progress)
     roles = dy.role_rows(pairs)
+    robot_models = prov.robot_model_rows(pooled)
     return Results(
-        recovery=recovery, held_out=held_out, pairs=pairs, dyad_roles=roles,
+        robot_models=robot_models, recovery=recovery, held_out=held_out, pairs=pairs, dyad_roles=roles,
         dyad_pairs=dy.pair_rows(pairs), dyad_trials=dy.trial_rows(pairs),
         pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
         collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
         fitts_points=m.fitts_points(trials),
-        fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
+        fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=_fits_with_use(fit_rows(pooled), robot_models), quality=quality,
         checks=chk.run_checks(chk.CheckInputs(
             ip_rows=ip_rows, collision_counts=counts,
             collisions_by_unit_distance=m.collisions_by_distance(trials, by_unit=True),
             tlx_rows=tlx_rows, role_rows=roles)),
         notes=notes)
+
+
+def _fits_with_use(fits: list[dict], robot_models: list[dict]) -> list[dict]:
+    """``fits.csv`` rows with ``drove_robot_blocks``: the robot block kinds each fit drove
+    ("none (robot_model file)" where the protocol's file drove that session's robot)."""
+    used = prov.drove(robot_models)
+    by_file = {(r["station"], r["session_id"]) for r in robot_models
+               if r["driven_by"] == prov.MODEL_FILE}
+    for f in fits:
+        kinds = used.get((f["station"], f["session_id"], f["fit_id"]), [])
+        f["drove_robot_blocks"] = ", ".join(kinds) or (
+            "none (robot_model file)" if (f["station"], f["session_id"]) in by_file else "none")
+    return fits
 
 
 def ip_both_definitions(trials: list[dict]) -> list[dict]:
