@@ -327,7 +327,7 @@ DYAD_NEAREST_CLAIM = ("in the coupled dyad set, collisions are most frequent at 
 
 
 def check_nearest(by_unit_distance: Sequence[Mapping], key: str = "c",
-                  claim: str = NEAREST_CLAIM, units: str = "participants") -> Check:
+                  claim: str = NEAREST_CLAIM, units: str | None = None) -> Check:
     """(c) from per-unit rows ``unit, obstacle_distance_m, collisions, trials``
     (:func:`station.analysis.metrics.collisions_by_distance` with ``by_unit=True``; rows of
     one unit and distance are summed, so every block type is pooled); with ``key``,
@@ -358,6 +358,10 @@ def check_nearest(by_unit_distance: Sequence[Mapping], key: str = "c",
             f"n = {n_coll} collision{'s' if n_coll != 1 else ''}; at least {MIN_COLLISIONS} "
             "needed"))
     who = sorted({u for u, _ in cells})
+    if units is None:  # a pair's unit is "A+B"
+        pairs = sum("+" in u for u in who)
+        units = ("pairs" if pairs == len(who) else "participants" if not pairs
+                 else "participants and pairs")
     parts = []
     for d in ds[1:]:
         diffs = []
