@@ -39,7 +39,7 @@ def test_ip_is_the_paired_t_test_of_the_weakest_robot_block_type():
     ci = stats.ttest_rel(ROBOT[weakest], ALONE).confidence_interval(0.95)
     assert (c.ci95_low, c.ci95_high) == pytest.approx((ci.low, ci.high), rel=1e-12)
     assert c.estimate == pytest.approx(np.mean(np.subtract(ROBOT[weakest], ALONE)))
-    assert c.n == 5 and c.verdict == ("holds" if c.p_value < 0.05 else c.verdict)
+    assert c.n == 5 and c.verdict == "holds" and c.p_value < 0.05
     assert "robot_follower" in c.estimate_of and c.test.startswith("paired t-test")
     # the same numbers from movement onset under a_mo
     mo = chk.check_ip(_ip_rows("ip_movement_onset_bit_per_s"), "movement_onset")
