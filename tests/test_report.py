@@ -297,7 +297,10 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
                        f"WHERE block_id IN {ROBOT} AND target_distance_m < 0.06 AND ordinal % 3 = 0")
     _, out = _report([robot_near], tmp_path / "out_near")
     v = _verdicts(out)
-    assert (v["b"], v["c"]) == ("holds", "holds")
+    # all 4 participants point the claimed way, but no sign test over 4 reaches 0.05 (the
+    # old rule said "holds" here)
+    assert v["b"] == "not shown (p = 0.0625, n = 4; the data point the claimed way)"
+    assert v["c"] == "not shown (p = 0.0625, n = 4; the data point the claimed way)"
     alone_far = _copy(hrc, tmp_path / "far.db",
                       "UPDATE trials SET outcome = 'success' WHERE outcome = 'collision'",
                       "UPDATE trials SET outcome = 'collision', movement_time_s = NULL "

@@ -218,7 +218,10 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
         (tmp_path / "report" / "fits.csv").open(newline="", encoding="utf-8"))}
     assert fits[str(fit["id"])]["drove_robot_blocks"] == "none (robot_model file)"
     html = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
-    assert "3 robot blocks: 0 driven by the participant&#x27;s own fit, 3 by a protocol" in html
+    assert "3 robot blocks: 0 driven by the participant&#x27;s own fit" in html
+    assert ", 3 by a protocol&#x27;s robot_model file" in html
+    assert "The robot_model files&#x27; parameters as the robot ran them" in html
+    assert f"<td>{sha[:12]}</td><td>P1+P2</td><td>3</td>" in html
     assert len(results.robot_models) == 3
 
 

@@ -23,7 +23,7 @@ caption{caption-side:top;text-align:left;font-weight:600;padding:.3em 0}
 figure{margin:1em 0} figure img{max-width:100%;border:1px solid #ddd}
 figcaption{font-size:.85em;color:#444;margin-top:.3em}
 .synthetic{background:#a00000;color:#fff;padding:.5em 1em;font-weight:700;letter-spacing:.05em}
-.holds{color:#096b0f;font-weight:700} .fails{color:#a00000;font-weight:700}
+.holds{color:#096b0f;font-weight:700} .notshown{color:#2f4a6b;font-weight:700}
 .unknown{color:#8a6d00;font-weight:700} .mismatch{background:#ffe0e0}
 .notes li{color:#7a4b00} code{background:#f3f3f3;padding:0 .2em}
 """
@@ -113,7 +113,8 @@ def checks(items: Sequence[Check]) -> str:
     """The directional findings with their verdicts, estimates, intervals and p."""
     out = []
     for c in items:
-        css = "holds" if c.status == HOLDS else "fails" if c.status == NOT_SHOWN else "unknown"
+        # not shown is not refuted: its own colour, not the red of a failure
+        css = "holds" if c.status == HOLDS else "notshown" if c.status == NOT_SHOWN else "unknown"
         stat = inference(c)
         stat = f"<br><small><b>{esc(stat)}</b></small>" if stat else ""
         detail = f"<br><small>{esc(c.detail)}</small>" if c.detail else ""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -286,21 +287,39 @@ def _recovery(r, tables) -> list[str]:
     return parts
 
 
+#: the columns of robot_models.csv the HTML table shows (the CSV has them all)
+_ROBOT_MODEL_SHOWN = ("unit", "session_id", "block_ordinal", "kind", "driven_by", "fit_id",
+                      "model_file", "model_path", "model_sha256", "model_unit",
+                      "robot_model_side", "model_side", "participant_side", "robot_side",
+                      "collisions")
+
+
 def _robot_models(r, tables) -> list[str]:
-    """What drove the robot in each robot block (station.analysis.provenance)."""
+    """What drove the robot in each robot block (station.analysis.provenance): one row per
+    block, and the parameters of each robot_model file as it ran (per side)."""
     if not r.robot_models:
         return []
-    cols = [c for c in r.robot_models[0] if c != "robot_params"]
-    from_file = sum(1 for x in r.robot_models if x["driven_by"] == "robot_model file")
+    from_file = [x for x in r.robot_models if x["driven_by"] == "robot_model file"]
     text = (f"{h.count(len(r.robot_models), 'robot block')}: "
-            f"{len(r.robot_models) - from_file} driven by the participant's own fit, "
-            f"{from_file} by a protocol's robot_model file (path and SHA-256 as stored when "
-            "the session was created; robot_model_side 'participant': the file's model "
-            "mirrored to the side of the participant's own fit, 'model': the file's side). "
-            "The parameters each block ran are in robot_models.csv (robot_params).")
-    return [h.para(text),
-            h.table(r.robot_models, "What drove the robot in each robot block",
-                    tables["robot_models"], columns=cols)]
+            f"{len(r.robot_models) - len(from_file)} driven by the participant's own fit (its "
+            f"parameters in the fits table), {len(from_file)} by a protocol's robot_model file "
+            "(path and SHA-256 as stored when the session was created; robot_model_side "
+            "'participant': the file's model mirrored to the side of the participant's own "
+            "fit, 'model': the file's side).")
+    runs: dict[tuple, dict] = {}
+    for x in from_file:
+        params = json.loads(x["robot_params"])
+        runs.setdefault((x["model_sha256"], x["robot_side"]), {
+            "model_file": x["model_file"], "model_sha256": x["model_sha256"][:12],
+            "model_unit": x["model_unit"], "robot blocks": 0, **params})["robot blocks"] += 1
+    parts = [h.para(text),
+             h.table(r.robot_models, "What drove the robot in each robot block",
+                     tables["robot_models"], columns=_ROBOT_MODEL_SHOWN)]
+    if runs:
+        parts.append(h.table(list(runs.values()), "The robot_model files' parameters as the "
+                             "robot ran them (SI units; side after robot_model_side; SHA-256: "
+                             "first 12 hex digits)", tables["robot_models"], digits=4))
+    return parts
 
 
 def _fits_quality(r, tables) -> list[str]:
