@@ -309,7 +309,8 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
     _, out2 = _report([alone_far], tmp_path / "out_far")
     v = _verdicts(out2)
     assert v["b"].endswith("the data point the other way)")
-    assert v["c"].endswith("the data point the other way)")
+    # vs 7.5 cm nobody differs (p = 1, n = 0); vs 12.5 cm all 4 collide more there
+    assert v["c"] == "not shown (p = 1, n = 4; the data point the other way)"
 
 
 # -- missing data ------------------------------------------------------------------------------

@@ -165,7 +165,9 @@ class _Part:
 def _decided(key: str, claim: str, parts: Sequence[_Part], test: str, estimate_of: str,
              null: float, extra: str = "") -> Check:
     """The verdict of a claim made of ``parts`` (intersection-union: the largest p)."""
-    worst = max(parts, key=lambda p: (p.p, -p.n))
+    # ties on p (e.g. p = 1 for a part with no unit that differs and for one against the
+    # claim): the part resting on more units says more
+    worst = max(parts, key=lambda p: (p.p, p.n))
     detail = "; ".join(p.text for p in parts) + (f"; {extra}" if extra else "")
     est = worst.estimate
     direction = (NO_WAY if not math.isfinite(est) or est == null
