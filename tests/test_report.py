@@ -250,8 +250,44 @@ def test_ip_check_holds_and_fails_when_robot_movement_times_are_tripled(hrc, hrc
     slow = _copy(hrc, tmp_path / "slow.db",
                  f"UPDATE trials SET movement_time_s = movement_time_s * 3 WHERE block_id IN {ROBOT}")
     _, out2 = _report([slow], tmp_path / "out")
-    assert _verdicts(out2)["a"] == "does not hold"
-    assert "does not hold" in _html(out2)
+    assert _verdicts(out2)["a"].startswith("not shown (p = 1, n = 4; the data point the other way")
+    assert "not shown (p = 1, n = 4" in _html(out2)
+
+
+def test_a_4_person_cohort_s_verdicts_carry_p_values_and_intervals(hrc, hrc_report):
+    results, out = hrc_report
+    rows = {r["key"]: r for r in _csv(out, "checks")}
+    assert list(rows) == ["a", "a_mo", "b", "c", "d", "e", "f", "g"]
+    assert list(_csv(out, "checks")[0]) == ["key", "claim", "verdict", "estimate", "ci95_low",
+                                            "ci95_high", "p_value", "test", "n", "estimate_of",
+                                            "p_holm", "detail"]
+    html = _html(out)
+    for key in ("a", "a_mo", "b", "c"):  # tested on every 4-person hrc cohort
+        r = rows[key]
+        assert 0 <= float(r["p_value"]) <= 1 and r["test"] and int(r["n"]) >= 1
+        assert float(r["p_holm"]) >= float(r["p_value"])
+        if r["verdict"] == "holds":
+            assert float(r["p_value"]) < 0.05
+        else:
+            assert r["verdict"].startswith(f"not shown (p = {float(r['p_value']):.3g}, "
+                                           f"n = {r['n']}; ")
+    # (a): the paired t-test of the per-participant means, recomputed here
+    ip = {(r["unit"], r["kind"]): float(r["ip_bit_per_s"]) for r in _csv(out, "ip")}
+    units = sorted({u for u, _ in ip})
+    ps = {}
+    for kind in ("robot_follower", "robot_equal", "robot_leader"):
+        t = stats.ttest_rel([ip[(u, kind)] for u in units], [ip[(u, "individual")] for u in units])
+        ps[kind] = (stats.ttest_rel([ip[(u, kind)] for u in units],
+                                    [ip[(u, "individual")] for u in units],
+                                    alternative="greater").pvalue, t.confidence_interval())
+    p, ci = max(ps.values(), key=lambda v: v[0])
+    assert float(rows["a"]["p_value"]) == pytest.approx(p, rel=1e-9)
+    assert (float(rows["a"]["ci95_low"]), float(rows["a"]["ci95_high"])) == pytest.approx(
+        (ci.low, ci.high), rel=1e-9)
+    # the HTML shows the estimate with its interval
+    assert f"{float(rows['a']['estimate']):.3g} (95 % CI {float(rows['a']['ci95_low']):.3g} to " \
+           f"{float(rows['a']['ci95_high']):.3g}); one-sided p = " in html
+    assert all(float(c.p_value) < 0.05 for c in results.checks if c.verdict == "holds")
 
 
 @pytest.mark.slow
@@ -261,7 +297,10 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
                        f"WHERE block_id IN {ROBOT} AND target_distance_m < 0.06 AND ordinal % 3 = 0")
     _, out = _report([robot_near], tmp_path / "out_near")
     v = _verdicts(out)
-    assert (v["b"], v["c"]) == ("holds", "holds")
+    # all 4 participants point the claimed way, but no sign test over 4 reaches 0.05 (the
+    # old rule said "holds" here)
+    assert v["b"] == "not shown (p = 0.0625, n = 4; the data point the claimed way)"
+    assert v["c"] == "not shown (p = 0.0625, n = 4; the data point the claimed way)"
     alone_far = _copy(hrc, tmp_path / "far.db",
                       "UPDATE trials SET outcome = 'success' WHERE outcome = 'collision'",
                       "UPDATE trials SET outcome = 'collision', movement_time_s = NULL "
@@ -269,7 +308,9 @@ def test_collision_checks_follow_the_altered_outcomes(hrc, tmp_path):
                       "AND target_distance_m > 0.2 AND ordinal % 4 = 0")
     _, out2 = _report([alone_far], tmp_path / "out_far")
     v = _verdicts(out2)
-    assert (v["b"], v["c"]) == ("does not hold", "does not hold")
+    assert v["b"].endswith("the data point the other way)")
+    # vs 7.5 cm nobody differs (p = 1, n = 0); vs 12.5 cm all 4 collide more there
+    assert v["c"] == "not shown (p = 1, n = 4; the data point the other way)"
 
 
 # -- missing data ------------------------------------------------------------------------------
@@ -450,3 +491,28 @@ def test_recovery_section_compares_the_fit_with_the_stored_truth(hrc, tmp_path):
     real = _copy(hrc, tmp_path / "real.db", "DELETE FROM synthetic_truth")
     results2, out2 = _report([real], tmp_path / "out2", recovery_folds=2)
     assert results2.recovery == [] and "Parameter recovery" not in _html(out2)
+
+
+def test_each_robot_block_names_the_fit_that_drove_it(hrc, hrc_report):
+    import json
+
+    _, out = hrc_report
+    rows = _csv(out, "robot_models")
+    fits = {r["fit_id"]: r for r in _csv(out, "fits")}
+    stored = dict(_query(hrc, "SELECT id, params FROM fits"))
+    assert len(rows) == 12  # 4 participants x 3 robot blocks
+    kinds = defaultdict(list)
+    for r in rows:
+        assert r["driven_by"] == "participant's own fit" and r["model_sha256"] == ""
+        assert json.loads(r["robot_params"]) == json.loads(stored[int(r["fit_id"])])
+        assert r["robot_side"] == r["participant_side"] == str(json.loads(
+            stored[int(r["fit_id"])])["side"])
+        k, n = _query(hrc, "SELECT SUM(t.outcome = 'collision'), COUNT(*) FROM trials t JOIN "
+                           "blocks b ON b.id = t.block_id WHERE b.session_id = ? AND "
+                           "b.ordinal = ? AND t.outcome != 'aborted'",
+                      (int(r["session_id"]), int(r["block_ordinal"])))[0]
+        assert r["collisions"] == f"{k}/{n}"
+        kinds[r["fit_id"]].append(r["kind"])
+    for fit_id, ks in kinds.items():
+        assert fits[fit_id]["drove_robot_blocks"] == ", ".join(ks)
+    assert "What drove the robot in each robot block" in _html(out)

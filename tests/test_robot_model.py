@@ -3,17 +3,22 @@ robot instead of the participant's own fit (the robot behaving like a typical pa
 
 from __future__ import annotations
 
+import csv
+import hashlib
 import json
+from dataclasses import replace
 import sqlite3
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
+from station.analysis import build_report
 from station.cli import main
 from station.errors import ProtocolError
 from station.model.oa import OAParams
 from station.protocol.load import load_protocol
+from station.protocol.robot_model import RobotModel
 from station.session.engine import SessionEngine
 from station.session.simulate import simulate_command
 from station.session.view import robot_model_view
@@ -122,13 +127,37 @@ def test_robot_model_only_where_a_robot_drives(tmp_path, capsys):
     assert "robot model of blocks[1] (robot_follower): pair.json (pair P1+P2, 76 trials" in out
 
 
-@pytest.mark.slow
-def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
+def test_robot_model_side_mirrors_the_file_to_the_participants_side(tmp_path, capsys):
     _fit_file(tmp_path / "pair.json", [_pair_fit()])
-    protocol = _protocol(tmp_path, 'robot_model = "pair.json"')
+    default = load_protocol(_protocol(tmp_path, 'robot_model = "pair.json"'))
+    assert default.protocol.robot_model_side == "participant"
+    m = next(iter(default.robot_models.values()))
+    assert m.side_mode == "participant"
+    assert m.params_for(+1) == replace(PAIR, side=1) and m.params_for(-1) == PAIR
+    assert RobotModel.from_event(m.to_event(1)) == m
+    # a session stored before robot_model_side existed ran the file's side
+    legacy = {k: v for k, v in m.to_event(1).items() if k != "side_mode"}
+    assert RobotModel.from_event(legacy).side_mode == "model"
+    assert RobotModel.from_event(legacy).params_for(+1) == PAIR
+    kept = load_protocol(_protocol(tmp_path, 'robot_model = "pair.json"\n'
+                                             'robot_model_side = "model"'))
+    assert next(iter(kept.robot_models.values())).params_for(+1) == PAIR
+    assert main(["protocol", "check", str(_protocol(tmp_path, 'robot_model = "pair.json"'))]) == 0
+    assert "(side: mirrored to the participant's preferred side)" in capsys.readouterr().out
+    bad = _protocol(tmp_path, 'robot_model = "pair.json"\nrobot_model_side = "left"')
+    assert main(["protocol", "check", str(bad)]) != 0
+    assert "robot_model_side" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side_mode", ["model", "participant"])
+def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, side_mode):
+    _fit_file(tmp_path / "pair.json", [_pair_fit()])
+    protocol = _protocol(tmp_path, f'robot_model = "pair.json"\nrobot_model_side = "{side_mode}"')
     db = tmp_path / "s.db"
     assert simulate_command(SimpleNamespace(protocol=str(protocol), participants=1, seed=3,
                                             db=db, resume=False, quiet=True)) == 0
+    sha = hashlib.sha256((tmp_path / "pair.json").read_bytes()).hexdigest()
     (tmp_path / "pair.json").unlink()  # the session stored the model: the file is not needed
     with Store.open(db, readonly=True) as store:
         engine = SessionEngine.load(store, 1)
@@ -143,17 +172,22 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
             assert block["fit_id"] == fit["id"]
             model = engine.robot_model_for(block)
             assert model is not None and model.params == PAIR and model.unit == "P1+P2"
+            assert model.side_mode == side_mode
             planned = engine.trial_queue(block)[0]
-            assert engine.trial_setup(planned).partner_params == PAIR
+            drives = PAIR if side_mode == "model" else replace(PAIR, side=own.side)
+            assert engine.trial_setup(planned).partner_params == drives
             view = robot_model_view(block, model, "SIM-3-001")
             assert view.from_file and view.unit == "P1+P2"
+            side = (", on the side in the file" if side_mode == "model"
+                    else ", mirrored to SIM-3-001's preferred side")
             assert view.sentence == (
-                "The robot uses the model in pair.json (pair P1+P2, 76 trials, RMSE 2.10 mm), "
-                f"not SIM-3-001's own fit (fit {fit['id']}; stored).")
+                f"The robot uses the model in pair.json (pair P1+P2, 76 trials, RMSE 2.10 mm)"
+                f"{side}, not SIM-3-001's own fit (fit {fit['id']}; stored).")
+        robot_side = PAIR.side if side_mode == "model" else own.side
         individual = engine.blocks()[0]
         assert engine.robot_model_for(individual) is None
         assert robot_model_view(individual, None, "SIM-3-001") is None
-    # the robot's recorded plan is the file's: it passes on the file's side (-1, right)
+    # the robot's recorded plan passes on the side it was given (the file's: -1, right)
     conn = sqlite3.connect(db)
     sides = conn.execute(
         "SELECT t.id, t.target_x, t.start_x, t.target_y, t.start_y FROM trials t JOIN blocks b "
@@ -163,9 +197,32 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path):
     refs = conn.execute("SELECT ref_x, ref_y FROM samples WHERE trial_id = ? AND ref_x IS NOT "
                         "NULL ORDER BY rowid", (tid,)).fetchall()
     ux, uy = tx - sx, ty - sy
-    lateral = [ux * (ry - sy) - uy * (rx - sx) for rx, ry in refs]  # > 0: left of the line
-    assert min(lateral) < 0 and abs(min(lateral)) > abs(max(lateral))
+    lateral = [robot_side * (ux * (ry - sy) - uy * (rx - sx)) for rx, ry in refs]
+    assert max(lateral) > 0 and abs(max(lateral)) > abs(min(lateral))  # > 0: on that side
     conn.close()
+    # the report names what drove each robot block: the file (path, SHA-256, pair, side)
+    results = build_report([db], tmp_path / "report", progress=lambda _: None,
+                           recovery_folds=0)
+    with (tmp_path / "report" / "robot_models.csv").open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["kind"] for r in rows] == [b["kind"] for b in robot_blocks]
+    for r in rows:
+        assert r["driven_by"] == "robot_model file" and r["model_file"] == "pair.json"
+        assert r["model_sha256"] == sha and r["model_unit"] == "P1+P2"
+        assert r["model_path"] == str((tmp_path / "pair.json").resolve())
+        assert r["robot_model_side"] == side_mode and r["model_side"] == "-1"
+        assert int(r["participant_side"]) == own.side and int(r["robot_side"]) == robot_side
+        assert json.loads(r["robot_params"]) == {**PAIR.to_dict(), "side": robot_side}
+        assert r["fit_id"] == str(fit["id"])
+    fits = {r["fit_id"]: r for r in csv.DictReader(
+        (tmp_path / "report" / "fits.csv").open(newline="", encoding="utf-8"))}
+    assert fits[str(fit["id"])]["drove_robot_blocks"] == "none (robot_model file)"
+    html = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
+    assert "3 robot blocks: 0 driven by the participant&#x27;s own fit" in html
+    assert ", 3 by a protocol&#x27;s robot_model file" in html
+    assert "The robot_model files&#x27; parameters as the robot ran them" in html
+    assert f"<td>{sha[:12]}</td><td>P1+P2</td><td>3</td>" in html
+    assert len(results.robot_models) == 3
 
 
 def test_without_a_robot_model_the_view_names_the_participants_fit():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -93,19 +94,29 @@ def _missing(r: Results) -> list[str]:
 def _checks(r: Results) -> list[str]:
     return [h.heading("The paper's directional findings, checked on this data"),
             h.checks(r.checks),
-            h.para("(a) compares the mean over participants per robot block type with the "
-                   "individual block, with MT from target onset (a) and from movement onset "
-                   "(a_mo); (b) compares pooled collision rates k/n; (c) compares the "
-                   "collision counts per obstacle distance, all block types pooled; (d) counts "
-                   "the participants whose weighted TLX (mean of their robot blocks) rose or "
-                   "fell against their individual block; (e) compares the individual block's "
-                   "weighted TLX of those two groups; (f) counts the pairs in which the partner "
-                   "with the higher individual IP has the larger mean work share in the coupled "
-                   "set (holds in more than half of the pairs; the sign test p says how often a "
-                   "coin would do as well); (g) is (c) on the coupled dyad set. Enough data: a "
-                   "verdict needs at least 2 participants per compared block type (a, d; per "
-                   "group in e), 2 pairs (f) and at least 5 collisions (b, c, g); with fewer it "
-                   "is 'cannot be checked (n = ...)'.")]
+            h.para("Each claim is a one-sided test with the participant (for (f) and (g) the "
+                   "pair) as the unit, since the trials of one person are repeated measures, "
+                   "not independent replications: (a) and (a_mo) the paired t-test of the "
+                   "per-participant mean IP with each robot block type against the individual "
+                   "block (MT from target onset, and from movement onset); (b) the exact sign "
+                   "test over participants of the collision rate with each robot block type "
+                   "against alone; (c) the exact sign test over participants of the collision "
+                   "rate at the nearest obstacle distance against each other distance; (d) "
+                   "whether at least one participant's weighted TLX rose and one's fell "
+                   "beyond the spread among their robot-block forms (OLS, Holm over the "
+                   "participants); (e) Welch's t-test of the individual block's weighted TLX, "
+                   "rose vs fell group; (f) the exact sign test over pairs of the better "
+                   "partner's share of the pair's summed coupled work against 1/2, with the "
+                   "ratio of all pairs' summed work as the estimate; (g) is (c) on the coupled "
+                   "dyad set. 'In every' claims hold only when every part does "
+                   "(intersection-union; the estimate, interval, p and n are those of the "
+                   "part with the largest p). A claim holds when p < 0.05; otherwise it is "
+                   "'not shown', with the direction of the data in words. Each check is one of "
+                   "the paper's claims decided on its own; the Holm-adjusted p over the checks "
+                   "is given beside it (checks.csv p_holm). Intervals are two-sided 95 %. "
+                   "Enough data: at least 2 participants per compared block type (a, d; per "
+                   "group in e), 2 pairs (f) and 5 collisions (b, c, g); with fewer it is "
+                   "'cannot be checked (n = ...)'. The tests and why: docs/analysis.md.")]
 
 
 def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
@@ -276,8 +287,45 @@ def _recovery(r, tables) -> list[str]:
     return parts
 
 
+#: the columns of robot_models.csv the HTML table shows (the CSV has them all)
+_ROBOT_MODEL_SHOWN = ("unit", "session_id", "block_ordinal", "kind", "driven_by", "fit_id",
+                      "model_file", "model_path", "model_sha256", "model_unit",
+                      "robot_model_side", "model_side", "participant_side", "robot_side",
+                      "collisions")
+
+
+def _robot_models(r, tables) -> list[str]:
+    """What drove the robot in each robot block (station.analysis.provenance): one row per
+    block, and the parameters of each robot_model file as it ran (per side)."""
+    if not r.robot_models:
+        return []
+    from_file = [x for x in r.robot_models if x["driven_by"] == "robot_model file"]
+    text = (f"{h.count(len(r.robot_models), 'robot block')}: "
+            f"{len(r.robot_models) - len(from_file)} driven by the participant's own fit (its "
+            f"parameters in the fits table), {len(from_file)} by a protocol's robot_model file "
+            "(path and SHA-256 as stored when the session was created; robot_model_side "
+            "'participant': the file's model mirrored to the side of the participant's own "
+            "fit, 'model': the file's side).")
+    runs: dict[tuple, dict] = {}
+    for x in from_file:
+        params = json.loads(x["robot_params"])
+        runs.setdefault((x["model_sha256"], x["robot_side"]), {
+            "model_file": x["model_file"], "model_sha256": x["model_sha256"][:12],
+            "model_unit": x["model_unit"], "robot blocks": 0, **params})["robot blocks"] += 1
+    parts = [h.para(text),
+             h.table(r.robot_models, "What drove the robot in each robot block",
+                     tables["robot_models"], columns=_ROBOT_MODEL_SHOWN)]
+    if runs:
+        parts.append(h.table(list(runs.values()), "The robot_model files' parameters as the "
+                             "robot ran them (SI units; side after robot_model_side; SHA-256: "
+                             "first 12 hex digits)", tables["robot_models"], digits=4))
+    return parts
+
+
 def _fits_quality(r, tables) -> list[str]:
     return [h.heading("6. Model fits and data quality"),
             h.table(r.fits, "OA model fit of each session (parameters in SI units as stored, "
-                    "RMSE of the fitted trajectories in mm)", tables["fits"], digits=4),
+                    "RMSE of the fitted trajectories in mm; drove_robot_blocks: the robot "
+                    "blocks it drove)", tables["fits"], digits=4),
+            *_robot_models(r, tables),
             h.table(r.quality, "Data quality per session", tables["quality"], digits=2)]
