@@ -36,7 +36,7 @@ def test_store_errors_are_station_errors():
 def test_not_sqlite_file(tmp_path, content):
     path = tmp_path / "notes.db"
     path.write_bytes(content)
-    with pytest.raises(NotAStationDatabaseError, match=r"notes\.db is not a station database \(not SQLite\)"):
+    with pytest.raises(NotAStationDatabaseError, match=r"notes\.db is not a station database \(not SQLite"):
         Store.open(path)
     assert path.read_bytes() == content
 
@@ -105,7 +105,8 @@ def test_unwritable_file_is_refused_before_touching_it(tmp_path, monkeypatch):
 
     path = tmp_path / "s.db"
     Store.open(path).close()
-    monkeypatch.setattr(opening.os, "access", lambda p, mode: Path(p) != path)
+    monkeypatch.setattr(opening.os, "access",
+                        lambda p, mode: Path(p) != path or mode == opening.os.R_OK)
     with pytest.raises(StoreReadOnlyError, match=r"s\.db is not writable"):
         Store.open(path)
     Store.open(path, readonly=True).close()

@@ -39,6 +39,7 @@ from station.store.errors import (
     translate_sqlite_errors,
 )
 from station.store import erasure
+from station.store.lock import StationLock
 from station.store.opening import connect
 from station.store.private import create_private_file
 from station.store.schema import TABLES
@@ -122,6 +123,8 @@ class Store:
         self._lock = threading.RLock()
         self._depth = 0
         self._db = sqlite_utils.Database(conn, recursive_triggers=False, execute_plugins=False)
+        #: the one-station lock this store holds (``Store.open(hold_as=...)``), or None
+        self.station_lock: StationLock | None = None
 
     @classmethod
     def open(
@@ -132,8 +135,13 @@ class Store:
         readonly: bool = False,
         clock: Clock | None = None,
         busy_timeout_s: float = 5.0,
+        hold_as: str | None = None,
     ) -> Self:
         """Open (and with ``create``, create or migrate) the station database at ``path``.
+
+        ``hold_as`` (a station command, "serve" or "simulate"): first take the database's
+        one-station lock (:mod:`station.store.lock`) for as long as the store is open;
+        :class:`~station.store.lock.StationBusyError` names the live station holding it.
 
         Raises :class:`NotAStationDatabaseError` for a file that is not SQLite or has no
         station tables, :class:`NewerSchemaError` for a newer schema,
@@ -145,10 +153,18 @@ class Store:
         def now() -> str:
             return iso_utc(tick())
 
-        conn = connect(
-            path, create=create, readonly=readonly, busy_timeout_s=busy_timeout_s, now=now
-        )
-        return cls(conn, path, readonly=readonly, clock=tick)
+        lock = StationLock.acquire(path, hold_as) if hold_as is not None else None
+        try:
+            conn = connect(
+                path, create=create, readonly=readonly, busy_timeout_s=busy_timeout_s, now=now
+            )
+        except BaseException:
+            if lock is not None:
+                lock.release()
+            raise
+        store = cls(conn, path, readonly=readonly, clock=tick)
+        store.station_lock = lock
+        return store
 
     # -- life cycle ----------------------------------------------------------------------
 
@@ -172,6 +188,8 @@ class Store:
             if self._conn is not None:
                 self._conn.close()
                 self._conn = None  # type: ignore[assignment]
+            if self.station_lock is not None:
+                self.station_lock.release()
 
     def __enter__(self) -> Self:
         return self

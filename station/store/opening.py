@@ -23,7 +23,8 @@ from station.store.errors import (
 from station.store.private import create_private_file
 from station.store.schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION
 
-_SQLITE_HEADER = b"SQLite format 3\x00"
+_SMALLEST_DATABASE_BYTES = 512
+"""A non-empty SQLite database file holds at least one page (the smallest page: 512 bytes)."""
 
 
 def connect(
@@ -46,6 +47,8 @@ def connect(
     with translate_sqlite_errors("opening the database", str(path)):
         conn = _raw_connect(path, readonly=readonly, busy_timeout_s=busy_timeout_s)
     try:
+        with translate_sqlite_errors("opening the database", str(path)):
+            _check_header(conn, path)
         with translate_sqlite_errors("opening the database", str(path)):
             version = _check_identity(conn, path, may_initialize=create and not readonly)
             conn.execute("PRAGMA foreign_keys = ON")
@@ -84,7 +87,11 @@ def _check_path(path: Path, *, create: bool, readonly: bool) -> bool:
         if not os.access(path.parent, os.W_OK):
             raise StoreReadOnlyError(f"cannot create {path}: {path.parent} is not writable")
         return False
-    _check_header(path)
+    if not os.access(path, os.R_OK):
+        raise StoreReadOnlyError(f"cannot read {path}: Permission denied")
+    if 0 < path.stat().st_size < _SMALLEST_DATABASE_BYTES:
+        # SQLite takes a file of a few bytes for an empty database (and would write to it)
+        raise NotAStationDatabaseError(f"{path} is not a station database (not SQLite)")
     if not readonly and not (os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)):
         raise StoreReadOnlyError(
             f"{path} is not writable (the file and its directory must be writable for WAL); "
@@ -93,14 +100,22 @@ def _check_path(path: Path, *, create: bool, readonly: bool) -> bool:
     return True
 
 
-def _check_header(path: Path) -> None:
+def _check_header(conn: sqlite3.Connection, path: Path) -> None:
+    """Refuse a file that is not SQLite, asking SQLite itself (it reads the header).
+
+    Never with a plain ``open()``: closing any descriptor of the database file drops every
+    POSIX lock this process holds on it, so a read-only open next to the station's writing
+    connection would leave that connection unlocked (another program could then delete the
+    log it writes into). SQLite shares one descriptor per file among a process's connections.
+    """
     try:
-        with path.open("rb") as fh:
-            head = fh.read(len(_SQLITE_HEADER))
-    except OSError as err:
-        raise StoreReadOnlyError(f"cannot read {path}: {err.strerror}") from err
-    if head and head != _SQLITE_HEADER:
-        raise NotAStationDatabaseError(f"{path} is not a station database (not SQLite)")
+        conn.execute("PRAGMA schema_version").fetchone()
+    except sqlite3.DatabaseError as err:
+        if "not a database" in str(err).lower():
+            raise NotAStationDatabaseError(
+                f"{path} is not a station database (not SQLite, or its header is damaged)"
+            ) from err
+        raise
 
 
 def _raw_connect(path: Path, *, readonly: bool, busy_timeout_s: float) -> sqlite3.Connection:
