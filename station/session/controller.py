@@ -57,6 +57,7 @@ from station.session.view import (
     SlotView, StationView, StorageView, build_view, participant_screen, robot_model_view,
     slot_screen, slot_waiting_text)
 from station.store.errors import translate_sqlite_errors
+from station.store.watchdog import StorageLostError
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
     InputSource, PauseReason, SessionPurpose, SessionStatus, TrialAbortReason, TrialOutcome)
@@ -65,6 +66,8 @@ _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
 """How long the robot's planned path is simulated for the participant's screen [s]."""
 PLAN_PATH_EVERY = 20
+STORAGE_CHECK_S = 0.25
+"""How often the worker asks the store's watchdog whether its files are still on disk [s]."""
 """Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
 _BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown)
@@ -182,6 +185,10 @@ class StationController:
         self.current_setup = None
         self.interrupted: tuple[InterruptedSessionView, ...] = ()
         self.unsaved = UnsavedTrials(clock)
+        #: trials committed but not yet known to be in the database file itself (the log
+        #: not yet copied into it): kept until it is, so a deleted log loses none of them
+        self._unsynced: list[UnsavedTrial] = []
+        self._next_storage_check = 0.0
         self._plan_for: object = None  # the setup whose planned path is cached
         self._plan_path: list | None = None
         self.view: StationView = StationView()
@@ -302,6 +309,8 @@ class StationController:
             if self.unsaved.retry_due():
                 self._store_unsaved()
                 self._publish()
+            if self.clock() >= self._next_storage_check:
+                self._watch_storage()
             if self.device is not None and self.has_device:
                 self._watch_device()
             # the countdowns on both screens change at least once a second
@@ -792,18 +801,65 @@ class StationController:
         except StoreError as err:
             self._storage_failed(trial, err)
             return
-        self._continue_block()
+        if self._watch_storage():
+            self._continue_block()
 
     def _record(self, planned, done, started_at: str) -> int:
         """Store a finished trial, then send its markers (they carry its id)."""
         trial_id = self.engine.record_trial(planned, done, started_at)
+        self._unsynced.append(UnsavedTrial(planned, done, started_at))
         self.timeline.trial_stored(trial_id, planned, done)
         return trial_id
+
+    def _watch_storage(self) -> bool:
+        """The store's watchdog (station.store.watchdog), at least every
+        :data:`STORAGE_CHECK_S` and after each stored trial: copy the log into the file
+        (then the trials kept since are safe), or stop recording when the log is gone.
+        True while storage is sound."""
+        self._next_storage_check = self.clock() + STORAGE_CHECK_S
+        if self.unsaved.lost is not None:
+            return False
+        try:
+            if self._unsynced and self.store.sync_to_file():
+                self._unsynced.clear()
+            lost = self.store.check_storage()
+        except StorageLostError:
+            lost = self.store.check_storage()
+        except StoreError:
+            return True  # e.g. busy: the next check copies the log
+        if lost is None:
+            return True
+        self._storage_lost(lost)
+        self._publish()
+        return False
+
+    def _storage_lost(self, lost) -> None:
+        """The database's log (or file) was deleted or replaced: every trial not known to
+        be in the file is kept again and recording stops (RECORDING STOPPED)."""
+        self.unsaved.mark_lost(lost, self._unsynced)
+        self._unsynced = []
+        e = self.engine
+        if e is not None and (self.lanes or e.status == SessionStatus.RUNNING):
+            self._stop_recording()
+        print(f"station: RECORDING STOPPED: {lost.message()}", file=sys.stderr)
 
     # -- storage failures -------------------------------------------------------------------
     def _storage_failed(self, trial: UnsavedTrial, err: StoreError) -> None:
         """A finished trial could not be stored: stop recording (see the module docstring)."""
+        lost = self.store.check_storage()
+        if lost is not None and self.unsaved.lost is None:
+            self.unsaved.mark_lost(lost, self._unsynced)
+            self._unsynced = []
+            err = lost.message()
         self.unsaved.keep(trial, err)
+        self._stop_recording()
+        self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
+                                       "trial_ordinal": trial.planned.ordinal,
+                                       "error": str(err)})
+        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
+
+    def _stop_recording(self) -> None:
+        """Pause the block: no next trial is armed (the running one has ended)."""
         self.paused = True
         self._unarm_lanes()
         if self.loop is not None:
@@ -815,15 +871,24 @@ class StationController:
                 self.pause_reason = PauseReason.STORAGE_FAILED
         except StationError:
             pass  # the store cannot record the pause either; the message says it all
-        self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
-                                       "trial_ordinal": trial.planned.ordinal,
-                                       "error": str(err)})
-        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
 
     def _store_unsaved(self) -> bool:
         """Try to store the unsaved trials in order; True when none is left (then the block
         is ready to be continued)."""
         e = self.engine
+        lost = self.unsaved.lost
+        if lost is not None:
+            try:
+                self.store.reopen()  # the database as it is on disk now
+            except StoreError as err:
+                self.unsaved.failed(f"{lost.message()} (reopening: {err})")
+                return False
+            self.unsaved.lost = None
+            self._event("storage_reopened", {"cause": lost.cause,
+                                             "kept_trials": len(self.unsaved)})
+        if e is None:
+            self.unsaved.store_all(self._record)
+            return not self.unsaved
         if not self.unsaved.store_all(self._record):
             return False
         try:
@@ -836,7 +901,8 @@ class StationController:
         for lane in self.lanes:
             lane.pending = e.pending_trials(self.store.get_block(lane.block_id))
         self.message = ("storage works again: every finished trial is stored; press Continue "
-                        "to go on with the block")
+                        "to go on with the block") if self.paused else \
+            "storage works again: the database is reopened and everything is stored"
         self.note_step = "block"
         return True
 
@@ -1152,7 +1218,8 @@ class StationController:
                 input_source=self.input_source,
                 loop_scheduling=getattr(self.loop, "scheduling", None),
                 storage=StorageView(ok=not self.unsaved, unsaved_trials=len(self.unsaved),
-                                    error=self.unsaved.error),
+                                    error=self.unsaved.error,
+                                    lost=self.unsaved.lost is not None),
                 storage_message=self.unsaved.message(),
                 device_status=self.device.status() if self.device is not None and
                 self.input_source == InputSource.DEVICE else None,

@@ -15,6 +15,7 @@ from typing import Any
 
 from station.errors import StoreError
 from station.store.errors import DuplicateTrialError
+from station.store.watchdog import StorageLost
 
 STORAGE_RETRY_S = 5.0
 """How often the worker retries storing trials kept in memory after a storage failure [s]."""
@@ -42,11 +43,16 @@ class UnsavedTrials:
         """The last storage error while trials are kept (None once all are stored)."""
         self._retry_at: float | None = None
 
+        self.lost: StorageLost | None = None
+        """What the store's watchdog found (the log deleted or replaced), until the
+        database is reopened; the kept trials wait for that."""
+
     def __len__(self) -> int:
         return len(self._trials)
 
     def __bool__(self) -> bool:
-        return bool(self._trials)
+        """True while recording is stopped: trials are kept or the files are lost."""
+        return bool(self._trials) or self.lost is not None
 
     def __getitem__(self, index: int) -> UnsavedTrial:
         return self._trials[index]
@@ -56,12 +62,25 @@ class UnsavedTrials:
         self._trials.append(trial)
         self._failed(err)
 
+    def mark_lost(self, lost: StorageLost, committed: list[UnsavedTrial]) -> None:
+        """The store's files were lost: keep ``committed`` (trials committed but not known
+        to be in the database file) before those kept already; the retry clock starts."""
+        have = {(t.planned.block_id, t.planned.ordinal) for t in self._trials}
+        self._trials[:0] = [t for t in committed
+                            if (t.planned.block_id, t.planned.ordinal) not in have]
+        self.lost = lost
+        self._failed(lost.message())
+
+    def failed(self, err: Exception | str) -> None:
+        """A retry failed with ``err``; the next is due in :data:`STORAGE_RETRY_S`."""
+        self._failed(err)
+
     def append(self, trial: UnsavedTrial) -> None:
         """Keep ``trial`` behind those already kept (storage is known to be failing)."""
         self._trials.append(trial)
 
     def retry_due(self) -> bool:
-        return bool(self._trials) and self._retry_at is not None and \
+        return bool(self) and self._retry_at is not None and \
             self._clock() >= self._retry_at
 
     def store_all(self, record: Callable[[Any, Any, str], object]) -> bool:
@@ -85,6 +104,11 @@ class UnsavedTrials:
     def message(self) -> str:
         """What the operator reads while trials are kept (empty when none is)."""
         n = len(self._trials)
+        if self.lost is not None:
+            return (f"RECORDING STOPPED: {self.lost.message()}. {n} finished "
+                    f"trial{'s are' if n != 1 else ' is'} kept in memory and the block is "
+                    f"paused; the station reopens the database and stores them every "
+                    f"{STORAGE_RETRY_S:.0f} s; do not shut the station down.")
         if not n:
             return ""
         return (f"RECORDING STOPPED: {n} finished trial{'s' if n != 1 else ''} could not be "

@@ -41,6 +41,8 @@ class StorageView:
     ok: bool = True
     unsaved_trials: int = 0
     error: str | None = None
+    #: the store's watchdog found the database's log deleted or replaced (error says so)
+    lost: bool = False
 
 
 @dataclass(frozen=True)

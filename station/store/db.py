@@ -40,6 +40,8 @@ from station.store.errors import (
 )
 from station.store import erasure
 from station.store.lock import StationLock
+from station.store.watchdog import FileWatch, StorageLost, StorageLostError, \
+    close_without_checkpoint
 from station.store.opening import connect
 from station.store.private import create_private_file
 from station.store.schema import TABLES
@@ -125,6 +127,11 @@ class Store:
         self._db = sqlite_utils.Database(conn, recursive_triggers=False, execute_plugins=False)
         #: the one-station lock this store holds (``Store.open(hold_as=...)``), or None
         self.station_lock: StationLock | None = None
+        self._busy_timeout_s = 5.0
+        #: the writing store's watchdog on its files (station.store.watchdog)
+        self._watch = None if readonly else FileWatch(path)
+        if self._watch is not None:
+            self._watch.arm()
 
     @classmethod
     def open(
@@ -164,6 +171,7 @@ class Store:
             raise
         store = cls(conn, path, readonly=readonly, clock=tick)
         store.station_lock = lock
+        store._busy_timeout_s = busy_timeout_s
         return store
 
     # -- life cycle ----------------------------------------------------------------------
@@ -205,6 +213,73 @@ class Store:
         (``PRAGMA wal_checkpoint(TRUNCATE)``), e.g. before measuring the file's size."""
         with self._lock, translate_sqlite_errors("checkpointing the log", self._where):
             self._require_open("checkpointing the log").execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
+    def check_storage(self) -> StorageLost | None:
+        """The watchdog (:mod:`station.store.watchdog`): None while the database file and its
+        log are the ones this connection opened; else what happened (sticky until
+        :meth:`reopen`). Two ``stat`` calls; every write also checks before and after it."""
+        with self._lock:
+            if self._watch is None or self._conn is None:
+                return None
+            return self._watch.check()
+
+    def sync_to_file(self) -> bool:
+        """Copy the log into the database file as far as readers allow (``PRAGMA
+        wal_checkpoint(PASSIVE)``, never waits); True when all of it is in the file now.
+        The live station calls it after each stored trial, so a log deleted by another
+        program holds as little as possible (the watchdog keeps the rest)."""
+        with self._lock:
+            self._require_sound("copying the log into the file")
+            with translate_sqlite_errors("copying the log into the file", self._where):
+                busy, log, done = self._require_open("copying the log into the file").execute(
+                    "PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+            self._require_sound("copying the log into the file")
+            return not busy and log == done
+
+    def _require_sound(self, action: str) -> None:
+        lost = self.check_storage()
+        if lost is not None:
+            raise StorageLostError(f"{action}: {lost.describe()}")
+
+    def reopen(self) -> None:
+        """After :meth:`check_storage` found the files lost: close the connection (without
+        its checkpoint, which would write the orphaned log over the file) and open the
+        database at the path again. Raises ``StoreError`` (still lost) when the file there
+        cannot be opened or is another station's database."""
+        with self._lock:
+            if self._watch is None or self._watch.lost is None:
+                return
+            if self._depth:
+                raise StoreError("reopening the database cannot run inside a transaction")
+            old_id = self._station_id_seen
+            if self._conn is not None:
+                # first: a new connection in this process would share the orphaned -shm
+                close_without_checkpoint(self._conn)
+                self._conn = None  # type: ignore[assignment]
+            conn = connect(self._path, create=False, readonly=False,
+                           busy_timeout_s=self._busy_timeout_s, now=self.now)
+            try:
+                with translate_sqlite_errors("reopening the database", self._where):
+                    row = conn.execute("SELECT value FROM meta WHERE key = 'station_id'"
+                                       ).fetchone()
+                if old_id is not None and (row is None or row[0] != old_id):
+                    raise StoreError(f"{self._where} is now another station's database "
+                                     "(a different station_id): not writing into it")
+            except BaseException:
+                conn.close()
+                raise
+            self._conn = conn
+            self._db = sqlite_utils.Database(conn, recursive_triggers=False,
+                                             execute_plugins=False)
+            self._watch.arm()
+
+    @functools.cached_property
+    def _station_id_seen(self) -> str | None:
+        """The file's station_id as first read through this store (reopen compares)."""
+        with self._lock, translate_sqlite_errors("reading", self._where):
+            row = self._require_open("reading").execute(
+                "SELECT value FROM meta WHERE key = 'station_id'").fetchone()
+        return None if row is None else row[0]
 
     def backup_to(self, destination: str | Path) -> Path:
         """Write a consistent copy of the whole database to ``destination`` (SQLite's online
@@ -250,6 +325,7 @@ class Store:
         return self._conn is not None and self._conn.in_transaction
 
     def _outer_transaction(self) -> Iterator[Self]:
+        self._require_sound("starting a transaction")  # never commit into a lost log
         with translate_sqlite_errors("starting a transaction", self._where):
             self._conn.execute("BEGIN IMMEDIATE")
         self._depth = 1
@@ -257,6 +333,8 @@ class Store:
             yield self
             with translate_sqlite_errors("committing", self._where):
                 self._conn.execute("COMMIT")
+            # committed into a log that was deleted meanwhile is not on disk: a failure
+            self._require_sound("committing")
         except BaseException:
             if self._conn.in_transaction:
                 self._conn.execute("ROLLBACK")
@@ -287,6 +365,9 @@ class Store:
             yield self._conn
 
     def _require_open(self, action: str) -> sqlite3.Connection:
+        if self._conn is None and self._watch is not None and self._watch.lost is not None:
+            raise StorageLostError(f"{action}: {self._watch.lost.describe()}; reopening "
+                                   f"{self._where} failed (retried)")
         if self._conn is None:
             raise StoreError(f"{action}: the store {self._where} is closed")
         return self._conn

@@ -680,6 +680,13 @@ def storage_markdown(view: StationView) -> list[str]:
         return []
     n = view.storage.unsaved_trials
     error = str(view.storage.error or "unknown error").replace("`", "'")
+    if view.storage.lost:  # the watchdog: the one line names the cause and since when
+        return [f"**RECORDING STOPPED: {error}.**",
+                f"{n} finished trial{'s are' if n != 1 else ' is'} kept in memory; the block "
+                f"is paused. The station reopens the database and stores "
+                f"{'them' if n != 1 else 'it'} by itself every {recovery.STORAGE_RETRY_S:g} s "
+                "(or press **Retry storage**), then press **Continue** (Block). Do not shut "
+                "the station down: trials still unsaved then are lost."]
     return [f"**RECORDING STOPPED: storing trials fails.** {n} finished "
             f"trial{'s are' if n != 1 else ' is'} kept in memory only, not in the database. "
             f"Error: `{error}`",
