@@ -1,0 +1,139 @@
+"""Nothing recorded is lost while people look at the live database; one station per database.
+
+Real processes and real files: a live station (the controller with its real loop process and
+a simulated participant, or `station serve`) while other programs read the database as a
+lab does (Python's ``sqlite3.connect(path)`` read-write, the ``sqlite3`` shell, `station
+export`, `station report`), the station's own Data-folder reads, a ``kill -9``, a log file
+deleted by hand, and a second station on the same file.
+"""
+
+from __future__ import annotations
+
+import builtins
+import io
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, wait_until
+
+from station.session import recovery
+from station.session.commands import Consent, Create, StartBlock, Unpause
+from station.ui.console import status_markdown
+
+PROTOCOL = """
+name = "live_db_test"
+title = "Live database test"
+description = "One individual block of short trials."
+participants_per_session = 1
+
+[consent]
+version = "l-1"
+text = "Synthetic consent for the live database test."
+
+[timing]
+hold_at_start_s = 0.1
+dwell_s = 0.1
+reach_timeout_s = 3.0
+return_timeout_s = 1.0
+
+[break]
+duration_s = 1.0
+
+[[blocks]]
+kind = "individual"
+repeats = 2
+"""
+
+
+def _ro(db: Path) -> sqlite3.Connection:
+    return sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+
+
+def _ordinals(db: Path) -> list[int]:
+    conn = _ro(db)
+    try:
+        return [r[0] for r in conn.execute("SELECT ordinal FROM trials ORDER BY ordinal")]
+    finally:
+        conn.close()
+
+
+def _deleted_db_files(pid: int, db: Path) -> list[str]:
+    """The station's descriptors that point at a deleted database file (or its log)."""
+    out = []
+    fds = Path(f"/proc/{pid}/fd")
+    for fd in list(fds.iterdir()):
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue  # closed meanwhile
+        if target.startswith(str(db)) and target.endswith("(deleted)"):
+            out.append(target)
+    return out
+
+
+@pytest.fixture
+def station(live_station, monkeypatch):
+    monkeypatch.setattr(recovery, "STORAGE_RETRY_S", 0.5)
+    st = live_station("live_db_test.toml", protocol_text=PROTOCOL, port=None)
+    return st
+
+
+@pytest.mark.slow
+def test_the_watchdog_stops_recording_when_the_log_is_deleted_and_replays_every_trial_once(
+        station):
+    c, db = station.controller, station.db
+    c.post(Create(code="WAL-1", input_source="simulated", seed=4))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    wait_until(lambda: len(_ordinals(db)) >= 2, 60, "two stored trials")
+    # every trial the station reports finished (the console's last trial) from now on
+    reported: set[int] = set()
+
+    def seen() -> None:
+        last = c.view.session.last_trial if c.view.session is not None else None
+        if last is not None:
+            reported.add(last.ordinal)
+
+    # the bug class by hand: the log (and its index) deleted under the running station
+    os.unlink(f"{db}-wal")
+    os.unlink(f"{db}-shm")
+    deleted_at = time.monotonic()
+    wait_until(lambda: c.view.storage.lost, 5, "the watchdog's notice", poll_s=0.01)
+    noticed_s = time.monotonic() - deleted_at
+    assert noticed_s < 1.0, f"the watchdog took {noticed_s:.2f} s"
+    view = c.view
+    line = view.message.split(" | ")[0]
+    assert "RECORDING STOPPED: the database's log file was deleted by another program; " \
+           "nothing since " in line and "is on disk yet; it is kept in memory and retried" in line
+    assert "\n" not in line
+    status = status_markdown(view, None)
+    assert "the database's log file was deleted by another program" in status
+    assert view.session.paused is True
+    seen()
+    # storage is sound again once the station reopened the file: every trial stored once
+    wait_until(lambda: c.view.storage.ok, 20, "the reopen and replay")
+    assert "storage works again" in c.view.message
+    stored = _ordinals(db)
+    assert stored == sorted(set(stored)) and stored == list(range(len(stored)))
+    assert reported <= set(stored)
+    c.post(Unpause())
+    wait_until(lambda: (seen(), c.view.session.status == "break")[1], 90, "the block's end")
+    final = _ordinals(db)
+    assert final == list(range(len(final))) and reported <= set(final)
+    conn = _ro(db)
+    try:
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+        kinds = [r[0] for r in conn.execute("SELECT kind FROM events")]
+        n_planned = conn.execute("SELECT n_trials_planned FROM blocks ORDER BY ordinal "
+                                 "LIMIT 1").fetchone()[0]
+    finally:
+        conn.close()
+    assert "storage_reopened" in kinds and "storage_recovered" in kinds
+    assert len(final) >= n_planned
