@@ -60,6 +60,8 @@ def _ordinals(db: Path) -> list[int]:
     conn = _ro(db)
     try:
         return [r[0] for r in conn.execute("SELECT ordinal FROM trials ORDER BY ordinal")]
+    except sqlite3.OperationalError:  # the file is being created
+        return []
     finally:
         conn.close()
 
@@ -137,3 +139,89 @@ def test_the_watchdog_stops_recording_when_the_log_is_deleted_and_replays_every_
         conn.close()
     assert "storage_reopened" in kinds and "storage_recovered" in kinds
     assert len(final) >= n_planned
+
+
+# -- one station per database ------------------------------------------------------------
+def _station(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "station", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _serve(db: Path) -> tuple[subprocess.Popen, str]:
+    """`station serve` on ``db`` (free ports); its process and URL once it serves."""
+    proc = _station("serve", "--db", str(db), "--port", "18790", "--udp-port", "0")
+    for line in proc.stdout:
+        if line.strip().startswith("URL:"):
+            return proc, line.split("URL:", 1)[1].strip()
+    raise AssertionError(f"station serve did not start: {proc.stderr.read()}")
+
+
+def _session_status(db: Path) -> list[str]:
+    conn = _ro(db)
+    try:
+        return [r[0] for r in conn.execute("SELECT status FROM sessions ORDER BY id")]
+    except sqlite3.OperationalError:  # the file is being created
+        return []
+    finally:
+        conn.close()
+
+
+def _refused(args: list[str], timeout: float = 120) -> str:
+    done = subprocess.run([sys.executable, "-m", "station", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+    assert done.returncode != 0, done.stdout
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_a_second_station_on_a_live_database_is_refused_naming_the_first(tmp_path):
+    db = tmp_path / "station.db"
+    first, url = _serve(db)
+    try:
+        line = _refused(["serve", "--db", str(db), "--port", "18795", "--udp-port", "0"])
+        assert f"PID {first.pid}" in line and url in line and "since " in line, line
+        assert "in use by another station" in line and "`station serve`" in line
+        line = _refused(["simulate", "--db", str(db), "--resume", "--quiet"])
+        assert f"PID {first.pid}" in line and url in line
+        lock = Path(f"{db}.lock")
+        assert lock.stat().st_mode & 0o777 == 0o600  # owner-only, beside the database
+    finally:
+        first.kill()  # kill -9: the kernel frees the lock
+        first.wait(10)
+    # the stale lock file stays; it never blocks a start
+    assert Path(f"{db}.lock").exists()
+    again, _ = _serve(db)
+    again.send_signal(signal.SIGTERM)
+    assert again.wait(30) == 0
+
+
+@pytest.mark.slow
+def test_the_running_session_of_the_first_station_stays_running(tmp_path):
+    """A simulated session at real time holds the database (status running); a second
+    `station serve` would mark it interrupted: it is refused and the session goes on."""
+    from conftest import protocol_file
+
+    proto = protocol_file(tmp_path, PROTOCOL.replace("repeats = 2", "repeats = 20"),
+                          "long.toml")
+    db = tmp_path / "station.db"
+    first = _station("simulate", "--db", str(db), "--protocol", str(proto), "--realtime",
+                     "--quiet")
+    try:
+        wait_until(lambda: db.exists() and _session_status(db) == ["running"] and
+                   len(_ordinals(db)) >= 1, 120, "the simulated session running")
+        line = _refused(["serve", "--db", str(db), "--port", "18796", "--udp-port", "0"])
+        assert f"PID {first.pid}" in line and "`station simulate`" in line, line
+        assert _session_status(db) == ["running"]
+        n = len(_ordinals(db))
+        wait_until(lambda: len(_ordinals(db)) > n, 60, "the session going on")
+    finally:
+        first.kill()
+        first.wait(10)
+    t0 = time.monotonic()
+    again, _ = _serve(db)  # at once: the dead station's lock is gone with it
+    assert time.monotonic() - t0 < 60
+    again.send_signal(signal.SIGTERM)
+    assert again.wait(30) == 0
+    assert _session_status(db) == ["interrupted"]  # the new station found it unfinished

@@ -311,7 +311,8 @@ def simulate_command(args) -> int:
         from station.loop.lsl import require_pylsl
 
         require_pylsl()  # no pylsl: one error line, the database untouched
-    store = Store.open(args.db)
+    # one station per database: a running `serve` (or simulation) keeps its sessions
+    store = Store.open(args.db, hold_as="simulate")
     outlets = None
     try:
         realtime = timeline = None

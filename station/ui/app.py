@@ -483,6 +483,9 @@ def serve_command(args) -> int:
     protocols = {name: load_protocol(name) for name in list_builtin()}
     protocols[default.name] = default
     from station.loop.udp_input import open_socket
+    from station.store.lock import refuse_if_held
+
+    refuse_if_held(Path(args.db))  # before the ports: the message names the running station
 
     # bound for the station's lifetime: a device can connect before any session. The next
     # port is participant B's own (a dyad's second device may send there instead of
@@ -500,7 +503,7 @@ def serve_command(args) -> int:
                                "--udp-port: it and the next port are the station's)") from None
     udp_socket, udp_socket_b = sockets
     try:
-        store = Store.open(args.db)
+        store = Store.open(args.db, hold_as="serve")  # one station per database
     except BaseException:
         for sock in sockets:
             sock.close()
@@ -533,6 +536,8 @@ def serve_command(args) -> int:
               "station (the operator token still guards the console)", file=sys.stderr)
     if app.port != args.port:
         print(f"note: port {args.port} was busy; using {app.port}", file=sys.stderr)
+    if store.station_lock is not None:
+        store.station_lock.set_url(app.url)  # a second station's refusal names it
     print(f"station serving protocol {default.name!r} with database {args.db}")
     print(f"  URL:            {app.url}")
     print(f"  port:           {app.port}")
