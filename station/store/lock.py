@@ -142,6 +142,12 @@ class StationLock:
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, data, 0)
 
+    def __del__(self) -> None:  # a store dropped without close() frees its lock too
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
     @property
     def held(self) -> bool:
         return self._fd is not None
