@@ -265,12 +265,15 @@ def test_controller_answers_garbage_tlx_commands_with_clear_messages(tmp_path):
         c.post(TlxRatings(ratings={s: 50 for s in SCALES}))
         c.wait_idle()
         assert c.view.session.ratings_given is True
+        # the ratings are committed on submit (weighted score once the pairs are in)
+        rated = _fingerprint(store)[:2]
+        assert rated[1] == before[1] and len(rated[0]) == len(before[0]) + 1
         for choices in pair_cases:
             c.post(TlxPairs(choices=choices))
             c.wait_idle()
             assert c.view.message and not c.view.message.startswith("internal error"), \
                 (choices, c.view.message)
-        assert _fingerprint(store)[:2] == before
+        assert _fingerprint(store)[:2] == rated
         # and the real answer is still accepted afterwards
         c.post(TlxPairs(choices=[(a, b, a) for a, b in c.view.session.pairs]))
         c.wait_idle(60)

@@ -108,6 +108,17 @@ class TlxRatings:
 
 
 @dataclass(frozen=True)
+class TlxDraft:
+    """One rating clicked on the NASA-TLX form, not submitted yet: the station keeps it for
+    that participant and block, so a reloaded page shows it again (not a result)."""
+
+    name: ClassVar[str] = "tlx_draft"
+    scale: str
+    value: Any
+    slot: int = 0
+
+
+@dataclass(frozen=True)
 class TlxPairs:
     """The pairwise comparisons as (scale_a, scale_b, chosen) triples."""
 

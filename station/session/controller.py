@@ -46,7 +46,7 @@ from station.session.commands import (
     Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, Create, ExtendBreak,
     Log, Mark,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
-    TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
+    TaskShown, TlxDraft, TlxPairs, TlxRatings, TrialDone, Unpause)
 from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine, fit_usable, observed_trials
 from station.session.lanes import Lane, lane_of_slot, loop_lanes, plan_lanes
@@ -70,7 +70,7 @@ STORAGE_CHECK_S = 0.25
 """How often the worker asks the store's watchdog whether its files are still on disk [s]."""
 """Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
-_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown)
+_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown, TlxDraft)
 #: Which console step a command belongs to (the note goes next to it).
 NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", StartBlock: "block",
              Pause: "block", Unpause: "block", Abort: "block", ExtendBreak: "break",
@@ -172,6 +172,9 @@ class StationController:
         #: pairwise comparisons are due, and each slot's order of the 15 pairs
         self.slot_ratings: dict[int, dict] = {}
         self.slot_pair_orders: dict[int, list] = {}
+        #: TLX ratings clicked but not submitted, by (participant id, block id): a page
+        #: reloaded mid-form shows them again; they are no result until submitted
+        self.tlx_drafts: dict[tuple[int, int], dict[str, int]] = {}
         self.fit_view: FitView | None = None
         self.message = ""
         self.note_step = ""  # the console step the message concerns (NOTE_STEP)
@@ -200,6 +203,7 @@ class StationController:
             StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
             Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
             TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
+            TlxDraft: self._tlx_draft,
             AcceptFit: self._accept_fit, RepeatIndividualBlock: self._repeat_individual_block,
             RetryStorage: self._retry_storage,
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
@@ -927,12 +931,16 @@ class StationController:
 
             if e.tlx_missing() is not None and e.pairs_needed():
                 self.pair_order = presentation_order(np.random.default_rng([e.seed, 15]))
+            self.ratings = e.ratings_awaiting_pairs()  # stored before a restart
             if self.dyad:
                 due = {pid for _, pid in e.tlx_due()}
                 for slot, pid in enumerate(e.participant_ids):
                     if pid in due and e.pairs_needed(pid):  # slot 0: the session's order
                         self.slot_pair_orders[slot] = presentation_order(
                             np.random.default_rng([e.seed, 15] + ([slot] if slot else [])))
+                    held = e.ratings_awaiting_pairs(pid)
+                    if held is not None:
+                        self.slot_ratings[slot] = held
                 self._simulated_tlx()
         self._maybe_fit()
 
@@ -1034,24 +1042,58 @@ class StationController:
         e = self._require_engine()
         from station.tlx import parse_ratings
 
+        # committed on submit; the pairwise comparisons (if due) follow in their own commit
         if self.dyad:
             pid = self._tlx_due_from(command.slot)
             clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+            block = next(b for b, who in e.tlx_due() if who == pid)
+            e.submit_tlx_ratings(clean, participant_id=pid)
+            self.tlx_drafts.pop((pid, block["id"]), None)
+            self.timeline.tlx_submitted(block["ordinal"])
             if e.pairs_needed(pid):
-                self.slot_ratings[command.slot] = clean  # the pairwise comparisons come next
+                self.slot_ratings[command.slot] = clean  # stored; the pairs come next
                 return
-            self._submit_tlx_of(pid, clean)
             self._maybe_fit()
             return
-        if e.tlx_missing() is None:
+        block = e.tlx_missing()
+        if block is None:
             raise StationError("no NASA-TLX is due")
         clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+        e.submit_tlx_ratings(clean)
+        self.tlx_drafts.pop((e.participant_id, block["id"]), None)
+        self.timeline.tlx_submitted(block["ordinal"])
         if e.pairs_needed():
-            self.ratings = clean  # the pairwise comparisons come next
+            self.ratings = clean  # stored; the pairwise comparisons come next
             return
-        e.submit_tlx(clean)
-        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
         self._maybe_fit()
+
+    def _tlx_draft(self, command: TlxDraft) -> None:
+        """Keep a rating clicked on the form (not submitted) for this participant and the
+        block whose form is due; a reloaded page restores it."""
+        e = self.engine
+        if e is None or e.status != SessionStatus.BREAK:
+            return  # a late click: no form is due
+        pid = self._tlx_due_from(command.slot) if self.dyad else e.participant_id
+        block = next((b for b, who in e.tlx_due() if who == pid), None)
+        if block is None or e.ratings_awaiting_pairs(pid) is not None:
+            return  # submitted already
+        from station.tlx import RATING_MAX, RATING_MIN, SCALES
+
+        step = e.protocol.tlx.step
+        value = command.value
+        if command.scale not in SCALES or isinstance(value, bool) or \
+                not isinstance(value, int) or value not in range(RATING_MIN, RATING_MAX + 1, step):
+            raise StationError(f"a NASA-TLX answer is one of the scales {', '.join(SCALES)} "
+                               f"and a value {RATING_MIN}..{RATING_MAX} in steps of {step} "
+                               f"(got {command.scale!r}, {value!r})")
+        self.tlx_drafts.setdefault((pid, block["id"]), {})[command.scale] = value
+
+    def _tlx_draft_of(self, pid: int) -> dict[str, int] | None:
+        """The ratings ``pid`` gave on the form now due and did not submit (None: none)."""
+        e = self.engine
+        block = next((b for b, who in e.tlx_due() if who == pid), None) \
+            if e is not None and e.status == SessionStatus.BREAK else None
+        return None if block is None else self.tlx_drafts.get((pid, block["id"]))
 
     def _tlx_pairs(self, command: TlxPairs) -> None:
         e = self._require_engine()
@@ -1064,12 +1106,11 @@ class StationController:
             raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
                                "chosen)") from None
         if self.dyad:
-            self._submit_tlx_of(self._tlx_due_from(command.slot), held, items)
+            e.submit_tlx_pairs(items, participant_id=self._tlx_due_from(command.slot))
             del self.slot_ratings[command.slot]
             self._maybe_fit()
             return
-        e.submit_tlx(self.ratings, items)
-        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
+        e.submit_tlx_pairs(items)
         self.ratings = None
         self._maybe_fit()
 
@@ -1257,6 +1298,7 @@ class StationController:
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
             ratings=None if self.ratings is None else dict(self.ratings),
+            tlx_draft=self._tlx_draft_of(e.participant_id),
             robot_model=robot_model_view(current, None if current is None else
                                          e.robot_model_for(current), code),
             purpose=row.get("purpose") or "study",
@@ -1301,7 +1343,8 @@ class StationController:
                                                other_in_block=other is not None),
                 tlx_due=pid in due,
                 pairs=None if order is None else tuple(tuple(x) for x in order),
-                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items())))
+                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items()),
+                tlx_draft=tuple((self._tlx_draft_of(pid) or {}).items())))
         return tuple(out)
 
     def _fit_progress(self) -> FitProgress | None:

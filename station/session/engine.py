@@ -339,7 +339,10 @@ class SessionEngine:
         last = self.last_completed_block()
         if last is None:
             return []
-        have = {(r["block_id"], r["participant_id"]) for r in self.store.tlx_of(self.session_id)}
+        # a form whose ratings are stored counts once its pairwise comparisons (if due
+        # with it) are stored too: they follow in a commit of their own
+        have = {(r["block_id"], r["participant_id"]) for r in self.store.tlx_of(self.session_id)
+                if not self.pairs_needed(r["participant_id"])}
         return [(b, pid) for b in self.block_group(last) if b["status"] == BlockStatus.COMPLETED
                 for pid in self.drivers(b) if (b["id"], pid) not in have]
 
@@ -578,6 +581,10 @@ class SessionEngine:
             raise SessionError("no NASA-TLX is due" + (
                 f" from participant {pid}" if self.second_participant_id is not None else ""))
         block = due[0]
+        if self._tlx_row(block, pid) is not None:  # the ratings are in: only the pairs
+            if pair_choices is None:
+                raise SessionError("the 15 pairwise comparisons are due with this TLX")
+            return self.submit_tlx_pairs(pair_choices, participant_id=participant_id)
         clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
         checked: list = []
         pairs_due = self.pairs_needed(pid)
@@ -604,6 +611,79 @@ class SessionEngine:
             if self.second_participant_id is not None:
                 detail["participant_id"] = pid
             self.store.log_event(self.session_id, "tlx_submitted", detail)
+            if self.current_block() is None and not self.tlx_due():
+                self._set_status(SessionStatus.COMPLETED, ended=True)
+        return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
+
+    def _tlx_row(self, block: dict, pid: int) -> dict | None:
+        return next((r for r in self.store.tlx_of(self.session_id)
+                     if r["block_id"] == block["id"] and r["participant_id"] == pid), None)
+
+    def ratings_awaiting_pairs(self, participant_id: int | None = None) -> dict | None:
+        """The stored ratings ``{scale: value}`` of ``participant_id``'s form whose pairwise
+        comparisons are still due (None: no such form)."""
+        pid = self.participant_id if participant_id is None else int(participant_id)
+        if not self.pairs_needed(pid):
+            return None
+        for block, who in self.tlx_due():
+            row = self._tlx_row(block, who) if who == pid else None
+            if row is not None:
+                return {k: int(row[k]) for k in tlx_scoring.SCALES}
+        return None
+
+    def submit_tlx_ratings(self, ratings: dict, *, participant_id: int | None = None) -> dict:
+        """Commit one participant's six TLX ratings of the block due from them now, on
+        submit; their pairwise comparisons, if due with this form, follow in a commit of
+        their own (:meth:`submit_tlx_pairs`; the weighted score is set then). Without
+        pairs due this is the whole form (:meth:`submit_tlx`). Returns the scores."""
+        self._require(SessionStatus.BREAK)
+        pid = self.participant_id if participant_id is None else self._member(participant_id)
+        if not self.pairs_needed(pid):
+            return self.submit_tlx(ratings, None, participant_id=participant_id)
+        due = [b for b, who in self.tlx_due() if who == pid]
+        if not due:
+            raise SessionError("no NASA-TLX is due" + (
+                f" from participant {pid}" if self.second_participant_id is not None else ""))
+        block = due[0]
+        if self._tlx_row(block, pid) is not None:
+            raise SessionError("these NASA-TLX ratings are stored already; the pairwise "
+                               "comparisons are due")
+        clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
+        result = tlx_scoring.score(clean, None)
+        with self.store.atomic():
+            self.store.record_tlx(self.session_id, block["id"], pid, clean,
+                                  result.raw_score, None)
+            detail = {"block_ordinal": block["ordinal"], "raw": result.raw_score,
+                      "weighted": None, "pairs_due": True}
+            if self.second_participant_id is not None:
+                detail["participant_id"] = pid
+            self.store.log_event(self.session_id, "tlx_submitted", detail)
+        return {"raw_score": result.raw_score, "weighted_score": None}
+
+    def submit_tlx_pairs(self, pair_choices: list, *, participant_id: int | None = None) -> dict:
+        """Commit the pairwise comparisons of the form whose ratings are stored
+        (:meth:`submit_tlx_ratings`) and set its weighted score; the session completes
+        after the last block once every form is in. Returns the scores."""
+        self._require(SessionStatus.BREAK)
+        pid = self.participant_id if participant_id is None else self._member(participant_id)
+        ratings = self.ratings_awaiting_pairs(pid)
+        block = next((b for b, who in self.tlx_due()
+                      if who == pid and self._tlx_row(b, pid) is not None), None)
+        if ratings is None or block is None:
+            raise SessionError("the ratings come before the pairwise comparisons")
+        checked = tlx_scoring.check_choices(pair_choices)
+        result = tlx_scoring.score(ratings, tlx_scoring.weights(checked))
+        row = self._tlx_row(block, pid)
+        with self.store.atomic():
+            self.store.record_tlx_pairs(
+                self.session_id, pid,
+                [(c.scale_a, c.scale_b, c.chosen, i) for i, c in enumerate(checked)],
+                block_id=block["id"])
+            self.store.set_tlx_weighted_score(row["id"], result.weighted_score)
+            detail = {"block_ordinal": block["ordinal"], "weighted": result.weighted_score}
+            if self.second_participant_id is not None:
+                detail["participant_id"] = pid
+            self.store.log_event(self.session_id, "tlx_pairs_submitted", detail)
             if self.current_block() is None and not self.tlx_due():
                 self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}

@@ -220,6 +220,9 @@ class SlotView:
     """This participant's order of the 15 pairwise comparisons, while they are due."""
     ratings: tuple[tuple[str, int], ...] | None = None
     """This participant's ratings the station holds while their pairs are due."""
+    tlx_draft: tuple[tuple[str, int], ...] = ()
+    """The ratings this participant gave on the TLX form but did not submit yet (kept by
+    the station, so a reloaded page shows them again; not in the results)."""
 
     @property
     def needs_page(self) -> bool:
@@ -261,6 +264,8 @@ class SessionView:
     """The two participants of a two-participant session; empty with one participant."""
     robot_blocks: bool = True
     """The session's protocol has robot blocks (so the OA model is fitted during it)."""
+    tlx_draft: tuple[tuple[str, int], ...] = ()
+    """The TLX ratings given but not submitted yet (a reloaded page shows them again)."""
 
 
 @dataclass(frozen=True)
@@ -313,6 +318,7 @@ class SessionFacts:
     purpose: str = "study"
     slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
     robot_blocks: bool = True  # the protocol has robot blocks (a fit during the session)
+    tlx_draft: Mapping[str, int] | None = None  # ratings given, not submitted (the form)
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -406,7 +412,8 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
             else max(0.0, s.get_ready_ends_at - now)),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
-        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks)
+        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks,
+        tlx_draft=tuple((k, int(v)) for k, v in (s.tlx_draft or {}).items()))
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

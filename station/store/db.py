@@ -921,6 +921,12 @@ class Store:
             self._require_row("participants", participant_id, "participant")
             return self._insert("tlx", row)
 
+    def set_tlx_weighted_score(self, tlx_id: int, weighted_score: float | None) -> None:
+        """Set a stored TLX form's weighted score (its pairwise comparisons came after it)."""
+        with self._tx(f"setting the weighted score of TLX {tlx_id}"):
+            self._update("tlx", tlx_id, "TLX form", "weighted_score = ?",
+                         (plain(weighted_score),))
+
     def record_tlx_pairs(
         self,
         session_id: int,

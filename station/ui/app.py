@@ -22,7 +22,7 @@ import numpy as np
 import viser
 
 from station.session.commands import (
-    ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
+    ClientDisconnected, Consent, Log, TaskShown, TlxDraft, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, SlotView, StationView
 from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
@@ -306,7 +306,8 @@ class StationApp:
             step = engine.protocol.tlx.step if engine is not None else 5
             k = slot.slot
             st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings, slot=k)),
-                               step=step)
+                               step=step, draft=dict(slot.tlx_draft),
+                               on_answer=lambda scale, v: c.post(TlxDraft(scale, v, slot=k)))
         elif screen is Screen.PAIRS and st.shown != key:
             st.shown = key
             k = slot.slot
@@ -339,7 +340,9 @@ class StationApp:
             st.shown = (Screen.TLX, session_id)
             engine = c.engine  # its protocol is immutable: safe to read here
             step = engine.protocol.tlx.step if engine is not None else 5
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step)
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step,
+                               draft=dict(s.tlx_draft),
+                               on_answer=lambda scale, v: c.post(TlxDraft(scale, v)))
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(

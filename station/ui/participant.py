@@ -251,13 +251,17 @@ class ParticipantScreen:
                 self._replace("break")
                 self._break_text = self._markdown(text)
 
-    def show_tlx(self, on_submit: Callable[[dict[str, int]], None], step: int = 5) -> None:
+    def show_tlx(self, on_submit: Callable[[dict[str, int]], None], step: int = 5, *,
+                 draft: Mapping[str, int] | None = None,
+                 on_answer: Callable[[str, int], None] | None = None) -> None:
         """The six NASA-TLX scales in ``step`` (the protocol's ``tlx.step``);
-        ``on_submit(ratings)`` once the station received all six."""
+        ``on_submit(ratings)`` once the station received all six. ``draft``: answers the
+        station kept from before a reload (shown as received); ``on_answer(scale, value)``
+        after each answer received."""
         with self._lock, self.client.atomic():
             generation = self._replace("tlx")
             self._form = TlxRatingForm(self.client.gui, self._once(generation, on_submit),
-                                       step=step)
+                                       step=step, draft=draft, on_answer=on_answer)
 
     def show_pairs(
         self,

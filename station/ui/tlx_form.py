@@ -67,8 +67,10 @@ class TlxRatingForm:
     """
 
     def __init__(self, gui: viser.GuiApi, on_submit: Callable[[dict[str, int]], None],
-                 step: int = DEFAULT_STEP) -> None:
+                 step: int = DEFAULT_STEP, *, draft: Mapping[str, int] | None = None,
+                 on_answer: Callable[[str, int], None] | None = None) -> None:
         self._on_submit = on_submit
+        self._on_answer = on_answer  # each received answer, so the station keeps a draft
         self._lock = threading.Lock()
         self._options = rating_options(step)
         self._received: dict[str, int] = {}
@@ -94,6 +96,9 @@ class TlxRatingForm:
         self._submit = gui.add_button(SUBMIT_LABEL, disabled=True)
         self._submit.on_click(self._on_click)
         self._handles += [self._status, self._submit]
+        for key, value in (draft or {}).items():  # answers the station kept (page reloaded)
+            if key in self._groups and str(value) in self._options:
+                self._show_received(key, int(value))
 
     @property
     def unanswered(self) -> tuple[str, ...]:
@@ -119,15 +124,21 @@ class TlxRatingForm:
                 if self._submitted or label not in self._options:
                     return
                 value = int(label)
-                self._received[key] = value
-                self._headings[key].content = _heading(SCALE_INFO[key], value)
-                # the chosen button carries the mark: the page shows only what was received
-                self._groups[key].options = tuple(
-                    f"{CHOSEN_MARK}{o}" if o == label else o for o in self._options)
-                self._status.content = self._status_text()
-                self._submit.disabled = bool(self.unanswered)
+                self._show_received(key, value)
+            if self._on_answer is not None:
+                self._on_answer(key, value)
 
         return on_choice
+
+    def _show_received(self, key: str, value: int) -> None:
+        label = str(value)
+        self._received[key] = value
+        self._headings[key].content = _heading(SCALE_INFO[key], value)
+        # the chosen button carries the mark: the page shows only what was received
+        self._groups[key].options = tuple(
+            f"{CHOSEN_MARK}{o}" if o == label else o for o in self._options)
+        self._status.content = self._status_text()
+        self._submit.disabled = bool(self.unanswered)
 
     def _on_click(self, _event: viser.GuiEvent) -> None:
         """Submit: refused (the missing scales named) until all six values are received."""
@@ -209,7 +220,8 @@ class PairwiseForm:
             button.remove()
         self._buttons = []
         if index >= len(self._pairs):
-            self._title.content = "### Thank you\nYour choices were recorded."
+            # recorded once the station committed them: the next screen follows then
+            self._title.content = "### Thank you\nSending your choices to the station\u2026"
             return
         a, b = self._pairs[index]
         self._title.content = (
