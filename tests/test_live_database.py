@@ -225,3 +225,78 @@ def test_the_running_session_of_the_first_station_stays_running(tmp_path):
     again.send_signal(signal.SIGTERM)
     assert again.wait(30) == 0
     assert _session_status(db) == ["interrupted"]  # the new station found it unfinished
+
+
+# -- no plain open() of the database files while a store is open --------------------------
+class _OpenGuard:
+    """Wraps ``builtins.open``, ``io.open`` and ``os.open``: every open of ``<db>``,
+    ``<db>-wal`` or ``<db>-shm`` outside SQLite is recorded (closing such a descriptor would
+    drop this process's SQLite locks on the file)."""
+
+    def __init__(self, db: Path, monkeypatch):
+        self.guarded = {os.path.realpath(f"{db}{suffix}") for suffix in ("", "-wal", "-shm")}
+        self.touched: list[tuple[str, str]] = []
+        self.checked = 0
+        real_open, real_io_open, real_os_open = builtins.open, io.open, os.open
+
+        def seen(file, how: str) -> None:
+            self.checked += 1
+            if isinstance(file, (str, bytes, os.PathLike)):
+                path = os.path.realpath(os.fsdecode(file))
+                if path in self.guarded:
+                    self.touched.append((how, path))
+
+        def guarded_open(file, *args, **kwargs):
+            seen(file, "open")
+            return real_open(file, *args, **kwargs)
+
+        def guarded_io_open(file, *args, **kwargs):
+            seen(file, "io.open")
+            return real_io_open(file, *args, **kwargs)
+
+        def guarded_os_open(path, *args, **kwargs):
+            seen(path, "os.open")
+            return real_os_open(path, *args, **kwargs)
+
+        monkeypatch.setattr(builtins, "open", guarded_open)
+        monkeypatch.setattr(io, "open", guarded_io_open)
+        monkeypatch.setattr(os, "open", guarded_os_open)
+
+
+@pytest.mark.slow
+def test_nothing_opens_the_database_files_outside_sqlite_during_a_live_session(
+        station, monkeypatch, tmp_path):
+    """The Data and Results folders, the downloads, export, report, exclusion and the
+    store's own opens, all while the session records: no plain open of the files."""
+    from station.analysis.load import load_session, open_readonly
+    from station.analysis.report import build_report
+    from station.session.commands import ExcludeSession
+    from station.store.export import export_database
+
+    c, db = station.controller, station.db
+    c.post(Create(code="GUARD-1", input_source="simulated", seed=6))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    wait_until(lambda: len(_ordinals(db)) >= 1, 60, "a stored trial")
+    guard = _OpenGuard(db, monkeypatch)
+    # the guard sees opens: the path that used to drop the locks would be caught
+    with open(tmp_path / "probe.txt", "w") as fh:
+        fh.write("x")
+    assert guard.checked >= 1 and guard.touched == []
+    n0 = len(_ordinals(db))
+    for _ in range(3):
+        with open_readonly(db) as ro:  # the Data folder's list
+            ro.session_purposes()
+            ro.exclusions()
+        load_session(db, c.view.session.id)  # the Results folder
+        c.store.backup_to(tmp_path / "download.db")  # the database download
+        export_database(db, tmp_path / "export", "csv")  # the export (and its download)
+        Store_ = type(c.store)
+        with Store_.open(db, create=False) as other:  # e.g. `station exclude` in-process
+            other.count("trials")
+    build_report([db], tmp_path / "report", progress=lambda _m: None, recovery_folds=0)
+    c.post(ExcludeSession(session_id=c.view.session.id, reason="guard test"))
+    c.wait_idle(30)
+    wait_until(lambda: len(_ordinals(db)) > n0 + 1, 60, "trials stored meanwhile")
+    assert guard.touched == [], guard.touched
+    assert _deleted_db_files(os.getpid(), db) == []
