@@ -300,3 +300,171 @@ def test_nothing_opens_the_database_files_outside_sqlite_during_a_live_session(
     wait_until(lambda: len(_ordinals(db)) > n0 + 1, 60, "trials stored meanwhile")
     assert guard.touched == [], guard.touched
     assert _deleted_db_files(os.getpid(), db) == []
+
+
+# -- readers of every kind beside a live station, then kill -9 ----------------------------
+STATION_SCRIPT = r'''
+import sys, time
+from pathlib import Path
+from station.analysis.load import load_session, open_readonly
+from station.protocol.load import load_protocol
+from station.session.commands import Consent, Create, StartBlock
+from station.session.controller import StationController
+from station.store.db import Store
+
+def main():
+    db, protocol = Path(sys.argv[1]), sys.argv[2]
+    loaded = load_protocol(protocol)
+    store = Store.open(db, hold_as="serve")
+    c = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
+    c.start()
+    c.post(Create(code="LIVE-1", input_source="simulated", seed=8))
+    c.post(Consent(agreed=True))
+    c.post(StartBlock())
+    last = None
+    while True:  # what the console shows: each finished trial; the Data and Results folders
+        s = c.view.session
+        if s is not None and s.last_trial is not None and c.view.storage.ok and \
+                s.last_trial.ordinal != last:
+            last = s.last_trial.ordinal
+            print("FINISHED", last, flush=True)
+        if s is not None:
+            with open_readonly(db) as ro:
+                ro.session_purposes()
+                ro.exclusions()
+            load_session(db, s.id)
+        if c.view.storage.lost or not c.view.storage.ok:
+            print("STORAGE", c.view.message, flush=True)
+        time.sleep(0.2)
+
+
+if __name__ == "__main__":  # the loop process is spawned: it imports this file
+    main()
+'''
+
+
+def _readers(db: Path, stop, log: list[str]) -> None:
+    """Every 0.2 s: Python's sqlite3 read-write (the pandas way) and the sqlite3 shell;
+    `station export` and `station report` one after the other, all along."""
+    import shutil
+    import threading
+
+    shell = shutil.which("sqlite3")
+
+    def cli_loop(args: list[str]) -> None:
+        n = 0
+        while not stop.is_set():
+            done = subprocess.run([sys.executable, "-m", "station", *args], cwd=ROOT,
+                                  capture_output=True, text=True, timeout=300)
+            n += 1
+            log.append(f"{args[0]} {done.returncode} {done.stderr.strip()[-300:]}")
+
+    threads = [threading.Thread(target=cli_loop, args=(a,), daemon=True) for a in (
+        ["export", str(db), "--out", str(db.parent / "export")],
+        ["report", str(db), "--out", str(db.parent / "report"), "--recovery-folds", "0",
+         "--quiet"])]
+    for t in threads:
+        t.start()
+    while not stop.is_set():
+        conn = sqlite3.connect(db)  # read-write, as pandas users open it
+        try:
+            conn.execute("SELECT count(*) FROM trials").fetchone()
+            log.append("python ok")
+        except sqlite3.Error as err:
+            log.append(f"python error {err}")
+        finally:
+            conn.close()
+        if shell is not None:
+            done = subprocess.run([shell, str(db), "SELECT count(*) FROM samples;"],
+                                  capture_output=True, text=True, timeout=60)
+            log.append(f"shell {done.returncode} {done.stderr.strip()}")
+        time.sleep(0.2)
+    for t in threads:
+        t.join(300)
+
+
+@pytest.mark.slow
+def test_readers_of_every_kind_beside_a_live_station_then_kill_9(tmp_path):
+    import shutil
+    import threading
+
+    from conftest import LiveStation, protocol_file
+
+    if shutil.which("sqlite3") is None and os.environ.get("CI"):
+        pytest.fail("the sqlite3 shell is missing (apt-get install sqlite3)")
+    proto = protocol_file(tmp_path, PROTOCOL.replace("repeats = 2", "repeats = 4"), "live.toml")
+    db = tmp_path / "station.db"
+    script = tmp_path / "station_process.py"
+    script.write_text(STATION_SCRIPT)
+    station = subprocess.Popen([sys.executable, str(script), str(db), str(proto)], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    reported: list[int] = []
+    problems: list[str] = []
+
+    def read_station() -> None:
+        for line in station.stdout:
+            if line.startswith("FINISHED"):
+                reported.append(int(line.split()[1]))
+            elif line.startswith("STORAGE"):
+                problems.append(line)
+
+    threading.Thread(target=read_station, daemon=True).start()
+    stop, log = threading.Event(), []
+    deleted: list[str] = []
+    try:
+        wait_until(lambda: reported, 120, "the first finished trial")
+        readers = threading.Thread(target=_readers, args=(db, stop, log), daemon=True)
+        readers.start()
+
+        def enough() -> bool:
+            deleted.extend(_deleted_db_files(station.pid, db))
+            return len(reported) >= 10 and sum(r.startswith(("export", "report"))
+                                               for r in log) >= 4
+        wait_until(enough, 240, "ten finished trials beside the readers", poll_s=0.05)
+        assert deleted == [] and problems == [], (deleted, problems)
+        os.killpg(station.pid, signal.SIGKILL)  # mid-block: the station and its loop
+        station.wait(10)
+    finally:
+        stop.set()
+        if station.poll() is None:
+            os.killpg(station.pid, signal.SIGKILL)
+    readers.join(300)
+    python = [r for r in log if r.startswith("python")]
+    shell = [r for r in log if r.startswith("shell")]
+    assert python and all(r == "python ok" for r in python), python[:3]
+    assert all(r.startswith("shell 0") for r in shell), [r for r in shell if "0" not in r][:3]
+    for kind in ("export", "report"):
+        runs = [r for r in log if r.startswith(kind)]
+        assert runs, kind
+        for r in runs:
+            assert "disk I/O" not in r and "malformed" not in r and "Traceback" not in r, r
+    assert any(r.startswith("export 0") for r in log)
+
+    stored = _ordinals(db)
+    assert set(reported) <= set(stored), (reported, stored)
+    conn = _ro(db)
+    try:
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+        planned = conn.execute("SELECT n_trials_planned FROM blocks").fetchone()[0]
+    finally:
+        conn.close()
+    first_unfinished = min(set(range(planned)) - set(stored))
+    assert first_unfinished < planned  # it was killed mid-block
+
+    # the restart resumes at the first unfinished trial
+    from station.session.commands import Resume
+
+    live = LiveStation(db, "live.toml", protocol_text=PROTOCOL.replace("repeats = 2",
+                                                                       "repeats = 4"),
+                       port=None)
+    try:
+        c = live.controller
+        assert [r.session_id for r in c.interrupted] == [1]
+        c.post(Resume(session_id=1, input_source="simulated"))
+        c.post(StartBlock())
+        c.wait_idle(60)
+        wait_until(lambda: len(_ordinals(db)) > len(stored), 60, "the resumed block's trial")
+        assert sorted(set(_ordinals(db)) - set(stored))[0] == first_unfinished
+    finally:
+        live.close()
