@@ -419,6 +419,8 @@ def test_readers_of_every_kind_beside_a_live_station_then_kill_9(tmp_path):
 
         def enough() -> bool:
             deleted.extend(_deleted_db_files(station.pid, db))
+            if deleted or problems:
+                return True  # fails below, naming them
             return len(reported) >= 10 and sum(r.startswith(("export", "report"))
                                                for r in log) >= 4
         wait_until(enough, 240, "ten finished trials beside the readers", poll_s=0.05)
