@@ -396,9 +396,10 @@ def test_readers_of_every_kind_beside_a_live_station_then_kill_9(tmp_path):
     db = tmp_path / "station.db"
     script = tmp_path / "station_process.py"
     script.write_text(STATION_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # the checkout under test
     station = subprocess.Popen([sys.executable, str(script), str(db), str(proto)], cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
+                               start_new_session=True, env=env)
     reported: list[int] = []
     problems: list[str] = []
 
