@@ -160,7 +160,9 @@ class Store:
         def now() -> str:
             return iso_utc(tick())
 
-        lock = StationLock.acquire(path, hold_as) if hold_as is not None else None
+        # (a path that cannot be a database gets the opening's own message, and no lock file)
+        lock = StationLock.acquire(path, hold_as) if hold_as is not None and \
+            path.parent.is_dir() and not path.is_dir() else None
         try:
             conn = connect(
                 path, create=create, readonly=readonly, busy_timeout_s=busy_timeout_s, now=now
