@@ -21,6 +21,14 @@ trials every :data:`~station.session.recovery.STORAGE_RETRY_S` seconds (and on
 block with Continue. Continue is refused while trials are unsaved. Events that cannot be
 written to the store go to stderr. Any failure inside the worker's own bookkeeping (timers,
 the view) is caught, so the worker thread never dies with the station still looking alive.
+
+The store's watchdog (:mod:`station.store.watchdog`): after each stored trial the worker
+copies the log into the database file (``Store.sync_to_file``) and keeps the trials stored
+since the last complete copy; at least every :data:`STORAGE_CHECK_S` it asks whether the
+log is still the one on disk. When another program deleted or replaced it, recording stops
+the same way (the message names the cause and since when nothing is on disk), the kept
+trials join the unsaved ones, and the retry reopens the database before storing them (each
+exactly once: a trial already in the file is a ``DuplicateTrialError``, skipped).
 """
 
 from __future__ import annotations

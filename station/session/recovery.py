@@ -4,7 +4,10 @@ When storing a finished trial fails (disk full, database read-only, I/O error) t
 stops recording instead of running on silently: the controller pauses the block and hands
 the trial to :class:`UnsavedTrials`, which keeps it (and every later one, in order) and is
 due for a retry every :data:`STORAGE_RETRY_S` seconds. The operator can retry at once
-(``RetryStorage``). Continue is refused while any trial is kept here.
+(``RetryStorage``). Continue is refused while any trial is kept here. When the store's
+watchdog found its log deleted or replaced (:attr:`UnsavedTrials.lost`), the trials
+committed but not yet in the database file are kept here too, and the retry reopens the
+database first.
 """
 
 from __future__ import annotations
