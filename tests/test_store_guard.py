@@ -210,3 +210,26 @@ def test_the_controller_keeps_drafts_and_shows_stored_ratings_after_a_restart(tm
         if c.loop is not None:
             c.loop.stop()
         store.close()
+
+
+def test_closing_a_store_whose_log_is_gone_writes_nothing_over_the_file(tmp_path):
+    db = tmp_path / "s.db"
+    store = Store.open(db)
+    store.create_participant("A")
+    store.sync_to_file()
+    os.unlink(f"{db}-wal")
+    os.unlink(f"{db}-shm")
+    store._conn.execute("INSERT INTO meta (key, value) VALUES ('orphan', 'y')")  # the ghost
+    # another program writes and closes (its log copied into the file and deleted)
+    subprocess.run([sys.executable, "-c", "import sqlite3, sys; c = sqlite3.connect(sys.argv[1]); "
+                    "c.execute(\"INSERT INTO meta (key, value) VALUES ('probe', 'x')\"); "
+                    "c.commit(); c.close()", str(db)], check=True)
+    assert store.check_storage() is not None
+    store.close()  # must not copy the orphaned log's pages over the file
+    conn = sqlite3.connect(db)
+    try:
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+        keys = {r[0] for r in conn.execute("SELECT key FROM meta")}
+    finally:
+        conn.close()
+    assert "probe" in keys and "orphan" not in keys

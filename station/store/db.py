@@ -196,7 +196,11 @@ class Store:
         """Close the connection (idempotent). An open transaction is rolled back."""
         with self._lock:
             if self._conn is not None:
-                self._conn.close()
+                if self._watch is not None and self._watch.check() is not None:
+                    # its log is gone: no checkpoint of the orphan, no deleting a new log
+                    close_without_checkpoint(self._conn)
+                else:
+                    self._conn.close()
                 self._conn = None  # type: ignore[assignment]
             if self.station_lock is not None:
                 self.station_lock.release()

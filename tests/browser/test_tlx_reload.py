@@ -94,3 +94,23 @@ def test_tlx_answers_survive_a_reload_and_are_recorded_before_the_page_says_so(
     for key, value in ANSWERS.items():
         wait_for_text(page, f"{TITLES[key]}: {value}")
     save_screenshot(page, "participant_tlx_recorded")
+
+    # the pairwise comparisons follow in their own commit
+    assert _pairs(station.db) == 0
+    page.get_by_role("button", name="Continue", exact=True).click()
+    pairs = c.view.session.pairs
+    for index, (a, _b) in enumerate(pairs):
+        wait_for_text(page, f"Pair {index + 1} of {len(pairs)}")
+        page.get_by_role("button", name=TITLES[a], exact=True).click()
+    wait_for_text(page, "The session is complete")  # the next screen follows the commit
+    assert _pairs(station.db) == 15
+    (row,) = _tlx_rows(station.db)
+    assert row[-1] is not None  # the weighted score, set with the pairs
+
+
+def _pairs(db) -> int:
+    conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        return conn.execute("SELECT count(*) FROM tlx_pairs").fetchone()[0]
+    finally:
+        conn.close()
