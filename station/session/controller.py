@@ -21,6 +21,14 @@ trials every :data:`~station.session.recovery.STORAGE_RETRY_S` seconds (and on
 block with Continue. Continue is refused while trials are unsaved. Events that cannot be
 written to the store go to stderr. Any failure inside the worker's own bookkeeping (timers,
 the view) is caught, so the worker thread never dies with the station still looking alive.
+
+The store's watchdog (:mod:`station.store.watchdog`): after each stored trial the worker
+copies the log into the database file (``Store.sync_to_file``) and keeps the trials stored
+since the last complete copy; at least every :data:`STORAGE_CHECK_S` it asks whether the
+log is still the one on disk. When another program deleted or replaced it, recording stops
+the same way (the message names the cause and since when nothing is on disk), the kept
+trials join the unsaved ones, and the retry reopens the database before storing them (each
+exactly once: a trial already in the file is a ``DuplicateTrialError``, skipped).
 """
 
 from __future__ import annotations
@@ -46,7 +54,7 @@ from station.session.commands import (
     Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, Create, ExtendBreak,
     Log, Mark, PaperConsent,
     Pause, RepeatIndividualBlock, Resume, RetryStorage, Shutdown, SkipBreak, StartBlock,
-    TaskShown, TlxPairs, TlxRatings, TrialDone, Unpause)
+    TaskShown, TlxDraft, TlxPairs, TlxRatings, TrialDone, Unpause)
 from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine, fit_usable, observed_trials
 from station.session.lanes import Lane, lane_of_slot, loop_lanes, plan_lanes
@@ -57,6 +65,7 @@ from station.session.view import (
     SlotView, StationView, StorageView, build_view, participant_screen, robot_model_view,
     slot_screen, slot_waiting_text)
 from station.store.errors import translate_sqlite_errors
+from station.store.watchdog import StorageLostError
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
     InputSource, PauseReason, SessionPurpose, SessionStatus, TrialAbortReason, TrialOutcome)
@@ -65,9 +74,11 @@ _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 PLAN_PATH_ROLLOUT_S = 2.5
 """How long the robot's planned path is simulated for the participant's screen [s]."""
 PLAN_PATH_EVERY = 20
+STORAGE_CHECK_S = 0.25
+"""How often the worker asks the store's watchdog whether its files are still on disk [s]."""
 """Every how many rollout steps the planned path keeps a point (enough for a smooth line)."""
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
-_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown)
+_BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown, TlxDraft)
 #: Which console step a command belongs to (the note goes next to it).
 NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", PaperConsent: "block",
              StartBlock: "block",
@@ -170,6 +181,9 @@ class StationController:
         #: pairwise comparisons are due, and each slot's order of the 15 pairs
         self.slot_ratings: dict[int, dict] = {}
         self.slot_pair_orders: dict[int, list] = {}
+        #: TLX ratings clicked but not submitted, by (participant id, block id): a page
+        #: reloaded mid-form shows them again; they are no result until submitted
+        self.tlx_drafts: dict[tuple[int, int], dict[str, int]] = {}
         self.fit_view: FitView | None = None
         self.message = ""
         self.note_step = ""  # the console step the message concerns (NOTE_STEP)
@@ -183,6 +197,10 @@ class StationController:
         self.current_setup = None
         self.interrupted: tuple[InterruptedSessionView, ...] = ()
         self.unsaved = UnsavedTrials(clock)
+        #: trials committed but not yet known to be in the database file itself (the log
+        #: not yet copied into it): kept until it is, so a deleted log loses none of them
+        self._unsynced: list[UnsavedTrial] = []
+        self._next_storage_check = 0.0
         self._plan_for: object = None  # the setup whose planned path is cached
         self._plan_path: list | None = None
         self.view: StationView = StationView()
@@ -194,6 +212,7 @@ class StationController:
             StartBlock: self._start_block, Pause: self._pause, Unpause: self._unpause,
             Abort: self._abort, ExtendBreak: self._extend_break, SkipBreak: self._skip_break,
             TlxRatings: self._tlx_ratings, TlxPairs: self._tlx_pairs,
+            TlxDraft: self._tlx_draft,
             AcceptFit: self._accept_fit, RepeatIndividualBlock: self._repeat_individual_block,
             RetryStorage: self._retry_storage,
             TrialDone: self._trial_done, ClientDisconnected: self._client_disconnected,
@@ -330,6 +349,8 @@ class StationController:
             if self.unsaved.retry_due():
                 self._store_unsaved()
                 self._publish()
+            if self.clock() >= self._next_storage_check:
+                self._watch_storage()
             if self.device is not None and self.has_device:
                 self._watch_device()
             # the countdowns on both screens change at least once a second
@@ -858,18 +879,65 @@ class StationController:
         except StoreError as err:
             self._storage_failed(trial, err)
             return
-        self._continue_block()
+        if self._watch_storage():
+            self._continue_block()
 
     def _record(self, planned, done, started_at: str) -> int:
         """Store a finished trial, then send its markers (they carry its id)."""
         trial_id = self.engine.record_trial(planned, done, started_at)
+        self._unsynced.append(UnsavedTrial(planned, done, started_at))
         self.timeline.trial_stored(trial_id, planned, done)
         return trial_id
+
+    def _watch_storage(self) -> bool:
+        """The store's watchdog (station.store.watchdog), at least every
+        :data:`STORAGE_CHECK_S` and after each stored trial: copy the log into the file
+        (then the trials kept since are safe), or stop recording when the log is gone.
+        True while storage is sound."""
+        self._next_storage_check = self.clock() + STORAGE_CHECK_S
+        if self.unsaved.lost is not None:
+            return False
+        try:
+            if self._unsynced and self.store.sync_to_file():
+                self._unsynced.clear()
+            lost = self.store.check_storage()
+        except StorageLostError:
+            lost = self.store.check_storage()
+        except StoreError:
+            return True  # e.g. busy: the next check copies the log
+        if lost is None:
+            return True
+        self._storage_lost(lost)
+        self._publish()
+        return False
+
+    def _storage_lost(self, lost) -> None:
+        """The database's log (or file) was deleted or replaced: every trial not known to
+        be in the file is kept again and recording stops (RECORDING STOPPED)."""
+        self.unsaved.mark_lost(lost, self._unsynced)
+        self._unsynced = []
+        e = self.engine
+        if e is not None and (self.lanes or e.status == SessionStatus.RUNNING):
+            self._stop_recording()
+        print(f"station: RECORDING STOPPED: {lost.message()}", file=sys.stderr)
 
     # -- storage failures -------------------------------------------------------------------
     def _storage_failed(self, trial: UnsavedTrial, err: StoreError) -> None:
         """A finished trial could not be stored: stop recording (see the module docstring)."""
+        lost = self.store.check_storage()
+        if lost is not None and self.unsaved.lost is None:
+            self.unsaved.mark_lost(lost, self._unsynced)
+            self._unsynced = []
+            err = lost.message()
         self.unsaved.keep(trial, err)
+        self._stop_recording()
+        self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
+                                       "trial_ordinal": trial.planned.ordinal,
+                                       "error": str(err)})
+        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
+
+    def _stop_recording(self) -> None:
+        """Pause the block: no next trial is armed (the running one has ended)."""
         self.paused = True
         self._unarm_lanes()
         if self.loop is not None:
@@ -881,15 +949,24 @@ class StationController:
                 self.pause_reason = PauseReason.STORAGE_FAILED
         except StationError:
             pass  # the store cannot record the pause either; the message says it all
-        self._event("storage_failed", {"block_ordinal": trial.planned.block_ordinal,
-                                       "trial_ordinal": trial.planned.ordinal,
-                                       "error": str(err)})
-        print(f"station: RECORDING STOPPED: {err}", file=sys.stderr)
 
     def _store_unsaved(self) -> bool:
         """Try to store the unsaved trials in order; True when none is left (then the block
         is ready to be continued)."""
         e = self.engine
+        lost = self.unsaved.lost
+        if lost is not None:
+            try:
+                self.store.reopen()  # the database as it is on disk now
+            except StoreError as err:
+                self.unsaved.failed(f"{lost.message()} (reopening: {err})")
+                return False
+            self.unsaved.lost = None
+            self._event("storage_reopened", {"cause": lost.cause,
+                                             "kept_trials": len(self.unsaved)})
+        if e is None:
+            self.unsaved.store_all(self._record)
+            return not self.unsaved
         if not self.unsaved.store_all(self._record):
             return False
         try:
@@ -902,7 +979,8 @@ class StationController:
         for lane in self.lanes:
             lane.pending = e.pending_trials(self.store.get_block(lane.block_id))
         self.message = ("storage works again: every finished trial is stored; press Continue "
-                        "to go on with the block")
+                        "to go on with the block") if self.paused else \
+            "storage works again: the database is reopened and everything is stored"
         self.note_step = "block"
         return True
 
@@ -927,12 +1005,16 @@ class StationController:
 
             if e.tlx_missing() is not None and e.pairs_needed():
                 self.pair_order = presentation_order(np.random.default_rng([e.seed, 15]))
+            self.ratings = e.ratings_awaiting_pairs()  # stored before a restart
             if self.dyad:
                 due = {pid for _, pid in e.tlx_due()}
                 for slot, pid in enumerate(e.participant_ids):
                     if pid in due and e.pairs_needed(pid):  # slot 0: the session's order
                         self.slot_pair_orders[slot] = presentation_order(
                             np.random.default_rng([e.seed, 15] + ([slot] if slot else [])))
+                    held = e.ratings_awaiting_pairs(pid)
+                    if held is not None:
+                        self.slot_ratings[slot] = held
                 self._simulated_tlx()
         self._maybe_fit()
 
@@ -1034,24 +1116,58 @@ class StationController:
         e = self._require_engine()
         from station.tlx import parse_ratings
 
+        # committed on submit; the pairwise comparisons (if due) follow in their own commit
         if self.dyad:
             pid = self._tlx_due_from(command.slot)
             clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+            block = next(b for b, who in e.tlx_due() if who == pid)
+            e.submit_tlx_ratings(clean, participant_id=pid)
+            self.tlx_drafts.pop((pid, block["id"]), None)
+            self.timeline.tlx_submitted(block["ordinal"])
             if e.pairs_needed(pid):
-                self.slot_ratings[command.slot] = clean  # the pairwise comparisons come next
+                self.slot_ratings[command.slot] = clean  # stored; the pairs come next
                 return
-            self._submit_tlx_of(pid, clean)
             self._maybe_fit()
             return
-        if e.tlx_missing() is None:
+        block = e.tlx_missing()
+        if block is None:
             raise StationError("no NASA-TLX is due")
         clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
+        e.submit_tlx_ratings(clean)
+        self.tlx_drafts.pop((e.participant_id, block["id"]), None)
+        self.timeline.tlx_submitted(block["ordinal"])
         if e.pairs_needed():
-            self.ratings = clean  # the pairwise comparisons come next
+            self.ratings = clean  # stored; the pairwise comparisons come next
             return
-        e.submit_tlx(clean)
-        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
         self._maybe_fit()
+
+    def _tlx_draft(self, command: TlxDraft) -> None:
+        """Keep a rating clicked on the form (not submitted) for this participant and the
+        block whose form is due; a reloaded page restores it."""
+        e = self.engine
+        if e is None or e.status != SessionStatus.BREAK:
+            return  # a late click: no form is due
+        pid = self._tlx_due_from(command.slot) if self.dyad else e.participant_id
+        block = next((b for b, who in e.tlx_due() if who == pid), None)
+        if block is None or e.ratings_awaiting_pairs(pid) is not None:
+            return  # submitted already
+        from station.tlx import RATING_MAX, RATING_MIN, SCALES
+
+        step = e.protocol.tlx.step
+        value = command.value
+        if command.scale not in SCALES or isinstance(value, bool) or \
+                not isinstance(value, int) or value not in range(RATING_MIN, RATING_MAX + 1, step):
+            raise StationError(f"a NASA-TLX answer is one of the scales {', '.join(SCALES)} "
+                               f"and a value {RATING_MIN}..{RATING_MAX} in steps of {step} "
+                               f"(got {command.scale!r}, {value!r})")
+        self.tlx_drafts.setdefault((pid, block["id"]), {})[command.scale] = value
+
+    def _tlx_draft_of(self, pid: int) -> dict[str, int] | None:
+        """The ratings ``pid`` gave on the form now due and did not submit (None: none)."""
+        e = self.engine
+        block = next((b for b, who in e.tlx_due() if who == pid), None) \
+            if e is not None and e.status == SessionStatus.BREAK else None
+        return None if block is None else self.tlx_drafts.get((pid, block["id"]))
 
     def _tlx_pairs(self, command: TlxPairs) -> None:
         e = self._require_engine()
@@ -1064,12 +1180,11 @@ class StationController:
             raise StationError("the pairwise comparisons must be a list of (scale_a, scale_b, "
                                "chosen)") from None
         if self.dyad:
-            self._submit_tlx_of(self._tlx_due_from(command.slot), held, items)
+            e.submit_tlx_pairs(items, participant_id=self._tlx_due_from(command.slot))
             del self.slot_ratings[command.slot]
             self._maybe_fit()
             return
-        e.submit_tlx(self.ratings, items)
-        self.timeline.tlx_submitted(e.last_completed_block()["ordinal"])
+        e.submit_tlx_pairs(items)
         self.ratings = None
         self._maybe_fit()
 
@@ -1220,7 +1335,8 @@ class StationController:
                 input_source=self.input_source,
                 loop_scheduling=getattr(self.loop, "scheduling", None),
                 storage=StorageView(ok=not self.unsaved, unsaved_trials=len(self.unsaved),
-                                    error=self.unsaved.error),
+                                    error=self.unsaved.error,
+                                    lost=self.unsaved.lost is not None),
                 storage_message=self.unsaved.message(),
                 device_status=self.device.status() if self.device is not None and
                 self.input_source == InputSource.DEVICE else None,
@@ -1258,6 +1374,7 @@ class StationController:
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
             ratings=None if self.ratings is None else dict(self.ratings),
+            tlx_draft=self._tlx_draft_of(e.participant_id),
             robot_model=robot_model_view(current, None if current is None else
                                          e.robot_model_for(current), code),
             purpose=row.get("purpose") or "study",
@@ -1302,7 +1419,8 @@ class StationController:
                                                other_in_block=other is not None),
                 tlx_due=pid in due,
                 pairs=None if order is None else tuple(tuple(x) for x in order),
-                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items())))
+                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items()),
+                tlx_draft=tuple((self._tlx_draft_of(pid) or {}).items())))
         return tuple(out)
 
     def _fit_progress(self) -> FitProgress | None:

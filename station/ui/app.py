@@ -22,7 +22,7 @@ import numpy as np
 import viser
 
 from station.session.commands import (
-    ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
+    ClientDisconnected, Consent, Log, TaskShown, TlxDraft, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, SlotView, StationView
 from station.ui.auth import LoginThrottle, client_address, load_or_create_token
 from station.ui.console import OperatorPanel
@@ -306,7 +306,8 @@ class StationApp:
             step = engine.protocol.tlx.step if engine is not None else 5
             k = slot.slot
             st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings, slot=k)),
-                               step=step)
+                               step=step, draft=dict(slot.tlx_draft),
+                               on_answer=lambda scale, v: c.post(TlxDraft(scale, v, slot=k)))
         elif screen is Screen.PAIRS and st.shown != key:
             st.shown = key
             k = slot.slot
@@ -339,7 +340,9 @@ class StationApp:
             st.shown = (Screen.TLX, session_id)
             engine = c.engine  # its protocol is immutable: safe to read here
             step = engine.protocol.tlx.step if engine is not None else 5
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step)
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step,
+                               draft=dict(s.tlx_draft),
+                               on_answer=lambda scale, v: c.post(TlxDraft(scale, v)))
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
@@ -483,6 +486,9 @@ def serve_command(args) -> int:
     protocols = {name: load_protocol(name) for name in list_builtin()}
     protocols[default.name] = default
     from station.loop.udp_input import open_socket
+    from station.store.lock import refuse_if_held
+
+    refuse_if_held(Path(args.db))  # before the ports: the message names the running station
 
     # bound for the station's lifetime: a device can connect before any session. The next
     # port is participant B's own (a dyad's second device may send there instead of
@@ -500,7 +506,7 @@ def serve_command(args) -> int:
                                "--udp-port: it and the next port are the station's)") from None
     udp_socket, udp_socket_b = sockets
     try:
-        store = Store.open(args.db)
+        store = Store.open(args.db, hold_as="serve")  # one station per database
     except BaseException:
         for sock in sockets:
             sock.close()
@@ -551,6 +557,8 @@ def serve_command(args) -> int:
               "station (the operator token still guards the console)", file=sys.stderr)
     if app.port != args.port:
         print(f"note: port {args.port} was busy; using {app.port}", file=sys.stderr)
+    if store.station_lock is not None:
+        store.station_lock.set_url(app.url)  # a second station's refusal names it
     print(f"station serving protocol {default.name!r} with database {args.db}")
     print(f"  URL:            {app.url}")
     print(f"  port:           {app.port}")
