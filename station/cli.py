@@ -81,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--device-max-position", type=float, default=2.0, metavar="M",
                    help="largest |handle position| a position device may send [m] "
                         "(default 2)")
+    v.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="another origin whose pages may connect (e.g. a reverse proxy's "
+                        "https://lab.example.org); repeatable; the station's own are "
+                        "always allowed, every other gets HTTP 403 (docs/operator.md)")
     v.add_argument("--lsl", action="store_true",
                    help="publish the state and the session's markers as Lab Streaming Layer "
                         "streams (needs pip install 'station[lsl]'; docs/lsl.md)")

@@ -172,22 +172,40 @@ def test_wrong_tokens_are_refused_and_lock_the_client_out(station):
         _log_in(client, f"wrong-{attempt}")
         time.sleep(0.3)
     assert "Wrong token" in client.everything()
-    # the fifth refusal says the client is locked now
-    wait_until(lambda: "Locked for" in client.everything(), 10, "the lock-out")
+    # the fifth refusal says the page is locked now
+    wait_until(lambda: "Too many wrong tokens. Try again in" in client.everything(), 10,
+               "the lock-out")
     _log_in(client, app.token)  # the right token, but locked out now
     time.sleep(1.0)
-    assert "Too many wrong tokens" in client.everything()
     assert not set(CONSOLE_LABELS) & set(client.elements())
     assert all(st.role == "participant" for st in app.clients.values())
-    # a garbled message does not bring the server down for the others; a new client from
-    # the same address (a reload) is locked out too: the lockout is per address
+    # a garbled message does not bring the server down for the others; another page from
+    # the same address (a reload, or the operator's own page on the lab machine) is not
+    # locked: the lockout is per page, and no page can delay another page's login
     client.ws.send(b"\x00not msgpack\xff")
     other = new_client()
     _log_in(other, app.token)
-    wait_until(lambda: "Too many wrong tokens" in other.everything(), 10, "the answer")
-    assert not set(CONSOLE_LABELS) & set(other.elements())
-    # every attempt is an event, without the token text
-    wait_until(lambda: _kinds(db).count("operator_login_failed") == 7, 20, "the failed logins")
+    other.wait_for("Create session")
+    # the failures are events, coalesced (one row per lock window, with a count), without
+    # the token text; the garbled message closed the locked page's connection, and its
+    # refused click is reported as it goes away
+    failed = wait_until(lambda: [d for k, d in _events(db) if k == "operator_login_failed"]
+                        [1:], 20, "the failed logins")
+    assert [(d["count"], d["refused_while_locked"]) for d in
+            [d for k, d in _events(db) if k == "operator_login_failed"]] == [(5, 0), (0, 1)]
+    assert app.token not in repr(_events(db))
+
+
+def _events(db: Path) -> list[tuple[str, dict]]:
+    import json
+    import sqlite3
+
+    conn = sqlite3.connect(db)
+    try:
+        return [(k, json.loads(d or "{}")) for k, d in
+                conn.execute("SELECT kind, detail FROM events ORDER BY id")]
+    finally:
+        conn.close()
 
 
 def test_a_participant_client_never_receives_session_data(station):
@@ -256,7 +274,7 @@ class _FakeApp:
 
     made: list = []
 
-    def __init__(self, controller, db_path, host, port):
+    def __init__(self, controller, db_path, host, port, allow_origins=()):
         self.host, self.port, self.token = host, port, "t"
         self.url = f"http://{host}:{port}"
         self.shutdown_requested = threading.Event()

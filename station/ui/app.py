@@ -24,10 +24,12 @@ import viser
 from station.session.commands import (
     ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, SlotView, StationView
-from station.ui.auth import LoginThrottle, client_address, load_or_create_token
+from station.ui.auth import (LoginThrottle, client_address, is_own_host, load_or_create_token,
+                             own_host_addresses)
 from station.ui.console import OperatorPanel
+from station.ui.guard import ViserGuard, station_origins
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
-from station.ui.operator import OperatorLogin
+from station.ui.operator import ADDRESS_MAX_ATTEMPTS, OperatorLogin
 from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
                                     ParticipantScreen)
 from station.ui.robot_view import RobotView
@@ -61,6 +63,7 @@ class _Client:
     address: str = ""
     connected_at: float = 0.0
     slot_label: str | None = None  # the participant letter the page shows (dyads)
+    login: OperatorLogin | None = None
 
 
 def arm_points(slots, lane_snapshots) -> tuple:
@@ -98,14 +101,26 @@ def viewport_for(protocol) -> TaskViewport:
 class StationApp:
     """The viser side of the station."""
 
-    def __init__(self, controller, db_path: Path, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, controller, db_path: Path, host: str = "127.0.0.1", port: int = 8080,
+                 allow_origins: tuple[str, ...] = ()):
         self.c = controller
         self.db_path = Path(db_path)
         self.token = load_or_create_token(self.db_path)
-        self.throttle = LoginThrottle()
+        self.throttle = LoginThrottle()  # per page
+        # per address, only for addresses other than this machine's (docs/operator.md)
+        self.address_throttle = LoginThrottle(max_attempts=ADDRESS_MAX_ATTEMPTS)
+        self.own_addresses = own_host_addresses()
+        origins = station_origins(host, 0, allow_origins)  # bad --allow-origin: before start
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         self.host = host
+        self.guard = ViserGuard(station_origins(host, self.port, allow_origins) | origins,
+                                report=lambda kind, detail: controller.post(Log(kind, detail)))
+        try:
+            self.guard.install(self.server)
+        except BaseException:
+            self.server.stop()
+            raise
         self.clients: dict[int, _Client] = {}
         self._lock = threading.Lock()
         self.shutdown_requested = threading.Event()
@@ -150,13 +165,15 @@ class StationApp:
     # -- clients ----------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
         screen = ParticipantScreen(client, self.viewport)
-        state = _Client(client, screen, address=client_address(self.server, client.client_id),
-                        connected_at=time.time())
+        address = client_address(self.server, client.client_id)
+        state = _Client(client, screen, address=address, connected_at=time.time())
         with self._lock:
             self.clients[client.client_id] = state
-        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle,
-                      client_key=client_address(self.server, client.client_id),
-                      on_attempt=self._on_login_attempt)
+        remote = not is_own_host(address, self.own_addresses)
+        state.login = OperatorLogin(
+            client, self.token, self._on_login, throttle=self.throttle,
+            client_key=client.client_id, on_attempt=self._on_login_attempt, address=address,
+            address_throttle=self.address_throttle if remote else None)
         self.c.post(Log("client_connected", {"client_id": client.client_id}))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -164,10 +181,14 @@ class StationApp:
             state = self.clients.pop(client.client_id, None)
         if state is not None:
             state.gone = True
+            if state.login is not None:
+                state.login.flush()
+            self.throttle.forget(client.client_id)
             self.c.post(ClientDisconnected(client_id=client.client_id, role=state.role))
 
     def _on_login_attempt(self, ok: bool, detail: dict) -> None:
-        """Every login attempt goes to ``events`` (the address and client, never the token);
+        """Failed logins go to ``events`` coalesced (:class:`OperatorLogin`: at most one row
+        per page per lock window, with a count; the address and client, never the token);
         a successful one is the ``operator_login`` event logged when the console is built."""
         if not ok:
             self.c.post(Log("operator_login_failed", detail))
@@ -224,6 +245,8 @@ class StationApp:
                 if st.gone:  # went away since the list was taken
                     continue
                 try:
+                    if slow and st.login is not None and st.role == "participant":
+                        st.login.tick()  # a locked page counts down
                     if st.role == "operator":
                         self._refresh_operator(st, view, snap, stats, slow, snap2)
                         st.panel.refresh_device(devices, now)
@@ -475,6 +498,11 @@ def serve_command(args) -> int:
         if not (math.isfinite(value) and value > 0):
             raise StationError(f"{flag} must be a finite number > 0 (got {value!r})")
     check_bindable(args.host)
+    allow_origins = tuple(getattr(args, "allow_origin", None) or ())
+    try:
+        station_origins(args.host, args.port, allow_origins)
+    except ValueError as err:
+        raise StationError(str(err)) from None
     if getattr(args, "lsl", False):
         from station.loop.lsl import require_pylsl
 
@@ -526,7 +554,8 @@ def serve_command(args) -> int:
         print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
               f"{r.started_at or 'never'}): finished trials per block "
               f"{list(r.finished_trials)}; resume it in the console (Session)")
-    app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
+    app = StationApp(controller, Path(args.db), host=args.host, port=args.port,
+                     allow_origins=allow_origins)
     app.start()
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"WARNING: bound to {args.host}: other machines on the network can reach the "

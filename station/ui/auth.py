@@ -69,10 +69,10 @@ def _read_token(path: Path) -> str:
 def client_address(server: object, client_id: int) -> str:
     """The network address (host, without the port) a viser client connected from.
 
-    The login throttle counts wrong tokens per address, so a reload (a new client of the
-    same browser) does not bring new tries. viser keeps each client's websocket connection
-    in its server; ``"unknown"`` when it is gone (the client already left). Behind a reverse
-    proxy every client has the proxy's address: the lockout then applies to all of them.
+    The login locks out per page; wrong tokens from an address other than this machine's
+    own are also counted per address (:class:`LoginThrottle`). viser keeps each client's
+    websocket connection in its server; ``"unknown"`` when it is gone (the client already
+    left). Behind a reverse proxy every client has the proxy's address.
     """
     try:
         connection = server._websock_server._live_connections[client_id]  # noqa: SLF001
@@ -87,19 +87,47 @@ def check_token(given: str, expected: str) -> bool:
     return hmac.compare_digest(given.strip().encode("utf-8"), expected.encode("utf-8"))
 
 
+LOOPBACK_ADDRESSES = frozenset({"127.0.0.1", "::1", "localhost"})
+
+
+def own_host_addresses() -> frozenset[str]:
+    """The addresses by which this machine reaches itself: loopback, and the addresses its
+    host name resolves to (a page on the lab machine opened via its LAN address)."""
+    import socket
+
+    out = set(LOOPBACK_ADDRESSES)
+    for name in {socket.gethostname(), socket.getfqdn()}:
+        try:
+            out |= {str(info[4][0]) for info in socket.getaddrinfo(name, None)}
+        except OSError:
+            continue
+    return frozenset(out)
+
+
+def is_own_host(address: str, own: frozenset[str] = LOOPBACK_ADDRESSES) -> bool:
+    """True for an address of this machine (``127.0.0.0/8``, ``::1``, an IPv4-mapped
+    loopback, or one of ``own``)."""
+    plain = address.removeprefix("::ffff:")
+    return plain in own or address in own or plain.startswith("127.")
+
+
 @dataclass
 class LoginThrottle:
-    """Locks a client out for a while after too many wrong tokens.
+    """Locks a key (a page, or a remote address) out for a growing while after wrong tokens.
 
-    After ``max_attempts`` wrong tokens from one client key, that key is locked
-    for ``lockout_s`` seconds; a correct token clears its count. ``clock`` is
-    injectable so tests need no sleeps.
+    After ``max_attempts`` wrong tokens from one key it is locked for ``lockout_s``; every
+    further wrong token after a lock locks it again for twice as long as the lock before
+    (``lockout_s * 2**n``, at most ``max_lockout_s``). A correct token clears the key.
+    Keys are independent: one key's wrong tokens never delay another key's login.
+    ``clock`` is injectable so tests need no sleeps.
     """
 
     max_attempts: int = 5
-    lockout_s: float = 60.0
+    lockout_s: float = 30.0
+    max_lockout_s: float = 900.0
     clock: Callable[[], float] = time.monotonic
     _failures: dict[object, int] = field(default_factory=dict)
+    _locks: dict[object, int] = field(default_factory=dict)
     _locked_until: dict[object, float] = field(default_factory=dict)
 
     def seconds_locked(self, key: object) -> float:
@@ -110,19 +138,36 @@ class LoginThrottle:
         left = until - self.clock()
         if left <= 0:
             del self._locked_until[key]
-            self._failures.pop(key, None)
             return 0.0
         return left
+
+    def fail(self, key: object) -> float:
+        """Count one wrong token of ``key``; returns the lock it starts (0.0: none)."""
+        count = self._failures.get(key, 0) + 1
+        self._failures[key] = count
+        if count < self.max_attempts:
+            return 0.0
+        locks = self._locks.get(key, 0)
+        self._locks[key] = locks + 1
+        lock_s = min(self.max_lockout_s, self.lockout_s * 2.0 ** locks)
+        self._locked_until[key] = self.clock() + lock_s
+        return lock_s
+
+    def clear(self, key: object) -> None:
+        """The right token: ``key`` starts afresh."""
+        for book in (self._failures, self._locks, self._locked_until):
+            book.pop(key, None)
+
+    def forget(self, key: object) -> None:
+        """``key`` is gone (a page closed): drop what is kept about it."""
+        self.clear(key)
 
     def attempt(self, key: object, given: str, expected: str) -> bool:
         """Check one login attempt of ``key``; False when wrong or locked out."""
         if self.seconds_locked(key) > 0:
             return False
         if check_token(given, expected):
-            self._failures.pop(key, None)
+            self.clear(key)
             return True
-        count = self._failures.get(key, 0) + 1
-        self._failures[key] = count
-        if count >= self.max_attempts:
-            self._locked_until[key] = self.clock() + self.lockout_s
+        self.fail(key)
         return False

@@ -9,13 +9,14 @@ elements, because they are only ever created on a client that gave the right tok
 from __future__ import annotations
 
 import json
+import math
 import threading
 from collections.abc import Callable
 
 import viser
 from viser import _messages
 
-from station.ui.auth import LoginThrottle
+from station.ui.auth import LoginThrottle, check_token
 
 LOGIN_ORDER = 1e9
 """GUI order of the login folder: below whatever screen the client shows."""
@@ -52,15 +53,33 @@ _MASK_AND_ENTER_JS = """
 """
 
 
+ADDRESS_MAX_ATTEMPTS = 20
+"""Wrong tokens from one address other than this machine's own before that address (all
+its pages) is locked too: pages from the lab machine itself are never locked together."""
+
+
+def locked_text(seconds: float) -> str:
+    """The page's line while it is locked out (whole seconds, counting down)."""
+    return f"Too many wrong tokens. Try again in {max(1, math.ceil(seconds))} s."
+
+
 class OperatorLogin:
     """A collapsed "Operator" folder with a token field and a Log in button.
 
     The token field is masked and Enter in it logs in. A wrong token is refused with a
-    message; after ``throttle.max_attempts`` wrong tokens from ``client_key`` (the client's
-    address, so that a reload brings no new tries; the client id without one) it is locked
-    out for ``throttle.lockout_s``. ``on_attempt(ok, detail)`` hears every attempt (never
-    the token text). A correct token removes the form and calls ``on_login(client)`` once;
-    the caller then builds the console on that client.
+    message; after ``throttle.max_attempts`` wrong tokens this page (this connection: no
+    other page is ever delayed by it) is locked out, for longer at every further lock
+    (:class:`~station.ui.auth.LoginThrottle`). Wrong tokens from an address that is not
+    this machine's (``remote``) also count in ``address_throttle`` under that address. While
+    locked the page counts down (:meth:`tick`, called by the UI loop).
+
+    ``on_attempt(ok, detail)`` hears the failures coalesced (never the token text): one
+    report when the page gets locked (``count`` wrong tokens since the last report,
+    ``refused_while_locked`` clicks during the previous lock, ``locked_s``), and one last
+    (:meth:`flush`) when the page logs in or goes away with failures not yet reported. So
+    a page adds at most one row per lock window however often it clicks. A correct token
+    removes the form and calls ``on_login(client)`` once; the caller then builds the
+    console on that client.
     """
 
     def __init__(
@@ -71,14 +90,22 @@ class OperatorLogin:
         throttle: LoginThrottle | None = None,
         client_key: object | None = None,
         on_attempt: Callable[[bool, dict], None] | None = None,
+        *,
+        address: str = "unknown",
+        address_throttle: LoginThrottle | None = None,
     ) -> None:
         self.client = client
         self._key = client.client_id if client_key is None else client_key
+        self._address = address
+        self._address_throttle = address_throttle  # None: an address of this machine
         self._on_attempt = on_attempt or (lambda _ok, _detail: None)
         self._expected = expected_token
         self._on_login = on_login
         self._throttle = throttle or LoginThrottle()
         self._lock = threading.Lock()
+        self._wrong = 0  # wrong tokens not yet reported
+        self._while_locked = 0  # clicks refused while locked, not yet reported
+        self._shown_locked: int | None = None  # the whole seconds the countdown shows
         self.logged_in = False
         gui = client.gui
         self._folder = gui.add_folder("Operator", order=LOGIN_ORDER, expand_by_default=False)
@@ -92,28 +119,79 @@ class OperatorLogin:
                                          "label": json.dumps(LOGIN_LABEL),
                                          "delay": ENTER_DELAY_MS}))
 
+    def seconds_locked(self) -> float:
+        """Seconds until this page may try again (its own lock or its address's)."""
+        own = self._throttle.seconds_locked(self._key)
+        by_address = 0.0 if self._address_throttle is None else \
+            self._address_throttle.seconds_locked(self._address)
+        return max(own, by_address)
+
+    def _detail(self) -> dict:
+        return {"client_id": self.client.client_id, "address": self._address,
+                "reason": "wrong token", "count": self._wrong,
+                "refused_while_locked": self._while_locked}
+
     def _on_click(self, _event: viser.GuiEvent) -> None:
+        report = None
         with self._lock:
             if self.logged_in:
                 return
             given = self._token.value
             self._token.value = ""
-            detail = {"client_id": self.client.client_id, "address": str(self._key)}
-            locked = self._throttle.seconds_locked(self._key)
+            locked = self.seconds_locked()
             if locked > 0:
-                self._message.content = f"Too many wrong tokens. Try again in {locked:.0f} s."
-                self._on_attempt(False, {**detail, "reason": "locked out",
-                                         "locked_s": round(locked, 1)})
+                self._while_locked += 1
+                self._show_locked(locked)
                 return
-            if not self._throttle.attempt(self._key, given, self._expected):
-                locked = self._throttle.seconds_locked(self._key)
-                self._message.content = "Wrong token. Access refused." + (
-                    f" Locked for {locked:.0f} s." if locked > 0 else ""
-                )
-                self._on_attempt(False, {**detail, "reason": "wrong token",
-                                         "locked_s": round(locked, 1)})
+            if not check_token(given, self._expected):
+                self._wrong += 1
+                lock_s = self._throttle.fail(self._key)
+                if self._address_throttle is not None:
+                    lock_s = max(lock_s, self._address_throttle.fail(self._address))
+                if lock_s > 0:
+                    report = {**self._detail(), "locked_s": round(lock_s, 1)}
+                    self._wrong = self._while_locked = 0
+                    self._show_locked(lock_s)
+                else:
+                    self._shown_locked = None
+                    self._message.content = "Wrong token. Access refused."
+            else:
+                self._throttle.clear(self._key)
+                self.logged_in = True
+                self._folder.remove()
+        if report is not None:
+            self._on_attempt(False, report)
+            return
+        if self.logged_in:
+            self.flush()
+            self._on_attempt(True, {"client_id": self.client.client_id,
+                                    "address": self._address})
+            self._on_login(self.client)
+
+    def _show_locked(self, seconds: float) -> None:
+        whole = max(1, math.ceil(seconds))
+        if self._shown_locked != whole:
+            self._shown_locked = whole
+            self._message.content = locked_text(seconds)
+
+    def tick(self) -> None:
+        """Count the lockout down on the page (about once a second is enough; cheap when
+        nothing changes), and say when it may try again."""
+        with self._lock:
+            if self.logged_in or self._shown_locked is None:
                 return
-            self.logged_in = True
-            self._folder.remove()
-        self._on_attempt(True, detail)
-        self._on_login(self.client)
+            left = self.seconds_locked()
+            if left > 0:
+                self._show_locked(left)
+            else:
+                self._shown_locked = None
+                self._message.content = "You may try again now."
+
+    def flush(self) -> None:
+        """Report the failures not yet reported (the page logs in or went away)."""
+        with self._lock:
+            if not (self._wrong or self._while_locked):
+                return
+            detail = {**self._detail(), "locked_s": round(self.seconds_locked(), 1)}
+            self._wrong = self._while_locked = 0
+        self._on_attempt(False, detail)
