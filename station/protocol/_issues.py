@@ -197,8 +197,13 @@ def _message(err: dict, root: type[BaseModel]) -> str:
 def issues_from_validation_error(exc: ValidationError, root: type[BaseModel]) -> list[Issue]:
     """Flatten a pydantic ``ValidationError`` raised while validating ``root``."""
     issues: list[Issue] = []
-    for err in exc.errors(include_url=False):
+    errors = exc.errors(include_url=False)
+    for err in errors:
         loc = tuple(err["loc"])
+        if err["type"] == "too_short" and any(
+                len(other["loc"]) > len(loc) and tuple(other["loc"][:len(loc)]) == loc
+                for other in errors):
+            continue  # an array whose only items were refused: the items' lines say why
         error = (err.get("ctx") or {}).get("error")
         if err["type"] == "value_error" and isinstance(error, RuleViolations):
             new = [Issue(loc + i.loc, i.message) for i in error.issues]

@@ -51,6 +51,29 @@ class LoadedProtocol:
         return self.sha256[:12]
 
 
+MAX_NESTING = 8
+"""Deepest nesting of tables and arrays a protocol file may have (the deepest real one is
+``[[blocks]]`` with a two-number array: 3)."""
+
+
+def nesting_depth(value: Any) -> int:
+    """Levels of tables and arrays in a parsed TOML value (a scalar: 0), without
+    recursion, so any depth tomllib returned can be measured."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, Mapping):
+            children = item.values()
+        elif isinstance(item, list | tuple):
+            children = item
+        else:
+            continue
+        deepest = max(deepest, depth + 1)
+        if depth + 1 <= MAX_NESTING:  # deeper than the limit: that is all we need to know
+            stack.extend((child, depth + 1) for child in children)
+    return deepest
+
+
 def builtin_dir() -> Path:
     """The directory built-in protocols are read from (see the module docstring)."""
     return PACKAGE_PROTOCOLS_DIR
@@ -142,6 +165,13 @@ def load_protocol(name_or_path: str | os.PathLike[str]) -> LoadedProtocol:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProtocolError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise ProtocolError(f"{source}: arrays or tables nested too deep (a protocol nests "
+                            f"at most {MAX_NESTING} levels)") from None
+    depth = nesting_depth(data)
+    if depth > MAX_NESTING:
+        raise ProtocolError(f"{source}: arrays or tables nested {depth} deep (a protocol "
+                            f"nests at most {MAX_NESTING} levels)")
     protocol = parse_protocol(data, source)
     return LoadedProtocol(
         protocol=protocol,

@@ -65,9 +65,23 @@ MIN_FIT_TRIALS = 3
 """The fewest successful trials the OA fit runs on (station.model.fit.fit_oa_params)."""
 
 _SFloat = Annotated[float, Strict()]
-_PositiveFloat = Annotated[float, Strict(), Field(gt=0)]
-_PositiveFloats = Annotated[tuple[_PositiveFloat, ...], Field(strict=False, min_length=1)]
-_Point = Annotated[tuple[_SFloat, _SFloat], Field(strict=False)]
+
+MAX_TRIALS_PER_BLOCK = 10_000
+"""Largest block (conditions x repeats): a block of a day's length at ~1 trial per 5 s."""
+MAX_CONDITIONS = 20
+"""Most distances, and most widths, a task may list."""
+MAX_BLOCKS = 50
+"""Most blocks a protocol may list."""
+MAX_TASK_M = 1.0
+"""Largest length in the task plane [m] (a browser screen or a device's reach is smaller)."""
+_TaskLength = Annotated[float, Strict(), Field(gt=0, le=MAX_TASK_M)]
+_TaskLengths = Annotated[tuple[_TaskLength, ...],
+                         Field(strict=False, min_length=1, max_length=MAX_CONDITIONS)]
+_TaskCoordinate = Annotated[float, Strict(), Field(ge=-MAX_TASK_M, le=MAX_TASK_M)]
+_TaskPoint = Annotated[tuple[_TaskCoordinate, _TaskCoordinate], Field(strict=False)]
+MAX_FIT_BOUND = 1e6
+"""Largest bound of a fit range (the paper's values are below 1000)."""
+_FitBound = Annotated[float, Strict(), Field(le=MAX_FIT_BOUND)]
 
 
 def _ordered_range(value: tuple[float, float]) -> tuple[float, float]:
@@ -77,7 +91,7 @@ def _ordered_range(value: tuple[float, float]) -> tuple[float, float]:
     return value
 
 
-_Range = Annotated[tuple[_SFloat, _SFloat], Field(strict=False), AfterValidator(_ordered_range)]
+_Range = Annotated[tuple[_FitBound, _FitBound], Field(strict=False), AfterValidator(_ordered_range)]
 
 
 class _Table(BaseModel):
@@ -165,23 +179,23 @@ class Task(_Table):
     widths must not repeat (each condition is distinct).
     """
 
-    distances_m: _PositiveFloats = Field(
+    distances_m: _TaskLengths = Field(
         (0.05, 0.15, 0.25), description="Start-to-target-centre distances D [m], each > 0, no repeats."
     )
-    widths_m: _PositiveFloats = Field(
+    widths_m: _TaskLengths = Field(
         (0.01, 0.02, 0.03), description="Target disc diameters W [m], each > 0, no repeats; ID = log2(D/W + 1)."
     )
-    start_m: _Point = Field((0.0, -0.12), description="Centre (x, y) of the start dot in the task plane [m].")
+    start_m: _TaskPoint = Field((0.0, -0.12), description="Centre (x, y) of the start dot in the task plane [m], each within +-1 m.")
     direction_deg: float = Field(
         90.0, ge=-360.0, le=360.0,
         description="Direction from the start to every target [deg], counter-clockwise from +x.",
     )
     obstacle_length_m: float = Field(
-        0.04, gt=0, description="Length of the obstacle segment [m], perpendicular to the start-target line."
+        0.04, gt=0, le=MAX_TASK_M, description="Length of the obstacle segment [m], perpendicular to the start-target line."
     )
-    point_radius_m: float = Field(0.004, gt=0, description="Radius of the controlled point's disc [m].")
+    point_radius_m: float = Field(0.004, gt=0, le=0.1, description="Radius of the controlled point's disc [m].")
     start_radius_m: float = Field(
-        0.008, gt=0, description="The point is 'at start' when its centre is within this distance of the start [m]."
+        0.008, gt=0, le=0.1, description="The point is 'at start' when its centre is within this distance of the start [m]."
     )
 
     @model_validator(mode="after")
@@ -237,17 +251,17 @@ class Timing(_Table):
     """
 
     hold_at_start_s: float = Field(
-        0.5, gt=0, description="Time the point must rest at the start before the target appears [s]."
+        0.5, gt=0, le=60, description="Time the point must rest at the start before the target appears [s]."
     )
-    dwell_s: float = Field(0.5, gt=0, description="Uninterrupted time inside the target that completes a reach [s].")
+    dwell_s: float = Field(0.5, gt=0, le=60, description="Uninterrupted time inside the target that completes a reach [s].")
     reach_timeout_s: float = Field(
-        6.0, gt=0, description="Limit from target onset to a completed dwell; later is outcome 'timeout' [s]."
+        6.0, gt=0, le=600, description="Limit from target onset to a completed dwell; later is outcome 'timeout' [s]."
     )
     return_timeout_s: float = Field(
-        10.0, gt=0, description="Longest return phase recorded after the target disappears [s]."
+        10.0, gt=0, le=600, description="Longest return phase recorded after the target disappears [s]."
     )
     onset_speed_m_per_s: float = Field(
-        0.05, gt=0, description="Speed threshold that marks movement onset (stored as trials.onset_s) [m/s]."
+        0.05, gt=0, le=10, description="Speed threshold that marks movement onset (stored as trials.onset_s) [m/s]."
     )
     get_ready_s: float = Field(
         3.0, ge=0, le=60,
@@ -268,8 +282,8 @@ class Timing(_Table):
 class Plant(_Table):
     """``[plant]``: the virtual dynamic model ``M a = F_h + F_r - B v`` (the paper gives no values)."""
 
-    mass_kg: float = Field(2.0, gt=0, description="Virtual mass M of the controlled point [kg].")
-    damping_n_s_per_m: float = Field(8.0, ge=0, description="Viscous damping B of the controlled point [N s/m].")
+    mass_kg: float = Field(2.0, gt=0, le=1000, description="Virtual mass M of the controlled point [kg].")
+    damping_n_s_per_m: float = Field(8.0, ge=0, le=1e5, description="Viscous damping B of the controlled point [N s/m].")
 
 
 class Partner(_Table):
@@ -279,8 +293,8 @@ class Partner(_Table):
     is the block's ``leader_coefficient``.
     """
 
-    kp_n_per_m: float = Field(150.0, gt=0, description="Stiffness K_p pulling the point towards the plan [N/m].")
-    kd_n_s_per_m: float = Field(12.0, ge=0, description="Damping K_d on the velocity error to the plan [N s/m].")
+    kp_n_per_m: float = Field(150.0, gt=0, le=1e6, description="Stiffness K_p pulling the point towards the plan [N/m].")
+    kd_n_s_per_m: float = Field(12.0, ge=0, le=1e5, description="Damping K_d on the velocity error to the plan [N s/m].")
     start_delay_s: float = Field(
         0.0, ge=0, le=2.0,
         description="Delay from target onset to the start of the robot's plan [s] (0: the robot has no reaction time).",
@@ -308,12 +322,12 @@ class Loop(_Table):
     """
 
     rate_hz: int = Field(1000, gt=0, le=10000, description="Control and integration rate [Hz], 1..10000.")
-    recording_rate_hz: int = Field(1000, gt=0, description="Sample recording rate [Hz]; must divide rate_hz.")
+    recording_rate_hz: int = Field(1000, gt=0, le=10000, description="Sample recording rate [Hz]; must divide rate_hz.")
     late_tolerance_s: float = Field(
-        0.0005, gt=0, description="Not used by the loop (a deadline is missed when its step would start more than one period late, see above); kept so that protocol files that set it still load [s]; < 1/rate_hz."
+        0.0005, gt=0, le=1.0, description="Not used by the loop (a deadline is missed when its step would start more than one period late, see above); kept so that protocol files that set it still load [s]; < 1/rate_hz."
     )
     max_missed_per_trial: int = Field(
-        600, ge=1, description="Missed deadlines in one trial that abort it (repeated at the end of the block) and pause the block [count]."
+        600, ge=1, le=10_000_000, description="Missed deadlines in one trial that abort it (repeated at the end of the block) and pause the block [count]."
     )
 
     @model_validator(mode="after")
@@ -376,7 +390,8 @@ class Counterbalancing(_Table):
 class Break(_Table):
     """``[break]``: the rest after every block; the NASA-TLX ratings are filled in during it."""
 
-    duration_s: float = Field(300.0, gt=0, description="Length of the rest after each block [s].")
+    duration_s: float = Field(300.0, gt=0, le=3600,
+                              description="Length of the rest after each block [s], at most 1 h.")
     tlx: bool = Field(True, description="The NASA-TLX ratings form opens at the start of each break.")
 
 
@@ -416,13 +431,13 @@ class Fit(_Table):
     theta = pi/2, so the lower bound of ``beta_range`` must be > 1.
     """
 
-    stiffness_range_s2: _Range = Field((20.0, 600.0), description="Allowed DMP stiffness K [1/s^2], low > 0.")
-    damping_range_s: _Range = Field((2.0, 60.0), description="Allowed DMP damping D [1/s], low > 0.")
-    lam_range: _Range = Field((0.0, 0.2), description="Allowed field strength lam [-], low >= 0.")
-    beta_range: _Range = Field((1.2, 8.0), description="Allowed field exponent beta [-], low > 1.")
-    max_evaluations: int = Field(400, ge=1, description="Budget of objective evaluations of the optimiser.")
+    stiffness_range_s2: _Range = Field((20.0, 600.0), description="Allowed DMP stiffness K [1/s^2], low > 0, high <= 1e6.")
+    damping_range_s: _Range = Field((2.0, 60.0), description="Allowed DMP damping D [1/s], low > 0, high <= 1e6.")
+    lam_range: _Range = Field((0.0, 0.2), description="Allowed field strength lam [-], low >= 0, high <= 1e6.")
+    beta_range: _Range = Field((1.2, 8.0), description="Allowed field exponent beta [-], low > 1, high <= 1e6.")
+    max_evaluations: int = Field(400, ge=1, le=100_000, description="Budget of objective evaluations of the optimiser.")
     min_successful_trials: int = Field(
-        9, ge=1, description="Successful individual trials needed before the fit runs [trials]."
+        9, ge=1, le=MAX_TRIALS_PER_BLOCK, description="Successful individual trials needed before the fit runs [trials]."
     )
 
     @field_validator("stiffness_range_s2", "damping_range_s")
@@ -463,7 +478,9 @@ class Block(_Table):
     leader_coefficient: float = Field(
         0.0, ge=0, le=10, description="K_l scaling the robot partner's force [-], 0..10; default by kind."
     )
-    repeats: int = Field(5, ge=1, description="Times each condition occurs in the block [count].")
+    repeats: int = Field(5, ge=1, le=MAX_TRIALS_PER_BLOCK,
+                         description="Times each condition occurs in the block [count]; the "
+                                     f"block's conditions x repeats at most {MAX_TRIALS_PER_BLOCK}.")
     obstacles: bool = Field(True, description="Show the obstacle in every trial of the block.")
     show_partner_plan: bool = Field(False, description="Draw the robot's planned path during the reach.")
     counterbalance: bool = Field(
@@ -576,13 +593,21 @@ class Protocol(_Table):
                     "path relative to the protocol file) whose OA parameters drive the robot in every "
                     "robot block instead of the participant's own fit (the fit after the individual "
                     "block still runs and is stored).")
-    blocks: Annotated[tuple[Block, ...], Field(strict=False, min_length=1)] = Field(
+    blocks: Annotated[tuple[Block, ...], Field(strict=False, min_length=1,
+                                               max_length=MAX_BLOCKS)] = Field(
         description="The blocks in protocol order ([[blocks]] tables)."
     )
 
     @model_validator(mode="after")
     def _check(self) -> Protocol:
         issues: list[Issue] = []
+        for i, block in enumerate(self.blocks):
+            n = self.task.n_conditions * block.repeats
+            if n > MAX_TRIALS_PER_BLOCK:
+                issues.append(Issue(("blocks", i, "repeats"),
+                                    f"gives {self.task.n_conditions} conditions x {block.repeats} "
+                                    f"repeats = {n} trials; a block has at most "
+                                    f"{MAX_TRIALS_PER_BLOCK}"))
         robot = [i for i, b in enumerate(self.blocks) if b.has_robot]
         if robot:
             first = self.blocks[0]

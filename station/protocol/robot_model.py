@@ -88,6 +88,8 @@ def read_robot_model(source: str, base_dir: Path, where: str) -> RobotModel:
         data = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise bad(f"not a JSON file ({err})") from None
+    except RecursionError:
+        raise bad("not a `station fit` file (values nested too deep)") from None
     fits = data.get("fits") if isinstance(data, dict) else None
     if not isinstance(fits, list):
         raise bad("not a `station fit` file (no \"fits\" list)") from None
