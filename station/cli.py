@@ -114,7 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, required=True)
     e.add_argument("--format", choices=["csv", "jsonl", "parquet"], default="csv")
     e.add_argument("--anonymize", action="store_true",
-                   help="leave out participant codes and consent text (for sharing)")
+                   help="for sharing: codes P001.. in a random order, times as seconds since "
+                        "the session's start, lab free text, seeds, station_id, hosts and "
+                        "paths left out (the export's README and data dictionary say what)")
+    e.add_argument("--keep-dates", action="store_true",
+                   help="with --anonymize: keep the calendar dates and times (the lab's own "
+                        "use; the export's README says so)")
 
     r = sub.add_parser("report", help="the study's results (HTML + PNG + CSV) from databases")
     r.add_argument("dbs", nargs="+", type=Path, metavar="DB", help="station database(s), pooled")
@@ -174,7 +179,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "export":
         from station.store.export import export_command
 
-        return export_command(args.db, args.out, args.format, args.anonymize)
+        return export_command(args.db, args.out, args.format, args.anonymize,
+                              keep_dates=args.keep_dates)
     if args.command == "report":
         from station.analysis.report import report_command
 

@@ -83,7 +83,9 @@ def test_row_counts_equal_the_database(db, tmp_path, fmt):
     for table in TABLES:
         assert len(_file_rows(out, table, fmt)) == counts[table]
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted([f"{t}.{fmt}" for t in TABLES] + ["data_dictionary.csv", "data_dictionary.md"])
+    assert names == sorted([f"{t}.{fmt}" for t in TABLES] + ["data_dictionary.csv", "data_dictionary.md",
+                                                           "README.txt"])
+    assert "NOT anonymized" in (out / "README.txt").read_text()
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -125,7 +127,15 @@ def test_data_dictionary_files(db, tmp_path):
 def test_anonymize_leaves_no_code_and_no_consent_text(db, tmp_path, fmt):
     out = tmp_path / "anon"
     counts = export_database(db, out, fmt, anonymize=True)
-    assert counts == {t: n for t, n in _db_counts(db).items() if t not in DROPPED_TABLES}
+    # all rows but synthetic_truth's, meta's station_id and created_at, and the events of
+    # no session (populate's station-level ones)
+    expected = {t: n for t, n in _db_counts(db).items() if t not in DROPPED_TABLES}
+    conn = sqlite3.connect(db)
+    expected["meta"] = 1
+    expected["events"] = conn.execute("SELECT count(*) FROM events WHERE session_id IS NOT "
+                                      "NULL").fetchone()[0]
+    conn.close()
+    assert counts == expected
     assert not list(out.glob("synthetic_truth.*"))
     secrets = CODES + [f"synthetic-0-{i:03d}" for i in range(2)] + [CONSENT, "XYZZY"]
     for path in out.iterdir():
@@ -133,20 +143,36 @@ def test_anonymize_leaves_no_code_and_no_consent_text(db, tmp_path, fmt):
         for secret in secrets:
             assert secret.encode() not in data, (path.name, secret)
     codes = [r["code"] for r in _file_rows(out, "participants", fmt)]
-    assert codes == ["P001", "P002", "P003", "P004", "P005"]
+    assert sorted(codes) == ["P001", "P002", "P003", "P004", "P005"]
     consents = _file_rows(out, "consents", fmt)
     assert "consent_text" not in consents[0] and len(consents[0]["text_sha256"]) == 64
     assert "protocol_text" not in _file_rows(out, "sessions", fmt)[0]
     details = [json.loads(e["detail"]) for e in _file_rows(out, "events", fmt)]
-    assert details[-1]["code"] == "P005" and details[-1]["P005"][0] == "[consent text removed]"
-    assert details[-1]["note"] == 'participant P005 said: a,b\n"quoted"'
+    registered = [d for d in details if "shown" in d]
+    assert len(registered) == 3
+    for detail in registered:  # the code's pseudonym, the consent text removed, the note too
+        code = detail["code"]
+        assert code in codes and detail[code][0] == "[consent text removed]"
+        assert detail["note"] == "[removed]"
 
 
-def test_anonymized_pseudonyms_are_stable(db, tmp_path):
-    export_database(db, tmp_path / "a", "csv", anonymize=True)
-    export_database(db, tmp_path / "b", "csv", anonymize=True)
-    for table in (t for t in TABLES if t not in DROPPED_TABLES):
-        assert (tmp_path / "a" / f"{table}.csv").read_bytes() == (tmp_path / "b" / f"{table}.csv").read_bytes()
+def test_anonymized_pseudonyms_are_drawn_anew_and_consistent(db, tmp_path):
+    # the order is random per export (stored nowhere), so two exports differ; within one
+    # export every table agrees (each session's participant and blocks found again)
+    orders = set()
+    for name in "abcdef":
+        export_database(db, tmp_path / name, "csv", anonymize=True)
+        sessions = _file_rows(tmp_path / name, "sessions", "csv")
+        people = {r["id"]: r["code"] for r in _file_rows(tmp_path / name, "participants", "csv")}
+        assert [people[s["participant_id"]] for s in sessions][:2] == ["P001", "P002"]
+        blocks = _file_rows(tmp_path / name, "blocks", "csv")
+        # the database's sessions have 4, 4, 1, 1, 1 blocks: where they land tells the order
+        orders.add(tuple(sum(b["session_id"] == s["id"] for b in blocks) for s in sessions))
+        assert {b["session_id"] for b in blocks} <= {s["id"] for s in sessions}
+        trials = _file_rows(tmp_path / name, "trials", "csv")
+        assert [t["id"] for t in trials] == list(range(1, len(trials) + 1))
+        assert [s["id"] for s in sessions] == list(range(1, len(sessions) + 1))
+    assert len(orders) > 1  # 10 patterns: 6 exports in one has a chance of 1e-5
     with (tmp_path / "a" / "data_dictionary.csv").open(newline="") as fh:
         documented = {(r["table"], r["column"]) for r in csv.DictReader(fh)}
     assert ("consents", "consent_text") not in documented

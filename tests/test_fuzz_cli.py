@@ -78,12 +78,12 @@ VALUES = PATHS + NUMBERS + ["demo", "hrc_obstacle", "dyad_obstacle", "nope", "cs
 COMMANDS = {
     "serve": ["--db", "--protocol", "--host", "--port", "--udp-port"],
     "simulate": ["--protocol", "--participants", "--seed", "--db", "--resume", "--quiet"],
-    "export": ["--out", "--format", "--anonymize"],
+    "export": ["--out", "--format", "--anonymize", "--keep-dates"],
     "report": ["--out", "--quiet"],
     "protocol": [],
     "bench": ["--quick"],
 }
-FLAGS = {"--resume", "--quiet", "--anonymize", "--quick", "--help", "-h"}
+FLAGS = {"--resume", "--quiet", "--anonymize", "--keep-dates", "--quick", "--help", "-h"}
 
 
 def _argv(rng: random.Random) -> list[str]:

@@ -283,20 +283,35 @@ def columns_of(table: str) -> list[Column]:
     return [c for c in COLUMNS if c.table == table]
 
 
-def render_markdown(tables: Iterable[str] | None = None, exclude: Iterable[tuple[str, str]] = ()) -> str:
+def render_markdown(tables: Iterable[str] | None = None, exclude: Iterable[tuple[str, str]] = (),
+                    *, anonymized: bool | None = None, keep_dates: bool = False,
+                    columns: dict[str, list[Column]] | None = None) -> str:
     """The dictionary as Markdown: one section and table per database table.
 
     ``exclude`` lists ``(table, column)`` pairs to leave out (anonymized exports).
+    ``anonymized`` None (the documentation): a last column says what ``station export
+    --anonymize`` does to each column; True (an anonymized export's own dictionary, with
+    its ``columns`` as written): what it did; False: no such column.
     """
+    from station.store.anonymize import treatment
+
     skip = set(exclude)
     wanted = list(tables) if tables is not None else list(TABLE_MEANINGS)
+    last = {None: "with `--anonymize`", True: "anonymized", False: None}[anonymized]
     lines: list[str] = []
     for table in wanted:
-        lines += [f"### `{table}`", "", TABLE_MEANINGS[table], "",
-                  "| column | type | unit | meaning |", "|---|---|---|---|"]
-        for col in columns_of(table):
+        head = "| column | type | unit | meaning |" + (f" {last} |" if last else "")
+        lines += [f"### `{table}`", "", TABLE_MEANINGS[table], "", head,
+                  "|---|---|---|---|" + ("---|" if last else "")]
+        units = {c.name: c.unit for c in columns_of(table)}
+        shown = columns[table] if columns is not None and table in columns else \
+            columns_of(table)
+        for col in shown:
             if (table, col.name) not in skip:
                 meaning = col.meaning.replace("|", "\\|")
-                lines.append(f"| `{col.name}` | {col.type} | {col.unit} | {meaning} |")
+                line = f"| `{col.name}` | {col.type} | {col.unit} | {meaning} |"
+                if last:
+                    line += f" {treatment(table, col.name, units[col.name], keep_dates=keep_dates)} |"
+                lines.append(line)
         lines.append("")
     return "\n".join(lines)
