@@ -72,6 +72,14 @@ def connect(
 
 
 def _check_path(path: Path, *, create: bool, readonly: bool) -> bool:
+    try:
+        path.stat()
+    except FileNotFoundError:
+        pass
+    except OSError as err:  # a name too long, a loop of links: one line, not a traceback
+        shown = str(path) if len(str(path)) <= 80 else str(path)[:77] + "..."
+        raise StoreError(f"{shown}: not a usable database path "
+                         f"({err.strerror or err})") from None
     if path.is_dir():
         raise NotAStationDatabaseError(f"{path} is a directory, not a station database")
     if not path.exists():
