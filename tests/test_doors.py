@@ -240,3 +240,67 @@ def test_36_wrong_tries_add_at_most_a_handful_of_rows(station):
     # nothing is lost from the count: 5 wrong tokens locked the page, 31 clicks were refused
     assert sum(f["count"] + f["refused_while_locked"] for f in failed) == 36
     assert failed[0]["count"] == 5 and failed[0]["locked_s"] > 0
+
+
+def _consents(db: Path) -> list[tuple]:
+    conn = sqlite3.connect(db)
+    try:
+        return conn.execute("SELECT participant_id, agreed FROM consents").fetchall()
+    finally:
+        conn.close()
+
+
+def test_a_second_page_cannot_answer_consent(station):
+    from station.session.commands import Consent, Create
+
+    st, new_client = station
+    first, second = new_client(), new_client()
+    first.wait_for("Log in as operator")
+    second.wait_for("Log in as operator")
+    first_id, second_id = sorted(st.app.clients)  # the first page connected first
+    st.controller.post(Create(code="ONE-PAGE-1", input_source="browser", seed=3))
+    agree = first.wait_for("I agree")
+    wait_until(lambda: f"Screen {second_id}, not assigned" in second.everything(), 10,
+               "the second page's 'not assigned'")
+    assert st.controller.view.session.page == first_id
+    assert "I agree" not in second.elements() and "I do not agree" not in second.elements()
+    # the second page clicks the first page's button (its id learnt elsewhere): nothing
+    second.click(agree)
+    time.sleep(0.5)
+    st.controller.wait_idle()
+    assert _consents(st.db) == []
+    # an answer that names the second page is refused and logged, nothing recorded
+    st.controller.post(Consent(agreed=False, client_id=second_id))
+    st.controller.wait_idle()
+    assert _consents(st.db) == []
+    refused = _events(st.db, "answer_refused")
+    assert refused == [{"answer": "consent", "client_id": second_id, "screen": first_id}]
+    assert "not the participant's screen" in st.controller.view.message
+    # the participant's own page answers
+    first.click(agree)
+    wait_until(lambda: _consents(st.db), 10, "the participant's consent")
+    assert [agreed for _, agreed in _consents(st.db)] == [1]
+    assigned = _events(st.db, "page_assigned")
+    assert assigned == [{"slot": 0, "letter": "A", "client_id": first_id, "auto": True}]
+
+
+def test_the_operator_picks_another_screen_and_a_vanished_screen_is_replaced(station):
+    from station.session.commands import AssignPage, Create
+
+    st, new_client = station
+    first, second = new_client(), new_client()
+    first.wait_for("Log in as operator")
+    second.wait_for("Log in as operator")
+    first_id, second_id = sorted(st.app.clients)
+    st.controller.post(Create(code="ONE-PAGE-2", input_source="browser", seed=4))
+    first.wait_for("I agree")
+    st.controller.post(AssignPage(slot=0, client_id=second_id))  # the operator's choice
+    second.wait_for("I agree")
+    wait_until(lambda: f"Screen {first_id}, not assigned" in first.everything(), 10,
+               "the first page's 'not assigned'")
+    st.controller.wait_idle()
+    assert st.controller.view.session.page == second_id
+    # the participant's screen goes away: the remaining page becomes the screen
+    second.close()
+    wait_until(lambda: st.controller.view.session.page == first_id, 15, "the first page again")
+    first.wait_for("I agree")

@@ -49,16 +49,23 @@ class Consent:
     name: ClassVar[str] = "consent"
     agreed: bool
     slot: int = 0
+    client_id: int | None = None
+    """The page that answered (None: not from a page); a one-participant session takes
+    answers only from its participant's page."""
 
 
 @dataclass(frozen=True)
 class AssignPage:
-    """In a two-participant session, make the participant page ``client_id`` the screen of
-    participant ``slot`` (0 = A, 1 = B); ``client_id`` None takes the slot's screen away."""
+    """Make the participant page ``client_id`` the screen of participant ``slot`` (0 = A,
+    1 = B of a two-participant session; 0, the participant, of a one-participant session);
+    ``client_id`` None takes the slot's screen away."""
 
     name: ClassVar[str] = "assign_page"
     slot: int
     client_id: int | None
+    auto: bool = False
+    """The station's own choice (a one-participant session's first page), not the
+    operator's: it never replaces a page already assigned."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +112,7 @@ class TlxRatings:
     name: ClassVar[str] = "tlx_ratings"
     ratings: Any
     slot: int = 0
+    client_id: int | None = None  # the page that answered (as Consent)
 
 
 @dataclass(frozen=True)
@@ -114,6 +122,7 @@ class TlxPairs:
     name: ClassVar[str] = "tlx_pairs"
     choices: Any
     slot: int = 0
+    client_id: int | None = None  # the page that answered (as Consent)
 
 
 @dataclass(frozen=True)

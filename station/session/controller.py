@@ -436,6 +436,12 @@ class StationController:
         e = self.engine
         if command.role != "participant" or e is None:
             return
+        if not self.dyad and self.pages.get(0) is not None:
+            if self.pages[0] != command.client_id:
+                return  # a page that was not the participant's screen
+            del self.pages[0]
+            self._event("page_unassigned", {"slot": 0, "client_id": command.client_id,
+                                            "why": "disconnected"})
         if self.dyad:
             slot = next((k for k, cid in self.pages.items() if cid == command.client_id), None)
             if slot is None:
@@ -465,9 +471,11 @@ class StationController:
         """A two-participant session: the operator makes a participant page the screen of
         participant A or B (``client_id`` None: takes the slot's screen away)."""
         e = self._require_engine()
-        if not self.dyad:
-            raise StationError("screens are assigned to participants only in a "
-                               "two-participant session; every page shows this one")
+        if not self.dyad and command.slot != 0:
+            raise StationError("a one-participant session has one participant screen "
+                               f"(slot 0), not slot {command.slot!r}")
+        if command.auto and self.pages.get(command.slot) is not None:
+            return  # the station's first-page choice never replaces an assigned screen
         if command.slot not in (0, 1):
             raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
         letter = SLOT_LETTERS[command.slot]
@@ -483,7 +491,8 @@ class StationController:
                                    "of their own")
             self.pages[command.slot] = int(command.client_id)
         self._event("page_assigned", {"slot": command.slot, "letter": letter,
-                                      "client_id": command.client_id})
+                                      "client_id": command.client_id,
+                                      **({"auto": True} if command.auto else {})})
 
     def _require_no_open_session(self, hint: str) -> None:
         if self.engine is not None and self.engine.status not in ENDED_SESSION_STATUSES:
@@ -626,8 +635,19 @@ class StationController:
             raise StationError("no session: create or resume one first")
         return self.engine
 
+    def _refuse_foreign_page(self, command, what: str) -> None:
+        """A one-participant session takes answers only from its participant's page (the
+        assigned screen): another page's answer is refused and logged."""
+        if self.dyad or command.client_id is None or command.client_id == self.pages.get(0):
+            return
+        self._event("answer_refused", {"answer": what, "client_id": command.client_id,
+                                       "screen": self.pages.get(0)})
+        raise StationError(f"screen {command.client_id} is not the participant's screen: its "
+                           f"{what} answer was refused (Participants: choose the screen)")
+
     def _consent(self, command: Consent) -> None:
         e = self._require_engine()
+        self._refuse_foreign_page(command, "consent")
         if not self.dyad:
             e.consent(bool(command.agreed))
             return
@@ -966,6 +986,7 @@ class StationController:
 
     def _tlx_ratings(self, command: TlxRatings) -> None:
         e = self._require_engine()
+        self._refuse_foreign_page(command, "NASA-TLX")
         from station.tlx import parse_ratings
 
         if self.dyad:
@@ -989,6 +1010,7 @@ class StationController:
 
     def _tlx_pairs(self, command: TlxPairs) -> None:
         e = self._require_engine()
+        self._refuse_foreign_page(command, "NASA-TLX")
         held = self.slot_ratings.get(command.slot) if self.dyad else self.ratings
         if held is None:
             raise StationError("the ratings come before the pairwise comparisons")
@@ -1194,6 +1216,7 @@ class StationController:
                                          e.robot_model_for(current), code),
             purpose=row.get("purpose") or "study",
             slots=self._slot_views(row["status"], e.tlx_missing() is not None),
+            page=None if self.dyad else self.pages.get(0),
             robot_blocks=e.protocol.has_robot_blocks)
 
     def _slot_views(self, status: str, tlx_due: bool) -> tuple[SlotView, ...]:

@@ -259,6 +259,9 @@ class SessionView:
     """The two participants of a two-participant session; empty with one participant."""
     robot_blocks: bool = True
     """The session's protocol has robot blocks (so the OA model is fitted during it)."""
+    page: int | None = None
+    """The participant page (client id) bound to a one-participant session: its consent,
+    task and NASA-TLX show there only (None: none yet, or a two-participant session)."""
 
 
 @dataclass(frozen=True)
@@ -311,6 +314,7 @@ class SessionFacts:
     purpose: str = "study"
     slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
     robot_blocks: bool = True  # the protocol has robot blocks (a fit during the session)
+    page: int | None = None  # a one-participant session's bound participant page
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -404,7 +408,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
             else max(0.0, s.get_ready_ends_at - now)),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
-        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks)
+        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks, page=s.page)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

@@ -22,7 +22,7 @@ import numpy as np
 import viser
 
 from station.session.commands import (
-    ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
+    AssignPage, ClientDisconnected, Consent, Log, TaskShown, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, SlotView, StationView
 from station.ui.auth import (LoginThrottle, client_address, is_own_host, load_or_create_token,
                              own_host_addresses)
@@ -33,7 +33,7 @@ from station.ui.operator import ADDRESS_MAX_ATTEMPTS, OperatorLogin
 from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
                                     ParticipantScreen)
 from station.ui.robot_view import RobotView
-from station.vocabulary import InputSource, Phase
+from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, Phase
 
 GET_READY_RENDER_TIMEOUT_S = 10.0
 """How long a participant page may take to answer that it drew the task [s]."""
@@ -64,6 +64,18 @@ class _Client:
     connected_at: float = 0.0
     slot_label: str | None = None  # the participant letter the page shows (dyads)
     login: OperatorLogin | None = None
+
+
+def not_assigned_text(client_id: int) -> str:
+    """A one-participant session's page that is not the participant's screen."""
+    return (f"## Screen {client_id}, not assigned\nThis page is not the participant's screen. "
+            f"The operator can make it theirs (Participants, screen {client_id}).")
+
+
+def first_page(pages) -> int | None:
+    """The page a one-participant session binds when it has none: the participant page
+    connected first (``pages``: (client id, address, connected at))."""
+    return min(pages, key=lambda p: (p[2], p[0]))[0] if pages else None
 
 
 def arm_points(slots, lane_snapshots) -> tuple:
@@ -241,6 +253,8 @@ class StationApp:
             newest = None
             pages = [(x.handle.client_id, x.address, x.connected_at) for x in clients
                      if x.role == "participant" and not x.gone] if slow else None
+            if pages is not None:
+                self._bind_first_page(view, pages)
             for st in clients:
                 if st.gone:  # went away since the list was taken
                     continue
@@ -346,27 +360,49 @@ class StationApp:
             st.shown = key
             st.screen.show_ended()
 
+    def _bind_first_page(self, view: StationView, pages) -> None:
+        """A one-participant session without a participant screen takes the first page
+        (the operator can choose another in Participants)."""
+        s = view.session
+        if s is None or s.slots or s.page is not None or \
+                s.status in ENDED_SESSION_STATUSES:
+            return
+        cid = first_page(pages)
+        key = (s.id, cid, view.version)  # once per state of the view (the controller
+        if cid is not None and getattr(self, "_auto_bound", None) != key:  # ignores repeats)
+            self._auto_bound = key
+            self.c.post(AssignPage(slot=0, client_id=cid, auto=True))
+
     def _refresh_participant(self, st: _Client, view: StationView, snap, devices=()):
         screen = view.screen
         lost = any(d["stale"] for d in devices)  # a device session's device is not connected
         s = view.session
+        cid = st.handle.client_id
+        if s is not None and s.page != cid and s.status not in ENDED_SESSION_STATUSES:
+            key = ("not assigned", s.id)  # not the participant's screen: no form, no task
+            if st.shown != key:
+                st.shown = key
+                st.screen.show_waiting(not_assigned_text(cid))
+            return None
         key = (screen, s.id if s else None, s.status if s else None)
         session_id = s.id if s else None
         c = self.c
         if screen is Screen.CONSENT and st.shown != key:
             st.shown = key
             st.screen.show_consent(s.consent_text,
-                                   on_agree=lambda: c.post(Consent(agreed=True)),
-                                   on_decline=lambda: c.post(Consent(agreed=False)))
+                                   on_agree=lambda: c.post(Consent(agreed=True, client_id=cid)),
+                                   on_decline=lambda: c.post(Consent(agreed=False,
+                                                                     client_id=cid)))
         elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
             st.shown = (Screen.TLX, session_id)
             engine = c.engine  # its protocol is immutable: safe to read here
             step = engine.protocol.tlx.step if engine is not None else 5
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step)
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings, client_id=cid)),
+                               step=step)
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
-                TlxPairs(choices=[tuple(ch) for ch in choices])),
+                TlxPairs(choices=[tuple(ch) for ch in choices], client_id=cid)),
                 stored_ratings=dict(s.ratings) if s.ratings else None)
         elif screen is Screen.BREAK:
             st.shown = (Screen.BREAK,)

@@ -163,10 +163,16 @@ class OperatorPanel:
         (``pages``: (client id, address, connected at) of each participant page)."""
         s = view.session
         slots = () if s is None or s.status in ENDED_SESSION_STATUSES else s.slots
-        if self.pair_folder.visible != bool(slots):
-            self.pair_folder.visible = bool(slots)
+        single = s is not None and not s.slots and s.status not in ENDED_SESSION_STATUSES
+        if self.pair_folder.visible != (bool(slots) or single):
+            self.pair_folder.visible = bool(slots) or single
+        if single:
+            self._refresh_single_page(s, pages)
+            return
         if not slots:
             return
+        if self.page_a.label != "Screen of A":  # after a one-participant session
+            self.page_a.label, self.page_b.visible = "Screen of A", True
         options = (NO_PAGE,) + tuple(page_label(cid, address, at) for cid, address, at in pages)
         labels = {cid: page_label(cid, address, at) for cid, address, at in pages}
         shown = (options, tuple((x.page, x.consent, x.input_source, x.code, x.lane, x.n_done,
@@ -184,6 +190,26 @@ class OperatorPanel:
             need = slot.needs_page
             if dropdown.disabled == need:
                 dropdown.disabled = not need
+
+    def _refresh_single_page(self, s, pages) -> None:
+        """The Participants folder of a one-participant session: which page is the
+        participant's screen (the first page, until the operator chooses another)."""
+        labels = {cid: page_label(cid, address, at) for cid, address, at in pages}
+        value = labels.get(s.page, NO_PAGE)
+        options = tuple(labels.values()) if value != NO_PAGE else \
+            (NO_PAGE,) + tuple(labels.values())
+        shown = ("single", options, s.page)
+        if shown == self._pages_shown:
+            return
+        self._pages_shown = shown
+        self.page_a.label, self.page_b.visible = "Participant's screen", False
+        self.pair_md.content = single_page_markdown(s.page, set(labels))
+        if tuple(self.page_a.options) != options:
+            self.page_a.options = list(options)
+        if self.page_a.value != value:
+            self.page_a.value = value
+        if self.page_a.disabled:
+            self.page_a.disabled = False
 
     def _wire(self, on_shutdown) -> None:
         c = self.c
@@ -429,6 +455,17 @@ NO_PAGE = "(no screen)"
 def page_label(client_id: int, address: str, connected_at: float) -> str:
     """A participant page in the console's screen choice (its number is on the page)."""
     return f"screen {client_id} ({address}, since {datetime.fromtimestamp(connected_at):%H:%M:%S})"
+
+
+def single_page_markdown(page: int | None, connected: set[int]) -> str:
+    """Which page is the participant's screen in a one-participant session."""
+    if page is None:
+        return ("No participant screen yet: open the station's URL on the participant's "
+                "screen (the first page to connect becomes theirs).")
+    where = "" if page in connected else " (disconnected)"
+    return (f"The participant's screen is **screen {page}**{where}: only it shows the "
+            "consent, the task and the NASA-TLX; every other page says it is not assigned "
+            "and its answers are refused. Choose another screen here if that is the wrong one.")
 
 
 def pair_markdown(slots, connected: set[int]) -> str:
