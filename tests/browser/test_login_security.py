@@ -1,6 +1,6 @@
-"""Operator login hygiene on real pages: the token field is masked, Enter logs in, every
-attempt is in ``events`` without the token, and the lockout holds per address across a
-reload."""
+"""Operator login hygiene on real pages: the token field is masked, Enter logs in, failed
+attempts are in ``events`` (coalesced, one row per lock window) without the token, the
+lockout is per page and counts down, and it never delays another page's login."""
 
 from __future__ import annotations
 
@@ -36,27 +36,35 @@ def test_masked_token_enter_logs_in_and_attempts_arestored_events(station_factor
 
     intruder = station.open_page("participant")
     page = intruder.page
-    wrong = [f"wrong-token-{i}" for i in range(5)]
-    for i, token in enumerate(wrong):
+    wrong = [f"wrong-token-{i}" for i in range(6)]
+    for token in wrong[:4]:
         enter_token(page, token)
-        wait_until(lambda: len(stored_events(station.db, "operator_login_failed")) == i + 1, WAIT_S,
-                   f"failed login {i + 1} in events")
-    wait_for_text(page, "Locked for 60 s")
-    save_screenshot(page, "login_locked")
-    failed = stored_events(station.db, "operator_login_failed")
-    assert [f["reason"] for f in failed] == ["wrong token"] * 5
-    assert all(f["address"] == "127.0.0.1" for f in failed)
-    assert failed[-1]["locked_s"] > 0 and failed[0]["locked_s"] == 0
-
-    # a reload is a new client from the same address: no new tries, even with the right token
-    page.reload()
-    wait_connected(page)
-    enter_token(page, station.app.token)
+        wait_for_text(page, "Wrong token. Access refused.")
+    enter_token(page, wrong[4])  # the fifth locks this page
     wait_for_text(page, "Too many wrong tokens. Try again in")
-    assert station.operators() == [operator.client_id]
-    failed = wait_until(lambda: [f for f in stored_events(station.db, "operator_login_failed")
-                                 if f["reason"] == "locked out"], WAIT_S, "the refused login")
-    assert failed[0]["address"] == "127.0.0.1"
+    save_screenshot(page, "login_locked")
+    # coalesced: one row for the five wrong tokens that locked the page
+    failed = wait_until(lambda: stored_events(station.db, "operator_login_failed"), WAIT_S,
+                        "the lockout's row")
+    assert [(f["count"], f["reason"], f["address"]) for f in failed] == \
+        [(5, "wrong token", "127.0.0.1")]
+    assert failed[0]["locked_s"] > 0
+    # the countdown ticks (it used to freeze at its first number)
+    first = page.get_by_text("Too many wrong tokens. Try again in").inner_text()
+    wait_until(lambda: page.get_by_text("Too many wrong tokens. Try again in").inner_text()
+               != first, WAIT_S, "the countdown to tick")
+    enter_token(page, wrong[5])  # refused while locked: counted, no row of its own
+    # the lockout is per page: another page on the same machine (a reload is a new page)
+    # logs in at once with the right token; the locked page could not delay it
+    other = station.open_page("second operator")
+    enter_token(other.page, station.app.token)
+    expect(other.page.get_by_role("button", name="Create session")).to_be_visible()
+    assert len(stored_events(station.db, "operator_login_failed")) == 1
+    # the locked page goes away: its refused click is reported then, in one row
+    page.close()
+    failed = wait_until(lambda: stored_events(station.db, "operator_login_failed")[1:],
+                        WAIT_S, "the last report")
+    assert [(f["count"], f["refused_while_locked"]) for f in failed] == [(0, 1)]
     # the token text (right or wrong) is never stored
     text = _all_event_text(station.db)
     assert station.app.token not in text
