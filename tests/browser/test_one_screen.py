@@ -52,3 +52,6 @@ def test_only_the_bound_page_gets_the_consent_and_the_operator_can_move_it(stati
     assert [(a["client_id"], a.get("auto", False)) for a in assigned] == [
         (first.client_id, True), (second.client_id, False)]
     assert stored_events(station.db, "answer_refused") == []
+    # real pages (the console, the consent, the Participants dropdown) send nothing the
+    # station refuses: no security event
+    assert stored_events(station.db, "security") == []
