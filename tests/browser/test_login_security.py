@@ -58,7 +58,9 @@ def test_masked_token_enter_logs_in_and_attempts_arestored_events(station_factor
     # logs in at once with the right token; the locked page could not delay it
     other = station.open_page("second operator")
     enter_token(other.page, station.app.token)
-    expect(other.page.get_by_role("button", name="Create session")).to_be_visible()
+    wait_until(lambda: other.client_id in station.operators(), WAIT_S, "the other page's login")
+    expect(other.page.get_by_role("button", name="Create session")).to_be_visible(
+        timeout=TIMEOUT_MS)
     assert len(stored_events(station.db, "operator_login_failed")) == 1
     # the locked page goes away: its refused click is reported then, in one row
     page.close()
