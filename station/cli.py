@@ -81,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--device-max-position", type=float, default=2.0, metavar="M",
                    help="largest |handle position| a position device may send [m] "
                         "(default 2)")
+    v.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="another origin whose pages may connect (e.g. a reverse proxy's "
+                        "https://lab.example.org); repeatable; the station's own are "
+                        "always allowed, every other gets HTTP 403 (docs/operator.md)")
     v.add_argument("--lsl", action="store_true",
                    help="publish the state and the session's markers as Lab Streaming Layer "
                         "streams (needs pip install 'station[lsl]'; docs/lsl.md)")
@@ -114,7 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, required=True)
     e.add_argument("--format", choices=["csv", "jsonl", "parquet"], default="csv")
     e.add_argument("--anonymize", action="store_true",
-                   help="leave out participant codes and consent text (for sharing)")
+                   help="for sharing: codes P001.. in a random order, times as seconds since "
+                        "the session's start, lab free text, seeds, station_id, hosts and "
+                        "paths left out (the export's README and data dictionary say what)")
+    e.add_argument("--keep-dates", action="store_true",
+                   help="with --anonymize: keep the calendar dates and times (the lab's own "
+                        "use; the export's README says so)")
 
     r = sub.add_parser("report", help="the study's results (HTML + PNG + CSV) from databases")
     r.add_argument("dbs", nargs="+", type=Path, metavar="DB", help="station database(s), pooled")
@@ -178,7 +187,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "export":
         from station.store.export import export_command
 
-        return export_command(args.db, args.out, args.format, args.anonymize)
+        return export_command(args.db, args.out, args.format, args.anonymize,
+                              keep_dates=args.keep_dates)
     if args.command == "report":
         from station.analysis.report import report_command
 

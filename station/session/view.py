@@ -268,6 +268,9 @@ class SessionView:
     """The session's protocol has robot blocks (so the OA model is fitted during it)."""
     tlx_draft: tuple[tuple[str, int], ...] = ()
     """The TLX ratings given but not submitted yet (a reloaded page shows them again)."""
+    page: int | None = None
+    """The participant page (client id) bound to a one-participant session: its consent,
+    task and NASA-TLX show there only (None: none yet, or a two-participant session)."""
 
 
 @dataclass(frozen=True)
@@ -321,6 +324,7 @@ class SessionFacts:
     slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
     robot_blocks: bool = True  # the protocol has robot blocks (a fit during the session)
     tlx_draft: Mapping[str, int] | None = None  # ratings given, not submitted (the form)
+    page: int | None = None  # a one-participant session's bound participant page
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -415,7 +419,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
         purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks,
-        tlx_draft=tuple((k, int(v)) for k, v in (s.tlx_draft or {}).items()))
+        tlx_draft=tuple((k, int(v)) for k, v in (s.tlx_draft or {}).items()), page=s.page)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
                                 break_running=s.break_ends_at is not None)
     return StationView(version=version, message=message, storage=storage, device=device,

@@ -22,16 +22,18 @@ import numpy as np
 import viser
 
 from station.session.commands import (
-    ClientDisconnected, Consent, Log, TaskShown, TlxDraft, TlxPairs, TlxRatings)
+    AssignPage, ClientDisconnected, Consent, Log, TaskShown, TlxDraft, TlxPairs, TlxRatings)
 from station.session.view import Screen, SessionView, SlotView, StationView
-from station.ui.auth import LoginThrottle, client_address, load_or_create_token
+from station.ui.auth import (LoginThrottle, client_address, is_own_host, load_or_create_token,
+                             own_host_addresses)
 from station.ui.console import OperatorPanel
+from station.ui.guard import ViserGuard, station_origins
 from station.ui.layout import LAYER_Z, SCENE_UNITS_PER_M, TaskGeometry, TaskViewport
-from station.ui.operator import OperatorLogin
+from station.ui.operator import ADDRESS_MAX_ATTEMPTS, OperatorLogin
 from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
                                     ParticipantScreen)
 from station.ui.robot_view import RobotView
-from station.vocabulary import InputSource, Phase
+from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, Phase
 
 GET_READY_RENDER_TIMEOUT_S = 10.0
 """How long a participant page may take to answer that it drew the task [s]."""
@@ -61,6 +63,19 @@ class _Client:
     address: str = ""
     connected_at: float = 0.0
     slot_label: str | None = None  # the participant letter the page shows (dyads)
+    login: OperatorLogin | None = None
+
+
+def not_assigned_text(client_id: int) -> str:
+    """A one-participant session's page that is not the participant's screen."""
+    return (f"## Screen {client_id}, not assigned\nThis page is not the participant's screen. "
+            f"The operator can make it theirs (Participants, screen {client_id}).")
+
+
+def first_page(pages) -> int | None:
+    """The page a one-participant session binds when it has none: the participant page
+    connected first (``pages``: (client id, address, connected at))."""
+    return min(pages, key=lambda p: (p[2], p[0]))[0] if pages else None
 
 
 def arm_points(slots, lane_snapshots) -> tuple:
@@ -98,14 +113,26 @@ def viewport_for(protocol) -> TaskViewport:
 class StationApp:
     """The viser side of the station."""
 
-    def __init__(self, controller, db_path: Path, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, controller, db_path: Path, host: str = "127.0.0.1", port: int = 8080,
+                 allow_origins: tuple[str, ...] = ()):
         self.c = controller
         self.db_path = Path(db_path)
         self.token = load_or_create_token(self.db_path)
-        self.throttle = LoginThrottle()
+        self.throttle = LoginThrottle()  # per page
+        # per address, only for addresses other than this machine's (docs/operator.md)
+        self.address_throttle = LoginThrottle(max_attempts=ADDRESS_MAX_ATTEMPTS)
+        self.own_addresses = own_host_addresses()
+        origins = station_origins(host, 0, allow_origins)  # bad --allow-origin: before start
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         self.host = host
+        self.guard = ViserGuard(station_origins(host, self.port, allow_origins) | origins,
+                                report=lambda kind, detail: controller.post(Log(kind, detail)))
+        try:
+            self.guard.install(self.server)
+        except BaseException:
+            self.server.stop()
+            raise
         self.clients: dict[int, _Client] = {}
         self._lock = threading.Lock()
         self.shutdown_requested = threading.Event()
@@ -150,13 +177,15 @@ class StationApp:
     # -- clients ----------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
         screen = ParticipantScreen(client, self.viewport)
-        state = _Client(client, screen, address=client_address(self.server, client.client_id),
-                        connected_at=time.time())
+        address = client_address(self.server, client.client_id)
+        state = _Client(client, screen, address=address, connected_at=time.time())
         with self._lock:
             self.clients[client.client_id] = state
-        OperatorLogin(client, self.token, self._on_login, throttle=self.throttle,
-                      client_key=client_address(self.server, client.client_id),
-                      on_attempt=self._on_login_attempt)
+        remote = not is_own_host(address, self.own_addresses)
+        state.login = OperatorLogin(
+            client, self.token, self._on_login, throttle=self.throttle,
+            client_key=client.client_id, on_attempt=self._on_login_attempt, address=address,
+            address_throttle=self.address_throttle if remote else None)
         self.c.post(Log("client_connected", {"client_id": client.client_id}))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -164,10 +193,14 @@ class StationApp:
             state = self.clients.pop(client.client_id, None)
         if state is not None:
             state.gone = True
+            if state.login is not None:
+                state.login.flush()
+            self.throttle.forget(client.client_id)
             self.c.post(ClientDisconnected(client_id=client.client_id, role=state.role))
 
     def _on_login_attempt(self, ok: bool, detail: dict) -> None:
-        """Every login attempt goes to ``events`` (the address and client, never the token);
+        """Failed logins go to ``events`` coalesced (:class:`OperatorLogin`: at most one row
+        per page per lock window, with a count; the address and client, never the token);
         a successful one is the ``operator_login`` event logged when the console is built."""
         if not ok:
             self.c.post(Log("operator_login_failed", detail))
@@ -220,10 +253,14 @@ class StationApp:
             newest = None
             pages = [(x.handle.client_id, x.address, x.connected_at) for x in clients
                      if x.role == "participant" and not x.gone] if slow else None
+            if pages is not None:
+                self._bind_first_page(view, pages)
             for st in clients:
                 if st.gone:  # went away since the list was taken
                     continue
                 try:
+                    if slow and st.login is not None and st.role == "participant":
+                        st.login.tick()  # a locked page counts down
                     if st.role == "operator":
                         self._refresh_operator(st, view, snap, stats, slow, snap2)
                         st.panel.refresh_device(devices, now)
@@ -324,29 +361,50 @@ class StationApp:
             st.shown = key
             st.screen.show_ended()
 
+    def _bind_first_page(self, view: StationView, pages) -> None:
+        """A one-participant session without a participant screen takes the first page
+        (the operator can choose another in Participants)."""
+        s = view.session
+        if s is None or s.slots or s.page is not None or \
+                s.status in ENDED_SESSION_STATUSES:
+            return
+        cid = first_page(pages)
+        key = (s.id, cid, view.version)  # once per state of the view (the controller
+        if cid is not None and getattr(self, "_auto_bound", None) != key:  # ignores repeats)
+            self._auto_bound = key
+            self.c.post(AssignPage(slot=0, client_id=cid, auto=True))
+
     def _refresh_participant(self, st: _Client, view: StationView, snap, devices=()):
         screen = view.screen
         lost = any(d["stale"] for d in devices)  # a device session's device is not connected
         s = view.session
+        cid = st.handle.client_id
+        if s is not None and s.page != cid and s.status not in ENDED_SESSION_STATUSES:
+            key = ("not assigned", s.id)  # not the participant's screen: no form, no task
+            if st.shown != key:
+                st.shown = key
+                st.screen.show_waiting(not_assigned_text(cid))
+            return None
         key = (screen, s.id if s else None, s.status if s else None)
         session_id = s.id if s else None
         c = self.c
         if screen is Screen.CONSENT and st.shown != key:
             st.shown = key
             st.screen.show_consent(s.consent_text,
-                                   on_agree=lambda: c.post(Consent(agreed=True)),
-                                   on_decline=lambda: c.post(Consent(agreed=False)))
+                                   on_agree=lambda: c.post(Consent(agreed=True, client_id=cid)),
+                                   on_decline=lambda: c.post(Consent(agreed=False,
+                                                                     client_id=cid)))
         elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
             st.shown = (Screen.TLX, session_id)
             engine = c.engine  # its protocol is immutable: safe to read here
             step = engine.protocol.tlx.step if engine is not None else 5
-            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings)), step=step,
-                               draft=dict(s.tlx_draft),
+            st.screen.show_tlx(lambda ratings: c.post(TlxRatings(ratings=ratings, client_id=cid)),
+                               step=step, draft=dict(s.tlx_draft),
                                on_answer=lambda scale, v: c.post(TlxDraft(scale, v)))
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
-                TlxPairs(choices=[tuple(ch) for ch in choices])),
+                TlxPairs(choices=[tuple(ch) for ch in choices], client_id=cid)),
                 stored_ratings=dict(s.ratings) if s.ratings else None)
         elif screen is Screen.BREAK:
             st.shown = (Screen.BREAK,)
@@ -478,6 +536,11 @@ def serve_command(args) -> int:
         if not (math.isfinite(value) and value > 0):
             raise StationError(f"{flag} must be a finite number > 0 (got {value!r})")
     check_bindable(args.host)
+    allow_origins = tuple(getattr(args, "allow_origin", None) or ())
+    try:
+        station_origins(args.host, args.port, allow_origins)
+    except ValueError as err:
+        raise StationError(str(err)) from None
     if getattr(args, "lsl", False):
         from station.loop.lsl import require_pylsl
 
@@ -545,7 +608,8 @@ def serve_command(args) -> int:
         print(f"interrupted session {r.session_id} ({r.code}, protocol {r.protocol!r}, started "
               f"{r.started_at or 'never'}): finished trials per block "
               f"{list(r.finished_trials)}; resume it in the console (Session)")
-    app = StationApp(controller, Path(args.db), host=args.host, port=args.port)
+    app = StationApp(controller, Path(args.db), host=args.host, port=args.port,
+                     allow_origins=allow_origins)
     app.start()
     try:
         ctl.start()
