@@ -123,12 +123,12 @@ class PopulationDefaults:
     """The population the participants are drawn from (documented, calibrated defaults;
     docs/simulated_participant.md). Ranges are uniform unless named otherwise."""
 
-    reaction_time_mean_s: float = 0.27       # normal, SD below, clipped to [0.17, 0.40]
-    reaction_time_between_sd_s: float = 0.03
-    reaction_time_within_sd_s: float = 0.04
-    arm_stiffness_median_n_per_m: float = 700.0   # log-normal
-    arm_stiffness_log_sd: float = 0.5
-    other_side_beta: tuple[float, float] = (2.0, 6.0)  # Beta(a, b): mean 0.25
+    reaction_time_mean_s: float = 0.19       # normal, SD below, clipped to [0.17, 0.40]
+    reaction_time_between_sd_s: float = 0.02
+    reaction_time_within_sd_s: float = 0.03
+    arm_stiffness_median_n_per_m: float = 650.0   # log-normal
+    arm_stiffness_log_sd: float = 0.15
+    other_side_beta: tuple[float, float] = (6.0, 34.0)  # Beta(a, b): mean 0.15
     correction_delay_s: tuple[float, float] = (0.15, 0.30)
     correction_threshold_m: tuple[float, float] = (0.004, 0.008)
     adopt_shown_side_beta: tuple[float, float] = (8.0, 2.0)  # mean 0.8
