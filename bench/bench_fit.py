@@ -1,15 +1,20 @@
-"""``station bench fit_recovery``: the fit's recovery of simulated participants.
+"""``station bench fit_recovery``: the fit's recovery of simulated participants, and
+whether its 95 % intervals cover the truth, on seeds not used for any calibration.
 
-For each of 10 simulated participants (``draw_population(10, 2026)``; ``--quick``: 3) an
-individual block (5 x the 9 conditions, obstacles, no partner) runs through the loop core;
-the OA model is fitted to the successful trials and compared with the generator's truth:
+24 simulated participants (``draw_population(8, s)`` for the held-out seeds ``HELD_OUT_SEEDS``;
+``--quick``: the first 4 of the first seed) each run an individual block (5 x the 9
+conditions, obstacles, no partner) through the loop core; the OA model is fitted to the
+successful trials exactly as the station fits it (trial bootstrap included) and compared
+with the generator's truth, per parameter group (K and D over all ID levels, lambda and
+beta at each obstacle distance):
 
-* per quantity group, the median and largest |fitted - true| / true over participants:
-  K at each ID level, lambda and beta at each obstacle distance;
-* the held-out trajectory RMSE (5-fold over the block's successful trials; ``--quick``:
-  2-fold) of the refitted model next to that of the true OA parameters on the same trials;
-* the fit time per participant (wall and CPU time of the full 45-trial fit), target <= 10 s
-  (the live station fits after the individual block).
+* coverage: the share of values whose 95 % interval (``ci95_low``..``ci95_high``) holds the
+  truth, and the same for the sandwich interval the fit used before (``se_sandwich``);
+* bias: the signed median relative error; the worst relative error;
+* the fit time per participant (wall and CPU, bootstrap included), target <= 10 s CPU
+  (the live station fits after the individual block);
+* full run only: the 2-fold held-out trajectory RMSE of the refitted model next to that of
+  the true OA parameters on the same trials.
 
 Found by the runner (``station/bench.py`` loads every ``bench/bench_*.py`` and its
 ``BENCHMARKS``), no registration needed.
@@ -23,13 +28,25 @@ import numpy as np
 
 from _common import row
 from station.loop.core import StationCore, TrialSetup
-from station.model.fit import ObservedTrial, fit_oa_params, quantities, trajectory_rmse
+from station.model.fit import (BOOTSTRAP_REPLICATES, Z95, ObservedTrial, fit_oa_params, quantities,
+                               trajectory_rmse)
 from station.model.geometry import default_conditions
 from station.model.participant import SimulatedParticipant, draw_population
 from station.model.plant import PointMass
 from station.model.trial import DWELL, REACH, TrialRules
 
-SEED = 2026
+#: seeds of no calibration: the population was calibrated on 1-2 and the intervals on 7001
+#: (docs/simulated_participant.md, docs/fit.md)
+HELD_OUT_SEEDS = (7101, 7102, 7103)
+GROUPS = ("K", "D", "lambda@o=0.025", "lambda@o=0.075", "lambda@o=0.125", "beta@o=0.025",
+          "beta@o=0.075", "beta@o=0.125")
+
+
+def group_of(name: str) -> str | None:
+    """The parameter group of a quantity name (K and D pooled over the ID levels)."""
+    if name.startswith(("K@", "D@")):
+        return name[0]
+    return name if name.startswith(("lambda@", "beta@")) else None
 
 
 def individual_block(traits, seed: int, repeats: int = 5) -> list[ObservedTrial]:
@@ -62,48 +79,72 @@ def held_out(trials: list[ObservedTrial], truth, folds: int, seed: int) -> tuple
         test_i = set(order[k::folds].tolist())
         test = [trials[i] for i in sorted(test_i)]
         train = [trials[i] for i in range(len(trials)) if i not in test_i]
-        fitted = fit_oa_params(train).params
+        fitted = fit_oa_params(train, n_bootstrap=0).params
         fe += trajectory_rmse(fitted, test) ** 2 * len(test)
         te += trajectory_rmse(truth, test) ** 2 * len(test)
     return float(np.sqrt(fe / len(trials))), float(np.sqrt(te / len(trials)))
 
 
-def bench_fit_recovery(quick: bool) -> list[dict]:
-    n, folds = (3, 2) if quick else (10, 5)
-    people = draw_population(n, SEED)
-    errors: dict[str, list[float]] = {}
-    wall, cpu, ho_fit, ho_true, not_pinned = [], [], [], [], []
-    for i, person in enumerate(people):
-        trials = individual_block(person, seed=SEED + i)
+def recovery_study(people: list[tuple[int, int, object]], folds: int = 0) -> dict:
+    """Fit each (seed, index, traits) person's individual block; per group the relative
+    errors and whether each interval covers the truth (module docstring)."""
+    out = {"err": {g: [] for g in GROUPS}, "cover": {g: [] for g in GROUPS},
+           "cover_sandwich": {g: [] for g in GROUPS}, "wall": [], "cpu": [],
+           "ho_fit": [], "ho_true": [], "not_pinned": []}
+    for seed, i, person in people:
+        trials = individual_block(person, seed=seed * 100 + i)
         t0, c0 = time.perf_counter(), time.process_time()
         res = fit_oa_params(trials)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
+        out["wall"].append(time.perf_counter() - t0)
+        out["cpu"].append(time.process_time() - c0)
         ids = sorted({round(t.geom.index_of_difficulty, 6) for t in trials})
         dists = sorted({round(t.geom.obstacle_distance_m, 6) for t in trials})
-        true_q = quantities(person.oa, ids, dists)
-        fit_q = quantities(res.params, ids, dists)
-        for name, v in true_q.items():
-            group = name.split("=")[0] + ("=" + name.split("=")[1] if "@o" in name else "")
-            if name.startswith(("K@", "lambda@", "beta@")):
-                errors.setdefault(group, []).append(abs(fit_q[name] - v) / abs(v))
-        not_pinned += [k for k, e in res.estimates.items() if not e.pinned_down]
-        f, t = held_out(trials, person.oa, folds, SEED + i)
-        ho_fit.append(f)
-        ho_true.append(t)
+        for name, v in quantities(person.oa, ids, dists).items():
+            g = group_of(name)
+            if g not in out["err"]:
+                continue
+            e = res.estimates[name]
+            out["err"][g].append((e.value - v) / abs(v))
+            out["cover"][g].append(e.ci95_low <= v <= e.ci95_high)
+            out["cover_sandwich"][g].append(abs(e.value - v) <= Z95 * e.se_sandwich)
+        out["not_pinned"] += [k for k, e in res.estimates.items() if not e.pinned_down]
+        if folds >= 2:
+            f, t = held_out(trials, person.oa, folds, seed * 100 + i)
+            out["ho_fit"].append(f)
+            out["ho_true"].append(t)
+    return out
+
+
+def bench_fit_recovery(quick: bool) -> list[dict]:
+    seeds = HELD_OUT_SEEDS[:1] if quick else HELD_OUT_SEEDS
+    people = [(s, i, p) for s in seeds for i, p in enumerate(draw_population(8, s))]
+    people = people[:4] if quick else people
+    st = recovery_study(people, folds=0 if quick else 2)
+    n = len(people)
+    where = f"{n} people of seeds {', '.join(map(str, seeds))}"
     rows = []
-    for group, errs in errors.items():
-        e = 100 * np.array(errs)
-        rows.append(row(f"recovery {group}", float(np.median(e)), "% |err|", "",
-                        f"largest {e.max():.1f} % over {len(people)} participants"))
-    rows.append(row("held-out RMSE fitted", 1e3 * float(np.mean(ho_fit)), "mm", "",
-                    f"{folds}-fold over the individual block, mean of {len(people)}"))
-    rows.append(row("held-out RMSE true", 1e3 * float(np.mean(ho_true)), "mm", "",
-                    "the generator's true OA parameters on the same held-out trials"))
-    counts = {k: not_pinned.count(k) for k in dict.fromkeys(not_pinned)}
-    rows.append(row("fit_recovery fit time (max)", float(max(wall)), "s", "<= 10",
-                    f"median {np.median(wall):.2f} s wall, {np.median(cpu):.2f} s CPU; not "
-                    f"pinned down (count of {len(people)}): "
+    all_cover = [c for g in GROUPS for c in st["cover"][g]]
+    all_sand = [c for g in GROUPS for c in st["cover_sandwich"][g]]
+    rows.append(row("fit_recovery coverage K/D/lambda/beta", 100 * float(np.mean(all_cover)),
+                    "%", ">= 90", f"{len(all_cover)} values, {where}; the former sandwich "
+                    f"interval: {100 * np.mean(all_sand):.1f} %"))
+    for g in GROUPS:
+        e = 100 * np.array(st["err"][g])
+        worst = e[int(np.argmax(np.abs(e)))]
+        rows.append(row(f"fit_recovery {g}", 100 * float(np.mean(st["cover"][g])), "% covered",
+                        "", f"bias (signed median error) {np.median(e):+.2f} %, worst "
+                        f"{worst:+.1f} %, overestimated in {int(np.sum(e > 0))} of {len(e)}; "
+                        f"sandwich {100 * np.mean(st['cover_sandwich'][g]):.0f} % covered"))
+    if st["ho_fit"]:
+        rows.append(row("held-out RMSE fitted", 1e3 * float(np.mean(st["ho_fit"])), "mm", "",
+                        f"2-fold over the individual block, mean of {n}"))
+        rows.append(row("held-out RMSE true", 1e3 * float(np.mean(st["ho_true"])), "mm", "",
+                        "the generator's true OA parameters on the same held-out trials"))
+    counts = {k: st["not_pinned"].count(k) for k in dict.fromkeys(st["not_pinned"])}
+    rows.append(row("fit_recovery fit CPU time (max)", float(max(st["cpu"])), "s", "<= 10",
+                    f"median {np.median(st['cpu']):.2f} s CPU, {np.median(st['wall']):.2f} s "
+                    f"wall (largest {max(st['wall']):.1f} s), {BOOTSTRAP_REPLICATES} bootstrap "
+                    f"replicates included; not pinned down (count of {n}): "
                     + (", ".join(f"{k} {v}" for k, v in counts.items()) or "none")))
     return rows
 

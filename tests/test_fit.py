@@ -39,7 +39,7 @@ def synthetic_trials(params, seed, noise_m=0.01, onset=0.25, duration=2.0):
 def test_fit_recovers_true_parameters(seed):
     trials = synthetic_trials(TRUE, seed)
     rmse_true = trajectory_rmse(TRUE, trials)
-    res = fit_oa_params(trials)
+    res = fit_oa_params(trials, n_bootstrap=0)  # the fit alone (the bootstrap: below)
     assert res.rmse_m <= 1.2 * rmse_true
     p = res.params
     assert p.side == TRUE.side and 0.25 < p.onset_delay_s < 0.35
@@ -83,7 +83,7 @@ def test_trials_on_the_other_side_are_mirrored_not_misfitted():
     trials = synthetic_trials(TRUE, 6)
     mixed = [mirrored(t) if i % 4 == 0 else t for i, t in enumerate(trials)]
     assert sum(t.side == -TRUE.side for t in mixed) >= 8
-    res = fit_oa_params(mixed)
+    res = fit_oa_params(mixed, n_bootstrap=0)
     assert res.detail["mirrored_trials"] >= 8 and res.params.side == TRUE.side
     for o in (0.025, 0.075, 0.125):
         assert res.params.lam(o) == pytest.approx(TRUE.lam(o), rel=0.15)
@@ -93,7 +93,7 @@ def test_trials_on_the_other_side_are_mirrored_not_misfitted():
 def test_fit_from_a_poor_start_still_matches_truth():
     trials = synthetic_trials(TRUE, 3)
     start = OAParams(a_k=15, b_k=30, a_d=4, l2=0.01, c0=2.5, side_bias_m=0.005)
-    res = fit_oa_params(trials, initial=start)
+    res = fit_oa_params(trials, initial=start, n_bootstrap=0)
     assert res.rmse_initial_m > 2 * res.rmse_m
     assert res.rmse_m <= 1.2 * trajectory_rmse(TRUE, trials)
 
@@ -103,3 +103,30 @@ def test_fit_needs_trials_and_beta_above_one():
         fit_oa_params(synthetic_trials(TRUE, 4)[:2])
     with pytest.raises(FitError, match="beta_range"):
         FitBounds(beta_range=(1.0, 5.0))
+
+
+@pytest.mark.slow
+def test_trial_bootstrap_intervals_are_kept_and_agree_with_the_sandwich_on_the_oa_model():
+    """On data of the OA model itself (plus smooth noise) the trial bootstrap and the
+    sandwich estimate the same spread; every estimate keeps its interval, which is
+    value +- 1.96 x PERSON_LEVEL_FACTOR x the bootstrap SD (docs/fit.md)."""
+    from station.model.fit import PERSON_LEVEL_FACTOR, Z95
+
+    res = fit_oa_params(synthetic_trials(TRUE, 7), n_bootstrap=24)
+    assert res.detail["uncertainty"]["method"] == "trial bootstrap"
+    assert res.detail["uncertainty"]["replicates"] == 24
+    ratios = []
+    for name, e in res.estimates.items():
+        stored = res.detail["estimates"][name]
+        assert stored["ci95_low"] == pytest.approx(e.value - Z95 * e.se)
+        assert stored["ci95_high"] == pytest.approx(e.value + Z95 * e.se)
+        assert e.se == pytest.approx(PERSON_LEVEL_FACTOR * e.se_bootstrap)
+        assert stored["pinned_down"] == (stored["ci95_high"] - stored["ci95_low"] <= abs(e.value))
+        if name.startswith(("K@", "D@", "lambda@", "beta@")):
+            ratios.append(e.se_bootstrap / e.se_sandwich)
+    # same order of magnitude for every K/D/lambda/beta (24 replicates: SD within ~30 %)
+    assert 0.5 < float(np.median(ratios)) < 2.0 and min(ratios) > 0.25, ratios
+    # the sandwich alone when asked for no bootstrap
+    plain = fit_oa_params(synthetic_trials(TRUE, 7)[:18], n_bootstrap=0)
+    assert plain.detail["uncertainty"]["method"] == "cluster-robust sandwich"
+    assert all(e.se == e.se_sandwich for e in plain.estimates.values())

@@ -34,6 +34,8 @@ def test_fit_writes_every_unit_with_its_errors_and_per_trial_rmse(tmp_path, caps
     for name in ("a_k", "l1", "c0"):
         e = f["estimates"][name]
         assert e["se"] >= 0 and e["pinned_down"] == (2 * 1.959964 * e["se"] <= abs(e["value"]))
+        assert e["ci95_low"] <= e["value"] <= e["ci95_high"]
+        assert e["ci95_high"] - e["ci95_low"] == pytest.approx(2 * 1.959964 * e["se"], rel=1e-5)
     table = capsys.readouterr().out
     assert "SIM-3-002" in table and "not pinned down" in table
 

@@ -4,8 +4,9 @@ For every session whose participant has a ``synthetic_truth`` row (station simul
 
 - :func:`recovery_rows`: per fitted quantity (:func:`station.model.fit.quantities`: K and D
   at each ID level, lambda and beta at each obstacle distance, the paper's coefficients,
-  side_bias_m) the stored fit's value and standard error next to the generator's true
-  value, the relative error and whether the fit marked it as pinned down;
+  side_bias_m) the stored fit's value, standard error and 95 % interval next to the
+  generator's true value, whether the interval covers it, the relative error and whether
+  the fit marked it as pinned down;
 - :func:`held_out_rows`: k-fold cross-validation over the individual block's successful
   trials: the model fitted on k-1 folds predicts the held-out fold (trajectory RMSE,
   :func:`station.model.fit.trajectory_rmse`), next to the error of the true OA parameters
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from station.analysis.load import Pooled, open_readonly
-from station.model.fit import ObservedTrial, fit_oa_params, quantities, trajectory_rmse
+from station.model.fit import Z95, ObservedTrial, fit_oa_params, quantities, trajectory_rmse
 from station.model.geometry import TrialGeometry
 from station.model.oa import OAParams
 
@@ -94,12 +95,18 @@ def recovery_rows(cases: list[dict]) -> list[dict]:
             e = est.get(name, {})
             v = fit_q[name]
             rel = (v - true_v) / abs(true_v) if true_v else math.nan
+            se = e.get("se", math.nan)
+            # fits stored before the intervals were kept: value +- 1.96 se
+            lo = e.get("ci95_low", v - Z95 * se)
+            hi = e.get("ci95_high", v + Z95 * se)
             rows.append({"unit": c["unit"], "quantity": name, "fitted": v,
-                         "se": e.get("se", math.nan), "true": true_v,
+                         "se": se, "ci95_low": lo, "ci95_high": hi, "true": true_v,
+                         "covered": bool(lo <= true_v <= hi) if math.isfinite(se) else None,
                          "relative_error_pct": 100 * rel,
                          "pinned_down": e.get("pinned_down")})
         rows.append({"unit": c["unit"], "quantity": "side", "fitted": fitted.side,
-                     "se": math.nan, "true": true_oa(c["truth"]).side,
+                     "se": math.nan, "ci95_low": math.nan, "ci95_high": math.nan,
+                     "true": true_oa(c["truth"]).side, "covered": None,
                      "relative_error_pct": math.nan, "pinned_down": None})
     return rows
 
@@ -121,7 +128,7 @@ def held_out_rows(cases: list[dict], folds: int = 5, seed: int = 0,
         for k in range(folds):
             test = [trials[i] for i in order[k::folds]]
             train = [trials[i] for i in order if i not in set(order[k::folds])]
-            res = fit_oa_params(train)
+            res = fit_oa_params(train, n_bootstrap=0)  # only the parameters are used
             fitted_err.append(trajectory_rmse(res.params, test) ** 2 * len(test))
             true_err.append(trajectory_rmse(truth, test) ** 2 * len(test))
             n_eval += len(test)

@@ -28,16 +28,21 @@ The movement onset latency is the median measured onset.
 Start: the best of the given start and four seeded random points of the box by initial
 RMSE (one batched simulation), then trust-region least squares from there.
 
-Uncertainty (docs/fit.md): standard errors from the Jacobian at the optimum with a
-cluster-robust ("sandwich") covariance, clustered by trial, because the residuals of one
-trial are strongly correlated (a smooth path sampled every 10 ms):
+Uncertainty (docs/fit.md "Uncertainty"): every reported quantity (K and D at each ID
+level, lambda and beta at each obstacle distance, a_K ... c_2, side_bias_m) gets a
+standard error ``se`` and the 95 % interval value +- 1.96 se. ``se`` is
+``PERSON_LEVEL_FACTOR`` times the SD over ``BOOTSTRAP_REPLICATES`` trial-bootstrap refits
+(trials drawn with replacement, Levenberg-Marquardt from the optimum, all replicates in
+batched simulations): whole trials are resampled because the residuals of one trial are
+strongly correlated (a smooth path sampled every 10 ms), and the factor covers the error
+all trials of a person share, which no resampling of their trials sees (calibrated and
+checked on simulated people of seeds that took no part in any other calibration). The
+cluster-robust ("sandwich") covariance, clustered by trial,
 :math:`\mathrm{cov} = (J^T J)^{-1} \big(\sum_c J_c^T r_c r_c^T J_c\big) (J^T J)^{-1}
-\cdot G/(G-1)`, G the number of trials. Every reported quantity (K and D at each ID
-level, lambda and beta at each obstacle distance, a_K ... c_2, side_bias_m) gets its
-standard error by the delta method (numerical Jacobian of the map from theta). A quantity
-is *not pinned down* by the data when its 95 % interval (value +- 1.96 SE) is wider than
-its absolute value (3.92 SE > |value|); the fits table and ``station fit``-style output
-mark it instead of printing it as known.
+\cdot G/(G-1)` (G trials) with the delta method, is kept as ``se_sandwich`` and is the
+interval with ``n_bootstrap=0``. A quantity is *not pinned down* by the data when its 95 %
+interval is wider than its absolute value (3.92 se > |value|); the fits table and
+``station fit``-style output mark it instead of printing it as known.
 
 The simulation is vectorised over trials *and* parameter sets (numpy), so one batch gives
 the residuals and the finite-difference Jacobian for ``scipy.optimize.least_squares``.
@@ -45,6 +50,7 @@ the residuals and the finite-difference Jacobian for ``scipy.optimize.least_squa
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -91,19 +97,48 @@ class FitBounds:
 
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+#: trial-bootstrap replicates of every fit (docs/fit.md "Uncertainty"); 0 or 1: sandwich only
+BOOTSTRAP_REPLICATES = 32
+#: the factor on the bootstrap standard error for the person-level error the trial
+#: bootstrap cannot see (all of a person's trials share it); calibrated on simulated people
+#: of seeds 7001-7002, checked on seeds 7101-7103 (docs/fit.md "Uncertainty")
+PERSON_LEVEL_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """One fitted quantity with its standard error (delta method, see the module doc)."""
+    """One fitted quantity with its standard error and 95 % interval (module doc:
+    ``se`` is the bootstrap standard error when the fit ran a bootstrap, else the
+    sandwich one; the interval is ``value ± 1.96 se``)."""
 
     value: float
     se: float
+    #: the cluster-robust (sandwich, delta-method) standard error, kept for comparison
+    se_sandwich: float = math.nan
+    #: the SD over the trial-bootstrap replicates (before PERSON_LEVEL_FACTOR), or nan
+    se_bootstrap: float = math.nan
+
+    @property
+    def ci95_low(self) -> float:
+        return self.value - Z95 * self.se
+
+    @property
+    def ci95_high(self) -> float:
+        return self.value + Z95 * self.se
 
     @property
     def pinned_down(self) -> bool:
         """False when the 95 % interval is wider than |value| (or the SE is unknown)."""
         return bool(np.isfinite(self.se)) and 2 * Z95 * self.se <= abs(self.value)
+
+    def stored(self) -> dict:
+        """The form kept in ``fits.detail.estimates`` and ``station fit`` JSON."""
+        def num(v: float) -> float | None:  # strict JSON: no NaN
+            return float(v) if math.isfinite(v) else None
+
+        return {"value": self.value, "se": num(self.se), "ci95_low": num(self.ci95_low),
+                "ci95_high": num(self.ci95_high), "se_sandwich": num(self.se_sandwich),
+                "se_bootstrap": num(self.se_bootstrap), "pinned_down": self.pinned_down}
 
     def text(self, digits: int = 4) -> str:
         """``value ± 1.96 SE`` or ``not pinned down (value ± ...)``."""
@@ -124,6 +159,9 @@ class FitResult:
     detail: dict = field(default_factory=dict)
     #: every reported quantity (see :func:`quantities`) with its standard error
     estimates: dict[str, Estimate] = field(default_factory=dict)
+    #: the uncertainty's raw material (not stored): theta, the sandwich covariance of
+    #: theta, the bootstrap replicates of theta (or None) and the parametrisation
+    internals: dict = field(default_factory=dict, repr=False)
 
 
 class _Batch:
@@ -388,11 +426,62 @@ def _robust_cov(J: np.ndarray, r: np.ndarray, cluster: np.ndarray) -> np.ndarray
     return scale * inv @ meat @ inv
 
 
+def _bootstrap_thetas(batch: "_Batch", pm: "_Param", theta: np.ndarray, h: np.ndarray,
+                      n_boot: int, seed: int, n_iter: int = 4, chunk: int = 16) -> np.ndarray:
+    """Trial-level (cluster) bootstrap refits of theta: (n_boot, len(theta)).
+
+    Each replicate draws the person's G trials with replacement (multinomial counts
+    w_bc) and minimises sum_c w_bc |r_c(theta)|^2 by Levenberg-Marquardt steps from the
+    fit's optimum (forward-difference Jacobian, steps clipped to the box). The replicates
+    of a chunk are simulated in one batch, like the fit's own Jacobian."""
+    p = len(theta)
+    n_trials = batch.mask.shape[1]
+    cl = np.concatenate([batch.cluster, batch.cluster])
+    rng = np.random.default_rng([seed, 24])
+    counts = rng.multinomial(n_trials, np.full(n_trials, 1.0 / n_trials), size=n_boot)
+    out = np.empty((n_boot, p))
+    for start in range(0, n_boot, chunk):
+        w = counts[start:start + chunk][:, cl].astype(float)  # (b, n_res)
+        nb = len(w)
+        th = np.repeat(theta[None], nb, axis=0)
+        best = th.copy()
+        best_cost = np.full(nb, np.inf)
+        best_r = best_J = None
+        mu = np.full(nb, 1e-3)
+        for it in range(n_iter + 1):
+            sets = np.repeat(th[:, None, :], p + 1, axis=1)  # (b, p+1, p)
+            dh = np.where(th + h <= pm.hi, h, -h)  # (b, p)
+            idx = np.arange(p)
+            sets[:, idx + 1, idx] += dh
+            flat = sets.reshape(-1, p)
+            ox, oy = batch.simulate(*_arrays([pm.to_params(t) for t in flat], batch))
+            r, _ = batch.residuals(ox, oy)
+            r = r.reshape(nb, p + 1, -1)
+            r0 = r[:, 0]
+            J = (r[:, 1:] - r0[:, None]) / dh[:, :, None]  # (b, p, n_res)
+            cost = np.einsum("bn,bn->b", w, r0 * r0)
+            better = cost < best_cost
+            if best_r is None:
+                best_r, best_J = r0.copy(), J.copy()
+            best[better], best_cost[better] = th[better], cost[better]
+            best_r[better], best_J[better] = r0[better], J[better]
+            mu = np.where(better, mu / 3.0, mu * 4.0)
+            if it == n_iter:
+                break
+            A = np.einsum("bpn,bn,bqn->bpq", best_J, w, best_J)
+            g = np.einsum("bpn,bn->bp", best_J, w * best_r)
+            A = A + mu[:, None, None] * np.einsum("bpp->bp", A)[:, :, None] * np.eye(p)
+            delta = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
+            th = np.clip(best + delta, pm.lo, pm.hi)
+        out[start:start + nb] = best
+    return out
+
+
 def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = None,
                   initial: OAParams | None = None, dt: float = 1e-3, stride_s: float = 0.01,
                   point_radius_m: float = 0.004, max_evaluations: int = 400,
                   onset_speed_m_per_s: float = 0.05, n_random_starts: int = 4,
-                  seed: int = 0) -> FitResult:
+                  seed: int = 0, n_bootstrap: int = BOOTSTRAP_REPLICATES) -> FitResult:
     """Fit OA parameters to successful trials (scipy least_squares, trust-region, bounded),
     with standard errors of every reported quantity (module doc).
 
@@ -460,7 +549,10 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
     r_opt, J_opt = evaluate(sol.x)
     cluster = np.concatenate([batch.cluster, batch.cluster])
     cov = _robust_cov(J_opt, r_opt, cluster)
-    estimates = _estimates(pm, sol.x, cov, trials)
+    boot = (_bootstrap_thetas(batch, pm, sol.x, h, n_bootstrap, seed)
+            if n_bootstrap >= 2 else None)
+    estimates = _estimates(pm, sol.x, cov, trials, boot)
+    internals = {"theta": sol.x.copy(), "cov": cov, "boot": boot, "param": pm}
     return FitResult(
         params=params, rmse_m=rmse, rmse_initial_m=rmse0, n_trials=len(trials),
         n_evaluations=n_eval[0], fit_seconds=time.perf_counter() - t_start,
@@ -469,15 +561,22 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
                 "mirrored_trials": n_mirrored,
                 "theta": [float(v) for v in sol.x],
                 "at_bound": [bool(v) for v in (np.isclose(sol.x, pm.lo) | np.isclose(sol.x, pm.hi))],
-                "estimates": {k: {"value": e.value, "se": e.se, "pinned_down": e.pinned_down}
-                              for k, e in estimates.items()}},
-        estimates=estimates,
+                "uncertainty": {"method": "trial bootstrap" if boot is not None
+                                else "cluster-robust sandwich",
+                                "replicates": 0 if boot is None else len(boot),
+                                "interval": "value ± 1.96 se" if boot is None else
+                                f"value ± 1.96 se, se = {PERSON_LEVEL_FACTOR:g} x bootstrap SD"},
+                "estimates": {k: e.stored() for k, e in estimates.items()}},
+        estimates=estimates, internals=internals,
     )
 
 
 def _estimates(pm: "_Param", theta: np.ndarray, cov: np.ndarray,
-               trials: list[ObservedTrial]) -> dict[str, Estimate]:
-    """Delta-method standard errors of :func:`quantities` from the covariance of theta."""
+               trials: list[ObservedTrial], boot: np.ndarray | None = None
+               ) -> dict[str, Estimate]:
+    """Standard errors of :func:`quantities`: the delta method on the sandwich covariance
+    of theta, and, with bootstrap replicates of theta, the SD of each quantity over them
+    (each replicate mapped through the exact, nonlinear quantities)."""
     ids = sorted({round(tr.geom.index_of_difficulty, 6) for tr in trials})
     dists = sorted({round(tr.geom.obstacle_distance_m, 6) for tr in trials if tr.obstacle})
     base = quantities(pm.to_params(theta), ids, dists)
@@ -490,4 +589,10 @@ def _estimates(pm: "_Param", theta: np.ndarray, cov: np.ndarray,
         qj = quantities(pm.to_params(tj), ids, dists)
         A[:, i] = [(qj[n] - base[n]) / step for n in names]
     var = np.einsum("ij,jk,ik->i", A, cov, A)
-    return {n: Estimate(float(base[n]), float(np.sqrt(max(v, 0.0)))) for n, v in zip(names, var)}
+    se_s = np.sqrt(np.maximum(var, 0.0))
+    if boot is None:
+        return {n: Estimate(float(base[n]), float(v), float(v)) for n, v in zip(names, se_s)}
+    reps = [quantities(pm.to_params(t), ids, dists) for t in boot]
+    se_b = [float(np.std([q[n] for q in reps], ddof=1)) for n in names]
+    return {n: Estimate(float(base[n]), PERSON_LEVEL_FACTOR * b, float(v), b)
+            for n, b, v in zip(names, se_b, se_s)}

@@ -10,8 +10,9 @@ model (``robot_model``, :mod:`station.protocol.robot_model`). A progress bar on 
 Only successful trials with an obstacle enter (``station.session.engine.fit_usable``).
 The fit is ``station.model.fit.fit_oa_params`` with the bounds of the session's own
 protocol; the JSON holds per unit the parameters, the trajectory RMSE overall and per
-trial, ``n_trials``, the fit time and each quantity's value, standard error and whether
-the data pin it down (95 % interval narrower than the value).
+trial, ``n_trials``, the fit time and each quantity's value, standard error, 95 % interval
+(``ci95_low``, ``ci95_high``; trial bootstrap, docs/fit.md) and whether the data pin it
+down (95 % interval narrower than the value).
 """
 
 from __future__ import annotations
@@ -94,8 +95,7 @@ def _fit_unit(store: Store, unit: FitUnit) -> dict | None:
             "params": res.params.to_dict(), "rmse_m": res.rmse_m,
             "rmse_per_trial_m": per_trial,
             "fit_seconds": time.perf_counter() - started,
-            "estimates": {name: {"value": e.value, "se": e.se, "pinned_down": e.pinned_down}
-                          for name, e in res.estimates.items()}}
+            "estimates": {name: e.stored() for name, e in res.estimates.items()}}
 
 
 def fit_command(db: Path, out: Path, session_ids: Sequence[int] | None,

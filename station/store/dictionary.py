@@ -145,7 +145,10 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("n_trials", _I, "-", "number of trials used by the fit"),
         ("fit_seconds", _R, "s", "wall time the optimisation took"),
         ("accepted", _I, "0/1", "operator decision: 1 accepted, 0 rejected, null undecided"),
-        ("detail", _T, "JSON", "JSON object with optimiser details (bounds, iterations, per-trial errors)"),
+        ("detail", _T, "JSON", "JSON object with optimiser details (bounds, iterations, per-trial "
+         "errors); estimates: per fitted quantity value, se, ci95_low, ci95_high (95 % "
+         "interval), se_bootstrap, se_sandwich, pinned_down; uncertainty: the interval's "
+         "method (docs/fit.md)"),
         ("created_at", _T, TIME, "when the fit was stored"),
     ])
     + _table("trials", [
