@@ -63,7 +63,7 @@ def test_fit_blocks_dyad_fits_each_pairs_coupled_trials(tmp_path, capsys):
     text = (root / "protocols" / "dyad_obstacle.toml").read_text()
     protocol = tmp_path / "dyad_small.toml"
     protocol.write_text(text.replace('name = "dyad_obstacle"', 'name = "dyad_small"')
-                        .replace("repeats = 10", "repeats = 1"))
+                        .replace("repeats = 10", "repeats = 2"))
     db = tmp_path / "d.db"
     assert main(["simulate", "--protocol", str(protocol), "--participants", "4", "--seed", "6",
                  "--db", str(db), "--quiet"]) == 0

@@ -471,7 +471,8 @@ def _bootstrap_thetas(batch: "_Batch", pm: "_Param", theta: np.ndarray, h: np.nd
             A = np.einsum("bpn,bn,bqn->bpq", best_J, w, best_J)
             g = np.einsum("bpn,bn->bp", best_J, w * best_r)
             A = A + mu[:, None, None] * np.einsum("bpp->bp", A)[:, :, None] * np.eye(p)
-            delta = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
+            # pinv: a replicate may hold no trial of some level, leaving a direction flat
+            delta = -np.einsum("bpq,bq->bp", np.linalg.pinv(A), g)
             th = np.clip(best + delta, pm.lo, pm.hi)
         out[start:start + nb] = best
     return out
