@@ -104,6 +104,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--purpose", choices=SESSION_PURPOSES, default=SessionPurpose.STUDY.value,
                    help="purpose stored with the new sessions (default study: a simulated "
                         "cohort reports like a study; its sessions are marked synthetic)")
+    s.add_argument("--engine", choices=["scalar", "batch"], default="scalar",
+                   help="scalar: one step at a time (the reference, the live loop's core); "
+                        "batch: each block's trials together in the batch kernel (the same "
+                        "trials, faster; docs/power.md)")
+
+    pw = sub.add_parser("power", help="power of the report's checks per sample size "
+                                      "(simulated cohorts; docs/power.md)")
+    pw.add_argument("--protocol", default="hrc_obstacle", help="built-in name or TOML file")
+    pw.add_argument("--participants", type=int, nargs="+", required=True, metavar="N",
+                    help="sample sizes (participants; a dyad protocol: pairs)")
+    pw.add_argument("--cohorts", type=int, default=200, help="cohorts per sample size")
+    pw.add_argument("--seed", type=_seed, default=0, help="seed of the whole study, >= 0")
+    pw.add_argument("--out", type=Path, required=True, help="output directory")
+    pw.add_argument("--workers", type=int, default=1, help="local worker processes")
+    pw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a Dask distributed scheduler, e.g. tcp://host:8786 (pip install "
+                         "'station[dask]')")
+    pw.add_argument("--quiet", action="store_true", help="no progress bar")
 
     e = sub.add_parser("export", help="export every table plus a data dictionary")
     e.add_argument("db", type=Path)
@@ -167,6 +185,10 @@ def _run(args: argparse.Namespace) -> int:
         from station.session.simulate import simulate_command
 
         return simulate_command(args)
+    if args.command == "power":
+        from station.session.power import power_command
+
+        return power_command(args)
     if args.command == "export":
         from station.store.export import export_command
 

@@ -121,11 +121,19 @@ class RealtimeTrialRunner:
 
 
 def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None, *,
-                realtime: RealtimeTrialRunner | None = None, timeline=None) -> None:
+                realtime: RealtimeTrialRunner | None = None, timeline=None,
+                batch: bool = False, samples: bool = True) -> None:
     """Drive an engine to the end with a simulated participant, or two in a dyad session
     (``second_traits``); resumes where it is. With ``realtime`` the trials run on real
     deadlines; ``timeline`` (a :class:`~station.session.timeline.SessionTimeline`) gets the
-    session's moments (clock readings, LSL markers)."""
+    session's moments (clock readings, LSL markers).
+
+    ``batch``: each block's trials run together in the batch kernel
+    (:mod:`station.model.batch`; the same trials as the scalar core). ``samples=False``
+    (batch only): the samples of blocks the fit does not read are not stored (outcomes
+    only, for ``station power``)."""
+    if batch and realtime is not None:
+        raise SessionError("the batch engine has no real-time mode")
     if timeline is not None:
         timeline.session_start(engine.session_id)
     people = {engine.participant_id: traits}
@@ -188,7 +196,11 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         group = engine.block_group(first)
         for block in group:  # a simultaneous group: offline, one block after the other
             if block["status"] != BlockStatus.COMPLETED:
-                _run_block(engine, block, people, on_trial, realtime, timeline)
+                if batch:
+                    _run_block_batch(engine, block, people, on_trial, timeline,
+                                     samples or block["kind"] == "individual")
+                else:
+                    _run_block(engine, block, people, on_trial, realtime, timeline)
         block = group[-1]
         engine.finish_block()
         if timeline is not None and engine.status == SessionStatus.BREAK:
@@ -253,6 +265,47 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
                 on_trial(done)
 
 
+def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial, timeline,
+                     keep_samples: bool) -> None:
+    """:func:`_run_block` with the block's pending trials run together in the batch kernel
+    (:func:`station.model.batch.simulate_trials`): the same participants, seeds, shares and
+    setups, hence the same trials; the wall-clock stamps are those of the whole batch."""
+    from station.model.batch import TrialJob, simulate_trials
+
+    p = engine.protocol
+    dt = 1.0 / p.loop.rate_hz
+    stride = p.loop.rate_hz // p.loop.recording_rate_hz
+    if timeline is not None:
+        timeline.block_start(engine.session_id, block)
+    drivers = engine.drivers(block)
+    shares = dyad_effort_shares([people[pid].strength for pid in drivers])
+    setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
+    shown = bool(block.get("show_partner_plan"))
+    jobs = []
+    for planned, setup in setups:
+        trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
+        side = (setup.partner_params.side if shown and setup.partner_params is not None
+                and setup.leader_coefficient > 0 else None)
+        jobs.append(TrialJob(setup=setup, traits=tuple(people[pid] for pid in drivers),
+                             seeds=tuple(trial_seed + 7_919 * j for j in range(len(drivers))),
+                             shares=tuple(shares), shown_partner_side=side,
+                             mass_kg=p.plant.mass_kg,
+                             damping_n_s_per_m=p.plant.damping_n_s_per_m, dt=dt,
+                             record_every=stride))
+    started_at = engine.store.now()
+    wall_start_s = time.time()
+    done_all = simulate_trials(jobs, keep_samples=keep_samples)
+    wall_end_s = time.time()
+    with _TrialWriter(engine) as writer:
+        for (planned, _), done in zip(setups, done_all):
+            if timeline is not None:
+                timeline.trial_armed(planned)
+            done.wall_start_s, done.wall_end_s = wall_start_s, wall_end_s
+            writer.put(planned, done, started_at)
+            if on_trial is not None:
+                on_trial(done)
+
+
 class _TrialWriter:
     """Stores finished trials on a second thread while the next ones are simulated.
 
@@ -307,6 +360,10 @@ def simulate_command(args) -> int:
     starting = not args.resume or (args.participants is not None and args.seed is not None)
     loaded = load_protocol(args.protocol) if starting else None  # bad protocol: db untouched
     lsl = getattr(args, "lsl", False)
+    batch = getattr(args, "engine", "scalar") == "batch"
+    if batch and (lsl or getattr(args, "realtime", False)):
+        raise StationError("--engine batch has no real-time mode (--realtime, --lsl): use the "
+                           "scalar engine for those")
     if lsl:
         from station.loop.lsl import require_pylsl
 
@@ -361,7 +418,7 @@ def simulate_command(args) -> int:
         for e, traits in resumed:
             run_session(e, traits[0], on_trial=lambda _d: bar.update(1),
                         second_traits=traits[1] if len(traits) > 1 else None,
-                        realtime=realtime, timeline=timeline)
+                        realtime=realtime, timeline=timeline, batch=batch)
         if todo:
             people = draw_population(max(k + len(codes) - 1 for k, codes in todo), seed)
             for k, codes in todo:
@@ -374,7 +431,7 @@ def simulate_command(args) -> int:
                     store.record_synthetic_truth(pid, GENERATOR, people[k - 1 + j].truth())
                 run_session(e, people[k - 1], on_trial=lambda _d: bar.update(1),
                             second_traits=people[k] if len(codes) > 1 else None,
-                            realtime=realtime, timeline=timeline)
+                            realtime=realtime, timeline=timeline, batch=batch)
         bar.close()
         _summary(store)
     finally:
