@@ -49,7 +49,7 @@ try:  # the optional compiled kernel
     import numba as _numba
 
     def _jit(f):
-        return _numba.njit(cache=True, nogil=True)(f)
+        return _numba.njit(cache=True, nogil=True, error_model="numpy")(f)
 
     COMPILED = True
 except ImportError:  # pragma: no cover - exercised where numba is absent
@@ -66,8 +66,8 @@ MAX_HOLD_S = 60.0  # a hold longer than this (never seen) goes to the scalar pat
  T_REACH_TO, T_RETURN_TO, T_ONSET2, T_RADIUS, T_START_R2, T_HOLD, T_EVERY, T_MASS, T_DAMP,
  T_PARTNER, T_KL, T_KP, T_KD, T_PDELAY, T_PGAIN, T_PK, T_PD, T_PLAM, T_PBETA, T_PSHX,
  T_PSHY, T_PINV, T_NDRV, T_SUX, T_SUY, T_HALF, T_RAWUX, T_RAWUY, T_MAXHOLD, T_HOLD_SPEED2,
- T_SETTLE2, T_DWELL_EPS, T_HOLD_EPS) = range(45)
-N_TP = 45
+ T_SETTLE2, T_DWELL_EPS, T_HOLD_EPS, T_KEY0, T_KEY1, T_KEYP) = range(48)
+N_TP = 48
 # --- column indices of the per-driver array (dp) -----------------------------------------
 (D_SHARE, D_ONSET, D_SIDE, D_K, D_D, D_LAM, D_BETA, D_SHX, D_SHY, D_MAXSTEPS, D_KARM,
  D_BARM, D_TAU, D_NA, D_NS, D_NFLOOR, D_NFRAC, D_RETDELAY, D_REST_K, D_REST_D, D_RET_K,
@@ -233,12 +233,13 @@ def _index_at_progress(plan, prog, n_have, k, progress, d, tp):
 
 
 @_jit
-def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res):
+def _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res):
     """One trial from arming to its end: StationCore.step() repeated (module doc).
 
-    tp: (N_TP,) trial values; dp: (2, N_DP) drivers; noise: (2, n) unit normals, noise_len
-    how many; plans: (2, max_steps + 1, 6) and progs (2, max_steps + 1) plan buffers;
-    hist: (2, n_hist, 6) perception history; samples: (n_rec, 14) output (NaN for None;
+    tp: (N_TP,) trial values; dp: (3, N_DP) the drivers and the partner's plan; noise: unit
+    normals, driver j's from noff[j] on, nlen[j] of them; plans: (3, max_steps + 1, 6) and
+    progs (3, max_steps + 1) plan buffers, pstate (3, 2) each buffer's plan key and rows
+    computed (kept from trial to trial: trials of the same plan read the same rows); hist: (2, n_hist, 6) perception history; samples: (n_rec, 14) output (NaN for None;
     phase code in column 1) when keep; res: (N_RES,) results."""
     dt = tp[T_DT]
     nd = int(tp[T_NDRV])
@@ -268,11 +269,19 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
     return_at = np.full(2, np.inf)
     has_plan = np.zeros(2, np.bool_)
     pk = np.zeros(2, np.int64)
-    n_plan = np.zeros(2, np.int64)
     mirrored = np.zeros(2, np.bool_)
     side = np.zeros(2)
     next_check = np.zeros(2)
     n_hist = np.zeros(2, np.int64)
+    partner_cached = tp[T_PARTNER] > 0.5 and tp[T_PGAIN] == 0.0
+    for s in range(3):
+        if s < nd or (s == 2 and partner_cached):
+            key = int(tp[T_KEY0 + s])
+            if pstate[s, 0] != key:
+                _init_plan(tp, dp[s], plans[s], progs[s])
+                pstate[s, 0] = key
+                pstate[s, 1] = 1
+    p_m = 0
     for j in range(nd):
         rest_k[j] = dp[j, D_REST_K]
         rest_d[j] = dp[j, D_REST_D]
@@ -314,7 +323,7 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
         for j in range(nd):
             share = dp[j, D_SHARE]
             i = gi[j]
-            if i + 2 > noise_len:
+            if i + 2 > nlen[j]:
                 res[R_STATUS] = ST_NOISE
                 return
             hold = False
@@ -354,11 +363,10 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
                     has_plan[j] = True
                     mirrored[j] = False
                     pk[j] = 0
-                    n_plan[j] = 1
                     rx, ry = x0 - sx, y0 - sy
-                    k, npl = _index_at_progress(plan, prog, n_plan[j], 0,
+                    k, npl = _index_at_progress(plan, prog, pstate[j, 1], 0,
                                                 (rx * ux + ry * uy) / L, d, tp)
-                    n_plan[j] = npl
+                    pstate[j, 1] = npl
                     pk[j] = k
                     next_check[j] = t + d[D_CDELAY]
                 elif t >= next_check[j]:
@@ -379,9 +387,9 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
                                     side[j] = s
                             cd = d[D_CDELAY]
                             rx, ry = hsx + hvx * cd - sx, hsy + hvy * cd - sy
-                            k, npl = _index_at_progress(plan, prog, n_plan[j], pk[j],
+                            k, npl = _index_at_progress(plan, prog, pstate[j, 1], pk[j],
                                                         (rx * ux + ry * uy) / L, d, tp)
-                            n_plan[j] = npl
+                            pstate[j, 1] = npl
                             if k > pk[j]:
                                 pk[j] = k
                             next_check[j] = t + cd
@@ -389,8 +397,8 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
                 ms = int(d[D_MAXSTEPS])
                 if kk > ms:
                     kk = ms
-                if kk >= n_plan[j]:
-                    n_plan[j] = _plan_extend(plan, prog, n_plan[j], kk, d, tp)
+                if kk >= pstate[j, 1]:
+                    pstate[j, 1] = _plan_extend(plan, prog, pstate[j, 1], kk, d, tp)
                 ppx, ppy, ppvx, ppvy = plan[kk, 0], plan[kk, 1], plan[kk, 2], plan[kk, 3]
                 pax, pay = plan[kk, 4], plan[kk, 5]
                 if mirrored[j]:
@@ -418,8 +426,8 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
                 bx, by = cx + kx, cy + ky
             # the noise (SimulatedParticipant._noise)
             na, ns = dp[j, D_NA], dp[j, D_NS]
-            nsx[j] = na * nsx[j] + ns * noise[j, i]
-            nsy[j] = na * nsy[j] + ns * noise[j, i + 1]
+            nsx[j] = na * nsx[j] + ns * noise[noff[j] + i]
+            nsy[j] = na * nsy[j] + ns * noise[noff[j] + i + 1]
             gi[j] = i + 2
             sd = dp[j, D_NFLOOR] + dp[j, D_NFRAC] * math.sqrt(sigx * sigx + sigy * sigy)
             ffx, ffy = bx + sd * nsx[j], by + sd * nsy[j]
@@ -437,7 +445,18 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
             if gain > 0.0 and p_running:
                 ex, ey = px_ - x0, py_ - y0
                 rate = 1.0 / (1.0 + gain * (ex * ex + ey * ey))
-            if p_running:
+            if p_running and partner_cached:
+                # the partner's plan on time (no phase stopping): rollout row p_m, shared by
+                # the trials with this plan (the same floats as stepping it online)
+                p_m += 1
+                if p_m > int(dp[2, D_MAXSTEPS]):
+                    res[R_STATUS] = ST_OVERFLOW
+                    return
+                if p_m >= pstate[2, 1]:
+                    pstate[2, 1] = _plan_extend(plans[2], progs[2], pstate[2, 1], p_m, dp[2], tp)
+                px_, py_ = plans[2, p_m, 0], plans[2, p_m, 1]
+                pvx, pvy = plans[2, p_m, 2], plans[2, p_m, 3]
+            elif p_running:
                 pdt = dt * rate
                 a1, a2 = _oa_acc(px_, py_, pvx, pvy, tp[T_PK], tp[T_PD], tx, ty, obst, oax, oay,
                                  obx - oax, oby - oay, tp[T_PINV], tp[T_PSHX], tp[T_PSHY],
@@ -550,6 +569,7 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
                     step_index = 0
                     px_, py_, pvx, pvy = sx, sy, 0.0, 0.0
                     p_running = False
+                    p_m = 0
                     for j in range(nd):
                         reaching[j] = True
                         has_plan[j] = False
@@ -583,15 +603,6 @@ def _run_trial(tp, dp, noise, noise_len, plans, progs, hist, samples, keep, res)
     res[R_STEPS] = total
 
 
-@_jit
-def _run_many(tps, dps, noises, noise_lens, plans, progs, hist, res):
-    """Outcomes only: trial i of the batch with its own noise (no samples kept)."""
-    dummy = np.zeros((1, N_SAMPLE_COLS))
-    for i in range(tps.shape[0]):
-        _run_trial(tps[i], dps[i], noises[i], noise_lens[i], plans, progs, hist, dummy,
-                   False, res[i])
-
-
 # ------------------------------------------------------------------------------------------
 # Python side: parameters and draws, by the scalar code's rules
 
@@ -610,8 +621,9 @@ def _begin_draws(traits: ParticipantTraits, seed: int, obstacle: bool, geom,
     return np_rng, onset, side
 
 
-def _trial_arrays(job: TrialJob):
-    """(tp, dp, noise generators) of one job."""
+def _trial_arrays(job: TrialJob, keys: dict):
+    """(tp, dp, noise generators) of one job; ``keys`` numbers the distinct plans (a
+    plan's key: what the scalar code's plan cache keys it by, :func:`_plan_steps`)."""
     s = job.setup
     g, rules, dt = s.geom, s.rules, job.dt
     tp = np.zeros(N_TP)
@@ -653,7 +665,15 @@ def _trial_arrays(job: TrialJob):
     L = math.hypot(ux, uy)
     tp[T_RAWUX], tp[T_RAWUY] = ux, uy
     tp[T_SUX], tp[T_SUY], tp[T_HALF] = ux / L, uy / L, 0.5 * L
-    dp = np.zeros((2, N_DP))
+    dp = np.zeros((3, N_DP))
+    if tp[T_PARTNER] > 0:
+        d = dp[2]
+        d[D_K], d[D_D], d[D_LAM], d[D_BETA], d[D_SHX], d[D_SHY] = (pp.K, pp.D, pp.lam, pp.beta,
+                                                                   pp.shx, pp.shy)
+        d[D_MAXSTEPS] = int(PLAN_HORIZON_S / dt)
+        d[D_PUX], d[D_PUY], d[D_PLEN] = tp[T_SUX], tp[T_SUY], L
+        tp[T_KEYP] = keys.setdefault(("partner", repr(s.partner_params), repr(g),
+                                      repr(rules.point_radius_m), repr(dt)), len(keys))
     gens = []
     # the participant's plan frame (_PlanSteps)
     Lp = math.hypot(g.target_x - g.start_x, g.target_y - g.start_y)
@@ -685,6 +705,9 @@ def _trial_arrays(job: TrialJob):
         d[D_PUX], d[D_PUY] = (g.target_x - g.start_x) / Lp, (g.target_y - g.start_y) / Lp
         d[D_PLEN] = Lp
         d[D_OPROG] = g.obstacle_distance_m / Lp
+        tp[T_KEY0 + j] = keys.setdefault((repr(oa), repr(g), bool(s.obstacle),
+                                          repr(float(rules.point_radius_m)), repr(float(dt))),
+                                         len(keys))
     return tp, dp, gens
 
 
@@ -694,33 +717,29 @@ def _replace_side(oa, side):
     return dataclasses.replace(oa, side=side)
 
 
-def _plan_init(plans, progs, dp, tp, j):
-    """Plan row 0: the start at rest and its acceleration (_PlanSteps.__init__)."""
-    d = dp[j]
-    sx, sy = tp[T_SX], tp[T_SY]
-    a = _oa_acc(sx, sy, 0.0, 0.0, d[D_K], d[D_D], tp[T_TX], tp[T_TY], tp[T_OBST] > 0.5,
-                tp[T_OAX], tp[T_OAY], tp[T_OBX] - tp[T_OAX], tp[T_OBY] - tp[T_OAY], tp[T_PINV],
-                d[D_SHX], d[D_SHY], d[D_LAM], d[D_BETA], tp[T_RADIUS])
-    plans[j, 0] = (sx, sy, 0.0, 0.0, a[0], a[1])
-    progs[j, 0] = ((sx - sx) * d[D_PUX] + (sy - sy) * d[D_PUY]) / d[D_PLEN]
-
-
 class _Buffers:
     """Work arrays shared by the trials of one call (the kernel is sequential)."""
 
     def __init__(self, dt: float):
         n = int(PLAN_HORIZON_S / dt) + 1
-        self.plans = np.zeros((2, n, 6))
-        self.progs = np.zeros((2, n))
+        self.plans = np.zeros((3, n, 6))
+        self.progs = np.zeros((3, n))
+        self.pstate = np.full((3, 2), -1, np.int64)
         self.hist = np.zeros((2, n, 6))
 
 
-def _noise(gens, blocks: int) -> np.ndarray:
-    out = np.zeros((2, blocks * _GAUSS_BLOCK))
+def _noise(gens, blocks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drivers' unit normals, ``blocks`` blocks each, in one flat array: (normals,
+    offsets (2,), counts (2,))."""
+    n = blocks * _GAUSS_BLOCK
+    flat = np.empty(max(1, len(gens)) * n)
     for j, g in enumerate(gens):
-        for b in range(blocks):
-            out[j, b * _GAUSS_BLOCK:(b + 1) * _GAUSS_BLOCK] = g.standard_normal(_GAUSS_BLOCK)
-    return out
+        for b in range(blocks):  # block by block, as the scalar code draws them
+            g.standard_normal(_GAUSS_BLOCK, out=flat[j * n + b * _GAUSS_BLOCK:
+                                                   j * n + (b + 1) * _GAUSS_BLOCK])
+    offs = np.array([0, n if len(gens) > 1 else 0], np.int64)
+    lens = np.array([n, n if len(gens) > 1 else 0], np.int64)
+    return flat, offs, lens
 
 
 def _finished(job: TrialJob, r: np.ndarray, samples: list) -> FinishedTrial:
@@ -774,65 +793,67 @@ def _scalar(job: TrialJob) -> FinishedTrial:
 
 
 def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
-                    noise_blocks: int = 2) -> list[FinishedTrial]:
+                    noise_blocks: int = 1) -> list[FinishedTrial]:
     """Run the jobs in the batch kernel; the FinishedTrials in the jobs' order.
 
     ``keep_samples``: the recorded samples as the scalar core records them (else an empty
     list: outcomes, MT, onset, side passed, clearance only). A trial that needs more noise
     than drawn is run again with more (the draws are a stream: the same numbers plus the
-    next); one the kernel cannot hold (a hold at the start over MAX_HOLD_S) runs scalar."""
+    next); one the kernel cannot hold (a hold at the start over MAX_HOLD_S, a reach past the
+    plan's horizon) runs on the scalar path."""
     if not jobs:
         return []
     dts = {j.dt for j in jobs}
     if len(dts) != 1:
         raise ValueError("one step length per batch")
-    dt = dts.pop()
-    buf = _Buffers(dt)
-    prepared = [_trial_arrays(j) for j in jobs]
+    buf = _Buffers(dts.pop())
     out: list = [None] * len(jobs)
-    blocks = [noise_blocks] * len(jobs)
-    noises = [_noise(gens, noise_blocks) for _, _, gens in prepared]
-    todo = list(range(len(jobs)))
+    keys: dict = {}
+    prepared_all = [_trial_arrays(j, keys) for j in jobs]
+    # trials of one plan one after the other: they read the rows it computed (any order
+    # gives the same trials; each is independent of the others)
+    order = sorted(range(len(jobs)), key=lambda i: (prepared_all[i][0][T_KEY0],
+                                                    prepared_all[i][0][T_KEYP]))
+    todo = [(i, noise_blocks) for i in order]
+    first = True
     while todo:
         retry = []
+        prepared = ([prepared_all[i] for i, _ in todo] if first
+                    else [_trial_arrays(jobs[i], keys) for i, _ in todo])
+        first = False
+        noises = [_noise(gens, blocks) for (_, blocks), (_, _, gens) in zip(todo, prepared)]
         if keep_samples:
-            for i in todo:
-                tp, dp, _ = prepared[i]
-                for j in range(int(tp[T_NDRV])):
-                    _plan_init(buf.plans, buf.progs, dp, tp, j)
-                n_rec = (noises[i].shape[1] // 2) // jobs[i].record_every + 2
+            for (i, blocks), (tp, dp, _), (flat, offs, lens) in zip(todo, prepared, noises):
+                n_rec = int(lens[0] // 2) // jobs[i].record_every + 2
                 samples = np.zeros((n_rec, N_SAMPLE_COLS))
                 res = np.zeros(N_RES)
-                _run_trial(tp, dp, noises[i], noises[i].shape[1], buf.plans, buf.progs,
-                           buf.hist, samples, True, res)
+                _run_one_k(tp, dp, flat, offs, lens, buf.plans, buf.progs, buf.pstate, buf.hist,
+                           samples,
+                           True, res)
                 if res[R_STATUS] == ST_OK:
                     out[i] = _finished(jobs[i], res, _sample_tuples(samples, int(res[R_NREC])))
                 else:
-                    retry.append((i, int(res[R_STATUS])))
+                    retry.append((i, blocks, int(res[R_STATUS])))
         else:
-            tps = np.stack([prepared[i][0] for i in todo])
-            dps = np.stack([prepared[i][1] for i in todo])
-            width = max(noises[i].shape[1] for i in todo)
-            nz = np.zeros((len(todo), 2, width))
-            lens = np.zeros(len(todo), np.int64)
-            for r, i in enumerate(todo):
-                nz[r, :, :noises[i].shape[1]] = noises[i]
-                lens[r] = noises[i].shape[1]
+            tps = np.stack([p[0] for p in prepared])
+            dps = np.stack([p[1] for p in prepared])
+            sizes = np.array([len(f) for f, _, _ in noises], np.int64)
+            starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+            flat = np.concatenate([f for f, _, _ in noises])
+            offs = np.stack([o for _, o, _ in noises]) + starts[:, None]
+            lens = np.stack([n for _, _, n in noises])
             res = np.zeros((len(todo), N_RES))
-            _run_many_plans(tps, dps, nz, lens, buf, res)
-            for r, i in enumerate(todo):
+            _run_many_k(tps, dps, flat, offs, lens, buf.plans, buf.progs, buf.pstate, buf.hist,
+                        res)
+            for r, (i, blocks) in enumerate(todo):
                 if res[r, R_STATUS] == ST_OK:
                     out[i] = _finished(jobs[i], res[r], [])
                 else:
-                    retry.append((i, int(res[r, R_STATUS])))
+                    retry.append((i, blocks, int(res[r, R_STATUS])))
         todo = []
-        for i, status in retry:
-            if status == ST_NOISE and blocks[i] < 64:
-                # the same stream continued: fresh generators, more blocks
-                _, _, gens = _trial_arrays(jobs[i])
-                blocks[i] *= 2
-                noises[i] = _noise(gens, blocks[i])
-                todo.append(i)
+        for i, blocks, status in retry:
+            if status == ST_NOISE and blocks < 64:
+                todo.append((i, blocks * 2))  # the same stream, drawn further
             else:
                 done = _scalar(jobs[i])
                 if not keep_samples:
@@ -842,22 +863,26 @@ def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
 
 
 @_jit
-def _run_many_k(tps, dps, noises, noise_lens, plans, progs, hist, res):
+def _init_plan(tp, d, plan, prog):
+    """Plan row 0: the start at rest and its acceleration (_PlanSteps.__init__)."""
+    sx, sy = tp[T_SX], tp[T_SY]
+    a0, a1 = _oa_acc(sx, sy, 0.0, 0.0, d[D_K], d[D_D], tp[T_TX], tp[T_TY], tp[T_OBST] > 0.5,
+                     tp[T_OAX], tp[T_OAY], tp[T_OBX] - tp[T_OAX], tp[T_OBY] - tp[T_OAY],
+                     tp[T_PINV], d[D_SHX], d[D_SHY], d[D_LAM], d[D_BETA], tp[T_RADIUS])
+    plan[0, 0], plan[0, 1], plan[0, 2] = sx, sy, 0.0
+    plan[0, 3], plan[0, 4], plan[0, 5] = 0.0, a0, a1
+    prog[0] = ((sx - sx) * d[D_PUX] + (sy - sy) * d[D_PUY]) / d[D_PLEN]
+
+
+@_jit
+def _run_one_k(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res):
+    _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res)
+
+
+@_jit
+def _run_many_k(tps, dps, noise, offs, lens, plans, progs, pstate, hist, res):
+    """Outcomes only: trial i of the batch with its own noise (no samples kept)."""
     dummy = np.zeros((1, N_SAMPLE_COLS))
     for i in range(tps.shape[0]):
-        tp, dp = tps[i], dps[i]
-        for j in range(int(tp[T_NDRV])):
-            d = dp[j]
-            sx, sy = tp[T_SX], tp[T_SY]
-            a0, a1 = _oa_acc(sx, sy, 0.0, 0.0, d[D_K], d[D_D], tp[T_TX], tp[T_TY],
-                             tp[T_OBST] > 0.5, tp[T_OAX], tp[T_OAY], tp[T_OBX] - tp[T_OAX],
-                             tp[T_OBY] - tp[T_OAY], tp[T_PINV], d[D_SHX], d[D_SHY], d[D_LAM],
-                             d[D_BETA], tp[T_RADIUS])
-            plans[j, 0, 0], plans[j, 0, 1], plans[j, 0, 2] = sx, sy, 0.0
-            plans[j, 0, 3], plans[j, 0, 4], plans[j, 0, 5] = 0.0, a0, a1
-            progs[j, 0] = ((sx - sx) * d[D_PUX] + (sy - sy) * d[D_PUY]) / d[D_PLEN]
-        _run_trial(tp, dp, noises[i], noise_lens[i], plans, progs, hist, dummy, False, res[i])
-
-
-def _run_many_plans(tps, dps, nz, lens, buf, res):
-    _run_many_k(tps, dps, nz, lens, buf.plans, buf.progs, buf.hist, res)
+        _run_trial(tps[i], dps[i], noise, offs[i], lens[i], plans, progs, pstate, hist, dummy,
+                   False, res[i])
