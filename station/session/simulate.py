@@ -50,8 +50,8 @@ from station.model.participant import SimulatedParticipant, draw_population, dya
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
-from station.vocabulary import (ENDED_SESSION_STATUSES, BlockStatus, InputSource, SessionPurpose,
-                                SessionStatus)
+from station.vocabulary import (ENDED_SESSION_STATUSES, ROBOT_KINDS, BlockStatus, InputSource,
+                                SessionPurpose, SessionStatus)
 
 
 #: names the simulated person's model in synthetic_truth.generator
@@ -130,8 +130,8 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
 
     ``batch``: each block's trials run together in the batch kernel
     (:mod:`station.model.batch`; the same trials as the scalar core). ``samples=False``
-    (batch only): the samples of blocks the fit does not read are not stored (outcomes
-    only, for ``station power``)."""
+    (batch only): the robot blocks' samples are not stored (outcomes only, for ``station
+    power``; the individual blocks' feed the fit, a dyad block's the work shares)."""
     if batch and realtime is not None:
         raise SessionError("the batch engine has no real-time mode")
     if timeline is not None:
@@ -198,7 +198,7 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             if block["status"] != BlockStatus.COMPLETED:
                 if batch:
                     _run_block_batch(engine, block, people, on_trial, timeline,
-                                     samples or block["kind"] == "individual")
+                                     samples or block["kind"] not in ROBOT_KINDS)
                 else:
                     _run_block(engine, block, people, on_trial, realtime, timeline)
         block = group[-1]
