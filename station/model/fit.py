@@ -202,7 +202,17 @@ class _Batch:
         lam = np.where(self.obst, lam, 0.0)
         dt, radius, bm1 = self.dt, self.radius, beta - 1.0
         na = N
-        for step in range(1, self.n_steps + 1):
+        from station.model import fit_kernel
+
+        if fit_kernel.COMPILED:  # the same floats from a compiled loop (fit_kernel's doc)
+            f = np.ascontiguousarray
+            fit_kernel._steps(x, y, vx, vy, f(K, float), f(D, float), f(lam, float),
+                              f(beta, float), f(bm1, float), f(shx, float), f(shy, float),
+                              f(ax, float), f(ay, float), f(gx, float), f(gy, float),
+                              f(dx, float), f(dy, float), f(inv_den, float),
+                              np.asarray(self.active, np.int64), float(dt), float(radius),
+                              all_x, all_y)
+        for step in range(1, self.n_steps + 1) if not fit_kernel.COMPILED else ():
             n_now = self.active[step]
             if n_now < na:  # trials whose window ended drop out
                 na = n_now
