@@ -758,11 +758,15 @@ def _finished(job: TrialJob, r: np.ndarray, samples: list) -> FinishedTrial:
         missed_deadlines=0, return_timed_out=bool(r[R_RTO]), samples=samples)
 
 
-def _sample_tuples(arr: np.ndarray, n: int) -> list:
-    """Kernel sample rows as the core's tuples (phase names; None for NaN)."""
+def _sample_tuples(arr: np.ndarray, n: int, reach_only: bool = False) -> list:
+    """Kernel sample rows as the core's tuples (phase names; None for NaN); ``reach_only``:
+    the reach and dwell rows only (what the fit reads)."""
     out = []
     names = _PHASE_NAMES
-    for row in arr[:n].tolist():
+    rows = arr[:n]
+    if reach_only:
+        rows = rows[rows[:, 1] != _RETURN]
+    for row in rows.tolist():
         ref = None if row[10] != row[10] else row[10]
         refy = None if row[11] != row[11] else row[11]
         f2x = None if row[12] != row[12] else row[12]
@@ -793,11 +797,14 @@ def _scalar(job: TrialJob) -> FinishedTrial:
 
 
 def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
-                    noise_blocks: int = 1) -> list[FinishedTrial]:
+                    noise_blocks: int = 1, fit_samples_only: bool = False
+                    ) -> list[FinishedTrial]:
     """Run the jobs in the batch kernel; the FinishedTrials in the jobs' order.
 
     ``keep_samples``: the recorded samples as the scalar core records them (else an empty
-    list: outcomes, MT, onset, side passed, clearance only). A trial that needs more noise
+    list: outcomes, MT, onset, side passed, clearance only). ``fit_samples_only`` (with
+    ``keep_samples``): only what the fit reads, the reach and dwell samples of successful
+    trials. A trial that needs more noise
     than drawn is run again with more (the draws are a stream: the same numbers plus the
     next); one the kernel cannot hold (a hold at the start over MAX_HOLD_S, a reach past the
     plan's horizon) runs on the scalar path."""
@@ -831,7 +838,11 @@ def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
                            samples,
                            True, res)
                 if res[R_STATUS] == ST_OK:
-                    out[i] = _finished(jobs[i], res, _sample_tuples(samples, int(res[R_NREC])))
+                    if fit_samples_only and int(res[R_OUTCOME]) != _O_SUCCESS:
+                        kept = []
+                    else:
+                        kept = _sample_tuples(samples, int(res[R_NREC]), fit_samples_only)
+                    out[i] = _finished(jobs[i], res, kept)
                 else:
                     retry.append((i, blocks, int(res[R_STATUS])))
         else:
@@ -856,8 +867,10 @@ def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
                 todo.append((i, blocks * 2))  # the same stream, drawn further
             else:
                 done = _scalar(jobs[i])
-                if not keep_samples:
+                if not keep_samples or (fit_samples_only and done.outcome != SUCCESS):
                     done.samples = []
+                elif fit_samples_only:
+                    done.samples = [r for r in done.samples if r[1] != RETURN]
                 out[i] = done
     return out
 

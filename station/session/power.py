@@ -67,6 +67,17 @@ def simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
     """Run one cohort of ``n`` units (people, or pairs for a dyad protocol) and decide the
     report's checks on it (module doc). Runs in a worker process too: everything it needs
     comes in its arguments."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread wherever the cohort runs: the fit's linear algebra then gives the same
+    # floats in every process (and two spinning BLAS threads per process on a shared machine
+    # made one SVD of the fit 30x slower than one thread, measured here)
+    with threadpool_limits(1):
+        return _simulate_cohort(protocol, n, seed, cohort, workdir)
+
+
+def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
+                     workdir: Path | None) -> CohortResult:
     from station.analysis.load import load_pooled
     from station.analysis.results import checks_of
     from station.analysis.selection import select_sessions

@@ -130,8 +130,9 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
 
     ``batch``: each block's trials run together in the batch kernel
     (:mod:`station.model.batch`; the same trials as the scalar core). ``samples=False``
-    (batch only): the robot blocks' samples are not stored (outcomes only, for ``station
-    power``; the individual blocks' feed the fit, a dyad block's the work shares)."""
+    (batch only): outcomes only, for ``station power``: no samples of the robot blocks,
+    of an individual block only what the fit reads (the reach and dwell samples of its
+    successful trials); a dyad block keeps its samples (the work shares read them)."""
     if batch and realtime is not None:
         raise SessionError("the batch engine has no real-time mode")
     if timeline is not None:
@@ -198,7 +199,8 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             if block["status"] != BlockStatus.COMPLETED:
                 if batch:
                     _run_block_batch(engine, block, people, on_trial, timeline,
-                                     samples or block["kind"] not in ROBOT_KINDS)
+                                     samples or block["kind"] not in ROBOT_KINDS,
+                                     fit_only=not samples and block["kind"] == "individual")
                 else:
                     _run_block(engine, block, people, on_trial, realtime, timeline)
         block = group[-1]
@@ -266,7 +268,7 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
 
 
 def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial, timeline,
-                     keep_samples: bool) -> None:
+                     keep_samples: bool, fit_only: bool = False) -> None:
     """:func:`_run_block` with the block's pending trials run together in the batch kernel
     (:func:`station.model.batch.simulate_trials`): the same participants, seeds, shares and
     setups, hence the same trials; the wall-clock stamps are those of the whole batch."""
@@ -294,7 +296,7 @@ def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial,
                              record_every=stride))
     started_at = engine.store.now()
     wall_start_s = time.time()
-    done_all = simulate_trials(jobs, keep_samples=keep_samples)
+    done_all = simulate_trials(jobs, keep_samples=keep_samples, fit_samples_only=fit_only)
     wall_end_s = time.time()
     with _TrialWriter(engine) as writer:
         for (planned, _), done in zip(setups, done_all):
