@@ -17,49 +17,11 @@ from __future__ import annotations
 
 import time
 
-from station.loop.core import TrialSetup
-from station.model.geometry import TrialGeometry
+from station.session.power import person_trial_jobs as person_jobs
 
 
 def row(benchmark, value, unit, target="", note=""):
     return {"benchmark": benchmark, "value": value, "unit": unit, "target": target, "note": note}
-
-
-def person_jobs(loaded, traits, seed: int, k: int) -> list:
-    """Every trial of person k (seed) as TrialJobs, as station simulate would run them (the
-    partner's parameters are the person's true OA parameters instead of a fit)."""
-    from station.model.batch import TrialJob
-    from station.protocol.plan import next_block_order, plan_block_trials, session_blocks
-    from station.session.engine import rules_of
-    from station.session.simulate import session_seed
-
-    p = loaded.protocol
-    sseed = session_seed(seed, k)
-    order = next_block_order(p, [])
-    dt = 1.0 / p.loop.rate_hz
-    jobs = []
-    for sb in session_blocks(p, order):
-        kl = float(sb.block.leader_coefficient or 0.0)
-        for spec in plan_block_trials(p, sb.protocol_index, sseed, slot=sb.slot):
-            c = spec.condition
-            geom = TrialGeometry(c.start_m[0], c.start_m[1], c.target_m[0], c.target_m[1],
-                                 c.width_m, c.obstacle_a_m[0], c.obstacle_a_m[1],
-                                 c.obstacle_b_m[0], c.obstacle_b_m[1], spec.obstacles)
-            setup = TrialSetup(geom=geom, rules=rules_of(p), obstacle=spec.obstacles,
-                               leader_coefficient=kl,
-                               partner_params=traits.oa if kl > 0 else None,
-                               kp_n_per_m=p.partner.kp_n_per_m,
-                               kd_n_s_per_m=p.partner.kd_n_s_per_m,
-                               partner_start_delay_s=p.partner.start_delay_s,
-                               partner_phase_stop_gain_per_m2=p.partner.phase_stop_gain_per_m2,
-                               hold_at_start_s=p.timing.hold_at_start_s)
-            trial_seed = (sseed * 1000 + sb.ordinal) * 100_000 + spec.ordinal
-            jobs.append(TrialJob(setup=setup, traits=(traits,), seeds=(trial_seed,),
-                                 shares=(1.0,), shown_partner_side=None,
-                                 mass_kg=p.plant.mass_kg,
-                                 damping_n_s_per_m=p.plant.damping_n_s_per_m, dt=dt,
-                                 record_every=p.loop.rate_hz // p.loop.recording_rate_hz))
-    return jobs
 
 
 def _key(done):

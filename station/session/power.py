@@ -113,6 +113,49 @@ def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
     return CohortResult(n, cohort, tuple((c.key, c.status, c.claim) for c in checks))
 
 
+def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
+    """Every trial of simulated person k of ``seed`` as batch jobs
+    (:class:`station.model.batch.TrialJob`), with the seeds, shuffles and block order
+    ``station simulate`` gives the first session of a database, but the robot partner driven
+    by the person's true OA parameters instead of a fit (no session, no store: for the
+    equivalence tests and the cohort benchmark)."""
+    from station.loop.core import TrialSetup
+    from station.model.batch import TrialJob
+    from station.model.geometry import TrialGeometry
+    from station.protocol.plan import next_block_order, plan_block_trials, session_blocks
+    from station.session.engine import rules_of
+    from station.session.simulate import session_seed
+
+    p = loaded.protocol
+    if p.participants_per_session != 1:
+        raise ValueError("one-participant protocols only")
+    sseed = session_seed(seed, k)
+    dt = 1.0 / p.loop.rate_hz
+    jobs = []
+    for sb in session_blocks(p, next_block_order(p, [])):
+        kl = float(sb.block.leader_coefficient or 0.0)
+        for spec in plan_block_trials(p, sb.protocol_index, sseed, slot=sb.slot):
+            c = spec.condition
+            geom = TrialGeometry(c.start_m[0], c.start_m[1], c.target_m[0], c.target_m[1],
+                                 c.width_m, c.obstacle_a_m[0], c.obstacle_a_m[1],
+                                 c.obstacle_b_m[0], c.obstacle_b_m[1], spec.obstacles)
+            setup = TrialSetup(geom=geom, rules=rules_of(p), obstacle=spec.obstacles,
+                               leader_coefficient=kl,
+                               partner_params=traits.oa if kl > 0 else None,
+                               kp_n_per_m=p.partner.kp_n_per_m,
+                               kd_n_s_per_m=p.partner.kd_n_s_per_m,
+                               partner_start_delay_s=p.partner.start_delay_s,
+                               partner_phase_stop_gain_per_m2=p.partner.phase_stop_gain_per_m2,
+                               hold_at_start_s=p.timing.hold_at_start_s)
+            trial_seed = (sseed * 1000 + sb.ordinal) * 100_000 + spec.ordinal
+            jobs.append(TrialJob(setup=setup, traits=(traits,), seeds=(trial_seed,),
+                                 shares=(1.0,), shown_partner_side=None,
+                                 mass_kg=p.plant.mass_kg,
+                                 damping_n_s_per_m=p.plant.damping_n_s_per_m, dt=dt,
+                                 record_every=p.loop.rate_hz // p.loop.recording_rate_hz))
+    return jobs
+
+
 def _check_args(args, loaded) -> None:
     unit = "pairs" if loaded.protocol.participants_per_session > 1 else "participants"
     low = minimum_units()
