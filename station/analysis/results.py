@@ -99,29 +99,11 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
         fitts_points=m.fitts_points(trials),
         fitts_points_movement_onset=m.fitts_points(trials, movement_onset=True), paths=paths, fits=fit_rows(pooled), quality=quality,
-        checks=report_checks(ip_rows, counts, by_distance, tlx_rows, roles),
+        checks=[chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
+                chk.check_collisions(counts), chk.check_nearest(by_distance),
+                chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
+                chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)],
         notes=notes)
-
-
-def report_checks(ip_rows, counts, by_distance, tlx_rows, roles) -> list[chk.Check]:
-    """The report's directional checks (a)-(g) from the tables they are decided on (the
-    report and ``station power`` both call this)."""
-    return [chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
-            chk.check_collisions(counts), chk.check_nearest(by_distance),
-            chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
-            chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)]
-
-
-def checks_of(pooled: Pooled) -> list[chk.Check]:
-    """The report's checks of ``pooled`` alone (what :func:`analyse` puts in
-    ``Results.checks``, without the rest of the report; the dyad pairs' fits are left
-    out, no check reads them)."""
-    trials = pooled.trials
-    ip_rows = m.ip_table(trials)
-    counts = m.collision_counts(trials)
-    pairs = dy.analyse_pairs(pooled, ip_rows, counts, fit_pairs=False)
-    return report_checks(ip_rows, counts, m.collisions_by_distance(trials),
-                         m.tlx_forms(pooled.tlx, pooled.tlx_pairs), dy.role_rows(pairs))
 
 
 def ip_both_definitions(trials: list[dict]) -> list[dict]:

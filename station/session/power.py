@@ -4,9 +4,8 @@ For each sample size n and each cohort c = 0 .. C-1 a cohort of n simulated peop
 for a dyad protocol) runs the protocol end to end with the batch engine
 (:func:`station.session.simulate.run_session` with ``batch=True``: consent, every block,
 the fit after the individual block, TLX) into a temporary database that keeps outcomes
-only (the robot blocks' samples are not stored), and the report's own checks
-(:func:`station.analysis.results.checks_of`, the function behind the report's
-``Results.checks``) are decided on it. The power of a check at n is the share of the C
+only (no samples of the robot blocks; of the individual block only what the fit reads),
+and the report's own checks (:func:`cohort_checks`) are decided on it. The power of a check at n is the share of the C
 cohorts whose verdict is ``holds``; its 95 % interval is Clopper-Pearson
 (``scipy.stats.binomtest(...).proportion_ci(method="exact")``). A cohort where a check
 cannot be checked (too few data) counts as not holding.
@@ -79,7 +78,6 @@ def simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
 def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
                      workdir: Path | None) -> CohortResult:
     from station.analysis.load import load_pooled
-    from station.analysis.results import checks_of
     from station.analysis.selection import select_sessions
     from station.model.participant import draw_population
     from station.protocol.load import load_protocol
@@ -109,8 +107,34 @@ def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
                             batch=True, samples=False)
         finally:
             store.close()
-        checks = checks_of(select_sessions(load_pooled([db])))
+        checks = cohort_checks(select_sessions(load_pooled([db])))
     return CohortResult(n, cohort, tuple((c.key, c.status, c.claim) for c in checks))
+
+
+def cohort_checks(pooled) -> list:
+    """The report's checks on one cohort's pooled data: ``checks.run_checks`` on
+    ``checks.inputs_from_pooled`` (the inference of /work/coord/checks_api.md: "holds" iff
+    p < 0.05), with the dyad work shares (which read the coupled trials' samples).
+
+    Until that API is merged into this branch, the report's own list of checks as
+    ``results.analyse`` builds it here (the same calls)."""
+    from station.analysis import checks as chk
+    from station.analysis import dyad as dy
+    from station.analysis import metrics as m
+
+    trials = pooled.trials
+    ip_rows = m.ip_table(trials)
+    counts = m.collision_counts(trials)
+    roles = dy.role_rows(dy.analyse_pairs(pooled, ip_rows, counts, fit_pairs=False))
+    run = getattr(chk, "run_checks", None)
+    if run is not None:
+        return run(chk.inputs_from_pooled(pooled, role_rows=roles))
+    by_distance = m.collisions_by_distance(trials)
+    tlx_rows = m.tlx_forms(pooled.tlx, pooled.tlx_pairs)
+    return [chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
+            chk.check_collisions(counts), chk.check_nearest(by_distance),
+            chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
+            chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)]
 
 
 def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
