@@ -52,7 +52,7 @@ def test_batch_trials_equal_scalar_trials_with_samples(seed):
     assert "success" in outcomes
 
 
-def test_outcomes_only_batch_equals_samples_batch():
+def test_outcomes_only_batch_equals_samples_batch(monkeypatch):
     loaded = load_protocol("demo")
     people = draw_population(3, 9)
     jobs = [j for k, p in enumerate(people) for j in person_trial_jobs(loaded, p, 9, k + 1)]
@@ -60,6 +60,11 @@ def test_outcomes_only_batch_equals_samples_batch():
     without = batch.simulate_trials(jobs)
     assert [trial_key(d) for d in with_samples] == [trial_key(d) for d in without]
     assert all(d.samples == [] for d in without)
+    # in chunks (plans shared across chunk boundaries): the same trials, in the jobs' order
+    monkeypatch.setattr(batch, "CHUNK_TRIALS", 7)
+    chunked = batch.simulate_trials(jobs)
+    assert [trial_key(d) for d in chunked] == [trial_key(d) for d in without]
+    assert [d.setup for d in chunked] == [j.setup for j in jobs]
 
 
 def test_noise_past_the_first_block_is_the_same_stream():

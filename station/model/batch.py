@@ -814,8 +814,34 @@ def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
     if len(dts) != 1:
         raise ValueError("one step length per batch")
     buf = _Buffers(dts.pop())
+    if len(jobs) > CHUNK_TRIALS:
+        # the noise of a chunk is drawn at once (64 KiB per trial and driver): chunks keep
+        # the memory bounded; the plan buffers carry over (plans ordered across chunks)
+        keys: dict = {}
+        order = sorted(range(len(jobs)), key=lambda i: _plan_order_key(jobs[i], keys))
+        out: list = [None] * len(jobs)
+        for a in range(0, len(order), CHUNK_TRIALS):
+            part = order[a:a + CHUNK_TRIALS]
+            for i, done in zip(part, _simulate_chunk([jobs[i] for i in part], buf,
+                                                     keep_samples, noise_blocks,
+                                                     fit_samples_only, keys)):
+                out[i] = done
+        return out
+    return _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, {})
+
+
+CHUNK_TRIALS = 2048
+
+
+def _plan_order_key(job: TrialJob, keys: dict):
+    tp, _, _ = _trial_arrays(job, keys)
+    return (tp[T_KEY0], tp[T_KEYP])
+
+
+def _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, keys: dict):
+    """simulate_trials on one chunk; ``keys``: the plan numbers of the whole call (the plan
+    buffers in ``buf`` are labelled with them)."""
     out: list = [None] * len(jobs)
-    keys: dict = {}
     prepared_all = [_trial_arrays(j, keys) for j in jobs]
     # trials of one plan one after the other: they read the rows it computed (any order
     # gives the same trials; each is independent of the others)
