@@ -834,8 +834,11 @@ CHUNK_TRIALS = 2048
 
 
 def _plan_order_key(job: TrialJob, keys: dict):
-    tp, _, _ = _trial_arrays(job, keys)
-    return (tp[T_KEY0], tp[T_KEYP])
+    # person, condition, partner: the trials of one plan end up in one chunk (the side is
+    # drawn later; each chunk is then ordered by the exact plan key)
+    s = job.setup
+    return keys.setdefault(("order", id(job.traits[0]), repr(s.geom), bool(s.obstacle),
+                            repr(s.partner_params)), len(keys))
 
 
 def _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, keys: dict):
