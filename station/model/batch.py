@@ -893,7 +893,7 @@ def _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, key
         todo = []
         for i, blocks, status in retry:
             if status == ST_NOISE and blocks < 64:
-                todo.append((i, blocks * 2))  # the same stream, drawn further
+                todo.append((i, max(1, 2 * blocks)))  # the same stream, drawn further
             else:
                 done = _scalar(jobs[i])
                 if not keep_samples or (fit_samples_only and done.outcome != SUCCESS):
