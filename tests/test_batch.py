@@ -120,7 +120,7 @@ _OTHER = {
                  "scale_b, chosen FROM tlx_pairs ORDER BY id",
     "blocks": "SELECT session_id, ordinal, kind, leader_coefficient, fit_id, status, "
               "participant_id FROM blocks ORDER BY id",
-    "synthetic_truth": "SELECT * FROM synthetic_truth",
+    "synthetic_truth": "SELECT participant_id, generator, params FROM synthetic_truth",
     "sessions": "SELECT participant_id, protocol, block_order, seed, status FROM sessions",
 }
 
