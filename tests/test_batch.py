@@ -121,7 +121,8 @@ _OTHER = {
     "blocks": "SELECT session_id, ordinal, kind, leader_coefficient, fit_id, status, "
               "participant_id FROM blocks ORDER BY id",
     "synthetic_truth": "SELECT participant_id, generator, params FROM synthetic_truth",
-    "sessions": "SELECT participant_id, protocol, block_order, seed, status FROM sessions",
+    "sessions": "SELECT participant_id, second_participant_id, protocol_name, protocol_sha256, "
+                "block_order, seed, status, input_source, synthetic, purpose FROM sessions",
 }
 
 
