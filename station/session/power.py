@@ -310,13 +310,17 @@ def draw_png(path: Path, rows: list[dict], unit: str, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.5, 4.8), dpi=110)
+    fig = Figure(figsize=(8.2, 4.8), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     keys = list(dict.fromkeys(r["check"] for r in rows))
-    for key in keys:
+    sizes = sorted({r["participants"] for r in rows})
+    step = min(np.diff(sizes)) if len(sizes) > 1 else 1.0
+    for i, key in enumerate(keys):
         mine = [r for r in rows if r["check"] == key]
-        n = np.array([r["participants"] for r in mine])
+        # curves side by side at each size, so that their intervals do not hide each other
+        dodge = (i - (len(keys) - 1) / 2) * 0.5 * step / max(1, len(keys))
+        n = np.array([r["participants"] for r in mine]) + dodge
         p = np.array([r["power"] for r in mine])
         lo = np.array([r["ci95_low"] for r in mine])
         hi = np.array([r["ci95_high"] for r in mine])
@@ -325,11 +329,13 @@ def draw_png(path: Path, rows: list[dict], unit: str, title: str) -> None:
     ax.text(ax.get_xlim()[0] if rows else 0, POWER_GOAL + 0.015, "80 % power", fontsize=8,
             color="0.3")
     ax.set_ylim(-0.02, 1.02)
+    ax.set_xticks(sizes)
     ax.set_xlabel(f"{unit} per study")
     ax.set_ylabel("power (share of cohorts where the check holds)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right", title="check", title_fontsize=8)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), title="check",
+              title_fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
 
