@@ -726,10 +726,12 @@ class SessionEngine:
                 self._set_status(SessionStatus.BREAK, repeat_block_ordinal=ordinal)
         return self.store.get_block(block_id)
 
-    def fit(self) -> tuple[int, FitResult]:
+    def fit(self, *, intervals: bool = True) -> tuple[int, FitResult]:
         """Fit the OA model to the successful trials of the individual block (and its
         repeats); store it (undecided). Too few successes: SessionError, status unchanged
-        (the operator repeats the individual block or aborts)."""
+        (the operator repeats the individual block or aborts). ``intervals=False`` skips the
+        trial bootstrap (same parameters, sandwich standard errors only: ``station power``,
+        which reads no interval of a fit)."""
         sources = self.fit_source_blocks()
         if not sources:
             raise SessionError("the individual block is not completed")
@@ -746,7 +748,8 @@ class SessionEngine:
                            lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
         res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,
                             point_radius_m=self.protocol.task.point_radius_m,
-                            onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s)
+                            onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s,
+                            **({} if intervals else {"n_bootstrap": 0}))
         with self.store.atomic():
             fit_id = self.store.record_fit(self.session_id, block["id"], res.params.to_dict(),
                                            res.rmse_m, n_trials=res.n_trials,

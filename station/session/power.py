@@ -104,7 +104,7 @@ def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
                 for j, pid in enumerate(e.participant_ids):
                     store.record_synthetic_truth(pid, GENERATOR, people[k - 1 + j].truth())
                 run_session(e, people[k - 1], second_traits=people[k] if size > 1 else None,
-                            batch=True, samples=False)
+                            batch=True, samples=False, fit_intervals=False)
         finally:
             store.close()
         checks = cohort_checks(select_sessions(load_pooled([db])))
@@ -113,11 +113,8 @@ def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
 
 def cohort_checks(pooled) -> list:
     """The report's checks on one cohort's pooled data: ``checks.run_checks`` on
-    ``checks.inputs_from_pooled`` (the inference of /work/coord/checks_api.md: "holds" iff
-    p < 0.05), with the dyad work shares (which read the coupled trials' samples).
-
-    Until that API is merged into this branch, the report's own list of checks as
-    ``results.analyse`` builds it here (the same calls)."""
+    ``checks.inputs_from_pooled`` ("holds" iff p < 0.05 in the claimed direction,
+    docs/analysis.md), with the dyad work shares (which read the coupled trials' samples)."""
     from station.analysis import checks as chk
     from station.analysis import dyad as dy
     from station.analysis import metrics as m
@@ -126,15 +123,7 @@ def cohort_checks(pooled) -> list:
     ip_rows = m.ip_table(trials)
     counts = m.collision_counts(trials)
     roles = dy.role_rows(dy.analyse_pairs(pooled, ip_rows, counts, fit_pairs=False))
-    run = getattr(chk, "run_checks", None)
-    if run is not None:
-        return run(chk.inputs_from_pooled(pooled, role_rows=roles))
-    by_distance = m.collisions_by_distance(trials)
-    tlx_rows = m.tlx_forms(pooled.tlx, pooled.tlx_pairs)
-    return [chk.check_ip(ip_rows, "target_onset"), chk.check_ip(ip_rows, "movement_onset"),
-            chk.check_collisions(counts), chk.check_nearest(by_distance),
-            chk.check_tlx_split(tlx_rows), chk.check_tlx_riser_baseline(tlx_rows),
-            chk.check_better_alone_works_more(roles), chk.check_dyad_nearest(by_distance)]
+    return chk.run_checks(chk.inputs_from_pooled(pooled, role_rows=roles))
 
 
 def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:

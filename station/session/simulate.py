@@ -122,7 +122,8 @@ class RealtimeTrialRunner:
 
 def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None, *,
                 realtime: RealtimeTrialRunner | None = None, timeline=None,
-                batch: bool = False, samples: bool = True) -> None:
+                batch: bool = False, samples: bool = True,
+                fit_intervals: bool = True) -> None:
     """Drive an engine to the end with a simulated participant, or two in a dyad session
     (``second_traits``); resumes where it is. With ``realtime`` the trials run on real
     deadlines; ``timeline`` (a :class:`~station.session.timeline.SessionTimeline`) gets the
@@ -132,7 +133,9 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
     (:mod:`station.model.batch`; the same trials as the scalar core). ``samples=False``
     (batch only): outcomes only, for ``station power``: no samples of the robot blocks,
     of an individual block only what the fit reads (the reach and dwell samples of its
-    successful trials); a dyad block keeps its samples (the work shares read them)."""
+    successful trials); a dyad block keeps its samples (the work shares read them).
+    ``fit_intervals=False``: the fit skips its bootstrap (the robot's parameters are the
+    same; only the fit's stored intervals are narrower sandwich ones)."""
     if batch and realtime is not None:
         raise SessionError("the batch engine has no real-time mode")
     if timeline is not None:
@@ -190,7 +193,7 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
                                        "gave the fit too few successful trials 4 times")
                 engine.repeat_individual_block()
                 continue
-            fit_id, _ = engine.fit()
+            fit_id, _ = engine.fit(intervals=fit_intervals)
             engine.accept_fit(fit_id, True)
             continue
         first = engine.start_block()
