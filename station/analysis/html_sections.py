@@ -12,6 +12,7 @@ from station.analysis.figures import KIND_LABEL
 from station.analysis.metrics import kind_order
 from station.analysis.quality import short_station
 from station.analysis.results import Results
+from station.model.fit import BOOTSTRAP_REPLICATES, PERSON_LEVEL_FACTOR
 from station.vocabulary import TLX_ABBREVIATIONS, TLX_SCALES
 
 DEFINITIONS = (
@@ -274,8 +275,12 @@ def _recovery(r, tables) -> list[str]:
              h.para("Each simulated participant's stored fit against the generator's true "
                     "parameters (table synthetic_truth). The generator is the simulated "
                     "person (an impedance around an OA plan with noise and corrections), not "
-                    "the OA model itself. 'pinned down': the fit's 95 % interval (± 1.96 SE, "
-                    "cluster-robust Jacobian) is narrower than the value."),
+                    "the OA model itself. 'covered': the stored fit's 95 % interval (value "
+                    f"± 1.96 SE; SE = {PERSON_LEVEL_FACTOR:g} × the SD of "
+                    f"{BOOTSTRAP_REPLICATES} trial-bootstrap refits, or the cluster-robust "
+                    "sandwich SE for a fit stored without the bootstrap, fits.detail "
+                    "uncertainty.method; docs/fit.md) contains the true value. 'pinned down': "
+                    "that interval is narrower than the value."),
              h.table(summary, "Largest relative error per quantity", digits=2),
              h.table(r.recovery, "Fitted vs true per participant and quantity (SI units)",
                      tables["recovery"], digits=4)]
