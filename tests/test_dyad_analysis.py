@@ -148,8 +148,10 @@ def dyad_report(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dyad")
     text = (ROOT / "protocols" / "dyad_obstacle.toml").read_text()
     text = text.replace('name = "dyad_obstacle"', 'name = "dyad_small"')
-    text = text.replace("repeats = 10", "repeats = 1")
-    assert tomllib.loads(text)["blocks"][1]["repeats"] == 1
+    # 2 repeats: with 1, one pair of the recalibrated population had 2 successful coupled
+    # trials of 9, fewer than the pair fit needs
+    text = text.replace("repeats = 10", "repeats = 2")
+    assert tomllib.loads(text)["blocks"][1]["repeats"] == 2
     protocol = folder / "dyad_small.toml"
     protocol.write_text(text)
     db = folder / "d.db"
