@@ -201,7 +201,7 @@ def _paths(r, figs, notes) -> list[str]:
     total = sum(p.n_trials for p in r.paths)
     return [h.heading("5. Movement paths"),
             h.figure(figs["paths"], "Mean paths per target distance D of the participants' "
-                     "successful individual trials (reach and dwell, resampled on the progress "
+                     "successful individual trials with an obstacle (reach and dwell, resampled on the progress "
                      "along the start-target axis; thin: each participant's mean, thick: mean "
                      "over participants) and of each session's fitted OA model (dashed). "
                      f"Right-passing paths are mirrored onto the left side before averaging "

@@ -78,6 +78,15 @@ class Pooled:
         return list(dict.fromkeys(s["unit"] for s in self.sessions))
 
     @property
+    def block_units(self) -> list[str]:
+        """The units of the blocks in order of first appearance: a dyad session's pair and
+        each person of its blocks done alone (the columns of a per-unit block table)."""
+        return list(dict.fromkeys(
+            [u for s in self.sessions
+             for u in [*(b["unit"] for b in self.blocks if b["session_key"] == s["key"]),
+                       s["unit"]]]))
+
+    @property
     def people(self) -> list[str]:
         """Participant codes (people, not units: a pair's session counts two), in order of
         first appearance."""

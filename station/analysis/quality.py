@@ -5,7 +5,8 @@ those the external device's stream ended, ``aborted_device_stale``, and those th
 could not keep time in, ``aborted_missed_deadlines``), timeouts, successes
 without an MT, TLX forms present vs expected (one per completed block and rater
 when the protocol collects the TLX), missed control-loop deadlines, interruptions and the
-fit. :func:`missing_notes` turns the gaps into sentences for the top of the report.
+fit. A block one participant of a dyad did alone expects that participant's form
+only (:func:`block_raters`). :func:`missing_notes` turns the gaps into sentences for the top of the report.
 """
 
 from __future__ import annotations
@@ -26,6 +27,15 @@ def short_station(station_id: str) -> str:
     return station_id[:8]
 
 
+def block_raters(session: dict, block: dict) -> list[str]:
+    """Who rates ``block`` on the NASA-TLX: the one participant of a block done alone in
+    a dyad session (``blocks.participant_id``, e.g. each person's individual block), else
+    every participant of the session."""
+    if block.get("participant_id") is not None and len(session["raters"]) > 1:
+        return [block["unit"]]
+    return list(session["raters"])
+
+
 def session_quality(pooled: Pooled) -> list[dict]:
     """One row per session (see the module docstring)."""
     rows = []
@@ -36,9 +46,10 @@ def session_quality(pooled: Pooled) -> list[dict]:
         fits = [f for f in pooled.fits if f["session_key"] == s["key"]]
         done = [b for b in blocks if b["status"] == COMPLETED]
         have = {(f["block_key"], f["rater"]) for f in forms}
-        missing_tlx = [f"{b['kind']} ({r})" if len(s["raters"]) > 1 else b["kind"]
-                       for b in done for r in s["raters"] if (b["key"], r) not in have] \
+        expected = [(b, r) for b in done for r in block_raters(s, b)] \
             if s["tlx_expected"] else []
+        missing_tlx = [f"{b['kind']} ({r})" if len(s["raters"]) > 1 else b["kind"]
+                       for b, r in expected if (b["key"], r) not in have]
         outcomes = [t["outcome"] for t in trials]
         fit = fits[-1] if fits else None
         rows.append({
@@ -57,7 +68,7 @@ def session_quality(pooled: Pooled) -> list[dict]:
             "success_without_mt": sum(1 for t in trials if t["outcome"] == TrialOutcome.SUCCESS
                                       and not (t["movement_time_s"] or 0) > 0),
             "tlx_forms": len(forms),
-            "tlx_expected": len(done) * len(s["raters"]) if s["tlx_expected"] else 0,
+            "tlx_expected": len(expected),
             "missing_tlx": ", ".join(missing_tlx),
             "missed_deadlines": sum(t["missed_deadlines"] for t in trials),
             "trials_with_missed_deadlines": sum(1 for t in trials if t["missed_deadlines"] > 0),

@@ -29,6 +29,7 @@ from station.analysis.load import load_pooled
 from station.analysis.results import Results, analyse
 from station.analysis.selection import select_sessions
 from station.store.private import create_private_file, make_private_dir
+from station.vocabulary import BlockKind, TrialOutcome
 
 FIGURES = {"ip": "ip.png", "collisions": "collisions_by_distance.png", "tlx": "tlx.png",
            "tlx_units": "tlx_participants.png", "fitts": "fitts_regression.png",
@@ -170,13 +171,22 @@ def figure_notes(r: Results) -> dict[str, str]:
         "tlx": f"{forms}; {base}",
         "tlx_units": f"{forms}; {base}; weighted = sum(w r)/15",
         "fitts": ip + "; lines: least squares MT = a + b ID",
-        "paths": f"{base}; {path_trials} successful individual trials; model: "
+        "paths": f"{base}; {path_trials} successful individual trials with an obstacle"
+                 + paths_left_out(r) + "; model: "
                  f"{n(models, 'fitted session')} (noise-free rollout from rest); positions in cm",
         "dyad_paths": f"{base}; {coupled} successful coupled trials (set 2, with obstacles); "
                       "model: the OA model fitted to each pair's coupled trials "
                       f"({n(fitted, 'pair')} fitted; noise-free rollout from rest); positions "
                       "in cm",
     }
+
+
+def paths_left_out(r: Results) -> str:
+    """The successful individual trials the path figure does not draw because they had no
+    obstacle (a dyad's set 1): ' (N without an obstacle not drawn)', or ''."""
+    n = sum(1 for t in r.pooled.trials if t["kind"] == BlockKind.INDIVIDUAL
+            and t["outcome"] == TrialOutcome.SUCCESS and not t["has_obstacle"])
+    return f" ({n} without an obstacle not drawn)" if n else ""
 
 
 def draw_figures(r: Results, out: Path) -> dict[str, Path]:

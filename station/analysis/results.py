@@ -69,7 +69,6 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
     """Compute every table, check and figure input of the report (``recovery_folds``: folds
     of the held-out recovery study on synthetic sessions; < 2 leaves it out)."""
     trials = pooled.trials
-    units = pooled.units
     ip_rows = m.ip_table(trials)
     counts = m.collision_counts(trials)
     kinds = m.kind_order([t["kind"] for t in trials]
@@ -94,7 +93,8 @@ def analyse(pooled: Pooled, progress: Callable[[str], None] = lambda _: None,
         recovery=recovery, held_out=held_out, pairs=pairs, dyad_roles=roles,
         dyad_pairs=dy.pair_rows(pairs), dyad_trials=dy.trial_rows(pairs),
         pooled=pooled, ip_rows=ip_rows, ip_summary=m.ip_summary(ip_rows),
-        collision_counts=counts, collision_layout=m.collision_layout(counts, units, kinds),
+        collision_counts=counts,
+        collision_layout=m.collision_layout(counts, pooled.block_units, kinds),
         collisions_by_distance=by_distance, tlx_rows=tlx_rows,
         tlx_summary=m.tlx_summary(tlx_rows), regressions=m.regressions_by_kind(trials),
         fitts_points=m.fitts_points(trials),

@@ -1138,7 +1138,7 @@ class StationController:
     # -- the view -------------------------------------------------------------------------
     def _refresh_interrupted(self) -> None:
         self.interrupted = tuple(
-            InterruptedSessionView(r["id"], r["code"], r["protocol_name"], r["started_at"],
+            InterruptedSessionView(r["id"], r["codes"], r["protocol_name"], r["started_at"],
                                    self.store.finished_trials_per_block(r["id"]))
             for r in self.store.sessions_with_status(SessionStatus.INTERRUPTED))
 

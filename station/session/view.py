@@ -69,6 +69,7 @@ class InterruptedSessionView:
 
     session_id: int
     code: str
+    """Its participant's code, or both codes (``"A + B"``) of a two-participant session."""
     protocol: str
     started_at: str | None
     finished_trials: tuple[int, ...]

@@ -414,16 +414,18 @@ class Store:
 
     def sessions_with_status(self, *statuses: str) -> list[dict[str, Any]]:
         """Sessions in any of ``statuses`` with their participant's code, oldest first:
-        ``id``, ``code``, ``protocol_name``, ``status``, ``started_at``, ``input_source``,
-        ``synthetic``."""
+        ``id``, ``code``, ``codes`` (``"A + B"`` for two participants), ``protocol_name``,
+        ``status``, ``started_at``, ``input_source``, ``synthetic``."""
         if not statuses:
             raise StoreError("sessions_with_status needs at least one status")
         for status in statuses:
             require_in(status, SESSION_STATUSES, "session status")
         marks = ", ".join("?" for _ in statuses)
         return self._rows(
-            "SELECT s.id, p.code, s.protocol_name, s.status, s.started_at, s.input_source, "
+            "SELECT s.id, p.code, p.code || COALESCE(' + ' || q.code, '') AS codes, "
+            "s.protocol_name, s.status, s.started_at, s.input_source, "
             "s.synthetic FROM sessions s JOIN participants p ON p.id = s.participant_id "
+            "LEFT JOIN participants q ON q.id = s.second_participant_id "
             f"WHERE s.status IN ({marks}) ORDER BY s.id", tuple(str(s) for s in statuses))
 
     def session_overview(self) -> list[dict[str, Any]]:
@@ -962,9 +964,13 @@ class Store:
 
     def session_purposes(self) -> list[dict[str, Any]]:
         """Every session, oldest first: ``id``, ``code`` (the first participant's),
-        ``purpose``, ``status`` (what the console's Data folder lists)."""
-        return self._rows("SELECT s.id, p.code, s.purpose, s.status FROM sessions s "
-                          "JOIN participants p ON p.id = s.participant_id ORDER BY s.id")
+        ``codes`` (``"A + B"`` for two participants), ``purpose``, ``status`` (what the
+        console's Data folder lists)."""
+        return self._rows("SELECT s.id, p.code, p.code || COALESCE(' + ' || q.code, '') AS "
+                          "codes, s.purpose, s.status FROM sessions s "
+                          "JOIN participants p ON p.id = s.participant_id "
+                          "LEFT JOIN participants q ON q.id = s.second_participant_id "
+                          "ORDER BY s.id")
 
     def participant_deletion_plan(self, code: str) -> erasure.ParticipantDeletion:
         """What :meth:`delete_participant` would remove for this code (rows per table and

@@ -31,13 +31,14 @@ def sessions_markdown(rows: list[dict], exclusions: dict[int, str]) -> str:
     """The newest sessions with their purpose, status and whether the results use them."""
     if not rows:
         return "No sessions in this database yet."
-    lines = ["| session | code | purpose | status | in results |", "|---|---|---|---|---|"]
+    lines = ["| session | participants | purpose | status | in results |", "|---|---|---|---|---|"]
     for r in rows[-LIST_ROWS:][::-1]:
         s = dict(r, excluded=exclusions.get(r["id"]))
         why = left_out_reasons(s)
         used = "yes" if not why else "no: " + ", ".join(
             f"excluded ({s['excluded']})" if w == "excluded" else w for w in why)
-        lines.append(f"| {r['id']} | {r['code']} | {r['purpose']} | {r['status']} | {used} |")
+        lines.append(f"| {r['id']} | {r.get('codes') or r['code']} | {r['purpose']} | "
+                     f"{r['status']} | {used} |")
     more = len(rows) - LIST_ROWS
     tail = f"\n\n{more} older session(s) not shown." if more > 0 else ""
     return ("The results (report, Results folder) use completed **study** sessions that are "
