@@ -58,7 +58,7 @@ from station.session.view import (
     slot_screen, slot_waiting_text)
 from station.store.errors import translate_sqlite_errors
 from station.vocabulary import (
-    ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, BlockKind, BlockStatus,
+    ENDED_SESSION_STATUSES, INPUT_SOURCES, ROBOT_KINDS, SESSION_PURPOSES, BlockKind, BlockStatus,
     InputSource, PauseReason, SessionPurpose, SessionStatus, TrialAbortReason, TrialOutcome)
 
 _PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
@@ -141,8 +141,9 @@ class StationController:
         self.slot_inputs: tuple[InputSource, ...] = (InputSource.BROWSER,)
         #: two-participant sessions: participant slot -> the client id of its page
         self.pages: dict[int, int] = {}
-        #: pages that drew the task of the get-ready now due (their client ids)
-        self._drawn_pages: set[int] = set()
+        #: pages that drew the task of the get-ready now due: client id -> whether the page
+        #: answered a render request after it (False: only sent)
+        self._drawn_pages: dict[int, bool] = {}
         self.udp_host, self.udp_port = udp_host, udp_port
         #: the device port bound for the station's lifetime (``station serve`` binds it at
         #: start-up); each device session's loop process reads a duplicate of it. None: the
@@ -179,6 +180,10 @@ class StationController:
         self.get_ready_ends_at: float | None = None
         self._shown_second: int | None = None  # the countdown second last published
         self.last_trial: LastTrialView | None = None
+        #: a two-participant session: each participant slot's last finished trial
+        self.slot_last_trials: dict[int, LastTrialView] = {}
+        #: the participant letter whose page disconnect paused the block (dyads), or None
+        self.paused_for: str | None = None
         self.current_setup = None
         self.interrupted: tuple[InterruptedSessionView, ...] = ()
         self.unsaved = UnsavedTrials(clock)
@@ -292,6 +297,9 @@ class StationController:
         Never raises: a failure here must not end the worker thread.
         """
         try:
+            if self.break_ends_at is not None and self.engine is not None and \
+                    self.engine.status in ENDED_SESSION_STATUSES:
+                self.break_ends_at = None  # the last forms ended the session: no break left
             if self.break_ends_at is not None and self.clock() >= self.break_ends_at:
                 self.break_ends_at = None
                 self._event("break_ended", {})
@@ -446,7 +454,9 @@ class StationController:
                                             "why": "disconnected"})
             if self.slot_inputs[slot] == InputSource.BROWSER and \
                     e.status == SessionStatus.RUNNING and lane_of_slot(self.lanes, slot):
-                self._pause_block(PauseReason.PARTICIPANT_DISCONNECTED)
+                self._pause_block(PauseReason.PARTICIPANT_DISCONNECTED, slot=slot,
+                                  participant=letter, client_id=command.client_id)
+                self.paused_for = letter
                 self.message = (f"participant {letter}'s page disconnected: the block is paused "
                                 "and the running trial(s) will be repeated; assign "
                                 f"{letter}'s screen again (Participants) and press Continue")
@@ -598,6 +608,7 @@ class StationController:
         self.ratings = self.pair_order = self.fit_view = None
         self.slot_ratings, self.slot_pair_orders = {}, {}
         self.last_trial, self.pause_reason = None, None
+        self.slot_last_trials, self.paused_for = {}, None
         self.fit_view = self._stored_fit_view()
         self._simulated_consent()
         if self.engine.status == SessionStatus.BREAK:
@@ -652,7 +663,7 @@ class StationController:
         self.lanes = plan_lanes(e, e.block_group())
         if self.dyad:
             self.loop.set_lanes(loop_lanes(self.lanes))
-        self._drawn_pages = set()
+        self._drawn_pages = {}
         if not any(lane.pending for lane in self.lanes) or e.protocol.timing.get_ready_s <= 0:
             self._continue_block()
             return
@@ -691,21 +702,43 @@ class StationController:
         participant with the browser: a page did)."""
         if not self.dyad:
             return self.input_source != InputSource.BROWSER or bool(self._drawn_pages)
-        return self._waiting_pages() <= self._drawn_pages
+        return self._waiting_pages() <= set(self._drawn_pages)
 
     def _task_shown(self, command: TaskShown) -> None:
         """A participant page drew the task: the get-ready's count starts once every page
         it waits for did (:meth:`_pages_drawn`)."""
         if self.get_ready_due and self.get_ready_ends_at is None:
-            self._drawn_pages.add(command.client_id)
+            self._drawn_pages[command.client_id] = bool(command.rendered)
             if self._pages_drawn() and not self.device_stale():
                 self._start_get_ready(rendered=command.rendered, client_id=command.client_id)
 
     def _start_get_ready(self, *, rendered: bool, client_id: int | None) -> None:
+        """The count starts: one ``get_ready_started`` event per screen it waited for (a
+        two-participant session: each with its participant and whether that page
+        rendered the task), else one for the page (or input) that started it."""
         seconds = self.engine.protocol.timing.get_ready_s
         self.get_ready_ends_at = self.clock() + seconds
-        self._event("get_ready_started", {"seconds": seconds, "client_id": client_id,
-                                          "page_rendered": rendered})
+        screens = [(k, cid) for k, cid in sorted(self.pages.items())
+                   if cid in self._waiting_pages()] if self.dyad else []
+        for slot, cid in screens:
+            self._event("get_ready_started", {
+                "seconds": seconds, "client_id": cid, "slot": slot,
+                "participant": SLOT_LETTERS[slot],
+                "page_rendered": self._drawn_pages.get(cid, False)})
+        if not screens:
+            self._event("get_ready_started", {"seconds": seconds, "client_id": client_id,
+                                              "page_rendered": rendered})
+
+    def _get_ready_pages(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """A two-participant session's get-ready: the participants whose page has not
+        drawn the task yet, and those whose page answered without rendering it."""
+        if not self.dyad or not self.get_ready_due:
+            return (), ()
+        waiting = self._waiting_pages()
+        slots = sorted((k, cid) for k, cid in self.pages.items() if cid in waiting)
+        return (tuple(SLOT_LETTERS[k] for k, cid in slots if cid not in self._drawn_pages),
+                tuple(SLOT_LETTERS[k] for k, cid in slots
+                      if self._drawn_pages.get(cid) is False))
 
     def _end_get_ready(self) -> None:
         """The get-ready is over: arm the block's first trial."""
@@ -783,6 +816,8 @@ class StationController:
         trial = UnsavedTrial(planned, done, self.store.now())
         self.last_trial = LastTrialView(planned.ordinal, done.outcome, done.movement_time_s,
                                         done.missed_deadlines)
+        for slot in () if lane is None else lane.drivers:  # whose trial it was
+            self.slot_last_trials[slot] = self.last_trial
         if self.unsaved:  # storage is already failing: keep the order of the trials
             self.unsaved.append(trial)
             self._store_unsaved()
@@ -902,9 +937,11 @@ class StationController:
         self._require_engine()
         self._pause_block(PauseReason.OPERATOR)
 
-    def _pause_block(self, reason: PauseReason) -> None:
-        """Pause the running block for ``reason`` (stored in the session_paused event)."""
-        self.engine.pause(reason)
+    def _pause_block(self, reason: PauseReason, **detail) -> None:
+        """Pause the running block for ``reason`` (stored in the session_paused event, with
+        ``detail``, e.g. whose page disconnected)."""
+        self.engine.pause(reason, **detail)
+        self.paused_for = None
         self._cancel_get_ready()  # Continue arms the next trial at once
         self.paused = True
         self.pause_reason = reason
@@ -928,7 +965,7 @@ class StationController:
             self._require_pages(e.block_group())
         e.unpause()
         self.paused = False
-        self.pause_reason = None
+        self.pause_reason = self.paused_for = None
         self._continue_block()
 
     def _abort(self, command: Abort) -> None:
@@ -1189,12 +1226,14 @@ class StationController:
             pause_reason=self.pause_reason, fit_progress=self._fit_progress(),
             get_ready_s=e.protocol.timing.get_ready_s if self.get_ready_due else None,
             get_ready_ends_at=self.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
+            get_ready_pages=self._get_ready_pages(),
             ratings=None if self.ratings is None else dict(self.ratings),
             robot_model=robot_model_view(current, None if current is None else
-                                         e.robot_model_for(current), code),
+                                         e.robot_model_for(current), code,
+                                         self._accepted_fit_id(current)),
             purpose=row.get("purpose") or "study",
             slots=self._slot_views(row["status"], e.tlx_missing() is not None),
-            robot_blocks=e.protocol.has_robot_blocks)
+            robot_blocks=e.protocol.has_robot_blocks, paused_for=self.paused_for)
 
     def _slot_views(self, status: str, tlx_due: bool) -> tuple[SlotView, ...]:
         """The two participants of a two-participant session (empty with one)."""
@@ -1210,10 +1249,12 @@ class StationController:
             lane = lane_of_slot(lanes, slot)
             other = lane_of_slot(lanes, 1 - slot)
             n_done = n_total = 0
+            block, outcomes = None, {}
             if lane is not None:
                 block = self.store.get_block(lane.block_id)
                 n_total = len(e.trial_queue(block))
-                n_done = sum(self.store.outcome_counts(lane.block_id).values())
+                outcomes = self.store.outcome_counts(lane.block_id)
+                n_done = sum(outcomes.values())
             consent = answers.get(pid)
             letter, partner = SLOT_LETTERS[slot], SLOT_LETTERS[1 - slot]
             # each participant's own NASA-TLX (and pairs) in the break
@@ -1229,13 +1270,24 @@ class StationController:
                 setup=None if lane is None else lane.setup, n_done=n_done, n_total=n_total,
                 screen=slot_screen(status, consent=consent, in_block=lane is not None,
                                    shared=shared),
-                waiting_text=slot_waiting_text(status, letter, partner, consent=consent,
-                                               in_block=lane is not None,
-                                               other_in_block=other is not None),
+                waiting_text=slot_waiting_text(
+                    status, letter, partner, consent=consent, in_block=lane is not None,
+                    other_in_block=other is not None,
+                    other_tlx_due=e.participant_ids[1 - slot] in due,
+                    other_page_lost=self.paused_for == partner and 1 - slot not in self.pages),
                 tlx_due=pid in due,
                 pairs=None if order is None else tuple(tuple(x) for x in order),
-                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items())))
+                ratings=None if held is None else tuple((k, int(v)) for k, v in held.items()),
+                block_ordinal=None if block is None else int(block["ordinal"]),
+                outcomes=dict(outcomes), last_trial=self.slot_last_trials.get(slot)))
         return tuple(out)
+
+    def _accepted_fit_id(self, block) -> int | None:
+        """The session's accepted fit while ``block`` is a robot block (else None)."""
+        if block is None or block.get("fit_id") or block["kind"] not in ROBOT_KINDS:
+            return None
+        row = self.store.latest_fit(self.engine.session_id, accepted_only=True)
+        return None if row is None else int(row["id"])
 
     def _fit_progress(self) -> FitProgress | None:
         """Successes the fit needs and has, while the robot blocks wait for a fit."""

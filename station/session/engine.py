@@ -676,9 +676,11 @@ class SessionEngine:
             self._set_status(SessionStatus.BREAK if accepted else SessionStatus.FITTING,
                              fit_id=fit_id, accepted=accepted)
 
-    def pause(self, reason: str = "operator") -> None:
+    def pause(self, reason: str = "operator", **detail) -> None:
+        """Pause the running block; ``detail`` goes into the ``session_paused`` event beside
+        the reason (e.g. whose page disconnected)."""
         self._require(SessionStatus.RUNNING)
-        self._set_status(SessionStatus.PAUSED, reason=reason)
+        self._set_status(SessionStatus.PAUSED, reason=reason, **detail)
 
     def unpause(self) -> None:
         self._require(SessionStatus.PAUSED)

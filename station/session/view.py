@@ -149,16 +149,24 @@ class RobotModelView:
 
 
 def robot_model_view(block: Mapping[str, Any] | None, model: RobotModel | None,
-                     participant_code: str) -> RobotModelView | None:
+                     participant_code: str, accepted_fit_id: int | None = None,
+                     ) -> RobotModelView | None:
     """The :class:`RobotModelView` of a block row (None unless it is a robot block);
-    ``model``: ``SessionEngine.robot_model_for(block)``."""
+    ``model``: ``SessionEngine.robot_model_for(block)``; ``accepted_fit_id``: the session's
+    accepted fit, if any (a block not started yet names no fit of its own)."""
     if block is None or block["kind"] not in ROBOT_KINDS:
         return None
-    fit = f"fit {block['fit_id']}" if block.get("fit_id") else "the fit after the individual block"
+    fit_id = block.get("fit_id") or accepted_fit_id
+    fit = f"fit {fit_id}" if fit_id else None
     if model is not None:
+        own = f"({fit}; stored)" if fit else "(fitted after the individual block and stored)"
         return RobotModelView(True, model.source, model.unit,
                               f"The robot uses the model in {model.describe()}, not "
-                              f"{participant_code}'s own fit ({fit}; stored).")
+                              f"{participant_code}'s own fit {own}.")
+    if fit is None:  # no fit is accepted yet: nothing drives the robot so far
+        return RobotModelView(False, "no fit yet", participant_code,
+                              f"The robot will use {participant_code}'s own fit once one is "
+                              "accepted (none yet).")
     return RobotModelView(False, fit, participant_code,
                           f"The robot uses {participant_code}'s own fit ({fit}).")
 
@@ -182,6 +190,11 @@ class GetReadyView:
     left_s: float | None
     """Seconds until the first trial arms; None while the participant's page has not
     drawn the task yet (the count starts then)."""
+    waiting_for: tuple[str, ...] = ()
+    """Two participants: the letters whose page has not drawn the task yet."""
+    not_rendered: tuple[str, ...] = ()
+    """Two participants: the letters whose page did not answer that it rendered the task
+    (the count started when it was sent)."""
 
 
 SLOT_LETTERS = ("A", "B")
@@ -219,6 +232,12 @@ class SlotView:
     """This participant's order of the 15 pairwise comparisons, while they are due."""
     ratings: tuple[tuple[str, int], ...] | None = None
     """This participant's ratings the station holds while their pairs are due."""
+    block_ordinal: int | None = None
+    """The ordinal of the block this participant is in now (None: in no running block)."""
+    outcomes: Mapping[str, int] = field(default_factory=dict)
+    """The outcomes stored so far in that block."""
+    last_trial: LastTrialView | None = None
+    """The last finished trial this participant took part in (this session)."""
 
     @property
     def needs_page(self) -> bool:
@@ -260,6 +279,8 @@ class SessionView:
     """The two participants of a two-participant session; empty with one participant."""
     robot_blocks: bool = True
     """The session's protocol has robot blocks (so the OA model is fitted during it)."""
+    paused_for: str | None = None
+    """The participant (letter) whose page or device paused the block, if one did."""
 
 
 @dataclass(frozen=True)
@@ -306,12 +327,14 @@ class SessionFacts:
     fit_progress: FitProgress | None = None
     get_ready_s: float | None = None  # the get-ready's length while one is due
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
+    get_ready_pages: tuple = ((), ())  # (letters not drawn yet, letters drawn unrendered)
     tlx_enabled: bool = True
     ratings: Mapping[str, int] | None = None
     robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
     purpose: str = "study"
     slots: Sequence[SlotView] = ()  # a two-participant session's participants (slot_views)
     robot_blocks: bool = True  # the protocol has robot blocks (a fit during the session)
+    paused_for: str | None = None  # the participant letter whose page paused the block
 
 
 def participant_screen(status: str | None, *, tlx_due: bool, ratings_given: bool,
@@ -347,14 +370,23 @@ def slot_screen(status: str | None, *, consent: bool | None, in_block: bool,
 
 
 def slot_waiting_text(status: str | None, letter: str, other: str, *, consent: bool | None,
-                      in_block: bool, other_in_block: bool) -> str:
-    """The waiting screen's words for participant ``letter`` (``other``: the partner)."""
+                      in_block: bool, other_in_block: bool, other_tlx_due: bool = False,
+                      other_page_lost: bool = False) -> str:
+    """The waiting screen's words for participant ``letter`` (``other``: the partner):
+    what the partner is doing when the wait is theirs (reading the consent, their turn,
+    rating their workload, their screen to come back)."""
     if status == SessionStatus.REGISTERED and consent is not None:
         return (f"## Thank you\nPlease wait: participant {other} is reading the consent "
                 "form.")
     if status == SessionStatus.RUNNING and not in_block and other_in_block:
         return (f"## Participant {other}'s turn\nPlease wait: participant {other} does "
                 "this set alone.")
+    if status == SessionStatus.PAUSED and other_page_lost:
+        return (f"## Please wait\nParticipant {other}'s screen has to reconnect; the block "
+                "goes on once it is back.")
+    if status in (SessionStatus.BREAK, SessionStatus.FITTING) and other_tlx_due:
+        return (f"## Thank you\nPlease wait: participant {other} is rating their workload "
+                "(NASA-TLX).")
     return "## Please wait\nThe operator is preparing the next step."
 
 
@@ -397,17 +429,21 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         tlx_due=s.tlx_due,
         pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
         ratings_given=s.ratings_given,
-        break_left_s=None if s.break_ends_at is None else max(0.0, s.break_ends_at - now),
+        # a break is over once the session ended (its last form came in before the count)
+        break_left_s=None if s.break_ends_at is None or s.status not in (
+            SessionStatus.BREAK, SessionStatus.FITTING) else max(0.0, s.break_ends_at - now),
         fit=s.fit, last_trial=s.last_trial, paused=s.paused, pause_reason=s.pause_reason,
         fit_progress=s.fit_progress, tlx_enabled=s.tlx_enabled,
         get_ready=None if s.get_ready_s is None else GetReadyView(
             seconds=s.get_ready_s, left_s=None if s.get_ready_ends_at is None
-            else max(0.0, s.get_ready_ends_at - now)),
+            else max(0.0, s.get_ready_ends_at - now), waiting_for=tuple(s.get_ready_pages[0]),
+            not_rendered=tuple(s.get_ready_pages[1])),
         ratings=None if s.ratings is None else tuple((k, int(v)) for k, v in s.ratings.items()),
         robot_model=s.robot_model,
-        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks)
+        purpose=s.purpose, slots=tuple(s.slots), robot_blocks=s.robot_blocks,
+        paused_for=s.paused_for)
     screen = participant_screen(s.status, tlx_due=s.tlx_due, ratings_given=s.ratings_given,
-                                break_running=s.break_ends_at is not None)
+                                break_running=view.break_left_s is not None)
     return StationView(version=version, message=message, storage=storage, device=device,
                        interrupted=tuple(interrupted), input_source=input_source,
                        loop_scheduling=loop_scheduling, screen=screen, session=view,

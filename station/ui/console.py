@@ -116,9 +116,9 @@ class OperatorPanel:
         self._hints = {"session": self.session_hint, "block": self.block_hint,
                        "break": self.break_hint, "fit": self.fit_hint}
         with gui.add_folder("Results"):
-            self.results_md = gui.add_markdown("The session's results appear here when it ends.")
+            self.results_md = gui.add_markdown(NO_RESULTS_TEXT)
             self.dl_report = gui.add_button("Download the report (HTML, zip)")
-        self._results_for = None
+        self._results_for: object = ()  # the key of what the Results folder shows
         with gui.add_folder("Data"):
             self.dl_db = gui.add_button("Download database")
             self.dl_export = gui.add_button("Download export (CSV, zip)")
@@ -295,16 +295,27 @@ class OperatorPanel:
         self.c.post(Log("download_report", {}))
 
     def _show_results(self, session: SessionView | None) -> None:
-        """IP, collisions and TLX by block of the session that just ended."""
-        if session is None or session.status not in (SessionStatus.COMPLETED,
-                                                     SessionStatus.ABORTED):
+        """IP, collisions and TLX by block of the session that just ended; while a session
+        is open, that its results come when it ends (not the previous session's); with no
+        session in this run (e.g. after a restart), the newest ended one in the database."""
+        ended = session is not None and session.status in RESULT_STATUSES
+        key = session.id if ended else (None if session is None else ("open", session.id))
+        if self._results_for == key:
             return
-        if self._results_for == session.id:
+        self._results_for = key
+        if session is not None and not ended:
+            self.results_md.content = (f"Session {session.id}'s results appear here when it "
+                                       "ends.")
             return
-        self._results_for = session.id
         from station.analysis import session_summary
+        from station.errors import StationError
 
-        self.results_md.content = results_markdown(session_summary(self.db_path, session.id))
+        try:
+            sid = session.id if ended else newest_ended_session(self.db_path)
+            self.results_md.content = NO_RESULTS_TEXT if sid is None else \
+                results_markdown(session_summary(self.db_path, sid))
+        except StationError as err:
+            self.results_md.content = f"The results cannot be read: {err}"
 
     # -- refresh (UI thread, a few times a second) -------------------------------------------
     def refresh(self, view: StationView, loop_stats: dict | None,
@@ -418,6 +429,21 @@ def download_name(what: str, extension: str, at: datetime | None = None) -> str:
     e.g. ``station-export-2026-12-15T0431.zip``."""
     at = at or datetime.now()
     return f"station-{what}-{at:%Y-%m-%dT%H%M}.{extension}"
+
+
+#: The session statuses whose results the Results folder shows.
+RESULT_STATUSES = (SessionStatus.COMPLETED, SessionStatus.ABORTED)
+NO_RESULTS_TEXT = "The session's results appear here when it ends."
+
+
+def newest_ended_session(db_path: Path) -> int | None:
+    """The newest completed or aborted session in the database (its own read-only
+    connection), or None."""
+    from station.analysis.load import open_readonly
+
+    with open_readonly(db_path) as store:
+        rows = store.session_purposes()
+    return next((r["id"] for r in reversed(rows) if r["status"] in RESULT_STATUSES), None)
 
 
 NO_FIT_TEXT = "No fit yet (it follows the individual block)."
@@ -700,6 +726,8 @@ def status_words(s: SessionView) -> str:
         reason = s.pause_reason
         text = PauseReason(reason).description if reason in PauseReason._value2member_map_ \
             else "paused"
+        if reason == PauseReason.PARTICIPANT_DISCONNECTED and s.paused_for:
+            text = f"participant {s.paused_for}'s page disconnected"
         return f"paused: {text}"
     return {
         SessionStatus.REGISTERED: "waiting for the participants' consent" if s.slots
@@ -747,6 +775,41 @@ def device_markdown(statuses) -> str:
     return "\n\n".join(lines)
 
 
+def _trial_words(lt) -> str:
+    mt = "–" if lt.movement_time_s is None else f"{lt.movement_time_s:.3f} s"
+    return f"trial {lt.ordinal + 1} {lt.outcome}, MT {mt}, missed deadlines {lt.missed_deadlines}"
+
+
+def pair_block_lines(s: SessionView) -> list[str]:
+    """A two-participant session's running block(s), per lane: who (A, B, or both on the
+    one point), which block, which trial, the outcomes so far; the armed conditions; and
+    whose last trial ended how."""
+    lanes: dict[int, list] = {}
+    for x in s.slots:
+        if x.lane is not None:
+            lanes.setdefault(x.lane, []).append(x)
+    progress, conditions, last = [], [], []
+    for _, group in sorted(lanes.items()):
+        x = group[0]
+        who = " and ".join(y.letter for y in group)
+        out = ", ".join(f"{k} {v}" for k, v in sorted(x.outcomes.items())) or "none yet"
+        block = "" if x.block_ordinal is None else f"block {x.block_ordinal + 1} "
+        progress.append(f"**{who}**: {block}trial **{min(x.n_done + 1, x.n_total)} of "
+                        f"{x.n_total}** (outcomes: {out})")
+        c = getattr(getattr(x.setup, "tag", None), "condition", None)
+        if c is not None:
+            conditions.append(f"{who} distance {100 * c.distance_m:.0f} cm, width "
+                              f"{100 * c.width_m:.0f} cm, ID {c.index_of_difficulty:.2f} bit")
+        if x.last_trial is not None:
+            last.append(f"{who} {_trial_words(x.last_trial)}")
+    lines = [" | ".join(progress)]
+    if conditions and s.status == SessionStatus.RUNNING and s.get_ready is None:
+        lines.append("Condition: " + " | ".join(conditions))
+    if last:
+        lines.append("Last trial: " + " | ".join(last))
+    return lines
+
+
 def status_markdown(view: StationView, loop_stats: dict | None,
                     robot_saturated: bool = False) -> str:
     """The live status panel as Markdown."""
@@ -778,6 +841,8 @@ def status_markdown(view: StationView, loop_stats: dict | None,
             lines.append("Next block: none until the individual block is repeated (or abort)"
                          if short else
                          f"Next block {cb.ordinal + 1} `{cb.kind}`: {cb.n_total} trials")
+        elif cb is not None and any(x.lane is not None for x in s.slots):
+            lines += pair_block_lines(s)  # each participant's own block, trial, last trial
         elif cb is not None:
             out = ", ".join(f"{k} {v}" for k, v in sorted(cb.outcomes.items())) or "none yet"
             lines.append(f"Block {cb.ordinal + 1} `{cb.kind}`: trial "
@@ -787,25 +852,34 @@ def status_markdown(view: StationView, loop_stats: dict | None,
         if s.robot_model is not None and not ended:  # the OA model driving the robot
             lines.append(s.robot_model.sentence)
         t = s.trial
-        if t is not None and s.status == SessionStatus.RUNNING and s.get_ready is None:
+        pair_running = any(x.lane is not None for x in s.slots)
+        if t is not None and s.status == SessionStatus.RUNNING and s.get_ready is None and \
+                not pair_running:
             lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
                          f"{100 * t.width_m:.0f} cm, ID {t.index_of_difficulty:.2f} bit")
         lt = s.last_trial
-        if lt is not None:
+        if lt is not None and not pair_running:
             mt = "–" if lt.movement_time_s is None else f"{lt.movement_time_s:.3f} s"
             lines.append(f"Last trial {lt.ordinal + 1}: {lt.outcome}, MT {mt}, "
                          f"missed deadlines {lt.missed_deadlines}")
         gr = s.get_ready
         if gr is not None:
-            lines.append("Get ready: **waiting for the participant's page to draw the task**"
-                         if gr.left_s is None else
+            pages = " and ".join(f"{x}'s" for x in gr.waiting_for) or "the participant's"
+            waiting = f"Get ready: **waiting for {pages} page to draw the task**"
+            lines.append(waiting if gr.left_s is None else
                          f"Get ready: **{max(1, int(-(-gr.left_s // 1)))} s** until the first "
                          "trial")
+            if gr.not_rendered:
+                lines.append(f"**{' and '.join(gr.not_rendered)}'s page did not confirm that "
+                             "it drew the task** (no answer to the render request): check "
+                             "that screen before the first target")
         if s.break_left_s is not None:
             left = int(round(s.break_left_s))
             lines.append(f"Break: **{left // 60}:{left % 60:02d}** left")
         if s.status in (SessionStatus.BREAK, SessionStatus.FITTING) and s.tlx_enabled:
-            tlx = "waiting for the participant" if s.tlx_due else "submitted"
+            due = [x.letter for x in s.slots if x.tlx_due]
+            tlx = ("waiting for " + " and ".join(due) if due else
+                   "waiting for the participant" if s.tlx_due else "submitted")
             lines.append(f"NASA-TLX: **{tlx}**")
     def words(source: str) -> str:
         return InputSource(source).description if source in SOURCES else source

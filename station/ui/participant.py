@@ -194,36 +194,35 @@ class ParticipantScreen:
         with self._lock:
             if self._screen != "task":
                 return
-            if text is None:
-                if self._get_ready is not None:
-                    self._get_ready.remove()
-                    self._handles.remove(self._get_ready)
-                    self._get_ready = None
-                return
-            if self._get_ready is None:
-                # order -1: above the instructions (viser orders by creation otherwise)
-                self._get_ready = self.client.gui.add_markdown(text, order=-1.0)
-                self._handles.append(self._get_ready)
-            elif self._get_ready.content != text:
-                self._get_ready.content = text
+            # order -1: above the instructions (viser orders by creation otherwise)
+            self._get_ready = self._shown_line(self._get_ready, text, -1.0)
+
+    def _shown_line(self, handle, text: str | None, order: float):
+        """A line of the task screen that comes and goes (the get-ready, a notice): made
+        once, then only its text and visibility change until the screen is replaced. The
+        page applies a batch's GUI updates after its removals, so an update followed soon
+        by a removal would reach a component the page has already dropped ("Tried to
+        update non-existent component")."""
+        if text is None:
+            if handle is not None and handle.visible:
+                handle.visible = False
+            return handle
+        if handle is None:
+            handle = self.client.gui.add_markdown(text, order=order)
+            self._handles.append(handle)
+            return handle
+        if handle.content != text:
+            handle.content = text
+        if not handle.visible:
+            handle.visible = True
+        return handle
 
     def set_notice(self, text: str | None) -> None:
         """A notice above the task (e.g. the device is not connected); None: none."""
         with self._lock:
             if self._screen != "task":
                 return
-            current = self._notice
-            if text is None:
-                if current is not None:
-                    current.remove()
-                    self._handles.remove(current)
-                    self._notice = None
-                return
-            if current is None:
-                self._notice = self.client.gui.add_markdown(text, order=-2.0)
-                self._handles.append(self._notice)
-            elif current.content != text:
-                current.content = text
+            self._notice = self._shown_line(self._notice, text, -2.0)
 
     def update_task(
         self,
@@ -296,7 +295,12 @@ class ParticipantScreen:
                            "You can close this page.")
 
     def show_waiting(self, message: str) -> None:
-        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares."""
+        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares;
+        shown again with other words, only the text changes (see :meth:`_shown_line`)."""
         with self._lock, self.client.atomic():
+            if self._screen == "waiting" and len(self._handles) == 1:
+                if self._handles[0].content != message:
+                    self._handles[0].content = message
+                return
             self._replace("waiting")
             self._markdown(message)
