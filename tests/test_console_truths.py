@@ -79,6 +79,16 @@ def test_a_dyads_status_shows_both_blocks_and_whose_last_trial_ended_how():
     both = _slot(0, lane=0, block_ordinal=2, n_done=1, n_total=9, outcomes={"collision": 1})
     coupled = _status(_facts(slots=(both, dataclasses.replace(both, slot=1, letter="B"))))
     assert "**A and B**: block 3 trial **2 of 9** (outcomes: collision 1)" in coupled
+    # in the break each participant's last trial is still named (no lane any more)
+    resting = tuple(dataclasses.replace(x, lane=None) for x in _facts().slots)
+    text = _status(_facts(status=SessionStatus.BREAK, slots=resting,
+                          last_trial=resting[1].last_trial))
+    assert ("Last trial: A trial 3 success, MT 0.812 s, missed deadlines 0 | B trial 2 "
+            "timeout, MT –, missed deadlines 0") in text
+    one = LastTrialView(0, "collision", 1.2, 0)  # a coupled trial is both participants'
+    pair = tuple(dataclasses.replace(x, last_trial=one) for x in resting)
+    assert "Last trial: A and B trial 1 collision, MT 1.200 s" in _status(_facts(
+        status=SessionStatus.BREAK, slots=pair))
 
 
 def test_the_status_names_whose_form_and_whose_page_the_session_waits_for():

@@ -33,8 +33,9 @@ from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
 from station.ui.robot_view import RobotView
 from station.vocabulary import InputSource, Phase
 
-GET_READY_RENDER_TIMEOUT_S = 10.0
-"""How long a participant page may take to answer that it drew the task [s]."""
+GET_READY_RENDER_TIMEOUT_S = 30.0
+"""How long a participant page may take to answer that it drew the task [s] (a page in
+software WebGL beside a busy console can take over 10 s; the count waits for it)."""
 UI_RATE_HZ = 64.0  # a little above 60 Hz, so that jitter still leaves >= 60 updates/s
 WAITING_TEXT = "## Please wait\nThe operator is preparing the next step."
 
@@ -370,6 +371,7 @@ class StationApp:
             return None
         task = st.screen.task
         key = (s.id, id(setup))
+        confirm = False
         if st.trial_key != key:
             st.trial_key = key
             g = setup.geom
@@ -381,10 +383,11 @@ class StationApp:
                                 instructions=task_instructions(
                                     input_source == InputSource.DEVICE, setup.obstacle))
             self._draw_plan_path(st, s.plan_path)
-            if s.get_ready is not None:
-                self._confirm_drawn(st)
+            confirm = s.get_ready is not None
         st.screen.set_get_ready(get_ready_markdown(s.get_ready))
         st.screen.set_notice(DEVICE_LOST_TEXT if device_lost else None)
+        if confirm:  # after the get-ready line: a page that answered has drawn it too
+            self._confirm_drawn(st)
         live = snap.tag is setup.tag and snap.phase in (Phase.REACH, Phase.DWELL)
         plan_xy = (snap.ref_x, snap.ref_y) if (live and snap.ref_x is not None and
                                               s.plan_path is not None) else None

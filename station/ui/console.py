@@ -800,14 +800,27 @@ def pair_block_lines(s: SessionView) -> list[str]:
         if c is not None:
             conditions.append(f"{who} distance {100 * c.distance_m:.0f} cm, width "
                               f"{100 * c.width_m:.0f} cm, ID {c.index_of_difficulty:.2f} bit")
-        if x.last_trial is not None:
-            last.append(f"{who} {_trial_words(x.last_trial)}")
     lines = [" | ".join(progress)]
     if conditions and s.status == SessionStatus.RUNNING and s.get_ready is None:
         lines.append("Condition: " + " | ".join(conditions))
-    if last:
-        lines.append("Last trial: " + " | ".join(last))
-    return lines
+    return lines + pair_last_trial_lines(s)
+
+
+def pair_last_trial_lines(s: SessionView) -> list[str]:
+    """Whose last trial ended how (a coupled trial is both participants')."""
+    groups: list[tuple[object, list[str]]] = []
+    for x in s.slots:
+        if x.last_trial is None:
+            continue
+        same = next((g for g in groups if g[0] is x.last_trial), None)
+        if same is None:
+            groups.append((x.last_trial, [x.letter]))
+        else:
+            same[1].append(x.letter)
+    if not groups:
+        return []
+    return ["Last trial: " + " | ".join(f"{' and '.join(who)} {_trial_words(lt)}"
+                                        for lt, who in groups)]
 
 
 def status_markdown(view: StationView, loop_stats: dict | None,
@@ -858,7 +871,9 @@ def status_markdown(view: StationView, loop_stats: dict | None,
             lines.append(f"Condition: distance {100 * t.distance_m:.0f} cm, width "
                          f"{100 * t.width_m:.0f} cm, ID {t.index_of_difficulty:.2f} bit")
         lt = s.last_trial
-        if lt is not None and not pair_running:
+        if s.slots and not pair_running:
+            lines += pair_last_trial_lines(s)
+        elif lt is not None and not s.slots:
             mt = "–" if lt.movement_time_s is None else f"{lt.movement_time_s:.3f} s"
             lines.append(f"Last trial {lt.ordinal + 1}: {lt.outcome}, MT {mt}, "
                          f"missed deadlines {lt.missed_deadlines}")

@@ -70,6 +70,7 @@ class ParticipantScreen:
         self.client = client
         self._lock = threading.RLock()
         self._handles: list = []
+        self._retired: list = []  # the previous screen's elements, hidden (see _replace)
         self._form: TlxRatingForm | PairwiseForm | None = None
         self._screen = ""
         self._generation = 0
@@ -93,10 +94,17 @@ class ParticipantScreen:
 
     # -- screen switching ------------------------------------------------------------
     def _replace(self, name: str) -> int:
-        """Remove the current screen's elements; return the new screen's generation."""
-        for handle in self._handles:
+        """Take the current screen's elements off; return the new screen's generation.
+
+        They are hidden now and removed at the next screen change: the page applies a
+        batch's GUI updates after its removals, so an element added (viser sends its text
+        as an update) and removed within one batch of a slow page would be updated after
+        it is gone ("Tried to update non-existent component")."""
+        for handle in self._retired:
             handle.remove()
-        self._handles = []
+        for handle in self._handles:
+            handle.visible = False
+        self._retired, self._handles = self._handles, []
         if self._form is not None:
             self._form.remove()
             self._form = None

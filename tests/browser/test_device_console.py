@@ -129,6 +129,8 @@ def test_the_participant_screen_of_a_device_session_says_when_the_device_is_lost
         station_factory, tmp_path):
     station = station_factory()
     participant = station.open_page("participant")
+    logged: list[str] = []  # the page's console: no GUI update of a removed component
+    participant.page.on("console", lambda msg: logged.append(msg.text))
     c = _device_session(station)
     c.post(Consent(agreed=True))
     c.post(StartBlock())
@@ -144,3 +146,4 @@ def test_the_participant_screen_of_a_device_session_says_when_the_device_is_lost
     finally:
         device.stop()
     wait_for_text(participant.page, "Device not connected")
+    assert not [m for m in logged if "non-existent component" in m], logged

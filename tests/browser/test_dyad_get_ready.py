@@ -34,7 +34,7 @@ def console_errors(page) -> list[str]:
 
 def test_both_screens_draw_the_get_ready_before_the_count(station_factory) -> None:
     st = station_factory("dyad_live.toml",
-                         small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 4.0"))
+                         small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 6.0"))
     c = st.controller
     operator = st.open_page("operator").page
     enter_token(operator, st.app.token)
