@@ -16,6 +16,7 @@ beside it; on the form screens (consent, TLX, pairs, ...) it widens to
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 
 import viser
@@ -25,6 +26,10 @@ from station.ui.layout import XY, TaskGeometry, TaskViewport
 from station.ui.task_view import HandleSample, TaskView
 from station.ui.tlx_form import PairwiseForm, TlxRatingForm
 
+RETIRE_AFTER_S = 30.0
+"""How long a replaced screen's elements stay hidden before they are removed [s]: longer
+than a page on a loaded machine takes to catch up (one took 19 s to answer a render
+request, with messages queued behind it)."""
 TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
 TLX_PANEL_WIDTH_PX = 1100
@@ -70,7 +75,7 @@ class ParticipantScreen:
         self.client = client
         self._lock = threading.RLock()
         self._handles: list = []
-        self._retired: list = []  # the previous screen's elements, hidden (see _replace)
+        self._retired: list = []  # (when, element) of replaced screens, hidden (_replace)
         self._form: TlxRatingForm | PairwiseForm | None = None
         self._screen = ""
         self._generation = 0
@@ -96,15 +101,18 @@ class ParticipantScreen:
     def _replace(self, name: str) -> int:
         """Take the current screen's elements off; return the new screen's generation.
 
-        They are hidden now and removed at the next screen change: the page applies a
-        batch's GUI updates after its removals, so an element added (viser sends its text
-        as an update) and removed within one batch of a slow page would be updated after
-        it is gone ("Tried to update non-existent component")."""
-        for handle in self._retired:
+        They are hidden now and removed at a screen change :data:`RETIRE_AFTER_S` later:
+        the page applies a batch's GUI updates after its removals, so an element added
+        (viser sends its text as an update) and removed within one batch of a slow page
+        would be updated after it is gone ("Tried to update non-existent component")."""
+        now = time.monotonic()
+        for at, handle in [x for x in self._retired if now - x[0] >= RETIRE_AFTER_S]:
             handle.remove()
+        self._retired = [x for x in self._retired if now - x[0] < RETIRE_AFTER_S]
         for handle in self._handles:
             handle.visible = False
-        self._retired, self._handles = self._handles, []
+            self._retired.append((now, handle))
+        self._handles = []
         if self._form is not None:
             self._form.remove()
             self._form = None

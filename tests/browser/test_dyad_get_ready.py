@@ -2,9 +2,10 @@
 
 Both pages show the get-ready over the drawn task; the count starts only once both pages
 answered that they drew it, and the store has one ``get_ready_started`` per screen, each
-saying whether that page rendered (here: both did). Until then the console says whose page
-it waits for. No page logs viser's "Tried to update non-existent component" (a GUI
-component updated after it was removed, or before it existed) at any of these steps.
+saying whether that page rendered (here: both did). The console then shows both running
+blocks; when B's page goes away it names B, and A's page says why A waits. No page logs
+viser's "Tried to update non-existent component" (a GUI component updated after it was
+removed, or before it existed) at any of these steps.
 """
 
 from __future__ import annotations
@@ -33,8 +34,10 @@ def console_errors(page) -> list[str]:
 
 
 def test_both_screens_draw_the_get_ready_before_the_count(station_factory) -> None:
+    # long trials (nobody drags: each times out) keep the set running for the looks below
     st = station_factory("dyad_live.toml",
-                         small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 6.0"))
+                         small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 6.0")
+                         .replace("reach_timeout_s = 6.0", "reach_timeout_s = 30.0"))
     c = st.controller
     operator = st.open_page("operator").page
     enter_token(operator, st.app.token)
@@ -62,9 +65,19 @@ def test_both_screens_draw_the_get_ready_before_the_count(station_factory) -> No
     assert sorted((e["participant"], e["client_id"]) for e in started) == [
         ("A", pages[0].client_id), ("B", pages[1].client_id)]
     assert all(e["page_rendered"] is True for e in started), started
-    wait_until(lambda: all(x.last_trial is not None for x in c.view.session.slots)
-               or c.view.session.status != SessionStatus.RUNNING, 2 * WAIT_S,
-               "a trial of each")
-    save_screenshot(operator, "dyad_get_ready_operator_running")
+    # the console shows both running blocks, as the real page draws it
+    wait_for_text(operator, "block 2 trial")
+    assert operator.get_by_text("block 1 trial").count() > 0
+    save_screenshot(operator, "dyad_status_two_blocks")
     errors = [m for log in logs for m in log if PAGE_ERROR in m]
+    assert not errors, errors
+    # B's page goes away: the console and the pause event name B, A's page says why it waits
+    pages[1].context.close()
+    wait_until(lambda: c.view.session.status == SessionStatus.PAUSED, WAIT_S, "the pause")
+    wait_for_text(operator, "paused: participant B's page disconnected")
+    wait_for_text(pages[0].page, "Participant B's screen has to reconnect")
+    save_screenshot(operator, "dyad_status_b_disconnected")
+    save_screenshot(pages[0].page, "dyad_participant_a_waits_for_b_screen")
+    assert stored_events(st.db, "session_paused")[-1]["participant"] == "B"
+    errors = [m for m in logs[0] if PAGE_ERROR in m]
     assert not errors, errors
