@@ -37,7 +37,8 @@ def test_both_screens_draw_the_get_ready_before_the_count(station_factory) -> No
     # long trials (nobody drags: each times out) keep the set running for the looks below
     st = station_factory("dyad_live.toml",
                          small_dyad_text().replace("get_ready_s = 0.5", "get_ready_s = 6.0")
-                         .replace("reach_timeout_s = 6.0", "reach_timeout_s = 30.0"))
+                         .replace("reach_timeout_s = 6.0", "reach_timeout_s = 30.0")
+                         .replace("repeats = 1", "repeats = 4"))
     c = st.controller
     operator = st.open_page("operator").page
     enter_token(operator, st.app.token)
@@ -73,7 +74,7 @@ def test_both_screens_draw_the_get_ready_before_the_count(station_factory) -> No
     assert not errors, errors
     # B's page goes away: the console and the pause event name B, A's page says why it waits
     pages[1].context.close()
-    wait_until(lambda: c.view.session.status == SessionStatus.PAUSED, WAIT_S, "the pause")
+    wait_until(lambda: c.view.session.status == SessionStatus.PAUSED, 2 * WAIT_S, "the pause")
     wait_for_text(operator, "paused: participant B's page disconnected")
     wait_for_text(pages[0].page, "Participant B's screen has to reconnect")
     save_screenshot(operator, "dyad_status_b_disconnected")
