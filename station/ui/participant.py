@@ -16,6 +16,7 @@ beside it; on the form screens (consent, TLX, pairs, ...) it widens to
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 
 import viser
@@ -25,6 +26,10 @@ from station.ui.layout import XY, TaskGeometry, TaskViewport
 from station.ui.task_view import HandleSample, TaskView
 from station.ui.tlx_form import PairwiseForm, TlxRatingForm
 
+RETIRE_AFTER_S = 30.0
+"""How long a replaced screen's elements stay hidden before they are removed [s]: longer
+than a page on a loaded machine takes to catch up (one took 19 s to answer a render
+request, with messages queued behind it)."""
 TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
 TLX_PANEL_WIDTH_PX = 1100
@@ -70,6 +75,7 @@ class ParticipantScreen:
         self.client = client
         self._lock = threading.RLock()
         self._handles: list = []
+        self._retired: list = []  # (when, element) of replaced screens, hidden (_replace)
         self._form: TlxRatingForm | PairwiseForm | None = None
         self._screen = ""
         self._generation = 0
@@ -93,9 +99,19 @@ class ParticipantScreen:
 
     # -- screen switching ------------------------------------------------------------
     def _replace(self, name: str) -> int:
-        """Remove the current screen's elements; return the new screen's generation."""
-        for handle in self._handles:
+        """Take the current screen's elements off; return the new screen's generation.
+
+        They are hidden now and removed at a screen change :data:`RETIRE_AFTER_S` later:
+        the page applies a batch's GUI updates after its removals, so an element added
+        (viser sends its text as an update) and removed within one batch of a slow page
+        would be updated after it is gone ("Tried to update non-existent component")."""
+        now = time.monotonic()
+        for at, handle in [x for x in self._retired if now - x[0] >= RETIRE_AFTER_S]:
             handle.remove()
+        self._retired = [x for x in self._retired if now - x[0] < RETIRE_AFTER_S]
+        for handle in self._handles:
+            handle.visible = False
+            self._retired.append((now, handle))
         self._handles = []
         if self._form is not None:
             self._form.remove()
@@ -194,36 +210,35 @@ class ParticipantScreen:
         with self._lock:
             if self._screen != "task":
                 return
-            if text is None:
-                if self._get_ready is not None:
-                    self._get_ready.remove()
-                    self._handles.remove(self._get_ready)
-                    self._get_ready = None
-                return
-            if self._get_ready is None:
-                # order -1: above the instructions (viser orders by creation otherwise)
-                self._get_ready = self.client.gui.add_markdown(text, order=-1.0)
-                self._handles.append(self._get_ready)
-            elif self._get_ready.content != text:
-                self._get_ready.content = text
+            # order -1: above the instructions (viser orders by creation otherwise)
+            self._get_ready = self._shown_line(self._get_ready, text, -1.0)
+
+    def _shown_line(self, handle, text: str | None, order: float):
+        """A line of the task screen that comes and goes (the get-ready, a notice): made
+        once, then only its text and visibility change until the screen is replaced. The
+        page applies a batch's GUI updates after its removals, so an update followed soon
+        by a removal would reach a component the page has already dropped ("Tried to
+        update non-existent component")."""
+        if text is None:
+            if handle is not None and handle.visible:
+                handle.visible = False
+            return handle
+        if handle is None:
+            handle = self.client.gui.add_markdown(text, order=order)
+            self._handles.append(handle)
+            return handle
+        if handle.content != text:
+            handle.content = text
+        if not handle.visible:
+            handle.visible = True
+        return handle
 
     def set_notice(self, text: str | None) -> None:
         """A notice above the task (e.g. the device is not connected); None: none."""
         with self._lock:
             if self._screen != "task":
                 return
-            current = self._notice
-            if text is None:
-                if current is not None:
-                    current.remove()
-                    self._handles.remove(current)
-                    self._notice = None
-                return
-            if current is None:
-                self._notice = self.client.gui.add_markdown(text, order=-2.0)
-                self._handles.append(self._notice)
-            elif current.content != text:
-                current.content = text
+            self._notice = self._shown_line(self._notice, text, -2.0)
 
     def update_task(
         self,
@@ -300,7 +315,12 @@ class ParticipantScreen:
                            "You can close this page.")
 
     def show_waiting(self, message: str) -> None:
-        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares."""
+        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares;
+        shown again with other words, only the text changes (see :meth:`_shown_line`)."""
         with self._lock, self.client.atomic():
+            if self._screen == "waiting" and len(self._handles) == 1:
+                if self._handles[0].content != message:
+                    self._handles[0].content = message
+                return
             self._replace("waiting")
             self._markdown(message)
