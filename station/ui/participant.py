@@ -21,6 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 import viser
 
 from station.tlx import PairChoice
+from station.ui import page_chrome
 from station.ui.layout import XY, TaskGeometry, TaskViewport
 from station.ui.task_view import HandleSample, TaskView
 from station.ui.tlx_form import PairwiseForm, TlxRatingForm
@@ -46,6 +47,13 @@ def task_instructions(device: bool = False, obstacle: bool = True) -> str:
             + "3. Stay inside until the target disappears, then return to the start.")
 
 
+AGREE_LABEL = "I agree"
+DECLINE_LABEL = "I do not agree"
+DECLINE_QUESTION = ("### End the session?\nYou chose *I do not agree*. If you end the "
+                    "session, the station records that you did not agree and asks nothing "
+                    "more of you.")
+CONFIRM_DECLINE_LABEL = "Yes, end the session"
+GO_BACK_LABEL = "Go back"
 TASK_INSTRUCTIONS = task_instructions()
 """The instructions with the browser handle and the black line (the screen's default)."""
 DEVICE_LOST_TEXT = (
@@ -84,6 +92,10 @@ class ParticipantScreen:
         )
         gui.main_panel.dock_right()
         self._panel_width = 0
+        # the participant page's own chrome (viser's controls hidden, phone layout, no
+        # zoom, TLX radio groups); the marker names the screen and goes at the login
+        page_chrome.install(client)
+        self._marker = gui.add_html(page_chrome.marker_html(""), order=-1e9)
         self.task = TaskView(client, viewport or TaskViewport())
 
     @property
@@ -105,6 +117,8 @@ class ParticipantScreen:
         self._notice = None
         self._screen = name
         self._generation += 1
+        if self._marker is not None:
+            self._marker.content = page_chrome.marker_html(name)
         self.task.set_visible(name == "task")
         width = TASK_PANEL_WIDTH_PX if name in ("task", "closed") else \
             TLX_PANEL_WIDTH_PX if name == "tlx" else FORM_PANEL_WIDTH_PX
@@ -137,6 +151,9 @@ class ParticipantScreen:
         with self._lock, self.client.atomic():
             self._replace("closed")
             self.task.camera_lock.enabled = False
+            if self._marker is not None:  # the page is no longer the participant's
+                self._marker.remove()
+                self._marker = None
 
     # -- screens ---------------------------------------------------------------------
     def set_slot_label(self, text: str | None) -> None:
@@ -157,24 +174,48 @@ class ParticipantScreen:
     def show_consent(
         self, text: str, on_agree: Callable[[], None], on_decline: Callable[[], None]
     ) -> None:
-        """Consent text (markdown) with Agree / Decline; exactly one of the callbacks fires."""
+        """Consent text (markdown) with Agree / Decline; exactly one of the callbacks fires.
+
+        "I do not agree" asks once more (:data:`DECLINE_QUESTION`: *Yes, end the session* /
+        *Go back*): a stray key press or tap never ends a session; only the second answer
+        calls ``on_decline``."""
         with self._lock, self.client.atomic():
             generation = self._replace("consent")
             self._markdown(text)
-            agree = self.client.gui.add_button("I agree", color="green")
-            decline = self.client.gui.add_button("I do not agree", color="gray")
-            self._handles += [agree, decline]
+            gui = self.client.gui
+            agree = gui.add_button(AGREE_LABEL, color="green")
+            decline = gui.add_button(DECLINE_LABEL, color="gray")
+            question = gui.add_markdown(DECLINE_QUESTION, visible=False)
+            confirm = gui.add_button(CONFIRM_DECLINE_LABEL, color="red", visible=False)
+            back = gui.add_button(GO_BACK_LABEL, visible=False)
+            self._handles += [agree, decline, question, confirm, back]
             answer = self._once(generation, lambda choice: (on_agree if choice else on_decline)())
 
-            def press(choice: bool) -> Callable[[viser.GuiEvent], None]:
-                def on_click(_event: viser.GuiEvent) -> None:
-                    agree.disabled = decline.disabled = True
-                    answer(choice)
+            def asking(ask: bool) -> None:
+                with self.client.atomic():
+                    agree.visible = decline.visible = not ask
+                    question.visible = confirm.visible = back.visible = ask
 
-                return on_click
+            def on_agree_click(_event: viser.GuiEvent) -> None:
+                agree.disabled = decline.disabled = True
+                answer(True)
 
-            agree.on_click(press(True))
-            decline.on_click(press(False))
+            def on_decline_click(_event: viser.GuiEvent) -> None:
+                if generation == self._generation:
+                    asking(True)
+
+            def on_confirm(_event: viser.GuiEvent) -> None:
+                confirm.disabled = back.disabled = agree.disabled = decline.disabled = True
+                answer(False)
+
+            def on_back(_event: viser.GuiEvent) -> None:
+                if generation == self._generation and not confirm.disabled:
+                    asking(False)
+
+            agree.on_click(on_agree_click)
+            decline.on_click(on_decline_click)
+            confirm.on_click(on_confirm)
+            back.on_click(on_back)
 
     def show_task(self, geometry: TaskGeometry, instructions: str = TASK_INSTRUCTIONS,
                   reset_handle: bool = True) -> None:

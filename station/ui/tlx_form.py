@@ -1,10 +1,13 @@
 """NASA-TLX on a participant client: six rows of 21 rating buttons, then pairwise comparisons.
 
 Rules the form enforces: each scale is a row of buttons 0, 5, .., 100 (the 21 marks of the
-paper form); performance is anchored Good (0) .. Poor (100) and not reversed. Any click is
+paper form); performance is anchored Good (0) .. Poor (100) and not reversed. Any choice is
 a deliberate answer, the midpoint included: no scale has a preset value. A value counts
 only once the station has received it, and the station shows the value it received in the
-scale's heading and on the chosen button; the page shows no value of its own, so what the
+scale's heading and, filled, on the chosen button (the heading carries it as
+``data-station-value``; the page script of :mod:`station.ui.page_chrome` fills that button
+and lays each scale out as one radio group: one row in value order, or one column on a
+narrow panel, arrow keys within it); the page shows no value of its own, so what the
 participant sees is what the station holds. The browser sends GUI messages through one
 50 ms throttle that keeps only the newest message, so two quick clicks can lose the first:
 the participant then sees no answer (or the older one) and can click again. *Submit
@@ -16,6 +19,7 @@ caller gives, and keeps every choice. Texts, scale names and the pair record com
 
 from __future__ import annotations
 
+import html
 import threading
 from collections.abc import Callable, Mapping, Sequence
 
@@ -35,9 +39,12 @@ from station.tlx import (
 TITLES = {key: SCALE_INFO[key].title for key in SCALES}
 PAIR_QUESTION = "Which contributed more to your workload?"
 SUBMIT_LABEL = "Submit ratings"
-CHOSEN_MARK = "\u2713"
-"""Prefix of the chosen button's label: the value the station received for that scale."""
-NOT_ANSWERED = "*not answered yet*"
+NOT_ANSWERED = "not answered yet"
+INTRO = ("### Workload\nRate the block you just finished: choose one number on each of the "
+         "six scales (any number counts, 50 too). The number the station received is filled "
+         "in and shown after the scale's question; if it is not, choose it again. Then press "
+         f"**{SUBMIT_LABEL}**. With a keyboard: Tab moves to the next scale, the arrow keys "
+         "choose within it.")
 
 
 def rating_options(step: int = DEFAULT_STEP) -> tuple[str, ...]:
@@ -45,12 +52,18 @@ def rating_options(step: int = DEFAULT_STEP) -> tuple[str, ...]:
     return tuple(str(v) for v in range(RATING_MIN, RATING_MAX + 1, step))
 
 
-def _heading(scale: Scale, value: int | None) -> str:
-    """Title line of a scale: its question, its anchors and the value the station received."""
+def _heading(scale: Scale, value: int | None, group_uuid: str = "") -> str:
+    """Title of a scale (HTML): its question, its anchors and the value the station received,
+    which the element also carries as ``data-station-value`` for the page script."""
     low, high = scale.endpoints
-    answer = NOT_ANSWERED if value is None else f"**your answer: {value}**"
-    return (f"**{scale.title}**: {scale.question}  \n"
-            f"0 = {low}, {RATING_MAX} = {high} \u00b7 {answer}")
+    esc = html.escape
+    answer = (f"<em>{NOT_ANSWERED}</em>" if value is None
+              else f"<strong>your answer: {int(value)}</strong>")
+    return (f'<div class="station-scale-head" id="station-scale-{esc(group_uuid)}" '
+            f'data-station-scale="{esc(group_uuid)}" data-station-value='
+            f'"{"" if value is None else int(value)}">'
+            f"<p><strong>{esc(scale.title)}</strong>: {esc(scale.question)}<br>"
+            f"0 = {esc(low)}, {RATING_MAX} = {esc(high)} \u00b7 {answer}</p></div>")
 
 
 def ratings_summary(ratings: Mapping[str, int]) -> str:
@@ -73,27 +86,23 @@ class TlxRatingForm:
         self._options = rating_options(step)
         self._received: dict[str, int] = {}
         self._submitted = False
-        self._handles: list = [
-            gui.add_markdown(
-                "### Workload\nRate the block you just finished: click one number on each "
-                f"scale (any number counts, also 50). Your answer appears after *your answer*; "
-                f"if it does not, click again. Then press **{SUBMIT_LABEL}**."
-            )
-        ]
+        self._handles: list = [gui.add_markdown(INTRO)]
         self._groups: dict[str, viser.GuiButtonGroupHandle] = {}
-        self._headings: dict[str, viser.GuiMarkdownHandle] = {}
+        self._headings: dict[str, viser.GuiHtmlHandle] = {}
         for key in SCALES:
-            heading = gui.add_markdown(_heading(SCALE_INFO[key], None))
-            low, high = SCALE_INFO[key].endpoints
-            group = gui.add_button_group(f"{low} \u2192 {high}", options=self._options)
+            heading = gui.add_html("")
+            # the label names the radio group; the page shows the heading instead
+            group = gui.add_button_group(SCALE_INFO[key].title, options=self._options)
+            heading.content = _heading(SCALE_INFO[key], None, group._impl.uuid)  # noqa: SLF001
             group.on_click(self._choice_callback(key))
             self._headings[key] = heading
             self._groups[key] = group
             self._handles += [heading, group]
-        self._status = gui.add_markdown(self._status_text())
+        # Submit above the status line: a shorter status never moves the button
         self._submit = gui.add_button(SUBMIT_LABEL, disabled=True)
         self._submit.on_click(self._on_click)
-        self._handles += [self._status, self._submit]
+        self._status = gui.add_markdown(self._status_text())
+        self._handles += [self._submit, self._status]
 
     @property
     def unanswered(self) -> tuple[str, ...]:
@@ -114,16 +123,15 @@ class TlxRatingForm:
 
     def _choice_callback(self, key: str) -> Callable[[viser.GuiEvent], None]:
         def on_choice(event: viser.GuiEvent) -> None:
-            label = str(event.target.value).lstrip(CHOSEN_MARK).strip()
+            label = str(event.target.value).strip()
             with self._lock:
                 if self._submitted or label not in self._options:
                     return
                 value = int(label)
                 self._received[key] = value
-                self._headings[key].content = _heading(SCALE_INFO[key], value)
-                # the chosen button carries the mark: the page shows only what was received
-                self._groups[key].options = tuple(
-                    f"{CHOSEN_MARK}{o}" if o == label else o for o in self._options)
+                # the heading names the received value; the page fills that button
+                self._headings[key].content = _heading(
+                    SCALE_INFO[key], value, self._groups[key]._impl.uuid)  # noqa: SLF001
                 self._status.content = self._status_text()
                 self._submit.disabled = bool(self.unanswered)
 
