@@ -250,7 +250,17 @@ JS = """
   let blocked = false;
   let synthetic = false;
   const guard = (e) => {
-    if (synthetic || e.pointerType !== 'touch') return;
+    if (synthetic) return;
+    if (e.type === 'pointerdown' && participant() && e.target.closest &&
+        e.target.closest('[data-station-canvasbox]')) {
+      // viser calls preventDefault on a drag's pointerdown inside react-three-fiber's
+      // passive listener, which Chromium refuses with "Unable to preventDefault inside
+      // passive event listener": do it here, in a listener that may, and make the later
+      // call a no-op for this event
+      e.preventDefault();
+      Object.defineProperty(e, 'preventDefault', {value: () => {}});
+    }
+    if (e.pointerType !== 'touch') return;
     if (e.type === 'pointerdown') {
       touches.set(e.pointerId, [e.clientX, e.clientY]);
       if (touches.size > 1 && participant() && !blocked) {

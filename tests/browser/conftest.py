@@ -41,7 +41,6 @@ from station.ui.layout import SCENE_UNITS_PER_M
 from station.ui.participant import ParticipantScreen
 from station.ui.task_view import (FOV_RAD, OBSTACLE_RGB, POINT_RGB, SCREEN_RGB, START_RGB,
                                   TARGET_RGB)
-from station.ui.tlx_form import CHOSEN_MARK
 
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -234,9 +233,9 @@ def choose(page, current: str, option: str) -> None:
 
 
 def tlx_button(page, index: int, value: int):
-    """The button ``value`` of the ``index``-th NASA-TLX scale (each scale's row has one,
-    marked once it is that scale's received answer)."""
-    return page.get_by_role("button", name=re.compile(rf"^{CHOSEN_MARK}?{value}$")).nth(index)
+    """The button ``value`` of the ``index``-th NASA-TLX scale: each scale is a radio group
+    of 21 buttons (``role=radio``, checked once it is that scale's received answer)."""
+    return page.get_by_role("radio", name=str(value), exact=True).nth(index)
 
 
 def download(page, label: str, folder: Path, timeout_ms: float = 2 * TIMEOUT_MS) -> tuple[str, Path]:
@@ -345,13 +344,15 @@ class Station:
     def db(self) -> Path:
         return self.live.db
 
-    def open_page(self, role: str = "participant") -> RolePage:
+    def open_page(self, role: str = "participant", device: dict | None = None) -> RolePage:
         """A new connected page in its own browser context, with its client in the app.
 
         A page starts as a participant's: the app has shown it the waiting screen (with
         no session running) or whatever the session needs, and its login folder.
+        ``device``: Playwright context options of an emulated device (``viewport``,
+        ``has_touch``, ``is_mobile``, ...); default a 1280 x 800 window with a mouse.
         """
-        context = self.browser.new_context(viewport=VIEWPORT)
+        context = self.browser.new_context(**(device or {"viewport": VIEWPORT}))
         context.set_default_timeout(TIMEOUT_MS)
         context.add_init_script(THREE_HOOK)
         page = context.new_page()

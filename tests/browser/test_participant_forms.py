@@ -12,7 +12,8 @@ from playwright.sync_api import expect
 from station.tlx import SCALES, presentation_order, weights
 from conftest import wait_until
 
-from station.ui.tlx_form import CHOSEN_MARK, PAIR_QUESTION, SUBMIT_LABEL, TITLES
+from station.ui.participant import CONFIRM_DECLINE_LABEL, GO_BACK_LABEL
+from station.ui.tlx_form import PAIR_QUESTION, SUBMIT_LABEL, TITLES
 
 from .conftest import TIMEOUT_MS, save_screenshot, tlx_button, wait_for_text
 
@@ -32,10 +33,14 @@ def test_consent_buttons_call_their_callback_once(page_factory, button: str, exp
     )
     wait_for_text(page, "You may stop at any time.")
     page.get_by_role("button", name=button, exact=True).click()
+    if expected == "decline":  # a decline asks once more
+        page.get_by_role("button", name=CONFIRM_DECLINE_LABEL, exact=True).click()
     assert calls.get(timeout=WAIT_S) == expected
-    # Both buttons are disabled after the answer; nothing else arrives.
-    expect(page.get_by_role("button", name="I agree", exact=True)).to_be_disabled()
-    expect(page.get_by_role("button", name="I do not agree", exact=True)).to_be_disabled()
+    # The buttons that answered are disabled after the answer; nothing else arrives.
+    shown = ("I agree", "I do not agree") if expected == "agree" else (
+        CONFIRM_DECLINE_LABEL, GO_BACK_LABEL)
+    for label in shown:
+        expect(page.get_by_role("button", name=label, exact=True)).to_be_disabled()
     assert calls.empty()
 
 
@@ -47,8 +52,9 @@ def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     submit = page.get_by_role("button", name=SUBMIT_LABEL)
     submit.wait_for(state="visible")
     # 21 buttons per scale, nothing preset: no scale shows an answer
-    assert page.get_by_role("button", name="50", exact=True).count() == 6
-    assert page.get_by_role("button", name="100", exact=True).count() == 6
+    assert page.get_by_role("radio", name="50", exact=True).count() == 6
+    assert page.get_by_role("radio", name="100", exact=True).count() == 6
+    expect(page.get_by_role("radio", checked=True)).to_have_count(0)
     assert page.get_by_text("not answered yet", exact=True).count() == 6
     assert submit.is_disabled()
     wait_for_text(page, "Not answered yet: Mental Demand, Physical Demand")
@@ -59,7 +65,9 @@ def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     # The midpoint is an answer like any other: a real mouse click on 50.
     tlx_button(page, 0, 50).click()
     wait_for_text(page, "your answer: 50")
-    expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(1)
+    chosen = page.get_by_role("radio", checked=True)
+    expect(chosen).to_have_count(1)
+    expect(chosen).to_have_text("50")
     expected = {"mental": 50}
     for index, (key, value) in enumerate(zip(SCALES[1:5], (0, 35, 100, 75)), start=1):
         tlx_button(page, index, value).click()
@@ -73,7 +81,8 @@ def test_tlx_midpoint_counts_and_submit_waits_for_all_six(page_factory) -> None:
     tlx_button(page, 0, 55).click()
     wait_for_text(page, "your answer: 55")
     expected["mental"] = 55
-    expect(page.get_by_role("button", name=f"{CHOSEN_MARK}50", exact=True)).to_have_count(0)
+    expect(tlx_button(page, 0, 50)).to_have_attribute("aria-checked", "false")
+    expect(tlx_button(page, 0, 55)).to_have_attribute("aria-checked", "true")
     save_screenshot(page, "participant_tlx")
 
     tlx_button(page, 5, 20).click()
