@@ -42,14 +42,14 @@ PHONE_MAX_WIDTH_EM = 36
 bottom sheet; wider, it is docked beside the canvas."""
 PHONE_PANEL_SHARE = 0.42
 """Share of a phone's height the panel takes on the task screen (the canvas the rest)."""
-MIN_SIZE_PX = (360, 480)
-"""Smallest supported viewport (CSS px, width x height). Smaller, or a phone held sideways
-(landscape and under 480 px high), shows :data:`TOO_SMALL_TEXT` instead of the task."""
+MIN_SIZE_PX = (360, 440)
+"""Smallest supported viewport (CSS px, width x height): smaller (a phone held sideways is
+under 440 px high) shows :data:`TOO_SMALL_TEXT` instead of the task."""
 TLX_ROW_MIN_PX = 580
 """A TLX scale is one row of 21 buttons from this panel width on (>= 26 px per button,
 labels 14 px), one column (16 px labels) below it."""
 TOO_SMALL_TEXT = ("This screen is too small for the task. Please turn your device upright, "
-                  "or use a larger screen (at least 360 \u00d7 480 px), and tell the "
+                  "or use a larger screen (at least 360 \u00d7 440 px), and tell the "
                   "experimenter.")
 
 _P = 'html[data-station-page="participant"]'
@@ -77,8 +77,8 @@ CSS = f"""
 {_P} [data-station-panel] h2 {{ font-size: 24px; }}
 {_P} [data-station-panel] h3 {{ font-size: 20px; }}
 {_P} [data-station-panel] button {{ min-height: 36px; min-width: 24px; }}
-{_P} [data-station-panel] .mantine-Paper-root > .mantine-Paper-root:first-child
-  {{ min-height: 28px; display: flex; align-items: center; cursor: pointer; }}
+{_P} [data-station-folder] {{ min-height: 28px; display: flex; align-items: center;
+  gap: 0.3em; cursor: pointer; }}
 @media (pointer: coarse) {{
   {_P} [data-station-panel] button {{ min-height: 44px; }}
 }}
@@ -116,7 +116,7 @@ CSS = f"""
     flex: 0 0 0 !important; }}
   {_P} [data-station-sheet] [data-station-sheet-inner] {{ width: 100% !important; }}
 }}
-{_TOO_SMALL}, (orientation: landscape) and (max-height: {MIN_SIZE_PX[1] - 0.02}px) {{
+{_TOO_SMALL} {{
   {_P} .station-too-small {{ display: flex; position: fixed; inset: 0; z-index: 100000;
     align-items: center; justify-content: center; padding: 24px; text-align: center;
     background: #1a1b1e; color: #fff; font-size: 20px; line-height: 1.5; }}
@@ -167,7 +167,15 @@ JS = """
     }
     const marker = document.querySelector('[data-station-participant]');
     const panel = marker && (marker.closest('[data-dock-leaf]') || marker.closest('.mantine-Paper-root'));
-    if (panel) setAttr(panel, 'data-station-panel', '');
+    if (panel) {
+      setAttr(panel, 'data-station-panel', '');
+      // a folder's title (the operator's login) opens on a click only: make it a button
+      for (const title of panel.querySelectorAll('.mantine-Paper-root > .mantine-Paper-root:first-child')) {
+        setAttr(title, 'role', 'button');
+        setAttr(title, 'tabindex', '0');
+        setAttr(title, 'data-station-folder', '');
+      }
+    }
   };
 
   // each TLX scale: a radio group with one Tab stop; the received value is checked
@@ -239,6 +247,10 @@ JS = """
         if (!next.disabled) next.click();
         return;
       }
+    }
+    if (t && t.hasAttribute && t.hasAttribute('data-station-folder') &&
+        (e.key === 'Enter' || e.key === ' ')) {
+      e.preventDefault(); t.click(); return;
     }
     const form = t && t.closest && t.closest('input, textarea, select, [contenteditable]');
     if (cameraKeys.has(e.code) && !form) e.stopImmediatePropagation();
