@@ -77,7 +77,7 @@ CSS = f"""
 {_P} [data-station-panel] h2 {{ font-size: 24px; }}
 {_P} [data-station-panel] h3 {{ font-size: 20px; }}
 {_P} [data-station-panel] button {{ min-height: 36px; min-width: 24px; }}
-{_P} [data-station-folder] {{ min-height: 28px; display: flex; align-items: center;
+{_P} [data-station-folder] {{ min-height: 28px; display: flex; align-items: center; font-size: 16px;
   gap: 0.3em; cursor: pointer; }}
 @media (pointer: coarse) {{
   {_P} [data-station-panel] button {{ min-height: 44px; }}
@@ -96,9 +96,9 @@ CSS = f"""
 {_P} [data-station-tlx-buttons] > button:focus-visible {{
   outline: 3px solid #fff; outline-offset: 1px; }}
 @container (max-width: {TLX_ROW_MIN_PX - 0.02}px) {{
-  [data-station-tlx-buttons] {{ flex-direction: column !important; align-items: stretch;
+  {_P} [data-station-tlx-buttons] {{ flex-direction: column !important; align-items: stretch;
     gap: 3px !important; }}
-  [data-station-tlx-buttons] > button {{ flex: 0 0 auto !important; width: 100%;
+  {_P} [data-station-tlx-buttons] > button {{ flex: 0 0 auto !important; width: 100%;
     font-size: 16px !important; }}
 }}
 .station-too-small {{ display: none; }}
