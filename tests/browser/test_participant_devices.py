@@ -250,14 +250,14 @@ def test_a_pinch_zooms_the_operator_page_only(station_factory) -> None:
     role_page = st.open_page("operator", device=DEVICES["phone"])
     page = role_page.page
     close_notice(page)
-    Touch(page).pinch((195, 300))
+    Touch(page).pinch((195, 744))  # over the panel (the canvas takes its own touches)
     page.wait_for_timeout(500)
     assert page.evaluate(VIEWPORT_SCALE_JS) == 1  # a participant page until the login
     log_in(page, st.app.token)
     page.get_by_role("button", name="Create session").wait_for(state="visible")
     wait_until(lambda: page.evaluate("() => document.documentElement.dataset.stationPage")
                is None, WAIT_S, "the page to be the operator's")
-    Touch(page).pinch((195, 300))
+    Touch(page).pinch((195, 744))  # over the panel (the canvas takes its own touches)
     wait_until(lambda: page.evaluate(VIEWPORT_SCALE_JS) > 1.5, WAIT_S, "the operator's zoom")
 
 
