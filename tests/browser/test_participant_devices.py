@@ -25,7 +25,7 @@ from station.ui.tlx_form import SUBMIT_LABEL
 from station.vocabulary import InputSource, Phase
 
 from .conftest import (TIMEOUT_MS, canvas_point, close_notice, log_in, save_screenshot,
-                       tlx_button, wait_for_text)
+                       screenshot_dir, tlx_button, wait_for_text)
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 WAIT_S = TIMEOUT_MS / 1000
@@ -426,6 +426,10 @@ def test_below_the_supported_size_the_page_says_so(page_factory, size, shown: bo
         expect(message).to_be_visible()
         centre = page.evaluate(AT_POINTS_JS, [(size[0] / 2, size[1] / 2)])
         assert centre != ["canvas"]
-        save_screenshot(page, f"screen_too_small_{size[0]}x{size[1]}")
+        # (the message covers the headless browser's WebGL notice, which save_screenshot
+        # would close with a click)
+        folder = screenshot_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(folder / f"screen_too_small_{size[0]}x{size[1]}.png"))
     else:
         expect(message).to_be_hidden()
