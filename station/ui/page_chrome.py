@@ -48,9 +48,9 @@ under 440 px high) shows :data:`TOO_SMALL_TEXT` instead of the task."""
 TLX_ROW_MIN_PX = 580
 """A TLX scale is one row of 21 buttons from this panel width on (>= 26 px per button,
 labels 14 px), one column (16 px labels) below it."""
-TOO_SMALL_TEXT = ("This screen is too small for the task. Please turn your device upright, "
-                  "or use a larger screen (at least 360 \u00d7 440 px), and tell the "
-                  "experimenter.")
+TOO_SMALL_TEXT = ("This screen is too small for the task. Please turn your device upright "
+                  "or use a larger screen (at least 360 \u00d7 440 px); if you cannot, "
+                  "tell the experimenter.")
 
 _P = 'html[data-station-page="participant"]'
 _PHONE = f"@media (max-width: {PHONE_MAX_WIDTH_EM}em)"

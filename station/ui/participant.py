@@ -151,7 +151,7 @@ class ParticipantScreen:
         with self._lock, self.client.atomic():
             self._replace("closed")
             self.task.camera_lock.enabled = False
-            if self._marker is not None:  # the page is no longer the participant's
+            if self._marker is not None:  # no longer the participant's page
                 self._marker.remove()
                 self._marker = None
 

@@ -127,15 +127,18 @@ class TlxRatingForm:
             with self._lock:
                 if self._submitted or label not in self._options:
                     return
-                value = int(label)
-                self._received[key] = value
-                # the heading names the received value; the page fills that button
-                self._headings[key].content = _heading(
-                    SCALE_INFO[key], value, self._groups[key]._impl.uuid)  # noqa: SLF001
-                self._status.content = self._status_text()
-                self._submit.disabled = bool(self.unanswered)
+                self._show_received(key, int(label))
 
         return on_choice
+
+    def _show_received(self, key: str, value: int) -> None:
+        """``value`` is the station's answer for ``key``: its heading names it (and carries
+        it for the page, which fills that button), the status and Submit follow."""
+        self._received[key] = value
+        self._headings[key].content = _heading(
+            SCALE_INFO[key], value, self._groups[key]._impl.uuid)  # noqa: SLF001
+        self._status.content = self._status_text()
+        self._submit.disabled = bool(self.unanswered)
 
     def _on_click(self, _event: viser.GuiEvent) -> None:
         """Submit: refused (the missing scales named) until all six values are received."""
