@@ -9,6 +9,8 @@ engine (through :mod:`station.session.controller`) does.
 - :mod:`station.ui.task_view` -- the fixed top-down task view with its drag handle.
 - :mod:`station.ui.tlx_form` -- NASA-TLX rating sliders and pairwise comparisons.
 - :mod:`station.ui.participant` -- :class:`ParticipantScreen`, one per participant client.
+- :mod:`station.ui.page_chrome` -- the participant page's own style sheet and script (no
+  viser controls, phone layout, no zoom, touch and keyboard).
 - :mod:`station.ui.operator` -- :class:`OperatorLogin`, the token form on every client.
 - :mod:`station.ui.console` -- :class:`OperatorPanel`, the operator's console.
 - :mod:`station.ui.robot_view` -- the operator's 3D view of the two arms.

@@ -11,6 +11,8 @@ narrow (:data:`TASK_PANEL_WIDTH_PX`) and the task view fills the rest of the
 window, so a landscape tablet shows the whole task plane with the instructions
 beside it; on the form screens (consent, TLX, pairs, ...) it widens to
 :data:`FORM_PANEL_WIDTH_PX` so the text stays readable on a tablet.
+On a phone (at most 36 em wide) the panel is a band below the task canvas instead, and
+viser's own controls are off the page: :mod:`station.ui.page_chrome`.
 """
 
 from __future__ import annotations
