@@ -266,10 +266,9 @@ JS = """
     if (e.type === 'pointerdown' && participant() && e.target.closest &&
         e.target.closest('[data-station-canvasbox]')) {
       // viser calls preventDefault on a drag's pointerdown inside react-three-fiber's
-      // passive listener, which Chromium refuses with "Unable to preventDefault inside
-      // passive event listener": do it here, in a listener that may, and make the later
-      // call a no-op for this event
-      e.preventDefault();
+      // passive listener, which Chromium ignores with "Unable to preventDefault inside
+      // passive event listener": make that call the no-op it is anyway (the canvas's
+      // touch-action: none already keeps the browser's touch gestures off it)
       Object.defineProperty(e, 'preventDefault', {value: () => {}});
     }
     if (e.pointerType !== 'touch') return;

@@ -218,7 +218,9 @@ def test_task_is_clear_of_the_panel_and_touch_moves_only_with_one_finger(
     assert_items_clear(page, screen, items)
     save_screenshot(page, f"screen_{device}_3_trial")
 
-    # a one-finger drag moves the point, without zooming the page
+    # a one-finger drag moves the point, without zooming the page or a console complaint
+    messages: list[str] = []
+    page.on("console", lambda m: messages.append(m.text))
     canvas = wait_camera_fitted(page, screen)
     touch = Touch(page)
     hx, hy = screen.handle_position().xy
@@ -241,6 +243,7 @@ def test_task_is_clear_of_the_panel_and_touch_moves_only_with_one_finger(
     assert page.evaluate(VIEWPORT_SCALE_JS) == 1
     after = screen.handle_position()
     assert after.xy == before.xy and after.t == before.t, (before, after)
+    assert [m for m in messages if "preventDefault" in m] == []
 
 
 def test_a_pinch_zooms_the_operator_page_only(station_factory) -> None:
