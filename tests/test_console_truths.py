@@ -239,3 +239,26 @@ def test_a_dyads_get_ready_pause_and_partner_lines_live(live_station):
     c.post(AssignPage(slot=1, client_id=23))
     c.wait_idle()
     assert "reconnect" not in c.view.session.slots[0].waiting_text
+
+
+def test_start_next_block_names_whose_nasa_tlx_it_waits_for():
+    from station.session.actions import actions
+
+    def start_reason(facts) -> str:
+        view = build_view(version=1, message="", now=100.0, input_source="browser",
+                          loop_scheduling=None, storage=StorageView(), storage_message="",
+                          device_status=None, interrupted=(), session=facts)
+        state = actions(view)["start_block"]
+        assert not state.enabled
+        return state.reason
+
+    slots = _facts().slots
+    one_due = (dataclasses.replace(slots[0], tlx_due=False),
+               dataclasses.replace(slots[1], tlx_due=True))
+    facts = _facts(status=SessionStatus.BREAK, tlx_due=True, slots=one_due)
+    assert start_reason(facts) == "waiting for B's NASA-TLX"
+    both_due = tuple(dataclasses.replace(x, tlx_due=True) for x in slots)
+    assert start_reason(_facts(status=SessionStatus.BREAK, tlx_due=True, slots=both_due)) == \
+        "waiting for the NASA-TLX of A and B"
+    assert start_reason(_facts(status=SessionStatus.BREAK, tlx_due=True, slots=())) == \
+        "waiting for the participant's NASA-TLX"

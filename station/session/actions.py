@@ -53,6 +53,15 @@ def _paper_consent(s: SessionView) -> ActionState:
     return ActionState(True)
 
 
+def _tlx_wait(s: SessionView) -> str:
+    """Whose NASA-TLX the next step waits for, by letter in a two-participant session."""
+    due = [x.letter for x in s.slots if x.tlx_due]
+    if not due:
+        return "waiting for the participant's NASA-TLX"
+    return f"waiting for {' and '.join(due)}'s NASA-TLX" if len(due) == 1 else \
+        f"waiting for the NASA-TLX of {' and '.join(due)}"
+
+
 def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, ActionState]:
     """Every operator action (:class:`Action` values as keys) with whether it is valid in
     ``view`` and, if not, why. ``resume_selected``: an interrupted session is chosen to
@@ -106,7 +115,7 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
     elif status == SessionStatus.INTERRUPTED:
         out["start_block"] = no(False, "the session is interrupted: resume it")
     elif s.tlx_due:
-        out["start_block"] = no(False, "waiting for the participant's NASA-TLX")
+        out["start_block"] = no(False, _tlx_wait(s))
     elif progress is not None and progress.short:
         out["start_block"] = no(False, f"the fit needs {progress.need} successful trials and "
                                        f"has {progress.have}: repeat the individual block")
@@ -148,7 +157,7 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
         out["repeat_block"] = no(False, "only after the individual block, before the fit "
                                         "is accepted")
     elif s.tlx_due:
-        out["repeat_block"] = no(False, "waiting for the participant's NASA-TLX")
+        out["repeat_block"] = no(False, _tlx_wait(s))
     else:
         out["repeat_block"] = no(True)
     return out
