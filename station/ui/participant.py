@@ -11,20 +11,28 @@ narrow (:data:`TASK_PANEL_WIDTH_PX`) and the task view fills the rest of the
 window, so a landscape tablet shows the whole task plane with the instructions
 beside it; on the form screens (consent, TLX, pairs, ...) it widens to
 :data:`FORM_PANEL_WIDTH_PX` so the text stays readable on a tablet.
+On a phone (at most 36 em wide) the panel is a band below the task canvas instead, and
+viser's own controls are off the page: :mod:`station.ui.page_chrome`.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 
 import viser
 
 from station.tlx import PairChoice
+from station.ui import page_chrome
 from station.ui.layout import XY, TaskGeometry, TaskViewport
 from station.ui.task_view import HandleSample, TaskView
 from station.ui.tlx_form import PairwiseForm, TlxRatingForm
 
+RETIRE_AFTER_S = 30.0
+"""How long a replaced screen's elements stay hidden before they are removed [s]: longer
+than a page on a loaded machine takes to catch up (one took 19 s to answer a render
+request, with messages queued behind it)."""
 TASK_PANEL_WIDTH_PX = 420
 FORM_PANEL_WIDTH_PX = 720
 TLX_PANEL_WIDTH_PX = 1100
@@ -46,6 +54,13 @@ def task_instructions(device: bool = False, obstacle: bool = True) -> str:
             + "3. Stay inside until the target disappears, then return to the start.")
 
 
+AGREE_LABEL = "I agree"
+DECLINE_LABEL = "I do not agree"
+DECLINE_QUESTION = ("### End the session?\nYou chose *I do not agree*. If you end the "
+                    "session, the station records that you did not agree and asks nothing "
+                    "more of you.")
+CONFIRM_DECLINE_LABEL = "Yes, end the session"
+GO_BACK_LABEL = "Go back"
 TASK_INSTRUCTIONS = task_instructions()
 """The instructions with the browser handle and the black line (the screen's default)."""
 DEVICE_LOST_TEXT = (
@@ -70,6 +85,7 @@ class ParticipantScreen:
         self.client = client
         self._lock = threading.RLock()
         self._handles: list = []
+        self._retired: list = []  # (when, element) of replaced screens, hidden (_replace)
         self._form: TlxRatingForm | PairwiseForm | None = None
         self._screen = ""
         self._generation = 0
@@ -84,6 +100,10 @@ class ParticipantScreen:
         )
         gui.main_panel.dock_right()
         self._panel_width = 0
+        # the participant page's own chrome (viser's controls hidden, phone layout, no
+        # zoom, TLX radio groups); the marker names the screen and goes at the login
+        page_chrome.install(client)
+        self._marker = gui.add_html(page_chrome.marker_html(""), order=-1e9)
         self.task = TaskView(client, viewport or TaskViewport())
 
     @property
@@ -93,9 +113,19 @@ class ParticipantScreen:
 
     # -- screen switching ------------------------------------------------------------
     def _replace(self, name: str) -> int:
-        """Remove the current screen's elements; return the new screen's generation."""
-        for handle in self._handles:
+        """Take the current screen's elements off; return the new screen's generation.
+
+        They are hidden now and removed at a screen change :data:`RETIRE_AFTER_S` later:
+        the page applies a batch's GUI updates after its removals, so an element added
+        (viser sends its text as an update) and removed within one batch of a slow page
+        would be updated after it is gone ("Tried to update non-existent component")."""
+        now = time.monotonic()
+        for at, handle in [x for x in self._retired if now - x[0] >= RETIRE_AFTER_S]:
             handle.remove()
+        self._retired = [x for x in self._retired if now - x[0] < RETIRE_AFTER_S]
+        for handle in self._handles:
+            handle.visible = False
+            self._retired.append((now, handle))
         self._handles = []
         if self._form is not None:
             self._form.remove()
@@ -105,6 +135,8 @@ class ParticipantScreen:
         self._notice = None
         self._screen = name
         self._generation += 1
+        if self._marker is not None:
+            self._marker.content = page_chrome.marker_html(name)
         self.task.set_visible(name == "task")
         width = TASK_PANEL_WIDTH_PX if name in ("task", "closed") else \
             TLX_PANEL_WIDTH_PX if name == "tlx" else FORM_PANEL_WIDTH_PX
@@ -137,6 +169,9 @@ class ParticipantScreen:
         with self._lock, self.client.atomic():
             self._replace("closed")
             self.task.camera_lock.enabled = False
+            if self._marker is not None:  # no longer the participant's page
+                self._marker.remove()
+                self._marker = None
 
     # -- screens ---------------------------------------------------------------------
     def set_slot_label(self, text: str | None) -> None:
@@ -157,24 +192,48 @@ class ParticipantScreen:
     def show_consent(
         self, text: str, on_agree: Callable[[], None], on_decline: Callable[[], None]
     ) -> None:
-        """Consent text (markdown) with Agree / Decline; exactly one of the callbacks fires."""
+        """Consent text (markdown) with Agree / Decline; exactly one of the callbacks fires.
+
+        "I do not agree" asks once more (:data:`DECLINE_QUESTION`: *Yes, end the session* /
+        *Go back*): a stray key press or tap never ends a session; only the second answer
+        calls ``on_decline``."""
         with self._lock, self.client.atomic():
             generation = self._replace("consent")
             self._markdown(text)
-            agree = self.client.gui.add_button("I agree", color="green")
-            decline = self.client.gui.add_button("I do not agree", color="gray")
-            self._handles += [agree, decline]
+            gui = self.client.gui
+            agree = gui.add_button(AGREE_LABEL, color="green")
+            decline = gui.add_button(DECLINE_LABEL, color="gray")
+            question = gui.add_markdown(DECLINE_QUESTION, visible=False)
+            confirm = gui.add_button(CONFIRM_DECLINE_LABEL, color="red", visible=False)
+            back = gui.add_button(GO_BACK_LABEL, visible=False)
+            self._handles += [agree, decline, question, confirm, back]
             answer = self._once(generation, lambda choice: (on_agree if choice else on_decline)())
 
-            def press(choice: bool) -> Callable[[viser.GuiEvent], None]:
-                def on_click(_event: viser.GuiEvent) -> None:
-                    agree.disabled = decline.disabled = True
-                    answer(choice)
+            def asking(ask: bool) -> None:
+                with self.client.atomic():
+                    agree.visible = decline.visible = not ask
+                    question.visible = confirm.visible = back.visible = ask
 
-                return on_click
+            def on_agree_click(_event: viser.GuiEvent) -> None:
+                agree.disabled = decline.disabled = True
+                answer(True)
 
-            agree.on_click(press(True))
-            decline.on_click(press(False))
+            def on_decline_click(_event: viser.GuiEvent) -> None:
+                if generation == self._generation:
+                    asking(True)
+
+            def on_confirm(_event: viser.GuiEvent) -> None:
+                confirm.disabled = back.disabled = agree.disabled = decline.disabled = True
+                answer(False)
+
+            def on_back(_event: viser.GuiEvent) -> None:
+                if generation == self._generation and not confirm.disabled:
+                    asking(False)
+
+            agree.on_click(on_agree_click)
+            decline.on_click(on_decline_click)
+            confirm.on_click(on_confirm)
+            back.on_click(on_back)
 
     def show_task(self, geometry: TaskGeometry, instructions: str = TASK_INSTRUCTIONS,
                   reset_handle: bool = True) -> None:
@@ -194,36 +253,35 @@ class ParticipantScreen:
         with self._lock:
             if self._screen != "task":
                 return
-            if text is None:
-                if self._get_ready is not None:
-                    self._get_ready.remove()
-                    self._handles.remove(self._get_ready)
-                    self._get_ready = None
-                return
-            if self._get_ready is None:
-                # order -1: above the instructions (viser orders by creation otherwise)
-                self._get_ready = self.client.gui.add_markdown(text, order=-1.0)
-                self._handles.append(self._get_ready)
-            elif self._get_ready.content != text:
-                self._get_ready.content = text
+            # order -1: above the instructions (viser orders by creation otherwise)
+            self._get_ready = self._shown_line(self._get_ready, text, -1.0)
+
+    def _shown_line(self, handle, text: str | None, order: float):
+        """A line of the task screen that comes and goes (the get-ready, a notice): made
+        once, then only its text and visibility change until the screen is replaced. The
+        page applies a batch's GUI updates after its removals, so an update followed soon
+        by a removal would reach a component the page has already dropped ("Tried to
+        update non-existent component")."""
+        if text is None:
+            if handle is not None and handle.visible:
+                handle.visible = False
+            return handle
+        if handle is None:
+            handle = self.client.gui.add_markdown(text, order=order)
+            self._handles.append(handle)
+            return handle
+        if handle.content != text:
+            handle.content = text
+        if not handle.visible:
+            handle.visible = True
+        return handle
 
     def set_notice(self, text: str | None) -> None:
         """A notice above the task (e.g. the device is not connected); None: none."""
         with self._lock:
             if self._screen != "task":
                 return
-            current = self._notice
-            if text is None:
-                if current is not None:
-                    current.remove()
-                    self._handles.remove(current)
-                    self._notice = None
-                return
-            if current is None:
-                self._notice = self.client.gui.add_markdown(text, order=-2.0)
-                self._handles.append(self._notice)
-            elif current.content != text:
-                current.content = text
+            self._notice = self._shown_line(self._notice, text, -2.0)
 
     def update_task(
         self,
@@ -300,7 +358,12 @@ class ParticipantScreen:
                            "You can close this page.")
 
     def show_waiting(self, message: str) -> None:
-        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares."""
+        """A neutral screen with ``message`` (markdown), e.g. while the operator prepares;
+        shown again with other words, only the text changes (see :meth:`_shown_line`)."""
         with self._lock, self.client.atomic():
+            if self._screen == "waiting" and len(self._handles) == 1:
+                if self._handles[0].content != message:
+                    self._handles[0].content = message
+                return
             self._replace("waiting")
             self._markdown(message)
