@@ -421,5 +421,4 @@ def test_participant_b_s_device_on_its_own_port_drives_b_s_block(tmp_path):
             assert all(q2 is None for *_, q2 in rows), code
             assert all(q is not None for fx, fy, q, _ in rows if (fx, fy) != (0.0, 0.0)), code
     finally:
-        conn.close()
-        store.close()
+        store.close()  # conn is the store's own connection: the store closes it

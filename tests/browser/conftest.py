@@ -198,10 +198,15 @@ def token_field(page):
 
 
 def enter_token(page, token: str) -> None:
-    """Type ``token`` into the masked field and press Enter (no click)."""
+    """Type ``token`` into the masked field and press Enter (no click); return once the
+    station took the try: it empties the field (or removes it, on a login). Two tries
+    typed faster than that could reach the station as one click."""
     field = token_field(page)
     field.fill(token)
+    handle = field.element_handle()
     field.press("Enter")
+    page.wait_for_function("el => !el.isConnected || el.value === ''", arg=handle,
+                           timeout=TIMEOUT_MS)
 
 
 def stored_events(db, kind: str) -> list[dict]:

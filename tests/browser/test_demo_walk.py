@@ -437,18 +437,18 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
             half = TLX_FORMS[-1]["mental"]  # one answer given, then ...
             tlx_button(participant, 0, half).click()
             wait_for_text(participant, f"your answer: {half}")
-            for i in range(5):  # ... someone at the participant's page tries the console
-                enter_token(participant, f"guess-{i}")
-                wait_until(lambda: len(stored_events(st.db, "operator_login_failed")) == i + 1,
-                           WAIT_S, f"failed login {i + 1}")
-            wait_for_text(participant, "Locked for 60 s")
+            # ... someone at the participant's page tries the console (the lockout itself,
+            # per page, is tests/browser/test_login_security.py's)
+            enter_token(participant, "guess-0")
+            wait_for_text(participant, "Wrong token. Access refused.")
+            assert hand.client_id not in st.operators()
             shot(participant, "walk_14_participant_locked")
             hand.reloaded()
-            # back on the TLX, the half-given answer gone (nothing was stored)
+            # back on the TLX (a reload is a new page: not locked), the half-given answer kept
+            # by the station (a draft, not a result) and nothing of the console on the page
             participant.get_by_role("button", name=SUBMIT_LABEL).wait_for(state="visible")
-            assert participant.get_by_text("not answered yet", exact=True).count() == 6
-            enter_token(participant, app.token)  # even the right token: still locked
-            wait_for_text(participant, "Too many wrong tokens. Try again in")
+            wait_for_text(participant, f"your answer: {half}")
+            assert participant.get_by_text("not answered yet", exact=True).count() == 5
             assert st.operators() != [] and hand.client_id not in st.operators()
             shot(participant, "walk_15_participant_reloaded_tlx")
         given.append(next(forms))
