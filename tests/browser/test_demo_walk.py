@@ -529,9 +529,9 @@ def test_demo_walk_end_to_end(station_factory, tmp_path) -> None:
     ready = [e for e in stored_events(st.db, "get_ready_started")]
     assert len(ready) == 1 + len(blocks) and all(e["page_rendered"] for e in ready)
     assert len(breaks) >= 2
-    # the lockout: five wrong tokens, then the right one refused, all from this address
+    # the wrong token: one row, reported when its page went away (the reload)
     failed = stored_events(st.db, "operator_login_failed")
-    assert [f["reason"] for f in failed] == ["wrong token"] * 5 + ["locked out"]
+    assert [(f["reason"], f["count"]) for f in failed] == [("wrong token", 1)]
     # the Data folder said which sessions the results use
     assert [r[0] for r in sessions[:2]] == [str(sid), str(test_id)]
     assert sessions[0][4] == "yes" and sessions[1][4] == "no: aborted, test"
