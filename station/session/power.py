@@ -137,7 +137,7 @@ def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
     from station.model.geometry import TrialGeometry
     from station.protocol.plan import next_block_order, plan_block_trials, session_blocks
     from station.session.engine import rules_of
-    from station.session.simulate import session_seed
+    from station.session.simulate import session_seed, trial_seed
 
     p = loaded.protocol
     if p.participants_per_session != 1:
@@ -160,8 +160,8 @@ def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
                                partner_start_delay_s=p.partner.start_delay_s,
                                partner_phase_stop_gain_per_m2=p.partner.phase_stop_gain_per_m2,
                                hold_at_start_s=p.timing.hold_at_start_s)
-            trial_seed = (sseed * 1000 + sb.ordinal) * 100_000 + spec.ordinal
-            jobs.append(TrialJob(setup=setup, traits=(traits,), seeds=(trial_seed,),
+            jobs.append(TrialJob(setup=setup, traits=(traits,),
+                                 seeds=(trial_seed(sseed, sb.ordinal, spec.ordinal),),
                                  shares=(1.0,), shown_partner_side=None,
                                  mass_kg=p.plant.mass_kg,
                                  damping_n_s_per_m=p.plant.damping_n_s_per_m, dt=dt,

@@ -213,6 +213,12 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
 
 
 
+def trial_seed(session_seed: int, block_ordinal: int, trial_ordinal: int) -> int:
+    """The simulated participant's seed of one trial (the one home of this rule: the scalar
+    and the batch engine, and ``station power``'s equivalence jobs, draw from it)."""
+    return (session_seed * 1000 + block_ordinal) * 100_000 + trial_ordinal
+
+
 def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realtime,
                timeline) -> None:
     """Simulate and store the pending trials of one running block (``people``: the traits
@@ -228,12 +234,12 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
     shown = bool(block.get("show_partner_plan"))
     with _TrialWriter(engine) as writer:
         for planned, setup in setups:
-            trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
+            seed_k = trial_seed(engine.seed, planned.block_ordinal, planned.ordinal)
             # the first driver keeps the one-participant seed (same data as before)
             # show_partner_plan: the robot's side is on screen (its plan's side)
             side = (setup.partner_params.side if shown and setup.partner_params is not None
                     and setup.leader_coefficient > 0 else None)
-            inputs = [SimulatedParticipant(people[pid], seed=trial_seed + 7_919 * j,
+            inputs = [SimulatedParticipant(people[pid], seed=seed_k + 7_919 * j,
                                            mass_kg=p.plant.mass_kg,
                                            damping_n_s_per_m=p.plant.damping_n_s_per_m,
                                            effort_share=shares[j],
@@ -288,11 +294,11 @@ def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial,
     shown = bool(block.get("show_partner_plan"))
     jobs = []
     for planned, setup in setups:
-        trial_seed = (engine.seed * 1000 + planned.block_ordinal) * 100_000 + planned.ordinal
+        seed_k = trial_seed(engine.seed, planned.block_ordinal, planned.ordinal)
         side = (setup.partner_params.side if shown and setup.partner_params is not None
                 and setup.leader_coefficient > 0 else None)
         jobs.append(TrialJob(setup=setup, traits=tuple(people[pid] for pid in drivers),
-                             seeds=tuple(trial_seed + 7_919 * j for j in range(len(drivers))),
+                             seeds=tuple(seed_k + 7_919 * j for j in range(len(drivers))),
                              shares=tuple(shares), shown_partner_side=side,
                              mass_kg=p.plant.mass_kg,
                              damping_n_s_per_m=p.plant.damping_n_s_per_m, dt=dt,
