@@ -624,6 +624,12 @@ def serve_command(args) -> int:
               "station (the operator token still guards the console)", file=sys.stderr)
     if app.port != args.port:
         print(f"note: port {args.port} was busy; using {app.port}", file=sys.stderr)
+    # before the URL is printed: whoever reads it may stop the station at once
+    def on_sigterm(_signum, _frame) -> None:  # e.g. `kill`, systemd: the same clean stop
+        print("station: terminated (SIGTERM), shutting down", file=sys.stderr)
+        app.shutdown_requested.set()
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     if store.station_lock is not None:
         store.station_lock.set_url(app.url)  # a second station's refusal names it
     print(f"station serving protocol {default.name!r} with database {args.db}")
@@ -641,11 +647,6 @@ def serve_command(args) -> int:
         print(f"  control:        {ctl.path} (station ctl {args.db} COMMAND; owner-only)")
     sys.stdout.flush()
 
-    def on_sigterm(_signum, _frame) -> None:  # e.g. `kill`, systemd: the same clean stop
-        print("station: terminated (SIGTERM), shutting down", file=sys.stderr)
-        app.shutdown_requested.set()
-
-    signal.signal(signal.SIGTERM, on_sigterm)
     try:
         while not app.shutdown_requested.wait(0.5):
             pass
