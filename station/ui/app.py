@@ -624,12 +624,16 @@ def serve_command(args) -> int:
               "station (the operator token still guards the console)", file=sys.stderr)
     if app.port != args.port:
         print(f"note: port {args.port} was busy; using {app.port}", file=sys.stderr)
-    # before the URL is printed: whoever reads it may stop the station at once
-    def on_sigterm(_signum, _frame) -> None:  # e.g. `kill`, systemd: the same clean stop
-        print("station: terminated (SIGTERM), shutting down", file=sys.stderr)
+    # installed before the URL is printed: whoever reads it may stop the station at once, and
+    # Ctrl-C, `kill` and systemd all get the same clean stop
+    def on_signal(signum: int, _frame: object) -> None:
+        how = "interrupted" if signum == signal.SIGINT else "terminated (SIGTERM)"
+        print(f"station: {how}, shutting down", file=sys.stderr)
         app.shutdown_requested.set()
 
-    signal.signal(signal.SIGTERM, on_sigterm)
+    signal.signal(signal.SIGTERM, on_signal)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # a background job ignores it
+        signal.signal(signal.SIGINT, on_signal)
     if store.station_lock is not None:
         store.station_lock.set_url(app.url)  # a second station's refusal names it
     print(f"station serving protocol {default.name!r} with database {args.db}")
@@ -647,11 +651,8 @@ def serve_command(args) -> int:
         print(f"  control:        {ctl.path} (station ctl {args.db} COMMAND; owner-only)")
     sys.stdout.flush()
 
-    try:
-        while not app.shutdown_requested.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        print("station: interrupted, shutting down", file=sys.stderr)
+    while not app.shutdown_requested.wait(0.5):
+        pass
     if ctl is not None:
         ctl.close()
     app.show_stopped()
