@@ -50,7 +50,8 @@ from station.model.batch_kernel import (
     T_PGAIN, T_PINV, T_PK, T_PLAM, T_PSHX, T_PSHY, T_RADIUS, T_RAWUX, T_RAWUY, T_REACH_TO,
     T_RETURN_TO, T_RT2, T_SETTLE2, T_START_R2, T_SUX, T_SUY, T_SX, T_SY, T_TX, T_TY, _DWELL,
     _O_COLLISION, _O_SUCCESS, _O_TIMEOUT, _REACH, _RETURN, run_many, run_one)
-from station.model.oa import OAPlanner
+from station.model.geometry import TrialGeometry
+from station.model.oa import OAParams, OAPlanner
 from station.model.participant import _GAUSS_BLOCK, ParticipantTraits
 from station.model.trial import (ABORTED, COLLISION, DWELL, REACH, RETURN,
                                  RETURN_SETTLE_SPEED_M_PER_S, SUCCESS, TIMEOUT)
@@ -61,6 +62,11 @@ PLAN_HORIZON_S = 8.0  # as _Rollout's default horizon
 MAX_HOLD_S = 60.0  # a hold longer than this (never seen) goes to the scalar path
 _PHASE_NAMES = {_REACH: REACH, _DWELL: DWELL, _RETURN: RETURN}
 _OUTCOMES = {_O_SUCCESS: SUCCESS, _O_COLLISION: COLLISION, _O_TIMEOUT: TIMEOUT}
+#: one recorded sample as the scalar core records it (SAMPLE_COLUMNS order; None: no value)
+SampleRow = tuple[float, str, float, float, float, float, float, float, float, float,
+                  float | None, float | None, float | None, float | None]
+#: the distinct plans of a call, numbered (what the scalar plan cache keys a plan by)
+_PlanKeys = dict[tuple[object, ...], int]
 
 
 
@@ -84,8 +90,8 @@ class TrialJob:
 # ------------------------------------------------------------------------------------------
 # Python side: parameters and draws, by the scalar code's rules
 
-def _begin_draws(traits: ParticipantTraits, seed: int, obstacle: bool, geom,
-                 shown: int | None):
+def _begin_draws(traits: ParticipantTraits, seed: int, obstacle: bool, geom: TrialGeometry,
+                 shown: int | None) -> tuple[np.random.Generator, float, int]:
     """SimulatedParticipant(seed) then begin_trial's draws: (noise generator, RT onset,
     side)."""
     rng = random.Random(seed)
@@ -99,7 +105,8 @@ def _begin_draws(traits: ParticipantTraits, seed: int, obstacle: bool, geom,
     return np_rng, onset, side
 
 
-def _trial_arrays(job: TrialJob, keys: dict):
+def _trial_arrays(job: TrialJob, keys: _PlanKeys
+                  ) -> tuple[np.ndarray, np.ndarray, list[np.random.Generator]]:
     """(tp, dp, noise generators) of one job; ``keys`` numbers the distinct plans (a
     plan's key: what the scalar code's plan cache keys it by, :func:`_plan_steps`)."""
     s = job.setup
@@ -189,7 +196,7 @@ def _trial_arrays(job: TrialJob, keys: dict):
     return tp, dp, gens
 
 
-def _replace_side(oa, side):
+def _replace_side(oa: OAParams, side: int) -> OAParams:
     import dataclasses
 
     return dataclasses.replace(oa, side=side)
@@ -198,7 +205,7 @@ def _replace_side(oa, side):
 class _Buffers:
     """Work arrays shared by the trials of one call (the kernel is sequential)."""
 
-    def __init__(self, dt: float):
+    def __init__(self, dt: float) -> None:
         n = int(PLAN_HORIZON_S / dt) + 1
         self.plans = np.zeros((3, n, 6))
         self.progs = np.zeros((3, n))
@@ -206,7 +213,8 @@ class _Buffers:
         self.hist = np.zeros((2, n, 6))
 
 
-def _noise(gens, blocks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _noise(gens: list[np.random.Generator], blocks: int
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The drivers' unit normals, ``blocks`` blocks each, in one flat array: (normals,
     offsets (2,), counts (2,))."""
     n = blocks * _GAUSS_BLOCK
@@ -220,11 +228,11 @@ def _noise(gens, blocks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return flat, offs, lens
 
 
-def _finished(job: TrialJob, r: np.ndarray, samples: list) -> FinishedTrial:
+def _finished(job: TrialJob, r: np.ndarray, samples: list[SampleRow]) -> FinishedTrial:
     s = job.setup
     outcome = _OUTCOMES.get(int(r[R_OUTCOME]), ABORTED)
 
-    def opt(v):
+    def opt(v: float) -> float | None:
         return None if v != v else float(v)
 
     side = int(r[R_SIDE])
@@ -236,10 +244,10 @@ def _finished(job: TrialJob, r: np.ndarray, samples: list) -> FinishedTrial:
         missed_deadlines=0, return_timed_out=bool(r[R_RTO]), samples=samples)
 
 
-def _sample_tuples(arr: np.ndarray, n: int, reach_only: bool = False) -> list:
+def _sample_tuples(arr: np.ndarray, n: int, reach_only: bool = False) -> list[SampleRow]:
     """Kernel sample rows as the core's tuples (phase names; None for NaN); ``reach_only``:
     the reach and dwell rows only (what the fit reads)."""
-    out = []
+    out: list[SampleRow] = []
     names = _PHASE_NAMES
     rows = arr[:n]
     if reach_only:
@@ -295,23 +303,23 @@ def simulate_trials(jobs: "list[TrialJob]", *, keep_samples: bool = False,
     if len(jobs) > CHUNK_TRIALS:
         # the noise of a chunk is drawn at once (64 KiB per trial and driver): chunks keep
         # the memory bounded; the plan buffers carry over (plans ordered across chunks)
-        keys: dict = {}
+        keys: _PlanKeys = {}
         order = sorted(range(len(jobs)), key=lambda i: _plan_order_key(jobs[i], keys))
-        out: list = [None] * len(jobs)
+        out: list[FinishedTrial | None] = [None] * len(jobs)
         for a in range(0, len(order), CHUNK_TRIALS):
             part = order[a:a + CHUNK_TRIALS]
             for i, done in zip(part, _simulate_chunk([jobs[i] for i in part], buf,
                                                      keep_samples, noise_blocks,
                                                      fit_samples_only, keys)):
                 out[i] = done
-        return out
+        return _all_done(out)
     return _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, {})
 
 
 CHUNK_TRIALS = 2048
 
 
-def _plan_order_key(job: TrialJob, keys: dict):
+def _plan_order_key(job: TrialJob, keys: _PlanKeys) -> int:
     # person, condition, partner: the trials of one plan end up in one chunk (the side is
     # drawn later; each chunk is then ordered by the exact plan key)
     s = job.setup
@@ -319,10 +327,11 @@ def _plan_order_key(job: TrialJob, keys: dict):
                             repr(s.partner_params)), len(keys))
 
 
-def _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, keys: dict):
+def _simulate_chunk(jobs: list[TrialJob], buf: _Buffers, keep_samples: bool, noise_blocks: int,
+                    fit_samples_only: bool, keys: _PlanKeys) -> list[FinishedTrial]:
     """simulate_trials on one chunk; ``keys``: the plan numbers of the whole call (the plan
     buffers in ``buf`` are labelled with them)."""
-    out: list = [None] * len(jobs)
+    out: list[FinishedTrial | None] = [None] * len(jobs)
     prepared_all = [_trial_arrays(j, keys) for j in jobs]
     # trials of one plan one after the other: they read the rows it computed (any order
     # gives the same trials; each is independent of the others)
@@ -379,4 +388,11 @@ def _simulate_chunk(jobs, buf, keep_samples, noise_blocks, fit_samples_only, key
                 elif fit_samples_only:
                     done.samples = [r for r in done.samples if r[1] != RETURN]
                 out[i] = done
-    return out
+    return _all_done(out)
+
+
+def _all_done(out: list[FinishedTrial | None]) -> list[FinishedTrial]:
+    """The chunk's trials, every one of them run (in the kernel or on the scalar path)."""
+    done = [d for d in out if d is not None]
+    assert len(done) == len(out), "a job was not run"
+    return done

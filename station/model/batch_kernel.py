@@ -14,26 +14,29 @@ interpreted (identical results).
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, TypeVar
+from typing import Callable, ParamSpec, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 from station.model.field import park_xy
 from station.model.geometry import point_segment_distance
 from station.model.plant import REST_SPEED_M_PER_S
 
-_F = TypeVar("_F", bound=Callable[..., Any])
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 try:  # the optional compiled kernel
     import numba as _numba
 
-    def _jit(f: _F) -> _F:
-        compiled: _F = _numba.njit(cache=True, nogil=True, error_model="numpy")(f)
-        return compiled
+    def _jit(f: Callable[_P, _R]) -> Callable[_P, _R]:
+        return _numba.njit(cache=True, nogil=True, error_model="numpy")(f)
 
     COMPILED = True
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    def _jit(f: _F) -> _F:
+    def _jit(f: Callable[_P, _R]) -> Callable[_P, _R]:
         return f
 
     COMPILED = False
@@ -70,18 +73,19 @@ _seg_dist = _jit(point_segment_distance)
 
 
 @_jit
-def _orient(ax, ay, bx, by, cx, cy):
+def _orient(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> int:
     v = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     return (1 if v > 0 else 0) - (1 if v < 0 else 0)
 
 
 @_jit
-def _on_seg(ax, ay, bx, by, cx, cy):
+def _on_seg(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> bool:
     return min(ax, bx) <= cx <= max(ax, bx) and min(ay, by) <= cy <= max(ay, by)
 
 
 @_jit
-def _segseg(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
+def _segseg(p1x: float, p1y: float, p2x: float, p2y: float, q1x: float, q1y: float,
+            q2x: float, q2y: float) -> float:
     # station.model.geometry.segment_segment_distance, restated: the scalar one calls
     # segments_intersect and its nested helpers, plain Python functions numba cannot call
     o1 = _orient(p1x, p1y, p2x, p2y, q1x, q1y)
@@ -101,8 +105,10 @@ def _segseg(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
 
 
 @_jit
-def _oa_acc(x, y, vx, vy, K, D, gx, gy, obst, ax, ay, dx, dy, inv_den, shx, shy, lam, beta,
-            radius):
+def _oa_acc(x: float, y: float, vx: float, vy: float, K: float, D: float, gx: float,
+            gy: float, obst: bool, ax: float, ay: float, dx: float, dy: float,
+            inv_den: float, shx: float, shy: float, lam: float, beta: float,
+            radius: float) -> tuple[float, float]:
     """OAPlanner.acceleration (same operations, same order; the field is park_xy)."""
     accx = K * (gx - x) - D * vx
     accy = K * (gy - y) - D * vy
@@ -118,7 +124,8 @@ def _oa_acc(x, y, vx, vy, K, D, gx, gy, obst, ax, ay, dx, dy, inv_den, shx, shy,
 
 
 @_jit
-def _plan_extend(plan, prog, n_have, k, d, tp):
+def _plan_extend(plan: FloatArray, prog: FloatArray, n_have: int, k: int, d: FloatArray,
+                 tp: FloatArray) -> int:
     """Extend driver d's plan buffer (rows x, y, vx, vy, ax, ay) to index k (as
     _PlanSteps.extend; the values do not depend on the chunking)."""
     dt = tp[T_DT]
@@ -146,7 +153,8 @@ def _plan_extend(plan, prog, n_have, k, d, tp):
 
 
 @_jit
-def _index_at_progress(plan, prog, n_have, k, progress, d, tp):
+def _index_at_progress(plan: FloatArray, prog: FloatArray, n_have: int, k: int,
+                       progress: float, d: FloatArray, tp: FloatArray) -> tuple[int, int]:
     """_Rollout.index_at_progress: the first plan step j in k..max_steps with
     prog[j] >= progress, else max_steps (returns (index, plan length now))."""
     max_steps = int(d[D_MAXSTEPS])
@@ -163,7 +171,9 @@ def _index_at_progress(plan, prog, n_have, k, progress, d, tp):
 
 
 @_jit
-def _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res):
+def _run_trial(tp: FloatArray, dp: FloatArray, noise: FloatArray, noff: IntArray,
+               nlen: IntArray, plans: FloatArray, progs: FloatArray, pstate: IntArray,
+               hist: FloatArray, samples: FloatArray, keep: bool, res: FloatArray) -> None:
     """One trial from arming to its end: StationCore.step() repeated (module doc).
 
     tp: (N_TP,) trial values; dp: (3, N_DP) the drivers and the partner's plan; noise: unit
@@ -311,10 +321,10 @@ def _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, k
                             progress = (rx * ux + ry * uy) / L
                             lateral = ux * ry - uy * rx
                             if obst and progress < d[D_OPROG] and abs(lateral) > radius:
-                                s = 1.0 if lateral > 0 else -1.0
-                                if s != side[j]:
+                                sgn = 1.0 if lateral > 0 else -1.0
+                                if sgn != side[j]:
                                     mirrored[j] = not mirrored[j]
-                                    side[j] = s
+                                    side[j] = sgn
                             cd = d[D_CDELAY]
                             rx, ry = hsx + hvx * cd - sx, hsy + hvy * cd - sy
                             k, npl = _index_at_progress(plan, prog, pstate[j, 1], pk[j],
@@ -535,7 +545,7 @@ def _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, k
 
 
 @_jit
-def _init_plan(tp, d, plan, prog):
+def _init_plan(tp: FloatArray, d: FloatArray, plan: FloatArray, prog: FloatArray) -> None:
     """Plan row 0: the start at rest and its acceleration (_PlanSteps.__init__)."""
     sx, sy = tp[T_SX], tp[T_SY]
     a0, a1 = _oa_acc(sx, sy, 0.0, 0.0, d[D_K], d[D_D], tp[T_TX], tp[T_TY], tp[T_OBST] > 0.5,
@@ -547,13 +557,17 @@ def _init_plan(tp, d, plan, prog):
 
 
 @_jit
-def run_one(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res):
+def run_one(tp: FloatArray, dp: FloatArray, noise: FloatArray, noff: IntArray,
+            nlen: IntArray, plans: FloatArray, progs: FloatArray, pstate: IntArray,
+            hist: FloatArray, samples: FloatArray, keep: bool, res: FloatArray) -> None:
     """One trial, its samples kept when ``keep`` (:func:`_run_trial`)."""
     _run_trial(tp, dp, noise, noff, nlen, plans, progs, pstate, hist, samples, keep, res)
 
 
 @_jit
-def run_many(tps, dps, noise, offs, lens, plans, progs, pstate, hist, res):
+def run_many(tps: FloatArray, dps: FloatArray, noise: FloatArray, offs: IntArray,
+             lens: IntArray, plans: FloatArray, progs: FloatArray, pstate: IntArray,
+             hist: FloatArray, res: FloatArray) -> None:
     """Outcomes only: trial i of the batch with its own noise (no samples kept)."""
     dummy = np.zeros((1, N_SAMPLE_COLS))
     for i in range(tps.shape[0]):

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from station.model.geometry import closest_point_on_segment as closest_point
 
@@ -38,7 +39,8 @@ V_EPS = 1e-9  # m/s
 P_FLOOR = 1e-4  # m
 
 
-def park_xy(px, py, vx, vy, cx, cy, lam, beta, radius=0.0):
+def park_xy(px: float, py: float, vx: float, vy: float, cx: float, cy: float, lam: float,
+            beta: float, radius: float = 0.0) -> tuple[float, float]:
     """Scalar core of :func:`park_acceleration` with the closest point ``c`` given.
 
     Pure floats in and out (the 1 kHz loop calls this); returns ``(phi_x, phi_y)`` [m/s^2
@@ -73,7 +75,8 @@ def park_xy(px, py, vx, vy, cx, cy, lam, beta, radius=0.0):
     return amp * (beta * gcx - cp * rx), amp * (beta * gcy - cp * ry)
 
 
-def park_acceleration(x, v, seg_a, seg_b, lam: float, beta: float) -> np.ndarray:
+def park_acceleration(x: ArrayLike, v: ArrayLike, seg_a: ArrayLike, seg_b: ArrayLike,
+                      lam: float, beta: float) -> NDArray[np.float64]:
     """Repelling acceleration phi of the Park dynamic potential field of segment a-b.
 
     Parameters
@@ -100,7 +103,7 @@ def park_acceleration(x, v, seg_a, seg_b, lam: float, beta: float) -> np.ndarray
     return np.array(park_xy(x[0], x[1], v[0], v[1], cx, cy, float(lam), float(beta)))
 
 
-def park_potential(x, v, c, lam: float, beta: float) -> float:
+def park_potential(x: ArrayLike, v: ArrayLike, c: ArrayLike, lam: float, beta: float) -> float:
     """U(x, v) with the closest point ``c`` held fixed (see module docstring)."""
     x, v, c = _vec2(x, "x"), _vec2(v, "v"), _vec2(c, "c")
     r = x - c
@@ -111,10 +114,10 @@ def park_potential(x, v, c, lam: float, beta: float) -> float:
     cos = float(v @ r) / (speed * p)
     if cos >= 0.0:
         return 0.0
-    return lam * (-cos) ** beta * speed / p
+    return float(lam * (-cos) ** beta * speed / p)
 
 
-def _vec2(value, name: str) -> np.ndarray:
+def _vec2(value: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (2,):
         raise ValueError(f"{name} must have shape (2,), got {arr.shape}")

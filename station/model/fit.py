@@ -53,6 +53,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -91,7 +92,7 @@ class FitBounds:
     beta_range: tuple[float, float] = (1.2, 8.0)
     side_bias_range_m: tuple[float, float] = (0.0005, 0.012)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not self.beta_range[0] > 1.0:
             raise FitError(f"beta_range lower bound must be > 1 (got {self.beta_range[0]})")
 
@@ -131,7 +132,7 @@ class Estimate:
         """False when the 95 % interval is wider than |value| (or the SE is unknown)."""
         return bool(np.isfinite(self.se)) and 2 * Z95 * self.se <= abs(self.value)
 
-    def stored(self) -> dict:
+    def stored(self) -> dict[str, float | bool | None]:
         """The form kept in ``fits.detail.estimates`` and ``station fit`` JSON."""
         def num(v: float) -> float | None:  # strict JSON: no NaN
             return float(v) if math.isfinite(v) else None
@@ -156,12 +157,12 @@ class FitResult:
     n_trials: int
     n_evaluations: int
     fit_seconds: float
-    detail: dict = field(default_factory=dict)
+    detail: dict[str, Any] = field(default_factory=dict)
     #: every reported quantity (see :func:`quantities`) with its standard error
     estimates: dict[str, Estimate] = field(default_factory=dict)
     #: the uncertainty's raw material (not stored): theta, the sandwich covariance of
     #: theta, the bootstrap replicates of theta (or None) and the parametrisation
-    internals: dict = field(default_factory=dict, repr=False)
+    internals: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
 class _Batch:
@@ -179,7 +180,7 @@ class _Batch:
         # trials of one condition share one simulated path, compared with each trial's data
         # in time since its own onset. Unique paths are ordered longest window first.
         n_obs_t = [int((tr.end_s - tr.onset_s) / (self.stride * dt)) + 1 for tr in trials]
-        groups: dict = {}
+        groups: dict[tuple[TrialGeometry, bool], int] = {}
         for j, tr in enumerate(trials):
             key = (tr.geom, tr.obstacle)
             groups[key] = max(groups.get(key, 0), n_obs_t[j])
@@ -217,7 +218,8 @@ class _Batch:
         # residual -> trial (cluster) index, in the order of _per_set
         self.cluster = np.nonzero(self.mask)[1]
 
-    def simulate(self, K, D, lam, beta, shift):
+    def simulate(self, K: np.ndarray, D: np.ndarray, lam: np.ndarray, beta: np.ndarray,
+                 shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions on the observation grid for P parameter sets: (n_obs, P, N) x2,
         sampled from the model's own movement onset on (module doc).
 
@@ -297,7 +299,7 @@ class _Batch:
         return (np.take_along_axis(all_x, idx, axis=0),
                 np.take_along_axis(all_y, idx, axis=0))
 
-    def residuals(self, out_x, out_y):
+    def residuals(self, out_x: np.ndarray, out_y: np.ndarray) -> tuple[np.ndarray, int]:
         """Residuals model - data per parameter set, x then y: (P, 2 n_valid)."""
         u = self.unique_of_trial
         rx = _per_set(out_x[:, :, u] - self.ox[:, None, :], self.mask)
@@ -305,7 +307,7 @@ class _Batch:
         return np.concatenate([rx, ry], axis=1), int(self.mask.sum())
 
 
-def _per_set(diff, mask):
+def _per_set(diff: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """diff: (n_obs, P, N); mask: (n_obs, N) -> (P, n_valid)."""
     d = np.moveaxis(diff, 1, 0)  # (P, n_obs, N)
     return d[:, mask]
@@ -334,7 +336,8 @@ class _Param:
         th = [p.stiffness(self.id_lo), p.stiffness(self.id_hi), p.damping(self.id_hi)]
         lam_pts = [self.o_pts[0], self.o_pts[-1]][: self.n_lam]
         th += [p.lam(o) for o in lam_pts] + [p.beta(o) for o in self.o_pts] + [p.side_bias_m]
-        return np.clip(np.array(th, float), self.lo, self.hi)
+        theta: np.ndarray = np.clip(np.array(th, float), self.lo, self.hi)
+        return theta
 
     def to_params(self, th: np.ndarray) -> OAParams:
         k_lo, k_hi, d_hi = th[0], th[1], th[2]
@@ -359,7 +362,8 @@ class _Param:
                         side_bias_m=float(th[-1]), onset_delay_s=self.onset)
 
 
-def _arrays(params_list: list[OAParams], batch: _Batch):
+def _arrays(params_list: list[OAParams], batch: _Batch
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     K = np.array([[p.stiffness(i) for i in batch.ID] for p in params_list])
     D = np.array([[p.damping(i) for i in batch.ID] for p in params_list])
     lam = np.array([[p.lam(o) for o in batch.o] for p in params_list])
@@ -456,7 +460,8 @@ def _bootstrap_thetas(batch: "_Batch", pm: "_Param", theta: np.ndarray, h: np.nd
         th = np.repeat(theta[None], nb, axis=0)
         best = th.copy()
         best_cost = np.full(nb, np.inf)
-        best_r = best_J = None
+        best_r: np.ndarray | None = None
+        best_J: np.ndarray | None = None
         mu = np.full(nb, 1e-3)
         for it in range(n_iter + 1):
             sets = np.repeat(th[:, None, :], p + 1, axis=1)  # (b, p+1, p)
@@ -471,7 +476,7 @@ def _bootstrap_thetas(batch: "_Batch", pm: "_Param", theta: np.ndarray, h: np.nd
             J = (r[:, 1:] - r0[:, None]) / dh[:, :, None]  # (b, p, n_res)
             cost = np.einsum("bn,bn->b", w, r0 * r0)
             better = cost < best_cost
-            if best_r is None:
+            if best_r is None or best_J is None:  # the first iteration
                 best_r, best_J = r0.copy(), J.copy()
             best[better], best_cost[better] = th[better], cost[better]
             best_r[better], best_J[better] = r0[better], J[better]
@@ -514,7 +519,7 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
     span = pm.hi - pm.lo
     h = 1e-3 * span
     n_eval = [0]
-    cache: dict = {}
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
     # multi-start: the given start and random points of the box, by initial RMSE
     rng = np.random.default_rng(seed)
     starts = [pm.theta0(init)] + [pm.lo + rng.uniform(0.05, 0.6, len(span)) * span
@@ -525,7 +530,7 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
     rms = np.sqrt(np.mean(r_starts ** 2, axis=1))
     th0 = starts[int(np.argmin(rms))]
 
-    def evaluate(th):
+    def evaluate(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key = th.tobytes()
         if key in cache:
             return cache[key]
@@ -552,7 +557,13 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
 
     rmse0 = float(rms[0])
     max_nfev = max(3, max_evaluations // (len(th0) + 1))
-    sol = least_squares(lambda t: evaluate(t)[0], th0, jac=lambda t: evaluate(t)[1],
+    def residual(th: np.ndarray) -> np.ndarray:
+        return evaluate(th)[0]
+
+    def jacobian(th: np.ndarray) -> np.ndarray:
+        return evaluate(th)[1]
+
+    sol = least_squares(residual, th0, jac=jacobian,
                         bounds=(pm.lo, pm.hi), method="trf", x_scale=span,
                         max_nfev=max_nfev, xtol=1e-4, ftol=1e-5)
     params = pm.to_params(sol.x)

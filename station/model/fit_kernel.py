@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+Arr = np.ndarray  # float64 arrays ((P, N), (N,) or (n_steps + 1, P, N)); active: int64
+
 from station.model.field import P_FLOOR, V_EPS
 
 try:
@@ -17,12 +19,12 @@ try:
 
     COMPILED = True
 except ImportError:  # pragma: no cover - without the extra the numpy loop runs
-    _numba = None
     COMPILED = False
 
 
-def _steps(x, y, vx, vy, K, D, lam, beta, bm1, shx, shy, ax, ay, gx, gy, dx, dy, inv_den,
-           active, dt, radius, all_x, all_y):
+def _steps(x: Arr, y: Arr, vx: Arr, vy: Arr, K: Arr, D: Arr, lam: Arr, beta: Arr, bm1: Arr,
+           shx: Arr, shy: Arr, ax: Arr, ay: Arr, gx: Arr, gy: Arr, dx: Arr, dy: Arr,
+           inv_den: Arr, active: Arr, dt: float, radius: float, all_x: Arr, all_y: Arr) -> None:
     """Steps 1..n_steps of the OA rollouts of (P, N) parameter sets x trials (in place)."""
     P, N = K.shape
     n_steps = all_x.shape[0] - 1

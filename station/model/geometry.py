@@ -7,6 +7,7 @@ perpendicular to the start-target line, centred on its midpoint.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from station.model.fitts import index_of_difficulty
@@ -84,7 +85,8 @@ def make_geometry(
 
 def _unit(direction_deg: float) -> tuple[float, float]:
     """Unit vector of a direction; exact for multiples of 90 degrees (keeps symmetry exact)."""
-    exact = {0: (1.0, 0.0), 90: (0.0, 1.0), 180: (-1.0, 0.0), 270: (0.0, -1.0)}
+    exact: dict[float, tuple[float, float]] = {0: (1.0, 0.0), 90: (0.0, 1.0),
+                                                180: (-1.0, 0.0), 270: (0.0, -1.0)}
     key = direction_deg % 360
     if key in exact:
         return exact[key]
@@ -92,13 +94,22 @@ def _unit(direction_deg: float) -> tuple[float, float]:
 
 
 def default_conditions(
-    distances_m=DEFAULT_DISTANCES_M, widths_m=DEFAULT_WIDTHS_M, **kwargs
+    distances_m: Sequence[float] = DEFAULT_DISTANCES_M,
+    widths_m: Sequence[float] = DEFAULT_WIDTHS_M, *,
+    start_xy: tuple[float, float] = (0.0, 0.0),
+    direction_deg: float = 90.0,
+    obstacle_length_m: float = 0.04,
+    has_obstacle: bool = True,
 ) -> list[TrialGeometry]:
-    """The 9 default conditions (3 distances x 3 widths), distance-major order."""
-    return [make_geometry(d, w, **kwargs) for d in distances_m for w in widths_m]
+    """The 9 default conditions (3 distances x 3 widths), distance-major order; the keywords
+    are :func:`make_geometry`'s."""
+    return [make_geometry(d, w, start_xy=start_xy, direction_deg=direction_deg,
+                          obstacle_length_m=obstacle_length_m, has_obstacle=has_obstacle)
+            for d in distances_m for w in widths_m]
 
 
-def point_segment_distance(px, py, ax, ay, bx, by) -> float:
+def point_segment_distance(px: float, py: float, ax: float, ay: float, bx: float,
+                           by: float) -> float:
     """Euclidean distance from point p to segment a-b [m]."""
     dx, dy = bx - ax, by - ay
     den = dx * dx + dy * dy
@@ -108,7 +119,8 @@ def point_segment_distance(px, py, ax, ay, bx, by) -> float:
     return math.sqrt(ex * ex + ey * ey)
 
 
-def closest_point_on_segment(px, py, ax, ay, bx, by) -> tuple[float, float]:
+def closest_point_on_segment(px: float, py: float, ax: float, ay: float, bx: float,
+                             by: float) -> tuple[float, float]:
     """Closest point c on segment a-b to p."""
     dx, dy = bx - ax, by - ay
     den = dx * dx + dy * dy
@@ -117,13 +129,14 @@ def closest_point_on_segment(px, py, ax, ay, bx, by) -> tuple[float, float]:
     return ax + t * dx, ay + t * dy
 
 
-def segments_intersect(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y) -> bool:
+def segments_intersect(p1x: float, p1y: float, p2x: float, p2y: float, q1x: float,
+                       q1y: float, q2x: float, q2y: float) -> bool:
     """True when closed segments p1-p2 and q1-q2 share a point (orientation test)."""
-    def orient(ax, ay, bx, by, cx, cy):
+    def orient(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> int:
         v = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
         return (v > 0) - (v < 0)
 
-    def on_seg(ax, ay, bx, by, cx, cy):
+    def on_seg(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> bool:
         return min(ax, bx) <= cx <= max(ax, bx) and min(ay, by) <= cy <= max(ay, by)
 
     o1 = orient(p1x, p1y, p2x, p2y, q1x, q1y)
@@ -140,7 +153,8 @@ def segments_intersect(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y) -> bool:
     )
 
 
-def segment_segment_distance(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y) -> float:
+def segment_segment_distance(p1x: float, p1y: float, p2x: float, p2y: float, q1x: float,
+                             q1y: float, q2x: float, q2y: float) -> float:
     """Exact minimum distance between segments p1-p2 and q1-q2 [m] (0 if they cross)."""
     if segments_intersect(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
         return 0.0
@@ -152,7 +166,8 @@ def segment_segment_distance(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y) -> float:
     )
 
 
-def step_touches_obstacle(x0, y0, x1, y1, g: TrialGeometry, point_radius_m: float) -> bool:
+def step_touches_obstacle(x0: float, y0: float, x1: float, y1: float, g: TrialGeometry,
+                          point_radius_m: float) -> bool:
     """True when the point (a disc of ``point_radius_m``) moving straight from (x0, y0) to
     (x1, y1) touches the obstacle segment at any time during the step (swept-disc test)."""
     return segment_segment_distance(
@@ -160,7 +175,8 @@ def step_touches_obstacle(x0, y0, x1, y1, g: TrialGeometry, point_radius_m: floa
     ) <= point_radius_m
 
 
-def path_touches_obstacle(xs, ys, g: TrialGeometry, point_radius_m: float) -> bool:
+def path_touches_obstacle(xs: Sequence[float], ys: Sequence[float], g: TrialGeometry,
+                          point_radius_m: float) -> bool:
     """Swept-disc test over a whole sampled path (consecutive samples joined by segments)."""
     if len(xs) == 1:
         return point_segment_distance(xs[0], ys[0], g.obstacle_ax, g.obstacle_ay,
@@ -179,7 +195,7 @@ def side_of(x: float, y: float, g: TrialGeometry) -> int:
     return int(cross > 0) - int(cross < 0)
 
 
-def side_passed(xs, ys, g: TrialGeometry) -> int | None:
+def side_passed(xs: Iterable[float], ys: Iterable[float], g: TrialGeometry) -> int | None:
     """Side (+1 left / -1 right) on which a path passed the obstacle line, taken where the
     path first crosses the obstacle's line (the perpendicular through its midpoint);
     None if it never got there."""

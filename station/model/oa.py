@@ -29,7 +29,9 @@ judged on the true segment.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from station.model.field import park_xy
 from station.model.geometry import TrialGeometry
@@ -80,16 +82,17 @@ class OAParams:
         o = obstacle_distance_m
         return max(BETA_FLOOR, self.c2 * o * o + self.c1 * o + self.c0)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, float]:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "OAParams":
+    def from_dict(cls, d: Mapping[str, float]) -> "OAParams":
         names = cls.__dataclass_fields__
         unknown = set(d) - set(names)
         if unknown:
             raise ValueError(f"unknown OA parameter(s): {sorted(unknown)}")
-        return cls(**{k: (int(v) if k == "side" else float(v)) for k, v in d.items()})
+        values: dict[str, Any] = {k: (int(v) if k == "side" else float(v)) for k, v in d.items()}
+        return cls(**values)
 
 
 class OAPlanner:
@@ -143,7 +146,7 @@ class OAPlanner:
         plan.inv_den = 0.0
         return plan
 
-    def acceleration(self, x: float, y: float, vx: float, vy: float):
+    def acceleration(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """DMP + field acceleration ``K (g - x) - D v + phi(x, v)`` at the given state."""
         accx = self.K * (self.gx - x) - self.D * vx
         accy = self.K * (self.gy - y) - self.D * vy
@@ -170,7 +173,8 @@ class OAPlanner:
 
 
 def rollout(params: OAParams, geom: TrialGeometry, duration_s: float, dt: float = 1e-3,
-            obstacle: bool | None = None, point_radius_m: float = 0.004):
+            obstacle: bool | None = None, point_radius_m: float = 0.004
+            ) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
     """Noise-free plan from the start, beginning to move at t = 0.
 
     Returns lists ``(t, x, y, vx, vy)`` sampled every step (t = 0 included).

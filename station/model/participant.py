@@ -108,7 +108,7 @@ class ParticipantTraits:
         return self.other_side_probability * min(
             1.0, NEAREST_OBSTACLE_M / max(obstacle_distance_m, 1e-9))
 
-    def truth(self) -> dict:
+    def truth(self) -> dict[str, float]:
         """The generator's parameters (for the synthetic_truth table): OA and mechanisms."""
         d = {f"oa.{k}": v for k, v in self.oa.to_dict().items()}
         for f in dataclasses.fields(self):
@@ -202,6 +202,7 @@ def dyad_effort_shares(strengths: "list[float] | tuple[float, ...]") -> tuple[fl
 
 
 _GAUSS_BLOCK = 8192  # even: two normals per step
+_Step = tuple[float, float, float, float, float, float]  # x, y, vx, vy, ax, ay (or px, py)
 _PLAN_CHUNK = 256  # plan steps computed ahead at a time
 
 
@@ -252,7 +253,8 @@ class _PlanSteps:
                     prog.append((rx * ux + ry * uy) / L)
 
 
-_PLAN_CACHE: "OrderedDict[tuple, _PlanSteps]" = OrderedDict()
+_PlanKey = tuple[str, str, bool, str, str, str]
+_PLAN_CACHE: "OrderedDict[_PlanKey, _PlanSteps]" = OrderedDict()
 _PLAN_CACHE_SIZE = 24  # a session's conditions x sides; a plan of 8 s is ~2 MB
 _PLAN_CACHE_LOCK = threading.Lock()
 
@@ -300,7 +302,7 @@ class _Rollout:
     def _extend(self, k: int) -> None:
         self.steps.extend(k)
 
-    def state(self):
+    def state(self) -> _Step:
         """(x, y, vx, vy, ax, ay) of the plan at step k (mirrored if so)."""
         k = min(self.k, self.max_steps)
         if k >= len(self.buf):
@@ -360,7 +362,8 @@ class SimulatedParticipant:
         self._np_rng = np.random.default_rng(self.rng.getrandbits(63))
         self._gauss: list[float] = []
         self._gauss_i = 0
-        self._noise_dt = self._noise_a = self._noise_s = None
+        self._noise_dt: float | None = None
+        self._noise_a = self._noise_s = 0.0  # set with _noise_dt on the first step
         self.mass_kg = mass_kg
         self.damping = damping_n_s_per_m
         self.plan: _Rollout | None = None
@@ -380,7 +383,7 @@ class SimulatedParticipant:
         self.trial_side = self.chosen_side = traits.oa.side
         self.replans = 0
         self.first_correction_s: float | None = None
-        self._hist: list = []
+        self._hist: list[_Step] = []
         self._next_check_s = 0.0
         k = traits.arm_stiffness_n_per_m
         self._k_arm = k
@@ -404,7 +407,7 @@ class SimulatedParticipant:
             side = self.shown_partner_side
         self.trial_side = self.chosen_side = side
         self.replans = 0
-        self.first_correction_s: float | None = None
+        self.first_correction_s = None
         self._hist = []
         self.return_at_s = math.inf
         self._returning = False
@@ -420,7 +423,8 @@ class SimulatedParticipant:
         self.rest.gx, self.rest.gy = x, y
 
     # -- the force ----------------------------------------------------------------------
-    def force(self, t: float, dt: float, phase: str, x: float, y: float, vx: float, vy: float):
+    def force(self, t: float, dt: float, phase: str, x: float, y: float, vx: float,
+              vy: float) -> tuple[float, float]:
         """F_h [N] for this step (t: s since target onset; phase of the trial or 'idle')."""
         tr = self.traits
         share = self.effort_share
@@ -431,16 +435,19 @@ class SimulatedParticipant:
                     self.return_at_s = t + tr.return_delay_s
                     self.rest.gx, self.rest.gy = x, y  # pause where the reach ended
                 if t >= self.return_at_s and self._reaching:
-                    ID = self.geom.index_of_difficulty
-                    self.rest.gx, self.rest.gy = self.geom.start_x, self.geom.start_y
+                    g = self.geom
+                    assert g is not None  # a reach follows begin_trial
+                    ID = g.index_of_difficulty
+                    self.rest.gx, self.rest.gy = g.start_x, g.start_y
                     self.rest.K, self.rest.D = tr.oa.stiffness(ID), tr.oa.damping(ID)
                     self._reaching = False
                     self.plan = None
             return self._hold(dt, x, y, vx, vy, share)
         if phase not in (REACH, DWELL):
             return self._hold(dt, x, y, vx, vy, share)
+        g = self.geom
+        assert g is not None  # a reach follows begin_trial
         if t < self.onset_s:  # before moving the arm holds the handle at the start
-            g = self.geom
             nx, ny = self._noise(dt, 0.0, 0.0)
             return (share * (self._k_arm * (g.start_x - x) - self._b_arm * vx) + nx,
                     share * (self._k_arm * (g.start_y - y) - self._b_arm * vy) + ny)
@@ -448,7 +455,7 @@ class SimulatedParticipant:
         if plan is None:  # movement start: the plan from the start, on the chosen side
             oa = tr.oa if self.trial_side == tr.oa.side else dataclasses.replace(
                 tr.oa, side=self.trial_side)
-            plan = self.plan = _Rollout(oa, self.geom, self.obstacle, self.point_radius_m, dt)
+            plan = self.plan = _Rollout(oa, g, self.obstacle, self.point_radius_m, dt)
             # joining a movement the partner already began: start the plan where the point
             # has got to (by progress; the side stays the chosen one)
             plan.k = plan.index_at_progress(plan.frame(x, y)[0])
@@ -469,7 +476,8 @@ class SimulatedParticipant:
         nx, ny = self._noise(dt, cx, cy)
         return cx + kx + nx, cy + ky + ny
 
-    def _hold(self, dt, x, y, vx, vy, share):
+    def _hold(self, dt: float, x: float, y: float, vx: float, vy: float,
+              share: float) -> tuple[float, float]:
         """Spring to the rest point (state feedback), through the muscle lag, with noise."""
         ax, ay = self.rest.acceleration(x, y, vx, vy)
         cx = share * (self.mass_kg * ax + self.damping * vx)
@@ -491,6 +499,7 @@ class SimulatedParticipant:
         if (sx - px) ** 2 + (sy - py) ** 2 <= tr.correction_threshold_m ** 2:
             return
         plan = self.plan
+        assert plan is not None  # called with a plan (force)
         progress, lateral = plan.frame(sx, sy)
         if (self.obstacle and progress < plan.obstacle_progress
                 and abs(lateral) > self.point_radius_m):
@@ -506,7 +515,7 @@ class SimulatedParticipant:
             self.first_correction_s = t
         self._next_check_s = t + d
 
-    def _noise(self, dt: float, fx: float, fy: float):
+    def _noise(self, dt: float, fx: float, fy: float) -> tuple[float, float]:
         """The signal-dependent, low-pass force noise (see the module docstring)."""
         if dt != self._noise_dt:  # OU coefficients for this step length
             self._noise_dt = dt
@@ -528,7 +537,8 @@ class SimulatedParticipant:
     def consent(self) -> bool:
         return self.traits.consents
 
-    def tlx_ratings(self, leader_coefficient: float, collisions: int, n_trials: int) -> dict:
+    def tlx_ratings(self, leader_coefficient: float, collisions: int,
+                    n_trials: int) -> dict[str, int]:
         """Synthetic NASA-TLX ratings (0..100, steps of 5) after a block.
 
         A model, not a finding (docs/simulated_participant.md): rating_i = base_i +

@@ -45,7 +45,8 @@ class RobotPartner:
         self.phase_gain = phase_stop_gain_per_m2
         self.rate = 1.0  # d t_plan / d t of the last step
 
-    def force(self, t: float, dt: float, x: float, y: float, vx: float, vy: float):
+    def force(self, t: float, dt: float, x: float, y: float, vx: float,
+              vy: float) -> tuple[float, float]:
         """Advance the plan to trial time t and return F_r [N] for the point state."""
         plan = self.plan
         if not plan.running and t >= self.delay_s:

@@ -114,12 +114,14 @@ class TrialLogic:
                 elif t >= self.rules.reach_timeout_s:
                     self._end_reach(TIMEOUT)
             else:
+                assert self.dwell_start_s is not None  # set on entering DWELL
                 if not inside:
                     self.phase = REACH
                 elif t - self.dwell_start_s >= self.rules.dwell_s - 1e-12:
                     self.movement_time_s = self.dwell_start_s
                     self._end_reach(SUCCESS)
         elif phase is RETURN:
+            assert self.return_start_s is not None  # set on entering RETURN
             sx, sy = x1 - self.g.start_x, y1 - self.g.start_y
             if (sx * sx + sy * sy <= self.rules.start_radius_m ** 2
                     and vx * vx + vy * vy <= RETURN_SETTLE_SPEED_M_PER_S ** 2):

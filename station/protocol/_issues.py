@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
+from pydantic_core import ErrorDetails
 
 from station.errors import ProtocolError
 
@@ -119,12 +120,12 @@ def _model_at(root: type[BaseModel], loc: Loc) -> type[BaseModel] | None:
 
 def _field_at(root: type[BaseModel], loc: Loc) -> FieldInfo | None:
     """The field of the last key in ``loc`` (list indices after it are ignored)."""
-    keys = [i for i, part in enumerate(loc) if isinstance(part, str)]
+    keys = [(i, part) for i, part in enumerate(loc) if isinstance(part, str)]
     if not keys:
         return None
-    last = keys[-1]
+    last, key = keys[-1]
     owner = _model_at(root, loc[:last])
-    return _fields_by_key(owner).get(loc[last]) if owner is not None else None
+    return _fields_by_key(owner).get(key) if owner is not None else None
 
 
 def _fixed_length(field: FieldInfo | None) -> int | None:
@@ -139,7 +140,7 @@ def _fixed_length(field: FieldInfo | None) -> int | None:
     return None
 
 
-def _message(err: dict, root: type[BaseModel]) -> str:
+def _message(err: ErrorDetails, root: type[BaseModel]) -> str:
     """Turn one pydantic error dict into a plain sentence about the key."""
     kind = err["type"]
     ctx = err.get("ctx") or {}
