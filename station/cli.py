@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from station.errors import StationError
 from station.analysis.selection import LEFT_OUT_REASONS
@@ -58,7 +59,7 @@ def one_line(text: str) -> str:
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         self.exit(2, f"station: error: {one_line(message)} (see `{self.prog} --help`)\n")
 
 

@@ -76,10 +76,10 @@ def _type_name(annotation: Any) -> str:
         names = " or ".join(_type_name(a) for a in args)
         return f"{names} (optional)" if len(args) < len(typing.get_args(annotation)) else names
     if origin is tuple:
-        args = typing.get_args(annotation)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"array of {_type_name(args[0])}"
-        return "[" + ", ".join(_type_name(a) for a in args) + "]"
+        items = typing.get_args(annotation)
+        if len(items) == 2 and items[1] is Ellipsis:
+            return f"array of {_type_name(items[0])}"
+        return "[" + ", ".join(_type_name(a) for a in items) + "]"
     if isinstance(annotation, type):
         if issubclass(annotation, BaseModel):
             return "table"

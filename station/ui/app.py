@@ -56,7 +56,7 @@ class _Client:
     panel: OperatorPanel | None = None
     shown: tuple = ()
     trial_key: object = None
-    plan_node: object = None
+    plan_node: viser.LineSegmentsHandle | None = None
     robot: RobotView | None = None
     last_handle_t: float = 0.0
     extra: dict = field(default_factory=dict)
@@ -263,6 +263,7 @@ class StationApp:
                     if slow and st.login is not None and st.role == "participant":
                         st.login.tick()  # a locked page counts down
                     if st.role == "operator":
+                        assert st.panel is not None  # set right after the role (login)
                         self._refresh_operator(st, view, snap, stats, slow, snap2)
                         st.panel.refresh_device(devices, now)
                         if pages is not None:
@@ -291,6 +292,7 @@ class StationApp:
 
     def _refresh_operator(self, st: _Client, view: StationView, snap, stats, slow,
                           snap2=None) -> None:
+        assert st.panel is not None and st.robot is not None  # an operator's page has both
         if slow:
             st.panel.refresh(view, stats, robot_saturated=st.robot.saturated)
         s = view.session
@@ -302,12 +304,14 @@ class StationApp:
         """A page of a two-participant session: the screen of the participant it is
         assigned to (large letter on top), or "not assigned"."""
         s = view.session
+        assert s is not None  # called for a two-participant session only
         cid = st.handle.client_id
         slot = next((x for x in s.slots if x.page == cid), None)
         label = None if slot is None else f"# Participant {slot.letter}"
         if st.slot_label != label:
             st.slot_label = label
             st.screen.set_slot_label(label)
+        key: tuple[object, ...]
         if slot is None:
             key = ("unassigned", s.id)
             if st.shown != key:
@@ -381,7 +385,8 @@ class StationApp:
         s = view.session
         cid = st.handle.client_id
         if s is not None and s.page != cid and s.status not in ENDED_SESSION_STATUSES:
-            key = ("not assigned", s.id)  # not the participant's screen: no form, no task
+            # not the participant's screen: no form, no task
+            key: tuple[object, ...] = ("not assigned", s.id)
             if st.shown != key:
                 st.shown = key
                 st.screen.show_waiting(not_assigned_text(cid))
@@ -390,12 +395,14 @@ class StationApp:
         session_id = s.id if s else None
         c = self.c
         if screen is Screen.CONSENT and st.shown != key:
+            assert s is not None  # the screens but WAITING belong to a session
             st.shown = key
             st.screen.show_consent(s.consent_text,
                                    on_agree=lambda: c.post(Consent(agreed=True, client_id=cid)),
                                    on_decline=lambda: c.post(Consent(agreed=False,
                                                                      client_id=cid)))
         elif screen is Screen.TLX and st.shown[:1] != (Screen.TLX,):
+            assert s is not None
             st.shown = (Screen.TLX, session_id)
             engine = c.engine  # its protocol is immutable: safe to read here
             step = engine.protocol.tlx.step if engine is not None else 5
@@ -403,11 +410,13 @@ class StationApp:
                                step=step, draft=dict(s.tlx_draft),
                                on_answer=lambda scale, v: c.post(TlxDraft(scale, v)))
         elif screen is Screen.PAIRS and st.shown[:1] != (Screen.PAIRS,):
+            assert s is not None and s.pairs is not None  # set with the PAIRS screen
             st.shown = (Screen.PAIRS, session_id)
             st.screen.show_pairs(list(s.pairs), lambda choices: c.post(
                 TlxPairs(choices=[tuple(ch) for ch in choices], client_id=cid)),
                 stored_ratings=dict(s.ratings) if s.ratings else None)
         elif screen is Screen.BREAK:
+            assert s is not None
             st.shown = (Screen.BREAK,)
             st.screen.show_break(s.break_left_s or 0.0)
         elif screen is Screen.THANKS and st.shown[:1] != (Screen.THANKS,):
@@ -420,6 +429,7 @@ class StationApp:
             st.shown = (Screen.WAITING, lost)
             st.screen.show_waiting(DEVICE_LOST_TEXT if lost else WAITING_TEXT)
         elif screen is Screen.TASK:
+            assert s is not None
             st.shown = (Screen.TASK,)
             return self._draw_task(st, s, snap, view.input_source, lost)
         return None
@@ -614,11 +624,12 @@ def serve_command(args) -> int:
     app = StationApp(controller, Path(args.db), host=args.host, port=args.port,
                      allow_origins=allow_origins)
     app.start()
+    served: CtlServer | None = ctl
     try:
         ctl.start()
     except StationError as err:
         print(f"note: station ctl is not available: {err}", file=sys.stderr)
-        ctl = None
+        served = None
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"WARNING: bound to {args.host}: other machines on the network can reach the "
               "station (the operator token still guards the console)", file=sys.stderr)
@@ -643,8 +654,8 @@ def serve_command(args) -> int:
           "any slot; or slot 1 to the port above)")
     if lsl is not None:
         print(f"  LSL streams:    {lsl.state_name}, {lsl.markers_name} (docs/lsl.md)")
-    if ctl is not None:
-        print(f"  control:        {ctl.path} (station ctl {args.db} COMMAND; owner-only)")
+    if served is not None:
+        print(f"  control:        {served.path} (station ctl {args.db} COMMAND; owner-only)")
     sys.stdout.flush()
 
     try:
@@ -652,8 +663,8 @@ def serve_command(args) -> int:
             pass
     except KeyboardInterrupt:
         print("station: interrupted, shutting down", file=sys.stderr)
-    if ctl is not None:
-        ctl.close()
+    if served is not None:
+        served.close()
     app.show_stopped()
     controller.stop()
     time.sleep(0.5)  # let the pages receive the last words before the server closes

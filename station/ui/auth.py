@@ -16,6 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import viser
+
 TOKEN_BYTES = 16
 """Entropy of a new token in bytes (``secrets.token_urlsafe(16)``: 22 characters)."""
 
@@ -66,7 +68,7 @@ def _read_token(path: Path) -> str:
     return token
 
 
-def client_address(server: object, client_id: int) -> str:
+def client_address(server: viser.ViserServer, client_id: int) -> str:
     """The network address (host, without the port) a viser client connected from.
 
     The login locks out per page; wrong tokens from an address other than this machine's

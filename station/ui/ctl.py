@@ -207,9 +207,12 @@ class CtlServer:
 
     # -- serving ----------------------------------------------------------------------------
     def _accept(self) -> None:
+        sock = self._sock  # set before the thread starts (close() closes it: accept raises)
+        if sock is None:
+            return
         while not self._stop.is_set():
             try:
-                conn, _ = self._sock.accept()
+                conn, _ = sock.accept()
             except socket.timeout:
                 continue
             except OSError:
@@ -299,7 +302,7 @@ class CtlServer:
                               "form already")
             return PaperConsent(confirmed_by=f"{user_name(uid)} (station ctl)", slot=slot)
         if name == "assign":
-            slot = {"A": 0, "B": 1}.get(args.get("slot"))
+            slot = {"A": 0, "B": 1}.get(args.get("slot") or "")
             screen = str(args.get("screen"))
             if slot is None:
                 raise Refused("the participant is A or B")

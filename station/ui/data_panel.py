@@ -105,7 +105,8 @@ class DataPanel:
                                      "delete.")
             return
         self._disarm()
-        self.code.value = ""
+        # viser's .value setter is not next to its getter: mypy takes it as read-only
+        self.code.value = ""  # type: ignore[misc]
         self._run(DeleteParticipant(code=code))
 
     def _run(self, command) -> None:

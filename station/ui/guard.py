@@ -87,20 +87,21 @@ def station_origins(host: str, port: int, allowed: Iterable[str] = ()) -> frozen
         for name in {socket.gethostname(), socket.getfqdn()}:
             names.add(name)
             try:
-                names |= {info[4][0] for info in socket.getaddrinfo(name, None)}
+                names |= {str(info[4][0]) for info in socket.getaddrinfo(name, None)}
             except OSError:
                 pass
-    out = set()
+    out: set[str] = set()
     for name in names:
         literal = f"[{name}]" if ":" in name else name
-        out.add(_origin_key(f"http://{literal}:{port}"))
+        own = _origin_key(f"http://{literal}:{port}")
+        if own is not None:  # a name that makes no origin
+            out.add(own)
     for origin in allowed:
         key = _origin_key(origin)
         if key is None:
             raise ValueError(f"--allow-origin {origin!r} is not an origin like "
                              "http://host:port")
         out.add(key)
-    out.discard(None)
     return frozenset(out)
 
 
@@ -119,7 +120,7 @@ class ViserGuard:
     report: Callable[[str, dict], None]
     refused_messages: dict[int, int] = field(default_factory=dict)
     """client id -> messages dropped on that connection."""
-    refused_origins: dict[str, int] = field(default_factory=dict)
+    refused_origins: dict[str | None, int] = field(default_factory=dict)  # None: no Origin
     """origin -> handshakes refused."""
     _lock: threading.Lock = field(default_factory=threading.Lock)
 

@@ -137,7 +137,8 @@ class OperatorLogin:
             if self.logged_in:
                 return
             given = self._token.value
-            self._token.value = ""
+            # viser's .value setter is not next to its getter: mypy takes it as read-only
+            self._token.value = ""  # type: ignore[misc]
             locked = self.seconds_locked()
             if locked > 0:
                 self._while_locked += 1

@@ -103,7 +103,8 @@ class ParticipantScreen:
         # the participant page's own chrome (viser's controls hidden, phone layout, no
         # zoom, TLX radio groups); the marker names the screen and goes at the login
         page_chrome.install(client)
-        self._marker = gui.add_html(page_chrome.marker_html(""), order=-1e9)
+        self._marker: viser.GuiHtmlHandle | None = gui.add_html(page_chrome.marker_html(""),
+                                                                 order=-1e9)
         self.task = TaskView(client, viewport or TaskViewport())
 
     @property
@@ -147,7 +148,7 @@ class ParticipantScreen:
 
     def _once(self, generation: int, callback: Callable[..., None]) -> Callable[..., None]:
         """Wrap ``callback`` to run at most once, and only while its screen is shown."""
-        fired = []
+        fired: list[bool] = []
 
         def run(*args: object) -> None:
             with self._lock:

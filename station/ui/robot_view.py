@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 import viser
@@ -33,6 +34,18 @@ ROBOT_RATE_HZ = 32.0  # >= 30 Hz after frame jitter
 # it hangs under a frame rotated -90 deg about x: cell (x, y, z) -> scene (x, z, -y).
 CELL_WXYZ = (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)
 OPERATOR_CAMERA_CELL = {"position": (1.6, -2.6, 2.2), "look_at": (0.0, 0.4, 0.95)}
+
+
+class _Flat(TypedDict):
+    """Shadowless shapes (viser's add_box / add_cylinder keywords)."""
+
+    cast_shadow: bool
+    receive_shadow: bool
+
+
+class _Disc(_Flat):
+    height: float
+    radial_segments: int
 
 
 def cell_to_scene(p) -> tuple[float, float, float]:
@@ -89,10 +102,10 @@ class RobotView:
         T = monitor_screen_pose()
         scene.add_frame("/cell/monitor", position=tuple(T[:3, 3]), wxyz=_wxyz(T[:3, :3]),
                         show_axes=False)
-        flat = dict(cast_shadow=False, receive_shadow=False)
+        flat = _Flat(cast_shadow=False, receive_shadow=False)
         scene.add_box("/cell/monitor/screen", dimensions=(SCREEN_SIZE_M[0], SCREEN_SIZE_M[1], 0.001),
                       color=(50, 50, 50), position=(0.0, 0.0, 0.002), **flat)
-        disc = dict(height=0.002, radial_segments=32, **flat)
+        disc = _Disc(height=0.002, radial_segments=32, **flat)
         self.start = scene.add_cylinder("/cell/monitor/start", radius=0.004 * self._s,
                                         color=(0, 0, 0), **disc)
         self.target = scene.add_cylinder("/cell/monitor/target", radius=0.01 * self._s,
@@ -101,8 +114,8 @@ class RobotView:
                                       color=(0, 0, 0), visible=False, **flat)
         self.point = scene.add_cylinder("/cell/monitor/point", radius=0.004 * self._s,
                                         color=(240, 240, 240), **disc)
-        self._geom_key = None
-        self._flags = {}
+        self._geom_key: int | None = None
+        self._flags: dict[str, bool] = {}
         self.urdf.update_cfg(self.tracker.configuration())  # home pose, tool down
         self._moving_frames = _moving_joint_frames(self.urdf)
         cam = client.camera

@@ -26,6 +26,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from typing import Literal, TypedDict
 
 import numpy as np
 import viser
@@ -58,6 +59,19 @@ HANDLE_RADIUS_M = 0.012
 """Radius of the drag handle: big enough for a finger on a tablet."""
 FOV_RAD = math.radians(30.0)
 _DISC_HEIGHT = 0.001  # scene units: discs are flat cylinders
+
+
+class _Flat(TypedDict):
+    """The unlit, shadowless look of every shape (viser's add_box / add_cylinder keywords)."""
+
+    cast_shadow: bool
+    receive_shadow: bool
+    material: Literal["standard", "toon3", "toon5"]
+
+
+class _Disc(_Flat):
+    height: float
+    radial_segments: int
 _BASE_RADIUS = 0.1  # scene units: discs are made this size and scaled per trial
 _MOVE_EPS_M = 1e-5  # smaller point moves are not sent
 _UNSET = object()
@@ -153,7 +167,7 @@ class TaskView:
         self.camera_lock = CameraLock(client, viewport)
         scene.add_frame("/task", show_axes=False)
         self._items = scene.add_frame("/task/items", show_axes=False, visible=False)
-        flat = dict(cast_shadow=False, receive_shadow=False, material="standard")
+        flat = _Flat(cast_shadow=False, receive_shadow=False, material="standard")
         self._screen = scene.add_box(
             "/task/screen",
             dimensions=(
@@ -166,7 +180,7 @@ class TaskView:
             **flat,
         )
         # viser's cylinders have their axis along z: flat discs facing the camera.
-        disc = dict(height=_DISC_HEIGHT, radial_segments=48, **flat)
+        disc = _Disc(height=_DISC_HEIGHT, radial_segments=48, **flat)
         self._start = scene.add_cylinder("/task/items/start", radius=_BASE_RADIUS, color=START_RGB, **disc)
         self._target = scene.add_cylinder(
             "/task/items/target", radius=_BASE_RADIUS, color=TARGET_RGB, visible=False, **disc
@@ -238,7 +252,8 @@ class TaskView:
         """Move the point and toggle items; only what changed is sent."""
         shown = self._shown
         last = shown.get("point")
-        if last is None or max(abs(point_xy[0] - last[0]), abs(point_xy[1] - last[1])) > _MOVE_EPS_M:
+        if not isinstance(last, tuple) or max(abs(point_xy[0] - last[0]),
+                                              abs(point_xy[1] - last[1])) > _MOVE_EPS_M:
             shown["point"] = (float(point_xy[0]), float(point_xy[1]))
             self._point.position = to_scene(point_xy, "point")
         self._set_flag("target", self._target, target_visible)

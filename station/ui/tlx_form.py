@@ -211,7 +211,7 @@ class PairwiseForm:
                                "block you just finished:\n\n" + ratings_summary(ratings) +
                                "\n\nNext: 15 short comparisons.")
         button = self._gui.add_button("Continue")
-        shown = []
+        shown: list[bool] = []
 
         def on_continue(_event: viser.GuiEvent) -> None:
             with self._lock:
