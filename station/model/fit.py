@@ -557,6 +557,7 @@ def fit_oa_params(trials: list[ObservedTrial], *, bounds: FitBounds | None = Non
 
     rmse0 = float(rms[0])
     max_nfev = max(3, max_evaluations // (len(th0) + 1))
+
     def residual(th: np.ndarray) -> np.ndarray:
         return evaluate(th)[0]
 
