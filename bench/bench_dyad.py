@@ -98,7 +98,7 @@ def _rate_while_moving(sent: list[float], motion: list[tuple[float, bool]]) -> t
 def dyad_loop(quick: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
-    from station.loop.process import run_bare_loop_process
+    from station.loop.reference import run_bare_loop_process
     from station.protocol.load import load_protocol
     from station.session.commands import AssignPage, Create, SkipBreak, StartBlock
     from station.session.controller import StationController

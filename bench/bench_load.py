@@ -64,7 +64,7 @@ def _aggregate(segments: list[dict]) -> dict:
 def load_loop(quick: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
-    from station.loop.process import run_bare_loop_process
+    from station.loop.reference import run_bare_loop_process
     from station.protocol.load import load_protocol
     from station.session.controller import StationController
     from station.store.db import Store

@@ -26,7 +26,7 @@ POINT_NODE = "/task/items/point"
 def serve_loop(quick: bool) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
-    from station.loop.process import run_bare_loop_process
+    from station.loop.reference import run_bare_loop_process
     from station.protocol.load import load_protocol
     from station.session.commands import Abort, Consent, Create, StartBlock
     from station.session.controller import StationController

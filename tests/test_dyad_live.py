@@ -152,7 +152,7 @@ def test_browser_participants_need_their_screens(live_station):
 def test_simulated_partners_share_the_effort_of_one_point():
     """Two simulated partners on one point split the commanded force by strength (as in
     `station simulate`); with a person, the simulated one takes half; alone, all."""
-    from station.loop.process import _share_effort
+    from station.loop.lane import share_effort as _share_effort
     from station.model.participant import SimulatedParticipant, draw_population
 
     a, b = (SimulatedParticipant(t, seed=1) for t in draw_population(2, 5))

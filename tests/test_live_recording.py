@@ -22,7 +22,7 @@ import time
 import pytest
 from conftest import wait_until
 
-from station.loop.process import SAMPLE_CHUNK
+from station.loop.messages import SAMPLE_CHUNK
 from station.protocol.load import load_protocol
 from station.session.commands import Abort, Consent, Create, Pause, StartBlock
 from station.session.controller import StationController

@@ -32,7 +32,7 @@ import pytest
 from conftest import wait_until
 
 from station.loop import udp_input as ui
-from station.loop.commands import LoopCommand
+from station.loop.messages import LoopCommand
 from station.loop.core import TrialSetup
 from station.loop.drag import BrowserDragInput
 from station.loop.process import DeviceSpec, LoopProcess

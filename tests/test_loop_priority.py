@@ -8,7 +8,8 @@ import os
 import pytest
 
 from station.loop.priority import current_scheduling, request_realtime
-from station.loop.process import LoopProcess, run_bare_loop_process
+from station.loop.process import LoopProcess
+from station.loop.reference import run_bare_loop_process
 
 
 def _ask(out) -> None:

@@ -1,11 +1,11 @@
 """The loop process keeps to itself: one thread, a pipe it never blocks on, garbage
 collection only at chosen moments, and lateness statistics the parent can read.
 
-* :class:`_ResultWriter` writes Connection-framed messages without ever blocking: with no
+* :class:`ResultWriter` writes Connection-framed messages without ever blocking: with no
   reader, ``pump`` returns; once the reader reads, every message arrives whole and in
   order (also one larger than the pipe's buffer); a vanished reader drops messages
   instead of raising.
-* :class:`_GcPacer` freezes what exists, turns automatic collection off, collects the
+* :class:`GcPacer` freezes what exists, turns automatic collection off, collects the
   young generation every ``every`` steps, and gives everything back on ``close``.
 * :class:`LatenessStats` over a shared buffer: the values land in the buffer, and the
   parent's :class:`_StatsView` reports what the child's stats would.
@@ -28,12 +28,12 @@ import pytest
 from conftest import wait_until
 
 from station.loop.core import TrialSetup
-from station.loop.commands import LoopCommand
-from station.loop.process import (N_STATS, DeviceProxy, LoopProcess, _ChildConfig, _GcPacer,
-                                  _LoopChild, _publish_device, _publish_stats, _ResultWriter,
-                                  _SharedArrays, _StatsView, read_snapshot,
-                                  run_bare_loop_process)
-from station.loop.shared import SnapshotField
+from station.loop.child import GcPacer, LoopChild, ResultWriter, publish_device, publish_stats
+from station.loop.messages import (ArmTrial, ChildConfig, DisarmTrial, LoopCommand, LoopReady,
+                                   StopLoop)
+from station.loop.process import DeviceProxy, LoopProcess, _StatsView, read_snapshot
+from station.loop.reference import run_bare_loop_process
+from station.loop.shared import N_STATS, SharedArrays, SnapshotField
 from station.loop.runner import LatenessStats, window_percentile_ms
 
 
@@ -50,7 +50,7 @@ def _returns_within(fn, timeout_s=5.0) -> bool:
 
 def test_the_writer_never_blocks_and_delivers_every_message_in_order():
     reader, conn = _pipe()
-    writer = _ResultWriter(conn)
+    writer = ResultWriter(conn)
     messages = [("samples", (1, [(float(i), "reach")] * 50)) for i in range(20)]
     messages.insert(7, ("big", b"x" * 300_000))  # several times the pipe's 64 kB buffer
     for m in messages:
@@ -76,7 +76,7 @@ def test_the_writer_never_blocks_and_delivers_every_message_in_order():
 
 def test_the_writer_drops_messages_once_the_reader_is_gone():
     reader, conn = _pipe()
-    writer = _ResultWriter(conn)
+    writer = ResultWriter(conn)
     reader.close()
     writer.put(ForkingPickler.dumps(("trial", (1, None, 0))))
     writer.pump()  # EPIPE: no exception reaches the loop
@@ -87,7 +87,7 @@ def test_the_writer_drops_messages_once_the_reader_is_gone():
 
 def test_flush_waits_for_the_reader_but_not_forever():
     reader, conn = _pipe()
-    writer = _ResultWriter(conn)
+    writer = ResultWriter(conn)
     writer.put(b"y" * 200_000)
     t0 = time.monotonic()
     writer.flush(0.3)  # nobody reads: gives up after its timeout
@@ -107,7 +107,7 @@ class _Node:
 
 def test_the_gc_pacer_collects_only_when_asked_and_restores_everything():
     was_enabled = gc.isenabled()
-    pacer = _GcPacer(every=10)
+    pacer = GcPacer(every=10)
     try:
         assert not gc.isenabled()
         assert gc.get_freeze_count() > 1000  # the modules' objects are frozen
@@ -146,7 +146,7 @@ def test_lateness_stats_over_a_shared_buffer_and_the_parents_view():
         stats.record(float(v))
     stats.note_missed(3)
     assert np.array_equal(np.frombuffer(window)[:30], values[100:])  # written in place
-    _publish_stats(stats, counters)
+    publish_stats(stats, counters)
     view = _StatsView(counters, window, send=lambda msg: None).summary()
     mine = stats.summary()
     for key in ("steps", "missed", "missed_events", "miss_rate", "p50_ms", "p99_ms", "max_ms",
@@ -204,8 +204,9 @@ def test_an_armed_trials_tag_stays_in_the_parent():
                            partner_params=None, kp_n_per_m=0.0, kd_n_s_per_m=0.0,
                            partner_start_delay_s=0.0, hold_at_start_s=0.0, tag=tag)
         lp.post("arm", setup)  # a plain string still works
-        (kind, shipped, tag_id), = sent
-        assert kind is LoopCommand.ARM and shipped.tag is None
+        (message,) = sent
+        shipped, tag_id = message.setup, message.tag_id
+        assert message.command is LoopCommand.ARM and shipped.tag is None
         with pytest.raises(ValueError):
             lp.post("arm_now", setup)  # refused in the parent, nothing sent
         assert len(sent) == 1
@@ -220,11 +221,11 @@ def test_the_child_writes_the_snapshot_the_parent_reads_field_by_field():
     """Writer (the child's ``write_snapshot``) and reader (``read_snapshot``) agree on every
     field of the SnapshotField layout, here without a process."""
     ctx = mp.get_context("spawn")
-    shared = _SharedArrays.allocate(ctx, 1000, (0.01, 0.02))
+    shared = SharedArrays.allocate(ctx, 1000, (0.01, 0.02))
     cmd_r, cmd_w = ctx.Pipe(duplex=False)
     res_r, res_w = ctx.Pipe(duplex=False)
-    config = _ChildConfig(1000, 2.0, 8.0, ("browser",), 1, (0.01, 0.02), 4, False)
-    child = _LoopChild(config, shared, cmd_r, res_w)
+    config = ChildConfig(1000, 2.0, 8.0, ("browser",), 1, (0.01, 0.02), 4, False)
+    child = LoopChild(config, shared, cmd_r, res_w)
     assert read_snapshot(shared.snapshot, {}) is None  # never written
     plant = child.core.plant
     plant.place(0.125, -0.25)
@@ -249,7 +250,7 @@ def test_the_device_status_crosses_shared_memory_unchanged():
     from station.loop import udp_input as ui
 
     ctx = mp.get_context("spawn")
-    arr = _SharedArrays.allocate(ctx, 1000, (0.0, 0.0)).device
+    arr = SharedArrays.allocate(ctx, 1000, (0.0, 0.0)).device
     inp = ui.UdpForceInput(port=0, receiver="poll", slots=(0,))
     proxy = DeviceProxy(arr, inp.port)
     assert proxy.status()["stale"] and proxy.status()["last_seq"] is None  # no packet yet
@@ -264,7 +265,7 @@ def test_the_device_status_crosses_shared_memory_unchanged():
         wait_until(lambda: got.__setitem__(0, got[0] + inp.link.poll()) or got[0] == 5, 10,
                    "5 datagrams")
         inp.force(0.0, 1e-3, "idle", 0.0, 0.0, 0.0, 0.0)
-        _publish_device(inp, arr)
+        publish_device(inp, arr)
         mine = inp.status()
         st = proxy.status()
         for key in ("malformed", "wrong_slot", "received", "out_of_order", "foreign", "kind",
@@ -311,16 +312,15 @@ def test_the_loop_sleeps_while_no_trial_is_armed_and_spins_again_when_armed():
     of a CPU instead of ~33 % when idle, measured 2026-12-15); an arm ends the idle slice at
     once, and the armed slice has the runner's usual spin before each deadline."""
     from station.loop.core import TrialSetup
-    from station.loop.process import _ChildConfig, _LoopChild, _SharedArrays
     from station.model.geometry import make_geometry
     from station.model.trial import TrialRules
 
     ctx = mp.get_context("spawn")
-    shared = _SharedArrays.allocate(ctx, 1000, (0.0, -0.12))
+    shared = SharedArrays.allocate(ctx, 1000, (0.0, -0.12))
     cmd_r, cmd_w = ctx.Pipe(duplex=False)
     res_r, res_w = ctx.Pipe(duplex=False)
-    config = _ChildConfig(1000, 2.0, 8.0, ("browser",), 1, (0.0, -0.12), 4, False)
-    child = _LoopChild(config, shared, cmd_r, res_w)
+    config = ChildConfig(1000, 2.0, 8.0, ("browser",), 1, (0.0, -0.12), 4, False)
+    child = LoopChild(config, shared, cmd_r, res_w)
     armed_spin_s = child.runner.spin_s
     assert armed_spin_s > 0
     geom = make_geometry(0.15, 0.02)
@@ -331,8 +331,7 @@ def test_the_loop_sleeps_while_no_trial_is_armed_and_spins_again_when_armed():
     def run_slice(seconds, continue_grid=False):
         assert continue_grid  # the slices keep one deadline grid
         slices.append((child.runner.spin_s, child.core.mode))
-        command = {1: (LoopCommand.ARM, setup, 1), 2: (LoopCommand.DISARM,)}.get(
-            len(slices), (LoopCommand.STOP,))
+        command = {1: ArmTrial(setup, 1), 2: DisarmTrial()}.get(len(slices), StopLoop())
         cmd_w.send(command)
         t0 = time.monotonic()
         real_run_for(seconds, continue_grid=continue_grid)  # the command ends it early
@@ -341,4 +340,4 @@ def test_the_loop_sleeps_while_no_trial_is_armed_and_spins_again_when_armed():
     child.runner.run_for = run_slice
     child.run("normal scheduling (test)")
     assert slices == [(0.0, "idle", True), (armed_spin_s, "hold", True), (0.0, "idle", True)]
-    assert res_r.recv()[0] == "ready"
+    assert isinstance(res_r.recv(), LoopReady)

@@ -188,7 +188,8 @@ def test_a_realtime_simulated_session_streams_every_stored_sample_and_its_marker
 
 @pytest.mark.slow
 def test_the_loop_process_stamps_each_sample_at_its_step_and_its_parent_pushes_them(tmp_path):
-    from station.loop.process import SAMPLE_CHUNK, LoopProcess
+    from station.loop.messages import SAMPLE_CHUNK
+    from station.loop.process import LoopProcess
     from station.model.participant import draw_population
 
     loaded = load_protocol(str(protocol_file(tmp_path, TINY)))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 
 class SnapshotField(IntEnum):
@@ -72,6 +73,28 @@ def lane_inputs(mask: float) -> tuple[int, ...]:
     return tuple(i for i in range(MAX_INPUTS) if m >> i & 1)
 
 
+def read_lanes(arr: Any) -> tuple[tuple[tuple[int, ...], ...], int, int] | None:
+    """The lanes in the shared array ``arr`` (LanesField layout) with the ids of the
+    request in force and of a deferred one, if consistent and ever written, else None."""
+    seq = arr[LanesField.SEQ]
+    vals = arr[:]
+    if vals[LanesField.SEQ] != seq or seq <= 0:
+        return None
+    count = int(vals[LanesField.COUNT])
+    lanes = tuple(lane_inputs(vals[LanesField.LANE_0 + k]) for k in range(count))
+    return lanes, int(vals[LanesField.APPLIED]), int(vals[LanesField.PENDING])
+
+
+def publish_lanes(arr: Any, lanes: tuple[tuple[int, ...], ...], applied: int,
+                  pending: int) -> None:
+    """The lanes in force into shared memory (LanesField layout, SEQ last)."""
+    seq = arr[LanesField.SEQ] + 1.0
+    arr[LanesField.SEQ] = -seq  # writing
+    masks = [lane_mask(inputs) for inputs in lanes] + [0.0] * (MAX_LANES - len(lanes))
+    arr[LanesField.APPLIED:] = (float(applied), float(pending), float(len(lanes)), *masks)
+    arr[LanesField.SEQ] = seq
+
+
 class StatsField(IntEnum):
     """The loop's lateness counters (child -> parent, every ``STATS_EVERY`` steps); the
     lateness values themselves are in a separate shared window."""
@@ -103,7 +126,7 @@ class LatencyField(IntEnum):
 
 class DeviceField(IntEnum):
     """The external device link's status (child -> parent, every
-    :data:`~station.loop.process.DEVICE_EVERY` steps): the link-wide fields, then one
+    :data:`~station.loop.child.DEVICE_EVERY` steps): the link-wide fields, then one
     :class:`DeviceSlotField` block per slot from ``SLOT_BASE`` (:func:`device_slot_index`).
     The parent computes each slot's packet age and staleness itself from
     ``DeviceSlotField.LAST_PACKET_CLOCK_S`` and the shared monotonic clock, so staleness
@@ -173,3 +196,64 @@ class Snapshot:
     fry: float
     tag: object
     steps: int
+
+
+# -- the arrays of one loop process ------------------------------------------------------
+N_SNAP = len(SnapshotField)
+N_STATS = len(StatsField)
+N_HANDLE = len(HandleField)
+N_LANES = len(LanesField)
+N_DEV = N_DEVICE
+N_LAT = 1024  # drag-to-force latency ring
+STATS_WINDOW_S = 10.0  # the lateness window the percentiles are taken over
+
+
+@dataclass(frozen=True)
+class SharedArrays:
+    """The shared memory of one loop process (the layouts above); the per-lane and
+    per-input arrays are allocated for :data:`MAX_LANES` lanes and :data:`MAX_INPUTS`
+    inputs (a few kB). Each array is a ``RawArray("d")`` (typed Any: ctypes arrays)."""
+
+    snapshots: tuple[Any, ...]  # per lane: N_SNAP doubles, SnapshotField
+    stats: Any  # N_STATS doubles, StatsField
+    window: Any  # the lateness window [s], STATS_WINDOW_S * rate_hz doubles
+    handles: tuple[Any, ...]  # per input: N_HANDLE doubles, HandleField (a browser input's)
+    latency_rings: tuple[Any, ...]  # per input: 1 + N_LAT doubles, LatencyField
+    device: Any  # N_DEV doubles, DeviceField
+    lanes: Any  # N_LANES doubles, LanesField
+
+    @property
+    def snapshot(self) -> Any:
+        """Lane 0's snapshot array."""
+        return self.snapshots[0]
+
+    @property
+    def handle(self) -> Any:
+        """Input 0's handle array."""
+        return self.handles[0]
+
+    @property
+    def latencies(self) -> Any:
+        """Input 0's latency ring."""
+        return self.latency_rings[0]
+
+    @classmethod
+    def allocate(cls, ctx: Any, rate_hz: int, start_xy: tuple[float, float]) -> SharedArrays:
+        """The arrays, from the multiprocessing context ``ctx``, at their start values."""
+        arrays = cls(tuple(ctx.RawArray("d", N_SNAP) for _ in range(MAX_LANES)),
+                     ctx.RawArray("d", N_STATS),
+                     ctx.RawArray("d", max(1, int(round(STATS_WINDOW_S * rate_hz)))),
+                     tuple(ctx.RawArray("d", N_HANDLE) for _ in range(MAX_INPUTS)),
+                     tuple(ctx.RawArray("d", 1 + N_LAT) for _ in range(MAX_INPUTS)),
+                     ctx.RawArray("d", N_DEV), ctx.RawArray("d", N_LANES))
+        for h in arrays.handles:
+            h[HandleField.X], h[HandleField.Y] = start_xy[0], start_xy[1]
+            h[HandleField.ARRIVED_S] = -1.0  # no drag yet
+        d = arrays.device
+        d[DeviceField.STALE_AFTER_S] = 0.05
+        for slot in range(DEVICE_SLOTS):  # no packet yet: stale
+            for field in (DeviceSlotField.LAST_PACKET_CLOCK_S, DeviceSlotField.LAST_SEQ,
+                          DeviceSlotField.EPISODE_START_S, DeviceSlotField.EPISODE_END_S,
+                          DeviceSlotField.EPISODE_PHASE):
+                d[device_slot_index(slot, field)] = -1.0
+        return arrays
