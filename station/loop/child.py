@@ -124,8 +124,8 @@ class LoopChild:
             self.step, config.rate_hz, on_missed=self._note_missed,
             stats=LatenessStats(len(shared.window), buffer=shared.window))
         self._apply_lanes(((0,),) if len(self.inputs) == 1 else ((0,), (1,)), 0)
-        self.writer: ResultWriter | None = None  # made in run(), after "ready"
-        self.gc_pacer: GcPacer | None = None
+        self.writer: ResultWriter  # made in run(), after "ready"
+        self.gc_pacer: GcPacer
 
     # -- running --------------------------------------------------------------------------
     def run(self, scheduling: str) -> None:
@@ -372,7 +372,8 @@ def build_inputs(config: ChildConfig, shared: SharedArrays):
     """The inputs from their specs: (inputs by index, the device input or None by index,
     the UDP link the device inputs share or None)."""
     specs = config.input_specs
-    inputs, devices = [], []
+    inputs: list[Any] = []
+    devices: list[Any] = []
     link = None
     device_specs = [(i, device_spec(s)) for i, s in enumerate(specs) if s[0] == "device"]
     if device_specs:
@@ -400,6 +401,7 @@ def build_inputs(config: ChildConfig, shared: SharedArrays):
     for i, spec in enumerate(specs):
         kind = spec[0]
         device = None
+        src: Any
         if kind == "browser":
             src = SharedDragInput(shared.handles[i], shared.latency_rings[i])
         elif kind == "simulated":
@@ -444,7 +446,7 @@ class ResultWriter:
         self._pending = collections.deque()
         self.broken = False  # the parent is gone: messages are dropped
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes | memoryview) -> None:
         if len(payload) > 0x7FFFFFFF:
             raise ValueError("a result message over 2 GiB")  # not with chunked samples
         if not self.broken:

@@ -97,6 +97,7 @@ class StationCore:
         self.dt = dt
         self.inputs = list(inputs)
         self.record_every = record_every
+        # the modes' invariants: setup is set in "hold" and "trial", logic only in "trial"
         self.mode = "idle"
         self.setup: TrialSetup | None = None
         self.logic: TrialLogic | None = None
@@ -131,6 +132,7 @@ class StationCore:
         if self.mode != "trial":
             self.disarm()
             return None
+        assert self.logic is not None  # mode "trial"
         self.logic.abort()
         return self._finish()
 
@@ -140,7 +142,10 @@ class StationCore:
 
     @property
     def phase(self) -> str:
-        return self.logic.phase if self.mode == "trial" else self.mode
+        if self.mode == "trial":
+            assert self.logic is not None
+            return self.logic.phase
+        return self.mode
 
     # -- the step -----------------------------------------------------------------------
     def step(self) -> FinishedTrial | None:
@@ -150,6 +155,7 @@ class StationCore:
         mode = self.mode
         logic = self.logic
         if mode == "trial":
+            assert logic is not None
             phase = logic.phase
             t = logic.t + dt
         else:
@@ -176,6 +182,7 @@ class StationCore:
         self.last_fr = (frx, fry)
         self.step_index += 1
         if mode == "trial":
+            assert logic is not None
             logic.update(x0, y0, plant.x, plant.y, plant.vx, plant.vy, dt)
             if self.step_index % self.record_every == 0:
                 # fhx/fhy: the first participant's force; a dyad's second one in fh2x/fh2y
@@ -184,13 +191,15 @@ class StationCore:
             if logic.phase is DONE:
                 return self._finish()
         elif mode == "hold":
-            g = self.setup.geom
+            setup = self.setup
+            assert setup is not None
+            g = setup.geom
             dx, dy = plant.x - g.start_x, plant.y - g.start_y
-            r = self.setup.rules.start_radius_m
+            r = setup.rules.start_radius_m
             if (dx * dx + dy * dy <= r * r and
                     plant.vx * plant.vx + plant.vy * plant.vy <= HOLD_SPEED_M_PER_S ** 2):
                 self.hold_s += dt
-                if self.hold_s >= self.setup.hold_at_start_s - 1e-12:
+                if self.hold_s >= setup.hold_at_start_s - 1e-12:
                     self._start_trial()
             else:
                 self.hold_s = 0.0
@@ -199,6 +208,7 @@ class StationCore:
     # -- internals ----------------------------------------------------------------------
     def _start_trial(self) -> None:
         s = self.setup
+        assert s is not None  # mode "hold"
         self.mode = "trial"
         self.logic = TrialLogic(s.geom, s.rules, obstacle=s.obstacle)
         self.partner = None
@@ -219,6 +229,7 @@ class StationCore:
 
     def _finish(self) -> FinishedTrial:
         logic, s = self.logic, self.setup
+        assert logic is not None and s is not None  # mode "trial"
         samples = self.samples
         xs = [r[2] for r in samples if r[1] != RETURN]
         ys = [r[3] for r in samples if r[1] != RETURN]

@@ -11,11 +11,14 @@ from __future__ import annotations
 import math
 import time
 from array import array
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from station.loop.messages import SAMPLE_CHUNK, SampleChunk, TrialEnded
 from station.loop.shared import SNAPSHOT_BODY, N_LAT, HandleField, LatencyField, SnapshotField
 from station.vocabulary import Phase, TrialAbortReason
+
+if TYPE_CHECKING:
+    from station.loop.core import FinishedTrial, StationCore
 
 _REACH, _DWELL = Phase.REACH.value, Phase.DWELL.value  # plain strings for the hot path
 DEVICE_STALE = TrialAbortReason.DEVICE_STALE.value
@@ -33,8 +36,9 @@ class Lane:
     attributes once), called by both ``LoopChild.step`` (one lane) and
     ``LoopChild.step_lanes`` (two)."""
 
-    def __init__(self, index: int, core, snap, *, stamping: bool, snapshot_every: int,
-                 dumps, phase_codes: dict):
+    def __init__(self, index: int, core: StationCore, snap: Any, *, stamping: bool,
+                 snapshot_every: int, dumps: Callable[[Any], memoryview],
+                 phase_codes: dict[str, float]):
         self.index = index
         self.core = core
         self.snap = snap
@@ -63,9 +67,9 @@ class Lane:
         self.snapshot_every = snapshot_every
         self.dumps = dumps  # what Connection.send does; recv() reads it
         self.phase_codes = phase_codes
-        self.put = None  # the result writer's put (bound when the loop runs)
+        self.put: Callable[[bytes | memoryview], None]  # the result writer's (set by run)
 
-    def advance(self, now: float, n: int):
+    def advance(self, now: float, n: int) -> FinishedTrial | None:
         """Step the lane's core; stream its trial's samples, reply to its devices, write
         its snapshot and send its trial if one ended (returned, else None)."""
         core = self.core
@@ -74,6 +78,7 @@ class Lane:
             self.overrun = False
             if done is None and core.mode == "trial":
                 done = core.abort()  # the machine cannot keep the loop's time for this trial
+                assert done is not None  # mode "trial"
                 done.abort_reason = MISSED_DEADLINES
         device = self.device
         if device is not None:
@@ -91,7 +96,7 @@ class Lane:
             if done is not None:
                 done.device = device.trial_record
         if done is None:
-            samples = core.samples  # after a finished trial: already the next trial's list
+            samples: list[Any] = core.samples  # after a finished trial: already the next trial's list
             if samples is not self.sent_list:
                 self.sent_list, self.sent_upto = samples, 0
                 if self.stamping:
@@ -127,7 +132,8 @@ class Lane:
         core = self.core
         p, partner, logic = core.plant, core.partner, core.logic
         phase = core.phase
-        live = partner is not None and (phase == _REACH or phase == _DWELL)
+        plan = partner.plan if partner is not None and (phase == _REACH or phase == _DWELL) \
+            else None
         snap = self.snap
         seq = snap[SnapshotField.SEQ] + 1.0
         snap[SnapshotField.SEQ] = -seq  # writing
@@ -137,7 +143,7 @@ class Lane:
         snap[SNAPSHOT_BODY] = (
             time.monotonic(), p.x, p.y, p.vx, p.vy, self.phase_codes.get(phase, 0.0),
             logic.t if logic is not None else 0.0,
-            partner.plan.x if live else math.nan, partner.plan.y if live else math.nan,
+            plan.x if plan is not None else math.nan, plan.y if plan is not None else math.nan,
             fhx, fhy, frx, fry, float(self.tag_id if core.mode != "idle" else 0),
             float(n))
         snap[SnapshotField.SEQ] = seq
@@ -167,21 +173,21 @@ class Lane:
                                         seqs)))
         self.sent_upto = end
 
-    def send_trial(self, done) -> None:
+    def send_trial(self, done: FinishedTrial) -> None:
         """The finished trial (what its chunks did not carry) to the parent."""
         done.lane = self.index
         done.stamp_wall_end(time.time(), self.core.dt)
         n_samples = len(done.samples)
         if done.samples is self.sent_list:
             if self.stamping:
-                done.clock_s = self.stamps[self.sent_upto:]
+                # in transit an array (compact to pickle); the parent makes it a list
+                done.clock_s = self.stamps[self.sent_upto:]  # type: ignore[assignment]
             if self.device is not None:
                 done.device_seq = self.seqs[2 * self.sent_upto:]  # flat; paired by the parent
             done.samples = done.samples[self.sent_upto:]  # the rest went in chunks
         self.sent_list, self.sent_upto = None, 0
         self.put(self.dumps(TrialEnded(self.tag_id, done, n_samples)))
         self.tag_id = 0
-
 
 
 def share_effort(drivers: list) -> None:
@@ -192,6 +198,7 @@ def share_effort(drivers: list) -> None:
     simulated = [d for d in drivers if hasattr(d, "effort_share") and hasattr(d, "traits")]
     if not simulated:
         return
+    shares: tuple[float, ...]
     if len(drivers) == 1:
         shares = (1.0,)
     elif len(simulated) == 2:

@@ -115,6 +115,7 @@ def measure_clocks(tries: int = 5) -> ClockReading:
         b = time.monotonic()
         if best is None or b - a < best.uncertainty_s:
             best = ClockReading((a + b) / 2, lsl, unix, b - a)
+    assert best is not None  # at least one try
     return best
 
 
@@ -180,9 +181,11 @@ class LslOutlets:
         self.markers = pylsl.StreamOutlet(minfo, chunk_size=0, max_buffered=360)
         # station clock -> LSL clock: the same clock on Linux (kept exact, no measuring
         # noise added to every stamp); elsewhere the offset measured now
-        reading = measure_clocks()
-        self.lsl_minus_station_s = (0.0 if sys.platform.startswith("linux")
-                                    else reading.lsl_minus_station_s)
+        self.lsl_minus_station_s: float = 0.0
+        if not sys.platform.startswith("linux"):
+            offset = measure_clocks().lsl_minus_station_s
+            assert offset is not None  # pylsl is imported here: its clock was read
+            self.lsl_minus_station_s = offset
         self.samples_pushed = 0
         self.markers_pushed = 0
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 from array import array
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any, ClassVar, Union
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Union
 
 if TYPE_CHECKING:
     from station.loop.core import FinishedTrial, TrialSetup
@@ -200,8 +200,7 @@ Command = Union[ArmTrial, AbortTrial, DisarmTrial, SetLanes, ResetStats, PauseRu
 
 #: The message of each command that ``post`` sends as it is (ARM and SET_LANES have
 #: their own methods: a tag id, a request id).
-PLAIN_COMMANDS: dict[LoopCommand, type[AbortTrial | DisarmTrial | ResetStats | PauseRunner
-                                       | ResumeRunner | StopLoop]] = {
+PLAIN_COMMANDS: dict[LoopCommand, Callable[..., Command]] = {
     LoopCommand.ABORT: AbortTrial, LoopCommand.DISARM: DisarmTrial,
     LoopCommand.RESET_STATS: ResetStats, LoopCommand.PAUSE_RUNNER: PauseRunner,
     LoopCommand.RESUME_RUNNER: ResumeRunner, LoopCommand.STOP: StopLoop}

@@ -279,7 +279,8 @@ class LoopProcess:
         self._chunk_stamps: dict[int, list] = {}  # and their step times (stamp_clock)
         self._last_snapshot: Snapshot | None = None
         self._last_snapshots: list[Snapshot | None] = [None] * MAX_LANES
-        self._last_lanes = ((0,),) if len(specs) == 1 else ((0,), (1,))
+        self._last_lanes: tuple[tuple[int, ...], ...] = ((0,),) if len(specs) == 1 else \
+            ((0,), (1,))
         self._next_tag = 1
         self._lane_request = 0  # the id of the last set_lanes request sent
         #: ARM commands the child ignored (the lane ran a trial, or was not in force)

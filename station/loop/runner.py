@@ -53,7 +53,7 @@ import sys
 import threading
 import time
 from array import array
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -83,6 +83,7 @@ class LatenessStats:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         self.capacity = int(capacity)
+        self._buf: array[float] | memoryview[Any]  # own, or a view of the shared window
         if buffer is None:
             self._buf = array("d", bytes(8 * self.capacity))
         else:

@@ -66,7 +66,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, cast
 
 from station.vocabulary import PHASE_CODES as _PHASE_CODES
 from station.vocabulary import Phase
@@ -396,7 +396,7 @@ class UdpDeviceLink:
                 except (OSError, ValueError):  # the socket was closed under us
                     return
                 for key, _events in ready:
-                    sock, owner = key.fileobj, key.data
+                    sock, owner = cast(socket.socket, key.fileobj), key.data
                     recv = sock.recvfrom
                     while True:
                         try:
@@ -670,11 +670,12 @@ class UdpForceInput:
             self.used_seq = None
             if phase == _REACH or phase == _DWELL:
                 s = self._s  # only over-limit packets (the newest one fresh) for too long
-                since = s.over_limit_since
-                if since is not None and now - since > self.stale_after_s and \
-                        now - s.over_limit_at <= self.stale_after_s:
+                since, at = s.over_limit_since, s.over_limit_at  # set together
+                if since is not None and at is not None and now - since > self.stale_after_s \
+                        and now - at <= self.stale_after_s:
                     self.over_limit_exceeded = True
         else:
+            assert latest is not None  # not stale: a packet came
             core = self.phase_core  # "hold" is passed as idle; the core knows it
             self._live_phase = core.phase if core is not None else phase
             self.used_seq = latest.seq
@@ -892,7 +893,7 @@ class IdleResponder:
                     if self._paused:
                         continue
                     for key, _events in ready:
-                        sock = key.fileobj
+                        sock = cast(socket.socket, key.fileobj)
                         for _ in range(256):  # a bounded batch per wake-up
                             try:
                                 data, addr = sock.recvfrom(65536)
