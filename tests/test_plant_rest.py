@@ -8,7 +8,7 @@ malformed: the console said STALE and the participant "Device not connected" for
 
 import sys
 
-from station.loop.udp_input import _plain
+from station.loop.udp_wire import plain_number as _plain
 from station.model.plant import PointMass
 
 
