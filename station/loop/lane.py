@@ -96,7 +96,8 @@ class Lane:
             if done is not None:
                 done.device = device.trial_record
         if done is None:
-            samples: list[Any] = core.samples  # after a finished trial: already the next trial's list
+            # after a finished trial: already the next trial's list
+            samples: list[Any] = core.samples
             if samples is not self.sent_list:
                 self.sent_list, self.sent_upto = samples, 0
                 if self.stamping:

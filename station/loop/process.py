@@ -10,10 +10,11 @@ only through
 * a command pipe (parent -> child: one frozen dataclass of
   :mod:`station.loop.messages` per command, e.g. ``ArmTrial``), drained at the start of a
   step with a non-blocking ``poll()``;
-* a result pipe (child -> parent: the samples of each running trial in ``SampleChunk``s
-  of :data:`~station.loop.messages.SAMPLE_CHUNK`, each with its samples' step times when
-  ``stamp_clock``, then the finished trial, ``TrialEnded``), read by a parent thread that calls ``on_samples`` per chunk of lane 0
-  (the LSL outlet pushes from there, never from the loop) and ``on_trial``;
+* a result pipe (child -> parent: the samples of each running trial in ``SampleChunk``
+  messages of :data:`~station.loop.messages.SAMPLE_CHUNK` samples, each with their step
+  times when ``stamp_clock``, then the finished trial in a ``TrialEnded``), read by a
+  parent thread that calls ``on_samples`` per chunk of lane 0 (the LSL outlet pushes from
+  there, never from the loop) and ``on_trial``;
 * shared memory (``multiprocessing.RawArray`` of doubles, no locks): each lane's snapshot
   of its point, the loop's lateness window (written every step; the parent takes the
   percentiles) and counters (every 50 steps), the lanes in force, each browser input's
