@@ -76,3 +76,20 @@ def test_what_the_child_unpickles_imports_nothing_heavy():
                          capture_output=True, text=True, timeout=60).stdout.split()
     assert out[0] == str(len(shipped))
     assert out[1:] == []  # no heavy module imported
+
+
+def test_input_specs_are_typed_before_they_cross():
+    from station.loop.messages import (BrowserInput, DeviceSpec, SimulatedInput, input_spec)
+
+    spec = DeviceSpec(port=0)
+    assert input_spec(("browser",)) == BrowserInput()
+    assert input_spec(("simulated", "traits", 7)) == SimulatedInput("traits", 7)
+    assert input_spec(("device", spec)) is spec
+    assert input_spec(("device", "127.0.0.1", 9999)) == DeviceSpec("127.0.0.1", 9999)
+    assert input_spec(spec) is spec
+    for bad in (("mouse",), ("simulated", "traits"), (), "browser"):
+        with pytest.raises(ValueError, match="unknown input spec"):
+            input_spec(bad)
+    with pytest.raises(ValueError, match="input 1: unknown input spec"):
+        LoopProcess(1000, 2.0, 8.0, None, on_trial=lambda done: None,
+                    inputs=(("browser",), ("joystick",)))

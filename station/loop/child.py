@@ -33,9 +33,10 @@ import time
 from typing import Any, Callable
 
 from station.loop.lane import ForceRecorder, Lane, SharedDragInput, share_effort
-from station.loop.messages import (AbortTrial, ArmIgnored, ArmTrial, ChildConfig, Command,
-                                   DisarmTrial, LoopFailed, LoopReady, PauseRunner,
-                                   ResetStats, ResumeRunner, SetLanes, StopLoop, device_spec)
+from station.loop.messages import (AbortTrial, ArmIgnored, ArmTrial, BrowserInput, ChildConfig,
+                                   Command, DeviceSpec, DisarmTrial, LoopFailed, LoopReady,
+                                   PauseRunner, ResetStats, ResumeRunner, SetLanes,
+                                   SimulatedInput, StopLoop)
 from station.loop.shared import (DEVICE_KIND_CODES, DeviceField, DeviceSlotField,
                                  SharedArrays, StatsField, device_slot_index, publish_lanes)
 from station.vocabulary import PHASE_CODES
@@ -375,7 +376,7 @@ def build_inputs(config: ChildConfig, shared: SharedArrays):
     inputs: list[Any] = []
     devices: list[Any] = []
     link = None
-    device_specs = [(i, device_spec(s)) for i, s in enumerate(specs) if s[0] == "device"]
+    device_specs = [(i, s) for i, s in enumerate(specs) if isinstance(s, DeviceSpec)]
     if device_specs:
         from station.loop.udp_input import UdpDeviceLink, UdpForceInput, discard_queued
 
@@ -399,20 +400,18 @@ def build_inputs(config: ChildConfig, shared: SharedArrays):
         for slot in slots:
             d[device_slot_index(slot, DeviceSlotField.IN_USE)] = 1.0
     for i, spec in enumerate(specs):
-        kind = spec[0]
         device = None
         src: Any
-        if kind == "browser":
+        if isinstance(spec, BrowserInput):
             src = SharedDragInput(shared.handles[i], shared.latency_rings[i])
-        elif kind == "simulated":
+        elif isinstance(spec, SimulatedInput):
             from station.model.participant import SimulatedParticipant
 
-            _, traits, seed = spec
-            src = SimulatedParticipant(traits, seed=seed, mass_kg=config.mass_kg,
+            src = SimulatedParticipant(spec.traits, seed=spec.seed, mass_kg=config.mass_kg,
                                        damping_n_s_per_m=config.damping_n_s_per_m)
             src.set_rest(*config.start_xy)
-        elif kind == "device":
-            ds = device_spec(spec)
+        elif isinstance(spec, DeviceSpec):
+            ds = spec
             src = device = UdpForceInput(
                 slot=0 if config.inputs is None else i, link=link,
                 stale_after_s=ds.stale_after_s, max_force_n=ds.max_force_n,

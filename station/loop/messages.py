@@ -96,12 +96,39 @@ class DeviceSpec:
     area_m: tuple[float, float, float, float] | None = None
 
 
-def device_spec(spec: tuple[Any, ...]) -> DeviceSpec:
-    """The DeviceSpec of ``("device", DeviceSpec)`` or ``("device", host, port)``."""
-    if len(spec) == 2:
-        out: DeviceSpec = spec[1]
-        return out
-    return DeviceSpec(host=spec[1], port=spec[2])
+@dataclass(frozen=True)
+class BrowserInput:
+    """The browser handle as an input (``("browser",)``): its position comes through
+    shared memory (``HandleField``)."""
+
+
+@dataclass(frozen=True)
+class SimulatedInput:
+    """A simulated participant as an input (``("simulated", traits, seed)``)."""
+
+    traits: Any  # station.model.participant.ParticipantTraits (imported in the child only)
+    seed: int
+
+
+InputSpec = Union[BrowserInput, SimulatedInput, DeviceSpec]
+
+
+def input_spec(spec: tuple[Any, ...] | InputSpec) -> InputSpec:
+    """The typed spec of ``("browser",)``, ``("simulated", traits, seed)``, ``("device",
+    DeviceSpec)`` or ``("device", host, port)`` (a typed spec as it is); ValueError for
+    anything else."""
+    if isinstance(spec, (BrowserInput, SimulatedInput, DeviceSpec)):
+        return spec
+    if isinstance(spec, tuple) and spec:
+        if spec[0] == "browser":
+            return BrowserInput()
+        if spec[0] == "simulated" and len(spec) == 3:
+            return SimulatedInput(spec[1], spec[2])
+        if spec[0] == "device" and len(spec) == 2 and isinstance(spec[1], DeviceSpec):
+            return spec[1]
+        if spec[0] == "device" and len(spec) >= 3:
+            return DeviceSpec(host=spec[1], port=spec[2])
+    raise ValueError(f"unknown input spec {spec!r} (kinds: {', '.join(INPUT_KINDS)})")
 
 
 @dataclass(frozen=True)
@@ -111,9 +138,9 @@ class ChildConfig:
     rate_hz: int
     mass_kg: float
     damping_n_s_per_m: float
-    #: the one input's spec: ``("browser",)``, ``("simulated", traits, seed)``,
-    #: ``("device", DeviceSpec)`` or ``("device", host, port)``; None with ``inputs``
-    input_spec: tuple[Any, ...] | None
+    #: the one input's spec (typed, or a tuple :func:`input_spec` takes); None with
+    #: ``inputs``
+    input_spec: InputSpec | tuple[Any, ...] | None
     record_every: int
     start_xy: tuple[float, float]
     snapshot_every: int
@@ -124,14 +151,15 @@ class ChildConfig:
     #: loop.max_missed_per_trial); None: no limit
     max_missed_per_trial: int | None = None
     #: the specs of the inputs by index (participant slot), when built with ``inputs=``
-    inputs: tuple[tuple[Any, ...], ...] | None = None
+    inputs: tuple[InputSpec | tuple[Any, ...], ...] | None = None
 
     @property
-    def input_specs(self) -> tuple[tuple[Any, ...], ...]:
+    def input_specs(self) -> tuple[InputSpec, ...]:
+        """The typed specs of the inputs by index."""
         if self.inputs is not None:
-            return self.inputs
+            return tuple(input_spec(s) for s in self.inputs)
         assert self.input_spec is not None  # LoopProcess checks one of the two is given
-        return (self.input_spec,)
+        return (input_spec(self.input_spec),)
 
 
 # -- the command pipe (parent -> child) -------------------------------------------------

@@ -33,7 +33,9 @@ compare against.
 
 Inputs and lanes. A loop has one or two inputs (participant slots 0 = A and 1 = B), built
 inside the child from specs: ``("browser",)``, ``("simulated", traits, seed)``,
-``("device", DeviceSpec)`` (or ``("device", host, port)``); ``input_spec`` for one,
+``("device", DeviceSpec)`` (or ``("device", host, port)``), or their typed forms
+(``BrowserInput``, ``SimulatedInput``, ``DeviceSpec``: the parent types each before it
+crosses, :func:`~station.loop.messages.input_spec`); ``input_spec`` for one,
 ``inputs=(spec_a, spec_b)`` for two. Device inputs share one UDP socket and link
 (:class:`~station.loop.udp_input.UdpDeviceLink`); with ``inputs=`` a device input's slot
 is its input index. A device spec may carry a socket the parent bound (``station serve``
@@ -77,11 +79,11 @@ from typing import Any, Callable
 import numpy as np
 
 from station.loop.child import child_main
-from station.loop.messages import (INPUT_KINDS, AbortTrial, ArmIgnored, ArmTrial, ChildConfig,
-                                   DeviceSpec, DisarmTrial, LoopCommand, LoopFailed,
-                                   LoopReady, PauseRunner, ResetStats, ResumeRunner,
-                                   SampleChunk, SetLanes, StopLoop, TrialEnded, device_spec)
-from station.loop.messages import PLAIN_COMMANDS, Command
+from station.loop.messages import (PLAIN_COMMANDS, AbortTrial, ArmIgnored, ArmTrial,
+                                   BrowserInput, ChildConfig, Command, DeviceSpec,
+                                   DisarmTrial, InputSpec, LoopCommand, LoopFailed, LoopReady,
+                                   PauseRunner, ResetStats, ResumeRunner, SampleChunk, SetLanes,
+                                   StopLoop, TrialEnded, input_spec)
 from station.loop.runner import window_percentile_ms
 from station.loop.shared import (DEVICE_KIND_CODES, DEVICE_SLOTS, MAX_INPUTS, MAX_LANES,
                                  N_LAT, DeviceField, DeviceSlotField, HandleField,
@@ -203,19 +205,19 @@ class DeviceProxy:
                      if self._a[device_slot_index(k, DeviceSlotField.IN_USE)])
 
 
-def _checked_inputs(input_spec, inputs) -> tuple[tuple, ...]:
-    """The loop's input specs by input index (one or two), device specs as
-    ``("device", DeviceSpec)``; ValueError for what the child could not build."""
-    specs = (input_spec,) if inputs is None else tuple(inputs)
+def _checked_inputs(input_spec_, inputs) -> tuple[InputSpec, ...]:
+    """The loop's typed input specs by input index (one or two); ValueError for what the
+    child could not build."""
+    specs = (input_spec_,) if inputs is None else tuple(inputs)
     if not 1 <= len(specs) <= MAX_INPUTS:
         raise ValueError(f"a loop has 1 or {MAX_INPUTS} inputs (got {len(specs)})")
     out = []
     for i, spec in enumerate(specs):
-        if not isinstance(spec, tuple) or not spec or spec[0] not in INPUT_KINDS:
-            raise ValueError(f"input {i}: unknown input spec {spec!r} (kinds: "
-                             f"{', '.join(INPUT_KINDS)})")
-        out.append(("device", device_spec(spec)) if spec[0] == "device" else spec)
-    devices = [s[1] for s in out if s[0] == "device"]
+        try:
+            out.append(input_spec(spec))
+        except ValueError as err:
+            raise ValueError(f"input {i}: {err}") from None
+    devices = [s for s in out if isinstance(s, DeviceSpec)]
     if len(devices) == 2:
         a, b = devices
         if (a.host, a.port, a.port_b) != (b.host, b.port, b.port_b) or a.sock is not b.sock \
@@ -267,8 +269,8 @@ class LoopProcess:
         #: on_trial (e.g. the LSL state outlet; a second lane's point is not streamed); it
         #: must not block for long: it delays the next chunk
         self.on_samples = on_samples
-        #: the input specs by input index (participant slot)
-        self.input_specs: tuple[tuple, ...] = specs
+        #: the typed input specs by input index (participant slot)
+        self.input_specs: tuple[InputSpec, ...] = specs
         shared = SharedArrays.allocate(ctx, rate_hz, start_xy)
         self._snap, self._stats, self._dev = shared.snapshot, shared.stats, shared.device
         self._snaps, self._lanes_arr = shared.snapshots, shared.lanes
@@ -289,8 +291,8 @@ class LoopProcess:
         self._lock = threading.Lock()
         #: per input: the browser handle's proxy (None for another kind of input)
         self.drags: tuple[DragProxy | None, ...] = tuple(
-            DragProxy(shared.handles[i], shared.latency_rings[i]) if spec[0] == "browser"
-            else None for i, spec in enumerate(specs))
+            DragProxy(shared.handles[i], shared.latency_rings[i])
+            if isinstance(spec, BrowserInput) else None for i, spec in enumerate(specs))
         first_browser = next((d for d in self.drags if d is not None), None)
         #: the first browser input's proxy; without a browser input, a proxy of input 0's
         #: handle that no input reads (code that feeds it unconditionally keeps working)
@@ -321,7 +323,7 @@ class LoopProcess:
         self.scheduling: str = ready_msg.scheduling
         #: Python threads in the loop process: 1, the loop (it also reads the UDP device)
         self.python_threads: int = ready_msg.python_threads
-        if any(spec[0] == "device" for spec in specs):
+        if any(isinstance(spec, DeviceSpec) for spec in specs):
             self.device = DeviceProxy(self._dev, ready_msg.port)
         self._reader = threading.Thread(target=self._read_results, name="loop-results",
                                         daemon=True)
