@@ -152,17 +152,17 @@ def test_browser_participants_need_their_screens(live_station):
 def test_simulated_partners_share_the_effort_of_one_point():
     """Two simulated partners on one point split the commanded force by strength (as in
     `station simulate`); with a person, the simulated one takes half; alone, all."""
-    from station.loop.lane import share_effort as _share_effort
+    from station.loop.lane import share_effort
     from station.model.participant import SimulatedParticipant, draw_population
 
     a, b = (SimulatedParticipant(t, seed=1) for t in draw_population(2, 5))
-    _share_effort([a, b])
+    share_effort([a, b])
     total = a.traits.strength + b.traits.strength
     assert a.effort_share == pytest.approx(a.traits.strength / total)
     assert a.effort_share + b.effort_share == pytest.approx(1.0)
-    _share_effort([a, object()])  # a browser or device partner
+    share_effort([a, object()])  # a browser or device partner
     assert a.effort_share == 0.5
-    _share_effort([a])
+    share_effort([a])
     assert a.effort_share == 1.0
 
 

@@ -42,16 +42,17 @@ is its input index. A device spec may carry a socket the parent bound (``station
 binds the device port at start-up): the spawned child gets a duplicate of its descriptor.
 
 A *lane* is one :class:`~station.loop.core.StationCore` (one point, its plant and trial
-logic; :class:`_Lane`) driven by one input, or by both coupled (F = F_h1 + F_h2: the core
-records input 0's force in ``fhx``/``fhy`` and input 1's in ``fh2x``/``fh2y``). At most two
+logic; :class:`~station.loop.lane.Lane`) driven by one input, or by both coupled
+(F = F_h1 + F_h2: the core records input 0's force in ``fhx``/``fhy`` and input 1's in
+``fh2x``/``fh2y``). At most two
 lanes run in the one loop, at the start ``((0,),)`` with one input and ``((0,), (1,))``
 with two; :meth:`LoopProcess.set_lanes` changes them. Lane k always has plant k, so a
 point keeps its position across changes; the core of no lane is not stepped. A change is
 applied at the start of a step once every lane in force is idle (no trial armed or
 running), else it waits (``LanesField.PENDING``) until they all are; the lanes in force
 are published in shared memory (:attr:`LoopProcess.lanes`). With one lane the runner's
-step is :meth:`_LoopChild.step` (the one-lane path: no loop over lanes), with two
-:meth:`_LoopChild.step_lanes`; a change of their number ends the runner's slice so the
+step is ``LoopChild.step`` (the one-lane path: no loop over lanes), with two
+``LoopChild.step_lanes``; a change of their number ends the runner's slice so the
 next one runs the right step.
 
 Per lane: its trial's tag, its samples' chunks and step times, its snapshot, its device
