@@ -3,6 +3,8 @@
 Every figure carries a footer naming the data that went in (``note``: units, sessions,
 trials) and, for synthetic data, a "SYNTHETIC DATA" watermark and subtitle. A figure whose
 data is missing still renders, saying what is missing, so the report stays complete.
+The block kinds are named by ``labels`` (:func:`station.analysis.labels.kind_labels`: the
+coefficients K_l stored with the blocks); without it, by their plain names.
 """
 
 from __future__ import annotations
@@ -16,18 +18,21 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from station.analysis.labels import kind_labels, one_line
 from station.analysis.metrics import kind_order
 from station.analysis.paths import GRID, DistancePaths
 from station.vocabulary import TLX_ABBREVIATIONS, TLX_SCALES
 
-KIND_LABEL = {"individual": "individual", "robot_follower": "robot follower\n(K_l = 0.75)",
-              "robot_equal": "robot equal\n(K_l = 1.0)", "robot_leader": "robot leader\n(K_l = 1.25)",
-              "dyad": "human dyad"}
 LEGEND_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 7,
                   "borderaxespad": 0.0}
 KIND_COLOR = {"individual": "#555555", "robot_follower": "#1f77b4", "robot_equal": "#2ca02c",
               "robot_leader": "#d62728", "dyad": "#9467bd"}
 DPI = 110
+
+
+def _labels(labels: Mapping[str, str] | None) -> Mapping[str, str]:
+    """``labels``, or the kinds' plain names when the caller knows no coefficients."""
+    return kind_labels(()) if labels is None else labels
 
 
 def _new(width: float, height: float) -> Figure:
@@ -56,9 +61,10 @@ def _empty(ax, message: str) -> None:
 
 
 def ip_figure(rows: Sequence[Mapping], summary: Sequence[Mapping], path: Path, note: str,
-              synthetic: str = "") -> Path:
+              synthetic: str = "", *, labels: Mapping[str, str] | None = None) -> Path:
     """Two panels, MT from target onset (left) and from movement onset (right): bars mean
     IP per block kind (SD error bars, n); lines: each unit's mean IP."""
+    label = _labels(labels)
     fig = _new(13.0, 5.2)
     panels = (("ip_bit_per_s", "ip_mean_bit_per_s", "ip_sd_bit_per_s",
                "MT from target onset (reaction time included)"),
@@ -87,7 +93,7 @@ def ip_figure(rows: Sequence[Mapping], summary: Sequence[Mapping], path: Path, n
         for i, r in enumerate(summary):
             ax.text(i, 0.02, f"n = {r['n_units']}\n({r['n_trials']} trials)", ha="center",
                     va="bottom", fontsize=8, transform=ax.get_xaxis_transform())
-        ax.set_xticks(x, [KIND_LABEL[k] for k in kinds])
+        ax.set_xticks(x, [label[k] for k in kinds])
         ax.set_ylabel("index of performance IP = ID / MT [bit/s]")
         ax.grid(axis="y", alpha=0.3)
         finite = [m + s for m, s in zip(means, sds) if m == m]
@@ -101,8 +107,9 @@ def ip_figure(rows: Sequence[Mapping], summary: Sequence[Mapping], path: Path, n
 
 
 def collisions_figure(by_distance: Sequence[Mapping], path: Path, note: str,
-                      synthetic: str = "") -> Path:
+                      synthetic: str = "", *, labels: Mapping[str, str] | None = None) -> Path:
     """Grouped bars: collisions per obstacle distance [cm] and block kind (labels k/n)."""
+    label = _labels(labels)
     fig = _new(8.0, 4.8)
     ax = fig.add_axes((0.1, 0.17, 0.86, 0.65))
     dists = sorted({r["obstacle_distance_m"] for r in by_distance})
@@ -117,7 +124,7 @@ def collisions_figure(by_distance: Sequence[Mapping], path: Path, note: str,
             rs = [cell.get((kind, d)) for d in dists]
             ks = [0 if r is None else r["collisions"] for r in rs]
             ax.bar(xs, ks, width * 0.95, color=KIND_COLOR[kind],
-                   label=KIND_LABEL[kind].replace("\n", " "))
+                   label=one_line(label[kind]))
             for xi, r, k in zip(xs, rs, ks):
                 if r is not None:
                     ax.text(xi, k, f"{k}/{r['trials']}", ha="center", va="bottom", fontsize=7)
@@ -132,8 +139,10 @@ def collisions_figure(by_distance: Sequence[Mapping], path: Path, note: str,
                    note, synthetic)
 
 
-def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str = "") -> Path:
+def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str = "", *,
+               labels: Mapping[str, str] | None = None) -> Path:
     """Grouped bars per scale (MD PD TD PE EF FR), the weighted total and the raw TLX."""
+    label = _labels(labels)
     fig = _new(10.0, 5.4)
     ax = fig.add_axes((0.07, 0.15, 0.9, 0.6))
     kinds = kind_order(r["kind"] for r in summary)
@@ -150,7 +159,7 @@ def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str
             sd = [cell[(kind, m)]["sd"] for m in measures]
             n = cell[(kind, "mental")]["n"]
             ax.bar(xs, np.nan_to_num(ms), width * 0.95, yerr=np.nan_to_num(sd), capsize=2,
-                   color=KIND_COLOR[kind], label=f"{KIND_LABEL[kind].replace(chr(10), ' ')} (n = {n})")
+                   color=KIND_COLOR[kind], label=f"{one_line(label[kind])} (n = {n})")
         ax.axvline(len(TLX_SCALES) - 0.5, color="black", lw=0.8, ls=":")
         ax.set_xticks(np.arange(len(measures)), labels)
         ax.set_ylabel("NASA-TLX score [0-100] (mean ± SD over forms)")
@@ -162,8 +171,10 @@ def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str
                    note, synthetic)
 
 
-def tlx_units_figure(forms: Sequence[Mapping], path: Path, note: str, synthetic: str = "") -> Path:
+def tlx_units_figure(forms: Sequence[Mapping], path: Path, note: str, synthetic: str = "", *,
+                     labels: Mapping[str, str] | None = None) -> Path:
     """Each rater's weighted TLX (solid; raw dashed when no weights) across block kinds."""
+    label = _labels(labels)
     fig = _new(9.5, 4.8)
     ax = fig.add_axes((0.08, 0.2, 0.7, 0.62))
     kinds = kind_order(r["kind"] for r in forms)
@@ -182,7 +193,7 @@ def tlx_units_figure(forms: Sequence[Mapping], path: Path, note: str, synthetic:
             else:
                 ax.plot(xs, [mine[kinds[i]]["raw"] for i in xs], "--o", ms=4,
                         label=None if shown is None else f"{rater} (raw)")
-        ax.set_xticks(np.arange(len(kinds)), [KIND_LABEL[k] for k in kinds])
+        ax.set_xticks(np.arange(len(kinds)), [label[k] for k in kinds])
         ax.set_ylabel("weighted NASA-TLX [0-100] (dashed: raw, no weights)")
         ax.set_ylim(0, 100)
         if n_raters <= 10:
@@ -196,10 +207,11 @@ def tlx_units_figure(forms: Sequence[Mapping], path: Path, note: str, synthetic:
 
 def fitts_figure(points: Mapping[str, tuple[np.ndarray, np.ndarray]], regressions: Sequence[Mapping],
                  path: Path, note: str, synthetic: str = "",
-                 points_movement_onset: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None
-                 ) -> Path:
+                 points_movement_onset: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                 *, labels: Mapping[str, str] | None = None) -> Path:
     """MT [s] against ID [bit] per block kind (points, slightly jittered in ID) and the
     least-squares lines; left MT from target onset, right from movement onset."""
+    kind_label = _labels(labels)
     fig = _new(13.0, 5.4)
     axes = [fig.add_axes((0.06, 0.17, 0.42, 0.63)), fig.add_axes((0.56, 0.17, 0.42, 0.63))]
     panels = ((points, "", "MT from target onset → dwell start [s]"),
@@ -220,7 +232,7 @@ def fitts_figure(points: Mapping[str, tuple[np.ndarray, np.ndarray]], regression
             jitter = (j - (len(kinds) - 1) / 2) * 0.025 + rng.uniform(-0.01, 0.01, len(ids))
             c = KIND_COLOR[r["kind"]]
             ax.scatter(ids + jitter, mts, s=6, alpha=0.35, color=c)
-            label = KIND_LABEL[r["kind"]].replace("\n", " ")
+            label = one_line(kind_label[r["kind"]])
             if not math.isnan(r[slope_col]):
                 xs = np.array([ids.min(), ids.max()])
                 ax.plot(xs, r[icpt_col] + r[slope_col] * xs, color=c, lw=2,

@@ -8,7 +8,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from station.analysis import html as h
-from station.analysis.figures import KIND_LABEL
+from station.analysis.labels import one_line
 from station.analysis.metrics import kind_order
 from station.analysis.quality import short_station
 from station.analysis.results import Results
@@ -41,8 +41,9 @@ def people_text(pooled) -> str:
         f" and {h.count(alone, 'one-person session')}" if alone else "")
 
 
-def _label(kind: str) -> str:
-    return KIND_LABEL[kind].replace("\n", " ")
+def _label(r: Results, kind: str) -> str:
+    """The block kind's one-line label, with the coefficients K_l its blocks stored."""
+    return one_line(r.kind_labels[kind])
 
 
 def sections(r: Results, figs: Mapping[str, Path], dbs: Sequence[Path],
@@ -120,24 +121,24 @@ def _checks(r: Results) -> list[str]:
                    "'cannot be checked (n = ...)'. The tests and why: docs/analysis.md.")]
 
 
-def _pivot(rows, row_key: str, col_key: str, cell) -> list[dict]:
-    cols = kind_order(r[col_key] for r in rows)
+def _pivot(r: Results, rows, row_key: str, col_key: str, cell) -> list[dict]:
+    cols = kind_order(x[col_key] for x in rows)
     out: dict[str, dict] = {}
     for x in rows:
-        out.setdefault(x[row_key], {row_key: x[row_key]})[_label(x[col_key])] = cell(x)
-    return [{row_key: v[row_key], **{_label(c): v.get(_label(c), "-") for c in cols}}
+        out.setdefault(x[row_key], {row_key: x[row_key]})[_label(r, x[col_key])] = cell(x)
+    return [{row_key: v[row_key], **{_label(r, c): v.get(_label(r, c), "-") for c in cols}}
             for v in out.values()]
 
 
 def _ip(r, figs, notes, tables) -> list[str]:
-    summary = [{"block type": _label(x["kind"]),
+    summary = [{"block type": _label(r, x["kind"]),
                 "mean IP, MT from target onset [bit/s]": x["ip_mean_bit_per_s"],
                 "SD [bit/s]": x["ip_sd_bit_per_s"],
                 "mean IP, MT from movement onset [bit/s]": x["ip_movement_onset_bit_per_s"],
                 "SD (movement onset) [bit/s]": x["ip_movement_onset_sd_bit_per_s"],
                 "mean RT [s]": x["reaction_time_s"], "n participants": x["n_units"],
                 "n trials": x["n_trials"]} for x in r.ip_summary]
-    per = _pivot([dict(x, participant=x["unit"]) for x in r.ip_rows], "participant", "kind",
+    per = _pivot(r, [dict(x, participant=x["unit"]) for x in r.ip_rows], "participant", "kind",
                  lambda x: f"{x['ip_bit_per_s']:.3f} / {x['ip_movement_onset_bit_per_s']:.3f} "
                            f"({x['n_trials']})")
     return [h.heading("1. Fitts' index of performance"),
@@ -149,8 +150,8 @@ def _ip(r, figs, notes, tables) -> list[str]:
 
 
 def _collisions(r, figs, notes, tables) -> list[str]:
-    layout = [dict(x, block=_label(x["block"])) for x in r.collision_layout]
-    dist = [{"block type": _label(x["kind"]), "obstacle distance [cm]": 100 * x["obstacle_distance_m"],
+    layout = [dict(x, block=_label(r, x["block"])) for x in r.collision_layout]
+    dist = [{"block type": _label(r, x["kind"]), "obstacle distance [cm]": 100 * x["obstacle_distance_m"],
              "collisions": x["collisions"], "trials": x["trials"]} for x in r.collisions_by_distance]
     return [h.heading("2. Collisions"),
             h.table(layout, "Collisions per participant and block (k/n; the paper's Table 1)",
@@ -166,9 +167,9 @@ def _tlx(r, figs, notes, tables) -> list[str]:
              "weighted": "total (weighted)", "raw": "raw TLX"}
     cell = {(x["kind"], x["measure"]): x for x in r.tlx_summary}
     kinds = kind_order(x["kind"] for x in r.tlx_summary)
-    summary = [{"measure": names[m], **{_label(k): _msd(cell[(k, m)]) for k in kinds}}
+    summary = [{"measure": names[m], **{_label(r, k): _msd(cell[(k, m)]) for k in kinds}}
                for m in measures]
-    forms = [{"rater": x["rater"], "block type": _label(x["kind"]),
+    forms = [{"rater": x["rater"], "block type": _label(r, x["kind"]),
               **{TLX_ABBREVIATIONS[s]: x[s] for s in TLX_SCALES},
               "weights (MD..FR)": "-" if x["w_mental"] is None else
               " ".join(str(x[f"w_{s}"]) for s in TLX_SCALES),
@@ -194,7 +195,7 @@ def _msd(x: Mapping) -> str:
 
 
 def _regression(r, figs, notes, tables) -> list[str]:
-    rows = [{"block type": _label(x["kind"]), "slope b [s/bit]": x["slope_s_per_bit"],
+    rows = [{"block type": _label(r, x["kind"]), "slope b [s/bit]": x["slope_s_per_bit"],
              "intercept a [s]": x["intercept_s"], "r²": x["r2"], "n trials": x["n_trials"],
              "slope b, MT from movement onset [s/bit]": x["slope_movement_onset_s_per_bit"],
              "intercept a, movement onset [s]": x["intercept_movement_onset_s"],

@@ -194,17 +194,19 @@ def paths_left_out(r: Results) -> str:
 
 def draw_figures(r: Results, out: Path) -> dict[str, Path]:
     """Every figure of the report as PNG in ``out`` (names in :data:`FIGURES`)."""
-    notes, syn = figure_notes(r), r.synthetic_label
+    notes, syn, labels = figure_notes(r), r.synthetic_label, r.kind_labels
     path = {k: _private(out / name) for k, name in FIGURES.items()}  # every figure is drawn
     return {
-        "ip": fg.ip_figure(r.ip_rows, r.ip_summary, path["ip"], notes["ip"], syn),
+        "ip": fg.ip_figure(r.ip_rows, r.ip_summary, path["ip"], notes["ip"], syn,
+                           labels=labels),
         "collisions": fg.collisions_figure(r.collisions_by_distance, path["collisions"],
-                                           notes["collisions"], syn),
-        "tlx": fg.tlx_figure(r.tlx_summary, path["tlx"], notes["tlx"], syn),
+                                           notes["collisions"], syn, labels=labels),
+        "tlx": fg.tlx_figure(r.tlx_summary, path["tlx"], notes["tlx"], syn, labels=labels),
         "tlx_units": fg.tlx_units_figure(r.tlx_rows, path["tlx_units"],
-                                         notes["tlx_units"], syn),
+                                         notes["tlx_units"], syn, labels=labels),
         "fitts": fg.fitts_figure(r.fitts_points, r.regressions, path["fitts"],
-                                 notes["fitts"], syn, r.fitts_points_movement_onset),
+                                 notes["fitts"], syn, r.fitts_points_movement_onset,
+                                 labels=labels),
         "paths": fg.paths_figure(r.paths, path["paths"], notes["paths"], syn),
         "dyad_paths": fg.dyad_paths_figure(r.pairs, path["dyad_paths"],
                                            notes["dyad_paths"], syn),

@@ -18,6 +18,7 @@ from station.analysis import dyad as dy
 from station.analysis import metrics as m
 from station.analysis import provenance as prov
 from station.analysis import recovery as rec
+from station.analysis.labels import kind_labels
 from station.analysis.load import Pooled, read_paths
 from station.analysis.paths import DistancePaths, mean_paths
 from station.analysis.quality import fit_rows, missing_notes, session_quality
@@ -55,6 +56,12 @@ class Results:
     dyad_trials: list[dict] = field(default_factory=list)
     #: what drove each robot block (station.analysis.provenance)
     robot_models: list[dict] = field(default_factory=list)
+
+    @property
+    def kind_labels(self) -> dict[str, str]:
+        """Block kind -> label for figures and tables, with the coefficients K_l the pooled
+        blocks stored (:func:`station.analysis.labels.kind_labels`)."""
+        return kind_labels(self.pooled.blocks)
 
     @property
     def synthetic_label(self) -> str:
