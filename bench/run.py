@@ -1,5 +1,5 @@
-"""The benchmark runner: ``python -m bench [names...] [--quick]`` from a source checkout
-(or ``python bench/run.py ...``; ``station bench`` runs this too, when it finds a checkout).
+"""The benchmark runner: ``python -m bench [names...] [--quick] [--out DIR]`` from a source
+checkout (or ``python bench/run.py ...``; ``station bench`` runs this too, when it finds a checkout).
 It prints a Markdown table and saves it.
 
 The benchmarks are the files ``bench/bench_*.py`` next to this one, imported by name (this
@@ -13,10 +13,14 @@ either
 
 A row is ``{"benchmark", "value", "unit", "target", "note"}`` (missing keys are blank).
 Targets of the form ``>= x`` / ``<= x`` / ``> x`` / ``< x`` are checked into the ``met``
-column. The table is printed and written to ``bench/results/latest.md`` with the date,
-host, CPU model and command. A benchmark that raises gives one ``failed`` row and the
-command exits 1; missed targets are reported, not turned into a failing exit code; an
-unknown benchmark name is one ``bench: error:`` line and exit code 2.
+column. The table is printed and written to ``DIR/latest.md`` with the date, host, CPU
+model and command; ``DIR`` is :func:`default_out_dir` (the user's cache, outside the
+checkout, so a run never changes the source tree) unless ``--out DIR`` is given
+(``--out bench/results`` for a run that is to be committed); an unusable ``DIR`` is one
+``bench: error:`` line and exit code 2 before anything runs. A benchmark that raises gives
+one ``failed`` row and the command exits 1; missed targets are reported, not turned into
+a failing exit code; an unknown benchmark name is one ``bench: error:`` line and exit
+code 2.
 """
 
 from __future__ import annotations
@@ -144,6 +148,24 @@ def _load() -> str:
         return "unknown"
 
 
+def default_out_dir() -> Path:
+    """Where a run's table goes without ``--out``: ``$XDG_CACHE_HOME/station/bench``
+    (``~/.cache/station/bench`` when the variable is unset), outside the checkout."""
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "station" / "bench"
+
+
+def _unusable(folder: Path) -> str:
+    """Why ``folder`` cannot take the results (created if missing), or ''."""
+    if folder.exists() and not folder.is_dir():
+        return "exists and is not a folder"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return f"cannot create it ({err.strerror})"
+    return "" if os.access(folder, os.W_OK) else "not writable"
+
+
 def run_benchmarks(registry: dict[str, BenchFn], names: list[str], quick: bool,
                    progress=None) -> tuple[list[dict], bool]:
     """Run the named benchmarks; returns the rows and whether all of them ran.
@@ -178,6 +200,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench") -> int:
                                      "and print a results table")
     parser.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (smoke tests)")
+    parser.add_argument("--out", type=Path, metavar="DIR", default=None,
+                        help=f"folder for latest.md (default: {default_out_dir()}, outside "
+                             "the checkout; bench/results for a run to commit)".replace("%", "%%"))
     args = parser.parse_args(argv)
     root = BENCH_DIR.parent
     if (root / "station").is_dir() and str(root) not in sys.path:
@@ -191,7 +216,15 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench") -> int:
               file=sys.stderr)
         return 2
     selected = list(dict.fromkeys(args.names)) if args.names else list(registry)
-    command = " ".join([prog, *args.names] + (["--quick"] if args.quick else []))
+    out_dir = args.out if args.out is not None else default_out_dir()
+    out = out_dir / "latest.md"
+    refusal = _unusable(out_dir)  # refused before the benchmarks run, not after
+    if refusal:
+        given = "--out" if args.out is not None else "results folder"
+        print(f"bench: error: {given} {out_dir}: {refusal}", file=sys.stderr)
+        return 2
+    command = " ".join([prog, *args.names] + (["--quick"] if args.quick else [])
+                       + ([f"--out {args.out}"] if args.out is not None else []))
     header = _header(command)
     t0 = time.perf_counter()
     rows, ok = run_benchmarks(registry, selected, args.quick)
@@ -199,8 +232,6 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench") -> int:
                f"total {time.perf_counter() - t0:.0f} s")
     text = header + "\n\n" + markdown_table(rows) + "\n"
     print(markdown_table(rows))
-    out = BENCH_DIR / "results" / "latest.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
     print(f"bench: written to {out}", file=sys.stderr)
     return 0 if ok else 1

@@ -1,4 +1,4 @@
-"""``station bench [names...] [--quick]``: run the benchmarks of a source checkout.
+"""``station bench [names...] [--quick] [--out DIR]``: run the benchmarks of a source checkout.
 
 The benchmarks and their runner are not part of the package: they live in the checkout's
 ``bench/`` folder (``python -m bench`` there, see ``bench/run.py``). This command finds
@@ -6,6 +6,9 @@ that folder - next to the imported ``station`` package, else in the working dire
 one of its parents - and runs the runner there in a child process with this interpreter
 (``python -m bench`` in the checkout's root, so the checkout's ``station`` is the one
 measured); its exit code is the command's. Without a checkout it says so in one line.
+The table goes to ``DIR/latest.md``: by default a folder outside the checkout (the
+runner's ``default_out_dir``, printed at the end), so a run never changes the source
+tree; ``--out bench/results`` when the run is to be committed.
 """
 
 from __future__ import annotations
@@ -33,8 +36,10 @@ def find_bench_dir(cwd: Path | None = None) -> Path | None:
     return None
 
 
-def bench_command(names: list[str], quick: bool) -> int:
-    """Run ``python -m bench`` in the checkout found; its exit code."""
+def bench_command(names: list[str], quick: bool, out: Path | None = None) -> int:
+    """Run ``python -m bench`` in the checkout found; its exit code. ``out`` (relative to
+    the working directory the command was given in) is passed on as an absolute path,
+    since the runner runs in the checkout's root."""
     bench_dir = BENCH_DIR if BENCH_DIR is not None else find_bench_dir()
     if bench_dir is None or not (bench_dir / _RUNNER).is_file():
         where = bench_dir if bench_dir is not None else Path.cwd()
@@ -42,4 +47,6 @@ def bench_command(names: list[str], quick: bool) -> int:
                            "folder of a source checkout (run it inside one)")
     env = dict(os.environ, STATION_BENCH_PROG="station bench")
     argv = [sys.executable, "-m", "bench", *names] + (["--quick"] if quick else [])
+    if out is not None:
+        argv += ["--out", str(Path(out).absolute())]
     return subprocess.run(argv, cwd=bench_dir.parent, env=env).returncode

@@ -186,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run the benchmarks and print a results table")
     b.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     b.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
+    b.add_argument("--out", type=Path, metavar="DIR", default=None,
+                   help="folder for the results table latest.md (default: a folder outside "
+                        "the checkout, printed at the end; bench/results for a run to commit)")
     return p
 
 
@@ -235,7 +238,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "bench":
         from station.bench import bench_command
 
-        return bench_command(args.names, quick=args.quick)
+        return bench_command(args.names, quick=args.quick, out=args.out)
     raise StationError(f"unknown command {args.command!r}")
 
 

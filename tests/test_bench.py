@@ -178,3 +178,65 @@ def test_the_dyad_benchmark_protocol_and_its_moving_stand_in(registry):
     a, b = animated.snapshot_of(0), animated.snapshot_of(1)
     assert 0 < abs(a.x - 0.0) + abs(a.y) <= 0.03 and 0 < abs(b.x - 0.1) + abs(b.y) <= 0.03
     assert animated.snapshot_of(2) is None
+
+
+def _tiny_runner(monkeypatch) -> list[bool]:
+    """The real runner (``bench.run.main``) with one benchmark that takes no time; the
+    list records each run of it."""
+    import bench.run as runner
+
+    ran: list[bool] = []
+
+    def tiny(quick: bool) -> list[dict]:
+        ran.append(quick)
+        return [{"benchmark": "tiny", "value": 1.0, "unit": "s", "target": "<= 2"}]
+
+    monkeypatch.setattr(runner, "load_registry", lambda _dir: {"tiny": tiny})
+    return ran
+
+
+def _tree_state() -> tuple[str, int]:
+    """The checkout's ``git status`` and the committed results table's mtime."""
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"],
+                            cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    return status, (BENCH_DIR / "results" / "latest.md").stat().st_mtime_ns
+
+
+def test_a_run_writes_its_table_outside_the_checkout_by_default(tmp_path, monkeypatch, capsys):
+    import bench.run as runner
+
+    ran = _tiny_runner(monkeypatch)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    before = _tree_state()
+    assert runner.main(["tiny", "--quick"]) == 0 and ran == [True]
+    written = tmp_path / "cache" / "station" / "bench" / "latest.md"
+    assert "| tiny | 1 | s | <= 2 | yes |" in written.read_text()
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"bench: written to {written}"
+    assert _tree_state() == before  # the run left the source tree as it was
+
+
+def test_out_puts_the_table_where_asked_and_refuses_a_file_before_running(
+        tmp_path, monkeypatch, capsys):
+    import bench.run as runner
+
+    ran = _tiny_runner(monkeypatch)
+    assert runner.main(["tiny", "--out", str(tmp_path / "a" / "b")]) == 0
+    text = (tmp_path / "a" / "b" / "latest.md").read_text()
+    assert f"--out {tmp_path / 'a' / 'b'}`" in text and "| tiny | 1 |" in text
+    capsys.readouterr()
+    (tmp_path / "file").write_text("x")
+    assert runner.main(["tiny", "--out", str(tmp_path / "file")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"bench: error: --out {tmp_path / 'file'}: exists and is not a folder"]
+    assert ran == [False]  # refused before the benchmark ran
+    assert (tmp_path / "file").read_text() == "x"
+
+
+def test_station_bench_passes_out_on_relative_to_where_it_was_given(tmp_path):
+    (tmp_path / "taken").write_text("x")
+    # the runner runs in the checkout's root: a relative --out is the user's, made absolute
+    done = subprocess.run([sys.executable, "-m", "station", "bench", "store", "--out", "taken"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"bench: error: --out {tmp_path / 'taken'}: exists and is not a folder")
