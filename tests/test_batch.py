@@ -37,6 +37,7 @@ def test_kernel_is_compiled_here():
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.slow
 def test_batch_trials_equal_scalar_trials_with_samples(seed):
     """Every 4th trial of a full hrc_obstacle person (all four block kinds, partner on):
     identical outcomes, times, side, clearance and samples."""
@@ -52,6 +53,7 @@ def test_batch_trials_equal_scalar_trials_with_samples(seed):
     assert "success" in outcomes
 
 
+@pytest.mark.slow
 def test_outcomes_only_batch_equals_samples_batch(monkeypatch):
     loaded = load_protocol("demo")
     people = draw_population(3, 9)
@@ -140,6 +142,7 @@ def assert_same_database(a, b):
         assert _rows(a, sql) == _rows(b, sql), name
 
 
+@pytest.mark.slow
 def test_engine_batch_writes_the_scalar_database_demo(tmp_path):
     for engine in ("scalar", "batch"):
         assert _simulate(tmp_path / f"{engine}.db", "demo", 2, 21, engine) == 0
@@ -166,6 +169,7 @@ def test_engine_batch_refuses_realtime(tmp_path, capsys):
     assert not (tmp_path / "x.db").exists()
 
 
+@pytest.mark.slow
 def test_compiled_fit_loop_gives_the_numpy_floats(tmp_path, monkeypatch):
     """The fit with the compiled step loop and with the numpy loop: the same parameters."""
     from station.model.fit import fit_oa_params

@@ -77,6 +77,7 @@ def test_moving_spans():
     assert bench_e2e._moving_spans([(0.0, True), (0.5, True)], min_s=0.2) == [(0.0, 0.5)]
 
 
+@pytest.mark.slow
 def test_sample_audit_counts_a_missing_or_skipped_sample(tmp_path):
     import bench_e2e
 
@@ -109,6 +110,7 @@ def test_viser_frames_decode():
         _common.viser_window("text frame")
 
 
+@pytest.mark.slow
 def test_station_bench_finds_the_checkout_and_runs_its_runner(tmp_path):
     assert station_bench.find_bench_dir() == BENCH_DIR
     assert station_bench.find_bench_dir(cwd=tmp_path) == BENCH_DIR  # next to the package
@@ -232,6 +234,7 @@ def test_out_puts_the_table_where_asked_and_refuses_a_file_before_running(
     assert (tmp_path / "file").read_text() == "x"
 
 
+@pytest.mark.slow
 def test_station_bench_passes_out_on_relative_to_where_it_was_given(tmp_path):
     (tmp_path / "taken").write_text("x")
     # the runner runs in the checkout's root: a relative --out is the user's, made absolute

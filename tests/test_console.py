@@ -53,6 +53,7 @@ def test_results_view_matches_the_stored_trials(tmp_path):
     assert "IP from movement onset" in text
 
 
+@pytest.mark.slow
 def test_the_fit_folder_shows_each_quantity_with_its_uncertainty(tmp_path):
     from station.session.view import FitView
     from station.store.db import Store as _Store

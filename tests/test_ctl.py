@@ -277,6 +277,7 @@ def test_the_example_file_is_the_documented_client():
     assert (ROOT / "examples" / "udp_minimal_client.py").read_text(encoding="utf-8") == block
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_database_another_station_answers_for(tmp_path):
     """A second `station serve` of a database whose DB.ctl answers stops with one line
     before it marks anything interrupted; its first station's socket stays."""

@@ -304,6 +304,7 @@ def test_protocol_check_counts_the_trials_of_a_dyad_session():
     assert "1 participant per session" in summary(load_protocol("demo"))
 
 
+@pytest.mark.slow
 def test_an_anonymized_export_of_a_dyad_session_names_neither_participant(small_dyad,
                                                                          tmp_path):
     from station.store.export import export_database

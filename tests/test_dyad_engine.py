@@ -366,6 +366,7 @@ TRIAL_COLUMNS = ("b.ordinal, b.kind, b.participant_id, t.ordinal, t.condition_in
                  "t.duration_s")
 
 
+@pytest.mark.slow
 def test_both_modes_simulate_the_same_trials(tmp_path):
     dbs = {}
     for mode in ("in_turn", "simultaneous"):

@@ -155,6 +155,7 @@ def test_random_argv_in_process(sandbox, capsys):
     ["protocol", "check", "x" * 300],
     ["bogus"],
 ])
+@pytest.mark.slow
 def test_as_subprocesses(sandbox, argv):
     r = subprocess.run([sys.executable, "-m", "station", *argv], capture_output=True, text=True,
                        cwd=sandbox, timeout=60, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"})

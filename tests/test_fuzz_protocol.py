@@ -199,6 +199,7 @@ def _mutate_text(raw: bytes, rng: random.Random) -> bytes:
 
 
 @pytest.mark.parametrize("name", sorted(BUILTINS))
+@pytest.mark.slow
 def test_textual_mutations_of_the_file_raise_only_protocol_errors(tmp_path, name):
     rng = random.Random(f"protocol-text-{name}")
     raw = BUILTINS[name].encode("utf-8")

@@ -144,6 +144,7 @@ def test_parse_ratings_raises_only_tlx_errors(ratings):
 
 @settings(max_examples=1500, **SETTINGS)
 @given(ratings=RATINGS)
+@pytest.mark.slow
 def test_the_ratings_form_raises_only_validation_errors(ratings):
     try:
         TlxRatingsForm.model_validate(ratings)

@@ -301,6 +301,7 @@ def test_a_report_with_every_session_left_out_says_so(db, tmp_path):
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o000])
+@pytest.mark.slow
 def test_report_files_are_owner_only_whatever_the_umask(db, tmp_path, umask):
     from station.analysis.report import build_report
 

@@ -51,6 +51,7 @@ def tiny(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_power_writes_three_sane_files(tiny):
     assert_sane(tiny, (2, 3), 2)
 
@@ -121,6 +122,7 @@ def cli(*args, timeout=300):
     (["--participants", "4", "--scheduler", "tcp://127.0.0.1:9"],
      ["cannot reach the Dask scheduler at tcp://127.0.0.1:9"]),
 ])
+@pytest.mark.slow
 def test_bad_input_one_line_nothing_written(tmp_path, args, words):
     out = tmp_path / "out"
     r = cli(*args, "--out", str(out))

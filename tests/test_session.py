@@ -110,6 +110,7 @@ def _digest(path):
     ("[task]\nwidths_m = [0.01, -0.02, 0.03]\n", "widths_m"),
     ("[fit]\nbeta_range = [0.9, 5.0]\n", "beta_range"),
 ])
+@pytest.mark.slow
 def test_bad_protocol_leaves_the_database_untouched(tmp_path, capsys, text, key):
     db = tmp_path / "keep.db"
     assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "3",
@@ -126,6 +127,7 @@ def test_bad_protocol_leaves_the_database_untouched(tmp_path, capsys, text, key)
     assert not (tmp_path / "new.db").exists()
 
 
+@pytest.mark.slow
 def test_cli_errors_are_one_line_without_traceback(tmp_path):
     for args in (["simulate", "--db", str(tmp_path / "x.db"), "--participants", "0"],
                  ["simulate", "--db", str(tmp_path / "x.db"), "--participants", "many"],
@@ -137,6 +139,7 @@ def test_cli_errors_are_one_line_without_traceback(tmp_path):
 
 
 @pytest.mark.parametrize("fmt", ["csv", "jsonl", "parquet"])
+@pytest.mark.slow
 def test_export_of_a_simulated_session_has_every_row(tmp_path, fmt):
     import sqlite3
 

@@ -87,7 +87,7 @@ def _check_consistent(db: Path) -> list[int]:
         conn.close()
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_sigkill_during_writes_loses_no_committed_trial(tmp_path, seed):
     rng = random.Random(seed)
     db = tmp_path / "crash.db"
