@@ -152,3 +152,101 @@ def device_controller(folder: Path, protocol_text: str, name: str):
     c.stop()
     store.close()
     sock.close()
+
+
+# -- a device session: its protocol and the client printed in docs/udp.md ------------------
+
+def device_protocol(name: str, *, title: str, description: str, consent_version: str,
+                    consent_text: str, repeats: int, reach_timeout_s: float = 6.0,
+                    return_timeout_s: float = 4.0, get_ready_s: float = 0.0) -> str:
+    """The TOML of a short device test protocol: one individual block of ``repeats`` trials
+    at D = 0.15 m, W = 0.03 m with the obstacle, no TLX, and a device gap limit of 0.3 s
+    (a loaded test machine can hold a client process up for 0.1 s now and then; the tests'
+    own stalls are far longer than this limit)."""
+    return f"""
+name = "{name}"
+title = "{title}"
+description = "{description}"
+participants_per_session = 1
+
+[consent]
+version = "{consent_version}"
+text = "{consent_text}"
+
+[task]
+distances_m = [0.15]
+widths_m = [0.03]
+
+[timing]
+hold_at_start_s = 0.2
+dwell_s = 0.2
+reach_timeout_s = {reach_timeout_s}
+return_timeout_s = {return_timeout_s}
+get_ready_s = {get_ready_s}
+
+[tlx]
+enabled = false
+
+[break]
+tlx = false
+
+[device]
+max_gap_s = 0.3
+
+[[blocks]]
+kind = "individual"
+repeats = {repeats}
+"""
+
+
+def doc_client_code() -> str:
+    """The python block under "A minimal client" in docs/udp.md, as printed
+    (``examples/udp_minimal_client.py`` is the same code)."""
+    import re
+
+    text = (ROOT / "docs" / "udp.md").read_text(encoding="utf-8")
+    section = text[text.index("## A minimal client"):]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+
+
+#: Runs the doc's client in its own process, as a device's driver would: argv is the client's
+#: code file, the port, the file the sent forces go to, "steady" or "stall" (silent for 0.8 s
+#: from 0.25 s into the second trial's reach) and the longest it plays [s]; it stops once
+#: ``<out>.stop`` exists. It writes every force it sent in order, one ``fx fy`` line each:
+#: the client sends sequence numbers 0, 1, 2, ... so the line number is the packet's.
+DOC_CLIENT_DRIVER = r"""
+import os, sys
+code, port, out, mode, seconds = (sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4],
+                                  float(sys.argv[5]))
+ns = {}
+exec(compile(open(code).read(), code, "exec"), ns)
+log, stall, reaches = [], {}, [0, False]
+
+def silent(t, state):
+    # silent for 0.8 s from 0.25 s into the second trial's reach
+    reach = state is not None and state[2] == 2
+    if reach and not reaches[1]:
+        reaches[0] += 1
+        stall.setdefault("reach_t%d" % reaches[0], t)
+    reaches[1] = reach
+    if mode == "stall" and "until" not in stall and reaches[0] == 2 and reach and \
+            t - stall["reach_t2"] >= 0.25:
+        stall["until"] = t + 0.8
+    return "until" in stall and t < stall["until"]
+
+ns["play"](port=port, seconds=seconds, on_send=lambda fx, fy: log.append((fx, fy)),
+           silent=silent, until=lambda: os.path.exists(out + ".stop"))
+with open(out, "w") as f:
+    f.write("\n".join(f"{fx!r} {fy!r}" for fx, fy in log))
+"""
+
+
+def start_doc_client(code: Path, port: int, out: Path, mode: str = "steady",
+                     seconds: float = 120.0, cwd: Path | None = None):
+    """The doc's client (the code file ``code``) playing on ``port`` in its own process
+    (:data:`DOC_CLIENT_DRIVER`); touch ``<out>.stop`` to end it, then read ``out``."""
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", DOC_CLIENT_DRIVER, str(code), str(port),
+                             str(out), mode, str(seconds)], cwd=cwd)

@@ -23,59 +23,16 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, wait_until
+from conftest import ROOT, device_protocol, doc_client_code, start_doc_client, wait_until
 
 from station.store.db import Store
 
-PROTOCOL = """
-name = "ctl_device"
-title = "ctl device test"
-description = "Four short trials with the obstacle, run from a shell."
-participants_per_session = 1
-
-[consent]
-version = "c-1"
-text = "Synthetic consent for the ctl test (a signed paper form in the lab)."
-
-[task]
-distances_m = [0.15]
-widths_m = [0.03]
-
-[timing]
-hold_at_start_s = 0.2
-dwell_s = 0.2
-reach_timeout_s = 6.0
-return_timeout_s = 4.0
-get_ready_s = 0.5
-
-[tlx]
-enabled = false
-
-[break]
-tlx = false
-
-[device]
-max_gap_s = 0.3
-
-[[blocks]]
-kind = "individual"
-repeats = 4
-"""
-
-#: The doc's client (examples/udp_minimal_client.py) in its own process; it logs every
-#: force it sends in order: the client sends sequence numbers 0, 1, 2, ... so the line
-#: number is the packet's sequence number.
-DRIVER = r"""
-import os, sys
-code, port, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-ns = {}
-exec(compile(open(code).read(), code, "exec"), ns)
-log = []
-ns["play"](port=port, seconds=180.0, on_send=lambda fx, fy: log.append((fx, fy)),
-           until=lambda: os.path.exists(out + ".stop"))
-with open(out, "w") as f:
-    f.write("\n".join(f"{fx!r} {fy!r}" for fx, fy in log))
-"""
+PROTOCOL = device_protocol(
+    "ctl_device", title="ctl device test",
+    description="Four short trials with the obstacle, run from a shell.",
+    consent_version="c-1",
+    consent_text="Synthetic consent for the ctl test (a signed paper form in the lab).",
+    repeats=4, get_ready_s=0.5)
 
 PACKET = struct.Struct("<4sBBHIddd")
 
@@ -153,8 +110,7 @@ def test_a_whole_device_session_from_a_shell(tmp_path):
         assert r.returncode == 0, r.stderr
         code = ROOT / "examples" / "udp_minimal_client.py"
         out = tmp_path / "sent.txt"
-        client = subprocess.Popen([sys.executable, "-c", DRIVER, str(code), str(udp),
-                                   str(out)], cwd=ROOT)
+        client = start_doc_client(code, udp, out, seconds=180.0, cwd=ROOT)
         try:
             shown = wait_until(lambda: (lambda d: d["session"]["block"] if d["session"] and
                                         d["session"]["status"] == "running" and
@@ -271,9 +227,7 @@ def test_a_socket_owned_by_another_user_is_refused_in_one_line(tmp_path):
 
 
 def test_the_example_file_is_the_documented_client():
-    text = (ROOT / "docs" / "udp.md").read_text(encoding="utf-8")
-    block = re.search(r"```python\n(.*?)```", text[text.index("## A minimal client"):],
-                      re.S).group(1)
+    block = doc_client_code()
     assert (ROOT / "examples" / "udp_minimal_client.py").read_text(encoding="utf-8") == block
 
 

@@ -20,46 +20,16 @@ import threading
 import time
 
 import pytest
-from conftest import device_controller, wait_until
+from conftest import device_controller, device_protocol, wait_until
 
 from station.loop import udp_input as ui
 from station.session.commands import Abort, Consent, Create, StartBlock
 from station.store.db import Store
 
-PROTOCOL = """
-name = "contract"
-title = "Device contract test"
-description = "Short trials for the device contract."
-participants_per_session = 1
-
-[consent]
-version = "k-1"
-text = "Synthetic consent for the device contract test."
-
-[task]
-distances_m = [0.15]
-widths_m = [0.03]
-
-[timing]
-hold_at_start_s = 0.2
-dwell_s = 0.2
-reach_timeout_s = 3.0
-return_timeout_s = 2.0
-get_ready_s = 0.0
-
-[tlx]
-enabled = false
-
-[break]
-tlx = false
-
-[device]
-max_gap_s = 0.3
-
-[[blocks]]
-kind = "individual"
-repeats = 2
-"""
+PROTOCOL = device_protocol(
+    "contract", title="Device contract test", description="Short trials for the device contract.",
+    consent_version="k-1", consent_text="Synthetic consent for the device contract test.",
+    repeats=2, reach_timeout_s=3.0, return_timeout_s=2.0)
 
 REPLY_V2 = struct.Struct("<4sBBBxHxxIIxxxx24d")
 

@@ -23,55 +23,18 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, device_controller, wait_until
+from conftest import (ROOT, device_controller, device_protocol, doc_client_code,
+                      start_doc_client, wait_until)
 
 from station.session.commands import Consent, Create, StartBlock
 from station.store.db import Store
 from station.vocabulary import SampleColumn
 
-PROTOCOL = """
-name = "device_doc"
-title = "Device client test"
-description = "Three short trials with the obstacle, for the documented device client."
-participants_per_session = 1
-
-[consent]
-version = "d-1"
-text = "Synthetic consent for the device client test."
-
-[task]
-distances_m = [0.15]
-widths_m = [0.03]
-
-[timing]
-hold_at_start_s = 0.2
-dwell_s = 0.2
-reach_timeout_s = 6.0
-return_timeout_s = 4.0
-get_ready_s = 0.0
-
-[tlx]
-enabled = false
-
-[break]
-tlx = false
-
-# a loaded test machine can hold the client process up for 0.1 s now and then; the test's
-# own stall (0.8 s) is far longer than this limit
-[device]
-max_gap_s = 0.3
-
-[[blocks]]
-kind = "individual"
-repeats = 3
-"""
-
-
-def doc_client_code() -> str:
-    """The python block under "A minimal client" in docs/udp.md, as printed."""
-    text = (ROOT / "docs" / "udp.md").read_text(encoding="utf-8")
-    section = text[text.index("## A minimal client"):]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+PROTOCOL = device_protocol(
+    "device_doc", title="Device client test",
+    description="Three short trials with the obstacle, for the documented device client.",
+    consent_version="d-1", consent_text="Synthetic consent for the device client test.",
+    repeats=3)
 
 
 @pytest.fixture
@@ -86,35 +49,6 @@ def _start(c) -> int:
     c.wait_idle()
     assert c.engine is not None and c.device is not None and c.device.port == c.udp_port
     return c.engine.session_id
-
-
-#: Runs the doc's client in its own process, as a device's driver would be: argv is the
-#: doc's code file, the port, the file the sent forces go to, and "stall" or "steady".
-DRIVER = r"""
-import sys
-code, port, out, mode = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
-ns = {}
-exec(compile(open(code).read(), "docs/udp.md", "exec"), ns)
-sent, stall, reaches = set(), {}, [0, False]
-
-def silent(t, state):
-    # silent for 0.8 s from 0.25 s into the second trial's reach
-    reach = state is not None and state[2] == 2
-    if reach and not reaches[1]:
-        reaches[0] += 1
-        stall.setdefault("reach_t%d" % reaches[0], t)
-    reaches[1] = reach
-    if mode == "stall" and "until" not in stall and reaches[0] == 2 and reach and \
-            t - stall["reach_t2"] >= 0.25:
-        stall["until"] = t + 0.8
-    return "until" in stall and t < stall["until"]
-
-import os
-ns["play"](port=port, seconds=120.0, on_send=lambda fx, fy: sent.add((fx, fy)),
-           silent=silent, until=lambda: os.path.exists(out + ".stop"))
-with open(out, "w") as f:
-    f.write("\n".join(f"{fx!r} {fy!r}" for fx, fy in sent))
-"""
 
 
 #: A stray sender beside the device (argv: port, stop file): at about 1 kHz in turn a
@@ -144,8 +78,7 @@ def _play(c, session_id: int, tmp_path, mode: str = "steady",
     code = tmp_path / "doc_client.py"
     code.write_text(doc_client_code(), encoding="utf-8")
     out = tmp_path / "sent.txt"
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(code), str(c.udp_port),
-                             str(out), mode])
+    proc = start_doc_client(code, c.udp_port, out, mode)
     strays = None
     if stray:  # once the device holds the slot (else the stray's valid packets open it)
         wait_until(lambda: c.device.status()["received"] > 0, 30, "the device's first packet")
