@@ -127,8 +127,8 @@ COLUMNS: tuple[Column, ...] = tuple(
         ("session_id", _I, "-", "sessions.id"),
         ("ordinal", _I, "-", "position of the block in its session (unique per session)"),
         ("kind", _T, "", "block kind: " + ", ".join(BLOCK_KINDS)),
-        ("leader_coefficient", _R, "-", "K_l of the robot partner (0.75 follower, 1.0 equal, "
-         "1.25 leader); null without a robot partner"),
+        ("leader_coefficient", _R, "-", "K_l of the robot partner, as the protocol set it "
+         "(default 0.75 follower, 1.0 equal, 1.25 leader); null without a robot partner"),
         ("n_trials_planned", _I, "-", "number of trials the protocol plans for the block"),
         ("obstacles", _I, "0/1", "1 if the line obstacle is shown and live"),
         ("show_partner_plan", _I, "0/1", "1 if the partner's planned path is displayed to the participant"),
