@@ -147,7 +147,8 @@ def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str
     ax = fig.add_axes((0.07, 0.15, 0.9, 0.6))
     kinds = kind_order(r["kind"] for r in summary)
     measures = (*TLX_SCALES, "weighted", "raw")
-    labels = [TLX_ABBREVIATIONS[m] for m in TLX_SCALES] + ["total\n(weighted)", "raw TLX\n(mean of 6)"]
+    measure_labels = ([TLX_ABBREVIATIONS[m] for m in TLX_SCALES]
+                      + ["total\n(weighted)", "raw TLX\n(mean of 6)"])
     if not kinds:
         _empty(ax, "no NASA-TLX forms in the data")
     else:
@@ -161,7 +162,7 @@ def tlx_figure(summary: Sequence[Mapping], path: Path, note: str, synthetic: str
             ax.bar(xs, np.nan_to_num(ms), width * 0.95, yerr=np.nan_to_num(sd), capsize=2,
                    color=KIND_COLOR[kind], label=f"{one_line(label[kind])} (n = {n})")
         ax.axvline(len(TLX_SCALES) - 0.5, color="black", lw=0.8, ls=":")
-        ax.set_xticks(np.arange(len(measures)), labels)
+        ax.set_xticks(np.arange(len(measures)), measure_labels)
         ax.set_ylabel("NASA-TLX score [0-100] (mean ± SD over forms)")
         ax.set_ylim(0, 100)
         ax.legend(fontsize=8, ncol=len(kinds), loc="lower center", bbox_to_anchor=(0.5, 1.01),
