@@ -1,4 +1,4 @@
-"""Cohort benchmarks: the batch kernel (station/model/batch.py) against the scalar core.
+"""Cohort benchmarks: the batch kernel (station/loop/batch.py) against the scalar core.
 
 ``cohort_throughput``: simulated people per CPU-second (``time.process_time``), batch vs
 scalar in the same run, on the same trials: every trial of a full ``hrc_obstacle`` person
@@ -31,7 +31,7 @@ def _key(done):
 def cohort_throughput(quick: bool) -> list[dict]:
     import os
 
-    from station.model import batch
+    from station.loop import batch
     from station.model.participant import draw_population
     from station.protocol.load import load_protocol
 

@@ -1,4 +1,4 @@
-"""The batch kernel (station/model/batch.py) against the scalar core, and the compiled fit loop.
+"""The batch kernel (station/loop/batch.py) against the scalar core, and the compiled fit loop.
 
 Equivalence: the same trials (outcome, MT, onset, side passed, clearance, duration, every
 recorded sample) from the batch kernel as from StationCore stepping SimulatedParticipant,
@@ -12,7 +12,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from station.model import batch, fit_kernel
+from station.loop import batch
+from station.model import fit_kernel
 from station.model.participant import draw_population
 from station.protocol.load import load_protocol
 from station.session.power import person_trial_jobs

@@ -28,9 +28,9 @@ MAY_IMPORT: dict[str, set[str]] = {
     "cli": {"errors", "vocabulary", "protocol", "store", "analysis", "session", "ui", "bench"},
     "__main__": {"cli"},
 }
-#: The one arrow across: the batch kernel reproduces the scalar core, so it uses the
-#: core's own TrialSetup and FinishedTrial.
-EXCEPTIONS = {("station.model.batch", "loop")}
+#: Arrows across the floors allowed by name (none: the batch kernel, which reproduces the
+#: scalar core's trials, lives in loop/ beside it).
+EXCEPTIONS: set[tuple[str, str]] = set()
 
 
 def _module(path) -> str:

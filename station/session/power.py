@@ -128,12 +128,12 @@ def cohort_checks(pooled) -> list:
 
 def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
     """Every trial of simulated person k of ``seed`` as batch jobs
-    (:class:`station.model.batch.TrialJob`), with the seeds, shuffles and block order
+    (:class:`station.loop.batch.TrialJob`), with the seeds, shuffles and block order
     ``station simulate`` gives the first session of a database, but the robot partner driven
     by the person's true OA parameters instead of a fit (no session, no store: for the
     equivalence tests and the cohort benchmark)."""
     from station.loop.core import TrialSetup
-    from station.model.batch import TrialJob
+    from station.loop.batch import TrialJob
     from station.model.geometry import TrialGeometry
     from station.protocol.plan import next_block_order, plan_block_trials, session_blocks
     from station.session.engine import rules_of
@@ -381,7 +381,7 @@ def power_command(args) -> int:
     _check_args(args, loaded)
     sizes = sorted(args.participants)
     unit = "pairs" if loaded.protocol.participants_per_session > 1 else "participants"
-    from station.model.batch import COMPILED
+    from station.loop.batch import COMPILED
 
     if not COMPILED:
         print("station: numba is not installed: the batch kernel runs interpreted, slower "

@@ -130,7 +130,7 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
     session's moments (clock readings, LSL markers).
 
     ``batch``: each block's trials run together in the batch kernel
-    (:mod:`station.model.batch`; the same trials as the scalar core). ``samples=False``
+    (:mod:`station.loop.batch`; the same trials as the scalar core). ``samples=False``
     (batch only): outcomes only, for ``station power``: no samples of the robot blocks,
     of an individual block only what the fit reads (the reach and dwell samples of its
     successful trials); a dyad block keeps its samples (the work shares read them).
@@ -279,9 +279,9 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
 def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial, timeline,
                      keep_samples: bool, fit_only: bool = False) -> None:
     """:func:`_run_block` with the block's pending trials run together in the batch kernel
-    (:func:`station.model.batch.simulate_trials`): the same participants, seeds, shares and
+    (:func:`station.loop.batch.simulate_trials`): the same participants, seeds, shares and
     setups, hence the same trials; the wall-clock stamps are those of the whole batch."""
-    from station.model.batch import TrialJob, simulate_trials
+    from station.loop.batch import TrialJob, simulate_trials
 
     p = engine.protocol
     dt = 1.0 / p.loop.rate_hz

@@ -19,7 +19,7 @@ How it stays the same model:
 - **The stepping** (arm impedance around the plan, the plan's rollout and its delayed
   correction, the partner's online OA plan, the plant, the trial rules with the swept-disc
   collision test, the hold at the start) is one kernel,
-  :func:`station.model.batch_kernel._run_trial` (its own module), written with the
+  :func:`station.loop.batch_kernel._run_trial` (its own module), written with the
   same floating-point operations in the same order as the scalar code. The batch's
   parameters are arrays (trials x drivers); the kernel steps each trial's state machine
   (phase, dwell, hold, reaction time, plan index, correction timer) over them.
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from station.loop.core import HOLD_SPEED_M_PER_S, FinishedTrial, TrialSetup
-from station.model.batch_kernel import (
+from station.loop.batch_kernel import (
     COMPILED, D_BARM, D_BETA, D_CDELAY, D_D, D_K, D_KARM, D_LAG, D_LAM, D_MAXSTEPS, D_NA,
     D_NFLOOR, D_NFRAC, D_NS, D_ONSET, D_OPROG, D_PLEN, D_PUX, D_PUY, D_REST_D, D_REST_K,
     D_RET_D, D_RET_K, D_RETDELAY, D_SHARE, D_SHX, D_SHY, D_SIDE, D_TAU, D_THR2, N_DP, N_RES,

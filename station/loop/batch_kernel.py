@@ -2,9 +2,9 @@ r"""The batch kernel: one simulated trial from arming to its end, in the numba n
 
 :func:`run_one` (samples kept) and :func:`run_many` (outcomes only) step the scalar model
 (:class:`~station.loop.core.StationCore` with its participants, partner, plant and trial
-rules) on the arrays that :mod:`station.model.batch` builds: a trial's values ``tp`` and
+rules) on the arrays that :mod:`station.loop.batch` builds: a trial's values ``tp`` and
 its drivers' values ``dp``, indexed by the column constants below. The operations are the
-scalar code's, in its order (module doc of :mod:`station.model.batch`); the Park field is
+scalar code's, in its order (module doc of :mod:`station.loop.batch`); the Park field is
 :func:`station.model.field.park_xy` itself, compiled.
 
 With numba installed the functions are compiled (``cache=True``); without it they run
