@@ -18,9 +18,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# the synthetic rows of the store's tests (tests/store_fixtures.py, next to bench/ in a checkout)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from station.store import Store, export_database  # noqa: E402
-from station.store.testing import make_samples, make_trial_row  # noqa: E402
+from store_fixtures import make_samples, make_trial_row  # noqa: E402
 
 SAMPLES_PER_TRIAL = 3000
 TRIALS_PER_BLOCK = 45

@@ -12,7 +12,7 @@ from station.errors import StoreError
 from station.loop.lsl import measure_clocks
 from station.session.timeline import SessionTimeline
 from station.store.db import Store
-from station.store.testing import make_samples, make_trial_row, populate
+from store_fixtures import make_samples, make_trial_row, populate
 from station.vocabulary import CLOCK_READING_REASONS, ClockReadingReason
 
 

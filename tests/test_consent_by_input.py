@@ -12,7 +12,7 @@ from station.protocol.load import load_protocol
 from station.protocol.models import Consent
 from station.session.engine import SessionEngine
 from station.store.db import Store
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 from station.vocabulary import InputSource
 
 BUILTINS = ("demo", "hrc_obstacle", "dyad_obstacle")

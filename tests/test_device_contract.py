@@ -220,7 +220,7 @@ def test_migration_8_keeps_the_abort_reasons_and_adds_the_new_columns(tmp_path, 
     import sqlite3
 
     from station.store import opening, schema
-    from station.store.testing import populate, raw_connection
+    from store_fixtures import populate, raw_connection
 
     path = tmp_path / "v7.db"
     before = schema.MIGRATIONS[:7]

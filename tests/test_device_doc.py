@@ -247,7 +247,7 @@ def test_the_device_record_migration_spells_out_every_abort_reason_and_refuses_o
     assert all(f"abort_reason = '{r}'" in sql for r in TRIAL_ABORT_REASONS)
     import sqlite3
 
-    from station.store.testing import raw_connection
+    from store_fixtures import raw_connection
 
     with Store.open(tmp_path / "m.db") as store:
         conn = raw_connection(store)

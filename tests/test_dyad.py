@@ -27,7 +27,7 @@ from station.protocol.plan import session_blocks, session_trial_count
 from station.session.engine import SessionEngine
 from station.session.simulate import simulate_command
 from station.store.db import Store
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 
 ROOT = Path(__file__).resolve().parents[1]
 

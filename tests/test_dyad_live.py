@@ -13,7 +13,7 @@ from conftest import ROOT, wait_until
 
 from station.session.commands import AssignPage, Consent, Create, SkipBreak, StartBlock
 from station.ui.app import arm_points
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 from station.vocabulary import SessionStatus
 
 WAIT_S = 120.0

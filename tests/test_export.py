@@ -19,7 +19,7 @@ from station.store.export import export_command
 from station.store.formats import read_csv
 from station.store.anonymize import DROPPED_TABLES
 from station.store.schema import TABLES
-from station.store.testing import make_samples, make_trial_row, populate
+from store_fixtures import make_samples, make_trial_row, populate
 
 FORMATS = ["csv", "jsonl", "parquet"]
 CODES = ["alice-7f3q", "bob-Zz91", "Zoë-ß42"]

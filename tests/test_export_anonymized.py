@@ -14,7 +14,7 @@ from station.cli import main
 from station.store.anonymize import treatment
 from station.store.db import Store
 from station.store.dictionary import COLUMNS, TIME
-from station.store.testing import populate
+from store_fixtures import populate
 
 NAME, PHONE = "Alice Vandermeer", "555-0142-9981"
 REASON = f"{NAME} (phone {PHONE}) fell asleep; spoke to her at the front desk"

@@ -305,7 +305,7 @@ def test_resume_after_a_kill_between_the_last_trial_and_the_end_of_its_block(tmp
     from station.session.commands import Resume, StartBlock
     from station.session.controller import StationController
     from station.store.db import Store
-    from station.store.testing import make_samples, make_trial_row
+    from store_fixtures import make_samples, make_trial_row
 
     protocol = tmp_path / "kill_test.toml"
     protocol.write_text(PROTOCOL, encoding="utf-8")

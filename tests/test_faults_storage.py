@@ -29,7 +29,7 @@ from station.session.commands import Abort, Consent, Create, RetryStorage, Start
 from station.session.controller import StationController
 from station.session.view import StorageView
 from station.store.db import Store
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 from station.ui.console import status_markdown
 
 PROTOCOL = """

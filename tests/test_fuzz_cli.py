@@ -27,7 +27,7 @@ from station.cli import main
 from station.session import controller as session_controller
 from station.session import simulate
 from station.store import Store
-from station.store.testing import populate
+from store_fixtures import populate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -31,7 +31,7 @@ from station.errors import StationError, StoreError
 from station.protocol.load import load_protocol
 from station.session.controller import StationController
 from station.store import Store
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = 4096

@@ -31,7 +31,7 @@ from station.session.engine import SessionEngine
 from station.session.commands import Resume, TlxPairs, TlxRatings
 from station.session.controller import StationController
 from station.store.db import Store
-from station.store.testing import make_samples, make_trial_row, raw_connection
+from store_fixtures import make_samples, make_trial_row, raw_connection
 from station.tlx import (ALL_PAIRS, SCALES, TlxError, TlxPairsForm, TlxRatingsForm,
                          check_choices, parse_ratings, weights)
 

@@ -18,7 +18,7 @@ from station.store import ConstraintError, Store, UnknownRowError
 from station.store.erasure import DELETED_EVENT, REDACTED
 from station.store.hygiene import delete_participant_command
 from station.store.schema import MIGRATIONS
-from station.store.testing import populate, raw_connection
+from store_fixtures import populate, raw_connection
 from station.vocabulary import SESSION_PURPOSES
 
 DISTINCT = "QZXW7K"  # a code prefix that occurs nowhere else in a database
@@ -73,9 +73,12 @@ def test_the_migration_spells_out_every_purpose_and_old_sessions_become_study(tm
         m.setattr(opening, "SCHEMA_VERSION", before[-1].version)
         with Store.open(path) as store:
             populate(store)
-            assert "purpose" not in store.get_session(1)
+            # (a typed row of this file says study already: the column's default)
+            assert "purpose" not in {c[1] for c in raw_connection(store).execute(
+                "PRAGMA table_info(sessions)")}
+            assert store.get_session(1).purpose == "study"
     with Store.open(path) as store:  # migrated
-        assert store.get_session(1)["purpose"] == "study"
+        assert store.get_session(1).purpose == "study"
 
 
 # -- exclusion -------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import pytest
 from conftest import wait_until
 
 from station.session.commands import Consent, Create, StartBlock, Unpause
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 from station.vocabulary import PauseReason, SessionStatus
 
 PROTOCOL = """

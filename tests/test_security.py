@@ -42,7 +42,7 @@ from station.session.commands import Abort, Consent, Create
 from station.session.controller import StationController
 from station.session.engine import SessionEngine
 from station.store.db import Store
-from station.store.testing import CONSENT_TEXT, populate
+from store_fixtures import CONSENT_TEXT, populate
 from station.ui import app as app_module
 from station.ui.app import StationApp
 from station.ui.auth import TokenFileError, load_or_create_token, token_path

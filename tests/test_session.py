@@ -14,7 +14,7 @@ from station.protocol.load import load_protocol
 from station.session.engine import SessionEngine
 from station.session.simulate import run_session
 from station.store.db import Store
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ from station.store import Store, export_database
 WRITER = """
 import sys
 from station.store import Store, export_database
-from station.store.testing import make_samples, make_trial_row
+from store_fixtures import make_samples, make_trial_row
 store = Store.open(sys.argv[1], create=False)
 block_id = int(sys.argv[2])
 ordinal = max(store.finished_trial_ordinals(block_id), default=-1) + 1
@@ -40,7 +40,7 @@ def _kill_while_writing(db: Path, block_id: int, after_trials: int, delay_s: flo
     not by time: at load 10 a fixed delay may hold no commit), then SIGKILL it
     ``delay_s`` later, mostly in the middle of the next transaction. Returns the ordinals
     it reported as committed."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(db), str(block_id)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines: list[str] = []

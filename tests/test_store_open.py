@@ -17,7 +17,7 @@ from station.store import (
     StoreReadOnlyError,
 )
 from station.store.schema import MIGRATIONS, SCHEMA_VERSION
-from station.store.testing import make_samples, make_trial_row, populate, raw_connection
+from store_fixtures import make_samples, make_trial_row, populate, raw_connection
 
 
 def test_creates_a_new_database(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from station.errors import StoreError
 from station.store import Store, UnknownRowError
 from station.store.schema import UNFINISHED_SESSION_STATUSES
-from station.store.testing import make_samples, make_trial_row, populate
+from store_fixtures import make_samples, make_trial_row, populate
 
 ORDERS = [
     ["individual", "robot_follower", "robot_equal", "robot_leader"],

@@ -11,7 +11,7 @@ import pytest
 from station.store import Store
 from station.store.dictionary import COLUMNS, TABLE_MEANINGS, columns_of, render_markdown
 from station.store.schema import APPLICATION_ID, SCHEMA_VERSION, TABLES
-from station.store.testing import raw_connection
+from store_fixtures import raw_connection
 
 CONTRACT = {
     "participants": "id code created_at synthetic",

@@ -14,7 +14,7 @@ from station.store import (
     Store,
     UnknownRowError,
 )
-from station.store.testing import FakeClock, make_samples, make_trial_row, raw_connection
+from store_fixtures import FakeClock, make_samples, make_trial_row, raw_connection
 
 START = "2026-01-01T09:00:00.000Z"
 
@@ -242,7 +242,7 @@ def test_fits_and_block_fit(store, block):
 def test_events(store, block):
     store.log_event(None, "station_started", {"version": "0.1.0"})
     eid = store.log_event(1, "paused", {"by": "operator"})
-    assert store.events_of(1) == [
+    assert [e.as_dict() for e in store.events_of(1)] == [
         {"id": eid, "session_id": 1, "at": START, "kind": "paused", "detail": {"by": "operator"}}]
     assert [e["kind"] for e in store.events_of(None)] == ["station_started"]
     with pytest.raises(ConstraintError, match="JSON"):

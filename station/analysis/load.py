@@ -34,7 +34,7 @@ from station.analysis.errors import ParticipantCodeCollision, ReportError
 from station.errors import StationError
 from station.protocol.robot_model import ROBOT_MODEL_EVENT
 from station.store.db import Store
-from station.vocabulary import Phase, SessionPurpose
+from station.vocabulary import Phase
 
 Key = tuple[str, int]
 #: The phases a path figure draws (the return, without obstacle, is left out).
@@ -179,21 +179,22 @@ def _read_db(path: Path, session_id: int | None = None) -> _DbRows:
     with open_readonly(path) as store:
         rows = store.analysis_rows(session_id)
         # the robot_model file each robot block ran on, as stored at session creation
-        models = {s["id"]: {int(ev["detail"]["block_id"]): ev["detail"]
-                            for ev in store.events_of(s["id"])
-                            if ev["kind"] == ROBOT_MODEL_EVENT}
+        models = {s.id: {int(ev.detail["block_id"]): ev.detail
+                         for ev in store.events_of(s.id) if ev.kind == ROBOT_MODEL_EVENT}
                   for s in rows.sessions}
     station_id = rows.station_id or f"file:{path.resolve()}"
-    codes = {p["id"]: p["code"] for p in rows.participants}
-    synthetic = {p["code"] for p in rows.participants if p["synthetic"]}
-    for s in rows.sessions:
-        s["interruptions"] = int(rows.interruptions.get(s["id"], 0))
-        # a file from before sessions had a purpose holds study sessions only
-        s.setdefault("purpose", SessionPurpose.STUDY.value)
-        s["excluded"] = rows.exclusions.get(s["id"])  # the reason, or None
-        s["robot_models"] = models.get(s["id"], {})  # block id -> robot_model_loaded detail
-    return _DbRows(Source(path, station_id), codes, synthetic, rows.sessions, rows.blocks,
-                   rows.trials, rows.tlx, rows.tlx_pairs, rows.fits)
+    codes = {p.id: p.code for p in rows.participants}
+    synthetic = {p.code for p in rows.participants if p.synthetic}
+    # the pooled views are dicts: the columns plus what the report adds to them
+    sessions = [dict(s.as_dict(),
+                     interruptions=int(rows.interruptions.get(s.id, 0)),
+                     excluded=rows.exclusions.get(s.id),  # the reason, or None
+                     robot_models=models.get(s.id, {}))  # block id -> robot_model_loaded detail
+                for s in rows.sessions]
+    return _DbRows(Source(path, station_id), codes, synthetic, sessions,
+                   [b.as_dict() for b in rows.blocks], [t.as_dict() for t in rows.trials],
+                   [f.as_dict() for f in rows.tlx], [p.as_dict() for p in rows.tlx_pairs],
+                   [f.as_dict() for f in rows.fits])
 
 
 def _check_codes(per_db: list[_DbRows]) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from conftest import wait_until
 
-from station.store.testing import populate
+from store_fixtures import populate
 
 from .conftest import gui_input, log_in, save_screenshot, wait_for_text
 

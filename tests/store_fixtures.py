@@ -1,4 +1,6 @@
-"""Realistic synthetic rows for tests, benchmarks and demos of the store (labelled synthetic).
+"""Realistic synthetic rows for the store's tests and benchmarks (labelled synthetic).
+
+(bench/bench_store.py imports it from here: benchmarks run from a checkout.)
 
 Nothing here touches the model code: trajectories are a minimum-jerk reach with a sideways
 detour, sampled at 1 kHz, so sample values have the magnitudes and float precision of

@@ -1,0 +1,318 @@
+"""The rows the store returns: one frozen dataclass per table (and per joined listing).
+
+A row's fields are its table's columns, named and ordered as in the data dictionary
+(:mod:`station.store.dictionary`, the one home of the columns); ``tests/test_store_rows.py``
+checks every table row here against it, field for field, with the Python type each
+dictionary type maps to. JSON columns (``block_order``, ``params``, ``detail``) come
+decoded; 0/1 flags stay integers, as stored. A column that a schema migration added has
+the value the migration gives older rows (``None``, or the column's default), so a file of
+an older schema read as it is (read-only) gives the same rows as a migrated one.
+
+Rows are built only by the store (:func:`row_from`); the other rooms read them by field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+R = TypeVar("R", bound="Row")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Row:
+    """Base of every store row."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row as a plain dict, column name -> value (views built from rows; JSON)."""
+        return {name: getattr(self, name) for name in field_names(type(self))}
+
+    # removed at integration: controller/console still index rows
+    def __getitem__(self, name: str) -> Any:
+        try:
+            return getattr(self, name)
+        except AttributeError:
+            raise KeyError(name) from None
+
+    # removed at integration: controller/console still index rows
+    def get(self, name: str, default: Any = None) -> Any:
+        return getattr(self, name, default)
+
+    # removed at integration: controller/console still index rows
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and name in field_names(type(self))
+
+
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def field_names(cls: type[Row]) -> tuple[str, ...]:
+    """The fields of a row class, in order (cached)."""
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
+def row_from(cls: type[R], values: Mapping[str, Any]) -> R:
+    """A ``cls`` row from a mapping of column names to values (as read, JSON decoded).
+
+    A column the mapping lacks (a file of an older schema) takes the field's default; a
+    mapping with a column the row does not know is a ``TypeError`` (the schema and the
+    rows disagree, a bug)."""
+    return cls(**values)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Participant(Row):
+    """A ``participants`` row."""
+
+    id: int
+    code: str
+    synthetic: int
+    created_at: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Session(Row):
+    """A ``sessions`` row (``block_order`` decoded to a list of block kinds)."""
+
+    id: int
+    participant_id: int
+    second_participant_id: int | None
+    protocol_name: str
+    protocol_sha256: str
+    protocol_text: str
+    block_order: list[str]
+    seed: int
+    status: str
+    input_source: str
+    synthetic: int
+    started_at: str
+    ended_at: str | None
+    purpose: str = "study"  # schema 6; older sessions are study sessions
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Consent(Row):
+    """A ``consents`` row."""
+
+    id: int
+    session_id: int
+    participant_id: int
+    consent_version: str
+    consent_text: str
+    text_sha256: str
+    agreed: int
+    at: str
+    method: str = "screen"  # schema 8
+    confirmed_by: str | None = None  # schema 8
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Block(Row):
+    """A ``blocks`` row."""
+
+    id: int
+    session_id: int
+    ordinal: int
+    kind: str
+    leader_coefficient: float | None
+    n_trials_planned: int
+    obstacles: int
+    show_partner_plan: int
+    fit_id: int | None
+    status: str
+    started_at: str | None
+    ended_at: str | None
+    participant_id: int | None = None  # schema 2
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Fit(Row):
+    """A ``fits`` row (``params`` and ``detail`` decoded)."""
+
+    id: int
+    session_id: int
+    source_block_id: int
+    params: dict[str, Any]
+    rmse_m: float | None
+    n_trials: int
+    fit_seconds: float | None
+    accepted: int | None
+    detail: dict[str, Any]
+    created_at: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Trial(Row):
+    """A ``trials`` row: one finished trial."""
+
+    id: int
+    block_id: int
+    ordinal: int
+    condition_index: int
+    repeat_of_ordinal: int | None
+    target_distance_m: float
+    target_width_m: float
+    target_x: float
+    target_y: float
+    start_x: float
+    start_y: float
+    obstacle_ax: float | None
+    obstacle_ay: float | None
+    obstacle_bx: float | None
+    obstacle_by: float | None
+    index_of_difficulty: float
+    outcome: str
+    onset_s: float | None
+    target_entry_s: float | None
+    movement_time_s: float | None
+    side_passed: int | None
+    min_clearance_m: float | None
+    missed_deadlines: int
+    n_samples: int
+    duration_s: float
+    started_at: str
+    ended_at: str
+    onset_clock_s: float | None = None  # schema 4
+    device_stale_s: float | None = None  # schema 7
+    device_longest_gap_s: float | None = None
+    device_received: int | None = None
+    device_malformed: int | None = None
+    device_out_of_order: int | None = None
+    device_foreign: int | None = None
+    device_over_limit: int | None = None  # schema 8
+    abort_reason: str | None = None  # schema 7
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SessionTrial(Trial):
+    """A trial with its block's session (:meth:`Store.analysis_rows`)."""
+
+    session_id: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Tlx(Row):
+    """A ``tlx`` row: one NASA-TLX form."""
+
+    id: int
+    session_id: int
+    block_id: int
+    participant_id: int
+    mental: int
+    physical: int
+    temporal: int
+    performance: int
+    effort: int
+    frustration: int
+    raw_score: float
+    weighted_score: float | None
+    submitted_at: str
+
+    def rating(self, scale: str) -> int:
+        """The rating of one of :data:`~station.vocabulary.TLX_SCALES`."""
+        value: int = getattr(self, scale)
+        return value
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TlxPair(Row):
+    """A ``tlx_pairs`` row: one pairwise comparison choice."""
+
+    id: int
+    session_id: int
+    participant_id: int
+    block_id: int | None
+    presented_index: int
+    scale_a: str
+    scale_b: str
+    chosen: str
+    at: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Event(Row):
+    """An ``events`` row (``detail`` decoded)."""
+
+    id: int
+    session_id: int | None
+    at: str
+    kind: str
+    detail: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ClockReading(Row):
+    """A ``clock_readings`` row."""
+
+    id: int
+    session_id: int
+    block_id: int | None
+    reason: str
+    station_clock_s: float
+    lsl_clock_s: float | None
+    unix_s: float
+    uncertainty_s: float
+    at: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SyntheticTruth(Row):
+    """A ``synthetic_truth`` row (``params`` decoded)."""
+
+    participant_id: int
+    generator: str
+    params: dict[str, Any]
+    created_at: str
+
+
+#: The row class of each table the store returns rows of (a test checks them against the
+#: data dictionary).
+TABLE_ROWS: dict[str, type[Row]] = {
+    "participants": Participant, "sessions": Session, "consents": Consent, "blocks": Block,
+    "fits": Fit, "trials": Trial, "tlx": Tlx, "tlx_pairs": TlxPair, "events": Event,
+    "clock_readings": ClockReading, "synthetic_truth": SyntheticTruth,
+}
+
+
+# -- listings: sessions joined with their participants' codes --------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SessionListing(Row):
+    """A session with its participants' codes (:meth:`Store.sessions_with_status`)."""
+
+    id: int
+    code: str  #: the first participant's
+    codes: str  #: ``"A"``, or ``"A + B"`` for two participants
+    protocol_name: str
+    status: str
+    started_at: str
+    input_source: str
+    synthetic: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SessionOverview(Row):
+    """One line per session (:meth:`Store.session_overview`)."""
+
+    id: int
+    codes: str
+    status: str
+    block_order: list[str]
+    n_trials: int  #: trials stored
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SessionPurposeRow(Row):
+    """A session's purpose with its codes (:meth:`Store.session_purposes`)."""
+
+    id: int
+    code: str
+    codes: str
+    purpose: str
+    status: str
