@@ -29,7 +29,8 @@ import json
 import re
 import secrets
 import sqlite3
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from enum import Enum, EnumMeta
 from typing import Any
 
 from station.store.clock import parse_iso_utc
@@ -134,8 +135,9 @@ def _vocabulary() -> frozenset[str]:
         if isinstance(value, tuple | frozenset | list) and all(isinstance(x, str)
                                                                 for x in value):
             words |= {str(x) for x in value}
-        elif isinstance(value, type) and issubclass(value, str):
-            words |= {str(x) for x in value}  # a StrEnum's values
+        elif isinstance(value, EnumMeta):  # a StrEnum's values (only StrEnums have str ones)
+            members: list[Enum] = list(value)
+            words |= {m.value for m in members if isinstance(m.value, str)}
     return frozenset(words | {"operator", "wrong token", "locked out", "disconnected"})
 
 
@@ -163,6 +165,8 @@ class Anonymizer:
         needles = sorted(self._replacements, key=len, reverse=True)
         self._pattern = re.compile("|".join(map(re.escape, needles))) if needles else None
         self._words = _vocabulary()
+        #: old session id -> its place in the export (set by from_connection)
+        self.session_rank: dict[int, int] = {}
 
     @classmethod
     def from_connection(cls, conn: sqlite3.Connection, *, keep_dates: bool = False,
@@ -223,7 +227,8 @@ class Anonymizer:
                 if c.unit == TIME or (table, c.name) in UNIX_TIME_COLUMNS else c
                 for c in columns]
 
-    def row_order(self, table: str, names: Sequence[str]):
+    def row_order(self, table: str, names: Sequence[str]
+                  ) -> Callable[[Sequence[Any]], int] | None:
         """Sort key of a row of ``table`` (its new id, or its session's new place), or
         None when the table's rows keep their order (no session: meta, migrations)."""
         if table not in _SESSION_OF:
@@ -241,7 +246,8 @@ class Anonymizer:
         rank = self.session_rank
         return lambda row: _rank(rank, via.get(row[at]))
 
-    def keeps_row(self, table: str, names: Sequence[str]):
+    def keeps_row(self, table: str, names: Sequence[str]
+                  ) -> Callable[[Sequence[Any]], bool] | None:
         """A predicate on rows of ``table`` (None: every row is kept)."""
         if table == "meta":
             k = names.index("key")
@@ -307,7 +313,8 @@ class Anonymizer:
             return None
         return round(t - start, 3)
 
-    def row_transform(self, table: str, names: Sequence[str], json_names: set[str]):
+    def row_transform(self, table: str, names: Sequence[str], json_names: set[str]
+                      ) -> Callable[[tuple[Any, ...]], tuple[Any, ...]]:
         """A function mapping a row tuple of ``table`` (columns ``names``) to its export form."""
         code_at = names.index("code") if table == "participants" else None
         id_at = names.index("id") if table == "participants" else None
@@ -325,10 +332,10 @@ class Anonymizer:
         else:
             s_at, via = None, {}
 
-        def transform(row: tuple) -> tuple:
+        def transform(row: tuple[Any, ...]) -> tuple[Any, ...]:
             out = list(row)
             session = via.get(row[s_at]) if s_at is not None else None
-            if code_at is not None:
+            if code_at is not None and id_at is not None:
                 out[code_at] = self.pseudonyms.get(row[id_at])
             for i in json_at:
                 out[i] = self.scrub_json(out[i], session)

@@ -16,8 +16,9 @@ import csv
 import os
 import sqlite3
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from station.errors import StoreError
 from station.store.anonymize import DROPPED_COLUMNS, DROPPED_TABLES, Anonymizer, treatment
@@ -141,7 +142,7 @@ def _export_table(
 
 
 def _anonymized_chunks(conn: sqlite3.Connection, table: str, names: list[str],
-                       anonymizer: Anonymizer):
+                       anonymizer: Anonymizer) -> Iterator[list[Any]]:
     """The rows of ``table`` in the anonymized export's order (and only those it keeps).
 
     Every table but ``samples`` is small enough to sort in memory; ``samples`` is read
@@ -149,7 +150,7 @@ def _anonymized_chunks(conn: sqlite3.Connection, table: str, names: list[str],
     select = f"SELECT {', '.join(names)} FROM {table}"
     if table == "samples":
         trials = anonymizer.id_maps.get("trials", {})
-        for trial_id in sorted(trials, key=trials.get):
+        for trial_id in sorted(trials, key=lambda old: trials[old]):
             cursor = conn.execute(f"{select} WHERE trial_id = ? ORDER BY rowid", (trial_id,))
             while rows := cursor.fetchmany(CHUNK_ROWS):
                 yield rows

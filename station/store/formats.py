@@ -23,7 +23,7 @@ EXTENSIONS = {"csv": "csv", "jsonl": "jsonl", "parquet": "parquet"}
 class TableWriter(Protocol):
     """Receives the rows of one table in chunks, then is closed once."""
 
-    def write(self, rows: Sequence[tuple]) -> None: ...
+    def write(self, rows: Sequence[tuple[Any, ...]]) -> None: ...
 
     def close(self) -> None: ...
 
@@ -36,7 +36,7 @@ class CsvWriter:
         self._csv = csv.writer(self._fh, lineterminator="\n")
         self._csv.writerow([c.name for c in columns])
 
-    def write(self, rows: Sequence[tuple]) -> None:
+    def write(self, rows: Sequence[tuple[Any, ...]]) -> None:
         self._csv.writerows(rows)
 
     def close(self) -> None:
@@ -50,7 +50,7 @@ class JsonlWriter:
         self._fh = path.open("w", encoding="utf-8")
         self._names = [c.name for c in columns]
 
-    def write(self, rows: Sequence[tuple]) -> None:
+    def write(self, rows: Sequence[tuple[Any, ...]]) -> None:
         names, dumps = self._names, json.dumps
         self._fh.write("".join(dumps(dict(zip(names, row))) + "\n" for row in rows))
 
@@ -71,7 +71,7 @@ class ParquetWriter:
         self._writer = pq.ParquetWriter(str(path), self._schema, compression="zstd")
         self._wrote = False
 
-    def write(self, rows: Sequence[tuple]) -> None:
+    def write(self, rows: Sequence[tuple[Any, ...]]) -> None:
         pa = self._pa
         arrays = []
         for i, (column, field) in enumerate(zip(self._columns, self._schema)):

@@ -140,7 +140,7 @@ def _raw_connect(path: Path, *, readonly: bool, busy_timeout_s: float) -> sqlite
 def _check_identity(conn: sqlite3.Connection, path: Path, *, may_initialize: bool) -> int:
     """Return the file's schema version; raise unless it is (or may become) ours."""
     app_id = conn.execute("PRAGMA application_id").fetchone()[0]
-    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    version = int(conn.execute("PRAGMA user_version").fetchone()[0])
     n_objects = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
     if app_id != APPLICATION_ID:
         if n_objects:

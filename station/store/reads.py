@@ -193,7 +193,7 @@ class StoreReads:
                           "GROUP BY outcome ORDER BY outcome", (block_id,))
         return {r["outcome"]: r["n"] for r in rows}
 
-    def samples_of(self, trial_id: int) -> list[tuple]:
+    def samples_of(self, trial_id: int) -> list[tuple[Any, ...]]:
         """The samples of a trial in time order, as tuples in ``SAMPLE_COLUMNS`` order."""
         with self._lock, translate_sqlite_errors("reading samples", self._where):
             return self._require_open("reading samples").execute(
@@ -285,7 +285,7 @@ class StoreReads:
         Counterbalancing chooses the next order from these.
         """
         sql = "SELECT block_order FROM sessions WHERE status = ? AND protocol_name = ?"
-        params: tuple = (SessionStatus.COMPLETED.value, protocol_name)
+        params: tuple[Any, ...] = (SessionStatus.COMPLETED.value, protocol_name)
         if synthetic is not None:
             sql += " AND synthetic = ?"
             params += (int(synthetic),)

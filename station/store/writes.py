@@ -156,9 +156,11 @@ class StoreWrites(StoreReads):
             raise UnknownRowError(f"there is no {what} with id {row_id} in {self._where}")
 
     def _insert(self, table: str, row: dict[str, Any]) -> int:
-        return int(self._db[table].insert(row).last_pk)  # type: ignore[union-attr]
+        last_pk = self._db.table(table).insert(row).last_pk
+        assert last_pk is not None  # set by every insert into a table with an id
+        return int(last_pk)
 
-    def _update(self, table: str, row_id: int, what: str, sql_set: str, params: tuple) -> None:
+    def _update(self, table: str, row_id: int, what: str, sql_set: str, params: tuple[Any, ...]) -> None:
         cur = self._conn.execute(f"UPDATE {table} SET {sql_set} WHERE id = ?", (*params, row_id))
         if cur.rowcount == 0:
             raise UnknownRowError(f"there is no {what} with id {row_id} in {self._where}")
@@ -387,6 +389,7 @@ class StoreWrites(StoreReads):
             else:
                 conn.executemany(_INSERT_STAMPED_SAMPLES,
                                  [(trial_id, *s, c) for s, c in zip(samples, clock_s)])
+        assert trial_id is not None  # an INSERT that returned sets lastrowid
         return int(trial_id)
 
     @functools.cached_property
@@ -398,7 +401,7 @@ class StoreWrites(StoreReads):
         required = frozenset(r[1] for r in info if r[3] and r[4] is None and not r[5])
         return columns, required - {"n_samples", "ended_at"}
 
-    def _trial_row(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]]) -> dict:
+    def _trial_row(self, trial: Mapping[str, Any], samples: Sequence[Sequence[Any]]) -> dict[str, Any]:
         columns, required = self._trial_fields
         unknown = set(trial) - columns
         if unknown:
