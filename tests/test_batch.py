@@ -169,7 +169,7 @@ def test_engine_batch_refuses_realtime(tmp_path, capsys):
 def test_compiled_fit_loop_gives_the_numpy_floats(tmp_path, monkeypatch):
     """The fit with the compiled step loop and with the numpy loop: the same parameters."""
     from station.model.fit import fit_oa_params
-    from station.session.engine import observed_trials
+    from station.model.fit_input import observed_trials
     from station.store.db import Store
 
     db = tmp_path / "d.db"

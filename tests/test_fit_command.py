@@ -9,7 +9,7 @@ import pytest
 from station.cli import main
 from station.model.fit import trajectory_rmse
 from station.model.oa import OAParams
-from station.session.engine import observed_trials
+from station.model.fit_input import observed_trials
 from station.store.db import Store
 
 
@@ -57,7 +57,7 @@ def test_fit_bad_input_is_one_line(tmp_path, capsys):
 def test_fit_blocks_dyad_fits_each_pairs_coupled_trials(tmp_path, capsys):
     from pathlib import Path
 
-    from station.session.engine import fit_usable
+    from station.model.fit_input import fit_usable
 
     root = Path(__file__).resolve().parents[1]
     text = (root / "protocols" / "dyad_obstacle.toml").read_text()

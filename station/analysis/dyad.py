@@ -48,7 +48,8 @@ from station.analysis.load import Pooled, open_readonly
 from station.analysis.paths import DistancePaths, mean_paths
 from station.errors import FitError, StationError
 from station.model.fit import FitBounds, ObservedTrial, fit_oa_params
-from station.model.geometry import TrialGeometry
+from station.model.fit_input import observed_trial, reach_and_dwell
+from station.store.rows import Trial, view_row
 from station.vocabulary import BlockKind, Phase, SampleColumn, TrialOutcome
 
 #: The columns of :data:`dyad_roles.csv <ROLE_COLUMNS>`, one row per person.
@@ -192,21 +193,6 @@ def _reach_arrays(rows: list[tuple]):
     return a[:, 0], a[:, 1:3], a[:, 3:5], a[:, 5:7]
 
 
-def _observed(trial: Mapping, txy: np.ndarray) -> ObservedTrial | None:
-    """A successful coupled trial as fit input (reach and dwell positions)."""
-    if trial["onset_s"] is None or len(txy) < 2:
-        return None
-    geom = TrialGeometry(trial["start_x"], trial["start_y"], trial["target_x"],
-                         trial["target_y"], trial["target_width_m"], trial["obstacle_ax"],
-                         trial["obstacle_ay"], trial["obstacle_bx"], trial["obstacle_by"],
-                         has_obstacle=True)
-    if geom.obstacle_length_m == 0.0:
-        return None
-    return ObservedTrial(geom, True, txy[:, 0], txy[:, 1], txy[:, 2],
-                         onset_s=float(trial["onset_s"]), end_s=float(txy[-1, 0]),
-                         side=trial["side_passed"])
-
-
 def _fit_settings(session: Mapping):
     """(bounds, max_evaluations, point radius, onset speed) from the session's protocol."""
     from station.protocol.load import parse_protocol
@@ -250,11 +236,10 @@ def analyse_pairs(pooled: Pooled, ip_rows: Sequence[Mapping], counts: Mapping,
                 arrays = _reach_arrays(rows)
                 if arrays is not None:
                     pr.trials.append(trial_roles(t["key"], *arrays))
-                txy = np.array([(r[SampleColumn.T], r[SampleColumn.X], r[SampleColumn.Y])
-                                for r in rows if r[SampleColumn.PHASE] != Phase.RETURN], float)
+                txy = reach_and_dwell(rows)
                 positions[t["key"]] = txy
                 if t["has_obstacle"]:
-                    o = _observed(t, txy)
+                    o = observed_trial(view_row(Trial, t), txy)
                     if o is not None:
                         observed.append(o)
         fits = {}

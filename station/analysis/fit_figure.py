@@ -101,7 +101,7 @@ def fit_overlay_image(trials: Sequence, params: OAParams) -> np.ndarray:
     (black) and the targets (grey circles).
 
     ``trials`` are the individual block's successful trials as the fit used them
-    (``station.session.engine.observed_trials``: ``x``, ``y`` [m] and ``geom``). Returns
+    (``station.model.fit_input.observed_trials``: ``x``, ``y`` [m] and ``geom``). Returns
     the figure as an RGB uint8 array of shape (height, width, 3), which viser's
     ``gui.add_image`` takes as it is.
     """

@@ -29,30 +29,13 @@ import numpy as np
 
 from station.analysis.load import Pooled, open_readonly
 from station.model.fit import Z95, ObservedTrial, fit_oa_params, quantities, trajectory_rmse
-from station.model.geometry import TrialGeometry
+from station.model.fit_input import observed_trials
 from station.model.oa import OAParams
 
 
 def true_oa(truth_params: dict) -> OAParams:
     """The true OA parameters from a synthetic_truth params object (keys ``oa.*``)."""
     return OAParams.from_dict({k[3:]: v for k, v in truth_params.items() if k.startswith("oa.")})
-
-
-def _observed(store, block_id: int) -> list[ObservedTrial]:
-    """The block's successful trials with an obstacle as fit input (reach and dwell)."""
-    out = []
-    for t in store.trials_of(block_id):
-        if t["outcome"] != "success" or t["onset_s"] is None or t["obstacle_ax"] is None:
-            continue
-        rows = [s for s in store.samples_of(t["id"]) if s[1] != "return"]
-        arr = np.array([(s[0], s[2], s[3]) for s in rows])
-        geom = TrialGeometry(t["start_x"], t["start_y"], t["target_x"], t["target_y"],
-                             t["target_width_m"], t["obstacle_ax"], t["obstacle_ay"],
-                             t["obstacle_bx"], t["obstacle_by"], has_obstacle=True)
-        out.append(ObservedTrial(geom, True, arr[:, 0], arr[:, 1], arr[:, 2],
-                                 onset_s=float(t["onset_s"]), end_s=float(arr[-1, 0]),
-                                 side=t["side_passed"]))
-    return out
 
 
 def synthetic_cases(pooled: Pooled) -> list[dict]:
@@ -70,9 +53,9 @@ def synthetic_cases(pooled: Pooled) -> list[dict]:
                     store.latest_fit(s["id"])
                 if truth is None or fit is None:
                     continue
-                trials = _observed(store, fit["source_block_id"])
+                trials = observed_trials(store, fit.source_block_id)
                 cases.append({"unit": s["unit"], "session_id": s["id"],
-                              "truth": truth["params"], "fit": fit, "trials": trials})
+                              "truth": truth.params, "fit": fit, "trials": trials})
     return cases
 
 
@@ -88,9 +71,9 @@ def recovery_rows(cases: list[dict]) -> list[dict]:
     for c in cases:
         ids, dists = _levels(c["trials"])
         true_q = quantities(true_oa(c["truth"]), ids, dists)
-        fitted = OAParams.from_dict(c["fit"]["params"])
+        fitted = OAParams.from_dict(c["fit"].params)
         fit_q = quantities(fitted, ids, dists)
-        est = (c["fit"].get("detail") or {}).get("estimates", {})
+        est = (c["fit"].detail or {}).get("estimates", {})
         for name, true_v in true_q.items():
             e = est.get(name, {})
             v = fit_q[name]

@@ -59,7 +59,9 @@ import numpy as np
 
 from station.errors import SessionError
 from station.loop.core import FinishedTrial, TrialSetup
-from station.model.fit import FitBounds, FitResult, ObservedTrial, fit_oa_params
+from station.model.fit import FitBounds, FitResult, fit_oa_params
+# (the one converter of stored trials to fit input; controller.py imports them from here)
+from station.model.fit_input import fit_usable, observed_trials
 from station.model.geometry import TrialGeometry
 from station.model.oa import OAParams
 from station.model.trial import TrialRules
@@ -820,37 +822,6 @@ def rules_of(protocol) -> TrialRules:
                       return_timeout_s=t.return_timeout_s,
                       onset_speed_m_per_s=t.onset_speed_m_per_s,
                       point_radius_m=k.point_radius_m, start_radius_m=k.start_radius_m)
-
-
-def fit_usable(trial: dict) -> bool:
-    """True for a stored trial the fit can use: a success with a movement onset and an
-    obstacle of non-zero length (the fit needs the obstacle geometry)."""
-    if trial["outcome"] != TrialOutcome.SUCCESS or trial["onset_s"] is None:
-        return False
-    if trial["obstacle_ax"] is None:
-        return False
-    return (trial["obstacle_ax"], trial["obstacle_ay"]) != (trial["obstacle_bx"],
-                                                            trial["obstacle_by"])
-
-
-def observed_trials(store, block_id: int) -> list[ObservedTrial]:
-    """The block's successful trials as fit input (reach and dwell samples)."""
-    out = []
-    for t in store.trials_of(block_id):
-        if not fit_usable(t):
-            continue
-        rows = [s for s in store.samples_of(t["id"]) if s[1] != "return"]
-        arr = np.array([(s[0], s[2], s[3]) for s in rows])
-        geom = TrialGeometry(t["start_x"], t["start_y"], t["target_x"], t["target_y"],
-                             t["target_width_m"], t["obstacle_ax"] or 0.0,
-                             t["obstacle_ay"] or 0.0, t["obstacle_bx"] or 0.0,
-                             t["obstacle_by"] or 0.0, has_obstacle=t["obstacle_ax"] is not None)
-        if geom.obstacle_length_m == 0.0:
-            continue  # a fit needs the obstacle geometry; obstacle-free trials carry none
-        out.append(ObservedTrial(geom, geom.has_obstacle, arr[:, 0], arr[:, 1], arr[:, 2],
-                                 onset_s=float(t["onset_s"]), end_s=float(arr[-1, 0]),
-                                 side=t["side_passed"]))
-    return out
 
 
 def _iso_from_unix(seconds: float) -> str:

@@ -7,7 +7,7 @@ has one per person), with ``--blocks dyad`` each pair's coupled trials (the mode
 typical pair", ``unit_kind`` "pair"), which a protocol can name as the robot partner's
 model (``robot_model``, :mod:`station.protocol.robot_model`). A progress bar on a terminal
 (stderr) counts the units.
-Only successful trials with an obstacle enter (``station.session.engine.fit_usable``).
+Only successful trials with an obstacle enter (``station.model.fit_input.fit_usable``).
 The fit is ``station.model.fit.fit_oa_params`` with the bounds of the session's own
 protocol; the JSON holds per unit the parameters, the trajectory RMSE overall and per
 trial, ``n_trials``, the fit time and each quantity's value, standard error, 95 % interval
@@ -27,7 +27,8 @@ from pathlib import Path
 
 from station.errors import FitError, StationError
 from station.model.fit import FitBounds, fit_oa_params, trajectory_rmse
-from station.session.engine import SessionEngine, observed_trials
+from station.model.fit_input import observed_trials
+from station.session.engine import SessionEngine
 from station.store.db import Store
 from station.store.progress import ProgressBar
 from station.vocabulary import BLOCK_KINDS, SESSION_STATUSES, BlockKind, BlockStatus

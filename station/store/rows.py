@@ -65,6 +65,12 @@ def row_from(cls: type[R], values: Mapping[str, Any]) -> R:
     return cls(**values)
 
 
+def view_row(cls: type[R], view: Mapping[str, Any]) -> R:
+    """The ``cls`` row inside a view built from one (a dict of its columns and more keys,
+    e.g. the analysis's pooled trials): its own columns, the other keys left out."""
+    return cls(**{name: view[name] for name in field_names(cls)})
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Participant(Row):
     """A ``participants`` row."""
