@@ -157,13 +157,13 @@ def lsl(quick: bool) -> list[dict]:
         stored_clock, nominal, steps = [], [], []
         period = 1.0 / p.loop.recording_rate_hz
         for tid, block_id, sid in on_trials:
-            t = next(t for t in store.trials_of(block_id) if t["id"] == tid)
+            t = next(t for t in store.trials_of(block_id) if t.id == tid)
             if sid not in offsets:
                 last = store.clock_readings_of(sid)[-1]
-                offsets[sid] = last["lsl_clock_s"] - last["station_clock_s"]
+                offsets[sid] = last.lsl_clock_s - last.station_clock_s
             clocks = store.sample_clocks_of(tid)
             stored_clock += [c + offsets[sid] for c in clocks]
-            nominal += [t["onset_clock_s"] + s[0] + offsets[sid] for s in store.samples_of(tid)]
+            nominal += [t.onset_clock_s + s[0] + offsets[sid] for s in store.samples_of(tid)]
             steps += list(np.diff(clocks) - period)
     finally:
         if inlet.poll() is None:

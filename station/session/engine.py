@@ -51,7 +51,6 @@ resumed engine maps every row to its protocol block.
 
 from __future__ import annotations
 
-import datetime as _dt
 import tomllib
 from dataclasses import dataclass
 
@@ -70,8 +69,9 @@ from station.protocol.robot_model import ROBOT_MODEL_EVENT, RobotModel
 from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
                                    plan_block_trials, session_blocks)
 from station import tlx as tlx_scoring
-from station.store.clock import iso_utc
 from station.store.db import default_input_source
+from station.store.rows import Block, Tlx, TlxPair
+from station.session.trial_row import trial_row
 from station.vocabulary import (
     ROBOT_KINDS,
     BlockKind,
@@ -112,28 +112,28 @@ class SessionEngine:
         self.protocol_name = protocol_name
         self.session_id = session_id
         row = store.get_session(session_id)
-        self.seed = int(row["seed"])
-        self.participant_id = int(row["participant_id"])
-        second = row.get("second_participant_id")
+        self.seed = int(row.seed)
+        self.participant_id = int(row.participant_id)
+        second = row.second_participant_id
         self.second_participant_id: int | None = None if second is None else int(second)
-        self.order = tuple(row["block_order"])
+        self.order = tuple(row.block_order)
         self.schedule: list[ScheduledBlock] = session_blocks(protocol, self.order)
         # block id of each repeated individual block -> the schedule ordinal it repeats
         events = store.events_of(session_id)
-        registered = next((ev for ev in events if ev["kind"] == REGISTERED_EVENT), None)
+        registered = next((ev for ev in events if ev.kind == REGISTERED_EVENT), None)
         self.individual_mode = IndividualMode(protocol.individual_mode)
         if (registered is not None and self.second_participant_id is not None
-                and "individual_mode" not in registered["detail"]):
+                and "individual_mode" not in registered.detail):
             # a dyad session registered before individual_mode existed ran them in turn (its
             # stored protocol text lacks the key, which would parse as the new default)
             self.individual_mode = IndividualMode.IN_TURN
         self._repeat_of: dict[int, int] = {
-            int(ev["detail"]["block_id"]): int(ev["detail"]["schedule_ordinal"])
-            for ev in events if ev["kind"] == REPEAT_EVENT}
+            int(ev.detail["block_id"]): int(ev.detail["schedule_ordinal"])
+            for ev in events if ev.kind == REPEAT_EVENT}
         # block id -> the protocol's robot_model that drives it, as stored at creation
         self._robot_models: dict[int, RobotModel] = {
-            int(ev["detail"]["block_id"]): RobotModel.from_event(ev["detail"])
-            for ev in events if ev["kind"] == ROBOT_MODEL_EVENT}
+            int(ev.detail["block_id"]): RobotModel.from_event(ev.detail)
+            for ev in events if ev.kind == ROBOT_MODEL_EVENT}
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -200,9 +200,9 @@ class SessionEngine:
     def load(cls, store, session_id: int) -> "SessionEngine":
         """Rebuild the engine of a stored session from the protocol text stored with it."""
         row = store.get_session(session_id)
-        protocol = parse_protocol(tomllib.loads(row["protocol_text"]),
+        protocol = parse_protocol(tomllib.loads(row.protocol_text),
                                   source=f"session {session_id}'s protocol")
-        return cls(store, protocol, row["protocol_name"], session_id)
+        return cls(store, protocol, row.protocol_name, session_id)
 
     # -- derived state ------------------------------------------------------------------
     @property
@@ -212,22 +212,22 @@ class SessionEngine:
             return (self.participant_id,)
         return (self.participant_id, self.second_participant_id)
 
-    def drivers(self, block: dict) -> tuple[int, ...]:
+    def drivers(self, block: Block) -> tuple[int, ...]:
         """Whose force moves the point in ``block``: the participant of a block done alone
         (``blocks.participant_id``), else every participant of the session (both in a
         dyad block, F_h = F_h1 + F_h2), in session order."""
-        if block.get("participant_id") is not None:
-            return (int(block["participant_id"]),)
+        if block.participant_id is not None:
+            return (int(block.participant_id),)
         return self.participant_ids
 
-    def slot_of(self, block: dict) -> int | None:
+    def slot_of(self, block: Block) -> int | None:
         """0 or 1 for a block done alone by the session's first or second participant
         (``blocks.participant_id``), None for a block that names no participant: the dyad
         block both drive, and every block of a one-participant session."""
-        pid = block.get("participant_id")
+        pid = block.participant_id
         return None if pid is None else self.participant_ids.index(int(pid))
 
-    def block_group(self, block: dict | None = None) -> list[dict]:
+    def block_group(self, block: Block | None = None) -> list[Block]:
         """The blocks that run together with ``block`` (default: the current block), in
         ordinal order: under ``individual_mode = "simultaneous"`` the two rows of one
         protocol individual block (slot 0 and slot 1, each participant on a point of their
@@ -239,77 +239,77 @@ class SessionEngine:
                 return []
         sb = self.scheduled(block)
         if (sb.slot is None or self.individual_mode != IndividualMode.SIMULTANEOUS
-                or int(block["id"]) in self._repeat_of):
+                or int(block.id) in self._repeat_of):
             return [block]
-        return [b for b in self.blocks() if int(b["id"]) not in self._repeat_of
+        return [b for b in self.blocks() if int(b.id) not in self._repeat_of
                 and (o := self.scheduled(b)).protocol_index == sb.protocol_index
                 and o.slot is not None]
 
     @property
     def status(self) -> str:
-        return self.store.get_session(self.session_id)["status"]
+        return self.store.get_session(self.session_id).status
 
-    def blocks(self) -> list[dict]:
+    def blocks(self) -> list[Block]:
         return self.store.blocks_of(self.session_id)
 
-    def current_block(self) -> dict | None:
+    def current_block(self) -> Block | None:
         """The first block that is not completed (None when all are)."""
-        return next((b for b in self.blocks() if b["status"] != BlockStatus.COMPLETED), None)
+        return next((b for b in self.blocks() if b.status != BlockStatus.COMPLETED), None)
 
-    def last_completed_block(self) -> dict | None:
-        done = [b for b in self.blocks() if b["status"] == BlockStatus.COMPLETED]
+    def last_completed_block(self) -> Block | None:
+        done = [b for b in self.blocks() if b.status == BlockStatus.COMPLETED]
         return done[-1] if done else None
 
-    def trial_queue(self, block: dict) -> list[PlannedTrial]:
+    def trial_queue(self, block: Block) -> list[PlannedTrial]:
         """The block's plan followed by one repeat per aborted trial (module docstring)."""
         sb = self.scheduled(block)
         repeat = self.repeat_number(block)
         # a repeat gets a shuffle of its own (new trials, not the same order again)
         seed = self.seed + REPEAT_SEED_STRIDE * repeat
         plan = plan_block_trials(self.protocol, sb.protocol_index, seed, slot=sb.slot)
-        queue = [PlannedTrial(block["id"], block["ordinal"], spec.ordinal, spec.condition,
+        queue = [PlannedTrial(block.id, block.ordinal, spec.ordinal, spec.condition,
                               spec.obstacles) for spec in plan]
-        stored = {t["ordinal"]: t for t in self.store.trials_of(block["id"])}
+        stored = {t.ordinal: t for t in self.store.trials_of(block.id)}
         k = 0
         while k < len(queue):
             t = stored.get(queue[k].ordinal)
-            if t is not None and t["outcome"] == TrialOutcome.ABORTED:
+            if t is not None and t.outcome == TrialOutcome.ABORTED:
                 q = queue[k]
                 queue.append(PlannedTrial(q.block_id, q.block_ordinal, len(queue), q.condition,
                                           q.obstacles, repeat_of_ordinal=q.ordinal))
             k += 1
         return queue
 
-    def scheduled(self, block: dict) -> ScheduledBlock:
+    def scheduled(self, block: Block) -> ScheduledBlock:
         """The protocol block a stored block row runs (a repeat runs the one it repeats)."""
-        source = self._repeat_of.get(int(block["id"]))
+        source = self._repeat_of.get(int(block.id))
         if source is not None:
             return self.schedule[source]
-        repeats_before = sum(1 for b in self.blocks() if int(b["id"]) in self._repeat_of
-                             and b["ordinal"] < block["ordinal"])
-        return self.schedule[block["ordinal"] - repeats_before]
+        repeats_before = sum(1 for b in self.blocks() if int(b.id) in self._repeat_of
+                             and b.ordinal < block.ordinal)
+        return self.schedule[block.ordinal - repeats_before]
 
-    def repeat_number(self, block: dict) -> int:
+    def repeat_number(self, block: Block) -> int:
         """0 for a block of the plan, k for the k-th repeat of the individual block."""
-        if int(block["id"]) not in self._repeat_of:
+        if int(block.id) not in self._repeat_of:
             return 0
-        return sum(1 for b in self.blocks() if int(b["id"]) in self._repeat_of
-                   and b["ordinal"] <= block["ordinal"])
+        return sum(1 for b in self.blocks() if int(b.id) in self._repeat_of
+                   and b.ordinal <= block.ordinal)
 
-    def robot_model_for(self, block: dict) -> RobotModel | None:
+    def robot_model_for(self, block: Block) -> RobotModel | None:
         """The protocol's robot_model that drives this robot block (stored with the session
         at creation, :mod:`station.protocol.robot_model`), else None: the robot then uses
         the participant's own accepted fit (``blocks.fit_id``)."""
-        return self._robot_models.get(int(block["id"]))
+        return self._robot_models.get(int(block.id))
 
-    def fit_source_blocks(self) -> list[dict]:
+    def fit_source_blocks(self) -> list[Block]:
         """The completed individual blocks the fit pools (the block and its repeats)."""
-        return [b for b in self.blocks() if b["kind"] == BlockKind.INDIVIDUAL
-                and b["status"] == BlockStatus.COMPLETED]
+        return [b for b in self.blocks() if b.kind == BlockKind.INDIVIDUAL
+                and b.status == BlockStatus.COMPLETED]
 
     def fit_successes(self) -> int:
         """Successful trials the fit can use, over :meth:`fit_source_blocks`."""
-        return sum(1 for b in self.fit_source_blocks() for t in self.store.trials_of(b["id"])
+        return sum(1 for b in self.fit_source_blocks() for t in self.store.trials_of(b.id)
                    if fit_usable(t))
 
     def fit_shortfall(self) -> tuple[int, int] | None:
@@ -321,17 +321,17 @@ class SessionEngine:
         have, need = self.fit_successes(), self.protocol.fit.min_successful_trials
         return (have, need) if have < need else None
 
-    def pending_trials(self, block: dict) -> list[PlannedTrial]:
-        done = self.store.finished_trial_ordinals(block["id"])
+    def pending_trials(self, block: Block) -> list[PlannedTrial]:
+        done = self.store.finished_trial_ordinals(block.id)
         return [p for p in self.trial_queue(block) if p.ordinal not in done]
 
     def needs_fit(self) -> bool:
         """True when a robot block is next and the session has no accepted fit."""
         nxt = self.current_block()
-        return (nxt is not None and nxt["kind"] in ROBOT_KINDS
+        return (nxt is not None and nxt.kind in ROBOT_KINDS
                 and self.store.latest_fit(self.session_id, accepted_only=True) is None)
 
-    def tlx_due(self) -> list[tuple[dict, int]]:
+    def tlx_due(self) -> list[tuple[Block, int]]:
         """The NASA-TLX forms still missing, ``(block, participant_id)``: every participant
         rates every block they took part in (:meth:`drivers`) of the block group that
         completed last: in a dyad session both rate the dyad block, and after a
@@ -343,12 +343,12 @@ class SessionEngine:
             return []
         # a form whose ratings are stored counts once its pairwise comparisons (if due
         # with it) are stored too: they follow in a commit of their own
-        have = {(r["block_id"], r["participant_id"]) for r in self.store.tlx_of(self.session_id)
-                if not self.pairs_needed(r["participant_id"])}
-        return [(b, pid) for b in self.block_group(last) if b["status"] == BlockStatus.COMPLETED
-                for pid in self.drivers(b) if (b["id"], pid) not in have]
+        have = {(r.block_id, r.participant_id) for r in self.store.tlx_of(self.session_id)
+                if not self.pairs_needed(r.participant_id)}
+        return [(b, pid) for b in self.block_group(last) if b.status == BlockStatus.COMPLETED
+                for pid in self.drivers(b) if (b.id, pid) not in have]
 
-    def tlx_missing(self) -> dict | None:
+    def tlx_missing(self) -> Block | None:
         """The first completed block with a TLX form still due (None if none is)."""
         due = self.tlx_due()
         return due[0][0] if due else None
@@ -361,9 +361,9 @@ class SessionEngine:
         return (self.protocol.tlx.enabled and self.protocol.tlx.pairwise == "once_per_session"
                 and not self._pairs_of(pid))
 
-    def _pairs_of(self, participant_id: int) -> list[dict]:
+    def _pairs_of(self, participant_id: int) -> list[TlxPair]:
         return [r for r in self.store.tlx_pairs_of(self.session_id)
-                if int(r["participant_id"]) == participant_id]
+                if int(r.participant_id) == participant_id]
 
     # -- transitions --------------------------------------------------------------------
     def _set_status(self, status: SessionStatus, *, ended: bool = False, **detail) -> None:
@@ -389,14 +389,14 @@ class SessionEngine:
 
     def consent_text(self) -> str:
         """The consent text for this session's input source: the one shown and stored."""
-        return self.protocol.consent.text_for(self.store.get_session(self.session_id)["input_source"])
+        return self.protocol.consent.text_for(self.store.get_session(self.session_id).input_source)
 
     def consent_answers(self) -> dict[int, bool]:
         """The consent answers given so far in this session, participant id -> agreed (read
         from the store, so a rebuilt engine knows who has answered)."""
         out: dict[int, bool] = {}
         for r in self.store.consents_of(self.session_id):
-            out.setdefault(int(r["participant_id"]), bool(r["agreed"]))
+            out.setdefault(int(r.participant_id), bool(r.agreed))
         return out
 
     def consent_of(self, participant_id: int, agreed: bool, *, method: str = "screen",
@@ -427,7 +427,7 @@ class SessionEngine:
                                       bool(agreed), method=method, confirmed_by=confirmed_by)
             if not agreed:
                 for b in self.blocks():
-                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
+                    self.store.set_block_status(b.id, BlockStatus.ABORTED)
                 self._set_status(SessionStatus.DECLINED, ended=True, consent_version=c.version,
                                  participant_id=pid)
             elif {*answers, pid} >= set(self.participant_ids):
@@ -454,7 +454,7 @@ class SessionEngine:
                     and second_agreed is not None):
                 self.consent_of(self.second_participant_id, second_agreed)
 
-    def start_block(self) -> dict:
+    def start_block(self) -> Block:
         """Start (or continue) the current block and the blocks that run together with it
         (:meth:`block_group`): every unfinished block of the group is set running, with one
         ``session_running`` change whose ``block_ordinals`` name them. Returns the first."""
@@ -467,16 +467,16 @@ class SessionEngine:
         block = self.current_block()
         if block is None:
             raise SessionError("all blocks are completed")
-        group = [b for b in self.block_group(block) if b["status"] != BlockStatus.COMPLETED]
+        group = [b for b in self.block_group(block) if b.status != BlockStatus.COMPLETED]
         with self.store.atomic():
             fit = self.store.latest_fit(self.session_id, accepted_only=True)
             for b in group:
-                self.store.set_block_status(b["id"], BlockStatus.RUNNING)
-                if fit and b["kind"] in ROBOT_KINDS and b["fit_id"] is None:
-                    self.store.set_block_fit(b["id"], fit["id"])
-            self._set_status(SessionStatus.RUNNING, block_ordinal=block["ordinal"],
-                             kind=block["kind"], block_ordinals=[b["ordinal"] for b in group])
-        return self.store.get_block(block["id"])
+                self.store.set_block_status(b.id, BlockStatus.RUNNING)
+                if fit and b.kind in ROBOT_KINDS and b.fit_id is None:
+                    self.store.set_block_fit(b.id, fit.id)
+            self._set_status(SessionStatus.RUNNING, block_ordinal=block.ordinal,
+                             kind=block.kind, block_ordinals=[b.ordinal for b in group])
+        return self.store.get_block(block.id)
 
     def trial_setup(self, planned: PlannedTrial) -> TrialSetup:
         """What the loop core needs for this trial (geometry, rules, partner)."""
@@ -490,19 +490,19 @@ class SessionEngine:
             obstacle_bx=c.obstacle_b_m[0], obstacle_by=c.obstacle_b_m[1],
             has_obstacle=planned.obstacles)
         partner = None
-        if block["kind"] in ROBOT_KINDS:
-            fit = self.store.get_fit(block["fit_id"]) if block["fit_id"] else None
+        if block.kind in ROBOT_KINDS:
+            fit = self.store.get_fit(block.fit_id) if block.fit_id else None
             if fit is None:
-                raise SessionError(f"block {block['ordinal']} has no fit for the robot partner")
+                raise SessionError(f"block {block.ordinal} has no fit for the robot partner")
             model = self.robot_model_for(block)
             # a protocol's robot_model replaces the participant's fit (which is still stored
             # and is the block's fit_id: the fit the session made, not the robot's model);
             # robot_model_side = "participant" mirrors it to that fit's side
-            own = OAParams.from_dict(fit["params"])
+            own = OAParams.from_dict(fit.params)
             partner = model.params_for(own.side) if model is not None else own
         return TrialSetup(
             geom=geom, rules=rules_of(p), obstacle=planned.obstacles,
-            leader_coefficient=float(block["leader_coefficient"] or 0.0),
+            leader_coefficient=float(block.leader_coefficient or 0.0),
             partner_params=partner, kp_n_per_m=p.partner.kp_n_per_m,
             kd_n_s_per_m=p.partner.kd_n_s_per_m,
             partner_start_delay_s=p.partner.start_delay_s,
@@ -517,36 +517,7 @@ class SessionEngine:
         (``done.wall_start_s``/``wall_end_s``, set where the loop runs); ``started_at`` is the
         fallback for a trial without them, ``ended_at`` then the time of storing.
         """
-        c, g = planned.condition, done.setup.geom
-        if done.wall_start_s is not None:
-            started_at = _iso_from_unix(done.wall_start_s)
-        row = {
-            "block_id": planned.block_id, "ordinal": planned.ordinal,
-            "condition_index": c.index, "repeat_of_ordinal": planned.repeat_of_ordinal,
-            "target_distance_m": c.distance_m, "target_width_m": c.width_m,
-            "target_x": g.target_x, "target_y": g.target_y,
-            "start_x": g.start_x, "start_y": g.start_y,
-            "obstacle_ax": g.obstacle_ax if planned.obstacles else None,
-            "obstacle_ay": g.obstacle_ay if planned.obstacles else None,
-            "obstacle_bx": g.obstacle_bx if planned.obstacles else None,
-            "obstacle_by": g.obstacle_by if planned.obstacles else None,
-            "index_of_difficulty": c.index_of_difficulty, "outcome": done.outcome,
-            "onset_s": done.onset_s, "target_entry_s": done.target_entry_s,
-            "movement_time_s": done.movement_time_s, "side_passed": done.side_passed,
-            "min_clearance_m": done.min_clearance_m, "missed_deadlines": done.missed_deadlines,
-            "duration_s": done.duration_s, "started_at": started_at,
-            "onset_clock_s": done.clock_s[0] if done.clock_s else None,
-        }
-        if done.wall_end_s is not None:
-            row["ended_at"] = _iso_from_unix(done.wall_end_s)
-        if done.outcome == TrialOutcome.ABORTED and done.abort_reason is not None:
-            row["abort_reason"] = done.abort_reason
-        dev = done.device  # station.loop.udp_input.DeviceTrialRecord, with a UDP device
-        if dev is not None:
-            row.update(device_stale_s=dev.stale_s, device_longest_gap_s=dev.longest_gap_s,
-                       device_received=dev.received, device_malformed=dev.malformed,
-                       device_out_of_order=dev.out_of_order, device_foreign=dev.foreign,
-                       device_over_limit=getattr(dev, "over_limit", 0))
+        row = trial_row(planned, done, started_at)
         return self.store.write_trial(row, done.samples, clock_s=done.clock_s,
                                       device_seq=getattr(done, "device_seq", None))
 
@@ -555,20 +526,20 @@ class SessionEngine:
         every block of it and go to the break (or end the session). Refused, naming the
         block, while any block of the group still has trials to run."""
         self._require(SessionStatus.RUNNING)
-        group = [b for b in self.block_group() if b["status"] != BlockStatus.COMPLETED]
+        group = [b for b in self.block_group() if b.status != BlockStatus.COMPLETED]
         for b in group:
             n = len(self.pending_trials(b))
             if n:
                 raise SessionError(f"block {b['ordinal']} still has trials to run ({n} pending)")
         with self.store.atomic():
             for b in group:
-                self.store.set_block_status(b["id"], BlockStatus.COMPLETED)
+                self.store.set_block_status(b.id, BlockStatus.COMPLETED)
                 self.store.log_event(self.session_id, "block_completed",
-                                     {"block_ordinal": b["ordinal"], "kind": b["kind"]})
+                                     {"block_ordinal": b.ordinal, "kind": b.kind})
             if self.current_block() is None and not self.tlx_due():
                 self._set_status(SessionStatus.COMPLETED, ended=True)
             else:
-                self._set_status(SessionStatus.BREAK, after_block=group[-1]["ordinal"],
+                self._set_status(SessionStatus.BREAK, after_block=group[-1].ordinal,
                                  break_s=self.protocol.break_.duration_s)
 
     def submit_tlx(self, ratings: dict, pair_choices: list | None = None, *,
@@ -604,7 +575,7 @@ class SessionEngine:
             w = tlx_scoring.weights(checked)
         else:
             stored = self._pairs_of(pid)
-            w = tlx_scoring.weights([(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored]) \
+            w = tlx_scoring.weights([(r.scale_a, r.scale_b, r.chosen) for r in stored]) \
                 if stored else None
         result = tlx_scoring.score(clean, w)
         with self.store.atomic():
@@ -612,10 +583,10 @@ class SessionEngine:
                 self.store.record_tlx_pairs(
                     self.session_id, pid,
                     [(c.scale_a, c.scale_b, c.chosen, i) for i, c in enumerate(checked)],
-                    block_id=block["id"])
-            self.store.record_tlx(self.session_id, block["id"], pid, clean,
+                    block_id=block.id)
+            self.store.record_tlx(self.session_id, block.id, pid, clean,
                                   result.raw_score, result.weighted_score)
-            detail = {"block_ordinal": block["ordinal"], "raw": result.raw_score,
+            detail = {"block_ordinal": block.ordinal, "raw": result.raw_score,
                       "weighted": result.weighted_score}
             if self.second_participant_id is not None:
                 detail["participant_id"] = pid
@@ -624,9 +595,9 @@ class SessionEngine:
                 self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
 
-    def _tlx_row(self, block: dict, pid: int) -> dict | None:
+    def _tlx_row(self, block: Block, pid: int) -> Tlx | None:
         return next((r for r in self.store.tlx_of(self.session_id)
-                     if r["block_id"] == block["id"] and r["participant_id"] == pid), None)
+                     if r.block_id == block.id and r.participant_id == pid), None)
 
     def ratings_awaiting_pairs(self, participant_id: int | None = None) -> dict | None:
         """The stored ratings ``{scale: value}`` of ``participant_id``'s form whose pairwise
@@ -637,7 +608,7 @@ class SessionEngine:
         for block, who in self.tlx_due():
             row = self._tlx_row(block, who) if who == pid else None
             if row is not None:
-                return {k: int(row[k]) for k in tlx_scoring.SCALES}
+                return {k: int(row.rating(k)) for k in tlx_scoring.SCALES}
         return None
 
     def submit_tlx_ratings(self, ratings: dict, *, participant_id: int | None = None) -> dict:
@@ -660,9 +631,9 @@ class SessionEngine:
         clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
         result = tlx_scoring.score(clean, None)
         with self.store.atomic():
-            self.store.record_tlx(self.session_id, block["id"], pid, clean,
+            self.store.record_tlx(self.session_id, block.id, pid, clean,
                                   result.raw_score, None)
-            detail = {"block_ordinal": block["ordinal"], "raw": result.raw_score,
+            detail = {"block_ordinal": block.ordinal, "raw": result.raw_score,
                       "weighted": None, "pairs_due": True}
             if self.second_participant_id is not None:
                 detail["participant_id"] = pid
@@ -687,9 +658,9 @@ class SessionEngine:
             self.store.record_tlx_pairs(
                 self.session_id, pid,
                 [(c.scale_a, c.scale_b, c.chosen, i) for i, c in enumerate(checked)],
-                block_id=block["id"])
-            self.store.set_tlx_weighted_score(row["id"], result.weighted_score)
-            detail = {"block_ordinal": block["ordinal"], "weighted": result.weighted_score}
+                block_id=block.id)
+            self.store.set_tlx_weighted_score(row.id, result.weighted_score)
+            detail = {"block_ordinal": block.ordinal, "weighted": result.weighted_score}
             if self.second_participant_id is not None:
                 detail["participant_id"] = pid
             self.store.log_event(self.session_id, "tlx_pairs_submitted", detail)
@@ -697,7 +668,7 @@ class SessionEngine:
                 self._set_status(SessionStatus.COMPLETED, ended=True)
         return {"raw_score": result.raw_score, "weighted_score": result.weighted_score}
 
-    def repeat_individual_block(self) -> dict:
+    def repeat_individual_block(self) -> Block:
         """Add a new individual block right after the last one (same kind, new trials; the
         earlier block stays stored) and make it the next block. For an individual block
         that gave the fit too few successful trials (or a fit the operator rejected)."""
@@ -711,17 +682,17 @@ class SessionEngine:
             raise SessionError("the individual block is not completed")
         last = sources[-1]
         sb = self.scheduled(last)
-        ordinal = last["ordinal"] + 1
+        ordinal = last.ordinal + 1
         with self.store.atomic():
             self.store.make_room_for_block(self.session_id, ordinal)
             block_id = self.store.create_block(
                 self.session_id, ordinal, BlockKind.INDIVIDUAL,
                 self.protocol.block_trial_count(sb.protocol_index),
-                obstacles=sb.block.obstacles, participant_id=last.get("participant_id"))
+                obstacles=sb.block.obstacles, participant_id=last.participant_id)
             self._repeat_of[block_id] = sb.ordinal
             self.store.log_event(self.session_id, REPEAT_EVENT, {
                 "block_id": block_id, "block_ordinal": ordinal,
-                "schedule_ordinal": sb.ordinal, "repeat_of_block_ordinal": last["ordinal"],
+                "schedule_ordinal": sb.ordinal, "repeat_of_block_ordinal": last.ordinal,
                 "fit_successes": self.fit_successes(),
                 "fit_needs": self.protocol.fit.min_successful_trials})
             if self.status == SessionStatus.FITTING:  # a rejected fit: back to the break
@@ -739,12 +710,12 @@ class SessionEngine:
             raise SessionError("the individual block is not completed")
         block = sources[-1]
         f = self.protocol.fit
-        trials = [t for b in sources for t in observed_trials(self.store, b["id"])]
+        trials = [t for b in sources for t in observed_trials(self.store, b.id)]
         if len(trials) < f.min_successful_trials:
             raise SessionError(f"the fit needs {f.min_successful_trials} successful trials of "
                                f"the individual block and has {len(trials)}: repeat the "
                                "individual block or abort the session")
-        self._set_status(SessionStatus.FITTING, source_block_ordinal=block["ordinal"])
+        self._set_status(SessionStatus.FITTING, source_block_ordinal=block.ordinal)
         bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
                            damping_range_s=tuple(f.damping_range_s),
                            lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
@@ -753,7 +724,7 @@ class SessionEngine:
                             onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s,
                             **({} if intervals else {"n_bootstrap": 0}))
         with self.store.atomic():
-            fit_id = self.store.record_fit(self.session_id, block["id"], res.params.to_dict(),
+            fit_id = self.store.record_fit(self.session_id, block.id, res.params.to_dict(),
                                            res.rmse_m, n_trials=res.n_trials,
                                            fit_seconds=res.fit_seconds, detail=res.detail)
             self.store.log_event(self.session_id, "fit_computed",
@@ -781,8 +752,8 @@ class SessionEngine:
     def abort(self, reason: str = "operator") -> None:
         with self.store.atomic():
             for b in self.blocks():
-                if b["status"] in (BlockStatus.PENDING, BlockStatus.RUNNING, BlockStatus.PAUSED):
-                    self.store.set_block_status(b["id"], BlockStatus.ABORTED)
+                if b.status in (BlockStatus.PENDING, BlockStatus.RUNNING, BlockStatus.PAUSED):
+                    self.store.set_block_status(b.id, BlockStatus.ABORTED)
             self._set_status(SessionStatus.ABORTED, ended=True, reason=reason)
 
     def mark_interrupted(self, reason: str) -> None:
@@ -798,7 +769,7 @@ class SessionEngine:
         was running continues with each block's pending trials.
         """
         self._require(SessionStatus.INTERRUPTED)
-        finished = {b["ordinal"]: len(self.store.finished_trial_ordinals(b["id"]))
+        finished = {b.ordinal: len(self.store.finished_trial_ordinals(b.id))
                     for b in self.blocks()}
         agreed = self.store.agreed_participant_ids(self.session_id) >= set(self.participant_ids)
         with self.store.atomic():
@@ -822,8 +793,3 @@ def rules_of(protocol) -> TrialRules:
                       return_timeout_s=t.return_timeout_s,
                       onset_speed_m_per_s=t.onset_speed_m_per_s,
                       point_radius_m=k.point_radius_m, start_radius_m=k.start_radius_m)
-
-
-def _iso_from_unix(seconds: float) -> str:
-    """Unix seconds as stored (ISO-8601 UTC, ms)."""
-    return iso_utc(_dt.datetime.fromtimestamp(seconds, _dt.timezone.utc))

@@ -30,6 +30,7 @@ from station.model.fit import FitBounds, fit_oa_params, trajectory_rmse
 from station.model.fit_input import observed_trials
 from station.session.engine import SessionEngine
 from station.store.db import Store
+from station.store.rows import Block
 from station.store.progress import ProgressBar
 from station.vocabulary import BLOCK_KINDS, SESSION_STATUSES, BlockKind, BlockStatus
 
@@ -51,19 +52,19 @@ def _units(store: Store, session_ids: Sequence[int], kinds: Sequence[str]) -> li
     units: list[FitUnit] = []
     for sid in session_ids:
         row = store.get_session(sid)
-        codes = {row["participant_id"]: store.get_participant(row["participant_id"])["code"]}
-        if row.get("second_participant_id") is not None:
-            second = row["second_participant_id"]
-            codes[second] = store.get_participant(second)["code"]
-        groups: dict[object, list[dict]] = {}
+        codes = {row.participant_id: store.get_participant(row.participant_id).code}
+        if row.second_participant_id is not None:
+            second = row.second_participant_id
+            codes[second] = store.get_participant(second).code
+        groups: dict[int | None, list[Block]] = {}
         for b in store.blocks_of(sid):
-            if b["kind"] in kinds and b["status"] == BlockStatus.COMPLETED:
-                groups.setdefault(b.get("participant_id"), []).append(b)
+            if b.kind in kinds and b.status == BlockStatus.COMPLETED:
+                groups.setdefault(b.participant_id, []).append(b)
         for pid, blocks in groups.items():
             pair = pid is None and len(codes) == 2
             who = codes.get(pid, "?") if pid is not None else "+".join(codes.values())
-            units.append(FitUnit(sid, who, tuple(b["ordinal"] for b in blocks),
-                                 tuple(b["id"] for b in blocks),
+            units.append(FitUnit(sid, who, tuple(b.ordinal for b in blocks),
+                                 tuple(b.id for b in blocks),
                                  "pair" if pair else "participant"))
     return units
 
@@ -109,7 +110,7 @@ def fit_command(db: Path, out: Path, session_ids: Sequence[int] | None,
     if not Path(db).is_file():
         raise StationError(f"{db}: no such database file")
     with Store.open(db, create=False, readonly=True) as store:
-        stored = [r["id"] for r in store.sessions_with_status(*SESSION_STATUSES)]
+        stored = [r.id for r in store.sessions_with_status(*SESSION_STATUSES)]
         if not stored:
             raise StationError(f"{db} holds no session")
         if session_ids:
@@ -128,7 +129,7 @@ def fit_command(db: Path, out: Path, session_ids: Sequence[int] | None,
         bar("fitting", len(units), len(units))
         dyad_sessions = [u.session_id for u in units if u.unit_kind == "pair"] or [
             sid for sid in (session_ids or stored)
-            if store.get_session(sid).get("second_participant_id") is not None]
+            if store.get_session(sid).second_participant_id is not None]
     if not fits:
         hint = ("; the individual blocks of a dyad protocol have no obstacles: --blocks dyad "
                 "fits each pair's coupled trials" if dyad_sessions and BlockKind.DYAD not in kinds

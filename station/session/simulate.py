@@ -50,6 +50,7 @@ from station.model.participant import SimulatedParticipant, draw_population, dya
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
 from station.session.engine import SessionEngine
+from station.store.rows import Block
 from station.vocabulary import (ENDED_SESSION_STATUSES, ROBOT_KINDS, BlockStatus, InputSource,
                                 SessionPurpose, SessionStatus)
 
@@ -168,11 +169,11 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
             block, pid = due[0]
             j = engine.participant_ids.index(pid)
             # the first participant keeps the one-participant seed (same ratings as before)
-            sp = SimulatedParticipant(people[pid], seed=engine.seed * 7 + block["ordinal"]
+            sp = SimulatedParticipant(people[pid], seed=engine.seed * 7 + block.ordinal
                                       + 104_729 * j)
-            trials = engine.store.trials_of(block["id"])
-            collisions = sum(t["outcome"] == "collision" for t in trials)
-            ratings = sp.tlx_ratings(float(block["leader_coefficient"] or 0.0), collisions,
+            trials = engine.store.trials_of(block.id)
+            collisions = sum(t.outcome == "collision" for t in trials)
+            ratings = sp.tlx_ratings(float(block.leader_coefficient or 0.0), collisions,
                                      len(trials))
             pairs = None
             if engine.pairs_needed(pid):
@@ -182,13 +183,13 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
                          for a, b in presentation_order(pair_rngs[pid])]
             engine.submit_tlx(ratings, pairs, participant_id=pid)
             if timeline is not None:
-                timeline.tlx_submitted(block["ordinal"])
+                timeline.tlx_submitted(block.ordinal)
             continue
         if engine.needs_fit():
             if engine.fit_shortfall() is not None:
                 # too few successes for the fit: repeat the individual block, as an
                 # operator would (a participant who never succeeds is stopped after 3)
-                if sum(b["kind"] == "individual" for b in engine.blocks()) > 3:
+                if sum(b.kind == "individual" for b in engine.blocks()) > 3:
                     raise SessionError(f"session {engine.session_id}: the individual block "
                                        "gave the fit too few successful trials 4 times")
                 engine.repeat_individual_block()
@@ -199,17 +200,17 @@ def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None
         first = engine.start_block()
         group = engine.block_group(first)
         for block in group:  # a simultaneous group: offline, one block after the other
-            if block["status"] != BlockStatus.COMPLETED:
+            if block.status != BlockStatus.COMPLETED:
                 if batch:
                     _run_block_batch(engine, block, people, on_trial, timeline,
-                                     samples or block["kind"] not in ROBOT_KINDS,
-                                     fit_only=not samples and block["kind"] == "individual")
+                                     samples or block.kind not in ROBOT_KINDS,
+                                     fit_only=not samples and block.kind == "individual")
                 else:
                     _run_block(engine, block, people, on_trial, realtime, timeline)
         block = group[-1]
         engine.finish_block()
         if timeline is not None and engine.status == SessionStatus.BREAK:
-            timeline.break_start(block["ordinal"])
+            timeline.break_start(block.ordinal)
 
 
 
@@ -219,7 +220,7 @@ def trial_seed(session_seed: int, block_ordinal: int, trial_ordinal: int) -> int
     return (session_seed * 1000 + block_ordinal) * 100_000 + trial_ordinal
 
 
-def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realtime,
+def _run_block(engine: SessionEngine, block: Block, people: dict, on_trial, realtime,
                timeline) -> None:
     """Simulate and store the pending trials of one running block (``people``: the traits
     of each participant id)."""
@@ -231,7 +232,7 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
     drivers = engine.drivers(block)
     shares = dyad_effort_shares([people[pid].strength for pid in drivers])
     setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
-    shown = bool(block.get("show_partner_plan"))
+    shown = bool(block.show_partner_plan)
     with _TrialWriter(engine) as writer:
         for planned, setup in setups:
             seed_k = trial_seed(engine.seed, planned.block_ordinal, planned.ordinal)
@@ -276,7 +277,7 @@ def _run_block(engine: SessionEngine, block: dict, people: dict, on_trial, realt
                 on_trial(done)
 
 
-def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial, timeline,
+def _run_block_batch(engine: SessionEngine, block: Block, people: dict, on_trial, timeline,
                      keep_samples: bool, fit_only: bool = False) -> None:
     """:func:`_run_block` with the block's pending trials run together in the batch kernel
     (:func:`station.model.batch.simulate_trials`): the same participants, seeds, shares and
@@ -291,7 +292,7 @@ def _run_block_batch(engine: SessionEngine, block: dict, people: dict, on_trial,
     drivers = engine.drivers(block)
     shares = dyad_effort_shares([people[pid].strength for pid in drivers])
     setups = [(planned, engine.trial_setup(planned)) for planned in engine.pending_trials(block)]
-    shown = bool(block.get("show_partner_plan"))
+    shown = bool(block.show_partner_plan)
     jobs = []
     for planned, setup in setups:
         seed_k = trial_seed(engine.seed, planned.block_ordinal, planned.ordinal)
@@ -457,13 +458,13 @@ def _resume_all(store) -> list:
     """Mark every unfinished simulated session interrupted and resume it."""
     out = []
     for r in store.unfinished_sessions() + store.sessions_with_status(SessionStatus.REGISTERED):
-        if not r["synthetic"]:
+        if not r.synthetic:
             continue
-        e = SessionEngine.load(store, r["id"])
+        e = SessionEngine.load(store, r.id)
         if e.status != SessionStatus.INTERRUPTED:
             e.mark_interrupted("the process ended before the session finished")
         finished = e.resume()
-        codes = [store.get_participant(pid)["code"] for pid in e.participant_ids]
+        codes = [store.get_participant(pid).code for pid in e.participant_ids]
         code = " + ".join(codes)
         out.append((e, tuple(traits_for(c) for c in codes)))
         print(f"resuming session {e.session_id} ({code}); finished trials per block: "
@@ -473,7 +474,7 @@ def _resume_all(store) -> list:
 
 def _pending(engine) -> int:
     return sum(len(engine.pending_trials(b)) for b in engine.blocks()
-               if b["status"] != BlockStatus.COMPLETED)
+               if b.status != BlockStatus.COMPLETED)
 
 
 class _Counter:
@@ -501,6 +502,6 @@ def _progress(total: int, quiet: bool) -> _Counter:
 
 def _summary(store) -> None:
     for s in store.session_overview():
-        order = json.dumps(s["block_order"], separators=(",", ":"))  # as stored
-        print(f"session {s['id']} {s['codes']}: {s['status']}, {s['n_trials']} trials, "
+        order = json.dumps(s.block_order, separators=(",", ":"))  # as stored
+        print(f"session {s.id} {s.codes}: {s.status}, {s.n_trials} trials, "
               f"blocks {order}")

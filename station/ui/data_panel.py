@@ -12,6 +12,7 @@ store; exclusions and deletions are posted to the controller as typed commands
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import viser
@@ -20,6 +21,7 @@ from station.analysis.selection import left_out_reasons
 from station.errors import StationError
 from station.session.commands import DeleteParticipant, ExcludeSession
 from station.store.hygiene import describe
+from station.store.rows import SessionPurposeRow
 
 #: How often the session list is read again at most [s].
 LIST_EVERY_S = 2.0
@@ -27,18 +29,18 @@ LIST_EVERY_S = 2.0
 LIST_ROWS = 12
 
 
-def sessions_markdown(rows: list[dict], exclusions: dict[int, str]) -> str:
+def sessions_markdown(rows: Sequence[SessionPurposeRow], exclusions: dict[int, str]) -> str:
     """The newest sessions with their purpose, status and whether the results use them."""
     if not rows:
         return "No sessions in this database yet."
     lines = ["| session | participants | purpose | status | in results |", "|---|---|---|---|---|"]
     for r in rows[-LIST_ROWS:][::-1]:
-        s = dict(r, excluded=exclusions.get(r["id"]))
+        s = dict(r.as_dict(), excluded=exclusions.get(r.id))
         why = left_out_reasons(s)
         used = "yes" if not why else "no: " + ", ".join(
             f"excluded ({s['excluded']})" if w == "excluded" else w for w in why)
-        lines.append(f"| {r['id']} | {r.get('codes') or r['code']} | {r['purpose']} | "
-                     f"{r['status']} | {used} |")
+        lines.append(f"| {r.id} | {r.codes or r.code} | {r.purpose} | "
+                     f"{r.status} | {used} |")
     more = len(rows) - LIST_ROWS
     tail = f"\n\n{more} older session(s) not shown." if more > 0 else ""
     return ("The results (report, Results folder) use completed **study** sessions that are "
