@@ -76,6 +76,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -276,9 +277,9 @@ def check_collisions(counts: Mapping[tuple[str, str], tuple[int, int]]) -> Check
              "block type")
     pooled: dict[str, list[int]] = {}
     for (_, kind), (k, n) in counts.items():
-        p = pooled.setdefault(kind, [0, 0])
-        p[0] += k
-        p[1] += n
+        tally = pooled.setdefault(kind, [0, 0])
+        tally[0] += k
+        tally[1] += n
     robots = [k for k in ROBOT_KINDS if pooled.get(k, [0, 0])[1] > 0]
     missing = []
     if pooled.get(BlockKind.INDIVIDUAL, [0, 0])[1] == 0:
@@ -541,10 +542,11 @@ def check_better_alone_works_more(role_rows: Sequence[Mapping]) -> Check:
         by_pair.setdefault(r["pair"], []).append(r)
     if not by_pair:
         return Check("f", claim, UNKNOWN, "", ("dyad sessions (two participants coupled)",))
-    usable, ties = [], 0
+    usable: list[tuple[str, float, float]] = []
+    ties = 0
     for pair, (a, b) in ((p, rows) for p, rows in by_pair.items() if len(rows) == 2):
-        ips, work = (a["individual_ip_bit_per_s"], b["individual_ip_bit_per_s"]), \
-            (a.get("work_j"), b.get("work_j"))
+        ips: tuple[Any, Any] = (a["individual_ip_bit_per_s"], b["individual_ip_bit_per_s"])
+        work: tuple[Any, Any] = (a.get("work_j"), b.get("work_j"))
         if any(v is None or v != v for v in (*ips, *work)) or not work[0] + work[1] > 0:
             continue
         if ips[0] == ips[1]:

@@ -193,15 +193,20 @@ def _reach_arrays(rows: list[tuple]):
     return a[:, 0], a[:, 1:3], a[:, 3:5], a[:, 5:7]
 
 
+def _pair(r: Sequence[float]) -> tuple[float, float]:
+    low, high = r  # a protocol range is [low, high]
+    return low, high
+
+
 def _fit_settings(session: Mapping):
     """(bounds, max_evaluations, point radius, onset speed) from the session's protocol."""
     from station.protocol.load import parse_protocol
 
     p = parse_protocol(tomllib.loads(session["protocol_text"]))
     f = p.fit
-    bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
-                       damping_range_s=tuple(f.damping_range_s),
-                       lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
+    bounds = FitBounds(stiffness_range_s2=_pair(f.stiffness_range_s2),
+                       damping_range_s=_pair(f.damping_range_s),
+                       lam_range=_pair(f.lam_range), beta_range=_pair(f.beta_range))
     return bounds, f.max_evaluations, p.task.point_radius_m, p.timing.onset_speed_m_per_s
 
 

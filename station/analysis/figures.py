@@ -321,11 +321,11 @@ def dyad_paths_figure(pairs: Sequence, path: Path, note: str, synthetic: str = "
                 _empty(ax, "no successful trial")
                 continue
             d = dp.distance_m * 100
-            human, model = dp.mean("human"), dp.mean("model")
-            ax.plot(*_curve(*human, d), color="#9467bd", lw=2.2,
+            (human, human_end), (model, model_end) = dp.mean("human"), dp.mean("model")
+            ax.plot(*_curve(human, human_end, d), color="#9467bd", lw=2.2,
                     label=f"pair, mean of {dp.n_trials} trials")
             if dp.model:
-                ax.plot(*_curve(*model, d), color="#ff7f0e", lw=2.0, ls="--",
+                ax.plot(*_curve(model, model_end, d), color="#ff7f0e", lw=2.0, ls="--",
                         label="OA model fitted to the pair")
             la, sa, lb, sb = dp.obstacle
             ax.plot([la * 100, lb * 100], [sa * 100, sb * 100], color="black", lw=3,

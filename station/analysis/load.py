@@ -221,7 +221,7 @@ def _check_codes(per_db: list[_DbRows]) -> None:
 def _merge(per_db: list[_DbRows]) -> Pooled:
     pooled = Pooled(sources=[db.source for db in per_db])
     chosen: dict[Key, int] = {}
-    n_trials = [{} for _ in per_db]
+    n_trials: list[dict[int, int]] = [{} for _ in per_db]
     for i, db in enumerate(per_db):
         for t in db.trials:
             n_trials[i][t["session_id"]] = n_trials[i].get(t["session_id"], 0) + 1
@@ -248,36 +248,36 @@ def _add_db(pooled: Pooled, index: int, db: _DbRows, take: set[int]) -> None:
         pooled.sessions.append(sessions[s["id"]])
     blocks = {}
     for b in db.blocks:
-        s = sessions.get(b["session_id"])
-        if s is not None:
+        of = sessions.get(b["session_id"])
+        if of is not None:
             # a block done alone in a dyad session is that participant's, not the pair's
             alone = b.get("participant_id")
-            unit = s["unit"] if alone is None else db.codes.get(alone, "?")
-            blocks[b["id"]] = dict(b, key=(st, b["id"]), session_key=s["key"], unit=unit,
-                                   synthetic=s["synthetic"])
+            unit = of["unit"] if alone is None else db.codes.get(alone, "?")
+            blocks[b["id"]] = dict(b, key=(st, b["id"]), session_key=of["key"], unit=unit,
+                                   synthetic=of["synthetic"])
             pooled.blocks.append(blocks[b["id"]])
     for t in db.trials:
-        b = blocks.get(t["block_id"])
-        if b is not None:
-            pooled.trials.append(_trial_row(t, b, index))
+        blk = blocks.get(t["block_id"])
+        if blk is not None:
+            pooled.trials.append(_trial_row(t, blk, index))
     for f in db.tlx:
-        b = blocks.get(f["block_id"])
-        if b is not None:
-            pooled.tlx.append(dict(f, key=(st, f["id"]), session_key=b["session_key"],
-                                   block_key=b["key"], kind=b["kind"], unit=b["unit"],
-                                   block_ordinal=b["ordinal"],
+        blk = blocks.get(f["block_id"])
+        if blk is not None:
+            pooled.tlx.append(dict(f, key=(st, f["id"]), session_key=blk["session_key"],
+                                   block_key=blk["key"], kind=blk["kind"], unit=blk["unit"],
+                                   block_ordinal=blk["ordinal"],
                                    rater=db.codes.get(f["participant_id"], "?")))
     for p in db.tlx_pairs:
         if p["session_id"] in sessions:
-            b = blocks.get(p["block_id"])
+            blk = blocks.get(p["block_id"])
             pooled.tlx_pairs.append(dict(p, session_key=(st, p["session_id"]),
-                                         block_key=None if b is None else b["key"],
-                                         block_ordinal=None if b is None else b["ordinal"],
+                                         block_key=None if blk is None else blk["key"],
+                                         block_ordinal=None if blk is None else blk["ordinal"],
                                          rater=db.codes.get(p["participant_id"], "?")))
     for f in db.fits:
-        s = sessions.get(f["session_id"])
-        if s is not None:
-            pooled.fits.append(_fit_row(f, s))
+        fit_session = sessions.get(f["session_id"])
+        if fit_session is not None:
+            pooled.fits.append(_fit_row(f, fit_session))
 
 
 def _session_row(s: dict, station_id: str, index: int, db: _DbRows) -> dict:

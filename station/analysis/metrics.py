@@ -67,7 +67,7 @@ class Spread:
     n: int
 
 
-def spread(values: Iterable[float]) -> Spread:
+def spread(values: Iterable[float | None]) -> Spread:
     a = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if a.size == 0:
         return Spread(math.nan, math.nan, 0)
@@ -294,7 +294,8 @@ class Regression:
     n: int
 
 
-def fitts_regression(ids: Sequence[float], mts: Sequence[float]) -> Regression:
+def fitts_regression(ids: Sequence[float] | np.ndarray, mts: Sequence[float] | np.ndarray
+                     ) -> Regression:
     """Least-squares MT on ID; NaN coefficients with fewer than 2 distinct IDs."""
     x = np.asarray(ids, dtype=float)
     y = np.asarray(mts, dtype=float)
@@ -341,7 +342,8 @@ def regressions_by_kind(trials: Iterable[Mapping]) -> list[dict]:
 
 # -- mean paths --------------------------------------------------------------------------
 
-def to_frame(xy: np.ndarray, start: Sequence[float], target: Sequence[float]):
+def to_frame(xy: np.ndarray, start: Sequence[float] | np.ndarray,
+             target: Sequence[float] | np.ndarray):
     """Progress s (0 at the start, 1 at the target centre) along the start->target axis
     and the lateral offset [m] (positive left of that direction) of positions ``xy``."""
     start = np.asarray(start, dtype=float)

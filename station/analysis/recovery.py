@@ -97,7 +97,7 @@ def recovery_rows(cases: list[dict]) -> list[dict]:
 def held_out_rows(cases: list[dict], folds: int = 5, seed: int = 0,
                   progress: Callable[[str], None] = lambda _: None) -> list[dict]:
     """k-fold held-out trajectory RMSE [mm] of the refitted vs the true parameters."""
-    rows = []
+    rows: list[dict] = []
     if folds < 2:
         return rows
     for c in cases:
