@@ -176,8 +176,8 @@ def test_compiled_fit_loop_gives_the_numpy_floats(tmp_path, monkeypatch):
     assert _simulate(db, "demo", 1, 8, "batch") == 0
     store = Store.open(db)
     try:
-        block = [b for b in store.blocks_of(1) if b["kind"] == "individual"][0]
-        trials = observed_trials(store, block["id"])
+        block = [b for b in store.blocks_of(1) if b.kind == "individual"][0]
+        trials = observed_trials(store, block.id)
     finally:
         store.close()
     fits = {}

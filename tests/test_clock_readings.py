@@ -32,9 +32,9 @@ def test_a_reading_is_stored_with_its_session_block_and_reason(store):
     store.record_clock_reading(sid, "block_start", station_clock_s=1.5, lsl_clock_s=1.5,
                                unix_s=1e9, uncertainty_s=1e-6, block_id=bid)
     rows = store.clock_readings_of(sid)
-    assert [(x["reason"], x["block_id"]) for x in rows] == [("session_start", None),
+    assert [(x.reason, x.block_id) for x in rows] == [("session_start", None),
                                                             ("block_start", bid)]
-    assert rows[0]["lsl_clock_s"] is None and rows[0]["station_clock_s"] == r.station_s
+    assert rows[0].lsl_clock_s is None and rows[0].station_clock_s == r.station_s
     assert set(CLOCK_READING_REASONS) == {"session_start", "block_start"}
     with pytest.raises(StoreError):
         store.record_clock_reading(sid, "whenever", station_clock_s=0.0, lsl_clock_s=None,
@@ -52,7 +52,7 @@ def test_samples_keep_their_step_clock_and_a_mismatch_writes_nothing(store):
     tid = store.write_trial({**make_trial_row(bid, 7), "onset_clock_s": stamps[0]}, samples,
                             clock_s=stamps)
     assert store.sample_clocks_of(tid) == stamps
-    assert [t for t in store.trials_of(bid) if t["id"] == tid][0]["onset_clock_s"] == 100.0
+    assert [t for t in store.trials_of(bid) if t.id == tid][0].onset_clock_s == 100.0
     # written without stamps (station simulate): null
     assert store.sample_clocks_of(ids["trials"][0]) == [None] * 5
     n = store.count("samples")
@@ -67,7 +67,7 @@ def test_the_timeline_reads_the_clocks_without_lsl_and_survives_a_failing_store(
     timeline = SessionTimeline(store)  # no outlets: clock readings only, no markers
     timeline.session_start(sid)
     timeline.block_start(sid, store.blocks_of(sid)[0])
-    assert [r["reason"] for r in store.clock_readings_of(sid)] == ["session_start",
+    assert [r.reason for r in store.clock_readings_of(sid)] == ["session_start",
                                                                   "block_start"]
     timeline.session_start(sid + 99)  # the store refuses: stderr, no exception
     assert "clock reading (session_start) not stored" in capsys.readouterr().err

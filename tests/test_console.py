@@ -62,9 +62,9 @@ def test_the_fit_folder_shows_each_quantity_with_its_uncertainty(tmp_path):
     assert main(["simulate", "--protocol", "demo", "--participants", "1", "--seed", "4",
                  "--db", str(db), "--quiet"]) == 0
     fit = _Store.open(db, readonly=True).latest_fit(1)
-    est = fit["detail"]["estimates"]
-    view = FitView(fit_id=fit["id"], rmse_m=fit["rmse_m"], n_trials=fit["n_trials"],
-                   params=fit["params"], fit_seconds=0.0, image=None,
+    est = fit.detail["estimates"]
+    view = FitView(fit_id=fit.id, rmse_m=fit.rmse_m, n_trials=fit.n_trials,
+                   params=fit.params, fit_seconds=0.0, image=None,
                    estimates=tuple((n, e["value"], e["se"], e["pinned_down"])
                                    for n, e in est.items()))
     text = estimates_markdown(view)

@@ -167,7 +167,7 @@ def test_data_folder_and_restart_line_name_both_codes_of_a_pair(tmp_path):
         pair = store.create_session(a, "dyad_sim", "text", ["individual"], 1,
                                     input_source="browser", second_participant_id=b)
         store.set_session_status(pair, SessionStatus.INTERRUPTED)
-        codes = [r["codes"] for r in store.sessions_with_status(SessionStatus.INTERRUPTED)]
+        codes = [r.codes for r in store.sessions_with_status(SessionStatus.INTERRUPTED)]
     assert "| 1 | SIM-3-001 + SIM-3-002 | study | completed |" in sessions_markdown(rows, {})
     assert codes == ["P-SOLO", "P-PA + P-PB"]
 

@@ -107,7 +107,7 @@ def test_ctl_in_a_two_participant_session(tmp_path):
         assert data["session"]["status"] == "consented"
         assert [(p["letter"], p["screen"], p["consent"]) for p in
                 data["session"]["participants"]] == [("A", 7, True), ("B", None, True)]
-        methods = {c["participant_id"]: c["method"] for c in st.store.consents_of(1)}
+        methods = {c.participant_id: c.method for c in st.store.consents_of(1)}
         assert sorted(methods.values()) == ["paper", "screen"]
     finally:
         st.close()

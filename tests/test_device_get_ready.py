@@ -60,7 +60,7 @@ def test_the_get_ready_waits_for_the_device_and_then_counts_down(station):
     c.wait_idle()
     sid = c.engine.session_id
     time.sleep(1.5)  # longer than the get-ready: no device yet
-    kinds = [e["kind"] for e in c.store.events_of(sid)]
+    kinds = [e.kind for e in c.store.events_of(sid)]
     assert "get_ready_started" not in kinds, kinds
     assert c.view.session.get_ready is not None  # still due: the count has not begun
 
@@ -80,7 +80,7 @@ def test_the_get_ready_waits_for_the_device_and_then_counts_down(station):
     sent_at = time.monotonic()
     sender.start()
     try:
-        wait_until(lambda: any(e["kind"] == "get_ready_started"
+        wait_until(lambda: any(e.kind == "get_ready_started"
                                for e in c.store.events_of(sid)), 10, "the get-ready")
         started = time.monotonic()
         assert started - sent_at < 2.0

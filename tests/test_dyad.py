@@ -71,11 +71,11 @@ def test_creating_a_dyad_session_needs_two_codes(tmp_path):
                                  second_participant_code="B")
         assert store.count("sessions") == 0 and store.count("participants") == 0
         e = SessionEngine.create(store, loaded, "A", 1, second_participant_code="B")
-        codes = {store.get_participant(pid)["code"] for pid in e.participant_ids}
+        codes = {store.get_participant(pid).code for pid in e.participant_ids}
         assert codes == {"A", "B"}
         blocks = e.blocks()
         a, b = e.participant_ids
-        assert [(x["kind"], x["participant_id"], x["n_trials_planned"]) for x in blocks] == [
+        assert [(x.kind, x.participant_id, x.n_trials_planned) for x in blocks] == [
             ("individual", a, 90), ("individual", b, 90), ("dyad", None, 90)]
         assert [e.drivers(x) for x in blocks] == [(a,), (b,), (a, b)]
         # each participant's individual block has a shuffle of its own

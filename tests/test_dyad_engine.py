@@ -125,8 +125,8 @@ def test_individual_mode_defaults_to_simultaneous_and_is_ignored_with_one_partic
     assert one.protocol.individual_mode == "in_turn"
     with Store.open(tmp_path / "one.db") as store:
         e = SessionEngine.create(store, load_protocol("demo"), "P", 1)
-        assert [[b["ordinal"] for b in e.block_group(b)] for b in e.blocks()] == \
-            [[b["ordinal"]] for b in e.blocks()]
+        assert [[b.ordinal for b in e.block_group(b)] for b in e.blocks()] == \
+            [[b.ordinal] for b in e.blocks()]
         assert {e.slot_of(b) for b in e.blocks()} == {None}
 
 
@@ -137,7 +137,7 @@ def test_a_session_registered_without_individual_mode_ran_in_turn(store, tmp_pat
     assert e.individual_mode == "simultaneous"
     conn = sqlite3.connect(store.path)
     ev_id, = conn.execute("SELECT id FROM events WHERE kind = 'session_registered'").fetchone()
-    detail = store.events_of(e.session_id)[0]["detail"]
+    detail = store.events_of(e.session_id)[0].detail
     assert detail["individual_mode"] == "simultaneous"
     del detail["individual_mode"]
     with conn:
@@ -177,8 +177,8 @@ def test_the_first_decline_ends_the_session_and_the_other_is_not_asked(store, tm
     a, b = e.participant_ids
     assert e.consent_of(a, False) == "declined"
     assert consents(store) == [(a, 0)]
-    assert {x["status"] for x in e.blocks()} == {"aborted"}
-    assert store.get_session(e.session_id)["ended_at"] is not None
+    assert {x.status for x in e.blocks()} == {"aborted"}
+    assert store.get_session(e.session_id).ended_at is not None
     with pytest.raises(SessionError, match="'declined'"):
         e.consent_of(b, True)
     assert consents(store) == [(a, 0)]
@@ -190,7 +190,7 @@ def test_a_decline_after_the_other_agreed(store, tmp_path):
     assert e.consent_of(a, True) == "registered"
     assert e.consent_of(b, False) == "declined"
     assert consents(store) == [(a, 1), (b, 0)]
-    assert {x["status"] for x in e.blocks()} == {"aborted"}
+    assert {x.status for x in e.blocks()} == {"aborted"}
     assert e.consent_answers() == {a: True, b: False}
 
 
@@ -245,20 +245,20 @@ def test_an_interrupted_session_between_the_answers_asks_only_the_other(store, t
 
 # -- what runs together ----------------------------------------------------------------------
 def running_events(store, sid):
-    return [ev["detail"] for ev in store.events_of(sid) if ev["kind"] == "session_running"]
+    return [ev.detail for ev in store.events_of(sid) if ev.kind == "session_running"]
 
 
 def test_simultaneous_individual_blocks_start_and_finish_together(store, tmp_path):
     e = new_session(store, dyad_protocol(tmp_path, "simultaneous"))
     e.consent(True, True)
     b0, b1, dyad = e.blocks()
-    assert [x["ordinal"] for x in e.block_group()] == [0, 1]
-    assert [x["ordinal"] for x in e.block_group(b1)] == [0, 1]
-    assert [x["ordinal"] for x in e.block_group(dyad)] == [2]
+    assert [x.ordinal for x in e.block_group()] == [0, 1]
+    assert [x.ordinal for x in e.block_group(b1)] == [0, 1]
+    assert [x.ordinal for x in e.block_group(dyad)] == [2]
     assert [e.slot_of(x) for x in (b0, b1, dyad)] == [0, 1, None]
     first = e.start_block()
-    assert first["id"] == b0["id"] and e.status == "running"
-    assert [x["status"] for x in e.blocks()] == ["running", "running", "pending"]
+    assert first.id == b0.id and e.status == "running"
+    assert [x.status for x in e.blocks()] == ["running", "running", "pending"]
     assert [d["block_ordinals"] for d in running_events(store, e.session_id)] == [[0, 1]]
     with pytest.raises(SessionError, match=r"block 0 still has trials to run \(9 pending\)"):
         e.finish_block()
@@ -266,27 +266,27 @@ def test_simultaneous_individual_blocks_start_and_finish_together(store, tmp_pat
     # the first participant is done; the second's block still has all its trials
     with pytest.raises(SessionError, match=r"block 1 still has trials to run \(9 pending\)"):
         e.finish_block()
-    assert [x["status"] for x in e.blocks()] == ["running", "running", "pending"]
+    assert [x.status for x in e.blocks()] == ["running", "running", "pending"]
     drive(e, b1, 4)
     with pytest.raises(SessionError, match=r"block 1 still has trials to run \(5 pending\)"):
         e.finish_block()
-    assert e.current_block()["id"] == b0["id"]  # the first one not completed
+    assert e.current_block().id == b0.id  # the first one not completed
     drive(e, b1)
     e.finish_block()
     assert e.status == "break"
-    assert [x["status"] for x in e.blocks()] == ["completed", "completed", "pending"]
-    brk = [ev["detail"] for ev in store.events_of(e.session_id) if ev["kind"] == "session_break"]
+    assert [x.status for x in e.blocks()] == ["completed", "completed", "pending"]
+    brk = [ev.detail for ev in store.events_of(e.session_id) if ev.kind == "session_break"]
     assert [d["after_block"] for d in brk] == [1]
-    assert e.current_block()["id"] == dyad["id"]
-    assert [x["ordinal"] for x in e.block_group()] == [2]
+    assert e.current_block().id == dyad.id
+    assert [x.ordinal for x in e.block_group()] == [2]
     e.start_block()
     assert running_events(store, e.session_id)[-1]["block_ordinals"] == [2]
-    assert [x["status"] for x in e.blocks()] == ["completed", "completed", "running"]
+    assert [x.status for x in e.blocks()] == ["completed", "completed", "running"]
     drive(e, dyad)
     e.finish_block()
     assert e.status == "completed"
     # each block got its own trials (one per condition, its own shuffle), none of the other's
-    per_block = [[t["condition_index"] for t in store.trials_of(x["id"])] for x in (b0, b1)]
+    per_block = [[t.condition_index for t in store.trials_of(x.id)] for x in (b0, b1)]
     assert sorted(per_block[0]) == sorted(per_block[1]) == list(range(9))
     assert per_block[0] != per_block[1]
 
@@ -295,18 +295,18 @@ def test_in_turn_individual_blocks_run_one_after_the_other(store, tmp_path):
     e = new_session(store, dyad_protocol(tmp_path, "in_turn"))
     e.consent(True, True)
     b0, b1, dyad = e.blocks()
-    assert [[x["ordinal"] for x in e.block_group(b)] for b in (b0, b1, dyad)] == [[0], [1], [2]]
+    assert [[x.ordinal for x in e.block_group(b)] for b in (b0, b1, dyad)] == [[0], [1], [2]]
     assert [e.slot_of(x) for x in (b0, b1, dyad)] == [0, 1, None]
-    assert e.start_block()["id"] == b0["id"]
-    assert [x["status"] for x in e.blocks()] == ["running", "pending", "pending"]
+    assert e.start_block().id == b0.id
+    assert [x.status for x in e.blocks()] == ["running", "pending", "pending"]
     drive(e, b0, 8)
     with pytest.raises(SessionError, match=r"block 0 still has trials to run \(1 pending\)"):
         e.finish_block()
     drive(e, b0)
     e.finish_block()  # the second participant's pending block does not hold it back
     assert e.status == "break"
-    assert [x["status"] for x in e.blocks()] == ["completed", "pending", "pending"]
-    assert e.start_block()["id"] == b1["id"]
+    assert [x.status for x in e.blocks()] == ["completed", "pending", "pending"]
+    assert e.start_block().id == b1.id
     assert [d["block_ordinals"] for d in running_events(store, e.session_id)] == [[0], [1]]
 
 
@@ -317,9 +317,9 @@ def test_pause_and_abort_act_on_the_whole_session(store, tmp_path):
     e.pause()
     assert e.status == "paused"
     e.unpause()
-    assert e.start_block()["ordinal"] == 0 and e.status == "running"
+    assert e.start_block().ordinal == 0 and e.status == "running"
     e.abort("test")
-    assert [x["status"] for x in e.blocks()] == ["aborted"] * 3 and e.status == "aborted"
+    assert [x.status for x in e.blocks()] == ["aborted"] * 3 and e.status == "aborted"
 
 
 def test_a_session_interrupted_in_a_simultaneous_group_continues_both_blocks(store, tmp_path):
@@ -329,23 +329,23 @@ def test_a_session_interrupted_in_a_simultaneous_group_continues_both_blocks(sto
     e.start_block()
     drive(e, b0, 3)
     drive(e, b1, 5)
-    queues = {x["id"]: [q.ordinal for q in e.trial_queue(x)] for x in (b0, b1)}
+    queues = {x.id: [q.ordinal for q in e.trial_queue(x)] for x in (b0, b1)}
     e.mark_interrupted("crash")
     again = SessionEngine.load(store, e.session_id)
     finished = again.resume()
     assert finished == {0: 3, 1: 5, 2: 0}
     assert again.status == "consented"  # no block completed yet
     again.start_block()
-    assert [x["status"] for x in again.blocks()] == ["running", "running", "pending"]
+    assert [x.status for x in again.blocks()] == ["running", "running", "pending"]
     for x, done in ((b0, 3), (b1, 5)):
-        assert [q.ordinal for q in again.pending_trials(x)] == queues[x["id"]][done:]
+        assert [q.ordinal for q in again.pending_trials(x)] == queues[x.id][done:]
     drive(again, b0)
     drive(again, b1)
     again.finish_block()
     assert again.status == "break"
     for x in (b0, b1):
-        trials = store.trials_of(x["id"])
-        assert sorted(t["ordinal"] for t in trials) == list(range(9))
+        trials = store.trials_of(x.id)
+        assert sorted(t.ordinal for t in trials) == list(range(9))
 
 
 # -- station simulate in both modes ---------------------------------------------------------
@@ -358,7 +358,7 @@ def simulated_session(db, loaded, seed: int = 21) -> list:
                                  second_participant_code=sim.participant_code(seed, 2))
         sim.run_session(e, people[0], second_traits=people[1])
         assert e.status == "completed"
-        return [x["status"] for x in e.blocks()]
+        return [x.status for x in e.blocks()]
 
 
 TRIAL_COLUMNS = ("b.ordinal, b.kind, b.participant_id, t.ordinal, t.condition_index, "
@@ -413,7 +413,7 @@ def test_each_participant_rates_the_blocks_they_took_part_in(store, tmp_path):
     drive(e, b1)
     e.finish_block()
     assert e.status == "break"
-    assert [(x["ordinal"], pid) for x, pid in e.tlx_due()] == [(0, a), (1, b)]
+    assert [(x.ordinal, pid) for x, pid in e.tlx_due()] == [(0, a), (1, b)]
     with pytest.raises(SessionError, match="not submitted yet"):
         e.start_block()
     with pytest.raises(SessionError, match="pairwise comparisons are due"):
@@ -421,7 +421,7 @@ def test_each_participant_rates_the_blocks_they_took_part_in(store, tmp_path):
     ra = e.submit_tlx(RATINGS, pairs_choosing(True))  # None: the first participant
     with pytest.raises(SessionError, match=f"no NASA-TLX is due from participant {a}"):
         e.submit_tlx(RATINGS, participant_id=a)
-    assert [(x["ordinal"], pid) for x, pid in e.tlx_due()] == [(1, b)]
+    assert [(x.ordinal, pid) for x, pid in e.tlx_due()] == [(1, b)]
     rb = e.submit_tlx(RATINGS, pairs_choosing(False), participant_id=b)
     # the same ratings weigh differently with each participant's own comparisons
     for res, first in ((ra, True), (rb, False)):
@@ -434,16 +434,16 @@ def test_each_participant_rates_the_blocks_they_took_part_in(store, tmp_path):
     drive(e, dyad)
     e.finish_block()
     assert e.status == "break"  # both rate the dyad block before the session completes
-    assert [(x["ordinal"], pid) for x, pid in e.tlx_due()] == [(2, a), (2, b)]
+    assert [(x.ordinal, pid) for x, pid in e.tlx_due()] == [(2, a), (2, b)]
     assert not e.pairs_needed(a) and not e.pairs_needed(b)
     e.submit_tlx(RATINGS, participant_id=b)
     assert e.status == "break"
     e.submit_tlx(RATINGS, participant_id=a)
     assert e.status == "completed"
-    rows = {(r["block_id"], r["participant_id"]) for r in store.tlx_of(e.session_id)}
-    assert rows == {(b0["id"], a), (b1["id"], b), (dyad["id"], a), (dyad["id"], b)}
+    rows = {(r.block_id, r.participant_id) for r in store.tlx_of(e.session_id)}
+    assert rows == {(b0.id, a), (b1.id, b), (dyad.id, a), (dyad.id, b)}
     pairs = store.tlx_pairs_of(e.session_id)
-    assert sorted({r["participant_id"] for r in pairs}) == sorted((a, b)) and len(pairs) == 30
+    assert sorted({r.participant_id for r in pairs}) == sorted((a, b)) and len(pairs) == 30
     stranger = store.create_participant("Z")
     with pytest.raises(SessionError, match="'completed'"):
         e.submit_tlx(RATINGS, participant_id=stranger)
@@ -456,19 +456,19 @@ def test_in_turn_each_individual_block_is_rated_by_its_participant(store, tmp_pa
     b0 = e.start_block()
     drive(e, b0)
     e.finish_block()
-    assert [(x["ordinal"], pid) for x, pid in e.tlx_due()] == [(0, a)]
+    assert [(x.ordinal, pid) for x, pid in e.tlx_due()] == [(0, a)]
     with pytest.raises(SessionError, match=f"no NASA-TLX is due from participant {b}"):
         e.submit_tlx(RATINGS, pairs_choosing(True), participant_id=b)
     e.submit_tlx(RATINGS, pairs_choosing(True))
     b1 = e.start_block()
     drive(e, b1)
     e.finish_block()
-    assert [(x["ordinal"], pid) for x, pid in e.tlx_due()] == [(1, b)]
+    assert [(x.ordinal, pid) for x, pid in e.tlx_due()] == [(1, b)]
     assert e.pairs_needed(b) and not e.pairs_needed(a)
     e.mark_interrupted("crash")  # the due forms are derived from the store
     again = SessionEngine.load(store, e.session_id)
     again.resume()
-    assert [(x["ordinal"], pid) for x, pid in again.tlx_due()] == [(1, b)]
+    assert [(x.ordinal, pid) for x, pid in again.tlx_due()] == [(1, b)]
 
 
 def test_a_simulated_dyad_session_with_the_tlx(tmp_path):

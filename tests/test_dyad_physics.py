@@ -93,15 +93,15 @@ def test_the_dyad_block_stores_both_forces_and_obeys_the_plant(tmp_path):
             drive(e, block)
         e.finish_block()
         dyad = e.start_block()
-        assert dyad["kind"] == "dyad" and e.drivers(dyad) == e.participant_ids
+        assert dyad.kind == "dyad" and e.drivers(dyad) == e.participant_ids
         drive(e, dyad, inputs=lambda _e, _b: [first, second])
         e.finish_block()
         assert e.status == "completed"
-        trials = store.trials_of(dyad["id"])
+        trials = store.trials_of(dyad.id)
         assert len(trials) == 9 == len(first.trials) == len(second.trials)
         residual_without_second = 0.0
         for trial, f1, f2 in zip(trials, first.trials, second.trials):
-            s = store.samples_of(trial["id"])
+            s = store.samples_of(trial.id)
             rows = np.array([r[2:10] + r[12:14] for r in s], dtype=float)
             x, y, vx, vy, fhx, fhy, frx, fry, fh2x, fh2y = rows.T
             # one force call per step of the trial; sample 0 is the state at target onset
@@ -137,7 +137,7 @@ def test_each_participant_alone_moves_their_own_point(tmp_path):
         for block in e.block_group():
             assert len(hands(e, block)) == 1
             drive(e, block, 2)
-            for t in store.trials_of(block["id"]):
-                s = store.samples_of(t["id"])
+            for t in store.trials_of(block.id):
+                s = store.samples_of(t.id)
                 assert all(r[12] is None and r[13] is None for r in s)
                 assert any(r[7] != 0.0 for r in s)  # the targets lie along +y

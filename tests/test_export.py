@@ -203,7 +203,7 @@ def test_export_while_another_connection_holds_a_write_transaction(db, tmp_path)
 
 def test_export_is_one_snapshot_while_trials_are_committed(db, tmp_path):
     other = Store.open(db)
-    block_id = other.blocks_of(1)[0]["id"]
+    block_id = other.blocks_of(1)[0].id
     added = []
 
     def write_between_tables(table, done, total):

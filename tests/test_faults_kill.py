@@ -317,8 +317,8 @@ def test_resume_after_a_kill_between_the_last_trial_and_the_end_of_its_block(tmp
     engine.consent(True)
     block = engine.start_block()
     for planned in engine.pending_trials(block):  # every trial stored, the block still open
-        store.write_trial(make_trial_row(block["id"], planned.ordinal), make_samples(50))
-    assert engine.status == "running" and store.get_block(block["id"])["status"] == "running"
+        store.write_trial(make_trial_row(block.id, planned.ordinal), make_samples(50))
+    assert engine.status == "running" and store.get_block(block.id).status == "running"
 
     controller = StationController(store, loaded, protocols={loaded.name: loaded}, udp_port=0)
     controller.start()  # finds the session unfinished: interrupted
@@ -331,7 +331,7 @@ def test_resume_after_a_kill_between_the_last_trial_and_the_end_of_its_block(tmp
         assert view.status == "break", controller.view.message
         assert view.blocks[0].status == "completed"
         assert view.tlx_due is True
-        assert len(store.trials_of(block["id"])) == 9
+        assert len(store.trials_of(block.id)) == 9
     finally:
         controller.stop()
         if controller.loop is not None:

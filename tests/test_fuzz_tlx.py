@@ -191,7 +191,7 @@ def _session_with_tlx_due(tmp_path):
     engine.consent(True)
     block = engine.start_block()
     for planned in engine.pending_trials(block):
-        store.write_trial(make_trial_row(block["id"], planned.ordinal), make_samples(20))
+        store.write_trial(make_trial_row(block.id, planned.ordinal), make_samples(20))
     engine.finish_block()
     assert engine.status == "break" and engine.tlx_missing() is not None
     assert engine.pairs_needed()

@@ -39,7 +39,7 @@ def db(tmp_path):
 
 def _codes(path: Path) -> list[str]:
     with Store.open(path, readonly=True) as store:
-        return [r["code"] for r in store.sessions_with_status("completed")]
+        return [r.code for r in store.sessions_with_status("completed")]
 
 
 # -- purpose ---------------------------------------------------------------------------------
@@ -49,8 +49,8 @@ def test_purpose_is_stored_checked_and_study_by_default(tmp_path):
         pid = store.create_participant("a")
         sid = store.create_session(pid, "demo", "x = 1", ["individual"], 1)
         pilot = store.create_session(pid, "demo", "x = 1", ["individual"], 1, purpose="pilot")
-        assert store.get_session(sid)["purpose"] == "study"
-        assert store.get_session(pilot)["purpose"] == "pilot"
+        assert store.get_session(sid).purpose == "study"
+        assert store.get_session(pilot).purpose == "pilot"
         with pytest.raises(ConstraintError, match="session purpose 'debug' is not one of"):
             store.create_session(pid, "demo", "x = 1", ["individual"], 1, purpose="debug")
         with pytest.raises(sqlite3.IntegrityError):  # the schema checks it too
@@ -98,7 +98,7 @@ def test_exclusion_is_an_event_that_a_later_event_revokes(db):
         assert store.exclusions() == {}
         with pytest.raises(ConstraintError, match="is not excluded"):
             store.revoke_exclusion(1, "twice")
-        kinds = [e["kind"] for e in store.events_of(1)]
+        kinds = [e.kind for e in store.events_of(1)]
         assert kinds[-2:] == ["session_excluded", "session_exclusion_revoked"]
         assert store.count("trials") == n_before  # nothing deleted
 
@@ -163,9 +163,9 @@ def test_deleting_a_participant_removes_every_row_and_every_byte(db):
             expected = before[table] - n + (1 if table == "events" else 0)  # the tombstone
             assert store.count(table) == expected, table
         assert store.participant_by_code(code) is None
-        assert store.get_session(2)["status"] == "completed"  # the others are untouched
-        tomb = [e for e in store.events_of(None) if e["kind"] == DELETED_EVENT]
-        assert len(tomb) == 1 and tomb[0]["detail"]["rows_removed"] == plan.rows
+        assert store.get_session(2).status == "completed"  # the others are untouched
+        tomb = [e for e in store.events_of(None) if e.kind == DELETED_EVENT]
+        assert len(tomb) == 1 and tomb[0].detail["rows_removed"] == plan.rows
         assert REDACTED in str(store.events_of(None))
         assert raw_connection(store).execute("PRAGMA foreign_key_check").fetchall() == []
         # the bytes are gone while the station still has the file open ...
@@ -251,7 +251,7 @@ def test_station_commands_purpose_exclusion_and_deletion(live_station):
                   input_source="simulated"))
     c.wait_idle(30)
     sid = c.engine.session_id
-    assert st.store.get_session(sid)["purpose"] == "pilot"
+    assert st.store.get_session(sid).purpose == "pilot"
     # refused while the session is open here; nothing deleted
     c.post(DeleteParticipant(code="QZXW7K-LIVE"))
     c.wait_idle(30)

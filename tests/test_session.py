@@ -42,7 +42,7 @@ def test_rules_of_the_state_machine(store):
         e.start_block()  # no consent yet
     e.consent(True)
     block = e.start_block()
-    assert block["kind"] == "individual" and e.status == "running"
+    assert block.kind == "individual" and e.status == "running"
     with pytest.raises(SessionError, match="still has trials"):
         e.finish_block()
     with pytest.raises(SessionError, match="running"):
@@ -87,7 +87,7 @@ def test_tlx_bad_input_is_rejected_and_nothing_is_stored(store):
     assert scores["raw_score"] == pytest.approx(160 / 6)
     assert store.count("tlx") == 1 and store.count("tlx_pairs") == 15
     stored = store.tlx_pairs_of(e.session_id)
-    assert [(r["scale_a"], r["scale_b"], r["chosen"]) for r in stored] == \
+    assert [(r.scale_a, r.scale_b, r.chosen) for r in stored] == \
         [(p["scale_a"], p["scale_b"], p["chosen"]) for p in pairs]
     from station.tlx import score, weights
 
@@ -98,7 +98,7 @@ def test_tlx_bad_input_is_rejected_and_nothing_is_stored(store):
     with pytest.raises(SessionError, match="fit"):
         e.start_block()  # not accepted yet
     e.accept_fit(fit_id)
-    assert e.start_block()["fit_id"] == fit_id
+    assert e.start_block().fit_id == fit_id
 
 
 def _digest(path):

@@ -142,7 +142,7 @@ def test_tlx_ratings_commit_on_submit_and_the_pairs_follow_in_their_own_commit(t
     try:
         engine.submit_tlx_ratings(RATINGS)
         rows = store.tlx_of(engine.session_id)
-        assert [(r["mental"], r["weighted_score"]) for r in rows] == [(40, None)]
+        assert [(r.mental, r.weighted_score) for r in rows] == [(40, None)]
         assert store.tlx_pairs_of(engine.session_id) == []
         assert engine.tlx_missing() is not None  # the form is complete with its pairs only
         assert engine.ratings_awaiting_pairs() == RATINGS
@@ -152,10 +152,10 @@ def test_tlx_ratings_commit_on_submit_and_the_pairs_follow_in_their_own_commit(t
         result = engine.submit_tlx_pairs(pairs)
         assert result["weighted_score"] is not None
         row = store.tlx_of(engine.session_id)[0]
-        assert row["weighted_score"] == result["weighted_score"]
+        assert row.weighted_score == result["weighted_score"]
         assert len(store.tlx_pairs_of(engine.session_id)) == 15
         assert engine.tlx_missing() is None and engine.ratings_awaiting_pairs() is None
-        kinds = [e["kind"] for e in store.events_of(engine.session_id)]
+        kinds = [e.kind for e in store.events_of(engine.session_id)]
         assert kinds.count("tlx_submitted") == 1 and kinds.count("tlx_pairs_submitted") == 1
     finally:
         store.close()

@@ -148,7 +148,7 @@ def test_two_stores_on_one_file(tmp_path):
     path = tmp_path / "s.db"
     with Store.open(path) as a, Store.open(path) as b:
         pid = a.create_participant("alpha")
-        assert b.get_participant(pid)["code"] == "alpha"
+        assert b.get_participant(pid).code == "alpha"
         b.create_participant("beta")
         assert a.participant_by_code("beta") is not None
 
@@ -192,7 +192,7 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
     _schema_1_file(path, monkeypatch)
     # read-only (report, export): read as it is, never changed
     with Store.open(path, readonly=True) as store:
-        assert store.blocks_of(1)[0]["kind"] == "individual"
+        assert store.blocks_of(1)[0].kind == "individual"
     counts = export_database(path, tmp_path / "out", "csv")
     assert counts["blocks"] == 1
     header = (tmp_path / "out" / "blocks.csv").read_text().splitlines()[0].split(",")
@@ -204,10 +204,10 @@ def test_a_file_of_the_first_schema_is_read_as_it_is_and_migrated_on_write(tmp_p
     with Store.open(path) as store:
         assert store.count("migrations") == SCHEMA_VERSION
         block = store.blocks_of(1)[0]
-        assert block["kind"] == "individual" and block["participant_id"] is None
-        assert store.get_participant(1)["code"] == "old"
+        assert block.kind == "individual" and block.participant_id is None
+        assert store.get_participant(1).code == "old"
         # the session schema 1 stored with the old default "mouse" (not synthetic)
-        assert store.get_session(1)["input_source"] == "browser"
+        assert store.get_session(1).input_source == "browser"
     assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
 
 
@@ -246,14 +246,14 @@ def test_migration_3_rewrites_mouse_to_what_it_meant_and_guards_input_source(tmp
     path = tmp_path / "v2.db"
     _schema_2_file(path, monkeypatch)
     with Store.open(path, readonly=True) as store:  # read as it is, never changed
-        assert [s["input_source"] for s in store.sessions_with_status("registered")] == \
+        assert [s.input_source for s in store.sessions_with_status("registered")] == \
             ["mouse", "mouse", "tablet"]
     assert _input_sources(path) == ["mouse", "mouse", "tablet"]
     with Store.open(path) as store:
         assert [m.name for m in MIGRATIONS][2] == "input_source_vocabulary"
         assert store.count("migrations") == SCHEMA_VERSION >= 3
         # "mouse": synthetic -> simulated, else browser; an unknown value is kept as it is
-        assert [store.get_session(i)["input_source"] for i in (1, 2, 3)] == \
+        assert [store.get_session(i).input_source for i in (1, 2, 3)] == \
             ["browser", "simulated", "tablet"]
         pid = store.create_participant("new")
         with pytest.raises(ConstraintError, match=r"'mouse' is not one of: browser, device, "
@@ -267,7 +267,7 @@ def test_migration_3_rewrites_mouse_to_what_it_meant_and_guards_input_source(tmp
                          "VALUES (?, 'demo', ?, 't', '[]', 1, 'mouse', 'now')", (pid, "0" * 64))
         with pytest.raises(sqlite3.IntegrityError, match="input_source must be one of"):
             conn.execute("UPDATE sessions SET input_source = 'joystick' WHERE id = 1")
-        assert store.get_session(1)["input_source"] == "browser"
+        assert store.get_session(1).input_source == "browser"
         sid = store.create_session(pid, "demo", "t", [], 1, input_source="device")
-        assert store.get_session(sid)["input_source"] == "device"
+        assert store.get_session(sid).input_source == "device"
     assert _input_sources(path) == ["browser", "simulated", "tablet", "device"]

@@ -33,7 +33,7 @@ def _session(store, code, order, status, *, protocol="hrc_obstacle", synthetic=F
 
 def test_get_session_and_unknown_rows(store):
     sid = _session(store, "a", ORDERS[0], "running")
-    assert store.get_session(sid)["block_order"] == ORDERS[0]
+    assert store.get_session(sid).block_order == ORDERS[0]
     for getter in (store.get_session, store.get_block, store.get_fit, store.get_participant):
         with pytest.raises(UnknownRowError, match="id 404"):
             getter(404)
@@ -47,13 +47,13 @@ def test_blocks_and_trials_in_ordinal_order(store):
     for ordinal in (2, 0, 1):
         store.create_block(sid, ordinal, ORDERS[0][ordinal], 45)
     blocks = store.blocks_of(sid)
-    assert [b["ordinal"] for b in blocks] == [0, 1, 2]
-    bid = blocks[0]["id"]
+    assert [b.ordinal for b in blocks] == [0, 1, 2]
+    bid = blocks[0].id
     for ordinal in (3, 0, 7):
         store.write_trial(make_trial_row(bid, ordinal), make_samples(4, seed=ordinal))
-    assert [t["ordinal"] for t in store.trials_of(bid)] == [0, 3, 7]
+    assert [t.ordinal for t in store.trials_of(bid)] == [0, 3, 7]
     assert store.finished_trial_ordinals(bid) == {0, 3, 7}
-    assert store.finished_trial_ordinals(blocks[1]["id"]) == set()
+    assert store.finished_trial_ordinals(blocks[1].id) == set()
 
 
 def test_samples_come_back_in_time_order(store):
@@ -69,9 +69,9 @@ def test_unfinished_sessions(store):
     statuses = ["registered", "consented", "running", "paused", "break", "fitting",
                 "completed", "declined", "aborted", "interrupted"]
     ids = {status: _session(store, status, ORDERS[0], status) for status in statuses}
-    found = [s["id"] for s in store.unfinished_sessions()]
+    found = [s.id for s in store.unfinished_sessions()]
     assert found == sorted(ids[s] for s in UNFINISHED_SESSION_STATUSES)
-    assert {s["status"] for s in store.unfinished_sessions()} == set(UNFINISHED_SESSION_STATUSES)
+    assert {s.status for s in store.unfinished_sessions()} == set(UNFINISHED_SESSION_STATUSES)
 
 
 def test_completed_block_orders(store):
@@ -92,9 +92,9 @@ def test_latest_fit(store):
     assert store.latest_fit(sid) is None
     first = store.record_fit(sid, bid, {"lam": 0.01}, 0.01, n_trials=40, accepted=True)
     second = store.record_fit(sid, bid, {"lam": 0.02}, 0.005, n_trials=40)
-    assert store.latest_fit(sid)["id"] == second
-    assert store.latest_fit(sid, accepted_only=True)["id"] == first
-    assert store.get_fit(first)["params"] == {"lam": 0.01}
+    assert store.latest_fit(sid).id == second
+    assert store.latest_fit(sid, accepted_only=True).id == first
+    assert store.get_fit(first).params == {"lam": 0.01}
 
 
 def test_populate_gives_complete_sessions(store):
@@ -135,16 +135,16 @@ def test_sessions_with_status_and_backup_to(tmp_path):
     pid = store.create_participant("P-AAAAA")
     sid = store.create_session(pid, "demo", "text", ["individual"], 1, input_source="browser")
     rows = store.sessions_with_status("registered", "interrupted")
-    assert [(r["id"], r["code"], r["status"]) for r in rows] == [(sid, "P-AAAAA", "registered")]
+    assert [(r.id, r.code, r.status) for r in rows] == [(sid, "P-AAAAA", "registered")]
     assert store.sessions_with_status("completed") == []
     copy = store.backup_to(tmp_path / "copy.db")
     again = Store.open(copy, readonly=True)
-    assert again.count("participants") == 1 and again.get_session(sid)["protocol_name"] == "demo"
+    assert again.count("participants") == 1 and again.get_session(sid).protocol_name == "demo"
 
 
 def test_sessions_with_status_names_only_known_statuses_and_gives_synthetic(store):
     sid = _session(store, "sim", ORDERS[0], "registered", synthetic=True)
-    assert [(r["id"], r["synthetic"], r["input_source"]) for r in
+    assert [(r.id, r.synthetic, r.input_source) for r in
             store.sessions_with_status("registered")] == [(sid, 1, "simulated")]
     with pytest.raises(StoreError, match="session status 'finished' is not one of"):
         store.sessions_with_status("finished")
@@ -155,10 +155,10 @@ def test_session_overview_counts_stored_trials_and_names_both_participants(store
     a, b = store.create_participant("A"), store.create_participant("B")
     dyad = store.create_session(a, "dyad_obstacle", "t", ["dyad"], 3, second_participant_id=b)
     rows = store.session_overview()
-    assert [r["id"] for r in rows] == [*ids["sessions"], dyad]
-    assert [r["n_trials"] for r in rows] == [8, 8, 0]
-    assert rows[-1]["codes"] == "A + B" and rows[0]["codes"] == "synthetic-0-000"
-    assert rows[0]["status"] == "completed" and rows[0]["block_order"] == ORDERS[0]
+    assert [r.id for r in rows] == [*ids["sessions"], dyad]
+    assert [r.n_trials for r in rows] == [8, 8, 0]
+    assert rows[-1].codes == "A + B" and rows[0].codes == "synthetic-0-000"
+    assert rows[0].status == "completed" and rows[0].block_order == ORDERS[0]
 
 
 def test_agreed_participant_ids(store):
@@ -197,15 +197,15 @@ def test_analysis_rows_of_all_sessions_or_one(store):
     store.log_event(ids["sessions"][1], "session_interrupted", {"reason": "test"})
     rows = store.analysis_rows()
     assert rows.station_id == store.station_id
-    assert [s["id"] for s in rows.sessions] == ids["sessions"]
+    assert [s.id for s in rows.sessions] == ids["sessions"]
     assert len(rows.blocks) == 8 and len(rows.trials) == 16 and len(rows.fits) == 2
     assert len(rows.tlx) == 8 and len(rows.tlx_pairs) == 4 and len(rows.participants) == 2
-    assert all("session_id" in t for t in rows.trials)
+    assert all(hasattr(t, "session_id") for t in rows.trials)
     assert rows.interruptions == {ids["sessions"][1]: 1}
     one = store.analysis_rows(ids["sessions"][1])
-    assert [s["id"] for s in one.sessions] == [ids["sessions"][1]]
-    assert {t["session_id"] for t in one.trials} == {ids["sessions"][1]} and len(one.trials) == 8
-    assert {b["session_id"] for b in one.blocks} == {ids["sessions"][1]}
+    assert [s.id for s in one.sessions] == [ids["sessions"][1]]
+    assert {t.session_id for t in one.trials} == {ids["sessions"][1]} and len(one.trials) == 8
+    assert {b.session_id for b in one.blocks} == {ids["sessions"][1]}
     assert store.analysis_rows(404).sessions == []
 
 

@@ -63,15 +63,15 @@ def test_session_row_and_status_changes(store, clock):
     sid = store.create_session(pid, "hrc_obstacle", "toml text", ["individual", "robot_equal"], 42,
                                input_source="device")
     session = store.get_session(sid)
-    assert session["block_order"] == ["individual", "robot_equal"]
-    assert session["status"] == "registered" and session["ended_at"] is None
-    assert len(session["protocol_sha256"]) == 64 and session["seed"] == 42
+    assert session.block_order == ["individual", "robot_equal"]
+    assert session.status == "registered" and session.ended_at is None
+    assert len(session.protocol_sha256) == 64 and session.seed == 42
     store.set_session_status(sid, "running")
     clock.advance(90)
     store.set_session_status(sid, "completed", ended=True)
     session = store.get_session(sid)
-    assert session["status"] == "completed"
-    assert (session["started_at"], session["ended_at"]) == (START, "2026-01-01T09:01:30.000Z")
+    assert session.status == "completed"
+    assert (session.started_at, session.ended_at) == (START, "2026-01-01T09:01:30.000Z")
 
 
 @pytest.mark.parametrize("status", ["done", "Running", ""])
@@ -80,7 +80,7 @@ def test_bad_session_status(store, status):
     sid = store.create_session(pid, "hrc_obstacle", "t", [], 1)
     with pytest.raises(ConstraintError, match="session status"):
         store.set_session_status(sid, status)
-    assert store.get_session(sid)["status"] == "registered"
+    assert store.get_session(sid).status == "registered"
 
 
 def test_unknown_ids_are_reported(store):
@@ -99,10 +99,10 @@ def test_block_status_stamps(store, block, clock):
     store.set_block_status(block, "paused")
     store.set_block_status(block, "running")
     row = store.get_block(block)
-    assert (row["status"], row["started_at"], row["ended_at"]) == ("running", START, None)
+    assert (row.status, row.started_at, row.ended_at) == ("running", START, None)
     clock.advance(10)
     store.set_block_status(block, "completed")
-    assert store.get_block(block)["ended_at"] == "2026-01-01T09:00:20.000Z"
+    assert store.get_block(block).ended_at == "2026-01-01T09:00:20.000Z"
 
 
 def test_consent_stores_text_and_hash(store):
@@ -119,8 +119,8 @@ def test_write_trial_exact_rows(store, block):
     trial = make_trial_row(block, 0)
     tid = store.write_trial(trial, samples)
     row = store.trials_of(block)[0]
-    assert row["id"] == tid and row["n_samples"] == 50
-    assert {k: row[k] for k in trial} == trial
+    assert row.id == tid and row.n_samples == 50
+    assert {k: getattr(row, k) for k in trial} == trial
     assert store.samples_of(tid) == samples
     assert _rows(store, "SELECT DISTINCT trial_id FROM samples") == [(tid,)]
 
@@ -131,8 +131,8 @@ def test_write_trial_defaults_ended_at_and_accepts_numpy_scalars(store, block):
     trial["target_x"] = np.float32(0.25)
     tid = store.write_trial(trial, make_samples(3))
     row = store.trials_of(block)[0]
-    assert row["id"] == tid and row["ordinal"] == 4 and row["target_x"] == 0.25
-    assert row["ended_at"] == START
+    assert row.id == tid and row.ordinal == 4 and row.target_x == 0.25
+    assert row.ended_at == START
 
 
 def test_write_trial_failure_midway_leaves_nothing(store, block):
@@ -194,7 +194,7 @@ def _ratings(**change):
 
 
 def test_tlx_rows_exact(store, block):
-    session_id = store.get_block(block)["session_id"]
+    session_id = store.get_block(block).session_id
     tid = store.record_tlx(session_id, block, 1, _ratings(), 33.3, 41.0)
     assert _rows(store, "SELECT * FROM tlx") == [
         (tid, session_id, block, 1, 50, 25, 40, 20, 55, 10, 33.3, 41.0, START)]
@@ -215,7 +215,7 @@ def test_bad_tlx_ratings(store, block, ratings):
 def test_tlx_pairs(store, block):
     pairs = [("mental", "physical", "physical", 0), ("effort", "temporal", "effort", 1)]
     ids = store.record_tlx_pairs(1, 1, pairs, block_id=block)
-    assert [(r["scale_a"], r["scale_b"], r["chosen"], r["presented_index"])
+    assert [(r.scale_a, r.scale_b, r.chosen, r.presented_index)
             for r in store.tlx_pairs_of(1)] == pairs
     assert len(ids) == 2
     with pytest.raises(ConstraintError, match="neither"):
@@ -228,13 +228,13 @@ def test_tlx_pairs(store, block):
 def test_fits_and_block_fit(store, block):
     fid = store.record_fit(1, block, {"lam": 0.02, "beta": 2.5}, 0.004, n_trials=40,
                            fit_seconds=2.0, detail={"iterations": 31})
-    assert store.latest_fit(1)["params"] == {"beta": 2.5, "lam": 0.02}
+    assert store.latest_fit(1).params == {"beta": 2.5, "lam": 0.02}
     assert store.latest_fit(1, accepted_only=True) is None
     store.set_fit_accepted(fid, True)
-    assert store.latest_fit(1, accepted_only=True)["id"] == fid
+    assert store.latest_fit(1, accepted_only=True).id == fid
     robot = store.create_block(1, 1, "robot_leader", 45, leader_coefficient=1.25)
     store.set_block_fit(robot, fid)
-    assert store.get_block(robot)["fit_id"] == fid
+    assert store.get_block(robot).fit_id == fid
     with pytest.raises(ConstraintError, match="JSON"):
         store.record_fit(1, block, {"lam": float("nan")}, 0.1, n_trials=1)
 
@@ -244,7 +244,7 @@ def test_events(store, block):
     eid = store.log_event(1, "paused", {"by": "operator"})
     assert [e.as_dict() for e in store.events_of(1)] == [
         {"id": eid, "session_id": 1, "at": START, "kind": "paused", "detail": {"by": "operator"}}]
-    assert [e["kind"] for e in store.events_of(None)] == ["station_started"]
+    assert [e.kind for e in store.events_of(None)] == ["station_started"]
     with pytest.raises(ConstraintError, match="JSON"):
         store.log_event(1, "bad", {"x": object()})
 
@@ -273,7 +273,7 @@ def test_atomic_nests_with_savepoints(store, block):
         store.log_event(1, "outer")
     assert store.finished_trial_ordinals(block) == {0}
     assert store.count("samples") == 5
-    assert [e["kind"] for e in store.events_of(1)] == ["outer"]
+    assert [e.kind for e in store.events_of(1)] == ["outer"]
 
 
 def test_clock_is_injectable(tmp_path):
@@ -282,7 +282,7 @@ def test_clock_is_injectable(tmp_path):
         assert store.meta()["created_at"] == "2030-06-01T12:00:00.000Z"
         clock.current = clock.current.replace(minute=30, second=0, microsecond=0)
         pid = store.create_participant("p")
-        assert store.get_participant(pid)["created_at"] == "2030-06-01T12:30:00.000Z"
+        assert store.get_participant(pid).created_at == "2030-06-01T12:30:00.000Z"
         assert store.now() == "2030-06-01T12:30:00.250Z"
 
 
@@ -290,8 +290,8 @@ def test_input_source_is_one_of_the_stations_and_defaults_by_synthetic(store):
     pid = store.create_participant("p-01")
     real = store.create_session(pid, "hrc_obstacle", "t", [], 1)
     simulated = store.create_session(pid, "hrc_obstacle", "t", [], 1, synthetic=True)
-    assert store.get_session(real)["input_source"] == "browser"
-    assert store.get_session(simulated)["input_source"] == "simulated"
+    assert store.get_session(real).input_source == "browser"
+    assert store.get_session(simulated).input_source == "simulated"
     for bad in ("mouse", "", "tablet"):
         with pytest.raises(ConstraintError, match=f"input source {bad!r} is not one of: "
                                                   "browser, device, simulated"):
