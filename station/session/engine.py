@@ -530,7 +530,7 @@ class SessionEngine:
         for b in group:
             n = len(self.pending_trials(b))
             if n:
-                raise SessionError(f"block {b['ordinal']} still has trials to run ({n} pending)")
+                raise SessionError(f"block {b.ordinal} still has trials to run ({n} pending)")
         with self.store.atomic():
             for b in group:
                 self.store.set_block_status(b.id, BlockStatus.COMPLETED)
