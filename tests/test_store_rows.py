@@ -10,7 +10,7 @@ import pytest
 
 from station.store import Store
 from station.store.dictionary import columns_of
-from station.store.rows import TABLE_ROWS, Row, SessionTrial, Trial, row_from
+from station.store.rows import TABLE_ROWS, Row, SessionTrial, Trial, row_from, rows_from
 from store_fixtures import populate
 
 #: The Python type of each dictionary type (JSON columns come decoded).
@@ -73,6 +73,16 @@ def test_a_row_of_an_older_schema_takes_the_migration_defaults() -> None:
     assert row_from(Session, values).purpose == "study"
     with pytest.raises(TypeError):
         row_from(Session, {**values, "no_such_column": 1})
+    # the store's fast path makes the same row, and refuses the same columns
+    names = list(values)
+    fast = rows_from(Session, names, [list(values.values())])
+    assert fast == [row_from(Session, values)] and fast[0].purpose == "study"
+    with pytest.raises(TypeError, match="no_such_column"):
+        rows_from(Session, [*names, "no_such_column"], [[*values.values(), 1]])
+    with pytest.raises(TypeError, match="seed"):
+        rows_from(Session, [n for n in names if n != "seed"], [])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast[0].seed = 2  # type: ignore[misc]
 
 
 def test_every_row_class_derives_from_row() -> None:

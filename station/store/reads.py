@@ -36,7 +36,7 @@ from station.store.rows import (
     Tlx,
     TlxPair,
     Trial,
-    row_from,
+    rows_from,
 )
 from station.store.schema import TABLES
 from station.store.values import require_in
@@ -110,23 +110,34 @@ class StoreReads:
 
     # -- reads ---------------------------------------------------------------------------
 
-    def _rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+    def _records(self, sql: str, params: Sequence[Any]
+                 ) -> tuple[list[str], Sequence[Sequence[Any]]]:
+        """The column names and the records of a query, JSON columns decoded."""
         with self._lock, translate_sqlite_errors("reading", self._where):
             cursor = self._require_open("reading").execute(sql, tuple(params))
             names = [d[0] for d in cursor.description]
-            rows = [dict(zip(names, values)) for values in cursor.fetchall()]
-        for row in rows:
-            for column in _JSON_COLUMNS:
-                if isinstance(row.get(column), str):
+            records: list[tuple[Any, ...]] = cursor.fetchall()
+        json_at = [(i, n) for i, n in enumerate(names) if n in _JSON_COLUMNS]
+        if not json_at:
+            return names, records
+        decoded = [list(r) for r in records]
+        for record in decoded:
+            for i, column in json_at:
+                if isinstance(record[i], str):
                     try:
-                        row[column] = json.loads(row[column])
+                        record[i] = json.loads(record[i])
                     except ValueError:  # only a damaged file holds invalid JSON there
-                        raise StoreError(f"reading {self._where}: the {column} of a row is "
-                                         "not valid JSON (the file is damaged)") from None
-        return rows
+                        raise StoreError(f"reading {self._where}: the {column} of a row "
+                                         "is not valid JSON (the file is damaged)") from None
+        return names, decoded
+
+    def _rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        names, records = self._records(sql, params)
+        return [dict(zip(names, values)) for values in records]
 
     def _typed(self, cls: type[R], sql: str, params: Sequence[Any] = ()) -> list[R]:
-        return [row_from(cls, r) for r in self._rows(sql, params)]
+        names, records = self._records(sql, params)
+        return rows_from(cls, names, records)
 
     def _first(self, cls: type[R], sql: str, params: Sequence[Any] = ()) -> R | None:
         rows = self._typed(cls, sql, params)
