@@ -22,6 +22,7 @@ from station.store.errors import UnknownRowError, translate_sqlite_errors
 from station.store.rows import (
     Block,
     ClockReading,
+    ColumnMismatch,
     Consent,
     Event,
     Fit,
@@ -137,7 +138,11 @@ class StoreReads:
 
     def _typed(self, cls: type[R], sql: str, params: Sequence[Any] = ()) -> list[R]:
         names, records = self._records(sql, params)
-        return rows_from(cls, names, records)
+        try:
+            return rows_from(cls, names, records)
+        except ColumnMismatch as err:  # the station's schema has the row's columns
+            raise StoreError(f"reading {self._where}: the columns are not the station's "
+                             f"({err}); the file is damaged") from None
 
     def _first(self, cls: type[R], sql: str, params: Sequence[Any] = ()) -> R | None:
         rows = self._typed(cls, sql, params)

@@ -97,6 +97,10 @@ def rows_from(cls: type[R], names: Sequence[str], records: Iterable[Sequence[Any
     return out
 
 
+class ColumnMismatch(TypeError):
+    """The columns read are not the row's (a bug, or a damaged file's schema)."""
+
+
 _Setter = Callable[[Any, Any], None]
 _PLANS: dict[tuple[type, tuple[str, ...]], tuple[list[_Setter], list[tuple[_Setter, Any]]]] = {}
 
@@ -108,7 +112,7 @@ def _plan(cls: type[Row], names: tuple[str, ...]
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = [n for n in names if n not in fields]
         if unknown or len(set(names)) != len(names):
-            raise TypeError(f"{cls.__name__} has no field(s) {', '.join(unknown)} "
+            raise ColumnMismatch(f"{cls.__name__} has no field(s) {', '.join(unknown)} "
                             f"(columns {', '.join(names)})")
         # a slots class's field is a member descriptor: its __set__ skips the frozen check
         slot = {n: getattr(c, n) for c in reversed(cls.__mro__) for n in c.__dict__
@@ -118,7 +122,7 @@ def _plan(cls: type[Row], names: tuple[str, ...]
         for name, f in fields.items():
             if name not in names:
                 if f.default is dataclasses.MISSING:
-                    raise TypeError(f"{cls.__name__} needs column {name!r} "
+                    raise ColumnMismatch(f"{cls.__name__} needs column {name!r} "
                                     f"(columns {', '.join(names)})")
                 missing.append((slot[name].__set__, f.default))
         plan = _PLANS[(cls, names)] = (setters, missing)
