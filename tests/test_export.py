@@ -19,7 +19,7 @@ from station.store.export import export_command
 from station.store.formats import read_csv
 from station.store.anonymize import DROPPED_TABLES
 from station.store.schema import TABLES
-from station.store.testing import make_samples, make_trial_row, populate
+from store_fixtures import make_samples, make_trial_row, populate
 
 FORMATS = ["csv", "jsonl", "parquet"]
 CODES = ["alice-7f3q", "bob-Zz91", "Zoë-ß42"]
@@ -203,7 +203,7 @@ def test_export_while_another_connection_holds_a_write_transaction(db, tmp_path)
 
 def test_export_is_one_snapshot_while_trials_are_committed(db, tmp_path):
     other = Store.open(db)
-    block_id = other.blocks_of(1)[0]["id"]
+    block_id = other.blocks_of(1)[0].id
     added = []
 
     def write_between_tables(table, done, total):

@@ -31,7 +31,7 @@ from station.session.engine import SessionEngine
 from station.session.commands import Resume, TlxPairs, TlxRatings
 from station.session.controller import StationController
 from station.store.db import Store
-from station.store.testing import make_samples, make_trial_row, raw_connection
+from store_fixtures import make_samples, make_trial_row, raw_connection
 from station.tlx import (ALL_PAIRS, SCALES, TlxError, TlxPairsForm, TlxRatingsForm,
                          check_choices, parse_ratings, weights)
 
@@ -192,7 +192,7 @@ def _session_with_tlx_due(tmp_path):
     engine.consent(True)
     block = engine.start_block()
     for planned in engine.pending_trials(block):
-        store.write_trial(make_trial_row(block["id"], planned.ordinal), make_samples(20))
+        store.write_trial(make_trial_row(block.id, planned.ordinal), make_samples(20))
     engine.finish_block()
     assert engine.status == "break" and engine.tlx_missing() is not None
     assert engine.pairs_needed()
