@@ -18,7 +18,7 @@ from typing import Any
 
 from station.errors import StoreError
 from station.store.errors import DuplicateTrialError
-from station.store.watchdog import StorageLost
+from station.store.watchdog import StorageLost, StorageLostError
 
 STORAGE_RETRY_S = 5.0
 """How often the worker retries storing trials kept in memory after a storage failure [s]."""
@@ -122,3 +122,84 @@ class UnsavedTrials:
     def _failed(self, err: Exception | str) -> None:
         self.error = str(err)
         self._retry_at = self._clock() + STORAGE_RETRY_S
+
+
+STORAGE_CHECK_S = 0.25
+"""How often the worker asks the store's watchdog whether its files are still on disk [s]."""
+
+
+class StorageWatch:
+    """The store's watchdog (:mod:`station.store.watchdog`) as the station's worker runs it,
+    for the station's lifetime (the files can be lost with no session open).
+
+    After each stored trial and at least every :data:`STORAGE_CHECK_S` it copies the log
+    into the database file (then the trials committed since are safe) or finds the log
+    deleted or replaced; the trials not known to be in the file then join
+    :attr:`unsaved`, and the retry reopens the database before storing them.
+    """
+
+    def __init__(self, store: Any, clock: Callable[[], float]):
+        self.store = store
+        self._clock = clock
+        self.unsaved = UnsavedTrials(clock)
+        #: trials committed but not yet known to be in the database file itself (the log
+        #: not yet copied into it): kept until it is, so a deleted log loses none of them
+        self.unsynced: list[UnsavedTrial] = []
+        self.next_check = 0.0
+
+    def committed(self, trial: UnsavedTrial) -> None:
+        """``trial`` was committed (it is in the log, maybe not yet in the file)."""
+        self.unsynced.append(trial)
+
+    def check(self) -> StorageLost | None:
+        """Copy the log into the file, or find it lost: then the loss (newly found; its
+        trials are in :attr:`unsaved`), else None (sound, busy, or known lost)."""
+        self.next_check = self._clock() + STORAGE_CHECK_S
+        if self.unsaved.lost is not None:
+            return None
+        try:
+            if self.unsynced and self.store.sync_to_file():
+                self.unsynced.clear()
+            lost = self.store.check_storage()
+        except StorageLostError:
+            lost = self.store.check_storage()
+        except StoreError:
+            return None  # e.g. busy: the next check copies the log
+        if lost is not None:
+            self._mark_lost(lost)
+        return lost
+
+    @property
+    def sound(self) -> bool:
+        """The files are not known to be lost."""
+        return self.unsaved.lost is None
+
+    def keep(self, trial: UnsavedTrial, err: Exception) -> str:
+        """Storing ``trial`` failed with ``err``: keep it (after the committed ones, if the
+        files are lost); the error the operator is told."""
+        why: Exception | str = err
+        lost = self.store.check_storage()
+        if lost is not None and self.unsaved.lost is None:
+            self._mark_lost(lost)
+            why = lost.message()
+        self.unsaved.keep(trial, why)
+        return str(why)
+
+    def reopen_if_lost(self, event: Callable[[str, dict[str, Any]], None]) -> bool:
+        """When the files were lost, reopen the database as it is on disk now (``event``
+        logs it); False while that fails."""
+        lost = self.unsaved.lost
+        if lost is None:
+            return True
+        try:
+            self.store.reopen()
+        except StoreError as err:
+            self.unsaved.failed(f"{lost.message()} (reopening: {err})")
+            return False
+        self.unsaved.lost = None
+        event("storage_reopened", {"cause": lost.cause, "kept_trials": len(self.unsaved)})
+        return True
+
+    def _mark_lost(self, lost: StorageLost) -> None:
+        self.unsaved.mark_lost(lost, self.unsynced)
+        self.unsynced = []
