@@ -78,8 +78,8 @@ def _play_block(c: StationController, *, fail_first: bool) -> None:
     c.paused = False
     # the trial the loop had armed is not the one stored here (this test has no worker to
     # take its result): no lane waits for it
-    c._unarm_lanes()
-    c._continue_block()  # no trial left: the block ends, the break starts
+    c.live.unarm_lanes()
+    c.live.continue_block()  # no trial left: the block ends, the break starts
     c._publish()
 
 

@@ -16,32 +16,18 @@ Sessions: Create and Resume make a new :class:`~station.session.live.LiveSession
 engine, the loop process, pages, get-ready, NASA-TLX, the fit); it stays the station's
 session (shown, ended or not) until the next Create or Resume replaces it.
 
-Storage failures (disk full, database read-only, I/O error): when a finished trial cannot
-be stored, the station stops recording instead of running on silently. The block is paused
-(no next trial is armed; the running trial has already ended), the finished trial is kept
-in memory (:class:`station.session.recovery.UnsavedTrials`) and ``view.message`` says what
-failed and what to do; ``view.storage`` has the details. The worker retries the unsaved
-trials every :data:`~station.session.recovery.STORAGE_RETRY_S` seconds (and on
-``RetryStorage``); once they are stored the message says so and the operator continues the
-block with Continue. Continue is refused while trials are unsaved. Events that cannot be
-written to the store go to stderr. Any failure inside the worker's own bookkeeping (timers,
-the view) is caught, so the worker thread never dies with the station still looking alive.
-
-The store's watchdog (:class:`station.session.recovery.StorageWatch`): after each stored
-trial the worker copies the log into the database file (``Store.sync_to_file``) and keeps
-the trials stored since the last complete copy; at least every :data:`STORAGE_CHECK_S` it
-asks whether the log is still the one on disk. When another program deleted or replaced
-it, recording stops the same way (the message names the cause and since when nothing is on
-disk), the kept trials join the unsaved ones, and the retry reopens the database before
-storing them (each exactly once: a trial already in the file is a ``DuplicateTrialError``,
-skipped).
+Storage failures (disk full, database read-only, I/O error, the log deleted by another
+program): the station stops recording instead of running on silently; the block is paused,
+the finished trials are kept in memory and retried, and ``view.message`` says what failed
+and what to do (:mod:`station.session.recovery`, :class:`~station.session.live.LiveSession`).
+Any failure inside the worker's own bookkeeping (timers, the view) is caught, so the worker
+thread never dies with the station still looking alive.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import queue
-import secrets
 import sys
 import threading
 import time
@@ -52,7 +38,7 @@ from typing import Any
 from station.errors import StationError
 from station.loop.drag import BrowserDragInput
 from station.protocol.load import LoadedProtocol
-from station.session.actions import ActionState
+from station.session.actions import ActionState, actions
 from station.session.commands import (
     Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, Create, ExtendBreak,
     Log, Mark, PaperConsent,
@@ -61,19 +47,20 @@ from station.session.commands import (
 from station.session.commands import DeleteParticipant, ExcludeSession
 from station.session.engine import SessionEngine
 from station.session.lanes import Lane
-from station.session.live import DevicePorts, LiveSession, Note, StationLink, log_event
+from station.session.live import LiveSession
+from station.session.live_forms import consent, paper_consent
+from station.session.live_link import DevicePorts, Note, OfLive, StationLink, log_event
+from station.session.opening import (
+    create_engine, interrupt_found, new_pseudonym, resume_engine)
 from station.session.live_facts import stored_fit_view
 from station.session.recovery import STORAGE_CHECK_S, StorageWatch, UnsavedTrials
 from station.session.timeline import SessionTimeline
 from station.session.view import (
-    FitView, InterruptedSessionView, LastTrialView, StationView, StorageView, build_view)
+    FitView, InterruptedSessionView, StationView, StorageView, build_view)
 from station.store.db import Store
 from station.store.errors import translate_sqlite_errors
-from station.vocabulary import (
-    ENDED_SESSION_STATUSES, INPUT_SOURCES, SESSION_PURPOSES, InputSource, PauseReason,
-    SessionPurpose, SessionStatus)
+from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, PauseReason, SessionStatus
 
-_PSEUDONYM_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
 #: Commands that are not the operator's (or the participant's) steps: they leave the note.
 _BACKGROUND_COMMANDS = (TrialDone, ClientDisconnected, Log, Mark, TaskShown, TlxDraft)
 #: Which console step a command belongs to (the note goes next to it).
@@ -84,39 +71,6 @@ NOTE_STEP = {Create: "session", Resume: "session", Consent: "block", PaperConsen
              RetryStorage: "block", ClientDisconnected: "block", TlxRatings: "break",
              TlxPairs: "break"}
 __all__ = ["NOTE_STEP", "STORAGE_CHECK_S", "StationController", "new_pseudonym"]
-
-
-def new_pseudonym() -> str:
-    """A random participant code like ``P-7KQ2M`` (no names, nothing identifying)."""
-    return "P-" + "".join(secrets.choice(_PSEUDONYM_ALPHABET) for _ in range(5))
-
-
-def _input_source(value: str) -> InputSource:
-    """``value`` as an InputSource; StationError (a message for the operator) otherwise."""
-    if value not in INPUT_SOURCES:
-        raise StationError(f"unknown input source {value!r}; valid: {', '.join(INPUT_SOURCES)}")
-    return InputSource(value)
-
-
-def _purpose(value: str) -> SessionPurpose:
-    """``value`` as a SessionPurpose; StationError (a message for the operator) otherwise."""
-    if value not in SESSION_PURPOSES:
-        raise StationError(f"unknown session purpose {value!r}; valid: "
-                           f"{', '.join(SESSION_PURPOSES)}")
-    return SessionPurpose(value)
-
-
-def _on_live(method: Callable[[LiveSession, Any], None],
-             none: str | None = "no session: create or resume one first"
-             ) -> Callable[[StationController, Any], None]:
-    """A command the open session runs (``method(live, command)``); without one it is
-    refused with ``none`` (None: it is ignored)."""
-    def run(self: StationController, command: Any) -> None:
-        if self.live is not None:
-            method(self.live, command)
-        elif none is not None:
-            raise StationError(none)
-    return run
 
 
 class StationController:
@@ -162,9 +116,8 @@ class StationController:
         self.stopped = threading.Event()
         self._handlers: dict[type, Callable[[Any], None]] = {
             Create: self._create, Resume: self._resume,
-            Consent: self._live(LiveSession.consent),
-            PaperConsent: self._live(LiveSession.paper_consent),
-            AssignPage: self._live(LiveSession.assign_page),
+            Consent: self._live(consent), PaperConsent: self._live(paper_consent),
+            AssignPage: self._live(lambda s, c: s.screens.assign(c)),
             StartBlock: self._live(lambda s, _c: s.start_block()),
             Pause: self._live(lambda s, _c: s.pause_block(PauseReason.OPERATOR)),
             Unpause: self._live(lambda s, _c: s.unpause()),
@@ -179,7 +132,7 @@ class StationController:
             RetryStorage: self._retry_storage,
             TrialDone: self._live(LiveSession.trial_done, None),
             ClientDisconnected: self._client_disconnected,
-            TaskShown: self._live(LiveSession.task_shown, None),
+            TaskShown: self._live(lambda s, c: s.screens.task_shown(c), None),
             Log: self._log, Mark: self._mark,
             ExcludeSession: self._exclude_session, DeleteParticipant: self._delete_participant,
         }
@@ -197,14 +150,35 @@ class StationController:
                 [s for s in (udp_socket, udp_socket_b) if s is not None],
                 max_force_n=self.device_max_force_n,
                 max_position_m=self.device_max_position_m)
+        #: what each new session uses of the station (all of it lives longer)
+        self._link = StationLink(
+            store=store, timeline=self.timeline, clock=clock, lsl=lsl, storage=self.storage,
+            note=self.note, ports=DevicePorts(
+                self.udp_host, self.udp_port, udp_socket, udp_socket_b, self.udp_port_b,
+                self.device_max_force_n, self.device_max_position_m),
+            idle_replies=self.idle_replies, post=self.post, publish=self._publish,
+            watch_storage=self._watch_storage)
 
     def _live(self, method: Callable[[LiveSession, Any], None],
               none: str | None = "no session: create or resume one first"
               ) -> Callable[[Any], None]:
-        run = _on_live(method, none)
-        return lambda command: run(self, command)
+        """A command the open session runs (``method(live, command)``); without one it is
+        refused with ``none`` (None: it is ignored)."""
+        def run(command: Any) -> None:
+            if self.live is not None:
+                method(self.live, command)
+            elif none is not None:
+                raise StationError(none)
+        return run
 
     # -- the open session, as readers (the UI, tests) see it --------------------------------
+    loop = OfLive[Any](lambda: None)
+    device = OfLive[Any](lambda: None)  # DeviceProxy of a device session's loop process
+    slot_inputs = OfLive[tuple[InputSource, ...]](lambda: (InputSource.BROWSER,))
+    pages = OfLive[dict[int, int]](dict)
+    lanes = OfLive[list[Lane]](list)
+    paused = OfLive[bool](bool)
+
     @property
     def engine(self) -> SessionEngine | None:
         return None if self.live is None else self.live.engine
@@ -214,21 +188,13 @@ class StationController:
         """A new session of ``engine`` (no loop yet: :meth:`_adopt` starts it)."""
         if self.live is not None:
             self.live.stop_loop()
-        self.live = None if engine is None else LiveSession(self._link(), engine)
+        self.live = None if engine is None else LiveSession(self._link, engine)
 
     def _adopt(self, sources: tuple[InputSource, ...]) -> None:
         """Start the loop of the session set as :attr:`engine` with ``sources``."""
         assert self.live is not None
         self.live.slot_inputs = tuple(sources)
         self.live.start()
-
-    @property
-    def loop(self) -> Any:
-        return None if self.live is None else self.live.loop
-
-    @property
-    def device(self) -> Any:
-        return None if self.live is None else self.live.device
 
     @property
     def drag(self) -> Any:
@@ -241,35 +207,6 @@ class StationController:
         return (self._idle_drag,) if live is None or live.loop is None else live.drags
 
     @property
-    def slot_inputs(self) -> tuple[InputSource, ...]:
-        return (InputSource.BROWSER,) if self.live is None else self.live.slot_inputs
-
-    @property
-    def input_source(self) -> InputSource:
-        return self.slot_inputs[0]
-
-    @property
-    def pages(self) -> dict[int, int]:
-        return {} if self.live is None else self.live.pages
-
-    @property
-    def lanes(self) -> list[Lane]:
-        return [] if self.live is None else self.live.lanes
-
-    @property
-    def paused(self) -> bool:
-        return self.live is not None and self.live.paused
-
-    @paused.setter
-    def paused(self, value: bool) -> None:
-        assert self.live is not None
-        self.live.paused = value
-
-    @property
-    def last_trial(self) -> LastTrialView | None:
-        return None if self.live is None else self.live.last_trial
-
-    @property
     def unsaved(self) -> UnsavedTrials:
         return self.storage.unsaved
 
@@ -277,42 +214,14 @@ class StationController:
     def message(self) -> str:
         return self.note.text
 
-    @property
-    def has_device(self) -> bool:
-        return self.live is not None and self.live.has_device
-
-    def device_stale(self) -> bool:
-        return self.live is not None and self.live.device_stale()
-
-    def break_left_s(self) -> float | None:
-        return None if self.live is None else self.live.break_left_s()
-
     def actions(self) -> dict[str, ActionState]:
-        """What the operator may do now (the published view's :attr:`StationView.actions`)."""
-        return dict(self.view.actions)
-
-    def _continue_block(self) -> None:
-        assert self.live is not None
-        self.live.continue_block()
-
-    def _unarm_lanes(self) -> None:
-        assert self.live is not None
-        self.live.unarm_lanes()
+        """What the operator may do now, and why not (:func:`~station.session.actions.actions`
+        of the published view: the console and ``station ctl`` ask the same)."""
+        return actions(self.view)
 
     def _stored_fit_view(self) -> FitView | None:
         assert self.live is not None
         return stored_fit_view(self.store, self.live.engine)
-
-    def _link(self) -> StationLink:
-        """What a new session uses of the station."""
-        return StationLink(
-            store=self.store, timeline=self.timeline, clock=self.clock, lsl=self.lsl,
-            storage=self.storage, note=self.note,
-            ports=DevicePorts(self.udp_host, self.udp_port, self.udp_socket, self.udp_socket_b,
-                              self.udp_port_b, self.device_max_force_n,
-                              self.device_max_position_m),
-            idle_replies=self.idle_replies, post=self.post, publish=self._publish,
-            watch_storage=self._watch_storage)
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -328,28 +237,12 @@ class StationController:
             found += [(r["id"], "before consent")
                       for r in self.store.sessions_with_status(SessionStatus.REGISTERED)]
             for session_id, when in found:
-                self._interrupt_found(session_id, when)
+                interrupt_found(self.store, session_id, when)
             self._refresh_interrupted()
         self._publish()
         if self.idle_replies is not None:
             self.idle_replies.start()
         self._worker.start()
-
-    def _interrupt_found(self, session_id: int, when: str) -> None:
-        try:
-            engine = SessionEngine.load(self.store, session_id)
-        except (StationError, ValueError) as err:  # e.g. tomllib's error on a damaged text
-            if self.store.get_session(session_id)["status"] != SessionStatus.INTERRUPTED:
-                with self.store.atomic():
-                    self.store.set_session_status(session_id, SessionStatus.INTERRUPTED)
-                    self.store.log_event(session_id, "session_interrupted",
-                                         {"reason": "found unfinished at start-up; its stored "
-                                          f"protocol cannot be read: {err}"})
-            return
-        if engine.status != SessionStatus.INTERRUPTED:
-            engine.mark_interrupted(
-                "station stopped before consent (found at start-up)" if when == "before consent"
-                else f"station stopped while the session was {engine.status} (found at start-up)")
 
     def post(self, command: Command,
              reply: Callable[[str | None], None] | None = None) -> None:
@@ -474,7 +367,7 @@ class StationController:
         self._event("client_disconnected", {"client_id": command.client_id,
                                             "role": command.role})
         if self.live is not None:
-            self.live.client_disconnected(command)
+            self.live.screens.disconnected(command)
 
     def _require_no_open_session(self, hint: str) -> None:
         e = self.engine
@@ -491,52 +384,18 @@ class StationController:
         self.timeline.session_start(engine.session_id)
         if self.live is not None:
             self.live.stop_loop()
-        self.live = LiveSession(self._link(), engine, sources)
+        self.live = LiveSession(self._link, engine, sources)
         self.live.start()
 
     def _create(self, command: Create) -> None:
         self._require_saved()
         self._require_no_open_session("; finish or abort it first")
-        source = _input_source(command.input_source)
-        code = (command.code or "").strip() or new_pseudonym()
-        loaded = self.protocols.get(command.protocol or self.default_protocol.name)
-        if loaded is None:
-            raise StationError(f"unknown protocol {command.protocol!r}; valid: "
-                               f"{', '.join(self.protocols)}")
-        seed = secrets.randbits(31) if command.seed is None else command.seed
-        purpose = _purpose(command.purpose)
-        if loaded.protocol.participants_per_session == 2:
-            sources = (source, _input_source(command.second_input_source or source))
-            second = (command.second_code or "").strip() or new_pseudonym()
-            if second == code:
-                raise StationError(f"the two participants need different codes (both {code!r})")
-            engine = SessionEngine.create(
-                self.store, loaded, code, seed, input_source=source,
-                synthetic=all(x == InputSource.SIMULATED for x in sources),
-                second_participant_code=second, purpose=purpose)
-            log_event(self.store, engine.session_id, "slot_inputs",
-                      {"inputs": [str(x) for x in sources]})
-        else:
-            sources = (source,)
-            engine = SessionEngine.create(self.store, loaded, code, seed,
-                                          input_source=source,
-                                          synthetic=source == InputSource.SIMULATED,
-                                          purpose=purpose)
-        self._open(engine, sources)
+        self._open(*create_engine(self.store, self.protocols, self.default_protocol, command))
 
     def _resume(self, command: Resume) -> None:
         self._require_saved()
         self._require_no_open_session("")
-        engine = SessionEngine.load(self.store, int(command.session_id))
-        engine.resume()  # it logs the finished trials per block (session_resumed)
-        row = self.store.get_session(engine.session_id)
-        first = _input_source(command.input_source or row["input_source"])
-        sources: tuple[InputSource, ...] = (first,)
-        if engine.second_participant_id is not None:
-            stored = [ev["detail"]["inputs"] for ev in self.store.events_of(engine.session_id)
-                      if ev["kind"] == "slot_inputs"]
-            sources = (first, _input_source(stored[-1][1]) if stored else first)
-        self._open(engine, sources)
+        self._open(*resume_engine(self.store, command))
         self._refresh_interrupted()
 
     def _retry_storage(self, _command: RetryStorage) -> None:
@@ -612,14 +471,14 @@ class StationController:
             view = build_view(
                 version=self.version + 1, message=self.note.text, now=self.clock(),
                 note_step=self.note.step,
-                input_source=self.input_source,
+                input_source=self.slot_inputs[0],
                 loop_scheduling=getattr(self.loop, "scheduling", None),
                 storage=StorageView(ok=not self.unsaved, unsaved_trials=len(self.unsaved),
                                     error=self.unsaved.error,
                                     lost=self.unsaved.lost is not None),
                 storage_message=self.unsaved.message(),
                 device_status=self.device.status() if self.device is not None and
-                self.input_source == InputSource.DEVICE else None,
+                self.slot_inputs[0] == InputSource.DEVICE else None,
                 interrupted=self.interrupted, session=None if live is None else live.facts())
         except Exception as err:  # noqa: BLE001 - the worker must survive
             self._internal_error("the status view", err)

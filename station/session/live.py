@@ -19,98 +19,25 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-import traceback
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+import time
 from typing import Any
 
 from station.errors import StationError, StoreError
 from station.loop.commands import LoopCommand
-from station.loop.process import DeviceSpec, LoopProcess
-from station.model.participant import draw_population
-from station.protocol.load import LoadedProtocol
+from station.loop.process import LoopProcess
 from station.session.actions import ActionState, actions
-from station.session.commands import (
-    Abort, AcceptFit, AssignPage, ClientDisconnected, Command, Consent, PaperConsent,
-    RepeatIndividualBlock, TaskShown, TrialDone)
+from station.session.commands import Abort, AcceptFit, RepeatIndividualBlock, TrialDone
 from station.session.engine import SessionEngine
-from station.session.lanes import Lane, lane_of_slot, loop_lanes, plan_lanes
+from station.session.lanes import Lane, loop_lanes, plan_lanes
 from station.session.live_facts import FactsCache, fit_view_of, session_facts, stored_fit_view
-from station.session.live_forms import TlxForms
-from station.session.recovery import StorageWatch, UnsavedTrial, UnsavedTrials
-from station.session.timeline import SessionTimeline
-from station.session.view import SLOT_LETTERS, FitView, LastTrialView, SessionFacts, StationView
-from station.store.db import Store
+from station.session.live_forms import TlxForms, simulated_consent
+from station.session.live_link import StationLink, input_spec, log_event
+from station.session.live_screens import Screens
+from station.session.recovery import UnsavedTrial
+from station.session.view import FitView, LastTrialView, SessionFacts, StationView
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, InputSource, PauseReason, SessionStatus, TrialAbortReason,
     TrialOutcome)
-
-
-@dataclass
-class Note:
-    """The operator's note: a message and the console step it concerns (``step``: "" for
-    the top of the console). Kept by the station; a session writes it."""
-
-    text: str = ""
-    step: str = ""
-
-    def set(self, text: str, step: str = "") -> None:
-        self.text, self.step = text, step
-
-
-@dataclass(frozen=True)
-class DevicePorts:
-    """The station's device ports and limits (``station serve``), for a device session."""
-
-    host: str
-    port: int
-    sock: Any  # the port bound for the station's lifetime, or None
-    sock_b: Any  # participant B's own port, or None
-    port_b: int | None
-    max_force_n: float
-    max_position_m: float
-
-
-@dataclass(frozen=True)
-class StationLink:
-    """What a session uses of the station that runs it (all of it lives longer)."""
-
-    store: Store
-    timeline: SessionTimeline
-    clock: Callable[[], float]
-    lsl: Any  # station.loop.lsl.LslOutlets, or None
-    storage: StorageWatch
-    note: Note
-    ports: DevicePorts
-    idle_replies: Any  # station.loop.udp_input.IdleResponder, or None
-    post: Callable[[Command], None]
-    publish: Callable[[], None]
-    watch_storage: Callable[[], bool]
-    """The store's watchdog now (StationController._watch_storage): True while sound."""
-
-
-def log_event(store: Store, session_id: int | None, kind: str, detail: dict[str, Any]) -> None:
-    """An audit-trail event; when the store itself fails (full, read-only), stderr."""
-    try:
-        store.log_event(session_id, kind, detail)
-    except StationError as err:
-        print(f"station: could not log event {kind} {detail!r}: {err}", file=sys.stderr)
-
-
-def task_area_m(task: Any) -> tuple[float, float, float, float]:
-    """The task area (x_min, y_min, x_max, y_max) [m] a device session's virtual wall
-    keeps the point in outside trials: the start and every target with the widest target
-    width, the obstacle's half length and 4 cm around them (the part of the plane the
-    screens show)."""
-    import math
-
-    d = max(task.distances_m)
-    a = math.radians(task.direction_deg)
-    sx, sy = task.start_m
-    tx, ty = sx + d * math.cos(a), sy + d * math.sin(a)
-    margin = 0.04 + max(task.widths_m) + 0.5 * task.obstacle_length_m
-    return (min(sx, tx) - margin, min(sy, ty) - margin, max(sx, tx) + margin,
-            max(sy, ty) + margin)
 
 
 class LiveSession:
@@ -129,8 +56,7 @@ class LiveSession:
         self.drags: tuple[Any, ...] = ()
         self.device: Any = None  # DeviceProxy of the loop process when an input is a device
         self._episodes_seen: dict[int, tuple[int, int]] = {}  # slot -> (begun, ended) logged
-        #: participant slot -> the client id of its page (its screen)
-        self.pages: dict[int, int] = {}
+        self.screens = Screens(self)  # which page is whose; the get-ready
         #: the lanes of the running block (station.session.lanes): what each point runs
         self.lanes: list[Lane] = []
         self.paused = False
@@ -140,13 +66,6 @@ class LiveSession:
         self.break_ends_at: float | None = None
         self.forms = TlxForms(self)
         self.fit_view: FitView | None = None
-        # the get-ready before a block's first trial: due (ends_at None: waiting for the
-        # participant's page to draw the task), counting, or None
-        self.get_ready_due = False
-        self.get_ready_ends_at: float | None = None
-        #: pages that drew the task of the get-ready now due: client id -> whether the page
-        #: answered a render request after it (False: only sent)
-        self._drawn_pages: dict[int, bool] = {}
         self._shown_second: int | None = None  # the countdown second last published
         self.current_setup: Any = None
         self.last_trial: LastTrialView | None = None
@@ -158,6 +77,11 @@ class LiveSession:
     @property
     def session_id(self) -> int:
         return self.engine.session_id
+
+    @property
+    def pages(self) -> dict[int, int]:
+        """Participant slot -> the client id of its page (its screen)."""
+        return self.screens.pages
 
     @property
     def input_source(self) -> InputSource:
@@ -203,24 +127,6 @@ class LiveSession:
         return None if snap is None else str(snap.phase)
 
     # -- the loop ---------------------------------------------------------------------------
-    def _input_spec(self, source: InputSource, slot: int) -> tuple[Any, ...]:
-        """The loop process's spec of participant ``slot``'s input (station.loop.process)."""
-        e, p, ports = self.engine, self.engine.protocol, self.link.ports
-        if source == InputSource.SIMULATED:
-            n = len(e.participant_ids)
-            # slot 0 of a one-participant session keeps the population draw it always had
-            return ("simulated", draw_population(n, e.seed)[slot], e.seed + slot)
-        if source == InputSource.DEVICE:
-            return ("device", DeviceSpec(
-                host=ports.host, port=ports.port, sock=ports.sock,
-                sock_b=ports.sock_b, port_b=ports.port_b,
-                max_force_n=ports.max_force_n, max_position_m=ports.max_position_m,
-                max_gap_s=p.device.max_gap_s,
-                slots=tuple(k for k, x in enumerate(self.slot_inputs)
-                            if x == InputSource.DEVICE),
-                area_m=task_area_m(p.task)))
-        return ("browser",)
-
     def start(self) -> None:
         """Start the loop process with the session's inputs (one per participant slot)."""
         p, sources, idle = self.engine.protocol, self.slot_inputs, self.link.idle_replies
@@ -229,7 +135,8 @@ class LiveSession:
                 idle.pause()
             else:
                 idle.resume()
-        specs = tuple(self._input_spec(x, k) for k, x in enumerate(sources))
+        specs = tuple(input_spec(self.engine, self.link.ports, sources, k)
+                      for k in range(len(sources)))
         lsl = self.link.lsl
         # the loop runs in its own process (station.loop.process: no GIL shared with the UI)
         try:
@@ -240,7 +147,7 @@ class LiveSession:
                                     start_xy=tuple(p.task.start_m),
                                     on_samples=None if lsl is None else lsl.push_samples,
                                     max_missed_per_trial=p.loop.max_missed_per_trial,
-                                    **({"inputs": specs} if len(specs) > 1 else {}))
+                                    inputs=specs if len(specs) > 1 else None)
         except (RuntimeError, OSError) as err:  # e.g. the UDP device port is in use
             if idle is not None:
                 idle.resume()
@@ -260,7 +167,7 @@ class LiveSession:
                                              "max_force_n": ports.max_force_n,
                                              "max_position_m": ports.max_position_m})
         self.fit_view = stored_fit_view(self.store, self.engine)
-        self._simulated_consent()
+        simulated_consent(self)
         if self.engine.status == SessionStatus.BREAK:
             self.after_block()
 
@@ -279,8 +186,6 @@ class LiveSession:
         if self.loop is not None:
             try:
                 self.loop.post(LoopCommand.ABORT)
-                import time
-
                 time.sleep(0.01)
                 self.loop.stop()
             except Exception:  # noqa: BLE001 - shutting down regardless
@@ -300,7 +205,8 @@ class LiveSession:
             self.break_ends_at = None
             self._event("break_ended", {})
             self.link.publish()
-        if self.get_ready_ends_at is not None and self.clock() >= self.get_ready_ends_at:
+        ends_at = self.screens.get_ready_ends_at
+        if ends_at is not None and self.clock() >= ends_at:
             self._end_get_ready()
             self.link.publish()
 
@@ -310,8 +216,8 @@ class LiveSession:
 
     def tick_countdown(self) -> None:
         # the countdowns on both screens change at least once a second
-        left = self.get_ready_ends_at if self.get_ready_ends_at is not None \
-            else self.break_ends_at
+        ends_at = self.screens.get_ready_ends_at
+        left = ends_at if ends_at is not None else self.break_ends_at
         second = None if left is None else int(left - self.clock())
         if second != self._shown_second:
             self._shown_second = second
@@ -341,10 +247,11 @@ class LiveSession:
                     "episodes": st["stale_episodes_ended"] - ended})
             self._episodes_seen[slot] = (st["stale_episodes"], st["stale_episodes_ended"])
         e = self.engine
-        if (self.get_ready_due and self.get_ready_ends_at is None and not self.paused
-                and self._pages_drawn() and e.status == SessionStatus.RUNNING
+        screens = self.screens
+        if (screens.get_ready_due and screens.get_ready_ends_at is None and not self.paused
+                and screens.all_drawn() and e.status == SessionStatus.RUNNING
                 and not self.device_stale()):
-            self._start_get_ready(rendered=False, client_id=None)  # the device is live now
+            screens.start_get_ready(rendered=False, client_id=None)  # the device is live now
             self.link.publish()
         if (self.paused and self.pause_reason == PauseReason.DEVICE_STALE
                 and e.status == SessionStatus.PAUSED and not self.unsaved
@@ -391,7 +298,7 @@ class LiveSession:
     def _stop_arming(self, reason: PauseReason) -> None:
         """Paused for ``reason`` by the station: no get-ready, no lane armed, the loop
         disarmed (the running trial has ended)."""
-        self._cancel_get_ready()
+        self.screens.cancel_get_ready()
         self.paused, self.pause_reason = True, reason
         self.unarm_lanes()
         if self.loop is not None:
@@ -402,7 +309,7 @@ class LiveSession:
         ``detail``, e.g. whose page disconnected)."""
         self.engine.pause(reason, **detail)
         self.paused_for = None
-        self._cancel_get_ready()  # Continue arms the next trial at once
+        self.screens.cancel_get_ready()  # Continue arms the next trial at once
         self.paused = True
         self.pause_reason = reason
         self.unarm_lanes()
@@ -422,7 +329,7 @@ class LiveSession:
             raise StationError(f"recording is stopped: {len(self.unsaved)} finished trial(s) "
                                f"are not stored yet ({self.unsaved.error})")
         if self.dyad:
-            self._require_pages(e.block_group())
+            self.screens.require(e.block_group())
         e.unpause()
         self.paused = False
         self.pause_reason = self.paused_for = None
@@ -436,138 +343,7 @@ class LiveSession:
             self.loop.post(LoopCommand.ABORT)
         self.engine.abort(command.reason)
         self.break_ends_at = None
-        self._cancel_get_ready()
-
-    # -- pages and consent ------------------------------------------------------------------
-    def client_disconnected(self, command: ClientDisconnected) -> None:
-        """A participant browser that drives the point went away mid-block: pause (the
-        running trial ends aborted and is repeated later). An operator browser closing
-        changes nothing: the session goes on and a reconnecting operator logs in again."""
-        e = self.engine
-        if command.role != "participant":
-            return
-        if not self.dyad and self.pages.get(0) is not None:
-            if self.pages[0] != command.client_id:
-                return  # a page that was not the participant's screen
-            del self.pages[0]
-            self._event("page_unassigned", {"slot": 0, "client_id": command.client_id,
-                                            "why": "disconnected"})
-        if self.dyad:
-            slot = next((k for k, cid in self.pages.items() if cid == command.client_id), None)
-            if slot is None:
-                return  # a page that was nobody's screen
-            del self.pages[slot]
-            letter = SLOT_LETTERS[slot]
-            self._event("page_unassigned", {"slot": slot, "client_id": command.client_id,
-                                            "why": "disconnected"})
-            if self.slot_inputs[slot] == InputSource.BROWSER and \
-                    e.status == SessionStatus.RUNNING and lane_of_slot(self.lanes, slot):
-                self.pause_block(PauseReason.PARTICIPANT_DISCONNECTED, slot=slot,
-                                 participant=letter, client_id=command.client_id)
-                self.paused_for = letter
-                self.note.set(f"participant {letter}'s page disconnected: the block is paused "
-                              "and the running trial(s) will be repeated; assign "
-                              f"{letter}'s screen again (Participants) and press Continue",
-                              "block")
-            else:
-                self.note.set(f"participant {letter}'s page disconnected: assign "
-                              f"{letter}'s screen again (Participants)", "block")
-            return
-        if self.input_source == InputSource.BROWSER and e.status == SessionStatus.RUNNING:
-            self.pause_block(PauseReason.PARTICIPANT_DISCONNECTED)
-            self.note.set("the participant's browser disconnected: the block is paused and "
-                          "the running trial will be repeated; press Continue when ready",
-                          "block")
-
-    def assign_page(self, command: AssignPage) -> None:
-        """A two-participant session: the operator makes a participant page the screen of
-        participant A or B (``client_id`` None: takes the slot's screen away)."""
-        e = self.engine
-        if not self.dyad and command.slot != 0:
-            raise StationError("a one-participant session has one participant screen "
-                               f"(slot 0), not slot {command.slot!r}")
-        if command.auto and self.pages.get(command.slot) is not None:
-            return  # the station's first-page choice never replaces an assigned screen
-        if command.slot not in (0, 1):
-            raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
-        letter = SLOT_LETTERS[command.slot]
-        if e.status in ENDED_SESSION_STATUSES:
-            raise StationError(f"session {e.session_id} has ended ({e.status})")
-        if command.client_id is None:
-            self.pages.pop(command.slot, None)
-        else:
-            other = 1 - command.slot
-            if self.pages.get(other) == command.client_id:
-                raise StationError(f"screen {command.client_id} is participant "
-                                   f"{SLOT_LETTERS[other]}'s; each participant needs a screen "
-                                   "of their own")
-            self.pages[command.slot] = int(command.client_id)
-        self._event("page_assigned", {"slot": command.slot, "letter": letter,
-                                      "client_id": command.client_id,
-                                      **({"auto": True} if command.auto else {})})
-
-    def _simulated_consent(self) -> None:
-        """A simulated participant of a two-participant session (a demo partner) reads no
-        form: their agreement is recorded as soon as the session is open."""
-        e = self.engine
-        if not self.dyad or e.status != SessionStatus.REGISTERED:
-            return
-        answers = e.consent_answers()
-        for slot, source in enumerate(self.slot_inputs):
-            pid = e.participant_ids[slot]
-            if source == InputSource.SIMULATED and pid not in answers:
-                e.consent_of(pid, True)
-                self._event("simulated_consent", {"slot": slot, "participant_id": pid})
-
-    def paper_consent(self, command: PaperConsent) -> None:
-        """The operator records a signed paper consent form (never a click of the
-        participant's): a ``paper`` consents row naming who recorded it, and an event."""
-        e = self.engine
-        who = (command.confirmed_by or "").strip()
-        if not who:
-            raise StationError("a paper consent names who recorded it")
-        if command.slot not in (0, 1) or (command.slot == 1 and not self.dyad):
-            raise StationError(f"participant slot must be 0 (A) or 1 (B) of a two-participant "
-                               f"session, not {command.slot!r}")
-        letter = SLOT_LETTERS[command.slot]
-        pid = e.participant_ids[command.slot]
-        e.consent_of(pid, True, method="paper", confirmed_by=who)
-        self._event("consent_on_paper", {"slot": command.slot, "participant_id": pid,
-                                         "confirmed_by": who})
-        whose = f"participant {letter}'s" if self.dyad else "the participant's"
-        self.note.set(f"{whose} signed paper consent form is recorded (confirmed by {who})"
-                      + ("; start the first block when ready"
-                         if e.status == SessionStatus.CONSENTED else ""), "block")
-
-    def refuse_foreign_page(self, client_id: int | None, what: str) -> None:
-        """A one-participant session takes answers only from its participant's page (the
-        assigned screen): another page's answer is refused and logged."""
-        if self.dyad or client_id is None or client_id == self.pages.get(0):
-            return
-        self._event("answer_refused", {"answer": what, "client_id": client_id,
-                                       "screen": self.pages.get(0)})
-        raise StationError(f"screen {client_id} is not the participant's screen: its "
-                           f"{what} answer was refused (Participants: choose the screen)")
-
-    def consent(self, command: Consent) -> None:
-        e = self.engine
-        self.refuse_foreign_page(command.client_id, "consent")
-        if not self.dyad:
-            e.consent(bool(command.agreed))
-            return
-        if command.slot not in (0, 1):
-            raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
-        e.consent_of(e.participant_ids[command.slot], bool(command.agreed))
-
-    def _require_pages(self, group: list[dict[str, Any]]) -> None:
-        """Every person in ``group`` (browser or device input) has a screen assigned."""
-        e = self.engine
-        slots = {k for b in group for k in ((0, 1) if e.slot_of(b) is None else (e.slot_of(b),))}
-        missing = [SLOT_LETTERS[k] for k in sorted(slots)
-                   if self.slot_inputs[k] != InputSource.SIMULATED and k not in self.pages]
-        if missing:
-            raise StationError("assign a screen to participant " + " and ".join(missing)
-                               + " first (Participants)")
+        self.screens.cancel_get_ready()
 
     # -- blocks and the get-ready -------------------------------------------------------------
     def start_block(self) -> None:
@@ -580,91 +356,31 @@ class LiveSession:
             raise StationError("the control loop is not running (it failed to start); abort "
                                "the session and create a new one")
         if self.dyad:
-            self._require_pages(e.block_group())
+            self.screens.require(e.block_group())
         self.timeline.block_start(e.session_id, e.start_block())
         self.break_ends_at = None
         self.paused = False
         self.lanes = plan_lanes(e, e.block_group())
         if self.dyad:
             self.loop.set_lanes(loop_lanes(self.lanes))
-        self._drawn_pages = {}
+        self.screens.drawn = {}
         if not any(lane.pending for lane in self.lanes) or e.protocol.timing.get_ready_s <= 0:
             self.continue_block()
             return
-        # get ready: the participants' pages show the first trial's task, no target; the
-        # count starts once the pages have drawn it (or now, without a browser to wait for)
+        # get ready: the participants' pages show the first trial's task (Screens)
         for lane in self.lanes:
             lane.setup = e.trial_setup(lane.pending[0]) if lane.pending else None
         self.current_setup = self.lanes[0].setup
-        self.get_ready_due, self.get_ready_ends_at = True, None
-        if self._pages_drawn() and not self.device_stale():
-            # (a device session whose device does not send yet counts down once it does:
-            # the participant sees "Device not connected" until then, _watch_device)
-            self._start_get_ready(rendered=False, client_id=None)
-
-    def waiting_pages(self) -> set[int]:
-        """The pages whose drawing of the task the get-ready waits for: one participant, any
-        page (an empty set: none needed for a simulated or device input); two, the assigned
-        browser pages of the participants in the running block."""
-        if not self.dyad:
-            return set()
-        return {self.pages[k] for lane in self.lanes for k in lane.drivers
-                if self.slot_inputs[k] == InputSource.BROWSER and k in self.pages}
-
-    def _pages_drawn(self) -> bool:
-        """The get-ready may count: every page it waits for has drawn the task (one
-        participant with the browser: a page did)."""
-        if not self.dyad:
-            return self.input_source != InputSource.BROWSER or bool(self._drawn_pages)
-        return self.waiting_pages() <= set(self._drawn_pages)
-
-    def task_shown(self, command: TaskShown) -> None:
-        """A participant page drew the task: the get-ready's count starts once every page
-        it waits for did (:meth:`_pages_drawn`)."""
-        if self.get_ready_due and self.get_ready_ends_at is None:
-            self._drawn_pages[command.client_id] = bool(command.rendered)
-            if self._pages_drawn() and not self.device_stale():
-                self._start_get_ready(rendered=command.rendered, client_id=command.client_id)
-
-    def _start_get_ready(self, *, rendered: bool, client_id: int | None) -> None:
-        """The count starts: one ``get_ready_started`` event per screen it waited for (a
-        two-participant session: each with its participant and whether that page
-        rendered the task), else one for the page (or input) that started it."""
-        seconds = self.engine.protocol.timing.get_ready_s
-        self.get_ready_ends_at = self.clock() + seconds
-        screens = [(k, cid) for k, cid in sorted(self.pages.items())
-                   if cid in self.waiting_pages()] if self.dyad else []
-        for slot, cid in screens:
-            self._event("get_ready_started", {
-                "seconds": seconds, "client_id": cid, "slot": slot,
-                "participant": SLOT_LETTERS[slot],
-                "page_rendered": self._drawn_pages.get(cid, False)})
-        if not screens:
-            self._event("get_ready_started", {"seconds": seconds, "client_id": client_id,
-                                              "page_rendered": rendered})
-
-    def get_ready_pages(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        """A two-participant session's get-ready: the participants whose page has not
-        drawn the task yet, and those whose page answered without rendering it."""
-        if not self.dyad or not self.get_ready_due:
-            return (), ()
-        waiting = self.waiting_pages()
-        slots = sorted((k, cid) for k, cid in self.pages.items() if cid in waiting)
-        return (tuple(SLOT_LETTERS[k] for k, cid in slots if cid not in self._drawn_pages),
-                tuple(SLOT_LETTERS[k] for k, cid in slots
-                      if self._drawn_pages.get(cid) is False))
+        self.screens.begin_get_ready()
 
     def _end_get_ready(self) -> None:
         """The get-ready is over: arm the block's first trial."""
-        self.get_ready_due, self.get_ready_ends_at = False, None
+        self.screens.cancel_get_ready()
         if self.engine.status == SessionStatus.RUNNING and not self.paused:
             try:
                 self.continue_block()
             except StationError as err:  # e.g. the loop went away: the operator is told
                 self.note.set(str(err), "block")
-
-    def _cancel_get_ready(self) -> None:
-        self.get_ready_due, self.get_ready_ends_at = False, None
 
     def continue_block(self) -> None:
         """Arm the next pending trial of each lane of the running block, or end the block
@@ -713,7 +429,7 @@ class LiveSession:
     def after_block(self) -> None:
         """A block (group) ended: the break starts with its forms; the fit when due."""
         e = self.engine
-        self._cancel_get_ready()
+        self.screens.cancel_get_ready()
         if self.note.step == "block":  # a note on the running block is over with it
             self.note.set("", "")
         if e.status == SessionStatus.BREAK:

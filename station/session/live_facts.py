@@ -56,9 +56,9 @@ def session_facts(live: LiveSession) -> SessionFacts:
         ratings_given=forms.ratings is not None, break_ends_at=live.break_ends_at,
         fit=live.fit_view, last_trial=live.last_trial, paused=live.paused,
         pause_reason=live.pause_reason, fit_progress=fit_progress(store, e),
-        get_ready_s=e.protocol.timing.get_ready_s if live.get_ready_due else None,
-        get_ready_ends_at=live.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
-        get_ready_pages=live.get_ready_pages(),
+        get_ready_s=e.protocol.timing.get_ready_s if live.screens.get_ready_due else None,
+        get_ready_ends_at=live.screens.get_ready_ends_at, tlx_enabled=e.protocol.tlx.enabled,
+        get_ready_pages=live.screens.get_ready_pages(),
         ratings=None if forms.ratings is None else dict(forms.ratings),
         tlx_draft=forms.draft_of(e.participant_id),
         robot_model=robot_model_view(current, None if current is None else

@@ -1,4 +1,5 @@
-"""The NASA-TLX forms of a live session's breaks: :class:`TlxForms`.
+"""The forms of a live session: consent (on the screen, on paper, a simulated partner's)
+and the NASA-TLX of its breaks (:class:`TlxForms`).
 
 Part of :class:`station.session.live.LiveSession` (one per session, made with it): which
 answers are held while the pairwise comparisons are due, each participant's order of the
@@ -14,12 +15,58 @@ import numpy as np
 
 from station.errors import StationError
 from station.model.participant import draw_population
-from station.session.commands import TlxDraft, TlxPairs, TlxRatings
+from station.session.commands import Consent, PaperConsent, TlxDraft, TlxPairs, TlxRatings
 from station.session.view import SLOT_LETTERS
 from station.vocabulary import InputSource, SessionStatus, TrialOutcome
 
 if TYPE_CHECKING:
     from station.session.live import LiveSession
+
+
+def simulated_consent(live: LiveSession) -> None:
+    """A simulated participant of a two-participant session (a demo partner) reads no
+    form: their agreement is recorded as soon as the session is open."""
+    e = live.engine
+    if not live.dyad or e.status != SessionStatus.REGISTERED:
+        return
+    answers = e.consent_answers()
+    for slot, source in enumerate(live.slot_inputs):
+        pid = e.participant_ids[slot]
+        if source == InputSource.SIMULATED and pid not in answers:
+            e.consent_of(pid, True)
+            live._event("simulated_consent", {"slot": slot, "participant_id": pid})
+
+
+def paper_consent(live: LiveSession, command: PaperConsent) -> None:
+    """The operator records a signed paper consent form (never a click of the
+    participant's): a ``paper`` consents row naming who recorded it, and an event."""
+    e = live.engine
+    who = (command.confirmed_by or "").strip()
+    if not who:
+        raise StationError("a paper consent names who recorded it")
+    if command.slot not in (0, 1) or (command.slot == 1 and not live.dyad):
+        raise StationError(f"participant slot must be 0 (A) or 1 (B) of a two-participant "
+                           f"session, not {command.slot!r}")
+    letter = SLOT_LETTERS[command.slot]
+    pid = e.participant_ids[command.slot]
+    e.consent_of(pid, True, method="paper", confirmed_by=who)
+    live._event("consent_on_paper", {"slot": command.slot, "participant_id": pid,
+                                     "confirmed_by": who})
+    whose = f"participant {letter}'s" if live.dyad else "the participant's"
+    live.note.set(f"{whose} signed paper consent form is recorded (confirmed by {who})"
+                  + ("; start the first block when ready"
+                     if e.status == SessionStatus.CONSENTED else ""), "block")
+
+
+def consent(live: LiveSession, command: Consent) -> None:
+    e = live.engine
+    live.screens.refuse_foreign(command.client_id, "consent")
+    if not live.dyad:
+        e.consent(bool(command.agreed))
+        return
+    if command.slot not in (0, 1):
+        raise StationError(f"participant slot must be 0 (A) or 1 (B), not {command.slot!r}")
+    e.consent_of(e.participant_ids[command.slot], bool(command.agreed))
 
 
 class TlxForms:
@@ -98,7 +145,7 @@ class TlxForms:
     def submit_ratings(self, command: TlxRatings) -> None:
         live = self.live
         e = live.engine
-        live.refuse_foreign_page(command.client_id, "NASA-TLX")
+        live.screens.refuse_foreign(command.client_id, "NASA-TLX")
         from station.tlx import parse_ratings
 
         # committed on submit; the pairwise comparisons (if due) follow in their own commit
@@ -158,7 +205,7 @@ class TlxForms:
     def submit_pairs(self, command: TlxPairs) -> None:
         live = self.live
         e = live.engine
-        live.refuse_foreign_page(command.client_id, "NASA-TLX")
+        live.screens.refuse_foreign(command.client_id, "NASA-TLX")
         held = self.slot_ratings.get(command.slot) if live.dyad else self.ratings
         if held is None:
             raise StationError("the ratings come before the pairwise comparisons")

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from station.errors import StoreError
+from station.store.db import Store
 from station.store.errors import DuplicateTrialError
 from station.store.watchdog import StorageLost, StorageLostError
 
@@ -138,7 +139,7 @@ class StorageWatch:
     :attr:`unsaved`, and the retry reopens the database before storing them.
     """
 
-    def __init__(self, store: Any, clock: Callable[[], float]):
+    def __init__(self, store: Store, clock: Callable[[], float]):
         self.store = store
         self._clock = clock
         self.unsaved = UnsavedTrials(clock)
