@@ -32,6 +32,7 @@ class Action(StrEnum):
     ACCEPT_FIT = "accept_fit"
     REJECT_FIT = "reject_fit"
     REPEAT_BLOCK = "repeat_block"
+    RETRY_STORAGE = "retry_storage"
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,8 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
     ended = s is None or status in ENDED_SESSION_STATUSES
     failing = not view.storage.ok
     out: dict[str, ActionState] = {}
+    # trials kept in memory (or the files lost): the station retries, the operator may too
+    out["retry_storage"] = no(True) if failing else no(False, "no unsaved trials: recording works")
     if ended and not failing:
         out["create"] = no(True)
         out["resume"] = no(False, "no interrupted session") if not view.interrupted else \

@@ -294,6 +294,12 @@ class SessionView:
     paused_for: str | None = None
     """The participant (letter) whose page or device paused the block, if one did."""
 
+    @property
+    def is_open(self) -> bool:
+        """The session has not ended (completed, declined, aborted): it is the station's
+        until it does (an interrupted one is resumed)."""
+        return self.status not in ENDED_SESSION_STATUSES
+
 
 @dataclass(frozen=True)
 class StationView:
