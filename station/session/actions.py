@@ -84,8 +84,8 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
             no(True) if resume_selected else \
             no(False, "choose a session under Interrupted first")
     else:
-        why = ("finished trials are not stored yet: fix the storage first" if failing else
-               f"session {s.id} is open; finish or abort it first")
+        why = ("finished trials are not stored yet: fix the storage first"
+               if failing or s is None else f"session {s.id} is open; finish or abort it first")
         out["create"] = out["resume"] = no(False, why)
     none = "no session: create or resume one"
     if ended:
@@ -95,6 +95,7 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
                      "assign_screen"):
             out[name] = no(False, why)
         return out
+    assert s is not None  # not ended: a session is open
     out["abort"] = no(True)
     out["consent_on_paper"] = _paper_consent(s)
     out["assign_screen"] = no(True) if s.slots else no(

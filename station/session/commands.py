@@ -201,7 +201,7 @@ class Log:
 
     name: ClassVar[str] = "log"
     kind: str
-    detail: dict = field(default_factory=dict)
+    detail: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

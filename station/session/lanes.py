@@ -18,6 +18,10 @@ lane of the running block:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from station.session.engine import SessionEngine
 
 
 @dataclass
@@ -28,7 +32,7 @@ class Lane:
     block_id: int
     drivers: tuple[int, ...]
     """The inputs (participant slots) whose forces move this lane's point."""
-    pending: list = field(default_factory=list)
+    pending: list[Any] = field(default_factory=list)
     """The block's planned trials without a stored row, in order (engine.pending_trials)."""
     setup: object = None
     """The trial armed last on this lane (what its participants' pages draw)."""
@@ -36,7 +40,7 @@ class Lane:
     """A trial is armed or running on this lane (its TrialDone has not arrived)."""
 
 
-def plan_lanes(engine, group: list[dict]) -> list[Lane]:
+def plan_lanes(engine: SessionEngine, group: list[dict[str, Any]]) -> list[Lane]:
     """The lanes that run ``group`` (``engine.block_group()``: the blocks run together)."""
     if engine.second_participant_id is None:
         return [Lane(0, int(group[0]["id"]), (0,), engine.pending_trials(group[0]))]

@@ -25,7 +25,6 @@ from typing import Any
 from station.errors import StationError, StoreError
 from station.loop.commands import LoopCommand
 from station.loop.process import LoopProcess
-from station.session.actions import ActionState, actions
 from station.session.commands import Abort, AcceptFit, RepeatIndividualBlock, TrialDone
 from station.session.engine import SessionEngine
 from station.session.lanes import Lane, loop_lanes, plan_lanes
@@ -34,7 +33,7 @@ from station.session.live_forms import TlxForms, simulated_consent
 from station.session.live_link import StationLink, input_spec, log_event
 from station.session.live_screens import Screens
 from station.session.recovery import UnsavedTrial
-from station.session.view import FitView, LastTrialView, SessionFacts, StationView
+from station.session.view import FitView, LastTrialView, SessionFacts
 from station.vocabulary import (
     ENDED_SESSION_STATUSES, InputSource, PauseReason, SessionStatus, TrialAbortReason,
     TrialOutcome)
@@ -97,19 +96,9 @@ class LiveSession:
         """The session has two participants (slots A and B)."""
         return self.engine.second_participant_id is not None
 
-    @property
-    def ended(self) -> bool:
-        return self.engine.status in ENDED_SESSION_STATUSES
-
     def facts(self) -> SessionFacts:
         """The store reads and this session's state the view is built from."""
         return session_facts(self)
-
-    @staticmethod
-    def actions(view: StationView) -> dict[str, ActionState]:
-        """What the operator may do now (:func:`station.session.actions.actions` of the
-        view this session's facts went into), with the reason when not."""
-        return actions(view)
 
     def break_left_s(self) -> float | None:
         return None if self.break_ends_at is None else max(0.0, self.break_ends_at - self.clock())
@@ -124,7 +113,7 @@ class LiveSession:
 
     def _phase_now(self) -> str | None:
         snap = self.loop.snapshot if self.loop is not None else None
-        return None if snap is None else str(snap.phase)
+        return None if snap is None else snap.phase
 
     # -- the loop ---------------------------------------------------------------------------
     def start(self) -> None:

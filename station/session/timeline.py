@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import bisect
 import sys
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from station.errors import StationError
 from station.loop.lsl import measure_clocks
@@ -40,7 +40,8 @@ from station.vocabulary import ENDED_SESSION_STATUSES, ClockReadingReason, Sessi
 if TYPE_CHECKING:
     from station.loop.core import FinishedTrial
     from station.loop.lsl import LslOutlets
-    from station.session.engine import PlannedTrial
+    from station.session.engine import PlannedTrial, SessionEngine
+    from station.store.db import Store
 
 
 def trial_markers(trial_id: int, done: FinishedTrial, distance_m: float, width_m: float,
@@ -53,10 +54,10 @@ def trial_markers(trial_id: int, done: FinishedTrial, distance_m: float, width_m
         if not stamps:
             return None
         if t_s is None:
-            return stamps[-1]
+            return float(stamps[-1])
         times = [s[0] for s in samples]
         i = min(bisect.bisect_left(times, t_s - 1e-9), len(stamps) - 1)
-        return stamps[i]
+        return float(stamps[i])
 
     onset = stamps[0] if stamps else None
     out = [(f"target_onset {trial_id} D={distance_m:.4f} W={width_m:.4f} "
@@ -76,7 +77,7 @@ class SessionTimeline:
     it) or a failing outlet must not stop a session; what was lost goes to stderr.
     """
 
-    def __init__(self, store, outlets: LslOutlets | None = None):
+    def __init__(self, store: Store, outlets: LslOutlets | None = None):
         self.store = store
         self.outlets = outlets
         self._seen: tuple[int, str] | None = None  # (session id, status) after a command
@@ -106,7 +107,7 @@ class SessionTimeline:
         self._read_clocks(session_id, ClockReadingReason.SESSION_START)
         self._marker(f"session_start session={session_id}")
 
-    def block_start(self, session_id: int, block: dict) -> None:
+    def block_start(self, session_id: int, block: dict[str, Any]) -> None:
         """``block`` (a ``blocks`` row) starts."""
         self._read_clocks(session_id, ClockReadingReason.BLOCK_START, block["id"])
         self._marker(f"block_start {block['kind']} block={block['ordinal']}")
@@ -133,7 +134,7 @@ class SessionTimeline:
     def session_end(self, status: str) -> None:
         self._marker(f"session_end {status}")
 
-    def after_command(self, engine) -> None:
+    def after_command(self, engine: SessionEngine | None) -> None:
         """Markers of the status changes a command made (the break starting, the session
         ending), for a driver that does not call :meth:`break_start`/:meth:`session_end`
         itself (the live controller calls this after every command)."""

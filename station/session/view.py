@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -345,7 +345,7 @@ class SessionFacts:
     fit_progress: FitProgress | None = None
     get_ready_s: float | None = None  # the get-ready's length while one is due
     get_ready_ends_at: float | None = None  # the controller clock's end of it, once counting
-    get_ready_pages: tuple = ((), ())  # (letters not drawn yet, letters drawn unrendered)
+    get_ready_pages: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())  # (letters not drawn yet, letters drawn unrendered)
     tlx_enabled: bool = True
     ratings: Mapping[str, int] | None = None
     robot_model: RobotModelView | None = None  # robot_model_view(current block, ...)
@@ -445,9 +445,11 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
         blocks=tuple(BlockView(b["ordinal"], b["kind"], b["status"], b["n_trials_planned"])
                      for b in s.blocks),
         current_block=current, trial=trial, setup=s.setup,
-        plan_path=None if s.plan_path is None else tuple(tuple(p) for p in s.plan_path),
+        plan_path=None if s.plan_path is None else tuple(
+            cast("tuple[float, float]", tuple(p)) for p in s.plan_path),
         tlx_due=s.tlx_due,
-        pairs=None if s.pair_order is None else tuple(tuple(p) for p in s.pair_order),
+        pairs=None if s.pair_order is None else tuple(
+            cast("tuple[str, str]", tuple(p)) for p in s.pair_order),
         ratings_given=s.ratings_given,
         # a break is over once the session ended (its last form came in before the count)
         break_left_s=None if s.break_ends_at is None or s.status not in (
