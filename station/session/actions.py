@@ -32,6 +32,7 @@ class Action(StrEnum):
     ACCEPT_FIT = "accept_fit"
     REJECT_FIT = "reject_fit"
     REPEAT_BLOCK = "repeat_block"
+    RETRY_STORAGE = "retry_storage"
 
 
 @dataclass(frozen=True)
@@ -75,14 +76,16 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
     ended = s is None or status in ENDED_SESSION_STATUSES
     failing = not view.storage.ok
     out: dict[str, ActionState] = {}
+    # trials kept in memory (or the files lost): the station retries, the operator may too
+    out["retry_storage"] = no(True) if failing else no(False, "no unsaved trials: recording works")
     if ended and not failing:
         out["create"] = no(True)
         out["resume"] = no(False, "no interrupted session") if not view.interrupted else \
             no(True) if resume_selected else \
             no(False, "choose a session under Interrupted first")
     else:
-        why = ("finished trials are not stored yet: fix the storage first" if failing else
-               f"session {s.id} is open; finish or abort it first")
+        why = ("finished trials are not stored yet: fix the storage first"
+               if failing or s is None else f"session {s.id} is open; finish or abort it first")
         out["create"] = out["resume"] = no(False, why)
     none = "no session: create or resume one"
     if ended:
@@ -92,6 +95,7 @@ def actions(view: StationView, *, resume_selected: bool = True) -> dict[str, Act
                      "assign_screen"):
             out[name] = no(False, why)
         return out
+    assert s is not None  # not ended: a session is open
     out["abort"] = no(True)
     out["consent_on_paper"] = _paper_consent(s)
     out["assign_screen"] = no(True) if s.slots else no(
