@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from hypothesis import settings
+
+from station.store.rows import Block
 
 ROOT = Path(__file__).resolve().parents[1]
 """The checkout the tests run from."""
@@ -250,3 +252,12 @@ def start_doc_client(code: Path, port: int, out: Path, mode: str = "steady",
 
     return subprocess.Popen([sys.executable, "-c", DOC_CLIENT_DRIVER, str(code), str(port),
                              str(out), mode, str(seconds)], cwd=cwd)
+
+
+def block_row(**given: Any) -> Block:
+    """A ``blocks`` row with the fields a test names (the rest: a pending block of session 7)."""
+    row: dict[str, Any] = dict(
+        id=given.get("ordinal", 0) + 1, session_id=7, ordinal=0, kind="individual",
+        leader_coefficient=None, n_trials_planned=9, obstacles=1, show_partner_plan=0,
+        fit_id=None, status="pending", started_at=None, ended_at=None)
+    return Block(**{**row, **given})

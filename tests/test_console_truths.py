@@ -14,7 +14,7 @@ import dataclasses
 from types import SimpleNamespace
 
 import pytest
-from conftest import wait_until
+from conftest import block_row, wait_until
 
 from station.session.commands import (AssignPage, ClientDisconnected, Consent, Create,
                                       StartBlock, TaskShown)
@@ -40,13 +40,13 @@ def _slot(slot, **changes):
 
 
 def _facts(**changes) -> SessionFacts:
-    blocks = [{"ordinal": 0, "kind": "individual", "status": "running", "n_trials_planned": 9},
-              {"ordinal": 1, "kind": "individual", "status": "running", "n_trials_planned": 9},
-              {"ordinal": 2, "kind": "dyad", "status": "pending", "n_trials_planned": 9}]
+    blocks = [block_row(ordinal=0, kind="individual", status="running", n_trials_planned=9),
+              block_row(ordinal=1, kind="individual", status="running", n_trials_planned=9),
+              block_row(ordinal=2, kind="dyad", status="pending", n_trials_planned=9)]
     facts = SessionFacts(
         session_id=4, code="P-A", protocol_name="dyad_obstacle", status=SessionStatus.RUNNING,
         block_order=["individual", "dyad"], consent_text="", blocks=blocks,
-        current_block={"ordinal": 0, "kind": "individual", "show_partner_plan": 0},
+        current_block=block_row(ordinal=0, kind="individual", show_partner_plan=0),
         current_n_total=9, current_outcomes={"success": 3}, setup=_condition(0.15, 0.02),
         plan_path=None, tlx_due=False, pair_order=None, ratings_given=False,
         break_ends_at=None, fit=None, last_trial=None, paused=False, robot_blocks=False,
@@ -123,7 +123,7 @@ def test_no_break_countdown_once_the_session_completed():
 
 
 def test_no_robot_fit_is_named_before_one_exists():
-    block = {"kind": "robot_equal", "fit_id": None}
+    block = block_row(kind="robot_equal", fit_id=None)
     view = robot_model_view(block, None, "P07")
     assert view.sentence == "The robot will use P07's own fit once one is accepted (none yet)."
     assert robot_model_view(block, None, "P07", 5).sentence == \

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, block_row
 
 from station.analysis.fit_figure import DPI, FIGSIZE_IN, fit_overlay_image
 from station.model.geometry import TrialGeometry
@@ -40,17 +40,16 @@ def test_participant_screen(status, tlx_due, ratings_given, break_running, scree
                               break_running=break_running) is screen
 
 
+
 def _facts(**changes) -> SessionFacts:
     condition = SimpleNamespace(distance_m=0.15, width_m=0.02, index_of_difficulty=3.0)
     setup = SimpleNamespace(tag=SimpleNamespace(ordinal=4, condition=condition))
     facts = SessionFacts(
         session_id=7, code="P-TEST1", protocol_name="demo", status=SessionStatus.BREAK,
         block_order=["individual", "robot_equal"], consent_text="consent",
-        blocks=[{"ordinal": 0, "kind": "individual", "status": "completed",
-                 "n_trials_planned": 9},
-                {"ordinal": 1, "kind": "robot_equal", "status": "pending",
-                 "n_trials_planned": 9}],
-        current_block={"ordinal": 1, "kind": "robot_equal", "show_partner_plan": 1},
+        blocks=[block_row(ordinal=0, kind="individual", status="completed", n_trials_planned=9),
+                block_row(ordinal=1, kind="robot_equal", status="pending", n_trials_planned=9)],
+        current_block=block_row(ordinal=1, kind="robot_equal", show_partner_plan=1),
         current_n_total=9, current_outcomes={"success": 2, "collision": 1}, setup=setup,
         plan_path=[(0.0, 0.1), (0.01, 0.2)], tlx_due=True,
         pair_order=[("mental", "effort")], ratings_given=False, break_ends_at=110.0,
@@ -117,14 +116,14 @@ def test_the_console_status_says_which_model_drives_the_robot():
 
     common = dict(version=1, message="", now=100.0, input_source="simulated",
                   loop_scheduling=None, device_status=None, interrupted=())
-    block = {"ordinal": 1, "kind": "robot_equal", "show_partner_plan": 1, "fit_id": 3}
+    block = block_row(ordinal=1, kind="robot_equal", show_partner_plan=1, fit_id=3)
     facts = _facts(current_block=block,
                    robot_model=robot_model_view(block, None, "P-TEST1"))
     text = status_markdown(build_view(storage=StorageView(), storage_message="",
                                       session=facts, **common), None)
     assert "The robot uses P-TEST1's own fit (fit 3)." in text
     # an individual block has no robot: no line about a robot model
-    solo = {"ordinal": 0, "kind": "individual", "show_partner_plan": 0}
+    solo = block_row(ordinal=0, kind="individual", show_partner_plan=0)
     facts = _facts(current_block=solo, robot_model=robot_model_view(solo, None, "P-TEST1"))
     text = status_markdown(build_view(storage=StorageView(), storage_message="",
                                       session=facts, **common), None)
@@ -136,10 +135,10 @@ def test_an_ended_session_says_where_it_stopped_not_which_trial_is_next():
 
     common = dict(version=1, message="", now=100.0, input_source="simulated",
                   loop_scheduling=None, device_status=None, interrupted=())
-    blocks = [{"ordinal": 0, "kind": "individual", "status": "aborted", "n_trials_planned": 9}]
+    blocks = [block_row(ordinal=0, kind="individual", status="aborted", n_trials_planned=9)]
     facts = _facts(status=SessionStatus.ABORTED, blocks=blocks, tlx_due=False,
                    break_ends_at=None,
-                   current_block={"ordinal": 0, "kind": "individual", "show_partner_plan": 0})
+                   current_block=block_row(ordinal=0, kind="individual", show_partner_plan=0))
     text = status_markdown(build_view(storage=StorageView(), storage_message="",
                                       session=facts, **common), None)
     assert "3 of 9 trials done when the session ended" in text

@@ -233,8 +233,8 @@ class StationController:
         cannot be resumed; the audit trail says why).
         """
         with translate_sqlite_errors("reading the unfinished sessions", str(self.store.path)):
-            found = [(r["id"], "was " + r["status"]) for r in self.store.unfinished_sessions()]
-            found += [(r["id"], "before consent")
+            found = [(r.id, "was " + r.status) for r in self.store.unfinished_sessions()]
+            found += [(r.id, "before consent")
                       for r in self.store.sessions_with_status(SessionStatus.REGISTERED)]
             for session_id, when in found:
                 interrupt_found(self.store, session_id, when)
@@ -426,7 +426,7 @@ class StationController:
         if row is None:
             raise StationError(f"there is no participant with code {code!r}")
         e = self.engine
-        mine = e is not None and row["id"] in (e.participant_id, e.second_participant_id)
+        mine = e is not None and row.id in (e.participant_id, e.second_participant_id)
         if e is not None and mine and e.status not in ENDED_SESSION_STATUSES:
             raise StationError(f"session {e.session_id} of this participant is {e.status} in "
                                "this station: abort it first; nothing was deleted")
@@ -459,8 +459,8 @@ class StationController:
     # -- the view -------------------------------------------------------------------------
     def _refresh_interrupted(self) -> None:
         self.interrupted = tuple(
-            InterruptedSessionView(r["id"], r["codes"], r["protocol_name"], r["started_at"],
-                                   self.store.finished_trials_per_block(r["id"]))
+            InterruptedSessionView(r.id, r.codes, r.protocol_name, r.started_at,
+                                   self.store.finished_trials_per_block(r.id))
             for r in self.store.sessions_with_status(SessionStatus.INTERRUPTED))
 
     def _publish(self) -> None:

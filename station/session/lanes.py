@@ -18,6 +18,8 @@ lane of the running block:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from station.store.rows import Block
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -40,15 +42,15 @@ class Lane:
     """A trial is armed or running on this lane (its TrialDone has not arrived)."""
 
 
-def plan_lanes(engine: SessionEngine, group: list[dict[str, Any]]) -> list[Lane]:
+def plan_lanes(engine: SessionEngine, group: list[Block]) -> list[Lane]:
     """The lanes that run ``group`` (``engine.block_group()``: the blocks run together)."""
     if engine.second_participant_id is None:
-        return [Lane(0, int(group[0]["id"]), (0,), engine.pending_trials(group[0]))]
+        return [Lane(0, group[0].id, (0,), engine.pending_trials(group[0]))]
     lanes: list[Lane] = []
     for block in group:
         slot = engine.slot_of(block)
         drivers = (0, 1) if slot is None else (int(slot),)
-        lanes.append(Lane(len(lanes), int(block["id"]), drivers, engine.pending_trials(block)))
+        lanes.append(Lane(len(lanes), block.id, drivers, engine.pending_trials(block)))
     return lanes
 
 

@@ -23,7 +23,7 @@ import time
 from typing import Any
 
 from station.errors import StationError, StoreError
-from station.loop.commands import LoopCommand
+from station.loop.messages import LoopCommand
 from station.loop.process import LoopProcess
 from station.session.commands import Abort, AcceptFit, RepeatIndividualBlock, TrialDone
 from station.session.engine import SessionEngine
@@ -567,8 +567,8 @@ class LiveSession:
                                "need no repeat of the individual block")
         block = self.engine.repeat_individual_block()
         self.fit_view = None  # an undecided fit is replaced by one over more trials
-        self.note.set(f"block {block['ordinal'] + 1} repeats the individual block "
-                      f"({block['n_trials_planned']} new trials); start it when the "
+        self.note.set(f"block {block.ordinal + 1} repeats the individual block "
+                      f"({block.n_trials_planned} new trials); start it when the "
                       "participant is ready", "block")
 
 

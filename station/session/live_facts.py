@@ -11,12 +11,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from station.model.oa import rollout
-from station.session.engine import SessionEngine, fit_usable, observed_trials
+from station.model.fit_input import fit_usable, observed_trials
+from station.session.engine import SessionEngine
 from station.session.lanes import lane_of_slot
 from station.session.view import (
     SLOT_LETTERS, FitProgress, FitView, SessionFacts, SlotView, participant_screen,
     robot_model_view, slot_screen, slot_waiting_text)
 from station.store.db import Store
+from station.store.rows import Block, Fit
 from station.vocabulary import ROBOT_KINDS, BlockKind, BlockStatus, SessionStatus
 
 if TYPE_CHECKING:
@@ -42,15 +44,15 @@ def session_facts(live: LiveSession) -> SessionFacts:
     row = store.get_session(e.session_id)
     current = e.current_block()
     setup = live.current_setup
-    code = store.get_participant(e.participant_id)["code"]
+    code = store.get_participant(e.participant_id).code
     tlx_due = e.tlx_missing() is not None
     return SessionFacts(
         session_id=e.session_id, code=code,
-        protocol_name=e.protocol_name, status=row["status"],
-        block_order=list(row["block_order"]), consent_text=e.consent_text(),
+        protocol_name=e.protocol_name, status=row.status,
+        block_order=list(row.block_order), consent_text=e.consent_text(),
         blocks=e.blocks(), current_block=current,
         current_n_total=0 if current is None else len(e.trial_queue(current)),
-        current_outcomes={} if current is None else store.outcome_counts(current["id"]),
+        current_outcomes={} if current is None else store.outcome_counts(current.id),
         setup=setup, plan_path=planned_path(live.facts_cache, setup, current),
         tlx_due=tlx_due, pair_order=forms.pair_order,
         ratings_given=forms.ratings is not None, break_ends_at=live.break_ends_at,
@@ -64,8 +66,8 @@ def session_facts(live: LiveSession) -> SessionFacts:
         robot_model=robot_model_view(current, None if current is None else
                                      e.robot_model_for(current), code,
                                      accepted_fit_id(store, e, current)),
-        purpose=row.get("purpose") or "study",
-        slots=slot_views(live, row["status"], e.tlx_missing() is not None),
+        purpose=row.purpose or "study",
+        slots=slot_views(live, row.status, e.tlx_missing() is not None),
         page=None if live.dyad else live.pages.get(0),
         robot_blocks=e.protocol.has_robot_blocks, paused_for=live.paused_for)
 
@@ -84,7 +86,7 @@ def slot_views(live: LiveSession, status: str, tlx_due: bool) -> tuple[SlotView,
         lane = lane_of_slot(lanes, slot)
         other = lane_of_slot(lanes, 1 - slot)
         n_done = n_total = 0
-        block: Mapping[str, Any] | None = None
+        block: Block | None = None
         outcomes: Mapping[str, int] = {}
         if lane is not None:
             block = store.get_block(lane.block_id)
@@ -100,7 +102,7 @@ def slot_views(live: LiveSession, status: str, tlx_due: bool) -> tuple[SlotView,
         order = forms.slot_pair_orders.get(slot)
         held = forms.slot_ratings.get(slot)
         out.append(SlotView(
-            slot=slot, letter=letter, code=store.get_participant(pid)["code"],
+            slot=slot, letter=letter, code=store.get_participant(pid).code,
             input_source=live.slot_inputs[slot], page=live.pages.get(slot),
             consent=consent, lane=None if lane is None else lane.index,
             setup=None if lane is None else lane.setup, n_done=n_done, n_total=n_total,
@@ -115,18 +117,18 @@ def slot_views(live: LiveSession, status: str, tlx_due: bool) -> tuple[SlotView,
             pairs=None if order is None else tuple(tuple(x) for x in order),
             ratings=None if held is None else tuple((k, int(v)) for k, v in held.items()),
             tlx_draft=tuple((forms.draft_of(pid) or {}).items()),
-            block_ordinal=None if block is None else int(block["ordinal"]),
+            block_ordinal=None if block is None else block.ordinal,
             outcomes=dict(outcomes), last_trial=live.slot_last_trials.get(slot)))
     return tuple(out)
 
 
 def accepted_fit_id(store: Store, engine: SessionEngine,
-                    block: Mapping[str, Any] | None) -> int | None:
+                    block: Block | None) -> int | None:
     """The session's accepted fit while ``block`` is a robot block (else None)."""
-    if block is None or block.get("fit_id") or block["kind"] not in ROBOT_KINDS:
+    if block is None or block.fit_id or block.kind not in ROBOT_KINDS:
         return None
     row = store.latest_fit(engine.session_id, accepted_only=True)
-    return None if row is None else int(row["id"])
+    return None if row is None else int(row.id)
 
 
 def fit_progress(store: Store, engine: SessionEngine) -> FitProgress | None:
@@ -137,17 +139,17 @@ def fit_progress(store: Store, engine: SessionEngine) -> FitProgress | None:
         return None
     need = e.protocol.fit.min_successful_trials
     # the individual blocks so far, the running one included (its successes count too)
-    have = sum(1 for b in e.blocks() if b["kind"] == BlockKind.INDIVIDUAL
-               and b["status"] != BlockStatus.ABORTED
-               for t in store.trials_of(b["id"]) if fit_usable(t))
+    have = sum(1 for b in e.blocks() if b.kind == BlockKind.INDIVIDUAL
+               and b.status != BlockStatus.ABORTED
+               for t in store.trials_of(b.id) if fit_usable(t))
     return FitProgress(have=have, need=need, short=e.fit_shortfall() is not None)
 
 
 def planned_path(cache: FactsCache, setup: Any,
-                 current: Mapping[str, Any] | None) -> list[tuple[float, float]] | None:
+                 current: Block | None) -> list[tuple[float, float]] | None:
     """The robot's planned path for the trial (block option show_partner_plan), computed
     once per armed trial."""
-    if setup is None or current is None or not current["show_partner_plan"] or \
+    if setup is None or current is None or not current.show_partner_plan or \
             setup.partner_params is None:
         return None
     if cache.plan_for is not setup:
@@ -158,23 +160,24 @@ def planned_path(cache: FactsCache, setup: Any,
     return cache.plan_path
 
 
-def fit_view_of(store: Store, engine: SessionEngine, row: Mapping[str, Any]) -> FitView:
+def fit_view_of(store: Store, engine: SessionEngine, row: Fit) -> FitView:
     """The view of a stored fit, with its overlay figure over the trials it pooled."""
     from station.analysis.fit_figure import fit_overlay_image, rmse_guide  # loads matplotlib
     from station.model.oa import OAParams
 
-    trials = [t for b in engine.fit_source_blocks() for t in observed_trials(store, b["id"])]
-    params = OAParams.from_dict(row["params"])
-    accepted = row.get("accepted")
-    return FitView(fit_id=int(row["id"]), rmse_m=float(row["rmse_m"]),
-                   n_trials=int(row["n_trials"]), params=params.to_dict(),
-                   fit_seconds=float(row.get("fit_seconds") or 0.0),
+    trials = [t for b in engine.fit_source_blocks() for t in observed_trials(store, b.id)]
+    params = OAParams.from_dict(row.params)
+    accepted = row.accepted
+    assert row.rmse_m is not None, "a stored fit has its RMSE"
+    return FitView(fit_id=row.id, rmse_m=float(row.rmse_m),
+                   n_trials=row.n_trials, params=params.to_dict(),
+                   fit_seconds=float(row.fit_seconds or 0.0),
                    image=fit_overlay_image(trials, params),
-                   rmse_guide=rmse_guide(float(row["rmse_m"]),
+                   rmse_guide=rmse_guide(float(row.rmse_m),
                                          {t.geom.target_width_m for t in trials}),
                    estimates=tuple(
                        (name, float(e["value"]), float(e["se"]), bool(e["pinned_down"]))
-                       for name, e in (row.get("detail") or {}).get("estimates", {}).items()),
+                       for name, e in (row.detail or {}).get("estimates", {}).items()),
                    accepted=None if accepted is None else bool(accepted))
 
 
@@ -182,6 +185,6 @@ def stored_fit_view(store: Store, engine: SessionEngine) -> FitView | None:
     """The session's accepted fit, else its undecided one (after resume), else None."""
     row = store.latest_fit(engine.session_id, accepted_only=True) or \
         store.latest_fit(engine.session_id)
-    if row is None or (row.get("accepted") is not None and not row["accepted"]):
+    if row is None or (row.accepted is not None and not row.accepted):
         return None  # only a rejected fit: a new one follows
     return fit_view_of(store, engine, row)

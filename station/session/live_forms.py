@@ -121,16 +121,16 @@ class TlxForms:
             if live.slot_inputs[slot] != InputSource.SIMULATED:
                 continue
             traits = draw_population(len(e.participant_ids), e.seed)[slot]
-            sp = SimulatedParticipant(traits, seed=e.seed * 7 + block["ordinal"] + 1_009 * slot)
-            trials = live.store.trials_of(block["id"])
-            collisions = sum(t["outcome"] == TrialOutcome.COLLISION for t in trials)
-            ratings = sp.tlx_ratings(float(block["leader_coefficient"] or 0.0), collisions,
+            sp = SimulatedParticipant(traits, seed=e.seed * 7 + block.ordinal + 1_009 * slot)
+            trials = live.store.trials_of(block.id)
+            collisions = sum(t.outcome == TrialOutcome.COLLISION for t in trials)
+            ratings = sp.tlx_ratings(float(block.leader_coefficient or 0.0), collisions,
                                      len(trials))
             order = self.slot_pair_orders.get(slot)
             pairs = [(a, b, sp.choose_pair(a, b)) for a, b in order] if order else None
             e.submit_tlx(ratings, pairs, participant_id=pid)
-            live.timeline.tlx_submitted(block["ordinal"])
-            live._event("simulated_tlx", {"slot": slot, "block_ordinal": block["ordinal"]})
+            live.timeline.tlx_submitted(block.ordinal)
+            live._event("simulated_tlx", {"slot": slot, "block_ordinal": block.ordinal})
 
     def _due_from(self, slot: int) -> int:
         """A two-participant session: the participant id of ``slot`` whose TLX is due."""
@@ -154,8 +154,8 @@ class TlxForms:
             clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
             block = next(b for b, who in e.tlx_due() if who == pid)
             e.submit_tlx_ratings(clean, participant_id=pid)
-            self.drafts.pop((pid, block["id"]), None)
-            live.timeline.tlx_submitted(block["ordinal"])
+            self.drafts.pop((pid, block.id), None)
+            live.timeline.tlx_submitted(block.ordinal)
             if e.pairs_needed(pid):
                 self.slot_ratings[command.slot] = clean  # stored; the pairs come next
                 return
@@ -166,8 +166,8 @@ class TlxForms:
             raise StationError("no NASA-TLX is due")
         clean = parse_ratings(command.ratings, step=e.protocol.tlx.step)
         e.submit_tlx_ratings(clean)
-        self.drafts.pop((e.participant_id, found["id"]), None)
-        live.timeline.tlx_submitted(found["ordinal"])
+        self.drafts.pop((e.participant_id, found.id), None)
+        live.timeline.tlx_submitted(found.ordinal)
         if e.pairs_needed():
             self.ratings = clean  # stored; the pairwise comparisons come next
             return
@@ -193,14 +193,14 @@ class TlxForms:
             raise StationError(f"a NASA-TLX answer is one of the scales {', '.join(SCALES)} "
                                f"and a value {RATING_MIN}..{RATING_MAX} in steps of {step} "
                                f"(got {command.scale!r}, {value!r})")
-        self.drafts.setdefault((pid, block["id"]), {})[command.scale] = value
+        self.drafts.setdefault((pid, block.id), {})[command.scale] = value
 
     def draft_of(self, pid: int) -> dict[str, int] | None:
         """The ratings ``pid`` gave on the form now due and did not submit (None: none)."""
         e = self.live.engine
         block = next((b for b, who in e.tlx_due() if who == pid), None) \
             if e.status == SessionStatus.BREAK else None
-        return None if block is None else self.drafts.get((pid, block["id"]))
+        return None if block is None else self.drafts.get((pid, block.id))
 
     def submit_pairs(self, command: TlxPairs) -> None:
         live = self.live

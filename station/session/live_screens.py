@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from station.errors import StationError
+from station.store.rows import Block
 from station.session.commands import AssignPage, ClientDisconnected, TaskShown
 from station.session.lanes import lane_of_slot
 from station.session.view import SLOT_LETTERS
@@ -115,7 +116,7 @@ class Screens:
         raise StationError(f"screen {client_id} is not the participant's screen: its "
                            f"{what} answer was refused (Participants: choose the screen)")
 
-    def require(self, group: list[dict[str, Any]]) -> None:
+    def require(self, group: list[Block]) -> None:
         """Every person in ``group`` (browser or device input) has a screen assigned."""
         live = self.live
         e = live.engine

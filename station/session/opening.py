@@ -78,11 +78,11 @@ def resume_engine(store: Store,
     engine = SessionEngine.load(store, int(command.session_id))
     engine.resume()  # it logs the finished trials per block (session_resumed)
     row = store.get_session(engine.session_id)
-    first = input_source_of(command.input_source or row["input_source"])
+    first = input_source_of(command.input_source or row.input_source)
     if engine.second_participant_id is None:
         return engine, (first,)
-    stored = [ev["detail"]["inputs"] for ev in store.events_of(engine.session_id)
-              if ev["kind"] == "slot_inputs"]
+    stored = [ev.detail["inputs"] for ev in store.events_of(engine.session_id)
+              if ev.kind == "slot_inputs"]
     return engine, (first, input_source_of(stored[-1][1]) if stored else first)
 
 
@@ -93,7 +93,7 @@ def interrupt_found(store: Store, session_id: int, when: str) -> None:
     try:
         engine = SessionEngine.load(store, session_id)
     except (StationError, ValueError) as err:  # e.g. tomllib's error on a damaged text
-        if store.get_session(session_id)["status"] != SessionStatus.INTERRUPTED:
+        if store.get_session(session_id).status != SessionStatus.INTERRUPTED:
             with store.atomic():
                 store.set_session_status(session_id, SessionStatus.INTERRUPTED)
                 store.log_event(session_id, "session_interrupted",

@@ -34,6 +34,7 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from station.errors import StationError
+from station.store.rows import Block
 from station.loop.lsl import measure_clocks
 from station.vocabulary import ENDED_SESSION_STATUSES, ClockReadingReason, SessionStatus
 
@@ -107,10 +108,10 @@ class SessionTimeline:
         self._read_clocks(session_id, ClockReadingReason.SESSION_START)
         self._marker(f"session_start session={session_id}")
 
-    def block_start(self, session_id: int, block: dict[str, Any]) -> None:
+    def block_start(self, session_id: int, block: Block) -> None:
         """``block`` (a ``blocks`` row) starts."""
-        self._read_clocks(session_id, ClockReadingReason.BLOCK_START, block["id"])
-        self._marker(f"block_start {block['kind']} block={block['ordinal']}")
+        self._read_clocks(session_id, ClockReadingReason.BLOCK_START, block.id)
+        self._marker(f"block_start {block.kind} block={block.ordinal}")
 
     def trial_armed(self, planned: PlannedTrial) -> None:
         """The loop was given the next trial (its target appears after the hold)."""
@@ -148,7 +149,7 @@ class SessionTimeline:
                 return
             if status == SessionStatus.BREAK and (seen is None or seen[1] != status):
                 block = engine.last_completed_block()
-                self.break_start(block["ordinal"] if block is not None else -1)
+                self.break_start(block.ordinal if block is not None else -1)
             elif status in ENDED_SESSION_STATUSES:
                 self.session_end(status)
         except StationError as err:

@@ -17,6 +17,7 @@ from typing import Any, cast
 import numpy as np
 
 from station.protocol.robot_model import RobotModel
+from station.store.rows import Block
 from station.vocabulary import ROBOT_KINDS, ENDED_SESSION_STATUSES, InputSource, SessionStatus
 
 
@@ -150,15 +151,15 @@ class RobotModelView:
     (pair SIM-1-001+SIM-1-002, 76 trials, RMSE 2.19 mm), not P07's own fit (fit 3; stored)." """
 
 
-def robot_model_view(block: Mapping[str, Any] | None, model: RobotModel | None,
+def robot_model_view(block: Block | None, model: RobotModel | None,
                      participant_code: str, accepted_fit_id: int | None = None,
                      ) -> RobotModelView | None:
     """The :class:`RobotModelView` of a block row (None unless it is a robot block);
     ``model``: ``SessionEngine.robot_model_for(block)``; ``accepted_fit_id``: the session's
     accepted fit, if any (a block not started yet names no fit of its own)."""
-    if block is None or block["kind"] not in ROBOT_KINDS:
+    if block is None or block.kind not in ROBOT_KINDS:
         return None
-    fit_id = block.get("fit_id") or accepted_fit_id
+    fit_id = block.fit_id or accepted_fit_id
     fit = f"fit {fit_id}" if fit_id else None
     if model is not None:
         side = (f", mirrored to {participant_code}'s preferred side"
@@ -328,8 +329,8 @@ class SessionFacts:
     status: str
     block_order: Sequence[str]
     consent_text: str
-    blocks: Sequence[Mapping[str, Any]]  # store rows of the session's blocks
-    current_block: Mapping[str, Any] | None  # store row of the first block not completed
+    blocks: Sequence[Block]  # the session's blocks
+    current_block: Block | None  # the first block not completed
     current_n_total: int
     current_outcomes: Mapping[str, int]
     setup: Any
@@ -431,9 +432,9 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
     s = session
     cur = s.current_block
     current = None if cur is None else CurrentBlockView(
-        ordinal=cur["ordinal"], kind=cur["kind"], n_total=s.current_n_total,
+        ordinal=cur.ordinal, kind=cur.kind, n_total=s.current_n_total,
         n_done=sum(s.current_outcomes.values()), outcomes=dict(s.current_outcomes),
-        show_partner_plan=bool(cur["show_partner_plan"]))
+        show_partner_plan=bool(cur.show_partner_plan))
     planned = s.setup.tag if s.setup is not None else None
     trial = None if planned is None else TrialView(
         ordinal=planned.ordinal, distance_m=planned.condition.distance_m,
@@ -442,7 +443,7 @@ def build_view(*, version: int, message: str, now: float, note_step: str = "", i
     view = SessionView(
         id=s.session_id, code=s.code, protocol=s.protocol_name, status=s.status,
         block_order=tuple(s.block_order), consent_text=s.consent_text,
-        blocks=tuple(BlockView(b["ordinal"], b["kind"], b["status"], b["n_trials_planned"])
+        blocks=tuple(BlockView(b.ordinal, b.kind, b.status, b.n_trials_planned)
                      for b in s.blocks),
         current_block=current, trial=trial, setup=s.setup,
         plan_path=None if s.plan_path is None else tuple(

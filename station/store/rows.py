@@ -31,21 +31,6 @@ class Row:
         names, values = _getters(type(self))
         return dict(zip(names, values(self)))
 
-    # removed at integration: controller/console still index rows
-    def __getitem__(self, name: str) -> Any:
-        try:
-            return getattr(self, name)
-        except AttributeError:
-            raise KeyError(name) from None
-
-    # removed at integration: controller/console still index rows
-    def get(self, name: str, default: Any = None) -> Any:
-        return getattr(self, name, default)
-
-    # removed at integration: controller/console still index rows
-    def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and name in field_names(type(self))
-
 
 _FIELDS: dict[type, tuple[str, ...]] = {}
 

@@ -24,7 +24,7 @@ from station.session.commands import (
     Abort, AcceptFit, AssignPage, Create, ExtendBreak, Log, Pause, RepeatIndividualBlock,
     Resume, RetryStorage, SkipBreak, StartBlock, Unpause)
 from station.session.controller import new_pseudonym
-from station.session.view import SessionView, StationView
+from station.session.view import FitProgress, SessionView, StationView
 from station.ui.data_panel import DataPanel
 from station.ui.console_status import (  # noqa: F401 - the console's names for them
     DEVICE_LINE_PERIOD_S, device_markdown, pair_block_lines, pair_last_trial_lines,
@@ -45,7 +45,8 @@ class OperatorPanel:
         self.c = controller
         self.db_path = Path(db_path)
         self._shown_status = ""
-        self._fit_shown = None
+        self._fit_shown: tuple[tuple[int, bool | None] | None, FitProgress | None, bool] | None \
+            = None
         gui = client.gui
         gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False,
                             control_width="large")
@@ -54,9 +55,10 @@ class OperatorPanel:
         # the device line: its own element, refreshed from the loop's shared memory by the
         # UI loop (refresh_device), not only when the controller's view changes
         self.device_md = gui.add_markdown("")
-        self._device_shown = ("", None, 0.0)  # text, stale flags, when sent
+        self._device_shown: tuple[str, tuple[bool, ...] | None, float] = ("", None, 0.0)
+        # (text, stale flags, when sent)
         self.message = gui.add_markdown("")  # a note that concerns no one step
-        self._pseudonym_session = None  # the session the code field was last reset for
+        self._pseudonym_session: int | None = None  # the session the code field was last reset for
         self._resume_hint = ""
         # shown only while finished trials cannot be stored (view.storage.ok false)
         self.retry_storage = gui.add_button("Retry storage", color="orange", visible=False)
@@ -101,7 +103,7 @@ class OperatorPanel:
         self.fit_folder = gui.add_folder("Fit")
         with self.fit_folder:
             self.fit_md = gui.add_markdown(NO_FIT_TEXT)
-            self.fit_img = None
+            self.fit_img: viser.GuiImageHandle | None = None
             self.accept = gui.add_button("Accept fit, allow robot blocks", color="green")
             self.refit = gui.add_button("Reject and refit")
             self.repeat_block = gui.add_button("Repeat the individual block", color="orange")
@@ -139,7 +141,7 @@ class OperatorPanel:
                            if pair else None))
         # a pilot or test session is chosen for one session: the next one is a study
         # session unless the operator chooses again
-        self.purpose.value = SESSION_PURPOSES[0]
+        self.purpose.value = SESSION_PURPOSES[0]  # type: ignore[misc]  # viser setter
 
     def _two_participants(self, protocol_name: str) -> bool:
         loaded = self.c.protocols.get(protocol_name)
@@ -187,7 +189,7 @@ class OperatorPanel:
                 dropdown.options = list(options)
             value = labels.get(slot.page, NO_PAGE)
             if dropdown.value != value:
-                dropdown.value = value
+                dropdown.value = value  # type: ignore[misc]  # viser setter
             need = slot.needs_page
             if dropdown.disabled == need:
                 dropdown.disabled = not need
@@ -208,7 +210,7 @@ class OperatorPanel:
         if tuple(self.page_a.options) != options:
             self.page_a.options = list(options)
         if self.page_a.value != value:
-            self.page_a.value = value
+            self.page_a.value = value  # type: ignore[misc]  # viser setter
         if self.page_a.disabled:
             self.page_a.disabled = False
 
@@ -217,10 +219,10 @@ class OperatorPanel:
         self.create.on_click(self._on_create)
         self.protocol.on_update(lambda _e: self._show_pair_fields())
         # only the operator's choices (viser also calls back when refresh_pages sets one)
-        self.page_a.on_update(lambda e: e.client is not None and
-                              self._on_page_choice(0, self.page_a))
-        self.page_b.on_update(lambda e: e.client is not None and
-                              self._on_page_choice(1, self.page_b))
+        self.page_a.on_update(lambda e: self._on_page_choice(0, self.page_a)
+                              if e.client is not None else None)
+        self.page_b.on_update(lambda e: self._on_page_choice(1, self.page_b)
+                              if e.client is not None else None)
         self._show_pair_fields()
         self.resume.on_click(self._on_resume)
         self.retry_storage.on_click(lambda _e: c.post(RetryStorage()))
@@ -325,12 +327,14 @@ class OperatorPanel:
         """IP, collisions and TLX by block of the session that just ended; while a session
         is open, that its results come when it ends (not the previous session's); with no
         session in this run (e.g. after a restart), the newest ended one in the database."""
-        ended = session is not None and session.status in RESULT_STATUSES
-        key = session.id if ended else (None if session is None else ("open", session.id))
+        ended_id = session.id if session is not None and session.status in RESULT_STATUSES \
+            else None
+        key = ended_id if ended_id is not None else \
+            (None if session is None else ("open", session.id))
         if self._results_for == key:
             return
         self._results_for = key
-        if session is not None and not ended:
+        if session is not None and ended_id is None:
             self.results_md.content = (f"Session {session.id}'s results appear here when it "
                                        "ends.")
             return
@@ -338,7 +342,7 @@ class OperatorPanel:
         from station.errors import StationError
 
         try:
-            sid = session.id if ended else newest_ended_session(self.db_path)
+            sid = ended_id if ended_id is not None else newest_ended_session(self.db_path)
             self.results_md.content = NO_RESULTS_TEXT if sid is None else \
                 results_markdown(session_summary(self.db_path, sid))
         except StationError as err:
@@ -434,20 +438,19 @@ class OperatorPanel:
         """While a session is open the code field shows its participant (read-only); a
         fresh pseudonym appears only when a new session can be created."""
         s = view.session
-        open_session = s is not None and s.is_open
-        if open_session:
+        if s is not None and s.is_open:
             if self._pseudonym_session != s.id:
                 self._pseudonym_session = s.id
-                self.code.value = s.code
+                self.code.value = s.code  # type: ignore[misc]  # viser setter
                 self.code.disabled = True
                 if s.slots:  # participant B's too
-                    self.code_b.value = s.slots[1].code
+                    self.code_b.value = s.slots[1].code  # type: ignore[misc]  # viser setter
                     self.code_b.disabled = True
         elif self._pseudonym_session is not None:
             self._pseudonym_session = None
-            self.code.value = new_pseudonym()
+            self.code.value = new_pseudonym()  # type: ignore[misc]  # viser setter
             self.code.disabled = False
-            self.code_b.value = new_pseudonym()
+            self.code_b.value = new_pseudonym()  # type: ignore[misc]  # viser setter
             self.code_b.disabled = False
 
 
@@ -470,7 +473,7 @@ def newest_ended_session(db_path: Path) -> int | None:
 
     with open_readonly(db_path) as store:
         rows = store.session_purposes()
-    return next((r["id"] for r in reversed(rows) if r["status"] in RESULT_STATUSES), None)
+    return next((r.id for r in reversed(rows) if r.status in RESULT_STATUSES), None)
 
 
 NO_FIT_TEXT = "No fit yet (it follows the individual block)."
