@@ -20,6 +20,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Sequence
 
 import numpy as np
@@ -38,7 +39,7 @@ class LslUnavailable(StationError):
     """LSL was asked for but ``pylsl`` (or its liblsl) cannot be loaded."""
 
 
-def require_pylsl():
+def require_pylsl() -> ModuleType:
     """The ``pylsl`` module, or :class:`LslUnavailable` saying what to install."""
     try:
         import pylsl

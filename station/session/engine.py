@@ -52,24 +52,26 @@ resumed engine maps every row to its protocol block.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from station.errors import SessionError
 from station.loop.core import FinishedTrial, TrialSetup
-from station.model.fit import FitBounds, FitResult, fit_oa_params
+from station.model.fit import BOOTSTRAP_REPLICATES, FitBounds, FitResult, fit_oa_params
 # (the one converter of stored trials to fit input; controller.py imports them from here)
 from station.model.fit_input import fit_usable, observed_trials
 from station.model.geometry import TrialGeometry
 from station.model.oa import OAParams
 from station.model.trial import TrialRules
 from station.protocol.load import LoadedProtocol, parse_protocol
+from station.protocol.models import Protocol
 from station.protocol.robot_model import ROBOT_MODEL_EVENT, RobotModel
 from station.protocol.plan import (Condition, ScheduledBlock, next_block_order,
                                    plan_block_trials, session_blocks)
 from station import tlx as tlx_scoring
-from station.store.db import default_input_source
+from station.store.db import Store, default_input_source
 from station.store.rows import Block, Tlx, TlxPair
 from station.session.trial_row import trial_row
 from station.vocabulary import (
@@ -106,7 +108,7 @@ class PlannedTrial:
 class SessionEngine:
     """Drives one session through the store. Construct with :meth:`create` or :meth:`load`."""
 
-    def __init__(self, store, protocol, protocol_name: str, session_id: int):
+    def __init__(self, store: Store, protocol: Protocol, protocol_name: str, session_id: int):
         self.store = store
         self.protocol = protocol
         self.protocol_name = protocol_name
@@ -137,7 +139,7 @@ class SessionEngine:
 
     # -- construction -------------------------------------------------------------------
     @classmethod
-    def create(cls, store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
+    def create(cls, store: Store, loaded: LoadedProtocol, participant_code: str, seed: int, *,
                input_source: str | None = None, synthetic: bool = False,
                second_participant_code: str | None = None,
                purpose: str = SessionPurpose.STUDY) -> "SessionEngine":
@@ -197,7 +199,7 @@ class SessionEngine:
         return engine
 
     @classmethod
-    def load(cls, store, session_id: int) -> "SessionEngine":
+    def load(cls, store: Store, session_id: int) -> "SessionEngine":
         """Rebuild the engine of a stored session from the protocol text stored with it."""
         row = store.get_session(session_id)
         protocol = parse_protocol(tomllib.loads(row.protocol_text),
@@ -366,12 +368,12 @@ class SessionEngine:
                 if int(r.participant_id) == participant_id]
 
     # -- transitions --------------------------------------------------------------------
-    def _set_status(self, status: SessionStatus, *, ended: bool = False, **detail) -> None:
+    def _set_status(self, status: SessionStatus, *, ended: bool = False, **detail: object) -> None:
         with self.store.atomic():
             self.store.set_session_status(self.session_id, status, ended=ended)
             self.store.log_event(self.session_id, f"session_{status}", detail)
 
-    def _member(self, participant_id) -> int:
+    def _member(self, participant_id: object) -> int:
         """``participant_id`` as an int, if it is one of this session's participants."""
         if isinstance(participant_id, bool) or not isinstance(participant_id, (int, np.integer)):
             raise SessionError(f"a participant id is an integer (got {participant_id!r})")
@@ -451,7 +453,7 @@ class SessionEngine:
                                "the participant(s) still to answer one by one (consent_of)")
         with self.store.atomic():
             if (self.consent_of(self.participant_id, agreed) == SessionStatus.REGISTERED
-                    and second_agreed is not None):
+                    and second_agreed is not None and self.second_participant_id is not None):
                 self.consent_of(self.second_participant_id, second_agreed)
 
     def start_block(self) -> Block:
@@ -542,8 +544,9 @@ class SessionEngine:
                 self._set_status(SessionStatus.BREAK, after_block=group[-1].ordinal,
                                  break_s=self.protocol.break_.duration_s)
 
-    def submit_tlx(self, ratings: dict, pair_choices: list | None = None, *,
-                   participant_id: int | None = None) -> dict:
+    def submit_tlx(self, ratings: Mapping[str, object],
+                   pair_choices: Sequence[object] | None = None, *,
+                   participant_id: int | None = None) -> dict[str, float | None]:
         """Store one participant's TLX of a completed block due from them (:meth:`tlx_due`)
         and, once per session and participant, their pairwise comparisons.
 
@@ -566,13 +569,13 @@ class SessionEngine:
                 raise SessionError("the 15 pairwise comparisons are due with this TLX")
             return self.submit_tlx_pairs(pair_choices, participant_id=participant_id)
         clean = tlx_scoring.parse_ratings(ratings, step=self.protocol.tlx.step)
-        checked: list = []
+        checked: list[tlx_scoring.PairChoice] = []
         pairs_due = self.pairs_needed(pid)
         if pairs_due:
             if pair_choices is None:
                 raise SessionError("the 15 pairwise comparisons are due with this TLX")
             checked = tlx_scoring.check_choices(pair_choices)  # tuples or mappings
-            w = tlx_scoring.weights(checked)
+            w: dict[str, int] | None = tlx_scoring.weights(checked)
         else:
             stored = self._pairs_of(pid)
             w = tlx_scoring.weights([(r.scale_a, r.scale_b, r.chosen) for r in stored]) \
@@ -599,7 +602,7 @@ class SessionEngine:
         return next((r for r in self.store.tlx_of(self.session_id)
                      if r.block_id == block.id and r.participant_id == pid), None)
 
-    def ratings_awaiting_pairs(self, participant_id: int | None = None) -> dict | None:
+    def ratings_awaiting_pairs(self, participant_id: int | None = None) -> dict[str, int] | None:
         """The stored ratings ``{scale: value}`` of ``participant_id``'s form whose pairwise
         comparisons are still due (None: no such form)."""
         pid = self.participant_id if participant_id is None else int(participant_id)
@@ -611,7 +614,8 @@ class SessionEngine:
                 return {k: int(row.rating(k)) for k in tlx_scoring.SCALES}
         return None
 
-    def submit_tlx_ratings(self, ratings: dict, *, participant_id: int | None = None) -> dict:
+    def submit_tlx_ratings(self, ratings: Mapping[str, object], *,
+                           participant_id: int | None = None) -> dict[str, float | None]:
         """Commit one participant's six TLX ratings of the block due from them now, on
         submit; their pairwise comparisons, if due with this form, follow in a commit of
         their own (:meth:`submit_tlx_pairs`; the weighted score is set then). Without
@@ -640,20 +644,21 @@ class SessionEngine:
             self.store.log_event(self.session_id, "tlx_submitted", detail)
         return {"raw_score": result.raw_score, "weighted_score": None}
 
-    def submit_tlx_pairs(self, pair_choices: list, *, participant_id: int | None = None) -> dict:
+    def submit_tlx_pairs(self, pair_choices: Sequence[object], *,
+                         participant_id: int | None = None) -> dict[str, float | None]:
         """Commit the pairwise comparisons of the form whose ratings are stored
         (:meth:`submit_tlx_ratings`) and set its weighted score; the session completes
         after the last block once every form is in. Returns the scores."""
         self._require(SessionStatus.BREAK)
         pid = self.participant_id if participant_id is None else self._member(participant_id)
         ratings = self.ratings_awaiting_pairs(pid)
-        block = next((b for b, who in self.tlx_due()
-                      if who == pid and self._tlx_row(b, pid) is not None), None)
-        if ratings is None or block is None:
+        found = next(((b, r) for b, who in self.tlx_due()
+                      if who == pid and (r := self._tlx_row(b, pid)) is not None), None)
+        if ratings is None or found is None:
             raise SessionError("the ratings come before the pairwise comparisons")
+        block, row = found
         checked = tlx_scoring.check_choices(pair_choices)
         result = tlx_scoring.score(ratings, tlx_scoring.weights(checked))
-        row = self._tlx_row(block, pid)
         with self.store.atomic():
             self.store.record_tlx_pairs(
                 self.session_id, pid,
@@ -716,13 +721,13 @@ class SessionEngine:
                                f"the individual block and has {len(trials)}: repeat the "
                                "individual block or abort the session")
         self._set_status(SessionStatus.FITTING, source_block_ordinal=block.ordinal)
-        bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
-                           damping_range_s=tuple(f.damping_range_s),
-                           lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
+        bounds = FitBounds(stiffness_range_s2=f.stiffness_range_s2,
+                           damping_range_s=f.damping_range_s,
+                           lam_range=f.lam_range, beta_range=f.beta_range)
         res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,
                             point_radius_m=self.protocol.task.point_radius_m,
                             onset_speed_m_per_s=self.protocol.timing.onset_speed_m_per_s,
-                            **({} if intervals else {"n_bootstrap": 0}))
+                            n_bootstrap=BOOTSTRAP_REPLICATES if intervals else 0)
         with self.store.atomic():
             fit_id = self.store.record_fit(self.session_id, block.id, res.params.to_dict(),
                                            res.rmse_m, n_trials=res.n_trials,
@@ -739,11 +744,11 @@ class SessionEngine:
             self._set_status(SessionStatus.BREAK if accepted else SessionStatus.FITTING,
                              fit_id=fit_id, accepted=accepted)
 
-    def pause(self, reason: str = "operator", **detail) -> None:
+    def pause(self, reason: str = "operator", **detail: object) -> None:
         """Pause the running block; ``detail`` goes into the ``session_paused`` event beside
         the reason (e.g. whose page disconnected)."""
         self._require(SessionStatus.RUNNING)
-        self._set_status(SessionStatus.PAUSED, reason=reason, **detail)
+        self._set_status(SessionStatus.PAUSED, ended=False, reason=reason, **detail)
 
     def unpause(self) -> None:
         self._require(SessionStatus.PAUSED)
@@ -760,7 +765,7 @@ class SessionEngine:
         """Record that the session stopped unexpectedly (found unfinished at start-up)."""
         self._set_status(SessionStatus.INTERRUPTED, reason=reason, was=self.status)
 
-    def resume(self) -> dict:
+    def resume(self) -> dict[int, int]:
         """Continue an interrupted session where it stopped; returns finished trials per block.
 
         The state is derived from the database: not everyone agreed yet -> registered (the
@@ -786,7 +791,7 @@ class SessionEngine:
         return finished
 
 
-def rules_of(protocol) -> TrialRules:
+def rules_of(protocol: Protocol) -> TrialRules:
     """TrialRules from a protocol's timing and task."""
     t, k = protocol.timing, protocol.task
     return TrialRules(dwell_s=t.dwell_s, reach_timeout_s=t.reach_timeout_s,

@@ -24,6 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from station.errors import FitError, StationError
 from station.model.fit import FitBounds, fit_oa_params, trajectory_rmse
@@ -69,16 +70,16 @@ def _units(store: Store, session_ids: Sequence[int], kinds: Sequence[str]) -> li
     return units
 
 
-def _fit_unit(store: Store, unit: FitUnit) -> dict | None:
+def _fit_unit(store: Store, unit: FitUnit) -> dict[str, Any] | None:
     """One unit's fit as a JSON-ready dict; None when it has no usable trials."""
     engine = SessionEngine.load(store, unit.session_id)
     trials = [t for bid in unit.block_ids for t in observed_trials(store, bid)]
     if not trials:
         return None
     f, p = engine.protocol.fit, engine.protocol
-    bounds = FitBounds(stiffness_range_s2=tuple(f.stiffness_range_s2),
-                       damping_range_s=tuple(f.damping_range_s),
-                       lam_range=tuple(f.lam_range), beta_range=tuple(f.beta_range))
+    bounds = FitBounds(stiffness_range_s2=f.stiffness_range_s2,
+                       damping_range_s=f.damping_range_s,
+                       lam_range=f.lam_range, beta_range=f.beta_range)
     started = time.perf_counter()
     try:
         res = fit_oa_params(trials, bounds=bounds, max_evaluations=f.max_evaluations,

@@ -41,18 +41,33 @@ import json
 import sys
 import time
 from array import array
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from station.errors import SessionError, StationError
-from station.loop.core import StationCore
-from station.model.participant import SimulatedParticipant, draw_population, dyad_effort_shares
+from station.loop.core import FinishedTrial, StationCore
+from station.model.participant import (ParticipantTraits, SimulatedParticipant, draw_population,
+                                       dyad_effort_shares)
 from station.model.plant import PointMass
 from station.protocol.plan import session_trial_count
-from station.session.engine import SessionEngine
+from station.session.engine import PlannedTrial, SessionEngine
 from station.store.rows import Block
 from station.vocabulary import (ENDED_SESSION_STATUSES, ROBOT_KINDS, BlockStatus, InputSource,
                                 SessionPurpose, SessionStatus)
+
+if TYPE_CHECKING:  # (imported where they are used: only a real-time run needs a timeline)
+    import argparse
+
+    from station.session.timeline import SessionTimeline
+    from station.store.db import Store
+
+#: ``on_samples(samples, stamps)`` of :class:`RealtimeTrialRunner`: recorded samples
+#: (SAMPLE_COLUMNS order) and their station-clock times [s]
+SampleSink = Callable[[Sequence[Any], Sequence[float]], object]
+#: ``on_trial(done)``: called after each finished trial
+TrialSink = Callable[[FinishedTrial], object]
 
 
 #: names the simulated person's model in synthetic_truth.generator
@@ -68,11 +83,11 @@ def session_seed(seed: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, k]).generate_state(1, np.uint32)[0])
 
 
-def traits_for(code: str):
+def traits_for(code: str) -> ParticipantTraits:
     """The traits behind a simulated participant code SIM-<seed>-<k>."""
     try:
-        _, seed, k = code.split("-")
-        seed, k = int(seed), int(k)
+        _, seed_text, k_text = code.split("-")
+        seed, k = int(seed_text), int(k_text)
     except ValueError as err:
         raise SessionError(f"{code!r} is not a simulated participant code") from err
     return draw_population(k, seed)[k - 1]
@@ -86,12 +101,14 @@ class RealtimeTrialRunner:
     Like the live loop's runner, a deadline missed by more than a period is not caught up:
     the schedule restarts from now."""
 
-    def __init__(self, dt: float, on_samples=None, chunk: int = 100, spin_s: float = 0.0003):
+    def __init__(self, dt: float, on_samples: SampleSink | None = None, chunk: int = 100,
+                 spin_s: float = 0.0003) -> None:
         self.dt, self.on_samples, self.chunk, self.spin_s = dt, on_samples, chunk, spin_s
 
-    def run(self, core: StationCore):
+    def run(self, core: StationCore) -> FinishedTrial:
         clock, sleep, dt, spin = time.monotonic, time.sleep, self.dt, self.spin_s
-        stamps, listed, sent = array("d"), None, 0
+        stamps, sent = array("d"), 0
+        listed: list[Any] | None = None
         deadline = clock()
         while True:
             now = clock()
@@ -121,8 +138,11 @@ class RealtimeTrialRunner:
             deadline += dt
 
 
-def run_session(engine: SessionEngine, traits, on_trial=None, second_traits=None, *,
-                realtime: RealtimeTrialRunner | None = None, timeline=None,
+def run_session(engine: SessionEngine, traits: ParticipantTraits,
+                on_trial: TrialSink | None = None,
+                second_traits: ParticipantTraits | None = None, *,
+                realtime: RealtimeTrialRunner | None = None,
+                timeline: SessionTimeline | None = None,
                 batch: bool = False, samples: bool = True,
                 fit_intervals: bool = True) -> None:
     """Drive an engine to the end with a simulated participant, or two in a dyad session
@@ -220,8 +240,9 @@ def trial_seed(session_seed: int, block_ordinal: int, trial_ordinal: int) -> int
     return (session_seed * 1000 + block_ordinal) * 100_000 + trial_ordinal
 
 
-def _run_block(engine: SessionEngine, block: Block, people: dict, on_trial, realtime,
-               timeline) -> None:
+def _run_block(engine: SessionEngine, block: Block, people: dict[int, ParticipantTraits],
+               on_trial: TrialSink | None, realtime: RealtimeTrialRunner | None,
+               timeline: SessionTimeline | None) -> None:
     """Simulate and store the pending trials of one running block (``people``: the traits
     of each participant id)."""
     p = engine.protocol
@@ -258,13 +279,15 @@ def _run_block(engine: SessionEngine, block: Block, people: dict, on_trial, real
                 done = realtime.run(core)
             else:
                 step = core.step
-                while (done := step()) is None:
+                while (finished := step()) is None:
                     pass
+                done = finished
             # simulated time runs faster than the clock: the stamps are the real moments
             # the simulation of this trial began and ended
             done.wall_start_s, done.wall_end_s = wall_start_s, time.time()
             if realtime is not None:
                 # target onset, not the arming: the hold before it took real time too
+                assert done.clock_s is not None  # (realtime.run stamps every sample)
                 done.wall_start_s = done.wall_end_s - (time.monotonic() - done.clock_s[0])
                 # stored here, not on the writer: the trial's markers must go out before
                 # the next trial's (the writer's thread would race this one)
@@ -277,8 +300,10 @@ def _run_block(engine: SessionEngine, block: Block, people: dict, on_trial, real
                 on_trial(done)
 
 
-def _run_block_batch(engine: SessionEngine, block: Block, people: dict, on_trial, timeline,
-                     keep_samples: bool, fit_only: bool = False) -> None:
+def _run_block_batch(engine: SessionEngine, block: Block,
+                     people: dict[int, ParticipantTraits], on_trial: TrialSink | None,
+                     timeline: SessionTimeline | None, keep_samples: bool,
+                     fit_only: bool = False) -> None:
     """:func:`_run_block` with the block's pending trials run together in the batch kernel
     (:func:`station.loop.batch.simulate_trials`): the same participants, seeds, shares and
     setups, hence the same trials; the wall-clock stamps are those of the whole batch."""
@@ -326,20 +351,22 @@ class _TrialWriter:
     ``with`` block waits for all of them and re-raises a storage error.
     """
 
-    def __init__(self, engine: SessionEngine):
+    def __init__(self, engine: SessionEngine) -> None:
         import queue
         import threading
 
         self.engine = engine
-        self.queue: queue.Queue = queue.Queue(maxsize=64)
+        # (planned, done, started_at) of each trial; None: no more trials
+        self.queue: queue.Queue[tuple[PlannedTrial, FinishedTrial, str] | None] = \
+            queue.Queue(maxsize=64)
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, name="trial-writer", daemon=True)
 
-    def __enter__(self):
+    def __enter__(self) -> _TrialWriter:
         self.thread.start()
         return self
 
-    def put(self, planned, done, started_at) -> None:
+    def put(self, planned: PlannedTrial, done: FinishedTrial, started_at: str) -> None:
         if self.error is not None:
             raise self.error
         self.queue.put((planned, done, started_at))
@@ -355,14 +382,14 @@ class _TrialWriter:
                 except BaseException as err:  # handed to the simulating thread
                     self.error = err
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.queue.put(None)
         self.thread.join()
         if self.error is not None and exc[0] is None:
             raise self.error
 
 
-def simulate_command(args) -> int:
+def simulate_command(args: argparse.Namespace) -> int:
     """Entry point of ``station simulate`` (see cli.py for the arguments)."""
     from station.protocol.load import load_protocol
     from station.store.db import Store
@@ -404,8 +431,8 @@ def simulate_command(args) -> int:
             realtime = RealtimeTrialRunner(
                 dt, on_samples=outlets.push_samples if outlets is not None else None)
         resumed = _resume_all(store) if args.resume else []
-        todo = []
-        if starting:
+        todo: list[tuple[int, tuple[str, ...]]] = []
+        if loaded is not None:  # (starting)
             seed = 0 if args.seed is None else args.seed
             n = 1 if args.participants is None else args.participants
             size = loaded.protocol.participants_per_session
@@ -425,14 +452,14 @@ def simulate_command(args) -> int:
             print(f"nothing to resume in {args.db}")
             return 0
         total = sum(_pending(e) for e, _ in resumed)
-        if todo:
+        if todo and loaded is not None:  # (todo: only when starting)
             total += session_trial_count(loaded.protocol) * len(todo)
         bar = _progress(total, args.quiet)
         for e, traits in resumed:
             run_session(e, traits[0], on_trial=lambda _d: bar.update(1),
                         second_traits=traits[1] if len(traits) > 1 else None,
                         realtime=realtime, timeline=timeline, batch=batch)
-        if todo:
+        if todo and loaded is not None:
             people = draw_population(max(k + len(codes) - 1 for k, codes in todo), seed)
             for k, codes in todo:
                 e = SessionEngine.create(store, loaded, codes[0], session_seed(seed, k),
@@ -454,7 +481,7 @@ def simulate_command(args) -> int:
     return 0
 
 
-def _resume_all(store) -> list:
+def _resume_all(store: Store) -> list[tuple[SessionEngine, tuple[ParticipantTraits, ...]]]:
     """Mark every unfinished simulated session interrupted and resume it."""
     out = []
     for r in store.unfinished_sessions() + store.sessions_with_status(SessionStatus.REGISTERED):
@@ -472,7 +499,7 @@ def _resume_all(store) -> list:
     return out
 
 
-def _pending(engine) -> int:
+def _pending(engine: SessionEngine) -> int:
     return sum(len(engine.pending_trials(b)) for b in engine.blocks()
                if b.status != BlockStatus.COMPLETED)
 
@@ -480,7 +507,7 @@ def _pending(engine) -> int:
 class _Counter:
     """Counts finished trials into the store's terminal progress bar."""
 
-    def __init__(self, total: int, quiet: bool):
+    def __init__(self, total: int, quiet: bool) -> None:
         from station.store.progress import ProgressBar
 
         self.total, self.done = total, 0
@@ -500,7 +527,7 @@ def _progress(total: int, quiet: bool) -> _Counter:
     return _Counter(total, quiet)
 
 
-def _summary(store) -> None:
+def _summary(store: Store) -> None:
     for s in store.session_overview():
         order = json.dumps(s.block_order, separators=(",", ":"))  # as stored
         print(f"session {s.id} {s.codes}: {s.status}, {s.n_trials} trials, "
