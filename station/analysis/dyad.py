@@ -171,8 +171,12 @@ def dyad_sessions(pooled: Pooled) -> list[dict]:
     return [s for s in pooled.sessions if s.get("second_participant") is not None]
 
 
-def _kn(counts: Mapping, unit: str, kind: str) -> tuple[int, int]:
-    return tuple(counts.get((unit, kind), (0, 0)))  # type: ignore[return-value]
+#: (unit, kind) -> (k collisions, n counted trials), as ``metrics.collision_counts``
+CollisionCounts = Mapping[tuple[str, str], tuple[int, int]]
+
+
+def _kn(counts: CollisionCounts, unit: str, kind: str) -> tuple[int, int]:
+    return counts.get((unit, kind), (0, 0))
 
 
 def _ip(ip_rows: Sequence[Mapping], unit: str, kind: str) -> float | None:
@@ -210,7 +214,7 @@ def _fit_settings(session: Mapping):
     return bounds, f.max_evaluations, p.task.point_radius_m, p.timing.onset_speed_m_per_s
 
 
-def analyse_pairs(pooled: Pooled, ip_rows: Sequence[Mapping], counts: Mapping,
+def analyse_pairs(pooled: Pooled, ip_rows: Sequence[Mapping], counts: CollisionCounts,
                   progress: Callable[[str], None] = lambda _: None,
                   fit_pairs: bool = True) -> list[PairResult]:
     """One :class:`PairResult` per dyad session: IP and collisions alone and coupled, the

@@ -27,17 +27,44 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
 from station.errors import StationError
 
+if TYPE_CHECKING:  # (imported where they are used: a worker process loads only what it runs)
+    import argparse
+
+    from distributed import Client
+
+    from station.analysis.checks import Check
+    from station.analysis.load import Pooled
+    from station.loop.batch import TrialJob
+    from station.model.participant import ParticipantTraits
+    from station.protocol.load import LoadedProtocol
+
 POWER_GOAL = 0.8
 CSV_COLUMNS = ("check", "participants", "cohorts", "power", "ci95_low", "ci95_high", "holds",
                "not_checkable", "claim")
 SCHEDULER_TIMEOUT_S = 10
+
+
+class PowerRow(TypedDict):
+    """One row of power.csv (:data:`CSV_COLUMNS`): one check at one size."""
+
+    check: str
+    participants: int
+    cohorts: int
+    power: float
+    ci95_low: float
+    ci95_high: float
+    holds: int
+    not_checkable: int
+    claim: str
 
 
 @dataclass(frozen=True)
@@ -111,7 +138,7 @@ def _simulate_cohort(protocol: str, n: int, seed: int, cohort: int,
     return CohortResult(n, cohort, tuple((c.key, c.status, c.claim) for c in checks))
 
 
-def cohort_checks(pooled) -> list:
+def cohort_checks(pooled: Pooled) -> list[Check]:
     """The report's checks on one cohort's pooled data: ``checks.run_checks`` on
     ``checks.inputs_from_pooled`` ("holds" iff p < 0.05 in the claimed direction,
     docs/analysis.md), with the dyad work shares (which read the coupled trials' samples)."""
@@ -126,7 +153,8 @@ def cohort_checks(pooled) -> list:
     return chk.run_checks(chk.inputs_from_pooled(pooled, role_rows=roles))
 
 
-def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
+def person_trial_jobs(loaded: LoadedProtocol, traits: ParticipantTraits, seed: int,
+                      k: int) -> list[TrialJob]:
     """Every trial of simulated person k of ``seed`` as batch jobs
     (:class:`station.loop.batch.TrialJob`), with the seeds, shuffles and block order
     ``station simulate`` gives the first session of a database, but the robot partner driven
@@ -169,7 +197,7 @@ def person_trial_jobs(loaded, traits, seed: int, k: int) -> list:
     return jobs
 
 
-def _check_args(args, loaded) -> None:
+def _check_args(args: argparse.Namespace, loaded: LoadedProtocol) -> None:
     unit = "pairs" if loaded.protocol.participants_per_session > 1 else "participants"
     low = minimum_units()
     for n in args.participants:
@@ -190,7 +218,7 @@ def _check_args(args, loaded) -> None:
         raise StationError(f"--out {out} is a file, not a directory")
 
 
-def _client(address: str):
+def _client(address: str) -> Client:
     """A Dask distributed client of the scheduler at ``address`` (one line when there is
     none or dask is not installed)."""
     try:
@@ -199,21 +227,23 @@ def _client(address: str):
         raise StationError("--scheduler needs Dask distributed: pip install 'station[dask]'"
                            ) from err
     try:
-        return Client(address, timeout=SCHEDULER_TIMEOUT_S)
+        # distributed's Client.__init__ has no annotations
+        return Client(address, timeout=SCHEDULER_TIMEOUT_S)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError, ValueError) as err:
         raise StationError(f"cannot reach the Dask scheduler at {address} "
                            f"({type(err).__name__}: {err})".replace("\n", " ")) from err
 
 
-def run_cohorts(protocol: str, sizes, cohorts: int, seed: int, *, workers: int = 1,
-                scheduler: str | None = None, progress=None) -> list[CohortResult]:
+def run_cohorts(protocol: str, sizes: Sequence[int], cohorts: int, seed: int, *,
+                workers: int = 1, scheduler: str | None = None,
+                progress: Callable[[int, int], object] | None = None) -> list[CohortResult]:
     """Every (size, cohort), run here, in ``workers`` local processes or on a Dask cluster;
     sorted by (size, cohort). ``progress(done, total)`` after each cohort."""
     tasks = [(protocol, n, seed, c) for n in sizes for c in range(cohorts)]
     total = len(tasks)
     results: list[CohortResult] = []
 
-    def note(r):
+    def note(r: CohortResult) -> None:
         results.append(r)
         if progress is not None:
             progress(len(results), total)
@@ -224,10 +254,11 @@ def run_cohorts(protocol: str, sizes, cohorts: int, seed: int, *, workers: int =
             from distributed import as_completed
 
             futures = [client.submit(simulate_cohort, *t, pure=False) for t in tasks]
-            for f in as_completed(futures):
+            # distributed's as_completed.__init__ has no annotations
+            for f in as_completed(futures):  # type: ignore[no-untyped-call]
                 note(f.result())
         finally:
-            client.close()
+            client.close()  # type: ignore[no-untyped-call]  # (distributed: no annotations)
     elif workers > 1:
         from concurrent.futures import ProcessPoolExecutor, as_completed as done_first
         import multiprocessing
@@ -242,7 +273,8 @@ def run_cohorts(protocol: str, sizes, cohorts: int, seed: int, *, workers: int =
     return sorted(results, key=lambda r: (r.participants, r.cohort))
 
 
-def power_rows(results: list[CohortResult], sizes, cohorts: int) -> list[dict]:
+def power_rows(results: list[CohortResult], sizes: Sequence[int],
+               cohorts: int) -> list[PowerRow]:
     """power.csv's rows: per check that was decided in at least one cohort, per size."""
     from scipy.stats import binomtest
 
@@ -256,7 +288,7 @@ def power_rows(results: list[CohortResult], sizes, cohorts: int) -> list[dict]:
                 keys.append(key)
                 claims[key] = claim
     decided = {key for r in results for key, status, _ in r.verdicts if status != UNKNOWN}
-    rows = []
+    rows: list[PowerRow] = []
     for key in keys:
         if key not in decided:
             continue
@@ -277,7 +309,7 @@ def never_decided(results: list[CohortResult]) -> list[tuple[str, str]]:
     from station.analysis.checks import UNKNOWN
 
     seen: dict[str, str] = {}
-    decided = set()
+    decided: set[str] = set()
     for r in results:
         for key, status, claim in r.verdicts:
             seen.setdefault(key, claim)
@@ -286,7 +318,7 @@ def never_decided(results: list[CohortResult]) -> list[tuple[str, str]]:
     return [(k, c) for k, c in seen.items() if k not in decided]
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
+def write_csv(path: Path, rows: list[PowerRow]) -> None:
     with path.open("w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, CSV_COLUMNS)
         w.writeheader()
@@ -295,7 +327,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
                         "ci95_high": f"{r['ci95_high']:.4f}"})
 
 
-def draw_png(path: Path, rows: list[dict], unit: str, title: str) -> None:
+def draw_png(path: Path, rows: list[PowerRow], unit: str, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -329,8 +361,9 @@ def draw_png(path: Path, rows: list[dict], unit: str, title: str) -> None:
     fig.savefig(path)
 
 
-def render_html(rows: list[dict], skipped, *, protocol: str, unit: str, sizes, cohorts: int,
-                seed: int, command: str, seconds: float) -> str:
+def render_html(rows: list[PowerRow], skipped: Sequence[tuple[str, str]], *, protocol: str,
+                unit: str, sizes: Sequence[int], cohorts: int, seed: int, command: str,
+                seconds: float) -> str:
     e = html.escape
     head = ("<tr>" + "".join(f"<th>{e(c)}</th>" for c in
                              ("check", unit, "cohorts", "power", "95 % CI (Clopper-Pearson)",
@@ -342,7 +375,7 @@ def render_html(rows: list[dict], skipped, *, protocol: str, unit: str, sizes, c
             f"<td>{100 * r['power']:.0f} %</td><td>{100 * r['ci95_low']:.0f}-"
             f"{100 * r['ci95_high']:.0f} %</td><td>{r['holds']}</td><td>{r['not_checkable']}"
             f"</td><td>{e(r['claim'])}</td></tr>")
-    first = {}
+    first: dict[str, int] = {}
     for r in rows:
         if r["power"] >= POWER_GOAL and r["check"] not in first:
             first[r["check"]] = r["participants"]
@@ -372,7 +405,7 @@ as not holding. Computed in {seconds:.0f} s by <code>{e(command)}</code>.</p>
 """
 
 
-def power_command(args) -> int:
+def power_command(args: argparse.Namespace) -> int:
     """Entry point of ``station power`` (see cli.py for the arguments)."""
     from station.protocol.load import load_protocol
     from station.store.progress import ProgressBar
