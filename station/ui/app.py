@@ -33,7 +33,7 @@ from station.ui.operator import ADDRESS_MAX_ATTEMPTS, OperatorLogin
 from station.ui.participant import (DEVICE_LOST_TEXT, task_instructions,
                                     ParticipantScreen)
 from station.ui.robot_view import RobotView
-from station.vocabulary import ENDED_SESSION_STATUSES, InputSource, Phase
+from station.vocabulary import InputSource, Phase
 
 GET_READY_RENDER_TIMEOUT_S = 30.0
 """How long a participant page may take to answer that it drew the task [s] (a page in
@@ -370,8 +370,7 @@ class StationApp:
         """A one-participant session without a participant screen takes the first page
         (the operator can choose another in Participants)."""
         s = view.session
-        if s is None or s.slots or s.page is not None or \
-                s.status in ENDED_SESSION_STATUSES:
+        if s is None or s.slots or s.page is not None or not s.is_open:
             return
         cid = first_page(pages)
         key = (s.id, cid, view.version)  # once per state of the view (the controller
@@ -384,7 +383,7 @@ class StationApp:
         lost = any(d["stale"] for d in devices)  # a device session's device is not connected
         s = view.session
         cid = st.handle.client_id
-        if s is not None and s.page != cid and s.status not in ENDED_SESSION_STATUSES:
+        if s is not None and s.page != cid and s.is_open:
             # not the participant's screen: no form, no task
             key: tuple[object, ...] = ("not assigned", s.id)
             if st.shown != key:
