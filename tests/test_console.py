@@ -163,7 +163,7 @@ def test_the_console_shows_the_fit_figure_once_as_sent(live_station):
             consent_text="", blocks=(), current_block=None, trial=None, setup=None,
             plan_path=None, tlx_due=False, pairs=None, ratings_given=False, break_left_s=None,
             fit=fit, last_trial=None, paused=False)
-        wait_until(lambda: "operator_login" in [e["kind"] for e in store.events_of(None)], 10,
+        wait_until(lambda: "operator_login" in [e.kind for e in store.events_of(None)], 10,
                    "the login's event")  # the last command the app posts on its own
         c.wait_idle()
         c.view = dataclasses.replace(c.view, session=session, version=c.view.version + 1)

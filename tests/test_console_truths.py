@@ -224,16 +224,16 @@ def test_a_dyads_get_ready_pause_and_partner_lines_live(live_station):
     c.post(TaskShown(client_id=22, rendered=False))
     c.wait_idle()
     assert c.view.session.get_ready.not_rendered == ("B",)
-    events = [e["detail"] for e in st.store.events_of(c.view.session.id)
-              if e["kind"] == "get_ready_started"]
+    events = [e.detail for e in st.store.events_of(c.view.session.id)
+              if e.kind == "get_ready_started"]
     assert sorted((e["participant"], e["client_id"], e["page_rendered"]) for e in events) == [
         ("A", 21, True), ("B", 22, False)]
     wait_until(lambda: c.view.session.get_ready is None, 30, "the end of the get-ready")
     c.post(ClientDisconnected(client_id=22, role="participant"))
     wait_until(lambda: c.view.session.status == SessionStatus.PAUSED, 30, "the pause")
     assert "paused: participant B's page disconnected" in status_markdown(c.view, None)
-    paused = [e["detail"] for e in st.store.events_of(c.view.session.id)
-              if e["kind"] == "session_paused"]
+    paused = [e.detail for e in st.store.events_of(c.view.session.id)
+              if e.kind == "session_paused"]
     assert paused[-1]["participant"] == "B" and paused[-1]["client_id"] == 22
     assert "Participant B's screen has to reconnect" in c.view.session.slots[0].waiting_text
     c.post(AssignPage(slot=1, client_id=23))

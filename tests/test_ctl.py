@@ -142,13 +142,13 @@ def test_a_whole_device_session_from_a_shell(tmp_path):
     log = [tuple(float(v) for v in line.split()) for line in out.read_text().splitlines()]
     with Store.open(db, readonly=True) as store:
         (consent,) = store.consents_of(1)
-        assert consent["method"] == "paper" and consent["agreed"] == 1
-        assert consent["confirmed_by"].endswith("(station ctl)")
-        trials = [t for b in store.blocks_of(1) for t in store.trials_of(b["id"])]
-        assert sum(t["outcome"] == "success" for t in trials) >= 3, trials
+        assert consent.method == "paper" and consent.agreed == 1
+        assert consent.confirmed_by.endswith("(station ctl)")
+        trials = [t for b in store.blocks_of(1) for t in store.trials_of(b.id)]
+        assert sum(t.outcome == "success" for t in trials) >= 3, trials
         matched = 0
         for t in trials:
-            rows = _rows(db, t["id"])
+            rows = _rows(db, t.id)
             assert rows[0][2] is None and rows[0][:2] == (0.0, 0.0)  # target onset
             for fhx, fhy, seq, seq2, _phase in rows:
                 assert seq2 is None
@@ -158,12 +158,12 @@ def test_a_whole_device_session_from_a_shell(tmp_path):
                 assert log[seq] == (fhx, fhy), (seq, fhx, fhy)  # bit for bit
                 matched += 1
             assert {r[4] for r in rows} >= {"reach", "dwell", "return"} or \
-                t["outcome"] != "success"
+                t.outcome != "success"
         assert matched > 1000
         events = store.events_of(1)
-        assert "consent_on_paper" in [e["kind"] for e in events]
-        done = [(e["detail"] if isinstance(e["detail"], dict) else json.loads(e["detail"]))
-                for e in events if e["kind"] == "ctl_command"]
+        assert "consent_on_paper" in [e.kind for e in events]
+        done = [(e.detail if isinstance(e.detail, dict) else json.loads(e.detail))
+                for e in events if e.kind == "ctl_command"]
         assert {d["command"] for d in done} == {"consent", "start-block", "shutdown"}
         assert {d["uid"] for d in done} == {os.getuid()}
 

@@ -120,7 +120,7 @@ class Device(threading.Thread):
 
 
 def _events(c, sid: int) -> list[tuple[str, dict]]:
-    return [(e["kind"], e["detail"] if isinstance(e["detail"], dict) else json.loads(e["detail"]))
+    return [(e.kind, e.detail if isinstance(e.detail, dict) else json.loads(e.detail))
             for e in c.store.events_of(sid)]
 
 
@@ -140,7 +140,7 @@ def _run(c, mode, until, what: str):
 
 def _trials(c):
     sid = c.engine.session_id
-    return [t for b in c.store.blocks_of(sid) for t in c.store.trials_of(b["id"])]
+    return [t for b in c.store.blocks_of(sid) for t in c.store.trials_of(b.id)]
 
 
 @pytest.mark.slow
@@ -154,16 +154,16 @@ def test_a_saturating_device_aborts_the_trial_as_device_over_limit(station):
 
     _run(c, mode, lambda: len(_trials(c)) >= 2 and c.engine.status == "running", "2 trials")
     first = _trials(c)[0]
-    assert (first["outcome"], first["abort_reason"]) == ("aborted", "device_over_limit")
-    assert first["device_over_limit"] > 5 and first["device_malformed"] == 0
-    assert first["device_longest_gap_s"] < 0.3  # before the gap rule would have fired
+    assert (first.outcome, first.abort_reason) == ("aborted", "device_over_limit")
+    assert first.device_over_limit > 5 and first.device_malformed == 0
+    assert first.device_longest_gap_s < 0.3  # before the gap rule would have fired
     events = _events(c, c.engine.session_id)
     paused = [d for k, d in events if k == "session_paused"]
     assert paused and paused[0]["reason"] == "device_stale"
     assert "device_stream_back" in [k for k, _ in events]
     # the trial counted those until its abort; the device went on a while (no reply
     # told it the phase changed): the station counted every one
-    assert c.device.status()["over_limit"] > first["device_over_limit"]
+    assert c.device.status()["over_limit"] > first.device_over_limit
 
 
 @pytest.mark.slow
@@ -180,7 +180,7 @@ def test_a_stall_that_begins_in_the_reach_is_recorded_in_the_reach(station):
     started = _run(c, mode, sid_events, "a device_stale_started event")
     assert started[0]["phase"] == "reach", started
     wait_until(lambda: _trials(c), 30, "the first trial stored")
-    assert _trials(c)[0]["abort_reason"] == "device_stale"
+    assert _trials(c)[0].abort_reason == "device_stale"
 
 
 def test_migration_8_keeps_the_abort_reasons_and_adds_the_new_columns(tmp_path, monkeypatch):

@@ -85,7 +85,7 @@ def _play(c, session_id: int, tmp_path, mode: str = "steady",
         strays = subprocess.Popen([sys.executable, "-c", STRAY, str(c.udp_port),
                                    str(out) + ".stop"])
     try:
-        wait_until(lambda: c.store.get_session(session_id)["status"] == "completed",
+        wait_until(lambda: c.store.get_session(session_id).status == "completed",
                    timeout_s, "the session completed")
     finally:
         Path(str(out) + ".stop").touch()
@@ -100,7 +100,7 @@ def _play(c, session_id: int, tmp_path, mode: str = "steady",
 
 
 def _trials(store, session_id: int) -> list[dict]:
-    return [t for b in store.blocks_of(session_id) for t in store.trials_of(b["id"])]
+    return [t for b in store.blocks_of(session_id) for t in store.trials_of(b.id)]
 
 
 def _stored_forces(store, trial_id: int) -> list[tuple[float, float]]:
@@ -114,18 +114,18 @@ def test_the_documented_client_plays_a_protocol_and_the_stored_forces_are_the_se
     sid = _start(c)
     sent = _play(c, sid, tmp_path, stray=True)
     trials = _trials(c.store, sid)
-    assert [t["ordinal"] for t in trials] == [0, 1, 2]
-    assert all(t["outcome"] in ("success", "collision", "timeout") for t in trials), trials
-    assert sum(t["outcome"] == "success" for t in trials) >= 2  # the client does the task
+    assert [t.ordinal for t in trials] == [0, 1, 2]
+    assert all(t.outcome in ("success", "collision", "timeout") for t in trials), trials
+    assert sum(t.outcome == "success" for t in trials) >= 2  # the client does the task
     for t in trials:
-        forces = _stored_forces(c.store, t["id"])
+        forces = _stored_forces(c.store, t.id)
         assert forces[0] == (0.0, 0.0)  # target onset: no force acted yet
         assert set(forces[1:]) <= sent  # every later one is a force the device sent
         assert not {(7.0, 0.0), (9.0, -9.0), (3.04e-319, 3.04e-319)} & set(forces)
         # the stray's packets were counted in every trial, and obeyed in none
-        assert (t["device_received"] or 0) > 500 and t["device_malformed"] > 0
-        assert t["device_foreign"] > 0 and t["abort_reason"] is None
-        assert 0 <= t["device_longest_gap_s"] < 0.3
+        assert (t.device_received or 0) > 500 and t.device_malformed > 0
+        assert t.device_foreign > 0 and t.abort_reason is None
+        assert 0 <= t.device_longest_gap_s < 0.3
 
 
 @pytest.mark.slow
@@ -135,20 +135,20 @@ def test_a_stall_mid_reach_aborts_the_trial_which_is_repeated_and_recorded(stati
     sent = _play(c, sid, tmp_path, "stall")
     trials = _trials(c.store, sid)
     # trial 1 aborted, then repeated at the end of the block as ordinal 3
-    assert [t["ordinal"] for t in trials] == [0, 1, 2, 3], [
-        (t["ordinal"], t["outcome"], t["abort_reason"], t["missed_deadlines"],
-         t["device_longest_gap_s"]) for t in trials]
+    assert [t.ordinal for t in trials] == [0, 1, 2, 3], [
+        (t.ordinal, t.outcome, t.abort_reason, t.missed_deadlines,
+         t.device_longest_gap_s) for t in trials]
     bad = trials[1]
-    assert (bad["outcome"], bad["abort_reason"]) == ("aborted", "device_stale")
-    assert trials[3]["repeat_of_ordinal"] == 1 and trials[3]["outcome"] != "aborted"
-    assert bad["device_longest_gap_s"] > 0.3  # the gap that ended it (device.max_gap_s)
-    assert bad["device_longest_gap_s"] < 0.3 + 0.2  # ended soon after max_gap_s
-    assert bad["device_stale_s"] > 0.03
+    assert (bad.outcome, bad.abort_reason) == ("aborted", "device_stale")
+    assert trials[3].repeat_of_ordinal == 1 and trials[3].outcome != "aborted"
+    assert bad.device_longest_gap_s > 0.3  # the gap that ended it (device.max_gap_s)
+    assert bad.device_longest_gap_s < 0.3 + 0.2  # ended soon after max_gap_s
+    assert bad.device_stale_s > 0.03
     # a stall is not a force: the silent stretch is stored as zero force, never as sent
     # values, and the trial says why it has zeros
-    assert set(_stored_forces(c.store, bad["id"])[1:]) <= sent | {(0.0, 0.0)}
-    events = [(e["kind"], json.loads(e["detail"]) if isinstance(e["detail"], str)
-               else e["detail"]) for e in c.store.events_of(sid)]
+    assert set(_stored_forces(c.store, bad.id)[1:]) <= sent | {(0.0, 0.0)}
+    events = [(e.kind, json.loads(e.detail) if isinstance(e.detail, str)
+               else e.detail) for e in c.store.events_of(sid)]
     kinds = [k for k, _ in events]
     assert "device_stale_started" in kinds and "device_stale_ended" in kinds
     # the stall began in the reach, and is recorded there (not as the idle after the abort)

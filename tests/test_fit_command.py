@@ -24,8 +24,8 @@ def test_fit_writes_every_unit_with_its_errors_and_per_trial_rmse(tmp_path, caps
     assert [f["session_id"] for f in fits] == [2]
     f = fits[0]
     with Store.open(db, readonly=True) as store:
-        block = next(b for b in store.blocks_of(2) if b["kind"] == "individual")
-        trials = observed_trials(store, block["id"])
+        block = next(b for b in store.blocks_of(2) if b.kind == "individual")
+        trials = observed_trials(store, block.id)
     assert f["n_trials"] == len(trials) == len(f["rmse_per_trial_m"])
     params = OAParams.from_dict(f["params"])
     # the per-trial RMSE is the model's error on that trial, recomputed independently
@@ -79,11 +79,11 @@ def test_fit_blocks_dyad_fits_each_pairs_coupled_trials(tmp_path, capsys):
         (1, "SIM-6-001+SIM-6-002", "pair"), (2, "SIM-6-003+SIM-6-004", "pair")]
     with Store.open(db, readonly=True) as store:
         for f in fits:
-            block = next(b for b in store.blocks_of(f["session_id"]) if b["kind"] == "dyad")
-            usable = [t for t in store.trials_of(block["id"]) if fit_usable(t)]
+            block = next(b for b in store.blocks_of(f["session_id"]) if b.kind == "dyad")
+            usable = [t for t in store.trials_of(block.id) if fit_usable(t)]
             assert f["n_trials"] == len(usable) == len(f["rmse_per_trial_m"]) >= 3
-            assert f["blocks"] == [block["ordinal"]]
-            trials = observed_trials(store, block["id"])
+            assert f["blocks"] == [block.ordinal]
+            trials = observed_trials(store, block.id)
             params = OAParams.from_dict(f["params"])
             assert f["rmse_m"] == pytest.approx(trajectory_rmse(params, trials), rel=1e-6)
             assert f["fit_seconds"] > 0

@@ -139,8 +139,8 @@ def _read_everything(store: Store) -> None:
         store.events_of(sid)
         store.latest_fit(sid)
         for block in store.blocks_of(sid):
-            for trial in store.trials_of(block["id"]):
-                store.samples_of(trial["id"])
+            for trial in store.trials_of(block.id):
+                store.samples_of(trial.id)
 
 
 @pytest.mark.slow

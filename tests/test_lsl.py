@@ -112,9 +112,9 @@ def test_the_streams_resolve_with_their_channels_units_and_a_stable_source_id():
 
 
 def _stored(store: Store, session_id: int):
-    trials = [t for b in store.blocks_of(session_id) for t in store.trials_of(b["id"])]
+    trials = [t for b in store.blocks_of(session_id) for t in store.trials_of(b.id)]
     samples = [(t, s, c) for t in trials
-               for s, c in zip(store.samples_of(t["id"]), store.sample_clocks_of(t["id"]))]
+               for s, c in zip(store.samples_of(t.id), store.sample_clocks_of(t.id))]
     return trials, samples
 
 
@@ -153,13 +153,13 @@ def test_a_realtime_simulated_session_streams_every_stored_sample_and_its_marker
     assert np.all(np.diff(rx.stamps) > 0)
 
     # the stored clock readings align the stored samples with the inlet's timestamps
-    assert [r["reason"] for r in readings] == ["session_start", "block_start"]
-    offset = readings[-1]["lsl_clock_s"] - readings[-1]["station_clock_s"]
+    assert [r.reason for r in readings] == ["session_start", "block_start"]
+    offset = readings[-1].lsl_clock_s - readings[-1].station_clock_s
     aligned = np.array([clock_s + offset for _, _, clock_s in stored])
     err = np.abs(np.array(rx.stamps) - aligned)
     assert np.percentile(err, 99) < 1e-3, np.percentile(err, [50, 99, 100])
     for t in trials:
-        assert t["onset_clock_s"] == next(c for tt, _, c in stored if tt["id"] == t["id"])
+        assert t.onset_clock_s == next(c for tt, _, c in stored if tt.id == t.id)
 
     # the markers follow the events and trials tables
     texts = [m for _, m in rx.marker_list]
@@ -168,13 +168,13 @@ def test_a_realtime_simulated_session_streams_every_stored_sample_and_its_marker
     assert texts[1] == "block_start individual block=0"
     assert names[-1] == "session_end" and texts[-1] == "session_end completed"
     for t in trials:
-        assert f"target_onset {t['id']} D={t['target_distance_m']:.4f} " \
-               f"W={t['target_width_m']:.4f} ID={t['index_of_difficulty']:.3f}" in texts
-        assert f"trial_end {t['outcome']} {t['id']}" in texts
-        assert (f"movement_onset {t['id']}" in texts) == (t["onset_s"] is not None)
-        assert (f"target_entered {t['id']}" in texts) == (t["target_entry_s"] is not None)
+        assert f"target_onset {t.id} D={t.target_distance_m:.4f} " \
+               f"W={t.target_width_m:.4f} ID={t.index_of_difficulty:.3f}" in texts
+        assert f"trial_end {t.outcome} {t.id}" in texts
+        assert (f"movement_onset {t.id}" in texts) == (t.onset_s is not None)
+        assert (f"target_entered {t.id}" in texts) == (t.target_entry_s is not None)
     assert names.count("trial_armed") == names.count("target_onset") == len(trials)
-    kinds = [e["kind"] for e in events]
+    kinds = [e.kind for e in events]
     assert names.count("tlx_submitted") == kinds.count("tlx_submitted") == 1
     assert names.count("break_start") == kinds.count("session_break") == 1
     assert names.count("block_start") == kinds.count("session_running") == 1
@@ -182,8 +182,8 @@ def test_a_realtime_simulated_session_streams_every_stored_sample_and_its_marker
     assert stamps == sorted(stamps)
     onset = dict(zip(texts, stamps))
     for t in trials:  # target onset is stamped at the trial's first sample
-        key = next(m for m in texts if m.startswith(f"target_onset {t['id']} "))
-        assert abs(onset[key] - (t["onset_clock_s"] + offset)) < 1e-6
+        key = next(m for m in texts if m.startswith(f"target_onset {t.id} "))
+        assert abs(onset[key] - (t.onset_clock_s + offset)) < 1e-6
 
 
 @pytest.mark.slow
@@ -215,7 +215,7 @@ def test_the_loop_process_stamps_each_sample_at_its_step_and_its_parent_pushes_t
         trial_id = engine.record_trial(planned, done, store.now())
         stored = store.samples_of(trial_id)
         stored_clock_s = store.sample_clocks_of(trial_id)
-        onset_clock_s = store.trials_of(block["id"])[0]["onset_clock_s"]
+        onset_clock_s = store.trials_of(block.id)[0].onset_clock_s
     finally:
         if lp is not None:
             lp.stop()
@@ -312,21 +312,21 @@ def test_the_live_station_streams_its_samples_and_the_controllers_markers(tmp_pa
         store.close()
     assert len(trials) == 2
     assert len(rx.samples) == len(stored) > 1000
-    offset = readings[-1]["lsl_clock_s"] - readings[-1]["station_clock_s"]
+    offset = readings[-1].lsl_clock_s - readings[-1].station_clock_s
     err = np.abs(np.array(rx.stamps) - np.array([cs + offset for _, _, cs in stored]))
     assert np.percentile(err, 99) < 1e-3
     np.testing.assert_array_equal(np.array(rx.samples)[:, 1], [s[SampleColumn.X]
                                                               for _, s, _ in stored])
     texts = [m for _, m in rx.marker_list]
-    ids = [t["id"] for t in trials]
+    ids = [t.id for t in trials]
     expected_start = [f"session_start session={sid}", "block_start individual block=0",
                       "trial_armed block=0 trial=0"]
     assert texts[:3] == expected_start, texts
     assert [m.split()[1] for m in texts if m.startswith("target_onset")] == [str(i) for i in ids]
     assert [m.split()[1:] for m in texts if m.startswith("trial_end")] == \
-        [[t["outcome"], str(t["id"])] for t in trials]
+        [[t.outcome, str(t.id)] for t in trials]
     assert texts[-3:] == ["break_start block=0", "tlx_submitted block=0",
                           "session_end completed"], texts
-    assert [r["reason"] for r in readings] == ["session_start", "block_start"]
+    assert [r.reason for r in readings] == ["session_start", "block_start"]
     stamps = [s for s, _ in rx.marker_list]
     assert stamps == sorted(stamps)

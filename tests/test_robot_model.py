@@ -12,6 +12,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from conftest import block_row
 
 from station.analysis import build_report
 from station.cli import main
@@ -164,12 +165,12 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
         assert engine.status == "completed"
         fit = store.latest_fit(1, accepted_only=True)
         assert fit is not None  # the participant's own fit ran and was stored
-        own = OAParams.from_dict(fit["params"])
+        own = OAParams.from_dict(fit.params)
         assert own != PAIR
-        robot_blocks = [b for b in engine.blocks() if b["kind"].startswith("robot")]
+        robot_blocks = [b for b in engine.blocks() if b.kind.startswith("robot")]
         assert len(robot_blocks) == 3
         for block in robot_blocks:
-            assert block["fit_id"] == fit["id"]
+            assert block.fit_id == fit.id
             model = engine.robot_model_for(block)
             assert model is not None and model.params == PAIR and model.unit == "P1+P2"
             assert model.side_mode == side_mode
@@ -182,7 +183,7 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
                     else ", mirrored to SIM-3-001's preferred side")
             assert view.sentence == (
                 f"The robot uses the model in pair.json (pair P1+P2, 76 trials, RMSE 2.10 mm)"
-                f"{side}, not SIM-3-001's own fit (fit {fit['id']}; stored).")
+                f"{side}, not SIM-3-001's own fit (fit {fit.id}; stored).")
         robot_side = PAIR.side if side_mode == "model" else own.side
         individual = engine.blocks()[0]
         assert engine.robot_model_for(individual) is None
@@ -205,7 +206,7 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
                            recovery_folds=0)
     with (tmp_path / "report" / "robot_models.csv").open(newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["kind"] for r in rows] == [b["kind"] for b in robot_blocks]
+    assert [r["kind"] for r in rows] == [b.kind for b in robot_blocks]
     for r in rows:
         assert r["driven_by"] == "robot_model file" and r["model_file"] == "pair.json"
         assert r["model_sha256"] == sha and r["model_unit"] == "P1+P2"
@@ -213,10 +214,10 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
         assert r["robot_model_side"] == side_mode and r["model_side"] == "-1"
         assert int(r["participant_side"]) == own.side and int(r["robot_side"]) == robot_side
         assert json.loads(r["robot_params"]) == {**PAIR.to_dict(), "side": robot_side}
-        assert r["fit_id"] == str(fit["id"])
+        assert r["fit_id"] == str(fit.id)
     fits = {r["fit_id"]: r for r in csv.DictReader(
         (tmp_path / "report" / "fits.csv").open(newline="", encoding="utf-8"))}
-    assert fits[str(fit["id"])]["drove_robot_blocks"] == "none (robot_model file)"
+    assert fits[str(fit.id)]["drove_robot_blocks"] == "none (robot_model file)"
     html = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
     assert "3 robot blocks: 0 driven by the participant&#x27;s own fit" in html
     assert ", 3 by a protocol&#x27;s robot_model file" in html
@@ -226,7 +227,7 @@ def test_the_robot_uses_the_files_parameters_and_the_fit_still_runs(tmp_path, si
 
 
 def test_without_a_robot_model_the_view_names_the_participants_fit():
-    block = {"kind": "robot_equal", "fit_id": 7, "id": 3}
+    block = block_row(kind="robot_equal", fit_id=7, id=3)
     view = robot_model_view(block, None, "P07")
     assert not view.from_file and view.source == "fit 7"
     assert view.sentence == "The robot uses P07's own fit (fit 7)."

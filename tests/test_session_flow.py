@@ -64,7 +64,7 @@ def _play_block(c: StationController, *, fail_first: bool) -> None:
         setup = e.trial_setup(planned)
         plant = PointMass(p.plant.mass_kg, p.plant.damping_n_s_per_m)
         plant.place(setup.geom.start_x, setup.geom.start_y)
-        person = SimulatedParticipant(traits, seed=1000 * block["ordinal"] + planned.ordinal,
+        person = SimulatedParticipant(traits, seed=1000 * block.ordinal + planned.ordinal,
                                       mass_kg=p.plant.mass_kg,
                                       damping_n_s_per_m=p.plant.damping_n_s_per_m)
         core = StationCore(plant, 1.0 / p.loop.rate_hz, [person],
@@ -145,16 +145,16 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
 
     _run(c, RepeatIndividualBlock())
     blocks = c.engine.blocks()
-    assert [b["kind"] for b in blocks[:2]] == ["individual", "individual"]
-    assert [b["ordinal"] for b in blocks] == list(range(len(demo.protocol.blocks) + 1))
-    assert blocks[0]["status"] == "completed" and blocks[1]["status"] == "pending"
+    assert [b.kind for b in blocks[:2]] == ["individual", "individual"]
+    assert [b.ordinal for b in blocks] == list(range(len(demo.protocol.blocks) + 1))
+    assert blocks[0].status == "completed" and blocks[1].status == "pending"
     assert "start_block" in _enabled(c)
     # resume-safe: a rebuilt engine plans the same new trials and maps every row
     again = SessionEngine.load(store, c.engine.session_id)
     assert again.trial_queue(blocks[1]) == c.engine.trial_queue(blocks[1])
     first = [p.condition.index for p in c.engine.trial_queue(blocks[0])]
     assert [p.condition.index for p in c.engine.trial_queue(blocks[1])] != first  # new shuffle
-    assert [again.scheduled(b).block.kind for b in blocks] == [b["kind"] for b in blocks]
+    assert [again.scheduled(b).block.kind for b in blocks] == [b.kind for b in blocks]
 
     _run(c, StartBlock())
     _play_block(c, fail_first=False)
@@ -173,7 +173,7 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
     assert shown is not None and shown.accepted and shown.fit_id == c.view.session.fit.fit_id
 
     _run(c, StartBlock())
-    assert c.engine.current_block()["kind"] in ("robot_follower", "robot_equal", "robot_leader")
+    assert c.engine.current_block().kind in ("robot_follower", "robot_equal", "robot_leader")
     assert c.engine.status == SessionStatus.RUNNING
     _run(c, Abort())
     assert c.engine.status == SessionStatus.ABORTED and _enabled(c) == {"create"}
@@ -193,8 +193,8 @@ def test_every_state_has_a_way_on_and_a_short_individual_block_is_repeated(store
     c._refresh_interrupted()
     c._publish()
     assert _enabled(c) == {"create", "resume"}
-    pauses = [e["detail"]["reason"] for e in store.events_of(c.engine.session_id)
-              if e["kind"] == "session_paused"]
+    pauses = [e.detail["reason"] for e in store.events_of(c.engine.session_id)
+              if e.kind == "session_paused"]
     assert pauses == ["operator"]
 
 
@@ -276,8 +276,8 @@ def test_get_ready_waits_for_the_page_and_the_break_counts_down_on_its_own(live_
     c.wait_idle()
     assert 0 < c.view.session.get_ready.left_s <= 1.5
     started = [e for e in st.store.events_of(c.engine.session_id)
-               if e["kind"] == "get_ready_started"]
-    assert started[0]["detail"] == {"seconds": 1.5, "client_id": 7, "page_rendered": True}
+               if e.kind == "get_ready_started"]
+    assert started[0].detail == {"seconds": 1.5, "client_id": 7, "page_rendered": True}
     # the first trial arms only when the get-ready is over
     wait_until(lambda: c.view.session.get_ready is None, 10, "the end of the get-ready")
     wait_until(lambda: c.view.session.status == SessionStatus.BREAK, 30, "the break")

@@ -144,10 +144,10 @@ def test_simulated_participants_store_their_true_parameters_left_out_of_anonymiz
     people = draw_population(2, 4)
     with Store.open(db, readonly=True) as store:
         for k, person in enumerate(people, 1):
-            pid = store.participant_by_code(f"SIM-4-{k:03d}")["id"]
+            pid = store.participant_by_code(f"SIM-4-{k:03d}").id
             truth = store.synthetic_truth(pid)
-            assert truth["params"] == pytest.approx(person.truth())
-            assert truth["generator"].startswith("station.model.participant")
+            assert truth.params == pytest.approx(person.truth())
+            assert truth.generator.startswith("station.model.participant")
     export_database(db, tmp_path / "plain", "csv")
     assert (tmp_path / "plain" / "synthetic_truth.csv").read_text().count("\n") == 3
     export_database(db, tmp_path / "anon", "csv", anonymize=True)

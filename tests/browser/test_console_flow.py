@@ -103,13 +103,13 @@ def test_console_flow_get_ready_countdown_repeat_and_stop(station_factory):
                .all_inner_texts() != [first], 10, "the get-ready count to change on screen")
     wait_until(lambda: c.view.session.get_ready is None, 15, "the end of the get-ready")
     started = [e for e in st.store.events_of(c.engine.session_id)
-               if e["kind"] == "get_ready_started"]
-    assert len(started) == 1 and started[0]["detail"]["page_rendered"] is True
+               if e.kind == "get_ready_started"]
+    assert len(started) == 1 and started[0].detail["page_rendered"] is True
     # the block's first trial began only when the get-ready was over
     wait_until(lambda: st.store.count("trials") >= 1, 30, "the first stored trial")
-    first_trial = min(t["started_at"] for b in c.engine.blocks()
-                      for t in st.store.trials_of(b["id"]))
-    gap = datetime.fromisoformat(first_trial) - datetime.fromisoformat(started[0]["at"])
+    first_trial = min(t.started_at for b in c.engine.blocks()
+                      for t in st.store.trials_of(b.id))
+    gap = datetime.fromisoformat(first_trial) - datetime.fromisoformat(started[0].at)
     assert gap.total_seconds() >= 3.0 - 0.05, gap
 
     # every trial times out: the fit has 0 of 3; the break counts down live on both pages
