@@ -103,7 +103,7 @@ def lsl(quick: bool) -> list[dict]:
             store.record_clock_reading(engine.session_id, ClockReadingReason.BLOCK_START,
                                        station_clock_s=r.station_s, lsl_clock_s=r.lsl_s,
                                        unix_s=r.unix_s, uncertainty_s=r.uncertainty_s,
-                                       block_id=block["id"])
+                                       block_id=block.id)
             current.update(engine=engine, block=block)
             pending.extend(engine.pending_trials(block))
         return current["engine"], current["block"], pending.pop(0)
@@ -144,7 +144,7 @@ def lsl(quick: bool) -> list[dict]:
                     done = done_q.get(timeout=60)
                     trial_id = engine.record_trial(planned, done, store.now())
                     if mode == "on":
-                        on_trials.append((trial_id, block["id"], engine.session_id))
+                        on_trials.append((trial_id, block.id, engine.session_id))
                 time.sleep(0.1)  # the loop publishes its counters every 50 steps
                 segments[mode] = {**lp.stats.summary(), "lateness_s": lp.stats.window_values_s()}
                 lp.pause_stepping()

@@ -25,6 +25,7 @@ import re
 import shutil
 import sqlite3
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -304,13 +305,19 @@ def screenshot_dir() -> Path:
 def close_notice(page: object) -> None:
     """Close the notices: the software-WebGL one (a headless-Chromium artefact) and any a
     download left (a click each: not in the middle of a drag)."""
-    # every notice: downloads add their own, and ``.first`` then names the next one
+    # every notice: downloads add their own, and ``.first`` then names the next one. A
+    # finished download's notice closes itself (viser: autoClose); while it slides out its
+    # button is never "stable", so a click on it waits in vain: try briefly, then look again.
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     closes = page.locator(".mantine-Notification-root button")
-    for _ in range(20):
-        n = closes.count()
-        if n == 0:
-            return
-        closes.first.click()
+    end = time.monotonic() + 2 * TIMEOUT_MS / 1000
+    while (n := closes.count()) > 0:
+        assert time.monotonic() < end, f"{n} notice(s) did not close"
+        try:
+            closes.first.click(timeout=2_000)
+        except PlaywrightTimeout:
+            continue  # leaving by itself, or not clickable yet: count again
         wait_until(lambda: closes.count() < n, TIMEOUT_MS / 1000, "the notice to close")
 
 
