@@ -16,7 +16,8 @@ from station.session.commands import Create, Log
 from station.session.controller import StationController
 from station.session.view import StationView, StorageView
 from station.store.db import Store
-from station.ui.console import device_markdown, results_markdown, status_markdown
+from station.ui.console import results_markdown
+from station.ui.console_status import device_markdown, status_markdown
 
 
 def _client_module():
@@ -109,7 +110,7 @@ def test_operator_status_shows_a_stale_device_stream(tmp_path):
 
 def test_status_shows_a_storage_failure_and_what_to_do(monkeypatch):
     from station.session import recovery
-    from station.ui.console import storage_failing
+    from station.ui.console_status import storage_failing
 
     ok = StationView(storage=StorageView(ok=True, unsaved_trials=0, error=None))
     assert not storage_failing(ok) and not storage_failing(StationView())

@@ -20,7 +20,8 @@ from station.session.commands import (AssignPage, ClientDisconnected, Consent, C
                                       StartBlock, TaskShown)
 from station.session.view import (GetReadyView, LastTrialView, SessionFacts, SlotView,
                                   StorageView, build_view, robot_model_view, slot_waiting_text)
-from station.ui.console import OperatorPanel, status_markdown
+from station.ui.console import OperatorPanel
+from station.ui.console_status import status_markdown
 from station.ui.data_panel import sessions_markdown
 from station.vocabulary import SessionStatus
 
@@ -131,15 +132,9 @@ def test_no_robot_fit_is_named_before_one_exists():
 
 
 def _dyad_db(tmp_path):
-    from station.session.simulate import simulate_command
-    from test_dyad_report_live import tlx_dyad_text
+    from test_dyad_report_live import simulated_dyad_db
 
-    protocol = tmp_path / "dyad_sim.toml"
-    protocol.write_text(tlx_dyad_text("dyad_sim"))
-    db = tmp_path / "sim.db"
-    simulate_command(SimpleNamespace(protocol=str(protocol), participants=2, seed=3, db=db,
-                                     resume=False, quiet=True))
-    return db
+    return simulated_dyad_db(tmp_path)
 
 
 def test_results_folder_shows_this_session_only_and_the_newest_after_a_restart(tmp_path):

@@ -342,7 +342,7 @@ def test_participant_b_s_device_on_its_own_port_drives_b_s_block(tmp_path):
     from station.protocol.load import load_protocol
     from station.session.controller import StationController
     from station.store.db import Store
-    from station.ui.console import device_markdown
+    from station.ui.console_status import device_markdown
     from station.vocabulary import SampleColumn
 
     ns: dict = {}

@@ -109,7 +109,8 @@ def test_report_of_a_live_dyad_database_counts_each_persons_forms(live_station, 
     _check_report(_live_dyad_db(live_station), tmp_path / "rep")
 
 
-def test_report_of_a_simulated_dyad_database_counts_each_persons_forms(tmp_path):
+def simulated_dyad_db(tmp_path):
+    """`station simulate` of two people (seed 3) on the TLX dyad protocol: the database."""
     from station.session.simulate import simulate_command
 
     protocol = tmp_path / "dyad_sim.toml"
@@ -117,4 +118,8 @@ def test_report_of_a_simulated_dyad_database_counts_each_persons_forms(tmp_path)
     db = tmp_path / "sim.db"
     simulate_command(SimpleNamespace(protocol=str(protocol), participants=2, seed=3, db=db,
                                      resume=False, quiet=True))
-    _check_report(db, tmp_path / "rep")
+    return db
+
+
+def test_report_of_a_simulated_dyad_database_counts_each_persons_forms(tmp_path):
+    _check_report(simulated_dyad_db(tmp_path), tmp_path / "rep")

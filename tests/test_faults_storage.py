@@ -30,7 +30,7 @@ from station.session.controller import StationController
 from station.session.view import StorageView
 from station.store.db import Store
 from store_fixtures import raw_connection
-from station.ui.console import status_markdown
+from station.ui.console_status import status_markdown
 
 PROTOCOL = """
 name = "storage_test"

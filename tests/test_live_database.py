@@ -25,7 +25,7 @@ from conftest import ROOT, wait_until
 
 from station.session import recovery
 from station.session.commands import Consent, Create, StartBlock, Unpause
-from station.ui.console import status_markdown
+from station.ui.console_status import status_markdown
 
 PROTOCOL = """
 name = "live_db_test"

@@ -24,7 +24,8 @@ from station.session.engine import SessionEngine
 from station.session.view import Screen
 from station.store.db import Store
 from station.tlx import SCALES
-from station.ui.console import console_actions, hint_markdown, status_words
+from station.ui.console import console_actions, hint_markdown
+from station.ui.console_status import status_words
 from station.vocabulary import InputSource, SessionStatus, TrialOutcome
 
 

@@ -112,7 +112,7 @@ def test_the_controller_does_not_load_matplotlib():
 
 def test_the_console_status_says_which_model_drives_the_robot():
     from station.session.view import robot_model_view
-    from station.ui.console import status_markdown
+    from station.ui.console_status import status_markdown
 
     common = dict(version=1, message="", now=100.0, input_source="simulated",
                   loop_scheduling=None, device_status=None, interrupted=())
@@ -131,7 +131,7 @@ def test_the_console_status_says_which_model_drives_the_robot():
 
 
 def test_an_ended_session_says_where_it_stopped_not_which_trial_is_next():
-    from station.ui.console import status_markdown
+    from station.ui.console_status import status_markdown
 
     common = dict(version=1, message="", now=100.0, input_source="simulated",
                   loop_scheduling=None, device_status=None, interrupted=())

@@ -8,7 +8,7 @@ task.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from station.errors import StationError
 from station.store.rows import Block

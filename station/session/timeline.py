@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import bisect
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from station.errors import StationError
 from station.store.rows import Block

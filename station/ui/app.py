@@ -23,7 +23,7 @@ import viser
 
 from station.session.commands import (
     AssignPage, ClientDisconnected, Consent, Log, TaskShown, TlxDraft, TlxPairs, TlxRatings)
-from station.session.view import Screen, SessionView, SlotView, StationView
+from station.session.view import Screen, SessionView, StationView
 from station.ui.auth import (LoginThrottle, client_address, is_own_host, load_or_create_token,
                              own_host_addresses)
 from station.ui.console import OperatorPanel

@@ -26,9 +26,7 @@ from station.session.commands import (
 from station.session.controller import new_pseudonym
 from station.session.view import FitProgress, SessionView, StationView
 from station.ui.data_panel import DataPanel
-from station.ui.console_status import (  # noqa: F401 - the console's names for them
-    DEVICE_LINE_PERIOD_S, device_markdown, pair_block_lines, pair_last_trial_lines,
-    status_markdown, status_words, storage_failing, storage_markdown)
+from station.ui.console_status import DEVICE_LINE_PERIOD_S, device_markdown, status_markdown
 from station.vocabulary import INPUT_SOURCE_DESCRIPTIONS, InputSource, SessionStatus
 from station.vocabulary import INPUT_SOURCES as SOURCES
 from station.vocabulary import SESSION_PURPOSES, SessionPurpose

@@ -55,7 +55,7 @@ def user_name(uid: int) -> str:
 
 def status_line(view: StationView) -> str:
     """The station's state in one line (the console's status words)."""
-    from station.ui.console import status_words  # the console's own words
+    from station.ui.console_status import status_words  # the console's own words
 
     s = view.session
     if s is None:
