@@ -256,7 +256,7 @@ class LoopProcess:
     (``done.lane``). ``on_samples`` sees lane 0's samples only."""
 
     def __init__(self, rate_hz: int, mass_kg: float, damping_n_s_per_m: float,
-                 input_spec: tuple | None, on_trial, *, record_every: int = 1,
+                 input_spec: InputSpec | tuple | None, on_trial, *, record_every: int = 1,
                  start_xy=(0.0, 0.0), snapshot_every: int = 4,
                  startup_timeout_s: float = 30.0, realtime: bool = True,
                  stamp_clock: bool = True, on_samples=None,

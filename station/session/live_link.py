@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar, cast
 
 from station.errors import StationError
-from station.loop.process import DeviceSpec
+from station.loop.messages import BrowserInput, DeviceSpec, InputSpec, SimulatedInput
 from station.model.participant import draw_population
 from station.session.commands import Command
 from station.session.engine import SessionEngine
@@ -94,22 +94,22 @@ def task_area_m(task: Any) -> tuple[float, float, float, float]:
 
 
 def input_spec(engine: SessionEngine, ports: DevicePorts, sources: Sequence[InputSource],
-               slot: int) -> tuple[Any, ...]:
+               slot: int) -> InputSpec:
     """The loop process's spec of participant ``slot``'s input (station.loop.process)."""
     e, p, source = engine, engine.protocol, sources[slot]
     if source == InputSource.SIMULATED:
         n = len(e.participant_ids)
         # slot 0 of a one-participant session keeps the population draw it always had
-        return ("simulated", draw_population(n, e.seed)[slot], e.seed + slot)
+        return SimulatedInput(draw_population(n, e.seed)[slot], e.seed + slot)
     if source == InputSource.DEVICE:
-        return ("device", DeviceSpec(
+        return DeviceSpec(
             host=ports.host, port=ports.port, sock=ports.sock,
             sock_b=ports.sock_b, port_b=ports.port_b,
             max_force_n=ports.max_force_n, max_position_m=ports.max_position_m,
             max_gap_s=p.device.max_gap_s,
             slots=tuple(k for k, x in enumerate(sources) if x == InputSource.DEVICE),
-            area_m=task_area_m(p.task)))
-    return ("browser",)
+            area_m=task_area_m(p.task))
+    return BrowserInput()
 
 
 class OfLive(Generic[T]):
